@@ -1,0 +1,1 @@
+"""The ``lspe-offline`` command: one module per verb, each with ``register(subparsers)``."""

@@ -1,0 +1,204 @@
+"""Streaming reads of ROS 2 MCAP bags: one ``.mcap`` file or a ``ros2 bag`` directory.
+
+Reading goes through ``mcap``'s record stream and ``mcap-ros2-support``'s CDR
+decoders. Messages come out in file order, one at a time, so memory stays
+bounded by what the caller keeps. A file without its footer (a recorder that
+was killed, a copy cut short) is read up to its last complete chunk, and the
+loss is reported through :class:`ReadReport` instead of raising.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+from collections.abc import Iterable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import yaml
+from mcap.exceptions import McapError
+from mcap.reader import NonSeekingReader, make_reader
+from mcap.records import Channel, Message, Schema
+from mcap_ros2.decoder import DecoderFactory
+
+from lspe_offline.errors import LspeError
+
+log = logging.getLogger(__name__)
+
+MCAP_MAGIC = b"\x89MCAP0\r\n"
+
+
+@dataclass
+class BagMessage:
+    """One message of a bag: where it came from, when, and (if asked for) its decoded content."""
+
+    topic: str
+    msgtype: str
+    log_time_ns: int
+    publish_time_ns: int
+    data: bytes
+    decoded: Any = None
+
+
+@dataclass
+class ReadReport:
+    """What a read got through: per file, whether it ended cleanly, and what was lost."""
+
+    files: list[Path] = field(default_factory=list)
+    truncated: list[Path] = field(default_factory=list)
+    bytes_total: int = 0
+    bytes_unread: int = 0
+    messages: int = 0
+    problems: list[str] = field(default_factory=list)
+
+    def warn(self) -> None:
+        for path in self.truncated:
+            log.warning("%s: truncated", path)
+        for p in self.problems:
+            log.warning("%s", p)
+
+
+def bag_files(path: str | Path) -> list[Path]:
+    """The ``.mcap`` files of a bag: the file itself, or those of a ``ros2 bag`` directory.
+
+    A directory with ``metadata.yaml`` lists its files in ``relative_file_paths``;
+    without one, every ``*.mcap`` in it (sorted) is taken.
+    """
+    path = Path(path)
+    if not path.exists():
+        raise LspeError(f"{path}: no such file or directory")
+    if path.is_file():
+        _check_magic(path)
+        return [path]
+    meta = path / "metadata.yaml"
+    files: list[Path] = []
+    if meta.is_file():
+        try:
+            info = (yaml.safe_load(meta.read_text()) or {}).get("rosbag2_bagfile_information", {})
+        except yaml.YAMLError:
+            raise LspeError(f"{meta}: not valid YAML") from None
+        files = [path / p for p in info.get("relative_file_paths", [])]
+        missing = [str(p) for p in files if not p.is_file()]
+        if missing:
+            raise LspeError(f"{meta}: lists files that are missing: {', '.join(missing)}")
+    if not files:
+        files = sorted(path.glob("*.mcap"))
+    if not files:
+        raise LspeError(f"{path}: a directory with no .mcap files (not a ROS 2 bag)")
+    for f in files:
+        _check_magic(f)
+    return files
+
+
+def _check_magic(path: Path) -> None:
+    if path.stat().st_size == 0:
+        raise LspeError(f"{path}: empty file, not an MCAP bag")
+    with open(path, "rb") as fh:
+        head = fh.read(len(MCAP_MAGIC))
+    if head != MCAP_MAGIC:
+        raise LspeError(f"{path}: not an MCAP file (bad magic bytes)")
+
+
+def is_bag(path: str | Path) -> bool:
+    """True for an MCAP file or a directory that holds a ROS 2 bag."""
+    try:
+        bag_files(path)
+    except LspeError:
+        return False
+    return True
+
+
+class BagReader:
+    """Iterate the messages of a bag, decoded or raw, in file order.
+
+    >>> reader = BagReader("go2_runs.mcap")
+    >>> for msg in reader.messages(["/odom"]):
+    ...     print(msg.decoded.pose.pose.position.x)
+    """
+
+    def __init__(self, path: str | Path):
+        self.path = Path(path)
+        self.files = bag_files(self.path)
+        self.report = ReadReport(files=list(self.files))
+
+    def topics(self) -> dict[str, str]:
+        """Topic -> message type, from the channels of every file (reads summaries when present)."""
+        out: dict[str, str] = {}
+        for f in self.files:
+            for schema, channel in self._channels(f):
+                out[channel.topic] = schema.name if schema is not None else ""
+        return out
+
+    def _channels(self, path: Path) -> Iterator[tuple[Schema | None, Channel]]:
+        with open(path, "rb") as fh:
+            try:
+                summary = make_reader(fh).get_summary()
+            except (McapError, OSError, ValueError, EOFError, Exception):  # noqa: BLE001 - no footer
+                summary = None
+            if summary is not None and summary.channels:
+                for ch in summary.channels.values():
+                    yield summary.schemas.get(ch.schema_id), ch
+                return
+        # No summary (a truncated file): walk the stream for channel records.
+        seen: dict[int, Schema] = {}
+        for schema, channel, _ in self._walk(path, topics=None, count=False):
+            if channel.id not in seen:
+                seen[channel.id] = schema  # type: ignore[assignment]
+                yield schema, channel
+
+    def _walk(self, path: Path, topics: Iterable[str] | None, count: bool = True,
+              ) -> Iterator[tuple[Schema | None, Channel, Message]]:
+        size = path.stat().st_size
+        if count:
+            self.report.bytes_total += size
+        with open(path, "rb") as fh:
+            reader = NonSeekingReader(fh, record_size_limit=size + 1)
+            it = reader.iter_messages(topics=topics, log_time_order=False)
+            try:
+                yield from it
+            except (McapError, EOFError, ValueError, OSError, Exception) as exc:  # noqa: BLE001
+                # Any failure mid-stream means the file ends in a broken record:
+                # keep what came before, say what was lost.
+                pos = fh.tell() if not fh.closed else size
+                if count:
+                    self.report.truncated.append(path)
+                    self.report.bytes_unread += max(0, size - pos)
+                    self.report.problems.append(
+                        f"{path}: truncated or corrupt after byte {pos} of {size} "
+                        f"({type(exc).__name__}); messages in its last incomplete chunk are lost"
+                    )
+
+    def messages(self, topics: Iterable[str] | None = None, decode: bool = True,
+                 ) -> Iterator[BagMessage]:
+        """Every message on ``topics`` (all when None), file by file, in file order."""
+        topics = list(topics) if topics is not None else None
+        for path in self.files:
+            factory = DecoderFactory()  # schema ids are per file
+            decoders: dict[int, Any] = {}
+            for schema, channel, message in self._walk(path, topics):
+                decoded = None
+                if decode:
+                    dec = decoders.get(channel.id)
+                    if dec is None:
+                        dec = factory.decoder_for(channel.message_encoding, schema)
+                        if dec is None:
+                            raise LspeError(
+                                f"{path}: topic {channel.topic} has encoding "
+                                f"{channel.message_encoding!r}, not ROS 2 CDR"
+                            )
+                        decoders[channel.id] = dec
+                    decoded = dec(message.data)
+                self.report.messages += 1
+                yield BagMessage(
+                    topic=channel.topic,
+                    msgtype=schema.name if schema is not None else "",
+                    log_time_ns=message.log_time,
+                    publish_time_ns=message.publish_time,
+                    data=message.data,
+                    decoded=decoded,
+                )
+
+
+def bag_size_bytes(path: str | Path) -> int:
+    return sum(os.path.getsize(f) for f in bag_files(path))

@@ -1,0 +1,111 @@
+"""Artifacts in the Hugging Face / LeRobot habit, written so that a crash leaves nothing half-made.
+
+A checkpoint folder holds ``config.json`` (everything needed to rebuild the
+model), ``model.safetensors`` (the weights) and any further JSON files a stage
+needs (normalisation statistics, for example). Training state for ``--resume``
+(optimizers, schedulers, RNG) lives beside it in ``training_state.pt``.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import shutil
+import uuid
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import torch
+from safetensors.torch import load_file, save_file
+
+from lspe_offline.errors import LspeError
+
+CONFIG_JSON = "config.json"
+WEIGHTS = "model.safetensors"
+TRAINING_STATE = "training_state.pt"
+
+
+@contextlib.contextmanager
+def atomic_path(final: str | Path, *, overwrite: bool = True) -> Iterator[Path]:
+    """Yield a temporary sibling of ``final``; move it into place only if the block succeeds.
+
+    Works for a file or a folder: the caller creates whichever it needs at the
+    yielded path. On an exception the temporary is removed and ``final`` is left
+    as it was.
+    """
+    final = Path(final)
+    final.parent.mkdir(parents=True, exist_ok=True)
+    tmp = final.parent / f".{final.name}.tmp-{uuid.uuid4().hex[:8]}"
+    try:
+        yield tmp
+        if final.exists():
+            if not overwrite:
+                raise LspeError(f"{final}: already exists")
+            old = final.parent / f".{final.name}.old-{uuid.uuid4().hex[:8]}"
+            os.replace(final, old)
+            os.replace(tmp, final)
+            _remove(old)
+        else:
+            os.replace(tmp, final)
+    except BaseException:
+        _remove(tmp)
+        raise
+
+
+def _remove(path: Path) -> None:
+    if path.is_dir() and not path.is_symlink():
+        shutil.rmtree(path, ignore_errors=True)
+    elif path.exists() or path.is_symlink():
+        path.unlink(missing_ok=True)
+
+
+def write_json(path: str | Path, data: Any) -> None:
+    Path(path).write_text(json.dumps(data, indent=2, sort_keys=False) + "\n")
+
+
+def read_json(path: str | Path) -> Any:
+    path = Path(path)
+    if not path.is_file():
+        raise LspeError(f"{path}: not found")
+    try:
+        return json.loads(path.read_text())
+    except json.JSONDecodeError as exc:
+        raise LspeError(f"{path}: not valid JSON ({exc.msg} at line {exc.lineno})") from None
+
+
+def save_pretrained(
+    folder: str | Path,
+    config: dict[str, Any],
+    tensors: dict[str, torch.Tensor],
+    extra_json: dict[str, Any] | None = None,
+    training_state: dict[str, Any] | None = None,
+) -> Path:
+    """Write ``config.json`` + ``model.safetensors`` (+ extras) atomically into ``folder``."""
+    folder = Path(folder)
+    with atomic_path(folder) as tmp:
+        tmp.mkdir(parents=True)
+        write_json(tmp / CONFIG_JSON, config)
+        save_file({k: v.detach().contiguous().cpu() for k, v in tensors.items()}, str(tmp / WEIGHTS))
+        for name, data in (extra_json or {}).items():
+            write_json(tmp / name, data)
+        if training_state is not None:
+            torch.save(training_state, tmp / TRAINING_STATE)
+    return folder
+
+
+def load_pretrained(folder: str | Path) -> tuple[dict[str, Any], dict[str, torch.Tensor]]:
+    """Read back what :func:`save_pretrained` wrote: (config, tensors)."""
+    folder = Path(folder)
+    if not (folder / WEIGHTS).is_file():
+        raise LspeError(f"{folder}: not a checkpoint folder (no {WEIGHTS})")
+    config = read_json(folder / CONFIG_JSON)
+    return config, load_file(str(folder / WEIGHTS))
+
+
+def load_training_state(folder: str | Path) -> dict[str, Any]:
+    path = Path(folder) / TRAINING_STATE
+    if not path.is_file():
+        raise LspeError(f"{path}: no training state to resume from")
+    return torch.load(path, map_location="cpu", weights_only=False)
