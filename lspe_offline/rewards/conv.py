@@ -1,0 +1,36 @@
+"""The small convolutional net that the RND and ICM baselines see images through.
+
+Nature-DQN sized (as in Burda et al. 2019 and Pathak et al. 2017), sized for
+the dataset's images at construction, so the baselines look at exactly the
+frames the LSPE encoder sees.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+
+def image_batch(images: torch.Tensor) -> torch.Tensor:
+    """uint8 [B, H, W, 3] → float [B, 3, H, W] in [0, 1]."""
+    return images.permute(0, 3, 1, 2).float().div_(255.0)
+
+
+class ConvFeatures(nn.Module):
+    """conv 8/4 → conv 4/2 → conv 3/1 → linear: image [B, 3, H, W] → features [B, out_dim]."""
+
+    def __init__(self, image_hw: tuple[int, int], out_dim: int = 128, channels: int = 3,
+                 activation: type[nn.Module] = nn.LeakyReLU):
+        super().__init__()
+        self.conv = nn.Sequential(
+            nn.Conv2d(channels, 32, 8, stride=4), activation(),
+            nn.Conv2d(32, 64, 4, stride=2), activation(),
+            nn.Conv2d(64, 64, 3, stride=1), activation(),
+            nn.Flatten(),
+        )
+        with torch.no_grad():
+            flat = self.conv(torch.zeros(1, channels, *image_hw)).shape[-1]
+        self.head = nn.Linear(flat, out_dim)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.head(self.conv(x))

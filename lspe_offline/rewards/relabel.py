@@ -1,0 +1,353 @@
+"""Relabel a dataset's rewards with an exploration bonus: r' = r + β·F̃ (Eq. 1).
+
+``relabel(cfg)`` scores every transition t → t+1 of a training dataset with one
+bonus kind and writes the result as a folder:
+
+``rewards.parquet``
+    One row per frame, keyed by LeRobot's global ``index`` (so a LeRobot user
+    can join it onto the dataset's own ``data/*.parquet`` by ``index``) with
+    columns ``index`` (int64), ``episode_index`` (int64), ``frame_index``
+    (int64), ``task_reward`` (float32, the dataset's sparse reward),
+    ``bonus`` (float32, the raw bonus: F of Eq. 10/11, the RND or the ICM
+    error), ``bonus_normalised`` (float32, bonus / normaliser) and ``reward``
+    (float32, r' = task_reward + β·bonus_normalised). This parquet is the
+    LeRobot-side artifact: the videos are not copied, the join is by ``index``.
+``rewards.npz``
+    The same columns as numpy arrays, for this tool's own fast loading.
+``relabel.json``
+    ``bonus`` kind, ``beta``, ``normaliser``, ``checkpoint`` path,
+    ``dataset`` path and ``dataset_fingerprint``, ``direction`` mode,
+    ``seed``, ``num_samples`` (M), ``ddim_steps``, the row count and
+    bonus statistics, plus the baselines' training losses.
+``config.yaml``
+    The resolved :class:`RelabelConfig`.
+
+Bonus kinds: ``lspe`` (the ERF, Eqs. 8–11, needs an LSPE checkpoint; on a
+``--encoder mico`` checkpoint this is the "LSPE w MSD" ablation), ``rnd``
+(Burda et al. 2019), ``icm`` (Pathak et al. 2017), ``none`` (r' = r; on an LSPE
+encoder this is "LSPE w/o ERF"). The last frame of each episode has no
+successor and gets bonus 0 for every kind.
+
+Reproducibility: the same seed, data, checkpoint and batch size give identical
+rewards. The ERF draws its per-episode directions from ``seed`` and its D-SPN
+noise from ``seed + 1``.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+import torch
+from tqdm.auto import tqdm
+
+from lspe_offline import checkpoint as ckpt
+from lspe_offline.config import resolve_device, save_config, to_dict
+from lspe_offline.errors import LspeError
+from lspe_offline.rewards.erf import (
+    directional_variance_reward,
+    expected_directional_variance_reward,
+    latent_displacement,
+    normalise_bonus,
+    predictive_covariance,
+    sample_unit_directions,
+    shaped_reward,
+)
+from lspe_offline.rewards.icm import ICMConfig, icm_bonus
+from lspe_offline.rewards.rnd import RNDConfig, rnd_bonus
+
+log = logging.getLogger(__name__)
+
+REWARDS_PARQUET = "rewards.parquet"
+REWARDS_NPZ = "rewards.npz"
+RELABEL_JSON = "relabel.json"
+COLUMNS = ("index", "episode_index", "frame_index", "task_reward", "bonus", "bonus_normalised",
+           "reward")
+
+
+@dataclass
+class RelabelConfig:
+    """Which bonus to add to the dataset's rewards, and how."""
+
+    data: Path = Path("datasets/sim")
+    """Training data: an MCAP bag, a bag directory or a LeRobot dataset root."""
+    checkpoint: Path | None = None
+    """LSPE checkpoint folder (``<pretrain out>`` or ``<pretrain out>/checkpoint``); needed for --bonus lspe."""
+    bonus: Literal["lspe", "rnd", "icm", "none"] = "lspe"
+    """Exploration bonus: the ERF (lspe), RND, ICM, or none."""
+    direction: Literal["random", "expected"] = "random"
+    """ERF direction: one random unit z per episode (Eq. 10) or the closed-form expectation (Eq. 11)."""
+    beta: float = 0.1
+    """β in r' = r + β·F̃: weight of the normalised bonus."""
+    num_samples: int = 8
+    """M, D-SPN samples per frame for Σ (Eq. 9)."""
+    ddim_steps: int = 10
+    """DDIM steps per D-SPN sample."""
+    steps: int = 500
+    """Training steps of the RND / ICM baseline networks."""
+    rnd_lr: float = 1e-4
+    """Adam learning rate of the RND predictor."""
+    icm_lr: float = 1e-3
+    """Adam learning rate of the ICM networks."""
+    icm_forward_weight: float = 0.2
+    """ICM's β between inverse and forward losses: (1 − β)·L_I + β·L_F."""
+    out: Path = Path("runs/relabel")
+    """Output folder (rewards.parquet, rewards.npz, relabel.json, config.yaml)."""
+    seed: int = 0
+    """Seed of the ERF directions, the D-SPN noise and the baselines' training."""
+    device: str = "auto"
+    """auto, cpu or cuda[:N]."""
+    batch_size: int = 256
+    """Frames per batched forward pass (and per baseline training step, halved)."""
+    progress: bool = True
+    """Show progress bars."""
+
+
+@dataclass
+class RelabelResult:
+    """The relabelled rewards of one dataset, one entry per frame, plus what made them."""
+
+    columns: dict[str, np.ndarray]
+    meta: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def reward(self) -> np.ndarray:
+        return self.columns["reward"]
+
+
+# --- helpers ------------------------------------------------------------------------
+
+
+def successor_rows(episode_index: np.ndarray, frame_index: np.ndarray) -> np.ndarray:
+    """Row of s_{t+1} for every row t, or −1 on an episode's last frame (no t+1).
+
+    Rows may come in any order; the successor is the next frame of the same episode.
+    """
+    n = len(episode_index)
+    order = np.lexsort((frame_index, episode_index))
+    successor = np.full(n, -1, dtype=np.int64)
+    same = episode_index[order[1:]] == episode_index[order[:-1]]
+    successor[order[:-1][same]] = order[1:][same]
+    return successor
+
+
+def resolve_checkpoint(path: Path | None) -> Path:
+    """Accept a pretrain output folder or its ``checkpoint`` subfolder."""
+    if path is None:
+        raise LspeError("--checkpoint is needed for this step (an LSPE pretrain output)")
+    path = Path(path)
+    if (path / "checkpoint" / ckpt.CONFIG_JSON).is_file():
+        return path / "checkpoint"
+    if not (path / ckpt.CONFIG_JSON).is_file():
+        raise LspeError(f"{path}: not an LSPE checkpoint (no {ckpt.CONFIG_JSON})")
+    return path
+
+
+def load_lspe_model(path: Path | None, device: str):
+    """The pretrained LSPE model (encoder, D-SPN, g) in eval mode."""
+    from lspe_offline.model.lspe import LSPEModel
+
+    model = LSPEModel.load(resolve_checkpoint(path), device)
+    if hasattr(model, "eval"):
+        model.eval()
+    return model
+
+
+def open_dataset(path: Path):
+    from lspe_offline.data.sources import open_training_data
+
+    return open_training_data(path)
+
+
+def dataset_rows(dataset) -> np.ndarray:
+    """LeRobot's global ``index`` of every row (0..N−1 when the source has none)."""
+    index = getattr(dataset, "index", None)
+    if index is None or not isinstance(index, np.ndarray):
+        return np.arange(len(dataset.episode_index), dtype=np.int64)
+    return index.astype(np.int64)
+
+
+def channels_first(images: np.ndarray, rows: np.ndarray, device: str) -> torch.Tensor:
+    """uint8 (B, H, W, 3) rows of the dataset → uint8 tensor [B, 3, H, W] on ``device``."""
+    return torch.from_numpy(images[rows]).permute(0, 3, 1, 2).contiguous().to(device)
+
+
+# --- the ERF over a dataset -----------------------------------------------------------
+
+
+def erf_bonus(model, images: np.ndarray, episode_index: np.ndarray, frame_index: np.ndarray,
+              successor: np.ndarray,
+              direction: str, seed: int, num_samples: int, ddim_steps: int, batch_size: int,
+              device: str, progress: bool = True) -> np.ndarray:
+    """F for every transition of a dataset (Eqs. 8–11), 0 on episode ends.
+
+    Every frame is encoded once: ``future_aware`` gives its u (fused with the
+    mean of its own M D-SPN samples) and its M fused samples, so u_{t+1} in
+    Δ_t uses samples drawn from z_{t+1} (Eq. 8). Frames are visited in
+    episode/frame order and a frame whose successor is in the next batch waits
+    for it with its Σ.
+    """
+    n = len(images)
+    order = np.lexsort((frame_index, episode_index))
+    episodes, episode_slot = np.unique(episode_index, return_inverse=True)
+    noise = torch.Generator().manual_seed(seed + 1)
+    directions = None
+    u_all: torch.Tensor | None = None
+    have_u = np.zeros(n, dtype=bool)
+    bonus = np.zeros(n, dtype=np.float32)
+    pending: dict[int, torch.Tensor] = {}
+
+    def score(rows: np.ndarray, sigma: torch.Tensor) -> None:
+        delta = latent_displacement(u_all[rows], u_all[successor[rows]])
+        if direction == "expected":
+            f = expected_directional_variance_reward(delta, sigma)
+        else:
+            f = directional_variance_reward(delta, sigma, directions[episode_slot[rows]])
+        bonus[rows] = f.cpu().numpy()
+
+    with torch.inference_mode():
+        for start in tqdm(range(0, n, batch_size), desc="erf", disable=not progress, leave=False):
+            rows = order[start:start + batch_size]
+            out = model.future_aware(channels_first(images, rows, device), num_samples=num_samples,
+                                     ddim_steps=ddim_steps, generator=noise)
+            u, u_samples = out["u"].float(), out["u_samples"].float()
+            if u_all is None:
+                u_all = torch.zeros(n, u.shape[-1], device=u.device)
+                directions = sample_unit_directions(len(episodes), u.shape[-1],
+                                                    torch.Generator().manual_seed(seed)).to(u.device)
+            u_all[rows] = u
+            have_u[rows] = True
+            sigma = predictive_covariance(u_samples)
+            has_next = successor[rows] >= 0
+            ready = has_next & have_u[np.maximum(successor[rows], 0)]
+            if ready.any():
+                score(rows[ready], sigma[torch.from_numpy(ready).to(sigma.device)])
+            for i in np.flatnonzero(has_next & ~ready):
+                pending[int(rows[i])] = sigma[i]
+            done = [r for r in pending if have_u[successor[r]]]
+            if done:
+                score(np.array(done), torch.stack([pending.pop(r) for r in done]))
+    if pending:
+        raise LspeError("internal: ERF frames left without a successor latent")
+    return bonus
+
+
+# --- the verb's library function ------------------------------------------------------
+
+
+def relabel(cfg: RelabelConfig, dataset=None, model=None, write: bool = True) -> RelabelResult:
+    """Score every transition of ``cfg.data`` with ``cfg.bonus`` and write ``cfg.out``.
+
+    ``dataset`` / ``model`` may be passed in (already opened) to skip loading.
+    """
+    device = resolve_device(cfg.device)
+    torch.manual_seed(cfg.seed)
+    if dataset is None:
+        dataset = open_dataset(cfg.data)
+    images = np.asarray(dataset.images)
+    episode_index = np.asarray(dataset.episode_index).astype(np.int64)
+    frame_index = np.asarray(dataset.frame_index).astype(np.int64)
+    task_reward = np.asarray(dataset.reward, dtype=np.float32).reshape(-1)
+    successor = successor_rows(episode_index, frame_index)
+    has_next = successor >= 0
+    started = time.perf_counter()
+    stats: dict[str, Any] = {}
+
+    if cfg.bonus == "lspe":
+        if model is None:
+            model = load_lspe_model(cfg.checkpoint, device)
+        raw = erf_bonus(model, images, episode_index, frame_index, successor, cfg.direction, cfg.seed,
+                        cfg.num_samples, cfg.ddim_steps, cfg.batch_size, device, cfg.progress)
+        normalised, normaliser = normalise_bonus(torch.from_numpy(raw), torch.from_numpy(has_next))
+        normalised = normalised.numpy()
+    elif cfg.bonus == "rnd":
+        rnd_cfg = RNDConfig(steps=cfg.steps, batch_size=max(1, cfg.batch_size // 2), lr=cfg.rnd_lr)
+        raw, normaliser, stats = rnd_bonus(images, successor, episode_index, rnd_cfg, cfg.seed,
+                                           device, cfg.batch_size, cfg.progress)
+        normalised = raw / normaliser
+    elif cfg.bonus == "icm":
+        icm_cfg = ICMConfig(steps=cfg.steps, batch_size=max(1, cfg.batch_size // 2), lr=cfg.icm_lr,
+                            forward_weight=cfg.icm_forward_weight)
+        raw, stats = icm_bonus(images, np.asarray(dataset.action, dtype=np.float32), successor,
+                               icm_cfg, cfg.seed, device, cfg.batch_size, cfg.progress)
+        normalised, normaliser = normalise_bonus(torch.from_numpy(raw), torch.from_numpy(has_next))
+        normalised = normalised.numpy()
+    else:
+        raw = np.zeros_like(task_reward)
+        normalised, normaliser = raw.copy(), 1.0
+    seconds = time.perf_counter() - started
+
+    if not np.isfinite(normalised).all():
+        raise LspeError(f"{cfg.bonus} bonus is not finite on some frames (checkpoint {cfg.checkpoint})")
+    reward = shaped_reward(torch.from_numpy(task_reward),
+                           torch.from_numpy(normalised.astype(np.float32)), cfg.beta).numpy()
+    columns = {
+        "index": dataset_rows(dataset),
+        "episode_index": episode_index,
+        "frame_index": frame_index,
+        "task_reward": task_reward,
+        "bonus": raw.astype(np.float32),
+        "bonus_normalised": normalised.astype(np.float32),
+        "reward": reward.astype(np.float32),
+    }
+    valid = normalised[has_next]
+    meta = {
+        "bonus": cfg.bonus,
+        "beta": cfg.beta,
+        "normaliser": float(normaliser),
+        "normaliser_kind": {"lspe": "std of F over transitions", "icm": "std of the forward error",
+                            "rnd": "std of the discounted intrinsic return (gamma 0.99)",
+                            "none": "none"}[cfg.bonus],
+        "checkpoint": str(cfg.checkpoint) if cfg.checkpoint is not None else None,
+        "dataset": str(cfg.data),
+        "dataset_fingerprint": getattr(dataset, "fingerprint", None),
+        "direction": cfg.direction if cfg.bonus == "lspe" else None,
+        "seed": cfg.seed,
+        "num_samples": cfg.num_samples,
+        "ddim_steps": cfg.ddim_steps,
+        "rows": int(len(reward)),
+        "transitions_with_bonus": int(has_next.sum()),
+        "bonus_normalised_mean": float(valid.mean()) if len(valid) else 0.0,
+        "bonus_normalised_max": float(valid.max()) if len(valid) else 0.0,
+        "seconds": seconds,
+        "training": stats,
+    }
+    result = RelabelResult(columns, meta)
+    if write:
+        write_rewards(result, cfg)
+    return result
+
+
+def write_rewards(result: RelabelResult, cfg: RelabelConfig) -> Path:
+    """Write the output folder described in the module docstring, atomically."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    with ckpt.atomic_path(cfg.out) as tmp:
+        tmp.mkdir(parents=True)
+        pq.write_table(pa.table({k: result.columns[k] for k in COLUMNS}), tmp / REWARDS_PARQUET)
+        np.savez(tmp / REWARDS_NPZ, **result.columns)
+        ckpt.write_json(tmp / RELABEL_JSON, {**result.meta, "config": to_dict(cfg)})
+        save_config(cfg, tmp)
+    return Path(cfg.out)
+
+
+def load_rewards(path: str | Path) -> RelabelResult:
+    """Read back a relabel output folder (the npz, or the parquet when the npz is missing)."""
+    path = Path(path)
+    meta = ckpt.read_json(path / RELABEL_JSON)
+    if (path / REWARDS_NPZ).is_file():
+        with np.load(path / REWARDS_NPZ) as data:
+            columns = {k: data[k] for k in data.files}
+    elif (path / REWARDS_PARQUET).is_file():
+        import pyarrow.parquet as pq
+
+        table = pq.read_table(path / REWARDS_PARQUET)
+        columns = {k: table.column(k).to_numpy() for k in table.column_names}
+    else:
+        raise LspeError(f"{path}: no {REWARDS_NPZ} or {REWARDS_PARQUET} (not a relabel output)")
+    return RelabelResult(columns, meta)

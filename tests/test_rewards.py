@@ -1,0 +1,258 @@
+"""Tests of the exploration reward function (Eqs. 8–11), the RND/ICM baselines and relabel."""
+
+from __future__ import annotations
+
+import math
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+import torch
+
+from lspe_offline.rewards.erf import (
+    directional_variance_reward,
+    expected_directional_variance_reward,
+    latent_displacement,
+    normalise_bonus,
+    predictive_covariance,
+    sample_unit_directions,
+    shaped_reward,
+)
+from lspe_offline.rewards.relabel import RelabelConfig, load_rewards, relabel, successor_rows
+
+
+# --- stand-ins for the model and data stages -------------------------------------------
+
+
+class TinyLSPE(torch.nn.Module):
+    """The LSPEModel interface on a few random linear maps: enough to exercise relabel.
+
+    D-SPN's spread grows with the image's brightness, so some frames are more
+    uncertain than others.
+    """
+
+    def __init__(self, hw: int = 40, dz: int = 6, d: int = 5, seed: int = 0):
+        super().__init__()
+        g = torch.Generator().manual_seed(seed)
+        self.proj = torch.randn(3 * hw * hw, dz, generator=g) / math.sqrt(3 * hw * hw)
+        self.g = torch.randn(2 * dz, d, generator=g) / math.sqrt(2 * dz)
+        self.latent_dim, self.trunk_dim = d, dz
+        self.config = SimpleNamespace(encoder="lspe", horizon=5)
+
+    def encode(self, obs: torch.Tensor) -> torch.Tensor:
+        return (obs.float().flatten(1) / 255.0) @ self.proj * 10.0
+
+    def sample_future(self, z, num_samples=8, ddim_steps=10, generator=None, noise=None):
+        if noise is None:
+            noise = torch.randn(z.shape[0], num_samples, z.shape[1], generator=generator)
+        spread = z.abs().mean(-1, keepdim=True).unsqueeze(1)
+        return z.unsqueeze(1) + spread * noise
+
+    def fuse(self, z, z_future):
+        if z_future.dim() == 3:
+            z = z.unsqueeze(1).expand_as(z_future)
+        return torch.tanh(torch.cat([z, z_future], -1) @ self.g)
+
+    def future_aware(self, obs, num_samples=8, ddim_steps=10, generator=None, noise=None):
+        z = self.encode(obs)
+        samples = self.sample_future(z, num_samples, ddim_steps, generator, noise)
+        return {"z": z, "samples": samples, "u": self.fuse(z, samples.mean(1)),
+                "u_samples": self.fuse(z, samples)}
+
+
+def tiny_dataset(episodes: int = 4, length: int = 12, hw: int = 40, seed: int = 0):
+    rng = np.random.default_rng(seed)
+    n = episodes * length
+    episode_index = np.repeat(np.arange(episodes), length)
+    frame_index = np.tile(np.arange(length), episodes)
+    reward = np.zeros(n, dtype=np.float32)
+    reward[length - 1::length] = 1.0
+    done = frame_index == length - 1
+    return SimpleNamespace(
+        images=rng.integers(0, 256, (n, hw, hw, 3), dtype=np.uint8),
+        action=rng.uniform(-0.5, 1.0, (n, 2)).astype(np.float32),
+        reward=reward, done=done, goal=rng.normal(size=(n, 2)).astype(np.float32),
+        state=rng.normal(size=(n, 2)).astype(np.float32),
+        pose=rng.normal(size=(n, 3)).astype(np.float32),
+        episode_index=episode_index, frame_index=frame_index, fps=10.0,
+        fingerprint="tiny", root=None,
+    )
+
+
+# --- Eqs. 8-11 ---------------------------------------------------------------------------
+
+
+def random_psd(b: int, d: int, g: torch.Generator) -> torch.Tensor:
+    a = torch.randn(b, d, d, generator=g, dtype=torch.float64)
+    return a @ a.transpose(1, 2) / d
+
+
+def test_eq11_closed_form_equals_monte_carlo_mean_of_eq10():
+    g = torch.Generator().manual_seed(1)
+    b, d, draws = 6, 5, 200_000
+    delta = torch.randn(b, d, generator=g, dtype=torch.float64)
+    sigma = random_psd(b, d, g)
+    z = sample_unit_directions(draws, d, torch.Generator().manual_seed(2)).double()
+    for i in range(b):
+        f = directional_variance_reward(delta[i].expand(draws, d), sigma[i].expand(draws, d, d), z)
+        closed = expected_directional_variance_reward(delta[i:i + 1], sigma[i:i + 1])[0]
+        standard_error = f.std() / math.sqrt(draws)
+        assert abs(f.mean() - closed) < 4 * standard_error, (i, float(f.mean()), float(closed))
+
+
+def test_eq11_is_not_a_trivial_match():
+    """The Monte Carlo check above would catch a wrong constant (d² instead of d(d+2))."""
+    g = torch.Generator().manual_seed(3)
+    delta = torch.randn(1, 4, generator=g, dtype=torch.float64)
+    sigma = random_psd(1, 4, g)
+    z = sample_unit_directions(100_000, 4, torch.Generator().manual_seed(4)).double()
+    mc = directional_variance_reward(delta.expand(len(z), 4), sigma.expand(len(z), 4, 4), z).mean()
+    wrong = (delta.square().sum() * torch.diagonal(sigma[0]).sum() + 2 * delta[0] @ sigma[0] @ delta[0]) / 16
+    assert abs(float(mc - wrong)) > 0.05 * float(mc)
+
+
+def test_bonus_vanishes_without_displacement_or_uncertainty():
+    g = torch.Generator().manual_seed(0)
+    d = 7
+    delta = torch.randn(3, d, generator=g)
+    sigma = random_psd(3, d, g).float()
+    z = sample_unit_directions(3, d, g)
+    zero_delta = torch.zeros_like(delta)
+    zero_sigma = torch.zeros_like(sigma)
+    assert torch.all(directional_variance_reward(zero_delta, sigma, z) == 0)
+    assert torch.all(directional_variance_reward(delta, zero_sigma, z) == 0)
+    assert torch.all(expected_directional_variance_reward(zero_delta, sigma) == 0)
+    assert torch.all(expected_directional_variance_reward(delta, zero_sigma) == 0)
+    assert torch.all(directional_variance_reward(delta, sigma, z) >= 0)
+
+
+def test_bonus_grows_with_uncertainty_along_the_displacement():
+    d = 6
+    delta = torch.tensor([[1.0, 0.5, 0, 0, 0, 0]])
+    unit = delta / delta.norm()
+    base = 0.1 * torch.eye(d).unsqueeze(0)
+    expected, monte_carlo = [], []
+    z = sample_unit_directions(20_000, d, torch.Generator().manual_seed(0))
+    for c in (0.0, 0.5, 2.0, 8.0):
+        sigma = base + c * unit.T @ unit
+        expected.append(float(expected_directional_variance_reward(delta, sigma)))
+        monte_carlo.append(float(directional_variance_reward(
+            delta.expand(len(z), d), sigma.expand(len(z), d, d), z).mean()))
+    assert expected == sorted(expected) and expected[-1] > 5 * expected[0]
+    assert monte_carlo == sorted(monte_carlo)
+    # Uncertainty orthogonal to Δ raises the bonus far less than along it.
+    ortho = torch.zeros(1, d)
+    ortho[0, 2] = 1.0
+    across = float(expected_directional_variance_reward(delta, base + 8.0 * ortho.T @ ortho))
+    assert across < expected[-1] / 2
+
+
+def test_eq8_and_eq9_shapes_and_maths():
+    g = torch.Generator().manual_seed(0)
+    u = torch.randn(4, 3, generator=g)
+    assert torch.equal(latent_displacement(u[:2], u[2:]), u[:2] - u[2:])
+    samples = torch.randn(4, 8, 3, generator=g)
+    sigma = predictive_covariance(samples)
+    assert sigma.shape == (4, 3, 3)
+    for i in range(4):
+        torch.testing.assert_close(sigma[i], torch.cov(samples[i].T))
+    with pytest.raises(ValueError):
+        predictive_covariance(samples[:, :1])
+
+
+def test_unit_directions_are_unit_and_seeded():
+    a = sample_unit_directions(10, 5, torch.Generator().manual_seed(3))
+    b = sample_unit_directions(10, 5, torch.Generator().manual_seed(3))
+    c = sample_unit_directions(10, 5, torch.Generator().manual_seed(4))
+    torch.testing.assert_close(a.norm(dim=-1), torch.ones(10))
+    assert torch.equal(a, b) and not torch.equal(a, c)
+
+
+def test_normalise_and_shape():
+    f = torch.tensor([0.0, 2.0, 4.0, 100.0])
+    valid = torch.tensor([True, True, True, False])
+    normalised, std = normalise_bonus(f, valid)
+    assert std == pytest.approx(2.0)
+    torch.testing.assert_close(normalised, f / 2.0)
+    assert normalise_bonus(torch.zeros(5))[1] == 1.0
+    torch.testing.assert_close(shaped_reward(torch.ones(4), normalised, 0.5), 1 + 0.5 * f / 2.0)
+
+
+def test_successor_rows_respects_episodes_and_order():
+    episode = np.array([1, 1, 0, 0, 1])
+    frame = np.array([1, 0, 0, 1, 2])
+    assert successor_rows(episode, frame).tolist() == [4, 0, 3, -1, -1]
+
+
+# --- relabel --------------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def data_and_model():
+    return tiny_dataset(), TinyLSPE()
+
+
+def run_relabel(tmp_path, data_and_model, **kw):
+    data, model = data_and_model
+    cfg = RelabelConfig(out=tmp_path / f"r{len(list(tmp_path.iterdir()))}", device="cpu",
+                        batch_size=7, progress=False, **kw)
+    return relabel(cfg, dataset=data, model=model), cfg
+
+
+def test_relabel_is_reproducible_from_its_seed(tmp_path, data_and_model):
+    a, _ = run_relabel(tmp_path, data_and_model, seed=5)
+    b, _ = run_relabel(tmp_path, data_and_model, seed=5)
+    c, _ = run_relabel(tmp_path, data_and_model, seed=6)
+    np.testing.assert_array_equal(a.reward, b.reward)
+    assert not np.allclose(a.columns["bonus"], c.columns["bonus"])
+
+
+def test_relabel_output_folder_and_episode_ends(tmp_path, data_and_model):
+    result, cfg = run_relabel(tmp_path, data_and_model, beta=0.5, direction="expected")
+    data, _ = data_and_model
+    last = data.frame_index == data.frame_index.max()
+    assert np.all(result.columns["bonus"][last] == 0)
+    assert np.all(result.columns["bonus"][~last] > 0)
+    np.testing.assert_allclose(result.reward,
+                               data.reward + 0.5 * result.columns["bonus_normalised"], rtol=1e-6)
+    assert np.std(result.columns["bonus_normalised"][~last], ddof=1) == pytest.approx(1.0, rel=1e-4)
+    import pyarrow.parquet as pq
+
+    table = pq.read_table(cfg.out / "rewards.parquet")
+    assert table.column_names == ["index", "episode_index", "frame_index", "task_reward", "bonus",
+                                  "bonus_normalised", "reward"]
+    back = load_rewards(cfg.out)
+    np.testing.assert_array_equal(back.reward, result.reward)
+    assert back.meta["beta"] == 0.5 and back.meta["direction"] == "expected"
+    assert back.meta["normaliser"] == pytest.approx(result.meta["normaliser"])
+    assert (cfg.out / "config.yaml").is_file()
+
+
+def test_relabel_batching_does_not_change_the_expected_bonus_maths(tmp_path, data_and_model):
+    """Frames waiting across a batch boundary for their successor are scored like the others."""
+    data, model = data_and_model
+    out = {}
+    for bs in (5, 48):
+        cfg = RelabelConfig(out=tmp_path / f"b{bs}", device="cpu", batch_size=bs, progress=False,
+                            direction="expected", num_samples=2)
+        # A spread-free model makes the bonus independent of the D-SPN noise order.
+        frozen = TinyLSPE()
+        frozen.sample_future = lambda z, num_samples=8, ddim_steps=10, generator=None, noise=None: (
+            z.unsqueeze(1) + torch.tensor([-1.0, 1.0]).view(1, 2, 1) * z.unsqueeze(1))
+        out[bs] = relabel(cfg, dataset=data, model=frozen, write=False).columns["bonus"]
+    np.testing.assert_allclose(out[5], out[48], rtol=1e-4, atol=1e-7)
+
+
+@pytest.mark.parametrize("bonus", ["rnd", "icm", "none"])
+def test_baseline_bonuses_are_finite_and_normalised(tmp_path, data_and_model, bonus):
+    result, _ = run_relabel(tmp_path, data_and_model, bonus=bonus, steps=15, beta=0.2)
+    data, _ = data_and_model
+    last = data.frame_index == data.frame_index.max()
+    bn = result.columns["bonus_normalised"]
+    assert np.isfinite(bn).all() and np.all(bn[last] == 0)
+    if bonus == "none":
+        np.testing.assert_array_equal(result.reward, data.reward)
+    else:
+        assert np.all(bn[~last] > 0)
+        assert result.meta["normaliser"] > 0
+        np.testing.assert_allclose(result.reward, data.reward + 0.2 * bn, rtol=1e-6)
