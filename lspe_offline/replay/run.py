@@ -1,0 +1,220 @@
+"""The run to replay, one row per frame, read from an MCAP bag or from a dataset.
+
+A bag is replayed as it was recorded: one frame per camera message, stamped
+with the message's log time, its JPEG bytes kept as they are, and the pose and
+command that were current when the frame arrived (the last odometry and
+velocity command at or before it). A dataset is replayed at its own frame
+rate, from the decoded arrays every training stage reads.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from tqdm.auto import tqdm
+
+from lspe_offline.bags.messages import quaternion_yaw
+from lspe_offline.bags.reader import BagReader
+from lspe_offline.bags.topics import TopicMap
+from lspe_offline.errors import LspeError
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class RunFrames:
+    """Everything replay logs that needs no model, as aligned per-frame arrays."""
+
+    source: Path
+    """Where the frames came from (bag or dataset)."""
+    index: np.ndarray
+    """(N,) int64 frame number on the ``frame`` timeline: camera message or dataset row."""
+    episode: np.ndarray
+    """(N,) int64 episode of each frame."""
+    pose: np.ndarray
+    """(N, 3) float64 odometry pose x m, y m, yaw rad."""
+    command: np.ndarray
+    """(N, 2) float32 recorded velocity command (vx m/s, wz rad/s)."""
+    time_ns: np.ndarray | None = None
+    """(N,) int64 bag time of each frame, when the source has one."""
+    jpeg: list[bytes] | None = None
+    """Encoded camera frames straight from the source, when it stores JPEG."""
+    images: np.ndarray | None = None
+    """(N, H, W, 3) uint8 decoded camera frames, when the source has no JPEG."""
+    reward: np.ndarray | None = None
+    """(N,) float32 task reward, when the source has one."""
+    goal_world: np.ndarray | None = None
+    """(N, 2) float64 goal position in the odometry frame, when known."""
+    episodes_meta: dict[int, dict] = field(default_factory=dict)
+    """Episode -> its start marker (level, layout seed, goal), from ``/lspe/episode``."""
+
+    def __len__(self) -> int:
+        return int(self.index.shape[0])
+
+    def select(self, keep: np.ndarray) -> RunFrames:
+        """The frames where ``keep`` (bool (N,)) is true."""
+        idx = np.flatnonzero(keep)
+
+        def take(a):
+            return None if a is None else a[idx]
+
+        return RunFrames(
+            source=self.source,
+            index=self.index[idx],
+            episode=self.episode[idx],
+            pose=self.pose[idx],
+            command=self.command[idx],
+            time_ns=take(self.time_ns),
+            jpeg=None if self.jpeg is None else [self.jpeg[i] for i in idx],
+            images=take(self.images),
+            reward=take(self.reward),
+            goal_world=take(self.goal_world),
+            episodes_meta={e: m for e, m in self.episodes_meta.items() if e in set(self.episode[idx].tolist())},
+        )
+
+
+def filter_episodes(frames: RunFrames, episodes: list[int] | None) -> RunFrames:
+    """Keep the listed episodes; an episode the run does not have is an error naming what it has."""
+    if not episodes:
+        return frames
+    have = sorted(set(frames.episode.tolist()))
+    missing = sorted(set(episodes) - set(have))
+    if missing:
+        raise LspeError(f"{frames.source}: --episodes {', '.join(map(str, missing))} not in the run "
+                        f"(it has episodes {', '.join(map(str, have)) or 'none'})")
+    return frames.select(np.isin(frames.episode, episodes))
+
+
+def _is_jpeg(fmt: str, data: bytes) -> bool:
+    return "jpeg" in fmt.lower() or "jpg" in fmt.lower() or data[:2] == b"\xff\xd8"
+
+
+def _raw_image(msg, topic: str) -> np.ndarray:
+    """An RGB array from a ``sensor_msgs/Image`` (rgb8 / bgr8 / mono8)."""
+    enc = str(msg.encoding).lower()
+    channels = {"rgb8": 3, "bgr8": 3, "mono8": 1}.get(enc)
+    if channels is None:
+        raise LspeError(f"{topic}: image encoding {msg.encoding!r} is not one of rgb8, bgr8, mono8")
+    h, w, step = int(msg.height), int(msg.width), int(msg.step)
+    buf = np.frombuffer(bytes(msg.data), dtype=np.uint8).reshape(h, step)[:, : w * channels]
+    img = buf.reshape(h, w, channels)
+    if enc == "bgr8":
+        img = img[..., ::-1]
+    if channels == 1:
+        img = np.repeat(img, 3, axis=2)
+    return np.ascontiguousarray(img)
+
+
+def _sample_and_hold(times: np.ndarray, values: np.ndarray, at: np.ndarray, default: np.ndarray
+                     ) -> np.ndarray:
+    """The last value at or before each time in ``at`` (``default`` before the first)."""
+    if times.size == 0:
+        return np.broadcast_to(default, (at.size, *default.shape)).copy()
+    order = np.argsort(times, kind="stable")
+    times, values = times[order], values[order]
+    pos = np.searchsorted(times, at, side="right") - 1
+    out = values[np.clip(pos, 0, None)].copy()
+    out[pos < 0] = default
+    return out
+
+
+def frames_from_bag(path: str | Path, topic_map: str | Path | None = None) -> RunFrames:
+    """Read a bag once into per-camera-frame rows (no model, no conversion).
+
+    Episodes follow the ``/lspe/episode`` start markers when the bag has them
+    (a frame belongs to the last episode started at or before it); without
+    markers the whole bag is episode 0.
+    """
+    path = Path(path)
+    reader = BagReader(path)
+    roles = TopicMap.load(topic_map).resolve(reader.topics(), bag_name=str(path))
+    wanted = {roles[r]: r for r in ("camera", "odometry", "command", "goal", "episode") if r in roles}
+    cam_t: list[int] = []
+    jpeg: list[bytes] = []
+    raw: list[np.ndarray] = []
+    odom_t: list[int] = []
+    odom: list[tuple[float, float, float]] = []
+    cmd_t: list[int] = []
+    cmd: list[tuple[float, float]] = []
+    goal_t: list[int] = []
+    goal: list[tuple[float, float]] = []
+    starts: list[tuple[int, int, dict]] = []
+    for msg in tqdm(reader.messages(list(wanted)), desc=f"reading {path.name}", unit="msg",
+                    leave=False):
+        role = wanted[msg.topic]
+        d = msg.decoded
+        t = msg.log_time_ns
+        if role == "camera":
+            cam_t.append(t)
+            if msg.msgtype.endswith("CompressedImage"):
+                data = bytes(d.data)
+                if not _is_jpeg(str(d.format), data):
+                    raise LspeError(f"{path}: {msg.topic} carries {d.format!r} frames; "
+                                    "replay reads JPEG compressed images")
+                jpeg.append(data)
+            else:
+                raw.append(_raw_image(d, msg.topic))
+        elif role == "odometry":
+            p = d.pose.pose
+            odom_t.append(t)
+            odom.append((float(p.position.x), float(p.position.y), quaternion_yaw(p.orientation)))
+        elif role == "command":
+            cmd_t.append(t)
+            cmd.append((float(d.linear.x), float(d.angular.z)))
+        elif role == "goal":
+            goal_t.append(t)
+            goal.append((float(d.pose.position.x), float(d.pose.position.y)))
+        elif role == "episode":
+            try:
+                event = json.loads(str(d.data))
+            except json.JSONDecodeError:
+                raise LspeError(f"{path}: {msg.topic} message at {t} ns is not JSON") from None
+            if event.get("event") == "start":
+                starts.append((t, int(event.get("episode", len(starts))), event))
+    reader.report.warn()
+    if not cam_t:
+        raise LspeError(f"{path}: no frames on camera topic {roles['camera']}")
+    times = np.asarray(cam_t, dtype=np.int64)
+    pose = _sample_and_hold(np.asarray(odom_t, np.int64), np.asarray(odom, np.float64).reshape(-1, 3),
+                            times, np.zeros(3))
+    command = _sample_and_hold(np.asarray(cmd_t, np.int64), np.asarray(cmd, np.float32).reshape(-1, 2),
+                               times, np.zeros(2, np.float32))
+    if starts:
+        start_t = np.asarray([s[0] for s in starts], np.int64)
+        ep_ids = np.asarray([s[1] for s in starts], np.int64)
+        # Frames before the first marker belong to the first episode: recorders start the camera first.
+        episode = _sample_and_hold(start_t, ep_ids, times, ep_ids[:1].reshape(()))
+        meta = {s[1]: s[2] for s in starts}
+    else:
+        episode = np.zeros(times.size, np.int64)
+        meta = {}
+    goal_world = None
+    if goal_t:
+        goal_world = _sample_and_hold(np.asarray(goal_t, np.int64), np.asarray(goal, np.float64),
+                                      times, np.full(2, np.nan))
+    elif any("goal" in m for m in meta.values()):
+        goal_world = np.stack([np.asarray(meta.get(int(e), {}).get("goal", (np.nan, np.nan)), np.float64)
+                               for e in episode])
+    return RunFrames(
+        source=path,
+        index=np.arange(times.size, dtype=np.int64),
+        episode=episode.astype(np.int64),
+        pose=pose,
+        command=command.astype(np.float32),
+        time_ns=times,
+        jpeg=jpeg if jpeg else None,
+        images=np.stack(raw) if raw else None,
+        goal_world=goal_world,
+        episodes_meta=meta,
+    )
+
+
+def goal_in_world(pose: np.ndarray, goal_robot: np.ndarray) -> np.ndarray:
+    """World position of a goal given in the robot's frame (forward, left) at ``pose``."""
+    c, s = np.cos(pose[:, 2]), np.sin(pose[:, 2])
+    gx, gy = goal_robot[:, 0], goal_robot[:, 1]
+    return np.stack([pose[:, 0] + c * gx - s * gy, pose[:, 1] + s * gx + c * gy], axis=1)

@@ -1,0 +1,156 @@
+"""replay: an .rrd of a recorded run that Rerun reads back with the right entities and frames."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import subprocess
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+import rerun.chunk as rrc
+
+from lspe_offline.bags.messages import header, yaw_quaternion
+from lspe_offline.bags.writer import BagWriter
+from lspe_offline.errors import LspeError
+from lspe_offline.replay import rerun_log as ent
+from lspe_offline.replay.pca import PCA
+from lspe_offline.replay.replay import ReplayConfig, replay
+
+RERUN = Path(__file__).resolve().parents[1] / ".venv" / "bin" / "rerun"
+
+
+# --- reading an .rrd back ------------------------------------------------------------
+
+
+def read_entities(path: Path) -> dict[str, dict[str, list]]:
+    """Entity path -> column name -> values (Python lists), over every chunk of the recording."""
+    out: dict[str, dict[str, list]] = {}
+    for chunk in rrc.RrdReader(path).store().stream():
+        batch = chunk.to_record_batch()
+        cols = out.setdefault(chunk.entity_path.lstrip("/"), {})
+        for name in batch.schema.names:
+            cols.setdefault(name, []).extend(batch.column(name).to_pylist())
+    return out
+
+
+def scalar_series(entities: dict, path: str) -> tuple[np.ndarray, np.ndarray]:
+    """(frame, value) of a scalar entity, sorted by frame."""
+    cols = entities[path]
+    frames = np.asarray(cols[ent.FRAME_TIMELINE])
+    values = np.asarray([v[0] for v in cols["Scalars:scalars"]], np.float64)
+    order = np.argsort(frames)
+    return frames[order], values[order]
+
+
+def verify(path: Path) -> None:
+    env = dict(os.environ, RERUN_ANALYTICS="0")
+    res = subprocess.run([str(RERUN), "rrd", "verify", str(path)], capture_output=True, text=True,
+                         env=env, timeout=120)
+    assert res.returncode == 0, res.stdout + res.stderr
+
+
+# --- a small bag written by hand -------------------------------------------------------
+
+
+def write_bag(path: Path, episodes: int = 2, frames: int = 12, level: str | None = None) -> Path:
+    """Camera at 10 Hz (JPEG), odometry at 20 Hz, commands at 10 Hz, with episode markers."""
+    with BagWriter(path, chunk_size=16384) as w:
+        t = 1_700_000_000_000_000_000
+        for e in range(episodes):
+            marker = {"event": "start", "episode": e, "goal": [3.0, 1.0 + e]}
+            if level is not None:
+                marker.update(level=level, layout_seed=e)
+            w.write("/lspe/episode", "std_msgs/msg/String", {"data": json.dumps(marker)}, t)
+            for i in range(frames * 2):
+                x, y, yaw = 0.05 * i, 0.01 * i * e, 0.02 * i
+                w.write("/odom", "nav_msgs/msg/Odometry", {
+                    "header": header(t, "odom"), "child_frame_id": "base_link",
+                    "pose": {"pose": {"position": {"x": x, "y": y, "z": 0.0},
+                                      "orientation": yaw_quaternion(yaw)}, "covariance": [0.0] * 36},
+                    "twist": {"twist": {"linear": {"x": 0.5, "y": 0.0, "z": 0.0},
+                                        "angular": {"x": 0.0, "y": 0.0, "z": 0.2}},
+                              "covariance": [0.0] * 36}}, t)
+                if i % 2 == 0:
+                    img = np.full((16, 16, 3), (i * 10) % 255, np.uint8)
+                    jpeg = cv2.imencode(".jpg", img)[1].tobytes()
+                    w.write("/camera/image_raw/compressed", "sensor_msgs/msg/CompressedImage",
+                            {"header": header(t, "camera"), "format": "jpeg", "data": jpeg}, t + 1)
+                    w.write("/cmd_vel", "geometry_msgs/msg/Twist",
+                            {"linear": {"x": 0.5 + 0.01 * i, "y": 0.0, "z": 0.0},
+                             "angular": {"x": 0.0, "y": 0.0, "z": 0.2}}, t + 2)
+                t += 50_000_000
+            w.write("/lspe/episode", "std_msgs/msg/String",
+                    {"data": json.dumps({"event": "end", "episode": e})}, t)
+            t += 1_000_000_000
+    return path
+
+
+# --- tests ---------------------------------------------------------------------------
+
+
+def test_pca_is_deterministic_and_orders_axes() -> None:
+    rng = np.random.default_rng(0)
+    x = rng.normal(size=(200, 6)) * np.array([5.0, 2.0, 1.0, 0.1, 0.1, 0.1])
+    pca = PCA.fit(x)
+    y = pca.transform(x)
+    assert y.shape == (200, 3)
+    assert np.all(np.diff(y.var(axis=0)) < 0)
+    np.testing.assert_allclose(PCA.fit(x).components, pca.components)
+    assert PCA.fit(x[:2]).transform(x).shape == (200, 3)  # fewer rows than axes pads with zeros
+
+
+def test_bag_replay_frames_poses_and_jpeg(tmp_path: Path) -> None:
+    bag = write_bag(tmp_path / "run.mcap")
+    out = replay(ReplayConfig(data=bag, out=tmp_path / "run.rrd"))
+    assert out == tmp_path / "run.rrd" and out.is_file()
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]  # no temporaries left
+    verify(out)
+    entities = read_entities(out)
+    for path in (ent.CAMERA, ent.MAP_ROBOT, ent.MAP_HEADING, ent.MAP_TRAIL, ent.MAP_GOAL,
+                 f"{ent.COMMAND_VX}/{ent.RECORDED}", f"{ent.COMMAND_WZ}/{ent.RECORDED}"):
+        assert path in entities, path
+    cam = entities[ent.CAMERA]
+    assert sorted(cam[ent.FRAME_TIMELINE]) == list(range(24))
+    assert len(cam[ent.BAG_TIMELINE]) == 24
+    # The JPEG is the bag's own bytes.
+    blob = bytes(cam["EncodedImage:blob"][0][0])
+    assert blob[:2] == b"\xff\xd8"
+    frames, vx = scalar_series(entities, f"{ent.COMMAND_VX}/{ent.RECORDED}")
+    assert list(frames) == list(range(24))
+    # Each command is logged just after its frame, so a frame holds the one before it.
+    np.testing.assert_allclose(vx[:3], [0.0, 0.5, 0.52], atol=1e-6)
+    # Trails restart with each episode: the first frame of episode 1 is a single point.
+    trail = entities[ent.MAP_TRAIL]["LineStrips2D:strips"]
+    order = np.argsort(entities[ent.MAP_TRAIL][ent.FRAME_TIMELINE])
+    lengths = [len(trail[i][0]) for i in order]
+    assert lengths[11] == 12 and lengths[12] == 2
+
+
+def test_episode_filter_and_bad_input(tmp_path: Path) -> None:
+    bag = write_bag(tmp_path / "run.mcap")
+    out = replay(ReplayConfig(data=bag, out=tmp_path / "one.rrd", episodes=[1]))
+    frames = read_entities(out)[ent.CAMERA][ent.FRAME_TIMELINE]
+    assert sorted(frames) == list(range(12, 24))
+    with pytest.raises(LspeError, match="episodes 7"):
+        replay(ReplayConfig(data=bag, out=tmp_path / "bad.rrd", episodes=[7]))
+    assert not (tmp_path / "bad.rrd").exists()
+    with pytest.raises(LspeError, match="out"):
+        replay(ReplayConfig(data=bag))
+    junk = tmp_path / "junk.mcap"
+    junk.write_bytes(b"not a bag")
+    with pytest.raises(LspeError, match="junk"):
+        replay(ReplayConfig(data=junk, out=tmp_path / "j.rrd"))
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]
+
+
+def test_floor_plan_from_simulator_layout(tmp_path: Path) -> None:
+    pytest.importorskip("lspe_offline.sim.layout")
+    bag = write_bag(tmp_path / "sim.mcap", level="easy")
+    out = replay(ReplayConfig(data=bag, out=tmp_path / "sim.rrd"))
+    plans = read_entities(out)[ent.MAP_FLOOR]
+    assert sorted(plans[ent.FRAME_TIMELINE]) == [0, 12]  # one plan per episode, at its first frame
+    assert math.isfinite(len(plans["Image:buffer"][0]))
