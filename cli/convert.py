@@ -1,0 +1,32 @@
+"""``lspe-offline convert BAG... --out DIR``: ROS 2 bags to a LeRobot v3 dataset."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from lspe_offline.data.convert import ConvertConfig, convert
+from lspe_offline.errors import LspeError
+from lspe_offline_cli.common import add_verb, resolve
+
+
+def register(subparsers) -> None:
+    p = add_verb(subparsers, "convert",
+                 "convert MCAP bags (files, ros2 bag directories, or folders of them) into a "
+                 "LeRobot v3 dataset, aligned at a fixed fps, split into episodes, with rewards",
+                 ConvertConfig)
+    p.add_argument("bags", type=Path, nargs="+", metavar="BAG", help="an .mcap file, bag dir or folder")
+    p.add_argument("--json", action="store_true", help="print the conversion report as JSON")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    cfg = resolve(ConvertConfig, args)
+    if cfg.out is None:
+        raise LspeError("convert needs an output folder (--out DIR)")
+    report = convert(args.bags, cfg.out, cfg)
+    print(json.dumps(report.to_dict(), indent=2) if args.json else report.format())
+    for warning in report.warnings:
+        print(f"warning: {warning}")
+    return 0

@@ -1,0 +1,616 @@
+"""ROS 2 bags to LeRobot v3 datasets: ``lspe-offline convert BAG... --out DIR``.
+
+The path of the data, per bag:
+
+1. :class:`~lspe_offline.bags.reader.BagReader` streams the messages of the
+   topic map's roles in file order;
+2. :func:`~lspe_offline.data.episodes.split_episodes` buffers one episode at a
+   time (camera payloads still compressed);
+3. :func:`align_episode` sorts each stream by stamp and puts it on the fps grid
+   (:mod:`lspe_offline.data.align`): nearest image, interpolated odometry, held
+   command, goal, sparse reward;
+4. only the images the frames use are decoded and resized (``cv2.INTER_AREA``;
+   JPEGs are decoded at a reduced DCT scale when the target is small, which
+   is several times faster than a full decode and then the same area filter);
+5. frames go to LeRobot through ``LeRobotDataset.create / add_frame /
+   save_episode / finalize`` with streaming video encoding (frames go straight
+   to the encoder thread instead of PNG files on disk).
+
+Everything is written into a temporary sibling of ``out`` and moved into place
+at the end, so a failure leaves nothing half-written. The resolved config and a
+conversion report (frames, drops, worst alignment error, per-episode lengths,
+source fingerprints) are saved in ``meta/`` beside LeRobot's own metadata.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import hashlib
+import logging
+import os
+import time
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+import cv2
+import numpy as np
+from tqdm import tqdm
+
+from lspe_offline.bags.reader import BagReader, bag_files, is_bag
+from lspe_offline.bags.topics import TopicMap
+from lspe_offline.checkpoint import atomic_path, write_json
+from lspe_offline.config import save_config, to_dict
+from lspe_offline.data import align
+from lspe_offline.data import features as F
+from lspe_offline.data.episodes import EpisodeBuffer, SplitStats, split_episodes
+from lspe_offline.errors import LspeError
+
+log = logging.getLogger(__name__)
+
+REPORT_FILE = "meta/lspe_conversion.json"
+CONFIG_FILE = "meta/lspe_convert_config.yaml"
+NS = align.NS
+
+
+@dataclass
+class ConvertConfig:
+    """How bags become a LeRobot dataset."""
+
+    out: Path | None = None
+    """Output dataset folder (must not exist unless --overwrite)."""
+    repo_id: str = "local/go2_lspe"
+    """LeRobot repo id written into the dataset's metadata."""
+    fps: int = 10
+    """Frame rate of the aligned dataset."""
+    image_size: int = 64
+    """Images are resized to image_size x image_size (cv2.INTER_AREA)."""
+    topic_map: Path | None = None
+    """Topic map YAML (default datasets/go2.yaml)."""
+    split: Literal["auto", "marker", "gap", "duration", "bag"] = "auto"
+    """Episode split: marker topic, time gap, fixed duration, one per bag; auto = marker if present else gap."""
+    gap_s: float = 2.0
+    """Silence (s) that starts a new episode in split 'gap'."""
+    duration_s: float = 30.0
+    """Episode length (s) in split 'duration'."""
+    goal_source: Literal["auto", "fixed", "topic", "marker", "hindsight"] = "auto"
+    """Where goals come from; auto = --goal, else goal topic, else marker JSON, else hindsight."""
+    goal: tuple[float, ...] | None = None
+    """A fixed goal X,Y in the odometry frame (metres)."""
+    success_radius: float = 0.5
+    """Reward 1 and episode end at the first frame within this distance (m) of the goal."""
+    max_align_error_s: float = 0.075
+    """Frames with no camera image or odometry sample this close in time are dropped (0.075 s
+    lets a 15 Hz camera miss one frame without losing a 10 fps frame)."""
+    min_episode_frames: int = 2
+    """Episodes with fewer aligned frames are skipped (and counted)."""
+    task: str = "navigate to the goal"
+    """Task string for episodes whose marker carries none."""
+    fast_jpeg: bool = True
+    """Decode JPEGs at a reduced DCT scale when the target size allows it."""
+    overwrite: bool = False
+    """Replace an existing output folder."""
+    progress: bool = True
+    """Show a tqdm progress bar."""
+
+
+@dataclass
+class EpisodeSummary:
+    """One converted episode, as the report lists it."""
+
+    episode_index: int
+    bag: str
+    index_in_bag: int
+    length: int
+    task: str
+    goal_source: str
+    success: bool
+    frames_dropped: int
+    corrupt_images: int
+    worst_align_error_ms: float
+    marker: dict[str, Any] | None = None
+
+
+@dataclass
+class ConvertReport:
+    """What a conversion produced and lost; saved as ``meta/lspe_conversion.json``."""
+
+    out: str
+    episodes: int = 0
+    frames: int = 0
+    frames_dropped: int = 0
+    corrupt_images: int = 0
+    episodes_skipped: int = 0
+    truncated_at_goal: int = 0
+    worst_align_error_ms: float = 0.0
+    mean_align_error_ms: float = 0.0
+    worst_odometry_error_ms: float = 0.0
+    messages_read: int = 0
+    messages_outside_episodes: int = 0
+    bytes_total: int = 0
+    bytes_unread: int = 0
+    truncated_files: list[str] = field(default_factory=list)
+    warnings: list[str] = field(default_factory=list)
+    episode_lengths: list[int] = field(default_factory=list)
+    episode_summaries: list[EpisodeSummary] = field(default_factory=list)
+    sources: list[dict[str, Any]] = field(default_factory=list)
+    seconds: float = 0.0
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    def format(self) -> str:
+        return (f"{self.out}: {self.episodes} episodes, {self.frames} frames "
+                f"({self.frames_dropped} dropped, {self.corrupt_images} corrupt images, "
+                f"{self.episodes_skipped} episodes skipped); worst alignment error "
+                f"{self.worst_align_error_ms:.1f} ms; {self.seconds:.1f} s")
+
+
+# --- inputs -------------------------------------------------------------------------------
+
+
+def expand_inputs(paths: Sequence[str | Path]) -> list[Path]:
+    """Bags named by the user: ``.mcap`` files, ros2 bag directories, or folders holding them.
+
+    A directory with ``metadata.yaml`` is one bag; any other directory is a
+    folder of bags: each ``.mcap`` file in it and each sub-directory that is a
+    bag. Broken files raise here (empty, not MCAP) before anything is written.
+    """
+    if isinstance(paths, (str, Path)):
+        paths = [paths]
+    out: list[Path] = []
+    for p in map(Path, paths):
+        if not p.exists():
+            raise LspeError(f"{p}: no such file or directory")
+        if p.is_file() or (p / "metadata.yaml").is_file():
+            bag_files(p)
+            out.append(p)
+            continue
+        found = sorted(p.glob("*.mcap")) + sorted(d for d in p.iterdir() if d.is_dir() and is_bag(d))
+        for f in found:
+            bag_files(f)
+        if not found:
+            raise LspeError(f"{p}: a folder with no .mcap files or ROS 2 bags in it")
+        out.extend(found)
+    if not out:
+        raise LspeError("no bags given")
+    return out
+
+
+def file_fingerprint(path: Path, sample: int = 1 << 20) -> dict[str, Any]:
+    """Size, mtime and a hash of the first and last MiB: cheap, and changes when the file does."""
+    st = path.stat()
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        h.update(fh.read(sample))
+        if st.st_size > sample:
+            fh.seek(max(sample, st.st_size - sample))
+            h.update(fh.read(sample))
+    return {"name": path.name, "size": st.st_size, "mtime_ns": st.st_mtime_ns,
+            "sha256_head_tail": h.hexdigest()}
+
+
+def bag_fingerprint(path: Path) -> dict[str, Any]:
+    return {"path": str(path), "files": [file_fingerprint(f) for f in bag_files(path)]}
+
+
+# --- images -------------------------------------------------------------------------------
+
+
+class ImageDecoder:
+    """Camera message -> RGB uint8 (size, size, 3), or None for an image that will not decode."""
+
+    def __init__(self, size: int, fast_jpeg: bool = True):
+        self.size = size
+        self.fast_jpeg = fast_jpeg
+        self._reduce_flag: int | None = None
+
+    def __call__(self, msg: Any, topic: str) -> np.ndarray | None:
+        if hasattr(msg, "format"):
+            img = self._decode_compressed(msg)
+            if img is None:
+                return None
+        else:
+            img = self._raw(msg, topic)
+        if img.shape[0] != self.size or img.shape[1] != self.size:
+            img = cv2.resize(img, (self.size, self.size), interpolation=cv2.INTER_AREA)
+        return np.ascontiguousarray(img)
+
+    def _decode_compressed(self, msg: Any) -> np.ndarray | None:
+        buf = np.frombuffer(msg.data, dtype=np.uint8)
+        if buf.size == 0:
+            return None
+        flag = self._reduce_flag if self._reduce_flag is not None else cv2.IMREAD_COLOR
+        try:
+            img = cv2.imdecode(buf, flag)
+        except cv2.error:
+            return None
+        if img is None or img.ndim != 3:
+            return None
+        if self._reduce_flag is None and self.fast_jpeg and "jp" in str(msg.format).lower():
+            self._reduce_flag = self._pick_reduction(img.shape[0], img.shape[1])
+        return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+
+    def _pick_reduction(self, h: int, w: int) -> int:
+        # The largest DCT scale that still leaves at least the target size, so
+        # the final INTER_AREA step only ever shrinks.
+        for factor, flag in ((8, cv2.IMREAD_REDUCED_COLOR_8), (4, cv2.IMREAD_REDUCED_COLOR_4),
+                             (2, cv2.IMREAD_REDUCED_COLOR_2)):
+            if h // factor >= self.size and w // factor >= self.size:
+                return flag
+        return cv2.IMREAD_COLOR
+
+    def _raw(self, msg: Any, topic: str) -> np.ndarray:
+        enc = str(msg.encoding).lower()
+        channels = {"rgb8": 3, "bgr8": 3, "rgba8": 4, "bgra8": 4, "mono8": 1}.get(enc)
+        if channels is None:
+            raise LspeError(f"{topic}: sensor_msgs/Image encoding {msg.encoding!r} not supported "
+                            f"(use rgb8, bgr8, rgba8, bgra8 or mono8)")
+        h, w, step = int(msg.height), int(msg.width), int(msg.step)
+        data = np.frombuffer(msg.data, dtype=np.uint8)
+        if data.size < h * step or step < w * channels:
+            raise LspeError(f"{topic}: sensor_msgs/Image data has {data.size} bytes, "
+                            f"expected {h}x{step}")
+        img = data[: h * step].reshape(h, step)[:, : w * channels].reshape(h, w, channels)
+        if enc == "bgr8":
+            return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+        if enc == "rgba8":
+            return cv2.cvtColor(img, cv2.COLOR_RGBA2RGB)
+        if enc == "bgra8":
+            return cv2.cvtColor(img, cv2.COLOR_BGRA2RGB)
+        if enc == "mono8":
+            return cv2.cvtColor(img, cv2.COLOR_GRAY2RGB)
+        return img
+
+
+# --- alignment of one episode -------------------------------------------------------------
+
+
+@dataclass
+class EpisodeFrames:
+    """One episode on the fps grid: every per-frame array of the dataset's features."""
+
+    t_ns: np.ndarray
+    images: np.ndarray
+    state: np.ndarray
+    pose: np.ndarray
+    action: np.ndarray
+    goal_world: np.ndarray
+    goal_robot: np.ndarray
+    reward: np.ndarray
+    done: np.ndarray
+    success: np.ndarray
+    align_error_ns: np.ndarray
+    odom_error_ns: np.ndarray
+    goal_source: str
+    frames_dropped: int
+    corrupt_images: int
+    truncated_at_goal: bool
+
+    def __len__(self) -> int:
+        return len(self.t_ns)
+
+
+def align_episode(buf: EpisodeBuffer, cfg: ConvertConfig, decoder: ImageDecoder,
+                  camera_topic: str) -> EpisodeFrames | None:
+    """Put one episode on the fps grid; None when nothing aligns (no camera or no odometry)."""
+    cam_t, cam_msgs = buf.sorted_camera()
+    odom_t, odom_pose, odom_twist = buf.sorted_odometry()
+    cmd_t, cmd_v = buf.sorted_commands()
+    if len(cam_t) == 0 or len(odom_t) == 0:
+        return None
+    tol = int(cfg.max_align_error_s * NS)
+    period = NS / cfg.fps
+    lo = max(int(cam_t[0]) - tol, int(odom_t[0]))
+    hi = min(int(cam_t[-1]) + tol, int(odom_t[-1]))
+    grid = align.frame_grid(lo, hi, cfg.fps, align.command_phase_ns(cmd_t, int(period)))
+    if len(grid) == 0:
+        return None
+
+    cam_idx, cam_err = align.nearest(cam_t, grid)
+    _, odom_err = align.nearest(odom_t, grid)
+    keep = (cam_err <= tol) & (odom_err <= tol)
+
+    # Decode the chosen images; a corrupt one falls back to its other neighbour in tolerance.
+    images = np.zeros((len(grid), cfg.image_size, cfg.image_size, 3), dtype=np.uint8)
+    bad: set[int] = set()
+    decoded: dict[int, np.ndarray] = {}
+    for i in np.flatnonzero(keep):
+        img, used, err = None, None, None
+        for j in _neighbours(cam_t, int(cam_idx[i]), int(grid[i]), tol):
+            if j in bad:
+                continue
+            img = decoded.get(j)
+            if img is None:
+                img = decoder(cam_msgs[j], camera_topic)
+                if img is None:
+                    bad.add(j)
+                    continue
+                decoded = {j: img}  # consecutive frames reuse at most the last image
+            used, err = j, abs(int(cam_t[j]) - int(grid[i]))
+            break
+        if img is None:
+            keep[i] = False
+            continue
+        images[i] = img
+        cam_idx[i], cam_err[i] = used, err
+
+    dropped = int((~keep).sum())
+    grid, images, cam_err, odom_err = grid[keep], images[keep], cam_err[keep], odom_err[keep]
+    if len(grid) == 0:
+        return None
+    pose, twist = align.interpolate_odometry(odom_t, odom_pose, odom_twist, grid)
+    # A small lookahead absorbs log-time jitter of commands issued at the frame's own step.
+    action, _ = align.hold_last(cmd_t, cmd_v, grid, lookahead_ns=int(0.3 * period))
+    goal_world, source = _goals(buf, cfg, grid, pose)
+
+    n = len(grid)
+    hit = align.first_success(pose, goal_world, cfg.success_radius)
+    truncated = hit is not None and hit + 1 < n
+    if hit is not None:
+        n = hit + 1
+    reward = np.zeros(n, dtype=np.float32)
+    success = np.zeros(n, dtype=bool)
+    done = np.zeros(n, dtype=bool)
+    done[-1] = True
+    if hit is not None:
+        reward[hit] = 1.0
+        success[hit] = True
+    return EpisodeFrames(
+        t_ns=grid[:n], images=images[:n], state=twist[:n], pose=pose[:n], action=action[:n],
+        goal_world=goal_world[:n], goal_robot=align.goal_in_robot_frame(goal_world[:n], pose[:n]),
+        reward=reward, done=done, success=success, align_error_ns=cam_err[:n],
+        odom_error_ns=odom_err[:n], goal_source=source, frames_dropped=dropped,
+        corrupt_images=len(bad), truncated_at_goal=truncated,
+    )
+
+
+def _neighbours(cam_t: np.ndarray, j: int, t: int, tol: int) -> Iterator[int]:
+    """Camera indices within tolerance of ``t``, nearest first (the nearest is ``j``)."""
+    cands = [k for k in range(max(0, j - 2), min(len(cam_t), j + 3)) if abs(int(cam_t[k]) - t) <= tol]
+    yield from sorted(cands, key=lambda k: abs(int(cam_t[k]) - t))
+
+
+def _goals(buf: EpisodeBuffer, cfg: ConvertConfig, grid: np.ndarray, pose: np.ndarray,
+           ) -> tuple[np.ndarray, str]:
+    """World-frame goal per frame, and which source gave it (DESIGN.md: topic, command line, hindsight)."""
+    n = len(grid)
+    marker_goal = (buf.marker_start or {}).get("goal")
+    goal_t, goal_v = buf.sorted_goals()
+    has_topic = len(goal_t) > 0 or buf.inherited_goal is not None
+    source = cfg.goal_source
+    if source == "auto":
+        if cfg.goal is not None:
+            source = "fixed"
+        elif has_topic:
+            source = "topic"
+        elif marker_goal is not None:
+            source = "marker"
+        else:
+            source = "hindsight"
+    if source == "fixed":
+        if cfg.goal is None or len(cfg.goal) != 2:
+            raise LspeError(f"goal_source 'fixed' needs --goal X,Y (got {cfg.goal})")
+        return np.tile(np.asarray(cfg.goal, dtype=np.float64), (n, 1)), source
+    if source == "topic":
+        if len(goal_t):
+            held, had = align.hold_last(goal_t, goal_v, grid)
+            # Frames before the episode's first goal message take the one that came before it.
+            first = np.asarray(buf.inherited_goal if buf.inherited_goal is not None else goal_v[0])
+            held[~had] = first
+            return held, source
+        if buf.inherited_goal is not None:
+            return np.tile(np.asarray(buf.inherited_goal, dtype=np.float64), (n, 1)), source
+        raise LspeError(f"{buf.bag}: goal_source 'topic' but episode {buf.index_in_bag} has no goal message")
+    if source == "marker":
+        if marker_goal is None or len(marker_goal) != 2:
+            raise LspeError(f"{buf.bag}: goal_source 'marker' but episode {buf.index_in_bag}'s "
+                            f"start marker has no 'goal' [x, y]")
+        return np.tile(np.asarray(marker_goal, dtype=np.float64), (n, 1)), source
+    return np.tile(pose[-1, :2], (n, 1)), "hindsight"
+
+
+# --- the dataset --------------------------------------------------------------------------
+
+
+def dataset_features(image_size: int) -> dict[str, dict[str, Any]]:
+    """LeRobot feature spec of a converted dataset (names and shapes from :mod:`features`)."""
+    return {
+        F.IMAGE: {"dtype": "video", "shape": (image_size, image_size, 3),
+                  "names": ["height", "width", "channel"]},
+        F.STATE: {"dtype": "float32", "shape": (2,), "names": F.STATE_NAMES},
+        F.GOAL: {"dtype": "float32", "shape": (2,), "names": F.GOAL_NAMES},
+        F.POSE: {"dtype": "float32", "shape": (3,), "names": F.POSE_NAMES},
+        F.ACTION: {"dtype": "float32", "shape": (2,), "names": F.ACTION_NAMES},
+        F.REWARD: {"dtype": "float32", "shape": (1,), "names": None},
+        F.DONE: {"dtype": "bool", "shape": (1,), "names": None},
+        F.SUCCESS: {"dtype": "bool", "shape": (1,), "names": None},
+    }
+
+
+def _write_episode(ds: Any, ep: EpisodeFrames, task: str) -> None:
+    f32 = np.float32
+    state, goal, pose, action = (ep.state.astype(f32), ep.goal_robot.astype(f32),
+                                 ep.pose.astype(f32), ep.action.astype(f32))
+    for i in range(len(ep)):
+        ds.add_frame({
+            F.IMAGE: ep.images[i],
+            F.STATE: state[i], F.GOAL: goal[i], F.POSE: pose[i], F.ACTION: action[i],
+            F.REWARD: ep.reward[i : i + 1], F.DONE: ep.done[i : i + 1],
+            F.SUCCESS: ep.success[i : i + 1], "task": task,
+        })
+    ds.save_episode()
+
+
+@contextlib.contextmanager
+def _quiet_encoders() -> Iterator[None]:
+    """Silence SVT-AV1's banner and the datasets library's per-episode progress bars."""
+    import datasets
+
+    os.environ.setdefault("SVT_LOG", "1")
+    was_enabled = datasets.is_progress_bar_enabled()
+    datasets.disable_progress_bars()
+    try:
+        yield
+    finally:
+        if was_enabled:
+            datasets.enable_progress_bars()
+
+
+def readable_loss(path: Path) -> int:
+    """Bytes after the last complete top-level record of an MCAP file (what a cut loses).
+
+    The reader's own position is at end of file once it has failed (it reads
+    ahead), so this walks the records without decompressing chunks.
+    """
+    from mcap.stream_reader import StreamReader
+
+    size = path.stat().st_size
+    with open(path, "rb") as fh:
+        reader = StreamReader(fh, emit_chunks=True, record_size_limit=size + 1)
+        good = 0
+        try:
+            for _ in reader.records:
+                good = reader._stream.count  # noqa: SLF001 - the only public-enough byte counter
+        except Exception:  # noqa: BLE001 - the broken record is where the loss starts
+            pass
+    return max(0, size - good)
+
+
+def _message_total(reader: BagReader, topics: list[str]) -> int | None:
+    """Message count of the topics from the files' summaries (None for a file without one)."""
+    from mcap.reader import make_reader
+
+    total = 0
+    for f in reader.files:
+        try:
+            with open(f, "rb") as fh:
+                summary = make_reader(fh).get_summary()
+        except Exception:  # noqa: BLE001 - a truncated file has no summary to read
+            return None
+        if summary is None or summary.statistics is None:
+            return None
+        ids = [c.id for c in summary.channels.values() if c.topic in topics]
+        total += sum(summary.statistics.channel_message_counts.get(i, 0) for i in ids)
+    return total
+
+
+def convert(bags: Sequence[str | Path] | str | Path, out: str | Path | None = None,
+            cfg: ConvertConfig | None = None) -> ConvertReport:
+    """Convert bags into one LeRobot v3 dataset at ``out``; returns what was made and lost."""
+    cfg = cfg or ConvertConfig()
+    out = Path(out if out is not None else (cfg.out or ""))
+    if not str(out) or out == Path("."):
+        raise LspeError("convert needs an output folder (--out DIR)")
+    cfg = dataclasses.replace(cfg, out=out)
+    if out.exists() and not cfg.overwrite:
+        raise LspeError(f"{out}: already exists (pass --overwrite to replace it)")
+    if cfg.fps <= 0 or cfg.image_size <= 0:
+        raise LspeError(f"fps and image_size must be positive (got {cfg.fps}, {cfg.image_size})")
+    sources = expand_inputs(bags if not isinstance(bags, (str, Path)) else [bags])
+    topic_map = TopicMap.load(cfg.topic_map)
+
+    # Resolve every bag's topics before writing anything: a missing topic fails fast.
+    plans = []
+    for path in sources:
+        reader = BagReader(path)
+        roles = topic_map.resolve(reader.topics(), str(path))
+        split = cfg.split
+        if split == "auto":
+            split = "marker" if "episode" in roles else "gap"
+        plans.append((path, roles, split))
+
+    started = time.perf_counter()
+    report = ConvertReport(out=str(out), sources=[bag_fingerprint(p) for p in sources])
+    decoder = ImageDecoder(cfg.image_size, cfg.fast_jpeg)
+    errors_ms: list[np.ndarray] = []
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    with _quiet_encoders(), atomic_path(out, overwrite=cfg.overwrite) as tmp:
+        ds = LeRobotDataset.create(
+            repo_id=cfg.repo_id, fps=cfg.fps, features=dataset_features(cfg.image_size),
+            root=tmp, robot_type=topic_map.robot_type, use_videos=True,
+            video_backend="pyav", streaming_encoding=True,
+        )
+        try:
+            for path, roles, split in plans:
+                _convert_bag(ds, path, roles, split, cfg, decoder, report, errors_ms)
+        except BaseException:
+            if ds.has_pending_frames():
+                ds.clear_episode_buffer()
+            raise
+        finally:
+            ds.finalize()
+        if report.episodes == 0:
+            raise LspeError(f"{', '.join(map(str, sources))}: no episode with at least "
+                            f"{cfg.min_episode_frames} aligned frames")
+        if errors_ms:
+            all_err = np.concatenate(errors_ms)
+            report.mean_align_error_ms = float(all_err.mean())
+        report.seconds = time.perf_counter() - started
+        save_config(cfg, tmp / Path(CONFIG_FILE).parent, Path(CONFIG_FILE).name)
+        write_json(tmp / REPORT_FILE, {"config": to_dict(cfg), **report.to_dict()})
+    log.info("%s", report.format())
+    return report
+
+
+def _convert_bag(ds: Any, path: Path, roles: dict[str, str], split: str, cfg: ConvertConfig,
+                 decoder: ImageDecoder, report: ConvertReport, errors_ms: list[np.ndarray]) -> None:
+    reader = BagReader(path)
+    topics = sorted(set(roles.values()))
+    stats = SplitStats()
+    bar = tqdm(reader.messages(topics), total=_message_total(reader, topics), unit="msg",
+               desc=f"convert {path.name}", disable=None if cfg.progress else True,
+               mininterval=0.5, leave=False)
+    try:
+        for buf in split_episodes(bar, roles, path, split, cfg.gap_s, cfg.duration_s, stats):
+            ep = align_episode(buf, cfg, decoder, roles["camera"])
+            if ep is None or len(ep) < cfg.min_episode_frames:
+                report.episodes_skipped += 1
+                if ep is not None:
+                    report.frames_dropped += ep.frames_dropped + len(ep)
+                    report.corrupt_images += ep.corrupt_images
+                continue
+            task = str((buf.marker_start or {}).get("task") or cfg.task)
+            _write_episode(ds, ep, task)
+            err_ms = ep.align_error_ns / 1e6
+            errors_ms.append(err_ms)
+            summary = EpisodeSummary(
+                episode_index=report.episodes, bag=str(path), index_in_bag=buf.index_in_bag,
+                length=len(ep), task=task, goal_source=ep.goal_source,
+                success=bool(ep.success.any()), frames_dropped=ep.frames_dropped,
+                corrupt_images=ep.corrupt_images, worst_align_error_ms=float(err_ms.max()),
+                marker={**(buf.marker_start or {}), **{f"end_{k}": v for k, v in
+                                                       (buf.marker_end or {}).items()}} or None,
+            )
+            report.episode_summaries.append(summary)
+            report.episode_lengths.append(len(ep))
+            report.episodes += 1
+            report.frames += len(ep)
+            report.frames_dropped += ep.frames_dropped
+            report.corrupt_images += ep.corrupt_images
+            report.truncated_at_goal += int(ep.truncated_at_goal)
+            report.worst_align_error_ms = max(report.worst_align_error_ms, summary.worst_align_error_ms)
+            report.worst_odometry_error_ms = max(report.worst_odometry_error_ms,
+                                                 float(ep.odom_error_ns.max() / 1e6))
+    finally:
+        bar.close()
+    report.messages_read += reader.report.messages
+    report.messages_outside_episodes += stats.outside_episodes
+    report.bytes_total += reader.report.bytes_total
+    report.bytes_unread += reader.report.bytes_unread
+    if reader.report.truncated:
+        lost = sum(readable_loss(f) for f in reader.report.truncated)
+        report.bytes_unread += lost - reader.report.bytes_unread
+        pct = 100.0 * lost / max(1, reader.report.bytes_total)
+        msg = (f"{path}: truncated; converted what its complete chunks hold, "
+               f"{lost} bytes ({pct:.1f}%) unread")
+        log.warning("%s", msg)
+        report.warnings.append(msg)
+        report.truncated_files.extend(str(p) for p in reader.report.truncated)
+    if report.corrupt_images:
+        log.debug("%s: %d corrupt images skipped so far", path, report.corrupt_images)
+    if stats.unmatched_markers:
+        report.warnings.append(f"{path}: {stats.unmatched_markers} episode start/end marker(s) unmatched")

@@ -1,0 +1,233 @@
+"""Splitting a bag's message stream into episodes, holding one episode in memory at a time.
+
+Messages arrive in file order from :class:`~lspe_offline.bags.reader.BagReader`.
+Each one is filed into the open episode's buffer; when the episode closes (end
+marker, time gap, duration, or end of bag) the buffer is handed out and
+forgotten, so memory is bounded by the longest episode, not the bag. Camera
+payloads stay compressed in the buffer; only the images that frames use are
+decoded later.
+
+Split modes (``split``):
+
+- ``marker``: ``/lspe/episode`` start/end events (JSON); messages outside a
+  start..end window are not part of any episode and are counted.
+- ``gap``: a silence longer than ``gap_s`` on the camera/odometry/command topics.
+- ``duration``: consecutive windows of ``duration_s`` seconds.
+- ``bag``: the whole bag is one episode.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+from collections.abc import Iterable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from lspe_offline.bags.messages import quaternion_yaw, stamp_ns
+from lspe_offline.bags.reader import BagMessage
+from lspe_offline.errors import LspeError
+
+log = logging.getLogger(__name__)
+
+SPLIT_MODES = ("marker", "gap", "duration", "bag")
+
+
+def message_time_ns(msg: BagMessage) -> int:
+    """The header stamp when the message has a set one, else its log time.
+
+    Header stamps say when the data was measured; log times say when the
+    recorder saw it (late, and jittered), so stamps win when present.
+    """
+    hdr = getattr(msg.decoded, "header", None)
+    if hdr is not None:
+        t = stamp_ns(hdr.stamp)
+        if t > 0:
+            return t
+    return int(msg.log_time_ns)
+
+
+@dataclass
+class EpisodeBuffer:
+    """The raw content of one episode: per role, (time, value) rows in arrival order."""
+
+    bag: Path
+    index_in_bag: int
+    camera: list[tuple[int, Any]] = field(default_factory=list)
+    odom: list[tuple[int, float, float, float, float, float]] = field(default_factory=list)
+    cmd: list[tuple[int, float, float]] = field(default_factory=list)
+    goal: list[tuple[int, float, float]] = field(default_factory=list)
+    inherited_goal: tuple[float, float] | None = None
+    marker_start: dict[str, Any] | None = None
+    marker_end: dict[str, Any] | None = None
+    first_log_ns: int | None = None
+    last_log_ns: int | None = None
+
+    @property
+    def empty(self) -> bool:
+        return not (self.camera or self.odom or self.cmd)
+
+    def sorted_odometry(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(t, pose (x, y, yaw), twist (vx, wz)) sorted by stamp, duplicate stamps dropped."""
+        if not self.odom:
+            return np.zeros(0, np.int64), np.zeros((0, 3)), np.zeros((0, 2))
+        arr = np.array(self.odom, dtype=np.float64)
+        t = np.array([row[0] for row in self.odom], dtype=np.int64)
+        order = np.argsort(t, kind="stable")
+        t, arr = t[order], arr[order]
+        keep = np.concatenate([[True], np.diff(t) > 0])
+        return t[keep], arr[keep, 1:4], arr[keep, 4:6]
+
+    def sorted_commands(self) -> tuple[np.ndarray, np.ndarray]:
+        if not self.cmd:
+            return np.zeros(0, np.int64), np.zeros((0, 2))
+        t = np.array([row[0] for row in self.cmd], dtype=np.int64)
+        v = np.array([row[1:] for row in self.cmd], dtype=np.float64)
+        order = np.argsort(t, kind="stable")
+        return t[order], v[order]
+
+    def sorted_goals(self) -> tuple[np.ndarray, np.ndarray]:
+        if not self.goal:
+            return np.zeros(0, np.int64), np.zeros((0, 2))
+        t = np.array([row[0] for row in self.goal], dtype=np.int64)
+        v = np.array([row[1:] for row in self.goal], dtype=np.float64)
+        order = np.argsort(t, kind="stable")
+        return t[order], v[order]
+
+    def sorted_camera(self) -> tuple[np.ndarray, list[Any]]:
+        t = np.array([row[0] for row in self.camera], dtype=np.int64)
+        order = np.argsort(t, kind="stable")
+        return t[order], [self.camera[i][1] for i in order]
+
+
+@dataclass
+class SplitStats:
+    """What the splitter saw: messages that fell outside any episode, out-of-order arrivals."""
+
+    outside_episodes: int = 0
+    out_of_order: int = 0
+    unmatched_markers: int = 0
+
+
+def split_episodes(messages: Iterable[BagMessage], roles: dict[str, str], bag: Path, split: str,
+                   gap_s: float = 2.0, duration_s: float = 30.0,
+                   stats: SplitStats | None = None) -> Iterator[EpisodeBuffer]:
+    """Yield one :class:`EpisodeBuffer` per episode of a bag, as each one closes."""
+    if split not in SPLIT_MODES:
+        raise LspeError(f"split mode {split!r} unknown; known: {', '.join(SPLIT_MODES)}")
+    if split == "marker" and "episode" not in roles:
+        raise LspeError(f"{bag}: split 'marker' needs an episode marker topic, and the bag has none")
+    stats = stats if stats is not None else SplitStats()
+    topic_role = {t: r for r, t in roles.items()}
+    gap_ns = int(gap_s * 1e9)
+    duration_ns = int(duration_s * 1e9)
+    index = 0
+    last_goal: tuple[float, float] | None = None
+    current: EpisodeBuffer | None = None if split == "marker" else EpisodeBuffer(bag, 0)
+    last_stream_ns: int | None = None
+    window_start_ns: int | None = None
+
+    def close() -> EpisodeBuffer | None:
+        nonlocal current, index, last_goal
+        done, current = current, None
+        if done is None or done.empty:
+            return None
+        index += 1
+        if done.goal:
+            last_goal = done.goal[-1][1:]  # type: ignore[assignment]
+        return done
+
+    for msg in messages:
+        role = topic_role.get(msg.topic)
+        if role is None:
+            continue
+        if role == "episode":
+            event = _parse_marker(msg, bag)
+            if event is None or split != "marker":
+                continue
+            if event.get("event") == "start":
+                if current is not None:
+                    stats.unmatched_markers += 1
+                    done = close()
+                    if done is not None:
+                        yield done
+                current = EpisodeBuffer(bag, index, inherited_goal=last_goal, marker_start=event)
+            elif event.get("event") == "end":
+                if current is None:
+                    stats.unmatched_markers += 1
+                    continue
+                current.marker_end = event
+                done = close()
+                if done is not None:
+                    yield done
+            continue
+
+        t_log = int(msg.log_time_ns)
+        if split in ("gap", "duration") and role in ("camera", "odometry", "command"):
+            boundary = False
+            if split == "gap" and last_stream_ns is not None and t_log - last_stream_ns > gap_ns:
+                boundary = True
+            if split == "duration":
+                if window_start_ns is None:
+                    window_start_ns = t_log
+                elif t_log - window_start_ns >= duration_ns:
+                    boundary = True
+                    window_start_ns = t_log
+            if last_stream_ns is not None and t_log < last_stream_ns:
+                stats.out_of_order += 1
+            last_stream_ns = t_log if last_stream_ns is None else max(last_stream_ns, t_log)
+            if boundary:
+                done = close()
+                if done is not None:
+                    yield done
+                current = EpisodeBuffer(bag, index, inherited_goal=last_goal)
+        if current is None:
+            if role == "goal":
+                last_goal = _goal_xy(msg)
+            else:
+                stats.outside_episodes += 1
+            continue
+        _file(current, role, msg)
+
+    done = close()
+    if done is not None:
+        if split == "marker":
+            stats.unmatched_markers += 1
+        yield done
+
+
+def _file(buf: EpisodeBuffer, role: str, msg: BagMessage) -> None:
+    t = message_time_ns(msg)
+    buf.first_log_ns = msg.log_time_ns if buf.first_log_ns is None else min(buf.first_log_ns, msg.log_time_ns)
+    buf.last_log_ns = msg.log_time_ns if buf.last_log_ns is None else max(buf.last_log_ns, msg.log_time_ns)
+    d = msg.decoded
+    if role == "camera":
+        buf.camera.append((t, d))
+    elif role == "odometry":
+        p = d.pose.pose
+        tw = d.twist.twist
+        buf.odom.append((t, float(p.position.x), float(p.position.y), quaternion_yaw(p.orientation),
+                         float(tw.linear.x), float(tw.angular.z)))
+    elif role == "command":
+        # geometry_msgs/Twist has no header: its log time is when it was issued.
+        buf.cmd.append((t, float(d.linear.x), float(d.angular.z)))
+    elif role == "goal":
+        x, y = _goal_xy(msg)
+        buf.goal.append((t, x, y))
+
+
+def _goal_xy(msg: BagMessage) -> tuple[float, float]:
+    pos = msg.decoded.pose.position
+    return float(pos.x), float(pos.y)
+
+
+def _parse_marker(msg: BagMessage, bag: Path) -> dict[str, Any] | None:
+    try:
+        event = json.loads(msg.decoded.data)
+    except (json.JSONDecodeError, TypeError):
+        log.warning("%s: %s message at %d ns is not JSON; ignored", bag, msg.topic, msg.log_time_ns)
+        return None
+    return event if isinstance(event, dict) else None

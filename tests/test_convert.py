@@ -1,0 +1,381 @@
+"""``convert``: bags to LeRobot datasets, checked against the known truth of synthetic bags.
+
+:func:`write_bag` records Go2-style runs with BagWriter whose every value is
+known: commands per control step, a unicycle trajectory, odometry sampled from
+it, and camera frames whose green channel encodes the camera frame's number (so
+the test can tell which image a frame got).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from lspe_offline.bags.messages import header, yaw_quaternion
+from lspe_offline.bags.topics import CAMERA_COMPRESSED, CAMERA_RAW, CMD_VEL, EPISODE, GOAL, ODOM
+from lspe_offline.bags.writer import BagWriter
+from lspe_offline.data import align
+from lspe_offline.data import features as F
+from lspe_offline.data.convert import REPORT_FILE, ConvertConfig, convert
+from lspe_offline.errors import LspeError
+
+NS = 1_000_000_000
+IMG = 32
+
+
+@dataclass
+class Truth:
+    """Ground truth of one synthetic run, at its 10 Hz control steps."""
+
+    t_ns: np.ndarray
+    pose: np.ndarray
+    cmd: np.ndarray
+    goal: tuple[float, float]
+    cam_t: list[int] = field(default_factory=list)
+
+
+def camera_green(index: int) -> int:
+    """The green value that camera frame ``index`` carries (wraps so JPEG/AV1 error stays small)."""
+    return 20 + (index * 9) % 200
+
+
+def write_bag(path: Path, runs: int = 2, steps: int = 40, *, raw: bool = False, markers: bool = True,
+              goal_topic: bool = True, gap_s: float = 5.0, seed: int = 0, odom_shuffle_ms: float = 0.0,
+              corrupt: tuple[int, ...] = (), drop_camera: float = 0.0, chunk_size: int = 64 * 1024,
+              goal_step: int | None = None) -> list[Truth]:
+    """Record ``runs`` runs of ``steps`` control steps; returns each run's truth."""
+    rng = np.random.default_rng(seed)
+    truths: list[Truth] = []
+    rows: list[tuple[int, str, str, dict]] = []
+    t_run = 1 * NS
+    cam_count = 0
+    dt = 0.002
+    for r in range(runs):
+        k = np.arange(steps)
+        cmd = np.stack([0.5 + 0.3 * np.sin(k / 5.0 + r), 0.8 * np.sin(k / 7.0 + r)], axis=1)
+        # Integrate the unicycle finely between control steps.
+        sub = int(round(0.1 / dt))
+        x = y = 0.0
+        yaw = 0.3 * r
+        fine_t, fine = [], []
+        for s in range(steps * sub + 1):
+            fine_t.append(t_run + int(round(s * dt * NS)))
+            fine.append((x, y, yaw, *cmd[min(s // sub, steps - 1)]))
+            v, w = cmd[min(s // sub, steps - 1)]
+            x += v * math.cos(yaw) * dt
+            y += v * math.sin(yaw) * dt
+            yaw += w * dt
+        fine_t, fine = np.array(fine_t), np.array(fine)
+        t_steps = t_run + k * (NS // 10)
+        pose_steps = fine[k * sub, :3]
+        gstep = goal_step if goal_step is not None else steps + 5
+        goal = tuple(fine[min(gstep * sub, len(fine) - 1), :2]) if gstep < steps else (50.0, 50.0)
+        truth = Truth(t_steps, pose_steps, cmd, goal)
+        end = t_run + steps * NS // 10
+        if markers:
+            rows.append((t_run - 1_000_000, EPISODE, "std_msgs/msg/String", {"data": json.dumps(
+                {"event": "start", "episode": r, "level": "easy", "layout_seed": r,
+                 "goal": list(goal), "task": f"reach goal {r}"})}))
+            rows.append((end + 50_000_000, EPISODE, "std_msgs/msg/String",
+                         {"data": json.dumps({"event": "end", "episode": r, "success": False})}))
+        if goal_topic:
+            rows.append((t_run - 500_000, GOAL, "geometry_msgs/msg/PoseStamped", {
+                "header": header(t_run, "odom"),
+                "pose": {"position": {"x": goal[0], "y": goal[1], "z": 0.0},
+                         "orientation": yaw_quaternion(0.0)}}))
+        for j, tk in enumerate(t_steps):
+            rows.append((int(tk) + int(rng.integers(0, 3_000_000)), CMD_VEL, "geometry_msgs/msg/Twist",
+                         {"linear": {"x": cmd[j, 0], "y": 0.0, "z": 0.0},
+                          "angular": {"x": 0.0, "y": 0.0, "z": cmd[j, 1]}}))
+        for s in range(0, len(fine_t), 10):  # 50 Hz
+            xx, yy, th, v, w = fine[s]
+            log_t = int(fine_t[s]) + int(rng.integers(1_000_000, 4_000_000))
+            if odom_shuffle_ms:
+                log_t += int(rng.uniform(0, odom_shuffle_ms) * 1e6)
+            rows.append((log_t, ODOM, "nav_msgs/msg/Odometry", {
+                "header": header(int(fine_t[s]), "odom"), "child_frame_id": "base_link",
+                "pose": {"pose": {"position": {"x": xx, "y": yy, "z": 0.0},
+                                  "orientation": yaw_quaternion(th)}, "covariance": [0.0] * 36},
+                "twist": {"twist": {"linear": {"x": v, "y": 0.0, "z": 0.0},
+                                    "angular": {"x": 0.0, "y": 0.0, "z": w}},
+                          "covariance": [0.0] * 36}}))
+        tc = t_run + 5_000_000
+        while tc <= end:
+            g = camera_green(cam_count)
+            bgr = np.zeros((IMG, IMG, 3), np.uint8)
+            bgr[..., 0], bgr[..., 1], bgr[..., 2] = 30, g, 200
+            keep = rng.random() >= drop_camera
+            if keep:
+                truth.cam_t.append(tc)
+                if raw:
+                    msg = {"header": header(tc, "camera"), "height": IMG, "width": IMG,
+                           "encoding": "bgr8", "is_bigendian": 0, "step": IMG * 3,
+                           "data": bgr.tobytes()}
+                    rows.append((tc + 2_000_000, CAMERA_RAW, "sensor_msgs/msg/Image", msg))
+                else:
+                    data = cv2.imencode(".jpg", bgr, [cv2.IMWRITE_JPEG_QUALITY, 95])[1].tobytes()
+                    if cam_count in corrupt:
+                        data = b"\xff\xd8 not a jpeg at all" + bytes(20)
+                    rows.append((tc + 2_000_000, CAMERA_COMPRESSED, "sensor_msgs/msg/CompressedImage",
+                                 {"header": header(tc, "camera"), "format": "jpeg", "data": data}))
+            cam_count += 1
+            tc += NS // 15
+        truths.append(truth)
+        t_run = end + int(gap_s * NS)
+    rows.sort(key=lambda row: row[0])
+    with BagWriter(path, chunk_size=chunk_size) as w:
+        for log_t, topic, msgtype, msg in rows:
+            w.write(topic, msgtype, msg, log_t)
+    return truths
+
+
+def load(root: Path):
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    return LeRobotDataset("local/test", root=root, video_backend="pyav")
+
+
+def columns(ds) -> dict[str, np.ndarray]:
+    hf = ds.hf_dataset.with_format("numpy")
+    return {k: np.asarray(hf[k]) for k in (F.ACTION, F.REWARD, F.DONE, F.POSE, F.GOAL,
+                                          "episode_index", "frame_index")}
+
+
+def cfg(**kw) -> ConvertConfig:
+    return ConvertConfig(image_size=IMG, progress=False, **kw)
+
+
+# --- round trip -------------------------------------------------------------------------------
+
+
+def test_round_trip_matches_truth(tmp_path: Path) -> None:
+    bag = tmp_path / "runs.mcap"
+    truths = write_bag(bag, runs=2, steps=40, goal_step=30, drop_camera=0.03, seed=1)
+    report = convert(bag, tmp_path / "ds", cfg())
+    ds = load(tmp_path / "ds")
+    col = columns(ds)
+    assert ds.meta.robot_type == "unitree_go2"
+    assert ds.num_episodes == 2 == report.episodes
+    assert ds.meta.features[F.IMAGE]["shape"] in ([IMG, IMG, 3], (IMG, IMG, 3))
+    for e, truth in enumerate(truths):
+        sel = col["episode_index"] == e
+        actions, poses, rewards = col[F.ACTION][sel], col[F.POSE][sel], col[F.REWARD][sel].ravel()
+        # The episode ends at the first step within the success radius of the goal.
+        dist = np.hypot(*(truth.pose[:, :2] - np.asarray(truth.goal)).T)
+        hit = int(np.flatnonzero(dist <= 0.5)[0])
+        assert abs(len(actions) - (hit + 1)) <= 1
+        n = min(len(actions), hit + 1)
+        np.testing.assert_allclose(actions[:n], truth.cmd[:n], atol=1e-5)
+        np.testing.assert_allclose(poses[:n, :2], truth.pose[:n, :2], atol=0.02)
+        assert rewards[-1] == 1.0 and rewards[:-1].sum() == 0
+        assert col[F.DONE][sel].ravel()[-1] and not col[F.DONE][sel].ravel()[:-1].any()
+    assert report.worst_align_error_ms <= 100.0
+    saved = json.loads((tmp_path / "ds" / REPORT_FILE).read_text())
+    assert saved["episode_lengths"] == report.episode_lengths
+    assert saved["sources"][0]["files"][0]["size"] == bag.stat().st_size
+    assert (tmp_path / "ds" / "meta" / "lspe_convert_config.yaml").is_file()
+    item = ds[3]
+    assert item[F.IMAGE].shape == (3, IMG, IMG)
+    assert item["task"] == "reach goal 0"
+
+
+def test_image_is_nearest_camera_frame_in_rgb(tmp_path: Path) -> None:
+    bag = tmp_path / "b.mcap"
+    truths = write_bag(bag, runs=1, steps=20)
+    convert(bag, tmp_path / "ds", cfg())
+    ds = load(tmp_path / "ds")
+    cam_t = np.array(truths[0].cam_t)
+    grid = truths[0].t_ns
+    for i in (0, 5, 13):
+        img = (ds[i][F.IMAGE].numpy() * 255).round()
+        j = int(np.argmin(np.abs(cam_t - grid[i])))
+        assert abs(img[0].mean() - 200) < 8 and abs(img[2].mean() - 30) < 8  # R and B: RGB order
+        assert abs(img[1].mean() - camera_green(j)) < 8
+
+
+def test_goal_in_robot_frame_and_hindsight(tmp_path: Path) -> None:
+    bag = tmp_path / "b.mcap"
+    write_bag(bag, runs=1, steps=30, markers=False, goal_topic=False)
+    convert(bag, tmp_path / "ds", cfg())
+    col = columns(load(tmp_path / "ds"))
+    pose = col[F.POSE].astype(float)
+    # One world goal explains every frame's robot-frame goal.
+    c, s = np.cos(pose[0, 2]), np.sin(pose[0, 2])
+    fwd, left = col[F.GOAL][0]
+    world = pose[0, :2] + np.array([c * fwd - s * left, s * fwd + c * left])
+    expect = align.goal_in_robot_frame(np.tile(world, (len(pose), 1)), pose)
+    np.testing.assert_allclose(col[F.GOAL], expect, atol=1e-3)
+    # Hindsight: the goal is where the run ended, and the episode stops on reaching it.
+    dist = np.hypot(*(pose[:, :2] - world).T)
+    assert dist[-1] <= 0.5 and (dist[:-1] > 0.5).all()
+    assert col[F.REWARD].ravel()[-1] == 1.0
+
+
+def test_fixed_goal_from_command_line(tmp_path: Path) -> None:
+    bag = tmp_path / "b.mcap"
+    write_bag(bag, runs=1, steps=20)
+    convert(bag, tmp_path / "ds", cfg(goal=(100.0, 0.0)))
+    col = columns(load(tmp_path / "ds"))
+    assert col[F.REWARD].sum() == 0
+    f = align.goal_in_robot_frame(np.array([[100.0, 0.0]]), col[F.POSE][:1].astype(float))
+    np.testing.assert_allclose(col[F.GOAL][0], f[0], atol=1e-3)
+
+
+# --- split modes ------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("split,expected", [("marker", 3), ("gap", 3), ("bag", 1), ("duration", None)])
+def test_split_modes(tmp_path: Path, split: str, expected: int | None) -> None:
+    bag = tmp_path / "b.mcap"
+    write_bag(bag, runs=3, steps=20, goal_topic=False, markers=split == "marker")
+    c = cfg(split=split, duration_s=1.0, goal=(99.0, 99.0))
+    report = convert(bag, tmp_path / "ds", c)
+    ds = load(tmp_path / "ds")
+    if expected is None:
+        # 3 runs of 2 s in 1 s windows (each run's second window may be a bit short).
+        assert 6 <= ds.num_episodes <= 7
+        assert max(report.episode_lengths) <= 10
+    else:
+        assert ds.num_episodes == expected
+    assert sum(report.episode_lengths) == ds.num_frames
+
+
+def test_auto_split_uses_marker_when_present(tmp_path: Path) -> None:
+    bag = tmp_path / "b.mcap"
+    write_bag(bag, runs=2, steps=15, gap_s=0.5)  # gaps too short to split by silence
+    assert convert(bag, tmp_path / "a", cfg()).episodes == 2
+    assert convert(bag, tmp_path / "b", cfg(split="gap")).episodes == 1
+
+
+def test_folder_of_bags_and_bag_directory(tmp_path: Path) -> None:
+    folder = tmp_path / "bags"
+    write_bag(folder / "one.mcap", runs=1, steps=15)
+    write_bag(folder / "two", runs=1, steps=15)  # a ros2 bag directory
+    report = convert(folder, tmp_path / "ds", cfg())
+    assert report.episodes == 2 and len(report.sources) == 2
+
+
+# --- input kinds and bad input ------------------------------------------------------------------
+
+
+def test_raw_image_bag(tmp_path: Path) -> None:
+    bag = tmp_path / "raw.mcap"
+    truths = write_bag(bag, runs=1, steps=20, raw=True)
+    convert(bag, tmp_path / "ds", cfg())
+    ds = load(tmp_path / "ds")
+    assert ds.num_frames == len(truths[0].t_ns)
+    img = (ds[4][F.IMAGE].numpy() * 255)
+    assert abs(img[0].mean() - 200) < 8 and abs(img[2].mean() - 30) < 8
+
+
+def test_missing_topic_lists_bag_topics(tmp_path: Path) -> None:
+    bag = tmp_path / "b.mcap"
+    with BagWriter(bag) as w:
+        w.write(CMD_VEL, "geometry_msgs/msg/Twist", {"linear": {"x": 0.1, "y": 0.0, "z": 0.0},
+                                                      "angular": {"x": 0.0, "y": 0.0, "z": 0.0}}, NS)
+    with pytest.raises(LspeError, match=r"camera.*the bag has /cmd_vel"):
+        convert(bag, tmp_path / "ds", cfg())
+    assert not (tmp_path / "ds").exists()
+
+
+def test_empty_and_not_mcap_files(tmp_path: Path) -> None:
+    empty = tmp_path / "empty.mcap"
+    empty.write_bytes(b"")
+    with pytest.raises(LspeError, match="empty file"):
+        convert(empty, tmp_path / "ds", cfg())
+    text = tmp_path / "notes.mcap"
+    text.write_text("hello, I am not a bag\n")
+    with pytest.raises(LspeError, match="not an MCAP"):
+        convert(text, tmp_path / "ds", cfg())
+    assert not (tmp_path / "ds").exists()
+    assert list(tmp_path.iterdir()) == sorted([empty, text]) or len(list(tmp_path.iterdir())) == 2
+
+
+def test_cli_one_line_error(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from lspe_offline_cli.main import main
+
+    bad = tmp_path / "x.mcap"
+    bad.write_text("nope")
+    assert main(["convert", str(bad), "--out", str(tmp_path / "ds")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "not an MCAP" in err[0]
+
+
+def test_truncated_bag_recovers_messages_before_cut(tmp_path: Path) -> None:
+    from lspe_offline.bags.reader import BagReader
+
+    bag = tmp_path / "full.mcap"
+    write_bag(bag, runs=2, steps=40, chunk_size=4096)
+    data = bag.read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[: int(len(data) * 0.6)])
+    full_msgs = list(BagReader(bag).messages(decode=False))
+    part = BagReader(cut)
+    got = list(part.messages(decode=False))
+    # Messages whose chunk ended before the cut: the file order is log-time order.
+    last_t = max(m.log_time_ns for m in got)
+    before = [m for m in full_msgs if m.log_time_ns <= last_t]
+    assert len(got) >= 0.99 * len(before) and len(got) < len(full_msgs)
+    report = convert(cut, tmp_path / "ds", cfg())
+    assert report.truncated_files and report.bytes_unread > 0
+    assert any("truncated" in w for w in report.warnings)
+    assert report.frames > 0
+
+
+def test_out_of_order_stamps_give_the_same_dataset(tmp_path: Path) -> None:
+    a, b = tmp_path / "a.mcap", tmp_path / "b.mcap"
+    write_bag(a, runs=1, steps=30, seed=3)
+    write_bag(b, runs=1, steps=30, seed=3, odom_shuffle_ms=60.0)
+    ra = convert(a, tmp_path / "da", cfg())
+    rb = convert(b, tmp_path / "db", cfg())
+    ca, cb = columns(load(tmp_path / "da")), columns(load(tmp_path / "db"))
+    assert ra.frames == rb.frames
+    np.testing.assert_allclose(ca[F.POSE], cb[F.POSE], atol=1e-6)
+    np.testing.assert_allclose(ca[F.ACTION], cb[F.ACTION], atol=1e-6)
+
+
+def test_corrupt_jpeg_is_skipped_and_counted(tmp_path: Path) -> None:
+    bag = tmp_path / "b.mcap"
+    # Three corrupt frames next to each other: at least one grid frame loses every candidate.
+    truths = write_bag(bag, runs=1, steps=30, corrupt=(10, 11, 12, 20))
+    report = convert(bag, tmp_path / "ds", cfg())
+    assert report.corrupt_images >= 3
+    assert report.frames_dropped >= 1
+    assert report.frames + report.frames_dropped == len(truths[0].t_ns)
+
+
+def test_existing_output_is_refused_and_failure_leaves_nothing(tmp_path: Path) -> None:
+    bag = tmp_path / "b.mcap"
+    write_bag(bag, runs=1, steps=10)
+    out = tmp_path / "ds"
+    out.mkdir()
+    with pytest.raises(LspeError, match="already exists"):
+        convert(bag, out, cfg())
+    with pytest.raises(LspeError, match="goal_source 'marker'"):
+        convert(bag, tmp_path / "ds2", cfg(goal_source="marker", split="gap"))
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["b.mcap", "ds"]
+
+
+# --- alignment maths ----------------------------------------------------------------------------
+
+
+def test_yaw_interpolates_through_pi() -> None:
+    t = np.array([0, 100], dtype=np.int64)
+    pose = np.array([[0.0, 0.0, math.pi - 0.1], [0.0, 0.0, -math.pi + 0.1]])
+    p, _ = align.interpolate_odometry(t, pose, np.zeros((2, 2)), np.array([50]))
+    assert abs(abs(p[0, 2]) - math.pi) < 1e-9
+
+
+def test_hold_last_and_grid_phase() -> None:
+    cmd_t = np.array([1_003_000_000, 1_102_000_000, 1_201_000_000])
+    assert abs(align.command_phase_ns(cmd_t, 100_000_000) - 2_000_000) < 1_000
+    grid = align.frame_grid(1_000_000_000, 1_300_000_000, 10, 2_000_000)
+    assert grid[0] == 1_002_000_000 and len(grid) == 3
+    vals, had = align.hold_last(cmd_t, np.array([[1.0], [2.0], [3.0]]), grid, lookahead_ns=30_000_000)
+    assert vals.ravel().tolist() == [1.0, 2.0, 3.0] and had.all()
