@@ -154,3 +154,101 @@ def test_floor_plan_from_simulator_layout(tmp_path: Path) -> None:
     plans = read_entities(out)[ent.MAP_FLOOR]
     assert sorted(plans[ent.FRAME_TIMELINE]) == [0, 12]  # one plan per episode, at its first frame
     assert math.isfinite(len(plans["Image:buffer"][0]))
+
+
+# --- with a checkpoint and a policy ----------------------------------------------------
+
+
+def dataset_from_bag(bag: Path, size: int = 16):
+    """A decoded dataset with the fields replay and relabel read, made straight from the bag.
+
+    Stands in for ``open_training_data`` so the model part is tested on its own.
+    """
+    from types import SimpleNamespace
+
+    from lspe_offline.replay.run import frames_from_bag
+
+    fr = frames_from_bag(bag)
+    images = np.stack([cv2.resize(cv2.imdecode(np.frombuffer(j, np.uint8), cv2.IMREAD_COLOR)[..., ::-1],
+                                  (size, size)) for j in fr.jpeg])
+    frame_index = np.concatenate([np.arange((fr.episode == e).sum()) for e in np.unique(fr.episode)])
+    n = len(fr)
+    reward = np.zeros(n, np.float32)
+    reward[np.r_[np.flatnonzero(np.diff(fr.episode)), n - 1]] = 1.0
+    return SimpleNamespace(images=images, action=fr.command, reward=reward, done=reward > 0,
+                           goal=np.tile([1.0, 0.5], (n, 1)).astype(np.float32),
+                           state=np.tile([0.5, 0.2], (n, 1)).astype(np.float32),
+                           pose=fr.pose.astype(np.float32), episode_index=fr.episode,
+                           frame_index=frame_index, index=np.arange(n), fps=10)
+
+
+def tiny_checkpoint(folder: Path, size: int = 16) -> Path:
+    from lspe_offline.model.lspe import LSPEModel, ModelConfig
+
+    cfg = ModelConfig(image_size=size, conv_channels=8, trunk_dim=8, latent_dim=6, fusion_hidden=16,
+                      horizon=2, dspn_hidden=32, dspn_layers=2, time_embed_dim=8, diffusion_steps=20,
+                      inverse_hidden=16)
+    return LSPEModel(cfg, seed=0).save(folder)
+
+
+def tiny_policy(folder: Path, checkpoint: Path) -> Path:
+    """A policy folder in the layout ``Policy.load`` reads, with an untrained actor."""
+    import torch
+
+    from lspe_offline.checkpoint import save_pretrained
+    from lspe_offline.model.lspe import LSPEModel
+    from lspe_offline.policy.inference import ENCODER_DIR, POLICY_TYPE, GaussianActor
+
+    model = LSPEModel.load(checkpoint)
+    obs_dim = model.latent_dim + 4
+    torch.manual_seed(0)
+    actor = GaussianActor(obs_dim, 2, 16, 2)
+    tensors = {f"actor.{k}": v for k, v in actor.state_dict().items()}
+    tensors.update(obs_mean=torch.zeros(obs_dim), obs_std=torch.ones(obs_dim),
+                   noise=torch.randn(4, model.trunk_dim))
+    save_pretrained(folder, {"policy_type": POLICY_TYPE, "obs_dim": obs_dim, "action_dim": 2,
+                             "hidden_dim": 16, "num_layers": 2, "ddim_steps": 3}, tensors)
+    model.save(folder / ENCODER_DIR)
+    return folder
+
+
+def test_model_and_policy_views_and_relabel_equality(tmp_path: Path) -> None:
+    from lspe_offline.rewards.relabel import RelabelConfig, relabel
+
+    bag = write_bag(tmp_path / "run.mcap", episodes=3, frames=10)
+    ds = dataset_from_bag(bag)
+    ckpt = tiny_checkpoint(tmp_path / "ckpt")
+    policy = tiny_policy(tmp_path / "policy", ckpt)
+    cfg = ReplayConfig(data=tmp_path / "ds", checkpoint=ckpt, policy=policy, out=tmp_path / "m.rrd",
+                       num_samples=4, ddim_steps=3, batch_size=7, seed=3)
+    out = replay(cfg, dataset=ds)
+    verify(out)
+    entities = read_entities(out)
+    for path in (ent.CAMERA, ent.MAP_ROBOT, ent.REWARD_TASK, ent.REWARD_EXPLORATION, ent.UNCERTAINTY,
+                 f"{ent.LATENT_U}/{ent.TRAJECTORY}", f"{ent.LATENT_U}/{ent.CURRENT}",
+                 f"{ent.LATENT_U}/{ent.SAMPLES}", f"{ent.LATENT_Z}/{ent.SAMPLES}",
+                 f"{ent.LATENT_Z}/{ent.ACTUAL_FUTURE}", f"{ent.COMMAND_VX}/{ent.POLICY}",
+                 f"{ent.COMMAND_WZ}/{ent.POLICY}"):
+        assert path in entities, path
+    n = 30
+    assert sorted(entities[ent.CAMERA][ent.FRAME_TIMELINE]) == list(range(n))
+    samples = entities[f"{ent.LATENT_U}/{ent.SAMPLES}"]["Points3D:positions"]
+    assert len(samples) == n and all(len(s) == 4 for s in samples)
+    frames, f_logged = scalar_series(entities, ent.REWARD_EXPLORATION)
+    assert list(frames) == list(range(n))
+    expected = relabel(RelabelConfig(data=tmp_path / "ds", checkpoint=ckpt, num_samples=4,
+                                     ddim_steps=3, batch_size=7, seed=3, device="cpu", progress=False),
+                       dataset=ds, write=False).columns["bonus"]
+    np.testing.assert_allclose(f_logged, expected, rtol=1e-6, atol=0)
+    assert (f_logged > 0).sum() >= n - 3  # every transition but the episode ends has a bonus
+    _, trace = scalar_series(entities, ent.UNCERTAINTY)
+    assert np.all(trace > 0)
+    _, act = scalar_series(entities, f"{ent.COMMAND_VX}/{ent.POLICY}")
+    assert act.shape == (n,) and np.all(np.isfinite(act))
+
+    # An episode filter shows fewer frames but keeps relabel's numbers for them.
+    cfg.episodes, cfg.out = [1], tmp_path / "one.rrd"
+    entities = read_entities(replay(cfg, dataset=ds))
+    frames, f_one = scalar_series(entities, ent.REWARD_EXPLORATION)
+    assert list(frames) == list(range(10, 20))
+    np.testing.assert_allclose(f_one, expected[10:20], rtol=1e-6, atol=0)

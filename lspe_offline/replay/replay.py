@@ -33,11 +33,19 @@ from tqdm.auto import tqdm
 
 from lspe_offline.bags.reader import is_bag
 from lspe_offline.checkpoint import atomic_path
+from lspe_offline.config import resolve_device
 from lspe_offline.errors import LspeError
 from lspe_offline.replay import rerun_log as ent
 from lspe_offline.replay.blueprint import replay_blueprint
+from lspe_offline.replay.foresight import Foresight, compute_foresight, policy_actions
 from lspe_offline.replay.pca import PCA
-from lspe_offline.replay.run import RunFrames, filter_episodes, frames_from_bag
+from lspe_offline.replay.run import (
+    RunFrames,
+    filter_episodes,
+    frame_times_ns,
+    frames_from_bag,
+    frames_from_dataset,
+)
 
 log = logging.getLogger(__name__)
 
@@ -75,10 +83,11 @@ class ReplayConfig:
     map_px_per_m: float = 20.0
     """Scale of the top-down map (pixels per metre)."""
 
-    def check(self) -> None:
+    def check(self, dataset_given: bool = False) -> None:
+        """Raise naming the field that cannot work (before anything is read or written)."""
         if self.data is None:
             raise LspeError("data: a bag or dataset to replay is required (--data)")
-        if not Path(self.data).exists():
+        if not dataset_given and not Path(self.data).exists():
             raise LspeError(f"{self.data}: no such file or directory (data)")
         if self.out is None and not self.spawn:
             raise LspeError("out: give --out FILE.rrd or --spawn")
@@ -163,24 +172,128 @@ def build_map(frames: RunFrames, px_per_m: float) -> TopDownMap:
 # --- replay ------------------------------------------------------------------------
 
 
-def load_frames(cfg: ReplayConfig) -> RunFrames:
-    """The frames of ``cfg.data``, episodes filtered."""
+@dataclass
+class ReplayView:
+    """What one replay shows: the frames, and the dataset rows the model and policy scored.
+
+    ``pos[i]`` is the frame (row of ``frames``) that dataset row ``rows[i]`` is
+    shown at: itself for a dataset, the camera message nearest its time for a bag.
+    """
+
+    frames: RunFrames
+    rows: np.ndarray | None = None
+    pos: np.ndarray | None = None
+    task_reward: np.ndarray | None = None
+    foresight: Foresight | None = None
+    policy_action: np.ndarray | None = None
+
+    def model_times(self) -> ent.Timelines:
+        f, p = self.frames, self.pos
+        return ent.Timelines(frame=f.index[p],
+                             bag_time_ns=None if f.time_ns is None else f.time_ns[p],
+                             episode_time_s=None if f.episode_time_s is None else f.episode_time_s[p])
+
+
+def open_dataset(path: Path, cache_dir: Path | None = None):
+    """The decoded training dataset of ``path`` (a bag is converted once, into the data stage's cache)."""
+    from lspe_offline.data.sources import open_training_data
+
+    if cache_dir is not None:
+        return open_training_data(path, cache_dir=cache_dir)
+    return open_training_data(path)
+
+
+def dataset_markers(dataset, data: Path) -> dict[int, dict]:
+    """Episode -> start marker, from the conversion report a converted dataset carries."""
+    from lspe_offline.checkpoint import read_json
+
+    for root in (getattr(dataset, "root", None), data):
+        if root is None:
+            continue
+        report = Path(root) / "meta" / "lspe_conversion.json"
+        if report.is_file():
+            summaries = read_json(report).get("episode_summaries", [])
+            return {int(s["episode_index"]): s["marker"] for s in summaries if s.get("marker")}
+    return {}
+
+
+def _match_rows_to_frames(dataset, frames: RunFrames) -> np.ndarray | None:
+    """For each dataset row, the bag frame nearest its time; None when the dataset kept no clock."""
+    t = frame_times_ns(dataset)
+    if t is None or frames.time_ns is None:
+        return None
+    order = np.argsort(frames.time_ns, kind="stable")
+    right = np.searchsorted(frames.time_ns[order], t).clip(0, len(order) - 1)
+    left = (right - 1).clip(0, len(order) - 1)
+    closer_left = np.abs(frames.time_ns[order][left] - t) <= np.abs(frames.time_ns[order][right] - t)
+    return order[np.where(closer_left, left, right)]
+
+
+def prepare(cfg: ReplayConfig, dataset=None) -> ReplayView:
+    """Read the run, run the model and the policy over it in batches, and filter episodes."""
     data = Path(cfg.data)  # type: ignore[arg-type]
-    if is_bag(data):
+    bag = dataset is None and is_bag(data)
+    wants_model = cfg.checkpoint is not None or cfg.policy is not None
+    pos = None
+    if bag:
         frames = frames_from_bag(data, cfg.topic_map)
-    else:
-        raise LspeError(f"{data}: not an MCAP bag or ros2 bag directory")
-    return filter_episodes(frames, cfg.episodes)
+    if (not bag or wants_model) and dataset is None:
+        if not bag and not (data / "meta").is_dir():
+            raise LspeError(f"{data}: not an MCAP bag, a ros2 bag directory or a LeRobot dataset "
+                            "(no meta/ folder)")
+        dataset = open_dataset(data)
+    if bag and wants_model:
+        pos = _match_rows_to_frames(dataset, frames)
+        if pos is None:
+            log.warning("%s: its converted dataset keeps no bag clock per frame, so replay shows "
+                        "the dataset's frames (decoded) instead of the bag's JPEG stream", data)
+            bag = False
+    if not bag:
+        frames = frames_from_dataset(dataset, data, dataset_markers(dataset, data))
+        pos = np.arange(len(frames))
+
+    if cfg.episodes:
+        have = sorted(set(frames.episode.tolist()))
+        missing = sorted(set(cfg.episodes) - set(have))
+        if missing:
+            raise LspeError(f"{data}: --episodes {', '.join(map(str, missing))} not in the run "
+                            f"(it has episodes {', '.join(map(str, have)) or 'none'})")
+    if dataset is None:
+        return ReplayView(filter_episodes(frames, cfg.episodes))
+
+    foresight = None
+    device = resolve_device(cfg.device)
+    if cfg.checkpoint is not None:
+        foresight = compute_foresight(dataset, Path(cfg.checkpoint), cfg.num_samples, cfg.ddim_steps,
+                                      cfg.batch_size, cfg.seed, device)
+    actions = None
+    if cfg.policy is not None:
+        actions = policy_actions(Path(cfg.policy), dataset, cfg.batch_size, device)
+    reward = np.asarray(dataset.reward, np.float32).reshape(-1)
+
+    keep_frames = np.ones(len(frames), bool) if not cfg.episodes else np.isin(frames.episode, cfg.episodes)
+    rows = np.flatnonzero(keep_frames[pos])
+    new_pos = np.cumsum(keep_frames) - 1
+    return ReplayView(
+        frames=frames.select(keep_frames),
+        rows=rows,
+        pos=new_pos[pos[rows]],
+        task_reward=reward[rows],
+        foresight=None if foresight is None else foresight.take(rows),
+        policy_action=None if actions is None else actions[rows],
+    )
 
 
 def _timelines(frames: RunFrames) -> ent.Timelines:
-    return ent.Timelines(frame=frames.index, bag_time_ns=frames.time_ns)
+    return ent.Timelines(frame=frames.index, bag_time_ns=frames.time_ns,
+                         episode_time_s=frames.episode_time_s)
 
 
-def write_recording(rec: rr.RecordingStream, frames: RunFrames, cfg: ReplayConfig) -> None:
+def write_recording(rec: rr.RecordingStream, view: ReplayView, cfg: ReplayConfig) -> None:
     """Send every entity of a replay to ``rec``."""
+    frames = view.frames
     times = _timelines(frames)
-    steps = ["camera", "map", "commands"]
+    steps = ["camera", "map", "commands", "model"]
     with tqdm(total=len(steps), desc="logging", unit="layer", leave=False) as bar:
         if frames.jpeg is not None:
             ent.log_camera_jpeg(rec, times, frames.jpeg)
@@ -195,28 +308,70 @@ def write_recording(rec: rr.RecordingStream, frames: RunFrames, cfg: ReplayConfi
                     arrow_len=0.5 * cfg.map_px_per_m)
         ent.log_floor_plans(rec, times, world.plan_rows, world.plans)
         bar.update()
-        ent.log_commands(rec, times, frames.command, None)
+        if view.policy_action is not None:
+            # The policy scored dataset rows; it is shown against the command of those same rows.
+            mt = view.model_times()
+            ent.log_commands(rec, mt, frames.command[view.pos], view.policy_action)
+        else:
+            ent.log_commands(rec, times, frames.command, None)
+        bar.update()
+        if view.task_reward is not None:
+            ent.log_series_style(rec, ent.REWARD_TASK, "task reward r", (120, 220, 120))
+            ent.send_scalars(rec, ent.REWARD_TASK, view.model_times(), view.task_reward)
+        elif frames.reward is not None:
+            ent.log_series_style(rec, ent.REWARD_TASK, "task reward r", (120, 220, 120))
+            ent.send_scalars(rec, ent.REWARD_TASK, times, frames.reward)
+        if view.foresight is not None and len(view.rows):
+            log_foresight(rec, view)
         bar.update()
 
 
-def replay(cfg: ReplayConfig) -> Path | None:
-    """Replay ``cfg.data`` into ``cfg.out`` (returned) or a spawned viewer (returns None)."""
-    cfg.check()
-    frames = load_frames(cfg)
+def log_foresight(rec: rr.RecordingStream, view: ReplayView) -> None:
+    """The latent views (PCA fitted once, on the frames shown) and the model's series."""
+    fs = view.foresight
+    mt = view.model_times()
+    episode = view.frames.episode[view.pos]
+    ent.log_series_style(rec, ent.REWARD_EXPLORATION, "F_t (Eq. 10)", (255, 140, 40))
+    ent.send_scalars(rec, ent.REWARD_EXPLORATION, mt, fs.bonus)
+    ent.log_series_style(rec, ent.UNCERTAINTY, "tr Σ_t (Eq. 9)", (200, 120, 255))
+    ent.send_scalars(rec, ent.UNCERTAINTY, mt, fs.trace_sigma)
+    u_pca = PCA.fit(fs.u)
+    ent.log_latent_view(rec, ent.LATENT_U, mt, u_pca, fs.u, fs.u_samples, episode)
+    z_pca = PCA.fit(fs.z)
+    ent.log_latent_view(rec, ent.LATENT_Z, mt, z_pca, fs.z, fs.z_samples, episode,
+                        actual_future=fs.z_future)
+    rec.log(ent.LATENT_U, rr.TextDocument(
+        f"PCA of u_t over {len(fs.u)} frames; variance explained "
+        f"{', '.join(f'{v:.0%}' for v in u_pca.explained)}. White: u_t. Orange: the M latents "
+        f"g([z_t; ẑ^(m)_(t+k)]) whose covariance is Σ_t."), static=True)
+    rec.log(ent.LATENT_Z, rr.TextDocument(
+        f"PCA of the trunk latent z_t; k = {fs.horizon}. Orange: the M D-SPN samples of z_(t+k); "
+        f"green: the z_(t+k) that came true."), static=True)
+
+
+def replay(cfg: ReplayConfig, dataset=None) -> Path | None:
+    """Replay ``cfg.data`` into ``cfg.out`` (returned) or a spawned viewer (returns None).
+
+    ``dataset`` may be passed in already opened (then ``cfg.data`` only names it).
+    """
+    cfg.check(dataset_given=dataset is not None)
+    view = prepare(cfg, dataset)
+    frames = view.frames
     log.info("replaying %d frames of %d episode(s) from %s", len(frames),
              len(set(frames.episode.tolist())), cfg.data)
-    blueprint = replay_blueprint(with_model=False, with_policy=False)
+    blueprint = replay_blueprint(with_model=view.foresight is not None,
+                                 with_policy=view.policy_action is not None)
     rec = rr.RecordingStream(APPLICATION_ID, recording_id=str(uuid.uuid4()))
     if cfg.spawn:
         rec.spawn(default_blueprint=blueprint)
-        write_recording(rec, frames, cfg)
+        write_recording(rec, view, cfg)
         rec.flush()
         return None
     out = Path(cfg.out)  # type: ignore[arg-type]
     with atomic_path(out) as tmp:
         rec.save(tmp, default_blueprint=blueprint)
         try:
-            write_recording(rec, frames, cfg)
+            write_recording(rec, view, cfg)
             rec.flush()
         finally:
             rec.disconnect()

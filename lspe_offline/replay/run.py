@@ -1,7 +1,7 @@
 """The run to replay, one row per frame, read from an MCAP bag or from a dataset.
 
 A bag is replayed as it was recorded: one frame per camera message, stamped
-with the message's log time, its JPEG bytes kept as they are, and the pose and
+with its header time (log time when unset, as the converter does), its JPEG bytes kept as they are, and the pose and
 command that were current when the frame arrived (the last odometry and
 velocity command at or before it). A dataset is replayed at its own frame
 rate, from the decoded arrays every training stage reads.
@@ -20,6 +20,7 @@ from tqdm.auto import tqdm
 from lspe_offline.bags.messages import quaternion_yaw
 from lspe_offline.bags.reader import BagReader
 from lspe_offline.bags.topics import TopicMap
+from lspe_offline.data.episodes import message_time_ns
 from lspe_offline.errors import LspeError
 
 log = logging.getLogger(__name__)
@@ -49,6 +50,8 @@ class RunFrames:
     """(N,) float32 task reward, when the source has one."""
     goal_world: np.ndarray | None = None
     """(N, 2) float64 goal position in the odometry frame, when known."""
+    episode_time_s: np.ndarray | None = None
+    """(N,) seconds since the episode began, for a dataset with no bag clock."""
     episodes_meta: dict[int, dict] = field(default_factory=dict)
     """Episode -> its start marker (level, layout seed, goal), from ``/lspe/episode``."""
 
@@ -73,6 +76,7 @@ class RunFrames:
             images=take(self.images),
             reward=take(self.reward),
             goal_world=take(self.goal_world),
+            episode_time_s=take(self.episode_time_s),
             episodes_meta={e: m for e, m in self.episodes_meta.items() if e in set(self.episode[idx].tolist())},
         )
 
@@ -147,7 +151,9 @@ def frames_from_bag(path: str | Path, topic_map: str | Path | None = None) -> Ru
                     leave=False):
         role = wanted[msg.topic]
         d = msg.decoded
-        t = msg.log_time_ns
+        # The converter's clock (header stamp, else log time), so a bag's frames and its
+        # dataset's rows can be matched in time.
+        t = message_time_ns(msg)
         if role == "camera":
             cam_t.append(t)
             if msg.msgtype.endswith("CompressedImage"):
@@ -218,3 +224,40 @@ def goal_in_world(pose: np.ndarray, goal_robot: np.ndarray) -> np.ndarray:
     c, s = np.cos(pose[:, 2]), np.sin(pose[:, 2])
     gx, gy = goal_robot[:, 0], goal_robot[:, 1]
     return np.stack([pose[:, 0] + c * gx - s * gy, pose[:, 1] + s * gx + c * gy], axis=1)
+
+
+def frames_from_dataset(dataset, source: str | Path = "dataset",
+                        episodes_meta: dict[int, dict] | None = None) -> RunFrames:
+    """Per-row frames of a decoded training dataset (images decoded, no bag clock unless it kept one)."""
+    episode = np.asarray(dataset.episode_index).astype(np.int64)
+    n = len(episode)
+    index = getattr(dataset, "index", None)
+    index = np.asarray(index, np.int64) if isinstance(index, np.ndarray) else np.arange(n, dtype=np.int64)
+    pose = np.asarray(dataset.pose, np.float64).reshape(n, 3)
+    goal = getattr(dataset, "goal", None)
+    time_ns = frame_times_ns(dataset)
+    fps = float(getattr(dataset, "fps", 0) or 0)
+    frame_index = np.asarray(dataset.frame_index, np.float64).reshape(n)
+    return RunFrames(
+        source=Path(source),
+        index=index,
+        episode=episode,
+        pose=pose,
+        command=np.asarray(dataset.action, np.float32).reshape(n, -1)[:, :2],
+        time_ns=time_ns,
+        images=np.asarray(dataset.images),
+        reward=np.asarray(dataset.reward, np.float32).reshape(n),
+        goal_world=None if goal is None else goal_in_world(pose, np.asarray(goal, np.float64).reshape(n, 2)),
+        episode_time_s=frame_index / fps if time_ns is None and fps > 0 else None,
+        episodes_meta=dict(episodes_meta or {}),
+    )
+
+
+def frame_times_ns(dataset) -> np.ndarray | None:
+    """Each row's time on the recording's clock, when the dataset kept it."""
+    for name in ("t_ns", "time_ns", "timestamp_ns"):
+        value = getattr(dataset, name, None)
+        if isinstance(value, np.ndarray) and value.shape[:1] == (len(dataset.episode_index),):
+            return value.astype(np.int64)
+    return None
+

@@ -1,0 +1,168 @@
+"""The model's view of a run: latents, D-SPN samples, tr(Σ_t), F_t, and the policy's actions.
+
+F_t is not recomputed here. :func:`lspe_offline.rewards.relabel.erf_bonus` —
+the very function ``relabel`` scores a dataset with — runs over the whole
+dataset with relabel's seed, direction, batch size and M; replay only listens
+in on the forward passes it makes (a thin wrapper around the model that keeps
+each batch's outputs, and a view of the images that notes which rows each
+batch was), so the latents and samples shown are the ones F_t was computed
+from, at the cost of a single pass.
+
+It always runs over every frame of the dataset, even when replay shows only
+some episodes: the D-SPN noise is drawn from one generator in dataset order,
+so scoring a subset alone would give other numbers than relabel does.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from tqdm.auto import tqdm
+
+from lspe_offline.errors import LspeError
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class Foresight:
+    """Per dataset row: what the LSPE model made of the frame."""
+
+    z: np.ndarray
+    """(N, dz) trunk latent z_t."""
+    z_samples: np.ndarray
+    """(N, M, dz) D-SPN samples of z_{t+k}."""
+    u: np.ndarray
+    """(N, d) future-aware latent u_t."""
+    u_samples: np.ndarray
+    """(N, M, d) latent of each sample, g([z_t; ẑ^{(m)}_{t+k}]) (what Σ_t is the covariance of)."""
+    trace_sigma: np.ndarray
+    """(N,) tr(Σ_t), Eq. 9."""
+    bonus: np.ndarray
+    """(N,) F_t as relabel computes it (0 on an episode's last frame)."""
+    horizon: int
+    """k: how many frames ahead the D-SPN predicts."""
+    z_future: np.ndarray
+    """(N, dz) z of the frame k steps later in the same episode, NaN where the episode ends first."""
+
+    def take(self, rows: np.ndarray) -> Foresight:
+        """The same quantities for dataset rows ``rows`` only."""
+        return Foresight(z=self.z[rows], z_samples=self.z_samples[rows], u=self.u[rows],
+                         u_samples=self.u_samples[rows], trace_sigma=self.trace_sigma[rows],
+                         bonus=self.bonus[rows], horizon=self.horizon, z_future=self.z_future[rows])
+
+
+class _RowsSeen:
+    """A view of the dataset's images that records which rows each forward pass asked for."""
+
+    def __init__(self, images: np.ndarray):
+        self.images = images
+        self.calls: list[np.ndarray] = []
+
+    def __len__(self) -> int:
+        return len(self.images)
+
+    def __getitem__(self, rows):
+        self.calls.append(np.asarray(rows))
+        return self.images[rows]
+
+
+class _KeepOutputs:
+    """Delegates ``future_aware`` to the model and keeps each batch's outputs on the CPU."""
+
+    def __init__(self, model):
+        self.model = model
+        self.outputs: list[dict[str, np.ndarray]] = []
+
+    def future_aware(self, obs, **kwargs):
+        out = self.model.future_aware(obs, **kwargs)
+        self.outputs.append({k: v.detach().float().cpu().numpy() for k, v in out.items()})
+        return out
+
+    def __getattr__(self, name):
+        return getattr(self.model, name)
+
+
+def _own_pass(model, images: np.ndarray, num_samples: int, ddim_steps: int, batch_size: int,
+              seed: int, device: str) -> dict[str, np.ndarray]:
+    """The latents from replay's own batched pass (used only if listening in failed)."""
+    from lspe_offline.rewards.relabel import channels_first
+
+    gen = torch.Generator().manual_seed(seed + 1)
+    parts: list[dict[str, np.ndarray]] = []
+    with torch.inference_mode():
+        for start in range(0, len(images), batch_size):
+            rows = np.arange(start, min(start + batch_size, len(images)))
+            out = model.future_aware(channels_first(images, rows, device), num_samples=num_samples,
+                                     ddim_steps=ddim_steps, generator=gen)
+            parts.append({k: v.float().cpu().numpy() for k, v in out.items()})
+    return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+
+
+def future_rows(episode: np.ndarray, frame_index: np.ndarray, k: int) -> np.ndarray:
+    """Row of the frame k steps later in the same episode, or −1."""
+    key = {(int(e), int(f)): i for i, (e, f) in enumerate(zip(episode, frame_index))}
+    return np.asarray([key.get((int(e), int(f) + k), -1) for e, f in zip(episode, frame_index)],
+                      dtype=np.int64)
+
+
+def compute_foresight(dataset, checkpoint: Path, num_samples: int, ddim_steps: int, batch_size: int,
+                      seed: int, device: str, direction: str = "random") -> Foresight:
+    """Run the checkpoint over every row of ``dataset`` and score F_t exactly as relabel does."""
+    from lspe_offline.rewards.erf import predictive_covariance
+    from lspe_offline.rewards.relabel import erf_bonus, load_lspe_model, successor_rows
+
+    model = load_lspe_model(checkpoint, device)
+    images = np.asarray(dataset.images)
+    if images.ndim != 4 or images.shape[-1] != 3:
+        raise LspeError(f"{getattr(dataset, 'root', 'dataset')}: images must be (N, H, W, 3), "
+                        f"got {images.shape}")
+    episode = np.asarray(dataset.episode_index).astype(np.int64)
+    frame_index = np.asarray(dataset.frame_index).astype(np.int64)
+    successor = successor_rows(episode, frame_index)
+    seen, keeper = _RowsSeen(images), _KeepOutputs(model)
+    bonus = erf_bonus(keeper, seen, episode, frame_index, successor, direction, seed, num_samples,
+                      ddim_steps, batch_size, device, progress=True)
+    n = len(images)
+    if len(seen.calls) == len(keeper.outputs) and sum(len(r) for r in seen.calls) == n:
+        outs: dict[str, np.ndarray] = {}
+        for rows, out in zip(seen.calls, keeper.outputs):
+            for key, value in out.items():
+                if key not in outs:
+                    outs[key] = np.zeros((n, *value.shape[1:]), np.float32)
+                outs[key][rows] = value
+    else:
+        log.warning("could not pair relabel's forward passes with rows; the latent views come from "
+                    "a separate pass (F_t is still relabel's)")
+        outs = _own_pass(model, images, num_samples, ddim_steps, batch_size, seed, device)
+    with torch.inference_mode():
+        trace = np.concatenate([
+            torch.diagonal(predictive_covariance(torch.from_numpy(outs["u_samples"][a:a + 4096])),
+                           dim1=-2, dim2=-1).sum(-1).numpy()
+            for a in tqdm(range(0, n, 4096), desc="tr Σ", leave=False)])
+    k = int(model.config.horizon)
+    fut = future_rows(episode, frame_index, k)
+    z_future = np.full_like(outs["z"], np.nan)
+    z_future[fut >= 0] = outs["z"][fut[fut >= 0]]
+    return Foresight(z=outs["z"], z_samples=outs["samples"], u=outs["u"], u_samples=outs["u_samples"],
+                     trace_sigma=trace.astype(np.float32), bonus=np.asarray(bonus, np.float32),
+                     horizon=k, z_future=z_future)
+
+
+def policy_actions(policy_path: Path, dataset, batch_size: int, device: str) -> np.ndarray:
+    """The policy's action for every row of ``dataset``, in batches: (N, 2)."""
+    from lspe_offline.policy.inference import Policy
+
+    policy = Policy.load(policy_path, device=device)
+    images = np.asarray(dataset.images)
+    goals = np.asarray(dataset.goal, np.float32)
+    states = np.asarray(dataset.state, np.float32)
+    parts = []
+    for a in tqdm(range(0, len(images), batch_size), desc="policy", leave=False):
+        act = policy.act_batch(images[a:a + batch_size], goals[a:a + batch_size], states[a:a + batch_size])
+        parts.append(np.asarray(act, np.float32))
+    return np.concatenate(parts) if parts else np.zeros((0, 2), np.float32)
