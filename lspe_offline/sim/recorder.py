@@ -1,0 +1,382 @@
+"""Recording Go2-style ROS 2 bags from the simulator: ``simulate(SimConfig) -> SimResult``.
+
+A bag holds several runs, each a stretch of driving by an
+:class:`~lspe_offline.sim.behaviour.Operator`, separated by ``gap_seconds`` of
+silence. Topics and types are those of go2_ros2_sdk:
+
+- ``/camera/image_raw/compressed`` sensor_msgs/msg/CompressedImage (JPEG, ``camera_hz``), or
+  ``/camera/image_raw`` sensor_msgs/msg/Image (bgr8) with ``raw_image``;
+- ``/odom`` nav_msgs/msg/Odometry (``odom_hz``): pose in the ``odom`` frame (which is the
+  layout's world frame) and the body twist actually achieved;
+- ``/cmd_vel`` geometry_msgs/msg/Twist (``cmd_hz``, also the control rate);
+- ``/goal_pose`` geometry_msgs/msg/PoseStamped, once at the start of each run;
+- ``/lspe/episode`` std_msgs/msg/String, JSON ``{"event": "start", ...}`` and ``{"event": "end", ...}``.
+
+Header stamps are the true sample times (camera frames with a little timer
+jitter); each message's log time is its stamp plus a per-topic transport
+latency (a base plus exponential jitter, kept monotonic per topic, as a
+subscriber's queue would), and ``drop_prob`` of the camera frames never arrive.
+Messages are written in log-time order through a small reorder buffer. The
+camera is rendered only at camera times, at the pose interpolated inside the
+control step.
+
+The resolved config is written beside the bag: ``<out>.config.yaml`` next to
+a file bag, ``config.yaml`` inside a directory bag. Nothing is left behind if
+recording fails (:class:`~lspe_offline.bags.writer.BagWriter` writes to a
+temporary and moves it into place on success).
+"""
+
+from __future__ import annotations
+
+import heapq
+import json
+import logging
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Literal
+
+import numpy as np
+from tqdm import tqdm
+
+from lspe_offline.bags import topics
+from lspe_offline.bags.messages import header, yaw_quaternion
+from lspe_offline.bags.writer import BagWriter
+from lspe_offline.config import save_config
+from lspe_offline.errors import LspeError
+from lspe_offline.sim.behaviour import Operator
+from lspe_offline.sim.layout import Layout, check_level, generate_layout
+
+log = logging.getLogger(__name__)
+
+BASE_TIME_NS = 1_717_200_000 * 1_000_000_000
+"""Wall-clock time of the first run (2024-06-01 UTC), so stamps look like a real recording's."""
+
+#: Per topic: (base latency ms, share of ``jitter_ms`` as the mean of the exponential part).
+LATENCY = {
+    topics.CAMERA_COMPRESSED: (12.0, 1.0),
+    topics.CAMERA_RAW: (15.0, 1.5),
+    topics.ODOM: (1.5, 0.25),
+    topics.CMD_VEL: (0.8, 0.15),
+    topics.GOAL: (0.8, 0.1),
+    topics.EPISODE: (0.5, 0.1),
+}
+TASK = "navigate to the goal"
+
+
+@dataclass
+class SimConfig:
+    """What ``lspe-offline simulate`` records."""
+
+    level: Literal["easy", "medium", "hard"] = "easy"
+    """Layout difficulty: easy (4 rooms), medium (6), hard (9+, narrow doors, distractors)."""
+    runs: int = 20
+    """Number of runs (episodes) to record."""
+    seed: int = 0
+    """Seed of every random choice (layouts, behaviour, jitter, drops)."""
+    out: Path = Path("go2_runs.mcap")
+    """Output bag: a path ending in .mcap is one file; any other path a ROS 2 bag directory."""
+    image_width: int = 64
+    """Camera image width in pixels (up to 640)."""
+    image_height: int = 64
+    """Camera image height in pixels (up to 480)."""
+    camera_hz: float = 15.0
+    """Camera frame rate."""
+    odom_hz: float = 50.0
+    """Odometry rate."""
+    cmd_hz: float = 10.0
+    """Velocity command rate, which is also the control rate."""
+    success_share: float = 0.5
+    """Share of runs that drive to the goal (the others wander)."""
+    max_run_seconds: float = 90.0
+    """Longest run; a run also ends on reaching the goal."""
+    raw_image: bool = False
+    """Write raw sensor_msgs/Image (bgr8) on /camera/image_raw instead of JPEGs."""
+    drop_prob: float = 0.02
+    """Probability that a camera frame is dropped."""
+    jitter_ms: float = 4.0
+    """Scale of the transport-latency jitter added to log times (ms)."""
+    layouts: int = 4
+    """Distinct layouts the runs cycle through (their seeds derive from seed)."""
+    jpeg_quality: int = 90
+    """JPEG quality of compressed frames (1-100)."""
+    success_radius: float = 0.5
+    """Distance to the goal (m) that counts as reaching it."""
+    gap_seconds: float = 5.0
+    """Silence between runs, so that splitting by time gap also finds the episodes."""
+
+
+@dataclass
+class RunTruth:
+    """What really happened in one run, at the control steps: for round-trip tests and evaluation."""
+
+    episode: int
+    layout_seed: int
+    level: str
+    goal: tuple[float, float]
+    success: bool
+    t_ns: np.ndarray
+    """(N,) int64 stamp of each control step."""
+    pose: np.ndarray
+    """(N, 3) float (x, y, yaw) at each control step, before its command acts."""
+    cmd: np.ndarray
+    """(N, 2) float (vx, wz) commanded at each step (zero on the step that reaches the goal)."""
+    collisions: int = 0
+    camera_frames: int = 0
+
+
+@dataclass
+class SimResult:
+    """A finished recording: where it is, the ground truth of every run, and where the time went."""
+
+    path: Path
+    runs: list[RunTruth]
+    config: SimConfig
+    config_path: Path
+    seconds: float = 0.0
+    timings: dict[str, float] = field(default_factory=dict)
+    """Wall seconds spent rendering, encoding images, writing messages, and simulating."""
+
+    @property
+    def steps(self) -> int:
+        return sum(len(r.t_ns) for r in self.runs)
+
+    @property
+    def successes(self) -> int:
+        return sum(r.success for r in self.runs)
+
+
+def check_config(cfg: SimConfig) -> None:
+    """Raise :class:`LspeError` naming the first field that cannot work."""
+    check_level(cfg.level)
+    checks = [
+        ("runs", cfg.runs >= 1, "must be at least 1"),
+        ("image_width", 16 <= cfg.image_width <= 640, "must be in 16..640"),
+        ("image_height", 16 <= cfg.image_height <= 480, "must be in 16..480"),
+        ("camera_hz", 0 < cfg.camera_hz <= 120, "must be in (0, 120]"),
+        ("odom_hz", 0 < cfg.odom_hz <= 1000, "must be in (0, 1000]"),
+        ("cmd_hz", 0 < cfg.cmd_hz <= 100, "must be in (0, 100]"),
+        ("success_share", 0.0 <= cfg.success_share <= 1.0, "must be in [0, 1]"),
+        ("max_run_seconds", cfg.max_run_seconds >= 1.0, "must be at least 1 s"),
+        ("drop_prob", 0.0 <= cfg.drop_prob < 1.0, "must be in [0, 1)"),
+        ("jitter_ms", 0.0 <= cfg.jitter_ms <= 100.0, "must be in [0, 100]"),
+        ("layouts", cfg.layouts >= 1, "must be at least 1"),
+        ("jpeg_quality", 1 <= cfg.jpeg_quality <= 100, "must be in 1..100"),
+        ("success_radius", cfg.success_radius > 0, "must be positive"),
+        ("gap_seconds", cfg.gap_seconds >= 0, "must not be negative"),
+    ]
+    for name, ok, why in checks:
+        if not ok:
+            raise LspeError(f"sim config field '{name}': {why}, got {getattr(cfg, name)!r}")
+
+
+def layout_seeds(cfg: SimConfig) -> list[int]:
+    """The layout seeds runs cycle through, derived from ``cfg.seed``."""
+    rng = np.random.default_rng(np.random.SeedSequence([cfg.seed, 0x1A70]))
+    return [int(s) for s in rng.integers(0, 2**31 - 1, size=cfg.layouts)]
+
+
+def config_path_for(out: Path) -> Path:
+    """Where the resolved config goes: ``<out>.config.yaml`` beside a file, ``config.yaml`` in a directory."""
+    return out / "config.yaml" if out.suffix != ".mcap" else out.with_name(out.name + ".config.yaml")
+
+
+class _Timer:
+    def __init__(self) -> None:
+        self.totals = {"render": 0.0, "encode": 0.0, "write": 0.0}
+
+    def add(self, key: str, since: float) -> float:
+        now = time.perf_counter()
+        self.totals[key] += now - since
+        return now
+
+
+class _Outbox:
+    """Messages waiting to be written, popped in log-time order once no earlier one can come."""
+
+    def __init__(self, writer: BagWriter, timer: _Timer):
+        self.writer = writer
+        self.timer = timer
+        self._heap: list[tuple[int, int, str, str, dict]] = []
+        self._n = 0
+
+    def put(self, log_ns: int, topic: str, msgtype: str, msg: dict) -> None:
+        heapq.heappush(self._heap, (log_ns, self._n, topic, msgtype, msg))
+        self._n += 1
+
+    def flush(self, before_ns: int | None = None) -> None:
+        t = time.perf_counter()
+        while self._heap and (before_ns is None or self._heap[0][0] < before_ns):
+            log_ns, _, topic, msgtype, msg = heapq.heappop(self._heap)
+            self.writer.write(topic, msgtype, msg, log_ns)
+        self.timer.add("write", t)
+
+
+class _Latency:
+    """Per-topic log time = stamp + base + exponential jitter, never earlier than the topic's last."""
+
+    def __init__(self, rng: np.random.Generator, jitter_ms: float):
+        self.rng = rng
+        self.jitter_ms = jitter_ms
+        self._last: dict[str, int] = {}
+
+    def log_time(self, topic: str, stamp_ns: int) -> int:
+        base, share = LATENCY[topic]
+        extra = self.rng.exponential(self.jitter_ms * share) if self.jitter_ms > 0 and share > 0 else 0.0
+        t = stamp_ns + int(round((base + extra) * 1e6))
+        t = max(t, self._last.get(topic, -1) + 1000)
+        self._last[topic] = t
+        return t
+
+
+def _odometry(t_ns: int, pose: np.ndarray, twist: tuple[float, float]) -> dict:
+    zero36 = [0.0] * 36
+    return {
+        "header": header(t_ns, "odom"),
+        "child_frame_id": "base_link",
+        "pose": {"pose": {"position": {"x": float(pose[0]), "y": float(pose[1]), "z": 0.0},
+                          "orientation": yaw_quaternion(float(pose[2]))},
+                 "covariance": zero36},
+        "twist": {"twist": {"linear": {"x": twist[0], "y": 0.0, "z": 0.0},
+                            "angular": {"x": 0.0, "y": 0.0, "z": twist[1]}},
+                  "covariance": zero36},
+    }
+
+
+def _twist(cmd: np.ndarray) -> dict:
+    return {"linear": {"x": float(cmd[0]), "y": 0.0, "z": 0.0},
+            "angular": {"x": 0.0, "y": 0.0, "z": float(cmd[1])}}
+
+
+def simulate(cfg: SimConfig, progress: bool = True) -> SimResult:
+    """Record ``cfg.runs`` runs into the bag at ``cfg.out`` and return their ground truth."""
+    import cv2
+
+    check_config(cfg)
+    from lspe_offline.sim.world import LayoutWorld  # opens a GL context
+
+    out = Path(cfg.out)
+    seeds = layout_seeds(cfg)
+    layouts: dict[int, Layout] = {}
+    timer = _Timer()
+    started = time.perf_counter()
+    dt_ns = int(round(1e9 / cfg.cmd_hz))
+    dt = dt_ns / 1e9
+    odom_ns = int(round(1e9 / cfg.odom_hz))
+    cam_ns = int(round(1e9 / cfg.camera_hz))
+    max_steps = max(1, int(cfg.max_run_seconds * cfg.cmd_hz))
+    cam_topic = topics.CAMERA_RAW if cfg.raw_image else topics.CAMERA_COMPRESSED
+    cam_type = "sensor_msgs/msg/Image" if cfg.raw_image else "sensor_msgs/msg/CompressedImage"
+    goal_runs = set(np.random.default_rng(np.random.SeedSequence([cfg.seed, 0x5C5]))
+                    .permutation(cfg.runs)[: int(round(cfg.success_share * cfg.runs))].tolist())
+    world = None
+    truths: list[RunTruth] = []
+    clock = BASE_TIME_NS
+    log.info("recording %d %s runs to %s", cfg.runs, cfg.level, out)
+
+    with BagWriter(out) as writer:
+        outbox = _Outbox(writer, timer)
+        bar = tqdm(range(cfg.runs), desc="simulate", unit="run", disable=not progress)
+        for episode in bar:
+            lseed = seeds[episode % len(seeds)]
+            layout = layouts.get(lseed) or layouts.setdefault(lseed, generate_layout(cfg.level, lseed))
+            if world is None:
+                world = LayoutWorld(layout, cfg.image_width, cfg.image_height)
+            elif world.layout is not layout:
+                world.load(layout)
+            rng = np.random.default_rng(np.random.SeedSequence([cfg.seed, episode, 0xB1]))
+            noise_rng = np.random.default_rng(np.random.SeedSequence([cfg.seed, episode, 0x7E]))
+            latency = _Latency(noise_rng, cfg.jitter_ms)
+            goal = np.array(layout.goal)
+            # The robot is set down near the layout's start, facing any way.
+            pose = np.array([layout.start[0] + rng.uniform(-0.3, 0.3), layout.start[1] + rng.uniform(-0.3, 0.3),
+                             rng.uniform(-math.pi, math.pi)])
+            operator = Operator(layout, goal, rng, to_goal=episode in goal_runs, dt=dt)
+            t0 = clock
+            start_msg = {"event": "start", "episode": episode, "level": cfg.level, "layout_seed": lseed,
+                         "goal": [float(goal[0]), float(goal[1])], "task": TASK,
+                         "start": [float(v) for v in pose]}
+            outbox.put(latency.log_time(topics.EPISODE, t0), topics.EPISODE, "std_msgs/msg/String",
+                       {"data": json.dumps(start_msg)})
+            outbox.put(latency.log_time(topics.GOAL, t0), topics.GOAL, "geometry_msgs/msg/PoseStamped",
+                       {"header": header(t0, "odom"),
+                        "pose": {"position": {"x": float(goal[0]), "y": float(goal[1]), "z": 0.0},
+                                 "orientation": yaw_quaternion(0.0)}})
+            next_odom = t0
+            next_cam = t0 + int(noise_rng.integers(0, cam_ns))
+            t_list, pose_list, cmd_list = [], [], []
+            collided = False
+            success = False
+            collisions = 0
+            frames = 0
+            for k in range(max_steps):
+                t_k = t0 + k * dt_ns
+                outbox.flush(before_ns=t_k)
+                success = math.hypot(pose[0] - goal[0], pose[1] - goal[1]) < cfg.success_radius
+                cmd = np.zeros(2) if success else operator.command(pose, collided)
+                move = world.drive(pose, cmd, dt)
+                collided = move.collided
+                collisions += int(collided)
+                t_list.append(t_k)
+                pose_list.append(pose.copy())
+                cmd_list.append(move.cmd.copy())
+                outbox.put(latency.log_time(topics.CMD_VEL, t_k), topics.CMD_VEL, "geometry_msgs/msg/Twist",
+                           _twist(move.cmd))
+                twist = move.body_twist()
+                t_next = t_k + dt_ns
+                while next_odom < t_next:
+                    p = move.pose_at((next_odom - t_k) / 1e9)
+                    outbox.put(latency.log_time(topics.ODOM, next_odom), topics.ODOM,
+                               "nav_msgs/msg/Odometry", _odometry(next_odom, p, twist))
+                    next_odom += odom_ns
+                while next_cam < t_next:
+                    # The camera's own clock wanders a little around its nominal period.
+                    stamp = next_cam
+                    next_cam += cam_ns + int(noise_rng.normal(0.0, 0.3e6))
+                    if noise_rng.random() < cfg.drop_prob:
+                        continue
+                    tr = time.perf_counter()
+                    rgb = world.render_at(move.pose_at(min(max(stamp - t_k, 0), dt_ns) / 1e9))
+                    te = timer.add("render", tr)
+                    bgr = np.ascontiguousarray(rgb[:, :, ::-1])
+                    if cfg.raw_image:
+                        msg = {"header": header(stamp, "camera_link"), "height": bgr.shape[0],
+                               "width": bgr.shape[1], "encoding": "bgr8", "is_bigendian": 0,
+                               "step": bgr.shape[1] * 3, "data": bgr.tobytes()}
+                    else:
+                        ok, jpg = cv2.imencode(".jpg", bgr, [cv2.IMWRITE_JPEG_QUALITY, cfg.jpeg_quality])
+                        if not ok:
+                            raise LspeError(f"{out}: JPEG encoding of a camera frame failed")
+                        msg = {"header": header(stamp, "camera_link"), "format": "jpeg",
+                               "data": jpg.tobytes()}
+                    timer.add("encode", te)
+                    outbox.put(latency.log_time(cam_topic, stamp), cam_topic, cam_type, msg)
+                    frames += 1
+                pose = move.end
+                if success:
+                    break
+            t_end = t0 + len(t_list) * dt_ns
+            outbox.put(latency.log_time(topics.EPISODE, t_end), topics.EPISODE, "std_msgs/msg/String",
+                       {"data": json.dumps({"event": "end", "episode": episode, "success": bool(success)})})
+            outbox.flush()
+            truths.append(RunTruth(
+                episode=episode, layout_seed=lseed, level=cfg.level,
+                goal=(float(goal[0]), float(goal[1])), success=bool(success),
+                t_ns=np.array(t_list, dtype=np.int64), pose=np.array(pose_list, dtype=np.float64),
+                cmd=np.array(cmd_list, dtype=np.float64), collisions=collisions, camera_frames=frames))
+            bar.set_postfix(steps=sum(len(r.t_ns) for r in truths), reached=sum(r.success for r in truths))
+            clock = t_end + int(cfg.gap_seconds * 1e9)
+        bar.close()
+    if world is not None:
+        world.close()
+
+    cfg_path = config_path_for(out)
+    save_config(cfg, cfg_path.parent, cfg_path.name)
+    seconds = time.perf_counter() - started
+    timings = dict(timer.totals)
+    timings["simulate"] = max(0.0, seconds - sum(timings.values()))
+    result = SimResult(out, truths, cfg, cfg_path, seconds, timings)
+    log.info("wrote %s: %d runs, %d reached the goal, %d control steps in %.1f s",
+             out, len(truths), result.successes, result.steps, seconds)
+    return result

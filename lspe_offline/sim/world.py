@@ -1,0 +1,303 @@
+"""The MiniWorld scene of a :class:`~lspe_offline.sim.layout.Layout`, and Go2-like velocity kinematics.
+
+MiniWorld supplies the rooms, portals, textures, wall-segment collision tests
+and the OpenGL renderer; its discrete actions are not used. The robot is a
+unicycle driven by a velocity command ``(vx, wz)`` held for ``dt``, integrated
+exactly (:func:`unicycle`) and checked against walls and distractors with
+MiniWorld's ``intersect``. A blocked move slides along the wall when it can
+(a legged robot pushed into a wall at an angle scrapes along it), and counts
+as a collision either way.
+
+Coordinates: the layout's ``(x, y, yaw)`` (ROS, y north) map to MiniWorld's
+``(x, 0, -y)`` with ``dir = yaw``, since MiniWorld's forward vector is
+``(cos dir, 0, -sin dir)``.
+
+Rendering is headless (EGL, or Mesa's llvmpipe on a CPU): ``pyglet.options
+["headless"]`` is set before MiniWorld is imported, which is why this module
+is imported only when a world is first made.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import ctypes
+import io
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import pyglet
+
+pyglet.options["headless"] = True
+# pyglet checks glGetError after every call by default; that is most of a frame's Python time.
+pyglet.options["debug_gl"] = False
+
+from miniworld.entity import Box  # noqa: E402 - must follow the headless switch
+from miniworld.miniworld import MiniWorldEnv  # noqa: E402
+from miniworld.opengl import FrameBuffer, Texture  # noqa: E402
+from miniworld.params import DEFAULT_PARAMS  # noqa: E402
+from miniworld.utils import get_file_path  # noqa: E402
+from pyglet.gl import (  # noqa: E402
+    GL_AMBIENT,
+    GL_AMBIENT_AND_DIFFUSE,
+    GL_COLOR_MATERIAL,
+    GL_COMPILE,
+    GL_DIFFUSE,
+    GL_FRONT_AND_BACK,
+    GL_LIGHT0,
+    GL_GENERATE_MIPMAP_HINT,
+    GL_LIGHTING,
+    GL_LINEAR,
+    GL_LINEAR_MIPMAP_LINEAR,
+    GL_NICEST,
+    GL_RGB,
+    GL_RGBA,
+    GL_TEXTURE_MAG_FILTER,
+    GL_TEXTURE_MIN_FILTER,
+    GL_UNSIGNED_BYTE,
+    GLubyte,
+    GLuint,
+    GL_POSITION,
+    GL_SMOOTH,
+    GL_TEXTURE_2D,
+    GLfloat,
+    glBindTexture,
+    glCallList,
+    glColorMaterial,
+    glDeleteLists,
+    glEnable,
+    glEndList,
+    glGenerateMipmap,
+    glGenLists,
+    glGenTextures,
+    glHint,
+    glLightfv,
+    glNewList,
+    glShadeModel,
+    glTexImage2D,
+    glTexParameteri,
+)
+
+from lspe_offline.data.features import VX_LIMITS, WZ_LIMITS  # noqa: E402
+from lspe_offline.sim.layout import AGENT_RADIUS, Layout  # noqa: E402
+
+
+CAMERA_HEIGHT = 0.45
+"""Height (m) of the Go2's head camera above the floor."""
+CAMERA_FOV_Y = 60.0
+"""Vertical field of view (degrees) of the front camera."""
+WALL_HEIGHT = 2.5
+
+
+@dataclass
+class _GLTexture:
+    """The fields of a pyglet texture that MiniWorld's ``Texture`` uses."""
+
+    target: int
+    id: int
+    width: int
+    height: int
+
+
+class StaticBox(Box):
+    """A distractor box that never moves, so it is compiled into the static display list."""
+
+    @property
+    def is_static(self) -> bool:
+        return True
+
+
+def _preload_texture(name: str) -> None:
+    """Put ``<name>_1.png`` into MiniWorld's texture cache, decoded by OpenCV.
+
+    MiniWorld decodes through pyglet, whose pure-Python pixel conversion takes
+    about 0.4 s per texture; cv2 takes milliseconds. Same pixels, same GL set-up.
+    """
+    import cv2
+
+    path = get_file_path("textures", f"{name}_1", "png")
+    if path in Texture.tex_cache:
+        return
+    bgra = cv2.imread(path, cv2.IMREAD_UNCHANGED)
+    if bgra is None:
+        return  # leave it to MiniWorld, which raises a clear error
+    rgba = cv2.cvtColor(bgra, cv2.COLOR_BGRA2RGBA if bgra.shape[2] == 4 else cv2.COLOR_BGR2RGBA)
+    # pyglet images start at the bottom row.
+    rgba = np.ascontiguousarray(rgba[::-1])
+    h, w = rgba.shape[:2]
+    tex_id = GLuint(0)
+    glGenTextures(1, ctypes.byref(tex_id))
+    glBindTexture(GL_TEXTURE_2D, tex_id)
+    glTexImage2D(GL_TEXTURE_2D, 0, GL_RGB, w, h, 0, GL_RGBA, GL_UNSIGNED_BYTE,
+                 rgba.ctypes.data_as(ctypes.POINTER(GLubyte)))
+    glHint(GL_GENERATE_MIPMAP_HINT, GL_NICEST)
+    glGenerateMipmap(GL_TEXTURE_2D)
+    glTexParameteri(GL_TEXTURE_2D, GL_TEXTURE_MAG_FILTER, GL_LINEAR)
+    glTexParameteri(GL_TEXTURE_2D, GL_TEXTURE_MIN_FILTER, GL_LINEAR_MIPMAP_LINEAR)
+    glBindTexture(GL_TEXTURE_2D, 0)
+    Texture.tex_cache[path] = Texture(_GLTexture(GL_TEXTURE_2D, tex_id.value, w, h), name)
+
+
+def unicycle(pose: np.ndarray, cmd: np.ndarray, dt: float) -> np.ndarray:
+    """Exact pose after holding body velocity ``cmd = (vx, wz)`` for ``dt`` s from ``pose = (x, y, yaw)``."""
+    x, y, yaw = float(pose[0]), float(pose[1]), float(pose[2])
+    vx, wz = float(cmd[0]), float(cmd[1])
+    if abs(wz) < 1e-6:
+        nx, ny = x + vx * dt * math.cos(yaw), y + vx * dt * math.sin(yaw)
+    else:
+        nx = x + vx / wz * (math.sin(yaw + wz * dt) - math.sin(yaw))
+        ny = y - vx / wz * (math.cos(yaw + wz * dt) - math.cos(yaw))
+    return np.array([nx, ny, wrap_angle(yaw + wz * dt)])
+
+
+def wrap_angle(a: float) -> float:
+    return (a + math.pi) % (2 * math.pi) - math.pi
+
+
+def clip_command(cmd: np.ndarray) -> np.ndarray:
+    """The command the robot accepts: forward speed and yaw rate clipped to the Go2's limits."""
+    return np.array([np.clip(cmd[0], *VX_LIMITS), np.clip(cmd[1], *WZ_LIMITS)], dtype=np.float64)
+
+
+@dataclass
+class Move:
+    """One control step of the robot: where it started and ended, and whether a wall stopped it."""
+
+    start: np.ndarray
+    end: np.ndarray
+    cmd: np.ndarray
+    dt: float
+    collided: bool
+
+    def pose_at(self, tau: float) -> np.ndarray:
+        """The pose ``tau`` s into the step (0 <= tau <= dt), as the odometry would see it."""
+        if not self.collided:
+            return unicycle(self.start, self.cmd, tau)
+        # A blocked step moves in a straight line to where it ended (stay or slide); yaw still turns.
+        f = tau / self.dt if self.dt > 0 else 1.0
+        xy = self.start[:2] + f * (self.end[:2] - self.start[:2])
+        return np.array([xy[0], xy[1], wrap_angle(self.start[2] + self.cmd[1] * tau)])
+
+    def body_twist(self) -> tuple[float, float]:
+        """Body-frame forward speed and yaw rate actually achieved over the step."""
+        if not self.collided:
+            return float(self.cmd[0]), float(self.cmd[1])
+        d = self.end[:2] - self.start[:2]
+        mid = self.start[2] + self.cmd[1] * self.dt / 2
+        return float((d[0] * math.cos(mid) + d[1] * math.sin(mid)) / self.dt), float(self.cmd[1])
+
+
+class LayoutWorld(MiniWorldEnv):
+    """A MiniWorld environment whose rooms, doors and boxes come from a :class:`Layout`.
+
+    Used as a scene (``drive`` and ``render_at``), not through MiniWorld's own
+    ``step``. Call :meth:`load` to switch to another layout.
+    """
+
+    def __init__(self, layout: Layout, width: int = 64, height: int = 64, samples: int = 1):
+        self.layout = layout
+        params = DEFAULT_PARAMS.copy()
+        # A dog's head camera: low and level; no domain randomisation of it.
+        params.set("cam_height", CAMERA_HEIGHT)
+        params.set("cam_fov_y", CAMERA_FOV_Y)
+        params.set("cam_pitch", 0.0)
+        params.set("cam_fwd_disp", 0.0)
+        self._list_id = 0
+        # MiniWorld prints its multisampling fallbacks; they are not the user's business.
+        with contextlib.redirect_stdout(io.StringIO()):
+            super().__init__(max_episode_steps=10**9, obs_width=width, obs_height=height,
+                             window_width=64, window_height=64, params=params)
+            if samples != 8:
+                self.obs_fb = FrameBuffer(width, height, samples)
+        self.collisions = 0
+
+    # --- MiniWorld hooks ------------------------------------------------------------
+
+    def _gen_world(self) -> None:
+        lay = self.layout
+        for name in {r.wall_texture for r in lay.rooms} | {r.floor_texture for r in lay.rooms} | {"ceiling_tiles"}:
+            _preload_texture(name)
+        rooms = []
+        for r in lay.rooms:
+            rooms.append(self.add_rect_room(min_x=r.x0, max_x=r.x1, min_z=-r.y1, max_z=-r.y0,
+                                            wall_tex=r.wall_texture, floor_tex=r.floor_texture,
+                                            ceil_tex="ceiling_tiles", wall_height=WALL_HEIGHT))
+        for d in lay.doors:
+            a, b = rooms[d.rooms[0]], rooms[d.rooms[1]]
+            cx, cy = d.center
+            h = d.width / 2
+            if d.normal == "x":
+                self.connect_rooms(a, b, min_z=-cy - h, max_z=-cy + h, max_y=WALL_HEIGHT)
+            else:
+                self.connect_rooms(a, b, min_x=cx - h, max_x=cx + h, max_y=WALL_HEIGHT)
+        for o in lay.distractors:
+            self.place_entity(StaticBox(color=o.color, size=o.size), pos=np.array([o.x, 0.0, -o.y]), dir=0.0)
+        sx, sy, syaw = lay.start
+        self.place_agent(pos=np.array([sx, 0.0, -sy]), dir=syaw)
+        self.agent.radius = AGENT_RADIUS
+
+    def _render_static(self) -> None:
+        # MiniWorld compiles every env into display list 1; GL contexts share lists, so two
+        # worlds in one process (a recorder and an evaluator) would draw each other's rooms.
+        # Same commands as MiniWorld's, under a list id of this world's own.
+        if self._list_id:
+            glDeleteLists(self._list_id, 1)
+        self._list_id = glGenLists(1)
+        glNewList(self._list_id, GL_COMPILE)
+        glLightfv(GL_LIGHT0, GL_POSITION, (GLfloat * 4)(*self.light_pos + [1]))
+        glLightfv(GL_LIGHT0, GL_AMBIENT, (GLfloat * 4)(*self.light_ambient))
+        glLightfv(GL_LIGHT0, GL_DIFFUSE, (GLfloat * 4)(*self.light_color))
+        glEnable(GL_LIGHTING)
+        glEnable(GL_LIGHT0)
+        glShadeModel(GL_SMOOTH)
+        glEnable(GL_COLOR_MATERIAL)
+        glColorMaterial(GL_FRONT_AND_BACK, GL_AMBIENT_AND_DIFFUSE)
+        glEnable(GL_TEXTURE_2D)
+        for room in self.rooms:
+            room._render()
+        for ent in self.entities:
+            if ent.is_static:
+                ent.render()
+        glEndList()
+
+    def _render_world(self, frame_buffer, render_agent):  # noqa: ANN001 - MiniWorld's signature
+        glCallList(self._list_id)
+        for ent in self.entities:
+            if not ent.is_static and ent is not self.agent:
+                ent.render()
+        return frame_buffer.resolve()
+
+    # --- the robot ------------------------------------------------------------------
+
+    def load(self, layout: Layout) -> None:
+        """Rebuild the scene for another layout (the robot goes to its start pose)."""
+        self.layout = layout
+        self.reset()
+        self.agent.radius = AGENT_RADIUS
+        self.collisions = 0
+
+    def blocked(self, x: float, y: float) -> bool:
+        """Whether the robot's disc at (x, y) touches a wall or a distractor."""
+        return bool(self.intersect(self.agent, np.array([x, 0.0, -y]), AGENT_RADIUS))
+
+    def drive(self, pose: np.ndarray, cmd: np.ndarray, dt: float) -> Move:
+        """Apply ``cmd`` for ``dt`` s from ``pose``; a blocked move slides along an axis or stays."""
+        pose = np.asarray(pose, dtype=np.float64)
+        cmd = clip_command(np.asarray(cmd, dtype=np.float64))
+        target = unicycle(pose, cmd, dt)
+        if not self.blocked(target[0], target[1]):
+            return Move(pose, target, cmd, dt, False)
+        self.collisions += 1
+        end = np.array([pose[0], pose[1], target[2]])
+        for cand in ((target[0], pose[1]), (pose[0], target[1])):
+            moved = abs(cand[0] - pose[0]) + abs(cand[1] - pose[1])
+            if moved > 1e-9 and not self.blocked(*cand):
+                if moved > abs(end[0] - pose[0]) + abs(end[1] - pose[1]):
+                    end = np.array([cand[0], cand[1], target[2]])
+        return Move(pose, end, cmd, dt, True)
+
+    def render_at(self, pose: np.ndarray) -> np.ndarray:
+        """The front camera's RGB uint8 (H, W, 3) image from ``pose``."""
+        self.agent.pos = np.array([float(pose[0]), 0.0, -float(pose[1])])
+        self.agent.dir = float(pose[2])
+        return self.render_obs()
