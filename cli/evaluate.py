@@ -1,0 +1,26 @@
+"""``lspe-offline evaluate --policy P --level L``: closed-loop metrics, heatmap and frames."""
+
+from __future__ import annotations
+
+import argparse
+
+from lspe_offline.evaluation.rollout import EvaluateConfig, evaluate, metrics_table
+from lspe_offline_cli.common import add_verb, resolve
+
+
+def register(subparsers) -> None:
+    p = add_verb(subparsers, "evaluate",
+                 "Drive a policy (or scripted:oracle|still|random) in closed loop on held-out "
+                 "layouts: success rate, SPL, steps to goal, collisions, coverage; writes "
+                 "metrics.json, heatmap.png and frames.png.", EvaluateConfig)
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    cfg = resolve(EvaluateConfig, args)
+    evaluation, paths = evaluate(cfg)
+    where = cfg.env or f"LspeNav-v0 {cfg.level}"
+    print(metrics_table(evaluation, f"{cfg.policy} on {where}, {len(evaluation.episodes)} held-out episodes"))
+    for name, path in paths.items():
+        print(f"{name:<12}  {path}")
+    return 0

@@ -1,0 +1,238 @@
+"""The evaluation's pictures: coverage heatmaps (the paper's Fig. 2), frame strips, bars, curves.
+
+Everything is drawn with matplotlib's non-interactive Agg backend and written
+through :func:`~lspe_offline.checkpoint.atomic_path`, so a crash never leaves a
+truncated PNG behind.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+
+from lspe_offline.checkpoint import atomic_path
+from lspe_offline.evaluation.metrics import CoverageGrid
+
+
+def _pyplot():
+    """matplotlib's pyplot on the Agg backend (headless: evaluation runs on servers and CI)."""
+    import matplotlib
+
+    matplotlib.use("Agg", force=True)
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def world_to_pixels(transform: Any, xy: np.ndarray) -> np.ndarray:
+    """Map world positions ``xy`` [N, 2] to image (u, v) pixels with a floor plan's transform.
+
+    The transform may be the simulator's ``PlanTransform`` (its ``to_pixel``),
+    a callable ``f(xy) -> uv`` or an affine matrix
+    (2x3, or 3x3 homogeneous) acting on column vectors ``[x, y, 1]``.
+    """
+    xy = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
+    if hasattr(transform, "to_pixel"):
+        return np.asarray(transform.to_pixel(xy), dtype=np.float64).reshape(-1, 2)
+    if callable(transform):
+        return np.asarray(transform(xy), dtype=np.float64).reshape(-1, 2)
+    m = np.asarray(transform, dtype=np.float64)
+    homo = np.concatenate([xy, np.ones((len(xy), 1))], axis=1)
+    uv = homo @ m[:2].T
+    if m.shape == (3, 3):
+        w = homo @ m[2]
+        uv = uv / w[:, None]
+    return uv
+
+
+@dataclasses.dataclass
+class HeatmapPanel:
+    """One episode (or a pool of episodes on one layout) to draw over its floor."""
+
+    trajectories: list[np.ndarray]
+    """World positions [T, 2] of each trajectory drawn in this panel."""
+    grid: CoverageGrid
+    """The cells the heat is counted in."""
+    floor_plan: np.ndarray | None = None
+    """RGB uint8 top-down image of the layout, or None to draw on a plain background."""
+    transform: Any = None
+    """World → floor-plan pixel transform (see :func:`world_to_pixels`)."""
+    start: tuple[float, float] | None = None
+    goal: tuple[float, float] | None = None
+    title: str = ""
+
+
+def _grid_to_pixels(grid: CoverageGrid) -> Callable[[np.ndarray], np.ndarray]:
+    """A transform that draws the bare grid at 40 px per cell, y up."""
+    px = 40.0 / grid.cell
+    rows = grid.free.shape[0]
+
+    def f(xy: np.ndarray) -> np.ndarray:
+        u = (xy[:, 0] - grid.origin[0]) * px
+        v = (rows * grid.cell - (xy[:, 1] - grid.origin[1])) * px
+        return np.stack([u, v], axis=1)
+
+    return f
+
+
+def _draw_panel(ax: Any, panel: HeatmapPanel) -> None:
+    grid = panel.grid
+    transform = panel.transform
+    if panel.floor_plan is None or transform is None:
+        transform = _grid_to_pixels(grid)
+        rows, cols = grid.free.shape
+        shade = np.where(grid.free, 235, 120).astype(np.uint8)
+        background = cv2.resize(shade, (cols * 40, rows * 40), interpolation=cv2.INTER_NEAREST)
+        background = np.repeat(background[..., None], 3, axis=2)
+    else:
+        background = np.asarray(panel.floor_plan, dtype=np.uint8)
+    ax.imshow(background)
+    counts = np.zeros(grid.free.shape, dtype=np.float64)
+    for t in panel.trajectories:
+        counts += grid.visits(t)
+    # Each visited cell becomes a filled quad in pixel space, coloured by log visits.
+    rows_, cols_ = np.nonzero(counts)
+    if len(rows_):
+        plt = _pyplot()
+        cmap = plt.get_cmap("inferno")
+        top = math.log1p(counts.max())
+        for i, j in zip(rows_, cols_):
+            x0 = grid.origin[0] + j * grid.cell
+            y0 = grid.origin[1] + i * grid.cell
+            corners = np.array([[x0, y0], [x0 + grid.cell, y0], [x0 + grid.cell, y0 + grid.cell],
+                                [x0, y0 + grid.cell]])
+            uv = world_to_pixels(transform, corners)
+            level = math.log1p(counts[i, j]) / top if top > 0 else 1.0
+            ax.fill(uv[:, 0], uv[:, 1], color=cmap(0.25 + 0.75 * level), alpha=0.6, linewidth=0)
+    for t in panel.trajectories:
+        if len(t) > 1:
+            uv = world_to_pixels(transform, t)
+            ax.plot(uv[:, 0], uv[:, 1], color="cyan", linewidth=0.8, alpha=0.8)
+    if panel.start is not None:
+        uv = world_to_pixels(transform, np.array([panel.start]))
+        ax.plot(uv[0, 0], uv[0, 1], "o", color="lime", markersize=6, markeredgecolor="black")
+    if panel.goal is not None:
+        uv = world_to_pixels(transform, np.array([panel.goal]))
+        ax.plot(uv[0, 0], uv[0, 1], "*", color="red", markersize=11, markeredgecolor="black")
+    ax.set_title(panel.title, fontsize=8)
+    ax.set_xticks([])
+    ax.set_yticks([])
+
+
+def coverage_heatmap(panels: Sequence[HeatmapPanel], path: str | Path, title: str = "") -> Path:
+    """Visit heatmaps over floor plans, one panel per layout, start ● and goal ★ marked."""
+    plt = _pyplot()
+    n = max(1, len(panels))
+    cols = min(n, 4)
+    rows = int(math.ceil(n / cols))
+    fig, axes = plt.subplots(rows, cols, figsize=(3.2 * cols, 3.2 * rows + 0.4), squeeze=False)
+    for ax in axes.flat:
+        ax.axis("off")
+    for ax, panel in zip(axes.flat, panels):
+        ax.axis("on")
+        _draw_panel(ax, panel)
+    if title:
+        fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def frame_strip(frames: Sequence[np.ndarray], path: str | Path, count: int = 8,
+                min_height: int = 96) -> Path:
+    """A row of ``count`` first-person frames taken evenly from one episode.
+
+    Small frames are enlarged (nearest neighbour, so the pixels the policy saw
+    stay visible) to at least ``min_height`` pixels tall.
+    """
+    if not len(frames):
+        raise ValueError("frame_strip needs at least one frame")
+    idx = np.unique(np.linspace(0, len(frames) - 1, num=min(count, len(frames))).round().astype(int))
+    chosen = [np.asarray(frames[i], dtype=np.uint8) for i in idx]
+    h, w = chosen[0].shape[:2]
+    scale = max(1, int(math.ceil(min_height / h)))
+    tiles = [cv2.resize(f, (w * scale, h * scale), interpolation=cv2.INTER_NEAREST) for f in chosen]
+    gap = np.full((h * scale, 2, 3), 255, dtype=np.uint8)
+    row = [tiles[0]]
+    for t in tiles[1:]:
+        row.extend([gap, t])
+    strip = np.concatenate(row, axis=1)
+    return write_png(strip, path)
+
+
+def write_png(rgb: np.ndarray, path: str | Path) -> Path:
+    """Write an RGB uint8 image as PNG, atomically."""
+    path = Path(path)
+    with atomic_path(path) as tmp:
+        ok, buf = cv2.imencode(".png", cv2.cvtColor(np.ascontiguousarray(rgb), cv2.COLOR_RGB2BGR))
+        if not ok:
+            raise ValueError(f"{path}: could not encode PNG")
+        tmp.write_bytes(buf.tobytes())
+    return path
+
+
+def bar_chart(table: dict[str, dict[str, tuple[float, float]]], path: str | Path,
+              metric: str = "success rate", title: str = "") -> Path:
+    """Grouped bars: ``table[method][level] = (mean, std)``, one group per level."""
+    plt = _pyplot()
+    methods = list(table)
+    levels: list[str] = []
+    for m in methods:
+        levels.extend(lv for lv in table[m] if lv not in levels)
+    fig, ax = plt.subplots(figsize=(1.6 + 1.4 * len(levels) * max(1, len(methods)) / 3, 3.6))
+    width = 0.8 / max(1, len(methods))
+    x = np.arange(len(levels))
+    for k, m in enumerate(methods):
+        means = [table[m].get(lv, (np.nan, 0.0))[0] for lv in levels]
+        stds = [table[m].get(lv, (np.nan, 0.0))[1] for lv in levels]
+        ax.bar(x + (k - (len(methods) - 1) / 2) * width, means, width, yerr=stds, capsize=2, label=m)
+    ax.set_xticks(x)
+    ax.set_xticklabels(levels)
+    ax.set_ylabel(metric)
+    ax.set_ylim(0, 1.05)
+    ax.legend(fontsize=7, ncol=min(3, max(1, len(methods))))
+    if title:
+        ax.set_title(title, fontsize=10)
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def learning_curve(curves: dict[str, dict[str, list[tuple[int, float, float]]]], path: str | Path,
+                   metric: str = "success rate") -> Path:
+    """``curves[level][method] = [(policy step, mean, std), ...]``: one panel per level."""
+    plt = _pyplot()
+    levels = list(curves) or [""]
+    fig, axes = plt.subplots(1, len(levels), figsize=(3.6 * len(levels), 3.2), squeeze=False)
+    for ax, level in zip(axes[0], levels):
+        for method, points in curves.get(level, {}).items():
+            if not points:
+                continue
+            pts = sorted(points)
+            steps = np.array([p[0] for p in pts], dtype=float)
+            mean = np.array([p[1] for p in pts], dtype=float)
+            std = np.array([p[2] for p in pts], dtype=float)
+            ax.plot(steps, mean, marker="o", markersize=3, label=method)
+            ax.fill_between(steps, mean - std, mean + std, alpha=0.15)
+        ax.set_title(level, fontsize=10)
+        ax.set_xlabel("policy training steps")
+        ax.set_ylabel(metric)
+        ax.set_ylim(-0.02, 1.05)
+    axes[0][0].legend(fontsize=7)
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def _save(fig: Any, path: str | Path) -> Path:
+    plt = _pyplot()
+    path = Path(path)
+    try:
+        with atomic_path(path) as tmp:
+            fig.savefig(tmp, format="png", dpi=110)
+    finally:
+        plt.close(fig)
+    return path

@@ -1,0 +1,400 @@
+"""Closed-loop evaluation: drive an agent through N held-out layouts and measure it.
+
+The runner keeps ``num_envs`` environments in this process and steps them in
+lock-step, so a trained policy answers one batched forward pass per control
+step for all running episodes (its D-SPN samples M futures per frame, which
+is where batching pays). Each environment takes the next episode from a queue
+when its current one ends. Rendering is a few milliseconds a frame, far less
+than the policy's forward pass on a CPU, so subprocess environments would buy
+little and cost the scripted oracle its direct view of the layout.
+
+**Held-out layouts.** Training bags cycle through layout seeds that
+:func:`lspe_offline.sim.recorder.layout_seeds` draws from ``[0, 2**31 - 1)``.
+Evaluation layouts are ``EVAL_SEED_BASE + 100_000 · seed + episode`` with
+``EVAL_SEED_BASE = 2**31``: disjoint from every training layout by
+construction, whatever the training seed.
+
+**What the agent sees** is what a robot would: the camera image, the goal in
+the robot's frame (forward, left) and the body velocity (vx, wz) achieved over
+the last step, measured from the pose change as odometry would. Ground truth
+(``info``) is used for the metrics, and by scripted agents only.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import importlib
+import logging
+import math
+import time
+from pathlib import Path
+from typing import Any, Literal
+
+import cv2
+import numpy as np
+from tqdm import tqdm
+
+from lspe_offline.checkpoint import atomic_path, write_json
+from lspe_offline.config import resolve_device, save_config, to_dict
+from lspe_offline.errors import LspeError
+from lspe_offline.evaluation import plots
+from lspe_offline.evaluation.metrics import (
+    CoverageGrid,
+    EpisodeResult,
+    episode_result,
+    format_table,
+    summarize,
+)
+from lspe_offline.evaluation.scripted import Agent, load_agent, policy_image_size
+
+log = logging.getLogger(__name__)
+
+EVAL_SEED_BASE = 2**31
+"""First held-out layout seed; training layout seeds are all below it."""
+SEEDS_PER_EVAL_SEED = 100_000
+"""Layout seeds reserved for each evaluation seed (the most episodes one evaluation can run)."""
+METRICS_JSON = "metrics.json"
+HEATMAP_PNG = "heatmap.png"
+FRAMES_PNG = "frames.png"
+TRAJECTORIES_NPZ = "trajectories.npz"
+IMAGE_KEYS = ("image", "rgb", "pixels", "observation.image")
+
+
+@dataclasses.dataclass
+class EvaluateConfig:
+    """What ``lspe-offline evaluate`` runs."""
+
+    policy: str = "scripted:oracle"
+    """A policy folder (``<train-policy out>/policy``) or scripted:oracle|still|random."""
+    level: Literal["easy", "medium", "hard"] = "easy"
+    """Layout difficulty of the bundled simulator."""
+    episodes: int = 10
+    """Episodes to run, one held-out layout each."""
+    seed: int = 0
+    """Picks the held-out layouts (and seeds the random policy and generic environments)."""
+    out: Path = Path("runs/evaluate")
+    """Output folder: metrics.json, heatmap.png, frames.png, trajectories.npz, config.yaml."""
+    env: str = ""
+    """A Gymnasium id or "module:Class" to evaluate on instead of the bundled simulator."""
+    env_kwargs: dict = dataclasses.field(default_factory=dict)
+    """Keyword arguments (JSON on the command line) for --env's constructor."""
+    image_size: int = 0
+    """Camera side in pixels; 0 takes the policy's training size (64 for scripted policies)."""
+    max_steps: int = 600
+    """Control steps before an episode counts as failed (60 s at 10 Hz)."""
+    num_envs: int = 4
+    """Environments stepped together, so the policy runs batched."""
+    cell: float = 0.5
+    """Side (m) of a coverage cell."""
+    heatmap_episodes: int = 4
+    """Episodes drawn in heatmap.png, one panel each."""
+    frames: int = 8
+    """First-person frames of episode 0 in frames.png."""
+    device: str = "cpu"
+    """Torch device of the policy (cpu, cuda or auto)."""
+    progress: bool = True
+    """Show a progress bar over episodes."""
+
+
+def heldout_layout_seeds(seed: int, episodes: int) -> list[int]:
+    """The evaluation layouts of ``seed``: never a layout the simulator records training bags in."""
+    if episodes > SEEDS_PER_EVAL_SEED:
+        raise LspeError(f"episodes: at most {SEEDS_PER_EVAL_SEED} per evaluation, got {episodes}")
+    if seed < 0:
+        raise LspeError(f"seed: must not be negative, got {seed}")
+    return [EVAL_SEED_BASE + SEEDS_PER_EVAL_SEED * int(seed) + i for i in range(int(episodes))]
+
+
+def goal_in_robot_frame(pose: np.ndarray, goal: np.ndarray) -> np.ndarray:
+    """(forward, left) of ``goal − position`` rotated by −yaw: the goal as the robot sees it."""
+    dx, dy = float(goal[0] - pose[0]), float(goal[1] - pose[1])
+    c, s = math.cos(float(pose[2])), math.sin(float(pose[2]))
+    return np.array([c * dx + s * dy, -s * dx + c * dy], dtype=np.float32)
+
+
+def body_velocity(prev: np.ndarray, pose: np.ndarray, dt: float) -> np.ndarray:
+    """(vx, wz) achieved between two poses: odometry's twist, measured over one control step."""
+    dyaw = (float(pose[2] - prev[2]) + math.pi) % (2 * math.pi) - math.pi
+    mid = float(prev[2]) + dyaw / 2
+    d = np.asarray(pose[:2], dtype=np.float64) - np.asarray(prev[:2], dtype=np.float64)
+    return np.array([(d[0] * math.cos(mid) + d[1] * math.sin(mid)) / dt, dyaw / dt], dtype=np.float32)
+
+
+# --- environments -----------------------------------------------------------------------
+
+
+def _is_nav_env(env: Any) -> bool:
+    from lspe_offline.sim.env import NavEnv
+
+    return isinstance(env.unwrapped, NavEnv)
+
+
+def make_env(cfg: EvaluateConfig, image_size: int) -> Any:
+    """The bundled simulator, or ``cfg.env`` (a Gymnasium id or ``module:Class``)."""
+    if not cfg.env:
+        from lspe_offline.sim.env import NavEnv
+
+        return NavEnv(level=cfg.level, layout_seed=EVAL_SEED_BASE, width=image_size, height=image_size,
+                      max_episode_steps=cfg.max_steps)
+    import gymnasium as gym
+
+    import lspe_offline.sim  # noqa: F401 - registers LspeNav-v0 for --env LspeNav-v0
+
+    if ":" in cfg.env:
+        module_name, _, attr = cfg.env.partition(":")
+        try:
+            cls = getattr(importlib.import_module(module_name), attr)
+        except (ImportError, AttributeError) as exc:
+            raise LspeError(f"env: cannot import {cfg.env!r} ({exc})") from None
+        return cls(**cfg.env_kwargs)
+    try:
+        return gym.make(cfg.env, **cfg.env_kwargs)
+    except gym.error.Error as exc:
+        raise LspeError(f"env: cannot make {cfg.env!r} ({exc})") from None
+
+
+def _image(obs: Any, env_name: str) -> np.ndarray:
+    if isinstance(obs, dict):
+        for key in IMAGE_KEYS:
+            if key in obs:
+                obs = obs[key]
+                break
+        else:
+            raise LspeError(f"env {env_name}: dict observation without an image key ({', '.join(IMAGE_KEYS)})")
+    img = np.asarray(obs)
+    if img.ndim != 3 or img.shape[-1] != 3:
+        raise LspeError(f"env {env_name}: observation must be an RGB image (H, W, 3), got shape {img.shape}")
+    if img.dtype != np.uint8:
+        img = np.clip(img * (255.0 if img.max() <= 1.0 else 1.0), 0, 255).astype(np.uint8)
+    return img
+
+
+def _pose_goal(info: dict[str, Any], env_name: str) -> tuple[np.ndarray, np.ndarray]:
+    if "pose" not in info or "goal" not in info:
+        raise LspeError(f"env {env_name}: info must carry 'pose' (x, y, yaw) and 'goal' (x, y)")
+    pose = np.asarray(info["pose"], dtype=np.float64).reshape(-1)
+    goal = np.asarray(info["goal"], dtype=np.float64).reshape(-1)
+    if pose.shape[0] < 3 or goal.shape[0] < 2:
+        raise LspeError(f"env {env_name}: info 'pose' needs (x, y, yaw) and 'goal' (x, y)")
+    return pose[:3], goal[:2]
+
+
+def layout_grid(layout: Any, cell: float) -> CoverageGrid:
+    """Free floor cells of a simulator layout: cells whose centre lies inside a room."""
+    x0, y0, x1, y1 = layout.bounds
+    return CoverageGrid.from_predicate(
+        lambda x, y: any(r.contains(x, y) for r in layout.rooms), (x0, y0, x1, y1), cell)
+
+
+# --- the rollout ------------------------------------------------------------------------
+
+
+@dataclasses.dataclass
+class Episode:
+    """One episode as it happened: the trace the metrics and pictures are made from."""
+
+    index: int
+    layout_seed: int | None
+    poses: list[np.ndarray]
+    goal: np.ndarray
+    collisions: int = 0
+    reward: float = 0.0
+    success: bool = False
+    steps: int = 0
+    frames: list[np.ndarray] | None = None
+    layout: Any = None
+    result: EpisodeResult | None = None
+
+    @property
+    def xy(self) -> np.ndarray:
+        return np.array([p[:2] for p in self.poses], dtype=np.float64)
+
+
+@dataclasses.dataclass
+class Evaluation:
+    """What :func:`rollout` returns: per-episode traces and results, and their summary."""
+
+    episodes: list[Episode]
+    summary: dict[str, Any]
+    seconds: float
+    steps: int
+
+    @property
+    def results(self) -> list[EpisodeResult]:
+        return [e.result for e in self.episodes if e.result is not None]
+
+
+def rollout(cfg: EvaluateConfig, agent: Agent | None = None) -> Evaluation:
+    """Run ``cfg.episodes`` closed-loop episodes and measure each; writes nothing."""
+    if cfg.episodes < 1:
+        raise LspeError(f"episodes: must be at least 1, got {cfg.episodes}")
+    if cfg.num_envs < 1:
+        raise LspeError(f"num_envs: must be at least 1, got {cfg.num_envs}")
+    if cfg.max_steps < 1:
+        raise LspeError(f"max_steps: must be at least 1, got {cfg.max_steps}")
+    if cfg.cell <= 0:
+        raise LspeError(f"cell: must be positive, got {cfg.cell}")
+    agent = agent if agent is not None else load_agent(cfg.policy, cfg.seed, resolve_device(cfg.device))
+    image_size = cfg.image_size or policy_image_size(agent) or 64
+    env_name = cfg.env or "LspeNav-v0"
+    seeds = heldout_layout_seeds(cfg.seed, cfg.episodes)
+    envs = [make_env(cfg, image_size) for _ in range(min(cfg.num_envs, cfg.episodes))]
+    dt = float(getattr(envs[0].unwrapped, "dt", 0.1))
+    nav = _is_nav_env(envs[0])
+    queue = list(range(cfg.episodes))
+    running: dict[int, Episode] = {}
+    obs: dict[int, np.ndarray] = {}
+    infos: dict[int, dict[str, Any]] = {}
+    states: dict[int, np.ndarray] = {}
+    finished: list[Episode] = []
+    started = time.perf_counter()
+    total_steps = 0
+    bar = tqdm(total=cfg.episodes, desc=f"evaluate {agent.name} {cfg.level if nav else env_name}",
+               unit="ep", disable=not cfg.progress, leave=False)
+
+    def start(slot: int) -> None:
+        index = queue.pop(0)
+        env = envs[slot]
+        if nav:
+            o, info = env.reset(seed=cfg.seed, options={"layout_seed": seeds[index], "level": cfg.level})
+        else:
+            o, info = env.reset(seed=seeds[index] % 2**32)
+        pose, goal = _pose_goal(info, env_name)
+        layout = getattr(env.unwrapped, "layout", None) if nav else None
+        running[slot] = Episode(index, seeds[index] if nav else info.get("layout_seed"), [pose], goal,
+                                frames=[_image(o, env_name)] if index == 0 else None, layout=layout)
+        obs[slot], infos[slot] = _image(o, env_name), info
+        states[slot] = np.zeros(2, dtype=np.float32)
+        agent.begin(slot, env, info)
+
+    try:
+        for slot in range(len(envs)):
+            start(slot)
+        while running:
+            slots = sorted(running)
+            images = np.stack([_resize(obs[s], image_size) for s in slots])
+            goals = np.stack([goal_in_robot_frame(running[s].poses[-1], running[s].goal) for s in slots])
+            state = np.stack([states[s] for s in slots])
+            actions = np.asarray(agent.act(slots, images, goals, state, [infos[s] for s in slots]),
+                                 dtype=np.float32).reshape(len(slots), 2)
+            for slot, action in zip(slots, actions):
+                ep = running[slot]
+                o, reward, terminated, truncated, info = envs[slot].step(action)
+                total_steps += 1
+                pose, goal = _pose_goal(info, env_name)
+                states[slot] = body_velocity(ep.poses[-1], pose, dt)
+                ep.poses.append(pose)
+                ep.goal = goal
+                ep.steps += 1
+                ep.reward += float(reward)
+                ep.collisions += int(bool(info.get("collision", False)))
+                ep.success = bool(info.get("success", terminated and reward > 0))
+                obs[slot], infos[slot] = _image(o, env_name), info
+                if ep.frames is not None:
+                    ep.frames.append(obs[slot])
+                if terminated or truncated or ep.success or ep.steps >= cfg.max_steps:
+                    finished.append(running.pop(slot))
+                    bar.update(1)
+                    if queue:
+                        start(slot)
+    finally:
+        bar.close()
+        for env in envs:
+            env.close()
+
+    finished.sort(key=lambda e: e.index)
+    pooled = None if nav else CoverageGrid.around([e.xy for e in finished], cfg.cell)
+    for ep in finished:
+        if ep.layout is not None:
+            grid = layout_grid(ep.layout, cfg.cell)
+            shortest = ep.layout.shortest_path_length(ep.poses[0][:2], ep.goal)
+        else:
+            grid = pooled
+            shortest = float(np.linalg.norm(ep.goal - ep.poses[0][:2]))
+        ep.result = episode_result(ep.index, ep.layout_seed, ep.success, ep.xy, shortest,
+                                   ep.collisions, grid, ep.steps, ep.reward)
+    summary = summarize([e.result for e in finished])
+    seconds = time.perf_counter() - started
+    summary["seconds"] = seconds
+    summary["steps_per_second"] = total_steps / max(seconds, 1e-9)
+    return Evaluation(finished, summary, seconds, total_steps)
+
+
+def _resize(img: np.ndarray, size: int) -> np.ndarray:
+    if img.shape[0] == size and img.shape[1] == size:
+        return img
+    return cv2.resize(img, (size, size), interpolation=cv2.INTER_AREA)
+
+
+# --- artifacts --------------------------------------------------------------------------
+
+
+def heatmap_panels(evaluation: Evaluation, count: int, cell: float) -> list[plots.HeatmapPanel]:
+    """One panel per episode, over its layout's floor plan when it has one."""
+    episodes = evaluation.episodes[: max(1, count)]
+    pooled = CoverageGrid.around([e.xy for e in evaluation.episodes], cell)
+    panels = []
+    for ep in episodes:
+        r = ep.result
+        title = (f"ep {ep.index}" + (f" · layout {ep.layout_seed - EVAL_SEED_BASE}"
+                                     if ep.layout_seed is not None and ep.layout_seed >= EVAL_SEED_BASE else "")
+                 + f"\n{'success' if r.success else 'fail'} · SPL {r.spl:.2f} · cov {r.coverage:.2f}")
+        if ep.layout is not None:
+            plan, transform = ep.layout.floor_plan(px_per_m=20.0)
+            panels.append(plots.HeatmapPanel([ep.xy], layout_grid(ep.layout, cell), plan, transform,
+                                             tuple(ep.poses[0][:2]), tuple(ep.goal), title))
+        else:
+            panels.append(plots.HeatmapPanel([ep.xy], pooled, None, None, tuple(ep.poses[0][:2]),
+                                             tuple(ep.goal), title))
+    return panels
+
+
+def write_artifacts(cfg: EvaluateConfig, evaluation: Evaluation, agent_name: str,
+                    pictures: bool = True) -> dict[str, Path]:
+    """metrics.json (last, so its presence means the rest is there), pictures, traces, config."""
+    out = Path(cfg.out)
+    out.mkdir(parents=True, exist_ok=True)
+    paths: dict[str, Path] = {}
+    with atomic_path(out / "config.yaml") as tmp:
+        save_config(cfg, tmp.parent, tmp.name)
+    paths["config"] = out / "config.yaml"
+    with atomic_path(out / TRAJECTORIES_NPZ) as tmp:
+        with open(tmp, "wb") as fh:
+            np.savez_compressed(fh, **{f"episode_{e.index}": np.array(e.poses) for e in evaluation.episodes})
+    paths["trajectories"] = out / TRAJECTORIES_NPZ
+    if pictures:
+        title = f"{agent_name} · {cfg.env or cfg.level} · success {evaluation.summary['success_rate']:.2f}"
+        paths["heatmap"] = plots.coverage_heatmap(
+            heatmap_panels(evaluation, cfg.heatmap_episodes, cfg.cell), out / HEATMAP_PNG, title)
+        first = evaluation.episodes[0]
+        if first.frames:
+            paths["frames"] = plots.frame_strip(first.frames, out / FRAMES_PNG, count=cfg.frames)
+    metrics = {
+        "policy": agent_name,
+        "env": cfg.env or "LspeNav-v0",
+        "level": cfg.level if not cfg.env else None,
+        "seed": cfg.seed,
+        "layout_seeds": [e.layout_seed for e in evaluation.episodes],
+        "summary": evaluation.summary,
+        "episodes": [e.result.to_dict() for e in evaluation.episodes],
+        "config": to_dict(cfg),
+    }
+    with atomic_path(out / METRICS_JSON) as tmp:
+        write_json(tmp, metrics)
+    paths["metrics"] = out / METRICS_JSON
+    return paths
+
+
+def evaluate(cfg: EvaluateConfig, pictures: bool = True) -> tuple[Evaluation, dict[str, Path]]:
+    """Roll the policy out, then write its metrics (and, with ``pictures``, heatmap and frames)."""
+    agent = load_agent(cfg.policy, cfg.seed, resolve_device(cfg.device))
+    evaluation = rollout(cfg, agent)
+    paths = write_artifacts(cfg, evaluation, agent.name, pictures=pictures)
+    log.info("evaluated %s on %d episodes: success %.2f, SPL %.2f (%.1f s)", agent.name,
+             len(evaluation.episodes), evaluation.summary["success_rate"], evaluation.summary["spl"],
+             evaluation.seconds)
+    return evaluation, paths
+
+
+def metrics_table(evaluation: Evaluation, title: str | None = None) -> str:
+    return format_table(evaluation.summary, title)

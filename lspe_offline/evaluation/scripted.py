@@ -1,0 +1,141 @@
+"""The agents a closed-loop rollout can drive: a trained policy, or a scripted reference.
+
+Every agent answers one batched call per control step,
+``act(slots, images, goals, states, infos) -> actions [B, 2]``, over the
+environments (``slots``) whose episodes are still running, and is told when a
+slot starts a new episode (``begin``). A trained :class:`Policy` only needs
+the images, goals and states; scripted ones may look at ``info`` and the
+environment, which is why they exist: they give reference rows of known
+outcome.
+
+- ``scripted:oracle`` follows the layout's shortest path (the simulator's
+  :func:`~lspe_offline.sim.behaviour.follow_path`): the upper bound, SPL ≈ 1.
+- ``scripted:still`` never moves: the lower bound, success 0, coverage ≈ 0.
+- ``scripted:random`` draws each command uniformly in the robot's limits from
+  a seeded generator: what no learning at all looks like.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any, Protocol
+
+import numpy as np
+
+from lspe_offline.data.features import VX_LIMITS, WZ_LIMITS
+from lspe_offline.errors import LspeError
+
+SCRIPTED_PREFIX = "scripted:"
+
+
+class Agent(Protocol):
+    """What a rollout drives."""
+
+    name: str
+
+    def begin(self, slot: int, env: Any, info: dict[str, Any]) -> None:
+        """Slot ``slot`` starts an episode in ``env`` (reset's ``info``)."""
+
+    def act(self, slots: list[int], images: np.ndarray, goals: np.ndarray, states: np.ndarray,
+            infos: list[dict[str, Any]]) -> np.ndarray:
+        """Commands (vx, wz) [B, 2] for the running slots."""
+
+
+class StillAgent:
+    """Commands zero velocity forever."""
+
+    name = "scripted:still"
+
+    def begin(self, slot: int, env: Any, info: dict[str, Any]) -> None:
+        return None
+
+    def act(self, slots, images, goals, states, infos) -> np.ndarray:
+        return np.zeros((len(slots), 2), dtype=np.float32)
+
+
+class RandomAgent:
+    """Uniform random commands within the robot's limits, from one seeded generator."""
+
+    name = "scripted:random"
+
+    def __init__(self, seed: int = 0):
+        self.rng = np.random.default_rng(seed)
+
+    def begin(self, slot: int, env: Any, info: dict[str, Any]) -> None:
+        return None
+
+    def act(self, slots, images, goals, states, infos) -> np.ndarray:
+        low = np.array([VX_LIMITS[0], WZ_LIMITS[0]])
+        high = np.array([VX_LIMITS[1], WZ_LIMITS[1]])
+        return self.rng.uniform(low, high, size=(len(slots), 2)).astype(np.float32)
+
+
+class OracleAgent:
+    """Drives the layout's shortest path from the episode's start to its goal.
+
+    Needs the simulator's layout (``env.unwrapped.layout``), so it works on
+    ``LspeNav-v0`` and on any environment that exposes one with a
+    ``shortest_path(a, b)`` method.
+    """
+
+    name = "scripted:oracle"
+
+    def __init__(self) -> None:
+        self.followers: dict[int, Any] = {}
+
+    def begin(self, slot: int, env: Any, info: dict[str, Any]) -> None:
+        from lspe_offline.sim.behaviour import PathFollower
+
+        layout = getattr(env.unwrapped, "layout", None)
+        if layout is None or not hasattr(layout, "shortest_path"):
+            raise LspeError("policy scripted:oracle: the environment has no layout with "
+                            "shortest_path (env.unwrapped.layout); use it on LspeNav-v0")
+        pose = np.asarray(info["pose"], dtype=np.float64)
+        goal = np.asarray(info["goal"], dtype=np.float64)
+        self.followers[slot] = PathFollower(layout.shortest_path(pose[:2], goal[:2]))
+
+    def act(self, slots, images, goals, states, infos) -> np.ndarray:
+        out = np.zeros((len(slots), 2), dtype=np.float32)
+        for k, (slot, info) in enumerate(zip(slots, infos)):
+            out[k] = self.followers[slot].command(np.asarray(info["pose"], dtype=np.float64))
+        return out
+
+
+class PolicyAgent:
+    """A trained, deployable policy (``Policy.load(folder)``), acting on all running slots at once."""
+
+    def __init__(self, policy: Any, name: str):
+        self.policy = policy
+        self.name = name
+
+    def begin(self, slot: int, env: Any, info: dict[str, Any]) -> None:
+        return None
+
+    def act(self, slots, images, goals, states, infos) -> np.ndarray:
+        return np.asarray(self.policy.act_batch(images, goals, states), dtype=np.float32)
+
+
+SCRIPTED = {"oracle": OracleAgent, "still": StillAgent, "random": RandomAgent}
+
+
+def load_agent(spec: str | Path, seed: int = 0, device: str = "cpu") -> Agent:
+    """``scripted:oracle|still|random``, or the folder of a trained policy."""
+    text = str(spec)
+    if text.startswith(SCRIPTED_PREFIX):
+        kind = text[len(SCRIPTED_PREFIX):]
+        if kind not in SCRIPTED:
+            raise LspeError(f"policy: unknown scripted policy {kind!r}; one of "
+                            f"{', '.join(SCRIPTED_PREFIX + k for k in SCRIPTED)}")
+        return RandomAgent(seed) if kind == "random" else SCRIPTED[kind]()
+    path = Path(text)
+    if not path.is_dir():
+        raise LspeError(f"policy: {path} is neither a policy folder nor scripted:oracle|still|random")
+    from lspe_offline.policy.inference import Policy
+
+    return PolicyAgent(Policy.load(path, device=device), name=str(path))
+
+
+def policy_image_size(agent: Agent) -> int | None:
+    """The square image side a trained policy was trained on; None for scripted agents."""
+    policy = getattr(agent, "policy", None)
+    return int(policy.image_size) if policy is not None and hasattr(policy, "image_size") else None

@@ -1,0 +1,224 @@
+"""Closed-loop evaluation: metric maths, scripted policies of known outcome, pictures, any-env support."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import cv2
+import gymnasium as gym
+import numpy as np
+import pytest
+
+from lspe_offline.errors import LspeError
+from lspe_offline.evaluation.metrics import (
+    CoverageGrid,
+    densify,
+    episode_result,
+    path_length,
+    spl,
+    summarize,
+)
+from lspe_offline.evaluation.plots import bar_chart, frame_strip, learning_curve
+from lspe_offline.evaluation.rollout import (
+    EVAL_SEED_BASE,
+    EvaluateConfig,
+    body_velocity,
+    evaluate,
+    goal_in_robot_frame,
+    heldout_layout_seeds,
+    rollout,
+)
+from lspe_offline_cli.main import main
+
+
+# --- maths ------------------------------------------------------------------------------
+
+
+def test_spl_is_success_times_shortest_over_driven():
+    assert spl(True, 5.0, 10.0) == pytest.approx(0.5)
+    assert spl(True, 5.0, 5.0) == pytest.approx(1.0)
+    # Driving less than the shortest path (it is measured between waypoints) cannot beat 1.
+    assert spl(True, 5.0, 4.0) == pytest.approx(1.0)
+    assert spl(False, 5.0, 5.0) == 0.0
+    assert spl(True, 0.0, 3.0) == 1.0
+
+
+def test_path_length_and_densify():
+    xy = np.array([[0.0, 0.0], [3.0, 4.0], [3.0, 0.0]])
+    assert path_length(xy) == pytest.approx(9.0)
+    assert path_length(xy[:1]) == 0.0
+    dense = densify(xy, 0.5)
+    assert np.allclose(dense[0], xy[0]) and np.allclose(dense[-1], xy[-1])
+    assert np.linalg.norm(np.diff(dense, axis=0), axis=1).max() <= 0.5 + 1e-9
+    assert path_length(dense) == pytest.approx(9.0)
+
+
+def test_coverage_counts_free_cells_crossed_even_in_one_jump():
+    free = np.ones((4, 4), dtype=bool)
+    free[3, :] = False  # a wall row: never in the denominator, never counted
+    grid = CoverageGrid.from_mask(free, origin=(0.0, 0.0), cell=1.0)
+    # One straight jump across row 0 (y = 0.5) from x = 0.2 to x = 3.8: four cells.
+    assert grid.coverage(np.array([[0.2, 0.5], [3.8, 0.5]])) == pytest.approx(4 / 12)
+    # Points outside the grid and on non-free cells add nothing.
+    assert grid.coverage(np.array([[-5.0, -5.0], [0.5, 3.5]])) == pytest.approx(0.0)
+    assert grid.visits(np.array([[0.5, 0.5], [0.5, 0.5]]))[0, 0] == 2
+
+
+def test_pose_grid_of_an_unknown_floor_is_the_union_of_visits():
+    a = np.array([[0.1, 0.1], [1.9, 0.1]])
+    b = np.array([[0.1, 0.1], [0.1, 1.9]])
+    grid = CoverageGrid.around([a, b], cell=1.0)
+    assert grid.free.sum() == 3
+    assert grid.coverage(a) == pytest.approx(2 / 3)
+
+
+def test_summary_means_and_steps_to_goal_over_successes_only():
+    grid = CoverageGrid.from_mask(np.ones((2, 2), bool), (0.0, 0.0), 1.0)
+    ok = episode_result(0, 1, True, np.array([[0.5, 0.5], [1.5, 0.5]]), 1.0, 0, grid, steps=10)
+    bad = episode_result(1, 2, False, np.array([[0.5, 0.5], [0.5, 0.5]]), 1.0, 3, grid, steps=30)
+    s = summarize([ok, bad])
+    assert s["success_rate"] == 0.5
+    assert s["spl"] == pytest.approx(0.5)
+    assert s["steps_to_goal"] == 10
+    assert s["collisions"] == pytest.approx(1.5)
+    assert s["collision_rate"] == pytest.approx(3 / 40)
+    assert s["coverage"] == pytest.approx((0.5 + 0.25) / 2)
+    assert summarize([bad])["steps_to_goal"] is None
+
+
+def test_goal_in_robot_frame_and_body_velocity():
+    # Facing north (+y), a goal 2 m north is 2 m ahead; one 1 m east is 1 m to the right.
+    pose = np.array([1.0, 1.0, math.pi / 2])
+    assert np.allclose(goal_in_robot_frame(pose, np.array([1.0, 3.0])), [2.0, 0.0], atol=1e-6)
+    assert np.allclose(goal_in_robot_frame(pose, np.array([2.0, 1.0])), [0.0, -1.0], atol=1e-6)
+    # Driving 0.05 m forward while turning 0.1 rad in 0.1 s: vx 0.5, wz 1.0 (across the ±π wrap too).
+    prev = np.array([0.0, 0.0, math.pi - 0.05])
+    now = np.array([0.05 * math.cos(math.pi), 0.05 * math.sin(math.pi), -math.pi + 0.05])
+    assert np.allclose(body_velocity(prev, now, 0.1), [0.5, 1.0], atol=1e-3)
+
+
+def test_heldout_layouts_never_meet_training_layouts():
+    from lspe_offline.sim.recorder import SimConfig, layout_seeds
+
+    held = heldout_layout_seeds(3, 50)
+    assert len(set(held)) == 50 and min(held) >= EVAL_SEED_BASE
+    assert set(held).isdisjoint(heldout_layout_seeds(4, 50))
+    for seed in range(5):
+        assert max(layout_seeds(SimConfig(seed=seed, layouts=64))) < EVAL_SEED_BASE
+
+
+# --- closed loop on the simulator ---------------------------------------------------------
+
+
+def test_oracle_reaches_easy_goals_with_spl_near_one(tmp_path):
+    cfg = EvaluateConfig(policy="scripted:oracle", level="easy", episodes=3, seed=0, out=tmp_path,
+                         image_size=32, num_envs=3, progress=False)
+    evaluation, paths = evaluate(cfg)
+    s = evaluation.summary
+    assert s["success_rate"] == 1.0
+    assert s["spl"] > 0.95
+    assert s["collisions"] == 0
+    assert 0.0 < s["coverage"] < 0.5
+    assert s["steps_to_goal"] < cfg.max_steps
+
+    metrics = json.loads((tmp_path / "metrics.json").read_text())
+    assert metrics["summary"]["success_rate"] == 1.0
+    assert len(metrics["episodes"]) == 3
+    assert min(metrics["layout_seeds"]) >= EVAL_SEED_BASE
+    assert (tmp_path / "config.yaml").is_file()
+    heat = cv2.imread(str(paths["heatmap"]))
+    assert heat is not None and heat.shape[0] > 100 and heat.shape[1] > 3 * 100
+    frames = cv2.imread(str(paths["frames"]))
+    # 8 frames of 32 px enlarged 3x to reach 96 px, 2 px gaps between them.
+    assert frames.shape == (96, 8 * 96 + 7 * 2, 3)
+    assert not list(tmp_path.glob(".*tmp*"))
+
+
+def test_still_policy_fails_and_covers_almost_nothing(tmp_path):
+    cfg = EvaluateConfig(policy="scripted:still", level="easy", episodes=2, out=tmp_path,
+                         image_size=32, max_steps=20, progress=False)
+    s = rollout(cfg).summary
+    assert s["success_rate"] == 0.0 and s["spl"] == 0.0
+    assert s["steps_to_goal"] is None
+    assert s["path_length"] == 0.0
+    assert s["coverage"] < 0.02
+
+
+def test_random_policy_is_seeded(tmp_path):
+    cfg = EvaluateConfig(policy="scripted:random", level="easy", episodes=1, out=tmp_path,
+                         image_size=32, max_steps=25, progress=False)
+    a, b = rollout(cfg), rollout(cfg)
+    assert np.allclose(a.episodes[0].xy, b.episodes[0].xy)
+    assert a.summary["path_length"] > 0
+
+
+# --- any Gymnasium environment -------------------------------------------------------------
+
+
+class PointEnv(gym.Env):
+    """A point robot on an open plane: RGB noise for eyes, pose and goal in info."""
+
+    def __init__(self, size: int = 16):
+        self.observation_space = gym.spaces.Box(0, 255, (size, size, 3), np.uint8)
+        self.action_space = gym.spaces.Box(-1.0, 1.0, (2,), np.float32)
+        self.size = size
+        self.dt = 0.1
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        self.pose = np.zeros(3)
+        self.goal = np.array([1.0, 0.0])
+        return self._obs(), self._info()
+
+    def step(self, action):
+        vx, wz = float(action[0]), float(action[1])
+        self.pose = self.pose + np.array([vx * math.cos(self.pose[2]) * self.dt,
+                                          vx * math.sin(self.pose[2]) * self.dt, wz * self.dt])
+        success = bool(np.linalg.norm(self.pose[:2] - self.goal) < 0.2)
+        return self._obs(), float(success), success, False, self._info() | {"success": success}
+
+    def _obs(self):
+        return self.np_random.integers(0, 255, (self.size, self.size, 3), dtype=np.uint8)
+
+    def _info(self):
+        return {"pose": self.pose.copy(), "goal": self.goal.copy()}
+
+
+def test_any_env_with_pose_and_goal_in_info(tmp_path):
+    cfg = EvaluateConfig(policy="scripted:random", env=f"{__name__}:PointEnv", env_kwargs={"size": 16},
+                         episodes=3, num_envs=2, max_steps=40, out=tmp_path, image_size=16,
+                         progress=False)
+    evaluation, paths = evaluate(cfg)
+    assert evaluation.summary["episodes"] == 3
+    assert 0.0 < evaluation.summary["coverage"] <= 1.0
+    assert paths["heatmap"].is_file() and paths["frames"].is_file()
+    assert json.loads(paths["metrics"].read_text())["env"] == cfg.env
+    with pytest.raises(LspeError, match="layout"):
+        rollout(EvaluateConfig(policy="scripted:oracle", env=cfg.env, episodes=1, out=tmp_path,
+                               progress=False))
+
+
+def test_bad_inputs_are_one_line_errors(tmp_path, capsys):
+    assert main(["evaluate", "--policy", "scripted:teleport", "--out", str(tmp_path)]) == 2
+    assert "scripted:oracle" in capsys.readouterr().err
+    assert main(["evaluate", "--policy", str(tmp_path / "missing"), "--out", str(tmp_path)]) == 2
+    assert main(["evaluate", "--env", "no_such_module:Env", "--policy", "scripted:still",
+                 "--out", str(tmp_path)]) == 2
+    with pytest.raises(LspeError, match="episodes"):
+        rollout(EvaluateConfig(episodes=0, out=tmp_path))
+
+
+# --- pictures -----------------------------------------------------------------------------
+
+
+def test_frame_strip_bars_and_curves_are_written(tmp_path):
+    frames = [np.full((64, 64, 3), i * 20, np.uint8) for i in range(5)]
+    strip = cv2.imread(str(frame_strip(frames, tmp_path / "f.png", count=8)))
+    assert strip.shape == (128, 5 * 128 + 4 * 2, 3)
+    table = {"LSPE": {"easy": (0.9, 0.1), "hard": (0.5, 0.2)}, "RND": {"easy": (0.6, 0.1)}}
+    assert cv2.imread(str(bar_chart(table, tmp_path / "bars.png"))) is not None
+    curves = {"easy": {"LSPE": [(0, 0.1, 0.0), (100, 0.5, 0.1)], "RND": [(100, 0.2, 0.05)]}}
+    assert cv2.imread(str(learning_curve(curves, tmp_path / "curve.png"))) is not None
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["bars.png", "curve.png", "f.png"]
