@@ -379,3 +379,24 @@ def test_hold_last_and_grid_phase() -> None:
     assert grid[0] == 1_002_000_000 and len(grid) == 3
     vals, had = align.hold_last(cmd_t, np.array([[1.0], [2.0], [3.0]]), grid, lookahead_ns=30_000_000)
     assert vals.ravel().tolist() == [1.0, 2.0, 3.0] and had.all()
+
+
+# --- against the simulator --------------------------------------------------------------------
+
+
+def test_simulator_round_trip(tmp_path: Path) -> None:
+    sim = pytest.importorskip("lspe_offline.sim")
+    result = sim.simulate(sim.SimConfig(level="easy", runs=2, seed=0, out=tmp_path / "sim.mcap",
+                                        max_run_seconds=6.0, image_width=64, image_height=64))
+    report = convert(result.path, tmp_path / "ds", cfg())
+    ds = load(tmp_path / "ds")
+    col = columns(ds)
+    assert ds.num_episodes == len(result.runs)
+    for e, run in enumerate(result.runs):
+        sel = col["episode_index"] == e
+        assert abs(int(sel.sum()) - len(run.t_ns)) <= 1
+        n = min(int(sel.sum()), len(run.t_ns))
+        np.testing.assert_allclose(col[F.ACTION][sel][:n], run.cmd[:n], atol=1e-4)
+        np.testing.assert_allclose(col[F.POSE][sel][:n, :2], run.pose[:n, :2], atol=0.05)
+        assert bool(col[F.REWARD][sel].sum() > 0) == run.success
+    assert report.worst_align_error_ms < 75.0

@@ -445,16 +445,34 @@ def _write_episode(ds: Any, ep: EpisodeFrames, task: str) -> None:
 
 
 @contextlib.contextmanager
-def _quiet_encoders() -> Iterator[None]:
-    """Silence SVT-AV1's banner and the datasets library's per-episode progress bars."""
+def _lerobot_writer_settings() -> Iterator[None]:
+    """Quiet SVT-AV1 and the datasets progress bars; skip LeRobot's no-op per-row image embedding.
+
+    ``save_episode`` runs ``embed_images`` on every episode: a per-row
+    ``datasets.map`` that embeds image files into parquet. A dataset whose
+    images are all videos has nothing to embed, yet the map cost more per
+    frame than decoding its JPEG (see ``bench/convert.py``), so it is skipped
+    exactly when no column needs embedding, and runs unchanged otherwise.
+    """
     import datasets
+    from datasets.features.features import require_storage_embed
+    from lerobot.datasets import dataset_writer
+
+    original = dataset_writer.embed_images
+
+    def embed_images(dataset: Any) -> Any:
+        if not any(require_storage_embed(f) for f in dataset.features.values()):
+            return dataset
+        return original(dataset)
 
     os.environ.setdefault("SVT_LOG", "1")
     was_enabled = datasets.is_progress_bar_enabled()
     datasets.disable_progress_bars()
+    dataset_writer.embed_images = embed_images
     try:
         yield
     finally:
+        dataset_writer.embed_images = original
         if was_enabled:
             datasets.enable_progress_bars()
 
@@ -528,7 +546,7 @@ def convert(bags: Sequence[str | Path] | str | Path, out: str | Path | None = No
     errors_ms: list[np.ndarray] = []
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
-    with _quiet_encoders(), atomic_path(out, overwrite=cfg.overwrite) as tmp:
+    with _lerobot_writer_settings(), atomic_path(out, overwrite=cfg.overwrite) as tmp:
         ds = LeRobotDataset.create(
             repo_id=cfg.repo_id, fps=cfg.fps, features=dataset_features(cfg.image_size),
             root=tmp, robot_type=topic_map.robot_type, use_videos=True,
