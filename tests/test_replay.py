@@ -42,7 +42,7 @@ def scalar_series(entities: dict, path: str) -> tuple[np.ndarray, np.ndarray]:
     cols = entities[path]
     frames = np.asarray(cols[ent.FRAME_TIMELINE])
     values = np.asarray([v[0] for v in cols["Scalars:scalars"]], np.float64)
-    order = np.argsort(frames)
+    order = np.argsort(frames, kind="stable")
     return frames[order], values[order]
 
 
@@ -252,3 +252,77 @@ def test_model_and_policy_views_and_relabel_equality(tmp_path: Path) -> None:
     frames, f_one = scalar_series(entities, ent.REWARD_EXPLORATION)
     assert list(frames) == list(range(10, 20))
     np.testing.assert_allclose(f_one, expected[10:20], rtol=1e-6, atol=0)
+
+
+# --- the acceptance test: a simulated run, its conversion, a checkpoint and a policy ----
+
+
+@pytest.fixture(scope="module")
+def sim_run(tmp_path_factory: pytest.TempPathFactory) -> dict:
+    """Two short simulated runs, converted once into a private cache."""
+    from lspe_offline.data.sources import open_training_data
+    from lspe_offline.sim import SimConfig, simulate
+
+    root = tmp_path_factory.mktemp("sim")
+    bag = root / "runs.mcap"
+    simulate(SimConfig(runs=2, seed=0, out=bag, max_run_seconds=4.0, layouts=2))
+    cache = root / "cache"
+    dataset = open_training_data(bag, cache_dir=cache)
+    ckpt = tiny_checkpoint(root / "ckpt", size=int(dataset.images.shape[1]))
+    return {"bag": bag, "cache": cache, "dataset": dataset, "ckpt": ckpt,
+            "policy": tiny_policy(root / "policy", ckpt)}
+
+
+def test_simulated_run_with_checkpoint_and_policy(sim_run: dict, tmp_path: Path) -> None:
+    from lspe_offline.bags.reader import BagReader
+    from lspe_offline.rewards.relabel import RelabelConfig, relabel
+
+    bag, dataset = sim_run["bag"], sim_run["dataset"]
+    cfg = ReplayConfig(data=bag, checkpoint=sim_run["ckpt"], policy=sim_run["policy"],
+                       out=tmp_path / "sim.rrd", cache_dir=sim_run["cache"], seed=5, batch_size=32)
+    out = replay(cfg)
+    verify(out)
+    entities = read_entities(out)
+    expected_entities = {
+        ent.CAMERA, ent.MAP_FLOOR, ent.MAP_ROBOT, ent.MAP_HEADING, ent.MAP_TRAIL, ent.MAP_GOAL,
+        ent.REWARD_TASK, ent.REWARD_EXPLORATION, ent.UNCERTAINTY,
+        *(f"{root}/{leaf}" for root in (ent.LATENT_U, ent.LATENT_Z)
+          for leaf in (ent.TRAJECTORY, ent.CURRENT, ent.SAMPLES)),
+        f"{ent.LATENT_Z}/{ent.ACTUAL_FUTURE}",
+        *(f"{c}/{who}" for c in (ent.COMMAND_VX, ent.COMMAND_WZ) for who in (ent.RECORDED, ent.POLICY)),
+    }
+    assert expected_entities <= set(entities), expected_entities - set(entities)
+
+    # Every camera message of the bag is a frame, with the bag's JPEG bytes and clock.
+    camera_msgs = sum(1 for _ in BagReader(bag).messages(["/camera/image_raw/compressed"], decode=False))
+    cam = entities[ent.CAMERA]
+    assert sorted(cam[ent.FRAME_TIMELINE]) == list(range(camera_msgs))
+    assert len(cam[ent.BAG_TIMELINE]) == camera_msgs
+    assert bytes(cam["EncodedImage:blob"][0][0])[:2] == b"\xff\xd8"
+    # The model scored every row of the converted dataset, each shown at its own camera frame.
+    n = len(dataset)
+    assert n < camera_msgs  # 10 fps rows under a 15 Hz camera
+    frames, f_logged = scalar_series(entities, ent.REWARD_EXPLORATION)
+    assert len(f_logged) == n and np.all(np.diff(frames) >= 0)
+    samples = entities[f"{ent.LATENT_U}/{ent.SAMPLES}"]["Points3D:positions"]
+    assert len(samples) == n and {len(s) for s in samples} == {cfg.num_samples}
+
+    expected = relabel(RelabelConfig(data=bag, checkpoint=sim_run["ckpt"], seed=5, batch_size=32,
+                                     device="cpu", progress=False),
+                       dataset=dataset, write=False).columns["bonus"]
+    np.testing.assert_array_equal(f_logged.astype(np.float32), expected)
+    _, task = scalar_series(entities, ent.REWARD_TASK)
+    np.testing.assert_array_equal(task, np.asarray(dataset.reward, np.float32).reshape(-1))
+    _, policy_vx = scalar_series(entities, f"{ent.COMMAND_VX}/{ent.POLICY}")
+    assert len(policy_vx) == n and np.all(np.isfinite(policy_vx))
+
+
+def test_cli_replays_a_simulated_bag(sim_run: dict, tmp_path: Path) -> None:
+    from lspe_offline_cli.main import main
+
+    out = tmp_path / "cli.rrd"
+    assert main(["replay", "--data", str(sim_run["bag"]), "--out", str(out), "--episodes", "1"]) == 0
+    verify(out)
+    plans = read_entities(out)[ent.MAP_FLOOR]
+    assert len(plans[ent.FRAME_TIMELINE]) == 1  # the one episode's floor plan
+    assert main(["replay", "--data", str(sim_run["bag"]), "--out", str(tmp_path / "x.txt")]) == 2

@@ -163,6 +163,8 @@ def policy_actions(policy_path: Path, dataset, batch_size: int, device: str) -> 
     states = np.asarray(dataset.state, np.float32)
     parts = []
     for a in tqdm(range(0, len(images), batch_size), desc="policy", leave=False):
-        act = policy.act_batch(images[a:a + batch_size], goals[a:a + batch_size], states[a:a + batch_size])
+        # A copy per batch: the dataset's images are a read-only memory map.
+        act = policy.act_batch(np.array(images[a:a + batch_size]), goals[a:a + batch_size],
+                               states[a:a + batch_size])
         parts.append(np.asarray(act, np.float32))
     return np.concatenate(parts) if parts else np.zeros((0, 2), np.float32)

@@ -41,10 +41,12 @@ from lspe_offline.replay.foresight import Foresight, compute_foresight, policy_a
 from lspe_offline.replay.pca import PCA
 from lspe_offline.replay.run import (
     RunFrames,
+    converted_frame_times,
     filter_episodes,
     frame_times_ns,
     frames_from_bag,
     frames_from_dataset,
+    lerobot_root,
 )
 
 log = logging.getLogger(__name__)
@@ -70,6 +72,8 @@ class ReplayConfig:
     """Only these episodes (comma-separated ids); all when unset."""
     topic_map: Path | None = None
     """Topic map YAML for a bag (default datasets/go2.yaml)."""
+    cache_dir: Path | None = None
+    """Where a bag's conversion is cached (default: the data stage's cache, as pretrain and relabel use)."""
     num_samples: int = 8
     """M: D-SPN samples per frame (Eq. 9)."""
     ddim_steps: int = 10
@@ -207,19 +211,20 @@ def dataset_markers(dataset, data: Path) -> dict[int, dict]:
     """Episode -> start marker, from the conversion report a converted dataset carries."""
     from lspe_offline.checkpoint import read_json
 
-    for root in (getattr(dataset, "root", None), data):
-        if root is None:
-            continue
-        report = Path(root) / "meta" / "lspe_conversion.json"
-        if report.is_file():
-            summaries = read_json(report).get("episode_summaries", [])
-            return {int(s["episode_index"]): s["marker"] for s in summaries if s.get("marker")}
-    return {}
+    root = lerobot_root(dataset, data)
+    report = None if root is None else root / "meta" / "lspe_conversion.json"
+    if report is None or not report.is_file():
+        return {}
+    summaries = read_json(report).get("episode_summaries", [])
+    return {int(s["episode_index"]): s["marker"] for s in summaries if s.get("marker")}
 
 
-def _match_rows_to_frames(dataset, frames: RunFrames) -> np.ndarray | None:
-    """For each dataset row, the bag frame nearest its time; None when the dataset kept no clock."""
+def _match_rows_to_frames(dataset, frames: RunFrames, bag: Path) -> np.ndarray | None:
+    """For each dataset row, the bag frame nearest its time (the image the converter took);
+    None when the row times cannot be recovered."""
     t = frame_times_ns(dataset)
+    if t is None:
+        t = converted_frame_times(bag, dataset)
     if t is None or frames.time_ns is None:
         return None
     order = np.argsort(frames.time_ns, kind="stable")
@@ -241,12 +246,13 @@ def prepare(cfg: ReplayConfig, dataset=None) -> ReplayView:
         if not bag and not (data / "meta").is_dir():
             raise LspeError(f"{data}: not an MCAP bag, a ros2 bag directory or a LeRobot dataset "
                             "(no meta/ folder)")
-        dataset = open_dataset(data)
+        dataset = open_dataset(data, cfg.cache_dir)
     if bag and wants_model:
-        pos = _match_rows_to_frames(dataset, frames)
+        pos = _match_rows_to_frames(dataset, frames, data)
         if pos is None:
-            log.warning("%s: its converted dataset keeps no bag clock per frame, so replay shows "
-                        "the dataset's frames (decoded) instead of the bag's JPEG stream", data)
+            log.warning("%s: the bag time of its converted dataset's rows could not be recovered, "
+                        "so replay shows the dataset's frames (decoded) instead of the bag's "
+                        "JPEG stream", data)
             bag = False
     if not bag:
         frames = frames_from_dataset(dataset, data, dataset_markers(dataset, data))

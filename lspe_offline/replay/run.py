@@ -261,3 +261,58 @@ def frame_times_ns(dataset) -> np.ndarray | None:
             return value.astype(np.int64)
     return None
 
+
+
+def converted_frame_times(bag: str | Path, dataset) -> np.ndarray | None:
+    """The bag time of every row of ``bag``'s converted dataset, or None when it cannot be told.
+
+    A converted dataset keeps LeRobot's per-episode timestamps, not the bag's
+    clock. The clock is recovered by running the converter's own episode split
+    and grid alignment again over the bag, with the config its conversion
+    report recorded, but with no image decoding (the grid does not depend on
+    pixels). The result is trusted only if every episode comes out with the
+    dataset's length.
+    """
+    from lspe_offline.checkpoint import read_json
+    from lspe_offline.config import from_dict
+    from lspe_offline.data.convert import REPORT_FILE, ConvertConfig, align_episode
+    from lspe_offline.data.episodes import split_episodes
+
+    root = lerobot_root(dataset)
+    if root is None or not (Path(root) / REPORT_FILE).is_file():
+        return None
+    report = read_json(Path(root) / REPORT_FILE)
+    known = {f for f in ConvertConfig.__dataclass_fields__}
+    cfg = from_dict(ConvertConfig, {k: v for k, v in report.get("config", {}).items() if k in known},
+                    source=str(Path(root) / REPORT_FILE))
+    reader = BagReader(bag)
+    roles = TopicMap.load(cfg.topic_map).resolve(reader.topics(), str(bag))
+    split = cfg.split if cfg.split != "auto" else ("marker" if "episode" in roles else "gap")
+    blank = np.zeros((cfg.image_size, cfg.image_size, 3), np.uint8)
+    times: list[np.ndarray] = []
+    messages = tqdm(reader.messages(sorted(set(roles.values()))), desc="bag clock", unit="msg",
+                    leave=False)
+    for buf in split_episodes(messages, roles, Path(bag), split, cfg.gap_s, cfg.duration_s):
+        ep = align_episode(buf, cfg, lambda msg, topic: blank, roles["camera"])
+        if ep is not None and len(ep) >= cfg.min_episode_frames:
+            times.append(np.asarray(ep.t_ns, np.int64))
+    episode = np.asarray(dataset.episode_index).astype(np.int64)
+    lengths = [int((episode == e).sum()) for e in np.unique(episode)]
+    if [len(t) for t in times] != lengths:
+        log.warning("%s: re-aligning the bag gave episode lengths %s, the dataset has %s",
+                    bag, [len(t) for t in times][:8], lengths[:8])
+        return None
+    out = np.zeros(len(episode), np.int64)
+    for e, t in zip(np.unique(episode), times):
+        rows = np.flatnonzero(episode == e)
+        out[rows[np.argsort(np.asarray(dataset.frame_index)[rows], kind="stable")]] = t
+    return out
+
+
+def lerobot_root(dataset, fallback: str | Path | None = None) -> Path | None:
+    """The LeRobot dataset a decoded dataset was built from (its cache records the source)."""
+    meta = getattr(dataset, "meta", None) or {}
+    for root in (meta.get("source"), getattr(dataset, "root", None), fallback):
+        if root is not None and (Path(root) / "meta").is_dir():
+            return Path(root)
+    return None
