@@ -1,0 +1,26 @@
+"""``lspe-offline export``: a trained policy folder → a TorchScript file."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from lspe_offline.policy.export import export_policy
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser("export", help="export a policy folder to TorchScript",
+                              description="Trace <train-policy out>/policy into one TorchScript file "
+                                          "(image uint8 [B,H,W,3], goal [B,2], state [B,2]) -> "
+                                          "actions [B,2], checked against Policy.act.")
+    p.add_argument("--policy", type=Path, required=True,
+                   help="policy folder (<train-policy out>/policy, or the train-policy out itself)")
+    p.add_argument("--out", "-o", type=Path, required=True, help="output file, e.g. policy.pt")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    policy = args.policy / "policy" if (args.policy / "policy" / "config.json").is_file() else args.policy
+    print(json.dumps(export_policy(policy, args.out), indent=2))
+    return 0

@@ -1,0 +1,103 @@
+"""Frozen policy features, computed once per (checkpoint, dataset) and cached as ``.npy``.
+
+The policy sees [u_t ; goal_t ; state_t], where u_t is the LSPE future-aware
+latent g([z_t ; mean of M D-SPN samples]). u comes from
+:func:`~lspe_offline.policy.inference.fixed_noise_latent`, the same function
+the deployed :class:`~lspe_offline.policy.inference.Policy` runs, with the
+M starting noises drawn once from ``seed``: training features and on-robot
+features are then the same function of the image (this is
+``future_aware(...)['u']`` with the D-SPN noise fixed rather than drawn anew
+per frame).
+
+Cache key: sha256 of the checkpoint's weights file, the dataset fingerprint,
+M, DDIM steps, the noise seed and :data:`FEATURE_VERSION`. The cache lives in
+``$LSPE_CACHE/features`` (default ``~/.cache/lspe-offline/features``) unless
+a folder is given.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import logging
+import os
+from pathlib import Path
+
+import numpy as np
+import torch
+from tqdm.auto import tqdm
+
+from lspe_offline.checkpoint import WEIGHTS, atomic_path
+from lspe_offline.policy.inference import fixed_noise_latent
+
+log = logging.getLogger(__name__)
+
+FEATURE_VERSION = 1
+"""Bump when the feature computation changes, so old caches are not reused."""
+
+
+def default_cache_dir() -> Path:
+    root = os.environ.get("LSPE_CACHE")
+    return (Path(root) if root else Path.home() / ".cache" / "lspe-offline") / "features"
+
+
+def file_digest(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def feature_cache_key(checkpoint_dir: Path | None, dataset_fingerprint: str | None,
+                      num_samples: int, ddim_steps: int, seed: int, model=None) -> str:
+    """A name for the cached u array that changes whenever anything it depends on changes."""
+    weights = Path(checkpoint_dir) / WEIGHTS if checkpoint_dir is not None else None
+    if weights is not None and weights.is_file():
+        model_id = file_digest(weights)
+    else:
+        # An in-memory model (tests): hash its weights directly.
+        h = hashlib.sha256()
+        for name, t in sorted(model.state_dict().items()):
+            h.update(name.encode())
+            h.update(t.detach().cpu().contiguous().numpy().tobytes())
+        model_id = h.hexdigest()
+    text = f"v{FEATURE_VERSION}|{model_id}|{dataset_fingerprint}|M{num_samples}|S{ddim_steps}|seed{seed}"
+    return hashlib.sha256(text.encode()).hexdigest()[:24]
+
+
+def fixed_noise(trunk_dim: int, num_samples: int, seed: int) -> torch.Tensor:
+    """The M D-SPN starting noises [M, dz] that every frame shares (training and deployment)."""
+    return torch.randn(num_samples, trunk_dim, generator=torch.Generator().manual_seed(seed))
+
+
+def compute_latents(model, images: np.ndarray, noise: torch.Tensor, ddim_steps: int,
+                    batch_size: int = 256, device: str = "cpu", progress: bool = True) -> np.ndarray:
+    """u for every frame of ``images`` (uint8 [N, H, W, 3]) → float32 [N, d]."""
+    out = []
+    noise = noise.to(device)
+    with torch.inference_mode():
+        for start in tqdm(range(0, len(images), batch_size), desc="features", disable=not progress,
+                          leave=False):
+            obs = torch.from_numpy(images[start:start + batch_size]).to(device).permute(0, 3, 1, 2)
+            out.append(fixed_noise_latent(model, obs, noise, ddim_steps).float().cpu().numpy())
+    return np.concatenate(out, axis=0)
+
+
+def cached_latents(model, images: np.ndarray, checkpoint_dir: Path | None,
+                   dataset_fingerprint: str | None, num_samples: int, ddim_steps: int, seed: int,
+                   cache_dir: Path | None = None, batch_size: int = 256, device: str = "cpu",
+                   progress: bool = True) -> tuple[np.ndarray, torch.Tensor, Path]:
+    """(u [N, d], the fixed noise, the cache file): read from the cache or computed and stored."""
+    noise = fixed_noise(model.trunk_dim, num_samples, seed)
+    key = feature_cache_key(checkpoint_dir, dataset_fingerprint, num_samples, ddim_steps, seed, model)
+    path = Path(cache_dir or default_cache_dir()) / f"u-{key}.npy"
+    if path.is_file():
+        u = np.load(path)
+        if len(u) == len(images):
+            log.info("features from cache %s", path)
+            return u, noise, path
+    u = compute_latents(model, images, noise, ddim_steps, batch_size, device, progress)
+    with atomic_path(path) as tmp:
+        with open(tmp, "wb") as f:
+            np.save(f, u)
+    return u, noise, path

@@ -1,0 +1,176 @@
+"""The deployable policy: ``Policy.load(folder).act(image, goal, state) -> (vx, wz)``.
+
+A policy folder (written by ``train-policy`` to ``<out>/policy``) is
+self-contained and needs no dataset or training code:
+
+``config.json``
+    ``policy_type``, the feature layout, action limits, M and DDIM steps, the
+    actor's sizes and the training provenance.
+``model.safetensors``
+    ``actor.*`` (the IQL actor), ``obs_mean`` / ``obs_std`` (feature
+    normalisation of [u ; goal ; state]) and ``noise`` [M, dz] (the D-SPN
+    starting noise, fixed so that actions are a deterministic function of the
+    input — the same noise was used for the training features).
+``encoder/``
+    The LSPE checkpoint (encoder, D-SPN, fusion head g), loaded with
+    :meth:`LSPEModel.load`.
+
+The whole forward pass is one ``nn.Module``, :class:`PolicyModule`, taking
+(image uint8 [B, H, W, 3], goal [B, 2], state [B, 2]) → actions [B, 2]; the
+exporter traces exactly this module.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import nn
+
+from lspe_offline.checkpoint import load_pretrained
+from lspe_offline.data.features import VX_LIMITS, WZ_LIMITS
+from lspe_offline.errors import LspeError
+from lspe_offline.model.diffusion import ddim_sample
+from lspe_offline.model.lspe import LSPEModel
+
+POLICY_TYPE = "lspe-iql-policy"
+ENCODER_DIR = "encoder"
+
+#: The robot's command limits; the actor's [−1, 1] outputs are mapped onto them.
+ACTION_LOW = torch.tensor([VX_LIMITS[0], WZ_LIMITS[0]], dtype=torch.float32)
+ACTION_HIGH = torch.tensor([VX_LIMITS[1], WZ_LIMITS[1]], dtype=torch.float32)
+
+
+def to_unit_actions(actions: torch.Tensor) -> torch.Tensor:
+    """(vx, wz) in the robot's limits → [−1, 1]^2 (clipped)."""
+    low, high = ACTION_LOW.to(actions), ACTION_HIGH.to(actions)
+    return (2.0 * (actions - low) / (high - low) - 1.0).clamp(-1.0, 1.0)
+
+
+def from_unit_actions(unit: torch.Tensor) -> torch.Tensor:
+    """[−1, 1]^2 → (vx, wz) in the robot's limits."""
+    low, high = ACTION_LOW.to(unit), ACTION_HIGH.to(unit)
+    return low + (unit + 1.0) * 0.5 * (high - low)
+
+
+class GaussianActor(nn.Module):
+    """π(a|s) = N(tanh(μ(s)), σ²) with a state-independent log σ (CORL's GaussianPolicy).
+
+    Acting uses the mean tanh(μ(s)), so the deployed policy is deterministic;
+    actions live in [−1, 1] and are scaled to the robot's limits outside.
+    """
+
+    log_std_min = -5.0
+    log_std_max = 2.0
+
+    def __init__(self, obs_dim: int, action_dim: int = 2, hidden_dim: int = 256, num_layers: int = 2):
+        super().__init__()
+        layers: list[nn.Module] = []
+        width = obs_dim
+        for _ in range(num_layers):
+            layers += [nn.Linear(width, hidden_dim), nn.ReLU()]
+            width = hidden_dim
+        layers.append(nn.Linear(width, action_dim))
+        self.net = nn.Sequential(*layers)
+        self.log_std = nn.Parameter(torch.zeros(action_dim))
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        """The deterministic action tanh(μ(s)) in [−1, 1]."""
+        return torch.tanh(self.net(obs))
+
+    def log_prob(self, obs: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        """log π(a|s) summed over action dimensions, [B]."""
+        std = self.log_std.clamp(self.log_std_min, self.log_std_max).exp()
+        return torch.distributions.Normal(self.forward(obs), std).log_prob(actions).sum(-1)
+
+
+def fixed_noise_latent(model: LSPEModel, obs: torch.Tensor, noise: torch.Tensor,
+                       ddim_steps: int) -> torch.Tensor:
+    """u = g([z ; mean of M D-SPN samples]) with the M starting noises fixed: [B, d].
+
+    The same computation as ``LSPEModel.future_aware(...)['u']``, but every
+    frame starts its M DDIM chains from the same ``noise`` [M, dz] (common
+    random numbers), so u is a deterministic function of the image.
+    """
+    z = model.encode(obs)
+    m = noise.shape[0]
+    rows = z.repeat_interleave(m, dim=0)
+    start = noise.unsqueeze(0).expand(z.shape[0], m, noise.shape[1]).reshape(-1, noise.shape[1])
+    dspn = model.dspn
+    x = ddim_sample(dspn.epsilon, dspn.alpha_bar, rows, dspn.dim, ddim_steps, noise=start)
+    samples = x.view(z.shape[0], m, -1)
+    return model.fuse(z, samples.mean(dim=1))
+
+
+class PolicyModule(nn.Module):
+    """image uint8 [B, H, W, 3], goal [B, 2], state [B, 2] → (vx, wz) [B, 2]."""
+
+    def __init__(self, model: LSPEModel, actor: GaussianActor, obs_mean: torch.Tensor,
+                 obs_std: torch.Tensor, noise: torch.Tensor, ddim_steps: int):
+        super().__init__()
+        self.model = model
+        self.ddim_steps = ddim_steps
+        self.actor = actor
+        self.register_buffer("obs_mean", obs_mean.float())
+        self.register_buffer("obs_std", obs_std.float())
+        self.register_buffer("noise", noise.float())
+        self.register_buffer("action_low", ACTION_LOW.clone())
+        self.register_buffer("action_high", ACTION_HIGH.clone())
+
+    def features(self, image: torch.Tensor, goal: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
+        """[u ; goal ; state], normalised as in training."""
+        u = fixed_noise_latent(self.model, image.permute(0, 3, 1, 2), self.noise,
+                               self.ddim_steps)
+        obs = torch.cat([u, goal.to(u.dtype), state.to(u.dtype)], dim=-1)
+        return (obs - self.obs_mean) / self.obs_std
+
+    def forward(self, image: torch.Tensor, goal: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
+        unit = self.actor(self.features(image, goal, state))
+        return self.action_low + (unit + 1.0) * 0.5 * (self.action_high - self.action_low)
+
+
+class Policy:
+    """A trained policy, ready to drive: no dataset, no training code."""
+
+    def __init__(self, module: PolicyModule, config: dict, device: str = "cpu"):
+        self.module = module.to(device).eval()
+        self.config = config
+        self.device = device
+
+    @classmethod
+    def load(cls, path: str | Path, device: str = "cpu") -> Policy:
+        """Read a policy folder (see the module docstring)."""
+        path = Path(path)
+        config, tensors = load_pretrained(path)
+        if config.get("policy_type") != POLICY_TYPE:
+            raise LspeError(f"{path}: not a policy folder (config.json policy_type is "
+                            f"{config.get('policy_type')!r}, expected {POLICY_TYPE!r})")
+        model = LSPEModel.load(path / ENCODER_DIR, "cpu")
+        actor = GaussianActor(config["obs_dim"], config["action_dim"], config["hidden_dim"],
+                              config["num_layers"])
+        actor.load_state_dict({k[len("actor."):]: v for k, v in tensors.items() if k.startswith("actor.")})
+        module = PolicyModule(model, actor, tensors["obs_mean"], tensors["obs_std"], tensors["noise"],
+                              config["ddim_steps"])
+        return cls(module, config, device)
+
+    @property
+    def image_size(self) -> int:
+        return self.module.model.config.image_size
+
+    @torch.inference_mode()
+    def act_batch(self, images: np.ndarray, goals: np.ndarray, states: np.ndarray) -> np.ndarray:
+        """uint8 [B, H, W, 3], goals [B, 2] (robot frame), states [B, 2] → actions [B, 2]."""
+        images = np.asarray(images)
+        if images.dtype != np.uint8 or images.ndim != 4 or images.shape[-1] != 3:
+            raise LspeError(f"images must be uint8 [B, H, W, 3], got {images.dtype} {images.shape}")
+        t = lambda a, dt: torch.as_tensor(np.asarray(a), dtype=dt, device=self.device)  # noqa: E731
+        out = self.module(t(images, torch.uint8), t(goals, torch.float32).reshape(-1, 2),
+                          t(states, torch.float32).reshape(-1, 2))
+        return out.cpu().numpy()
+
+    def act(self, image: np.ndarray, goal, state) -> tuple[float, float]:
+        """One frame: uint8 [H, W, 3], goal (2,) in the robot frame, state (2,) → (vx, wz)."""
+        vx, wz = self.act_batch(np.asarray(image)[None], np.asarray(goal, np.float32)[None],
+                                np.asarray(state, np.float32)[None])[0]
+        return float(vx), float(wz)

@@ -1,0 +1,325 @@
+"""``train-policy``: IQL on frozen LSPE features and (relabelled) rewards, then a deployable policy.
+
+Pipeline: open the dataset → load the LSPE checkpoint → u for every frame
+(cached, :mod:`lspe_offline.policy.features`) → features [u ; goal ; state],
+normalised by their dataset mean/std → transitions → IQL updates → folders:
+
+``<out>/checkpoint``  the IQL state (config.json + model.safetensors, atomic) and
+                      ``training_state.pt`` for ``--resume``;
+``<out>/policy``      the deployable policy (see :mod:`lspe_offline.policy.inference`);
+``<out>/tb``          TensorBoard scalars (losses, V of the start states);
+``<out>/metrics.json`` the start-state value over training and the final losses;
+``<out>/config.yaml`` the resolved config.
+
+Transitions. Row t pairs with the next frame of its episode. An episode's last
+frame has no successor: it is a terminal transition (done = 1, no bootstrap)
+when its task reward is positive (the goal was reached, which ends an
+episode), and is left out of training otherwise (a time-out: its next state
+is unknown, and treating it as terminal would teach V that time-outs are
+worth nothing).
+
+Start-state value: the mean of V over the first frame of every episode.
+"""
+
+from __future__ import annotations
+
+import logging
+import shutil
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+import torch
+from tqdm.auto import tqdm
+
+from lspe_offline import checkpoint as ckpt
+from lspe_offline.config import resolve_device, save_config, to_dict
+from lspe_offline.errors import LspeError
+from lspe_offline.policy.features import cached_latents
+from lspe_offline.policy.inference import ENCODER_DIR, POLICY_TYPE, to_unit_actions
+from lspe_offline.policy.iql import IQL, IQL_PRESETS, IQLConfig
+from lspe_offline.rewards.relabel import (
+    load_lspe_model,
+    load_rewards,
+    open_dataset,
+    resolve_checkpoint,
+    successor_rows,
+)
+
+log = logging.getLogger(__name__)
+
+IQL_TYPE = "lspe-iql"
+
+
+@dataclass
+class PolicyTrainConfig:
+    """Offline policy training: IQL on frozen LSPE features."""
+
+    data: Path = Path("datasets/sim")
+    """Training data: an MCAP bag, a bag directory or a LeRobot dataset root."""
+    checkpoint: Path | None = None
+    """LSPE checkpoint folder (``<pretrain out>`` or its ``checkpoint`` subfolder)."""
+    rewards: Path | None = None
+    """A relabel output folder; without it the dataset's task reward is used."""
+    out: Path = Path("runs/policy")
+    """Output folder (checkpoint/, policy/, tb/, metrics.json, config.yaml)."""
+    seed: int = 0
+    """Seed of the network initialisation and the batch sampling."""
+    device: str = "auto"
+    """auto, cpu or cuda[:N]."""
+    steps: int = 20000
+    """IQL updates."""
+    batch_size: int = 256
+    """Transitions per update."""
+    preset: Literal["dense", "sparse"] = "sparse"
+    """Hyper-parameter preset: dense (CORL locomotion, 0.7 / 3.0) or sparse goals (AntMaze, 0.9 / 10.0)."""
+    expectile: float | None = None
+    """τ of V's expectile regression (default: from the preset)."""
+    temperature: float | None = None
+    """β, inverse temperature of the advantage weights (default: from the preset)."""
+    max_weight: float = 100.0
+    """Clip of the advantage weights exp(β·A)."""
+    discount: float = 0.99
+    """γ."""
+    tau: float = 0.005
+    """Polyak rate of the target Q."""
+    lr: float = 3e-4
+    """Adam learning rate of Q, V and the actor."""
+    hidden_dim: int = 256
+    """Hidden width of Q, V and the actor."""
+    num_layers: int = 2
+    """Hidden layers of Q, V and the actor."""
+    num_samples: int = 8
+    """M, D-SPN samples averaged into u."""
+    ddim_steps: int = 10
+    """DDIM steps per D-SPN sample."""
+    feature_seed: int = 0
+    """Seed of the fixed D-SPN noise of the features (shared by training and the deployed policy)."""
+    cache_dir: Path | None = None
+    """Feature cache folder (default $LSPE_CACHE/features or ~/.cache/lspe-offline/features)."""
+    log_every: int = 500
+    """Updates between TensorBoard / start-value logs."""
+    save_every: int = 5000
+    """Updates between checkpoints."""
+    threads: int = 1
+    """CPU threads for torch (small MLPs run fastest on one)."""
+    progress: bool = True
+    """Show progress bars."""
+    resume: bool = False
+    """Continue from <out>/checkpoint."""
+
+
+@dataclass
+class TransitionSet:
+    """Normalised feature transitions, all on one device."""
+
+    observations: torch.Tensor
+    actions: torch.Tensor
+    rewards: torch.Tensor
+    next_observations: torch.Tensor
+    dones: torch.Tensor
+    start_observations: torch.Tensor
+
+    def __len__(self) -> int:
+        return len(self.observations)
+
+    def sample(self, batch_size: int, generator: torch.Generator) -> dict[str, torch.Tensor]:
+        idx = torch.randint(len(self), (batch_size,), generator=generator).to(self.observations.device)
+        return {"observations": self.observations[idx], "actions": self.actions[idx],
+                "rewards": self.rewards[idx], "next_observations": self.next_observations[idx],
+                "dones": self.dones[idx]}
+
+
+# --- helpers -----------------------------------------------------------------------------
+
+
+def iql_config(cfg: PolicyTrainConfig, obs_dim: int) -> IQLConfig:
+    preset = IQL_PRESETS[cfg.preset]
+    return IQLConfig(
+        obs_dim=obs_dim, action_dim=2, hidden_dim=cfg.hidden_dim, num_layers=cfg.num_layers,
+        expectile=cfg.expectile if cfg.expectile is not None else preset["expectile"],
+        temperature=cfg.temperature if cfg.temperature is not None else preset["temperature"],
+        max_weight=cfg.max_weight, discount=cfg.discount, tau=cfg.tau,
+        q_lr=cfg.lr, v_lr=cfg.lr, actor_lr=cfg.lr,
+    )
+
+
+def policy_rewards(dataset, rewards_dir: Path | None) -> tuple[np.ndarray, dict[str, Any]]:
+    """r' per dataset row: the relabel output joined on LeRobot's ``index``, or the task reward."""
+    task = np.asarray(dataset.reward, dtype=np.float32).reshape(-1)
+    if rewards_dir is None:
+        return task, {"bonus": "none", "source": "dataset task reward"}
+    result = load_rewards(rewards_dir)
+    fp = getattr(dataset, "fingerprint", None)
+    if fp is not None and result.meta.get("dataset_fingerprint") not in (None, fp):
+        raise LspeError(f"{rewards_dir}: relabelled a different dataset (fingerprint "
+                        f"{result.meta.get('dataset_fingerprint')}, this one is {fp})")
+    index = getattr(dataset, "index", None)
+    index = np.arange(len(task)) if not isinstance(index, np.ndarray) else index.astype(np.int64)
+    lookup = dict(zip(result.columns["index"].tolist(), range(len(result.columns["index"]))))
+    try:
+        rows = np.array([lookup[int(i)] for i in index])
+    except KeyError as exc:
+        raise LspeError(f"{rewards_dir}: has no reward for dataset index {exc.args[0]}") from None
+    return result.columns["reward"][rows].astype(np.float32), {**result.meta, "source": str(rewards_dir)}
+
+
+def build_transitions(obs: np.ndarray, actions: np.ndarray, rewards: np.ndarray,
+                      task_reward: np.ndarray, episode_index: np.ndarray, frame_index: np.ndarray,
+                      device: str) -> tuple[TransitionSet, dict[str, int]]:
+    """Pair each frame with its successor; see the module docstring for episode ends."""
+    successor = successor_rows(episode_index, frame_index)
+    has_next = successor >= 0
+    terminal = ~has_next & (task_reward > 0)
+    keep = np.flatnonzero(has_next | terminal)
+    next_rows = np.where(has_next[keep], successor[keep], keep)
+    order = np.lexsort((frame_index, episode_index))
+    first = order[np.r_[True, episode_index[order][1:] != episode_index[order][:-1]]]
+    t = lambda a: torch.as_tensor(np.ascontiguousarray(a), dtype=torch.float32, device=device)  # noqa: E731
+    data = TransitionSet(
+        observations=t(obs[keep]),
+        actions=to_unit_actions(t(actions[keep])),
+        rewards=t(rewards[keep]),
+        next_observations=t(obs[next_rows]),
+        dones=t(terminal[keep].astype(np.float32)),
+        start_observations=t(obs[first]),
+    )
+    counts = {"transitions": int(len(keep)), "terminal": int(terminal.sum()),
+              "dropped_timeouts": int((~has_next & ~terminal).sum()), "episodes": int(len(first))}
+    return data, counts
+
+
+def save_policy(folder: Path, algo: IQL, obs_mean: np.ndarray, obs_std: np.ndarray,
+                noise: torch.Tensor, checkpoint_dir: Path | None, model, cfg: PolicyTrainConfig,
+                extra: dict[str, Any]) -> Path:
+    """Write the self-contained policy folder (actor + normalisation + noise + encoder)."""
+    config = {
+        "policy_type": POLICY_TYPE,
+        "obs_layout": ["u", "goal_forward", "goal_left", "vx", "wz"],
+        "obs_dim": algo.cfg.obs_dim, "action_dim": algo.cfg.action_dim,
+        "hidden_dim": algo.cfg.hidden_dim, "num_layers": algo.cfg.num_layers,
+        "num_samples": int(noise.shape[0]), "ddim_steps": cfg.ddim_steps,
+        "feature_seed": cfg.feature_seed, "action_names": ["vx", "wz"],
+        **extra,
+    }
+    tensors = {f"actor.{k}": v for k, v in algo.actor.state_dict().items()}
+    tensors.update(obs_mean=torch.as_tensor(obs_mean), obs_std=torch.as_tensor(obs_std), noise=noise)
+    with ckpt.atomic_path(folder) as tmp:
+        tmp.mkdir(parents=True)
+        ckpt.write_json(tmp / ckpt.CONFIG_JSON, config)
+        from safetensors.torch import save_file
+
+        save_file({k: v.detach().float().contiguous().cpu() for k, v in tensors.items()},
+                  str(tmp / ckpt.WEIGHTS))
+        if checkpoint_dir is not None and (Path(checkpoint_dir) / ckpt.WEIGHTS).is_file():
+            shutil.copytree(checkpoint_dir, tmp / ENCODER_DIR)
+        else:
+            model.save(tmp / ENCODER_DIR)
+    return folder
+
+
+def save_training_checkpoint(folder: Path, algo: IQL, step: int, generator: torch.Generator,
+                             history: list[dict[str, float]], cfg: PolicyTrainConfig) -> None:
+    ckpt.save_pretrained(
+        folder,
+        {"model_type": IQL_TYPE, "iql": asdict(algo.cfg), "step": step, "train": to_dict(cfg)},
+        {k: v for k, v in algo.state_dict().items()},
+        training_state={"step": step, "optimizer": algo.optimizer.state_dict(),
+                        "generator": generator.get_state(), "history": history,
+                        "torch_rng": torch.get_rng_state()},
+    )
+
+
+# --- the loop ------------------------------------------------------------------------------
+
+
+def train_policy(cfg: PolicyTrainConfig, dataset=None, model=None) -> dict[str, Any]:
+    """Train IQL per ``cfg`` and write ``cfg.out``; returns the metrics that went to metrics.json."""
+    from torch.utils.tensorboard import SummaryWriter
+
+    device = resolve_device(cfg.device)
+    torch.set_num_threads(max(1, cfg.threads))
+    out = Path(cfg.out)
+    out.mkdir(parents=True, exist_ok=True)
+    save_config(cfg, out)
+    if dataset is None:
+        dataset = open_dataset(cfg.data)
+    checkpoint_dir = resolve_checkpoint(cfg.checkpoint) if model is None or cfg.checkpoint else None
+    if model is None:
+        model = load_lspe_model(cfg.checkpoint, device)
+
+    images = np.asarray(dataset.images)
+    u, noise, cache = cached_latents(model, images, checkpoint_dir, getattr(dataset, "fingerprint", None),
+                                     cfg.num_samples, cfg.ddim_steps, cfg.feature_seed, cfg.cache_dir,
+                                     device=device, progress=cfg.progress)
+    raw_obs = np.concatenate([u, np.asarray(dataset.goal, np.float32),
+                              np.asarray(dataset.state, np.float32)], axis=1)
+    obs_mean = raw_obs.mean(0).astype(np.float32)
+    obs_std = (raw_obs.std(0) + 1e-3).astype(np.float32)
+    obs = (raw_obs - obs_mean) / obs_std
+    rewards, reward_meta = policy_rewards(dataset, cfg.rewards)
+    data, counts = build_transitions(
+        obs, np.asarray(dataset.action, np.float32), rewards,
+        np.asarray(dataset.reward, np.float32).reshape(-1),
+        np.asarray(dataset.episode_index), np.asarray(dataset.frame_index), device)
+    if len(data) == 0:
+        raise LspeError(f"{cfg.data}: no usable transitions")
+
+    torch.manual_seed(cfg.seed)
+    algo = IQL(iql_config(cfg, obs.shape[1])).to(device)
+    generator = torch.Generator().manual_seed(cfg.seed)
+    step, history = 0, []
+    ckpt_dir = out / "checkpoint"
+    if cfg.resume:
+        _, tensors = ckpt.load_pretrained(ckpt_dir)
+        state = ckpt.load_training_state(ckpt_dir)
+        algo.load_state_dict(tensors)
+        algo.optimizer.load_state_dict(state["optimizer"])
+        generator.set_state(state["generator"])
+        torch.set_rng_state(state["torch_rng"])
+        step, history = state["step"], state["history"]
+
+    def start_value() -> float:
+        return float(algo.value(data.start_observations).mean())
+
+    writer = SummaryWriter(str(out / "tb"))
+    if not history:
+        history.append({"step": 0, "start_value": start_value()})
+        writer.add_scalar("value/start_state", history[-1]["start_value"], 0)
+    started, first_step = time.perf_counter(), step
+    metrics: dict[str, float] = {}
+    bar = tqdm(total=cfg.steps, initial=step, desc="iql", disable=not cfg.progress)
+    while step < cfg.steps:
+        metrics = algo.update(data.sample(cfg.batch_size, generator))
+        step += 1
+        bar.update(1)
+        if step % cfg.log_every == 0 or step == cfg.steps:
+            for k, v in metrics.items():
+                writer.add_scalar(f"iql/{k}", v, step)
+            history.append({"step": step, "start_value": start_value(), **metrics})
+            writer.add_scalar("value/start_state", history[-1]["start_value"], step)
+            bar.set_postfix(v_start=f"{history[-1]['start_value']:.3f}", q=f"{metrics['q_loss']:.3g}")
+        if step % cfg.save_every == 0 or step == cfg.steps:
+            save_training_checkpoint(ckpt_dir, algo, step, generator, history, cfg)
+    bar.close()
+    writer.close()
+    seconds = time.perf_counter() - started
+
+    save_policy(out / "policy", algo, obs_mean, obs_std, noise, checkpoint_dir, model, cfg,
+                {"train": {"data": str(cfg.data), "rewards": reward_meta,
+                           "dataset_fingerprint": getattr(dataset, "fingerprint", None),
+                           "checkpoint": str(checkpoint_dir) if checkpoint_dir else None,
+                           "iql": asdict(algo.cfg), "steps": step}})
+    result = {
+        "start_value_first": history[0]["start_value"],
+        "start_value_last": history[-1]["start_value"],
+        "history": history,
+        "updates_per_second": (step - first_step) / seconds if seconds > 0 and step > first_step else None,
+        "feature_cache": str(cache),
+        "rewards": {k: v for k, v in reward_meta.items() if k != "config"},
+        **counts,
+    }
+    ckpt.write_json(out / "metrics.json", result)
+    return result

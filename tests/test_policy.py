@@ -1,0 +1,213 @@
+"""Tests of IQL, policy training, the deployable Policy and its TorchScript export."""
+
+from __future__ import annotations
+
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+import torch
+
+from lspe_offline.data.features import VX_LIMITS, WZ_LIMITS
+from lspe_offline.model.lspe import LSPEModel, ModelConfig
+from lspe_offline.policy.export import export_policy
+from lspe_offline.policy.inference import Policy, from_unit_actions, to_unit_actions
+from lspe_offline.policy.iql import IQL, IQLConfig, TwinQ, advantage_weights, expectile_loss
+from lspe_offline.policy.train import PolicyTrainConfig, build_transitions, train_policy
+
+torch.set_num_threads(1)
+
+
+# --- IQL maths ------------------------------------------------------------------------------
+
+
+def test_expectile_loss_maths():
+    diff = torch.tensor([2.0, -1.0, 0.5, -3.0])
+    tau = 0.8
+    manual = (0.8 * 4.0 + 0.2 * 1.0 + 0.8 * 0.25 + 0.2 * 9.0) / 4
+    assert float(expectile_loss(diff, tau)) == pytest.approx(manual)
+    assert float(expectile_loss(diff, 0.5)) == pytest.approx(0.5 * float(diff.square().mean()))
+    # The minimiser of the expectile loss of a sample is its τ-expectile: above the mean for τ > 0.5.
+    x = torch.randn(2000, generator=torch.Generator().manual_seed(0))
+    v = torch.zeros((), requires_grad=True)
+    opt = torch.optim.SGD([v], lr=0.5)
+    for _ in range(300):
+        opt.zero_grad()
+        expectile_loss(x - v, 0.9).backward()
+        opt.step()
+    assert float(v.detach()) > float(x.mean()) + 0.5
+
+
+def test_advantage_weights_are_clipped():
+    w = advantage_weights(torch.tensor([-1.0, 0.0, 1.0, 100.0]), 3.0, 100.0)
+    torch.testing.assert_close(w, torch.tensor([np.exp(-3.0), 1.0, np.exp(3.0), 100.0], dtype=torch.float32))
+
+
+def test_twin_q_heads_are_independent():
+    q = TwinQ(4, 2, 16, 2)
+    out = q(torch.randn(5, 4), torch.randn(5, 2))
+    assert out.shape == (2, 5) and not torch.allclose(out[0], out[1])
+
+
+def test_action_scaling_round_trips_within_limits():
+    a = torch.tensor([[VX_LIMITS[0], WZ_LIMITS[1]], [0.25, 0.0], [VX_LIMITS[1], WZ_LIMITS[0]]])
+    unit = to_unit_actions(a)
+    assert unit.abs().max() <= 1.0
+    torch.testing.assert_close(from_unit_actions(unit), a)
+
+
+def chain_batch(n: int, length: int, seed: int) -> dict[str, torch.Tensor]:
+    """A chain MDP: one-hot states 0..L−1; a[0] > 0 moves right, a[0] ≤ 0 falls off (terminal,
+    reward 0); reaching L−1 gives reward 1 and ends the episode. Actions are uniform (random data)."""
+    g = torch.Generator().manual_seed(seed)
+    s = torch.randint(0, length - 1, (n,), generator=g)
+    a = torch.rand(n, 2, generator=g) * 2 - 1
+    right = a[:, 0] > 0
+    s_next = torch.where(right, s + 1, s)
+    goal = right & (s_next == length - 1)
+    eye = torch.eye(length)
+    return {"observations": eye[s], "actions": a, "rewards": goal.float(),
+            "next_observations": eye[s_next], "dones": (goal | ~right).float()}
+
+
+def test_update_returns_finite_scalars():
+    algo = IQL(IQLConfig(obs_dim=5, hidden_dim=32))
+    out = algo.update(chain_batch(64, 5, 0))
+    assert set(out) >= {"value_loss", "q_loss", "actor_loss", "v_mean", "q_mean", "weight_mean"}
+    assert all(isinstance(v, float) and np.isfinite(v) for v in out.values())
+
+
+def test_iql_learns_the_chain_mdp():
+    torch.manual_seed(0)
+    length = 5
+    data = chain_batch(4000, length, 1)
+    algo = IQL(IQLConfig(obs_dim=length, hidden_dim=64, expectile=0.9, temperature=10.0,
+                         discount=0.9, q_lr=1e-3, v_lr=1e-3, actor_lr=1e-3, tau=0.01))
+    start = torch.eye(length)[:1]
+    v_before = float(algo.value(start))
+    a_before = float(algo.actor(start)[0, 0])
+    g = torch.Generator().manual_seed(2)
+    for _ in range(1000):
+        idx = torch.randint(len(data["observations"]), (128,), generator=g)
+        algo.update({k: v[idx] for k, v in data.items()})
+    v_after = float(algo.value(start))
+    a_after = float(algo.actor(start)[0, 0])
+    # The optimal value of the start state is γ^3 ≈ 0.73 (four steps right, reward on the last).
+    assert v_after > v_before + 0.4, (v_before, v_after)
+    assert a_after > 0.3 and a_after > a_before, (a_before, a_after)
+    with torch.no_grad():
+        right = algo.actor(torch.eye(length)[: length - 1])[:, 0]
+    assert torch.all(right > 0), right
+
+
+def test_build_transitions_handles_episode_ends():
+    episode = np.array([0, 0, 0, 1, 1])
+    frame = np.array([0, 1, 2, 0, 1])
+    task = np.array([0, 0, 1, 0, 0], dtype=np.float32)
+    obs = np.arange(5, dtype=np.float32)[:, None]
+    data, counts = build_transitions(obs, np.zeros((5, 2), np.float32), task, task, episode, frame, "cpu")
+    # Row 2 reached the goal: terminal. Row 4 timed out: dropped.
+    assert counts == {"transitions": 4, "terminal": 1, "dropped_timeouts": 1, "episodes": 2}
+    assert data.next_observations[:, 0].tolist() == [1, 2, 2, 4]
+    assert data.dones.tolist() == [0, 0, 1, 0]
+    assert data.start_observations[:, 0].tolist() == [0, 3]
+
+
+# --- training, the deployable policy and export ---------------------------------------------
+
+
+def tiny_model() -> LSPEModel:
+    cfg = ModelConfig(image_size=32, conv_channels=8, conv_layers=2, trunk_dim=8, latent_dim=6,
+                      fusion_hidden=16, dspn_hidden=32, dspn_layers=2, time_embed_dim=16,
+                      num_samples=4, ddim_steps=3, inverse_hidden=16)
+    return LSPEModel(cfg, seed=0).eval()
+
+
+def tiny_dataset(episodes: int = 4, length: int = 10, hw: int = 32, seed: int = 0):
+    rng = np.random.default_rng(seed)
+    n = episodes * length
+    frame = np.tile(np.arange(length), episodes)
+    reward = np.zeros(n, np.float32)
+    reward[length - 1::2 * length] = 1.0
+    return SimpleNamespace(
+        images=rng.integers(0, 256, (n, hw, hw, 3), dtype=np.uint8),
+        action=np.stack([rng.uniform(*VX_LIMITS, n), rng.uniform(*WZ_LIMITS, n)], 1).astype(np.float32),
+        reward=reward, done=frame == length - 1, goal=rng.normal(size=(n, 2)).astype(np.float32),
+        state=rng.normal(size=(n, 2)).astype(np.float32), pose=rng.normal(size=(n, 3)).astype(np.float32),
+        episode_index=np.repeat(np.arange(episodes), length), frame_index=frame, fps=10.0,
+        fingerprint=f"tiny-{seed}", root=None)
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory):
+    root = tmp_path_factory.mktemp("policy")
+    model, data = tiny_model(), tiny_dataset()
+    model.save(root / "lspe")
+    cfg = PolicyTrainConfig(out=root / "run", checkpoint=root / "lspe", steps=40, batch_size=16,
+                            hidden_dim=32, num_samples=4, ddim_steps=3, log_every=10, save_every=20,
+                            cache_dir=root / "cache", progress=False, device="cpu")
+    result = train_policy(cfg, dataset=data, model=model)
+    return SimpleNamespace(root=root, cfg=cfg, result=result, data=data, model=model)
+
+
+def test_train_policy_writes_its_outputs(trained):
+    out = trained.cfg.out
+    for name in ("config.yaml", "metrics.json", "checkpoint/config.json", "checkpoint/model.safetensors",
+                 "checkpoint/training_state.pt", "policy/config.json", "policy/model.safetensors",
+                 "policy/encoder/model.safetensors"):
+        assert (out / name).is_file(), name
+    assert list((out / "tb").iterdir())
+    steps = [h["step"] for h in trained.result["history"]]
+    assert steps == [0, 10, 20, 30, 40]
+    assert all(np.isfinite(h["start_value"]) for h in trained.result["history"])
+    assert len(list((trained.root / "cache").glob("u-*.npy"))) == 1
+
+
+def test_resume_continues_exactly(trained, tmp_path):
+    base = dict(checkpoint=trained.root / "lspe", batch_size=16, hidden_dim=32, num_samples=4,
+                ddim_steps=3, log_every=10, save_every=10, cache_dir=trained.root / "cache",
+                progress=False, device="cpu")
+    train_policy(PolicyTrainConfig(out=tmp_path / "r", steps=20, **base), trained.data, trained.model)
+    resumed = train_policy(PolicyTrainConfig(out=tmp_path / "r", steps=40, resume=True, **base),
+                           trained.data, trained.model)
+    straight = trained.result
+    assert resumed["start_value_last"] == pytest.approx(straight["start_value_last"], rel=1e-5)
+
+
+def test_policy_acts_within_limits_and_deterministically(trained):
+    policy = Policy.load(trained.cfg.out / "policy")
+    image = trained.data.images[3]
+    vx, wz = policy.act(image, [1.0, 0.5], [0.1, 0.0])
+    assert VX_LIMITS[0] <= vx <= VX_LIMITS[1] and WZ_LIMITS[0] <= wz <= WZ_LIMITS[1]
+    assert policy.act(image, [1.0, 0.5], [0.1, 0.0]) == (vx, wz)
+    batch = policy.act_batch(trained.data.images[:5], trained.data.goal[:5], trained.data.state[:5])
+    one = [policy.act(trained.data.images[i], trained.data.goal[i], trained.data.state[i]) for i in range(5)]
+    np.testing.assert_allclose(batch, np.array(one), atol=1e-5)
+
+
+def test_policy_features_match_the_training_features(trained):
+    """The deployed policy computes u exactly as the cached training features did."""
+    policy = Policy.load(trained.cfg.out / "policy")
+    cached = np.load(next((trained.root / "cache").glob("u-*.npy")))
+    with torch.inference_mode():
+        obs = policy.module.features(torch.from_numpy(trained.data.images[:8]),
+                                     torch.from_numpy(trained.data.goal[:8]),
+                                     torch.from_numpy(trained.data.state[:8]))
+    u = obs[:, :cached.shape[1]] * policy.module.obs_std[:cached.shape[1]] + policy.module.obs_mean[:cached.shape[1]]
+    np.testing.assert_allclose(u.numpy(), cached[:8], atol=1e-5)
+
+
+def test_export_matches_policy_act_on_100_inputs(trained, tmp_path):
+    policy_dir = trained.cfg.out / "policy"
+    info = export_policy(policy_dir, tmp_path / "policy.pt")
+    assert info["max_abs_diff"] <= 1e-5
+    module = torch.jit.load(str(tmp_path / "policy.pt"))
+    policy = Policy.load(policy_dir)
+    rng = np.random.default_rng(7)
+    images = rng.integers(0, 256, (100, 32, 32, 3), dtype=np.uint8)
+    goals = rng.normal(0, 2, (100, 2)).astype(np.float32)
+    states = rng.normal(0, 0.5, (100, 2)).astype(np.float32)
+    with torch.inference_mode():
+        exported = module(torch.from_numpy(images), torch.from_numpy(goals), torch.from_numpy(states)).numpy()
+    expected = np.array([policy.act(images[i], goals[i], states[i]) for i in range(100)])
+    np.testing.assert_allclose(exported, expected, atol=1e-5, rtol=0)
