@@ -4,8 +4,9 @@ from __future__ import annotations
 
 import argparse
 
-from lspe_offline.replay.replay import ReplayConfig, replay
 from lspe_offline_cli.common import add_verb, resolve
+
+from lspe_offline.replay.replay import ReplayConfig, replay
 
 
 def register(subparsers) -> None:

@@ -48,8 +48,8 @@ def scalar_series(entities: dict, path: str) -> tuple[np.ndarray, np.ndarray]:
 
 def verify(path: Path) -> None:
     env = dict(os.environ, RERUN_ANALYTICS="0")
-    res = subprocess.run([str(RERUN), "rrd", "verify", str(path)], capture_output=True, text=True,
-                         env=env, timeout=120)
+    res = subprocess.run([str(RERUN), "rrd", "verify", str(path)], check=False, capture_output=True,
+                         text=True, env=env, timeout=120)
     assert res.returncode == 0, res.stdout + res.stderr
 
 

@@ -41,12 +41,11 @@ from lspe_offline.replay.foresight import Foresight, compute_foresight, policy_a
 from lspe_offline.replay.pca import PCA
 from lspe_offline.replay.run import (
     RunFrames,
-    converted_frame_times,
     filter_episodes,
     frame_times_ns,
-    frames_from_bag,
     frames_from_dataset,
     lerobot_root,
+    read_bag,
 )
 
 log = logging.getLogger(__name__)
@@ -219,12 +218,13 @@ def dataset_markers(dataset, data: Path) -> dict[int, dict]:
     return {int(s["episode_index"]): s["marker"] for s in summaries if s.get("marker")}
 
 
-def _match_rows_to_frames(dataset, frames: RunFrames, bag: Path) -> np.ndarray | None:
+def _match_rows_to_frames(dataset, frames: RunFrames, row_times: np.ndarray | None,
+                          ) -> np.ndarray | None:
     """For each dataset row, the bag frame nearest its time (the image the converter took);
     None when the row times cannot be recovered."""
     t = frame_times_ns(dataset)
     if t is None:
-        t = converted_frame_times(bag, dataset)
+        t = row_times
     if t is None or frames.time_ns is None:
         return None
     order = np.argsort(frames.time_ns, kind="stable")
@@ -240,15 +240,15 @@ def prepare(cfg: ReplayConfig, dataset=None) -> ReplayView:
     bag = dataset is None and is_bag(data)
     wants_model = cfg.checkpoint is not None or cfg.policy is not None
     pos = None
-    if bag:
-        frames = frames_from_bag(data, cfg.topic_map)
     if (not bag or wants_model) and dataset is None:
         if not bag and not (data / "meta").is_dir():
             raise LspeError(f"{data}: not an MCAP bag, a ros2 bag directory or a LeRobot dataset "
                             "(no meta/ folder)")
         dataset = open_dataset(data, cfg.cache_dir)
+    if bag:
+        frames, row_times = read_bag(data, cfg.topic_map, dataset if wants_model else None)
     if bag and wants_model:
-        pos = _match_rows_to_frames(dataset, frames, data)
+        pos = _match_rows_to_frames(dataset, frames, row_times)
         if pos is None:
             log.warning("%s: the bag time of its converted dataset's rows could not be recovered, "
                         "so replay shows the dataset's frames (decoded) instead of the bag's "

@@ -127,7 +127,14 @@ def _sample_and_hold(times: np.ndarray, values: np.ndarray, at: np.ndarray, defa
 
 
 def frames_from_bag(path: str | Path, topic_map: str | Path | None = None) -> RunFrames:
-    """Read a bag once into per-camera-frame rows (no model, no conversion).
+    """Read a bag once into per-camera-frame rows (no model, no conversion)."""
+    return read_bag(path, topic_map)[0]
+
+
+def read_bag(path: str | Path, topic_map: str | Path | None = None, dataset=None,
+             ) -> tuple[RunFrames, np.ndarray | None]:
+    """Read a bag once into per-camera-frame rows, and, given the bag's converted ``dataset``,
+    the bag time of each of its rows (see :func:`converted_frame_times`) in the same pass.
 
     Episodes follow the ``/lspe/episode`` start markers when the bag has them
     (a frame belongs to the last episode started at or before it); without
@@ -135,7 +142,8 @@ def frames_from_bag(path: str | Path, topic_map: str | Path | None = None) -> Ru
     """
     path = Path(path)
     reader = BagReader(path)
-    roles = TopicMap.load(topic_map).resolve(reader.topics(), bag_name=str(path))
+    topic_map = TopicMap.load(topic_map)
+    roles = topic_map.resolve(reader.topics(), bag_name=str(path))
     wanted = {roles[r]: r for r in ("camera", "odometry", "command", "goal", "episode") if r in roles}
     cam_t: list[int] = []
     jpeg: list[bytes] = []
@@ -147,8 +155,7 @@ def frames_from_bag(path: str | Path, topic_map: str | Path | None = None) -> Ru
     goal_t: list[int] = []
     goal: list[tuple[float, float]] = []
     starts: list[tuple[int, int, dict]] = []
-    for msg in tqdm(reader.messages(list(wanted)), desc=f"reading {path.name}", unit="msg",
-                    leave=False):
+    def file(msg) -> None:
         role = wanted[msg.topic]
         d = msg.decoded
         # The converter's clock (header stamp, else log time), so a bag's frames and its
@@ -181,6 +188,20 @@ def frames_from_bag(path: str | Path, topic_map: str | Path | None = None) -> Ru
                 raise LspeError(f"{path}: {msg.topic} message at {t} ns is not JSON") from None
             if event.get("event") == "start":
                 starts.append((t, int(event.get("episode", len(starts))), event))
+
+    def tap(messages):
+        for msg in messages:
+            file(msg)
+            yield msg
+
+    stream = tap(tqdm(reader.messages(sorted(wanted)), desc=f"reading {path.name}", unit="msg",
+                      leave=False))
+    row_times = None
+    if dataset is not None:
+        # The converter splits and aligns the same stream as it goes by: one read, one decode.
+        row_times = converted_frame_times(path, dataset, stream, topic_map.source)
+    for _ in stream:
+        pass
     reader.report.warn()
     if not cam_t:
         raise LspeError(f"{path}: no frames on camera topic {roles['camera']}")
@@ -216,7 +237,7 @@ def frames_from_bag(path: str | Path, topic_map: str | Path | None = None) -> Ru
         images=np.stack(raw) if raw else None,
         goal_world=goal_world,
         episodes_meta=meta,
-    )
+    ), row_times
 
 
 def goal_in_world(pose: np.ndarray, goal_robot: np.ndarray) -> np.ndarray:
@@ -263,7 +284,8 @@ def frame_times_ns(dataset) -> np.ndarray | None:
 
 
 
-def converted_frame_times(bag: str | Path, dataset) -> np.ndarray | None:
+def converted_frame_times(bag: str | Path, dataset, messages=None, topic_map_source: str | None = None,
+                          ) -> np.ndarray | None:
     """The bag time of every row of ``bag``'s converted dataset, or None when it cannot be told.
 
     A converted dataset keeps LeRobot's per-episode timestamps, not the bag's
@@ -286,12 +308,15 @@ def converted_frame_times(bag: str | Path, dataset) -> np.ndarray | None:
     cfg = from_dict(ConvertConfig, {k: v for k, v in report.get("config", {}).items() if k in known},
                     source=str(Path(root) / REPORT_FILE))
     reader = BagReader(bag)
-    roles = TopicMap.load(cfg.topic_map).resolve(reader.topics(), str(bag))
+    topic_map = TopicMap.load(cfg.topic_map)
+    roles = topic_map.resolve(reader.topics(), str(bag))
     split = cfg.split if cfg.split != "auto" else ("marker" if "episode" in roles else "gap")
     blank = np.zeros((cfg.image_size, cfg.image_size, 3), np.uint8)
     times: list[np.ndarray] = []
-    messages = tqdm(reader.messages(sorted(set(roles.values()))), desc="bag clock", unit="msg",
-                    leave=False)
+    if messages is None or topic_map.source != topic_map_source:
+        # The conversion used another topic map than the caller's stream: read the bag again.
+        messages = tqdm(reader.messages(sorted(set(roles.values()))), desc="bag clock", unit="msg",
+                        leave=False)
     for buf in split_episodes(messages, roles, Path(bag), split, cfg.gap_s, cfg.duration_s):
         ep = align_episode(buf, cfg, lambda msg, topic: blank, roles["camera"])
         if ep is not None and len(ep) >= cfg.min_episode_frames:
