@@ -28,11 +28,14 @@ temporary and moves it into place on success).
 
 from __future__ import annotations
 
+import contextlib
 import heapq
 import json
 import logging
 import math
+import struct
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal
@@ -136,7 +139,8 @@ class SimResult:
     config_path: Path
     seconds: float = 0.0
     timings: dict[str, float] = field(default_factory=dict)
-    """Wall seconds spent rendering, encoding images, writing messages, and simulating."""
+    """Wall seconds spent building worlds (setup), rendering, encoding images, writing messages
+    (CDR + MCAP), and the rest (simulating: kinematics, behaviour, message assembly)."""
 
     @property
     def steps(self) -> int:
@@ -184,7 +188,7 @@ def config_path_for(out: Path) -> Path:
 
 class _Timer:
     def __init__(self) -> None:
-        self.totals = {"render": 0.0, "encode": 0.0, "write": 0.0}
+        self.totals = {"setup": 0.0, "render": 0.0, "encode": 0.0, "write": 0.0}
 
     def add(self, key: str, since: float) -> float:
         now = time.perf_counter()
@@ -228,6 +232,41 @@ class _Latency:
         t = max(t, self._last.get(topic, -1) + 1000)
         self._last[topic] = t
         return t
+
+
+@contextlib.contextmanager
+def bulk_float64_arrays() -> Iterator[None]:
+    """While recording, encode CDR float64 arrays in one ``struct.pack`` instead of value by value.
+
+    mcap-ros2-support coerces and packs each array element with its own calls;
+    an Odometry's two 36-value covariances are then most of its encoding time,
+    and odometry is 5 of the 7.5 messages of a control step. The bytes are the
+    same (``tests/test_sim.py`` compares them); the originals are restored after.
+    """
+    from mcap_ros2 import _dynamic
+
+    writers, coerce = _dynamic.ARRAY_WRITERS, _dynamic._coerce_values
+    original_writer = writers["float64"]
+
+    def write_float64_array(writer, values) -> None:  # noqa: ANN001 - mcap_ros2's signature
+        n = len(values)
+        if n:
+            writer._align(8)  # CDR aligns each float64; consecutive ones stay aligned
+            writer.output.write(struct.pack(f"{'<' if writer.little_endian else '>'}{n}d", *values))
+            writer.offset += 8 * n
+
+    def coerce_values(values, type_name, default_value):  # noqa: ANN001
+        if type_name == "float64" and None not in values:
+            return values
+        return coerce(values, type_name, default_value)
+
+    writers["float64"] = write_float64_array
+    _dynamic._coerce_values = coerce_values
+    try:
+        yield
+    finally:
+        writers["float64"] = original_writer
+        _dynamic._coerce_values = coerce
 
 
 def _odometry(t_ns: int, pose: np.ndarray, twist: tuple[float, float]) -> dict:
@@ -275,16 +314,18 @@ def simulate(cfg: SimConfig, progress: bool = True) -> SimResult:
     clock = BASE_TIME_NS
     log.info("recording %d %s runs to %s", cfg.runs, cfg.level, out)
 
-    with BagWriter(out) as writer:
+    with bulk_float64_arrays(), BagWriter(out) as writer:
         outbox = _Outbox(writer, timer)
         bar = tqdm(range(cfg.runs), desc="simulate", unit="run", disable=not progress)
         for episode in bar:
+            ts = time.perf_counter()
             lseed = seeds[episode % len(seeds)]
             layout = layouts.get(lseed) or layouts.setdefault(lseed, generate_layout(cfg.level, lseed))
             if world is None:
                 world = LayoutWorld(layout, cfg.image_width, cfg.image_height)
             elif world.layout is not layout:
                 world.load(layout)
+            timer.add("setup", ts)
             rng = np.random.default_rng(np.random.SeedSequence([cfg.seed, episode, 0xB1]))
             noise_rng = np.random.default_rng(np.random.SeedSequence([cfg.seed, episode, 0x7E]))
             latency = _Latency(noise_rng, cfg.jitter_ms)

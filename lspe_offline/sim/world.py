@@ -41,7 +41,15 @@ from pyglet.gl import (  # noqa: E402
     GL_AMBIENT,
     GL_AMBIENT_AND_DIFFUSE,
     GL_COLOR_MATERIAL,
+    GL_COLOR_ATTACHMENT0,
     GL_COMPILE,
+    GL_DEPTH_ATTACHMENT,
+    GL_DEPTH_COMPONENT16,
+    GL_FRAMEBUFFER,
+    GL_FRAMEBUFFER_COMPLETE,
+    GL_PACK_ALIGNMENT,
+    GL_RENDERBUFFER,
+    GL_RGBA8,
     GL_DIFFUSE,
     GL_FRONT_AND_BACK,
     GL_LIGHT0,
@@ -61,11 +69,17 @@ from pyglet.gl import (  # noqa: E402
     GL_SMOOTH,
     GL_TEXTURE_2D,
     GLfloat,
+    glBindFramebuffer,
+    glBindRenderbuffer,
     glBindTexture,
     glCallList,
+    glCheckFramebufferStatus,
     glColorMaterial,
     glDeleteLists,
     glEnable,
+    glFramebufferRenderbuffer,
+    glGenFramebuffers,
+    glGenRenderbuffers,
     glEndList,
     glGenerateMipmap,
     glGenLists,
@@ -73,9 +87,13 @@ from pyglet.gl import (  # noqa: E402
     glHint,
     glLightfv,
     glNewList,
+    glPixelStorei,
+    glReadPixels,
+    glRenderbufferStorage,
     glShadeModel,
     glTexImage2D,
     glTexParameteri,
+    glViewport,
 )
 
 from lspe_offline.data.features import VX_LIMITS, WZ_LIMITS  # noqa: E402
@@ -105,6 +123,51 @@ class StaticBox(Box):
     @property
     def is_static(self) -> bool:
         return True
+
+
+class ByteFrameBuffer:
+    """An 8-bit RGBA render target without multisampling, read straight into uint8.
+
+    MiniWorld's FrameBuffer renders into a float RGBA32F multisampled texture,
+    blits it into a second float buffer and reads floats back; on llvmpipe that
+    costs more than drawing the scene. At camera resolution the plain 8-bit
+    target looks the same apart from edge antialiasing and renders about twice
+    as fast.
+    """
+
+    def __init__(self, width: int, height: int):
+        self.width, self.height = width, height
+        self.fbo = GLuint(0)
+        glGenFramebuffers(1, ctypes.byref(self.fbo))
+        glBindFramebuffer(GL_FRAMEBUFFER, self.fbo)
+        color, depth = GLuint(0), GLuint(0)
+        glGenRenderbuffers(1, ctypes.byref(color))
+        glBindRenderbuffer(GL_RENDERBUFFER, color)
+        glRenderbufferStorage(GL_RENDERBUFFER, GL_RGBA8, width, height)
+        glFramebufferRenderbuffer(GL_FRAMEBUFFER, GL_COLOR_ATTACHMENT0, GL_RENDERBUFFER, color)
+        glGenRenderbuffers(1, ctypes.byref(depth))
+        glBindRenderbuffer(GL_RENDERBUFFER, depth)
+        glRenderbufferStorage(GL_RENDERBUFFER, GL_DEPTH_COMPONENT16, width, height)
+        glFramebufferRenderbuffer(GL_FRAMEBUFFER, GL_DEPTH_ATTACHMENT, GL_RENDERBUFFER, depth)
+        status = glCheckFramebufferStatus(GL_FRAMEBUFFER)
+        if status != GL_FRAMEBUFFER_COMPLETE:
+            raise RuntimeError(f"OpenGL frame buffer incomplete (status {status:#x})")
+        glBindFramebuffer(GL_FRAMEBUFFER, 0)
+        self._pixels = np.empty((height, width, 3), dtype=np.uint8)
+
+    def bind(self) -> None:
+        glBindFramebuffer(GL_FRAMEBUFFER, self.fbo)
+        glViewport(0, 0, self.width, self.height)
+
+    def resolve(self) -> np.ndarray:
+        """The rendered image, RGB uint8 (H, W, 3), top row first."""
+        glBindFramebuffer(GL_FRAMEBUFFER, self.fbo)
+        glPixelStorei(GL_PACK_ALIGNMENT, 1)
+        glReadPixels(0, 0, self.width, self.height, GL_RGB, GL_UNSIGNED_BYTE,
+                     self._pixels.ctypes.data_as(ctypes.POINTER(GLubyte)))
+        glBindFramebuffer(GL_FRAMEBUFFER, 0)
+        # GL rows start at the bottom.
+        return self._pixels[::-1].copy()
 
 
 def _preload_texture(name: str) -> None:
@@ -203,11 +266,14 @@ class LayoutWorld(MiniWorldEnv):
         params.set("cam_pitch", 0.0)
         params.set("cam_fwd_disp", 0.0)
         self._list_id = 0
+        self._segs = None
         # MiniWorld prints its multisampling fallbacks; they are not the user's business.
         with contextlib.redirect_stdout(io.StringIO()):
             super().__init__(max_episode_steps=10**9, obs_width=width, obs_height=height,
                              window_width=64, window_height=64, params=params)
-            if samples != 8:
+            if samples == 1:
+                self.obs_fb = ByteFrameBuffer(width, height)
+            elif samples != 8:
                 self.obs_fb = FrameBuffer(width, height, samples)
         self.collisions = 0
 
@@ -273,12 +339,35 @@ class LayoutWorld(MiniWorldEnv):
         """Rebuild the scene for another layout (the robot goes to its start pose)."""
         self.layout = layout
         self.reset()
+        self._segs = None
         self.agent.radius = AGENT_RADIUS
         self.collisions = 0
 
     def blocked(self, x: float, y: float) -> bool:
-        """Whether the robot's disc at (x, y) touches a wall or a distractor."""
-        return bool(self.intersect(self.agent, np.array([x, 0.0, -y]), AGENT_RADIUS))
+        """Whether the robot's disc at (x, y) touches a wall or a distractor.
+
+        The same test as MiniWorld's ``intersect`` (circle against wall
+        segments, then against entities' bounding circles), vectorised over
+        segments and entities prepared once per layout.
+        """
+        if self._segs is None:
+            self._prepare_collision()
+        a, ab, ab2, centres, radii = self._segs
+        p = np.array([x, -y])
+        t = np.clip(((p - a) * ab).sum(axis=1) / ab2, 0.0, 1.0)
+        closest = a + t[:, None] * ab
+        if np.any(((closest - p) ** 2).sum(axis=1) < AGENT_RADIUS**2):
+            return True
+        return bool(len(radii)) and bool(np.any(((centres - p) ** 2).sum(axis=1) < (radii + AGENT_RADIUS) ** 2))
+
+    def _prepare_collision(self) -> None:
+        segs = np.asarray(self.wall_segs, dtype=np.float64)[:, :, [0, 2]]  # (N, 2 ends, x/z)
+        a, ab = segs[:, 0], segs[:, 1] - segs[:, 0]
+        ab2 = np.maximum((ab * ab).sum(axis=1), 1e-12)
+        ents = [e for e in self.entities if e is not self.agent]
+        centres = np.array([[e.pos[0], e.pos[2]] for e in ents]).reshape(-1, 2)
+        radii = np.array([e.radius for e in ents])
+        self._segs = (a, ab, ab2, centres, radii)
 
     def drive(self, pose: np.ndarray, cmd: np.ndarray, dt: float) -> Move:
         """Apply ``cmd`` for ``dt`` s from ``pose``; a blocked move slides along an axis or stays."""
