@@ -58,11 +58,14 @@ def main() -> None:
 
     cfg = ReplayConfig(data=bag, checkpoint=checkpoint, out=args.work / "run.rrd", cache_dir=cache,
                        device=args.device)
-    t0 = time.perf_counter()
+    t0, cpu0 = time.perf_counter(), time.process_time()
     replay(cfg)
-    seconds = time.perf_counter() - t0
+    seconds, cpu = time.perf_counter() - t0, time.process_time() - cpu0
     size_mb = cfg.out.stat().st_size / 1e6
-    print(f"replay of {len(dataset)} frames with a checkpoint: {seconds:.1f} s, {size_mb:.1f} MB .rrd")
+    # CPU seconds over all threads tell, on a shared machine, what the wall time would be alone.
+    load = os.getloadavg()[0]
+    print(f"replay of {len(dataset)} frames with a checkpoint: {seconds:.1f} s wall, {cpu:.1f} s CPU "
+          f"on {os.cpu_count()} cores (load average {load:.1f}), {size_mb:.1f} MB .rrd")
     scaled = seconds * 1000.0 / max(1, len(dataset))
     status = "ok" if scaled < TARGET_S else "short"
     print(f"RESULT replay_1000_frames_s value={scaled:.2f} target={TARGET_S:g} {status}")
