@@ -1,0 +1,205 @@
+"""Bench of ``convert`` on Go2-like bags (camera 640x480 JPEG at 15 Hz, odometry 50 Hz, commands 10 Hz).
+
+Prints, in one run on the same bag:
+
+- convert frames/s, and the raw limit: the same mcap read + JPEG decode +
+  resize + AV1 encode of the same frames done alone, with nothing else; their
+  ratio (target >= 0.7);
+- seconds per GB of bag (target < 60);
+- peak RSS of converting a bag and one twice as long, each in its own process
+  (target: flat, ratio <= 1.3), since memory is bounded by one episode.
+
+Usage: ``python bench/convert.py [--seconds 60] [--episode-s 30]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import resource
+import subprocess
+import sys
+import tempfile
+import time
+from fractions import Fraction
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+NS = 1_000_000_000
+
+
+def write_go2_bag(path: Path, seconds: float, episode_s: float, seed: int = 0) -> int:
+    """A marker-split bag of ``seconds`` of driving; returns its size in bytes."""
+    from lspe_offline.bags.messages import header, yaw_quaternion
+    from lspe_offline.bags.topics import CAMERA_COMPRESSED, CMD_VEL, EPISODE, ODOM
+    from lspe_offline.bags.writer import BagWriter
+
+    rng = np.random.default_rng(seed)
+    base = cv2.GaussianBlur(rng.integers(0, 255, (480, 1280, 3), dtype=np.uint8), (9, 9), 3)
+    # A panning textured scene: distinct, realistic-size JPEGs (~Go2 head camera).
+    jpegs = [cv2.imencode(".jpg", base[:, 10 * i: 10 * i + 640], [cv2.IMWRITE_JPEG_QUALITY, 85])[1]
+             .tobytes() for i in range(60)]
+    rows: list[tuple[int, str, str, dict]] = []
+    t0 = NS
+    n_eps = max(1, int(round(seconds / episode_s)))
+    with BagWriter(path, chunk_size=4 << 20) as w:
+        for e in range(n_eps):
+            start = t0 + int(e * (episode_s + 5.0) * NS)
+            end = start + int(episode_s * NS)
+            rows = [(start - 1_000_000, EPISODE, "std_msgs/msg/String", {"data": json.dumps(
+                {"event": "start", "episode": e, "goal": [100.0, 0.0], "task": "bench"})}),
+                (end + 1_000_000, EPISODE, "std_msgs/msg/String",
+                 {"data": json.dumps({"event": "end", "episode": e, "success": False})})]
+            for k, t in enumerate(range(start, end, NS // 10)):
+                rows.append((t + 1_000_000, CMD_VEL, "geometry_msgs/msg/Twist",
+                             {"linear": {"x": 0.5, "y": 0.0, "z": 0.0},
+                              "angular": {"x": 0.0, "y": 0.0, "z": 0.1 * np.sin(k / 10)}}))
+            for k, t in enumerate(range(start, end, NS // 50)):
+                rows.append((t + 2_000_000, ODOM, "nav_msgs/msg/Odometry", {
+                    "header": header(t, "odom"), "child_frame_id": "base_link",
+                    "pose": {"pose": {"position": {"x": 0.01 * k, "y": 0.0, "z": 0.0},
+                                      "orientation": yaw_quaternion(0.0)}, "covariance": [0.0] * 36},
+                    "twist": {"twist": {"linear": {"x": 0.5, "y": 0.0, "z": 0.0},
+                                        "angular": {"x": 0.0, "y": 0.0, "z": 0.0}},
+                              "covariance": [0.0] * 36}}))
+            for k, t in enumerate(range(start, end, NS // 15)):
+                rows.append((t + 5_000_000, CAMERA_COMPRESSED, "sensor_msgs/msg/CompressedImage",
+                             {"header": header(t, "camera"), "format": "jpeg",
+                              "data": jpegs[(k + e * 7) % len(jpegs)]}))
+            rows.sort(key=lambda r: r[0])
+            for log_t, topic, msgtype, msg in rows:
+                w.write(topic, msgtype, msg, log_t)
+    return path.stat().st_size
+
+
+def child_convert(bag: Path, out: Path) -> dict:
+    # Library imports are a once-per-process cost, not a per-frame one: timed apart.
+    t = time.perf_counter()
+    import datasets  # noqa: F401
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset  # noqa: F401
+
+    from lspe_offline.data.convert import ConvertConfig, convert
+
+    # A first tiny conversion pays LeRobot's lazy first-use costs (torch/datasets
+    # submodules it imports on the first episode): a per-process cost, reported apart.
+    warm = out.parent / f"warmup_{out.name}"
+    write_go2_bag(warm.with_suffix(".mcap"), 3.0, 3.0, seed=2)
+    convert(warm.with_suffix(".mcap"), warm, ConvertConfig(progress=False))
+    imports_s = time.perf_counter() - t
+    base_rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    t = time.perf_counter()
+    report = convert(bag, out, ConvertConfig(progress=False))
+    return {"frames": report.frames, "seconds": time.perf_counter() - t, "imports_s": imports_s,
+            "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
+            "import_rss_mb": base_rss / 1024}
+
+
+def child_raw(bag: Path, out: Path) -> dict:
+    """The same work with nothing else: read, decode + resize the frames convert uses, encode."""
+    import av
+    from lerobot.configs.video import RGBEncoderConfig
+
+    from lspe_offline.bags.reader import BagReader
+    from lspe_offline.bags.topics import CAMERA_COMPRESSED, CMD_VEL, EPISODE, ODOM
+    from lspe_offline.data import align
+    from lspe_offline.data.convert import ImageDecoder
+
+    os.environ.setdefault("SVT_LOG", "1")
+    enc = RGBEncoderConfig()
+    t = time.perf_counter()
+    decoder = ImageDecoder(64, fast_jpeg=True)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    container = av.open(str(out), "w")
+    stream = container.add_stream(enc.vcodec, 10, options=enc.get_codec_options(None, as_strings=True))
+    stream.pix_fmt, stream.width, stream.height = enc.pix_fmt, 64, 64
+    stream.time_base = Fraction(1, 10)
+    frames = 0
+    pending: list = []
+
+    def flush() -> None:
+        # Per episode: the frames nearest a 10 Hz grid, as convert picks them.
+        nonlocal frames
+        if not pending:
+            return
+        cam_t = np.array([p[0] for p in pending], dtype=np.int64)
+        grid = align.frame_grid(int(cam_t[0]), int(cam_t[-1]), 10)
+        idx, _ = align.nearest(cam_t, grid)
+        for j in idx:
+            img = decoder(pending[j][1], CAMERA_COMPRESSED)
+            vf = av.VideoFrame.from_ndarray(img, format="rgb24")
+            vf.pts = frames
+            for packet in stream.encode(vf):
+                container.mux(packet)
+            frames += 1
+        pending.clear()
+
+    for msg in BagReader(bag).messages([CAMERA_COMPRESSED, ODOM, CMD_VEL, EPISODE]):
+        if msg.topic == CAMERA_COMPRESSED:
+            pending.append((msg.decoded.header.stamp.sec * NS + msg.decoded.header.stamp.nanosec,
+                            msg.decoded))
+        elif msg.topic == EPISODE and b"end" in msg.data:
+            flush()
+    flush()
+    for packet in stream.encode():
+        container.mux(packet)
+    container.close()
+    return {"frames": frames, "seconds": time.perf_counter() - t}
+
+
+def run_child(kind: str, bag: Path, out: Path) -> dict:
+    res = subprocess.run([sys.executable, __file__, "--child", kind, str(bag), str(out)],
+                         capture_output=True, text=True, check=False,
+                         env={**os.environ, "HF_HUB_OFFLINE": "1", "SVT_LOG": "1"})
+    if res.returncode != 0:
+        raise SystemExit(f"child {kind} failed:\n{res.stderr[-3000:]}")
+    return json.loads(res.stdout.strip().splitlines()[-1])
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seconds", type=float, default=60.0, help="length of the smaller bag")
+    parser.add_argument("--episode-s", type=float, default=30.0)
+    parser.add_argument("--child", nargs=3, metavar=("KIND", "BAG", "OUT"), help=argparse.SUPPRESS)
+    args = parser.parse_args()
+    if args.child:
+        kind, bag, out = args.child
+        fn = child_convert if kind == "convert" else child_raw
+        print(json.dumps(fn(Path(bag), Path(out))))
+        return
+    with tempfile.TemporaryDirectory(prefix="bench_convert_") as tmp:
+        tmp = Path(tmp)
+        small, large = tmp / "small.mcap", tmp / "large.mcap"
+        size_small = write_go2_bag(small, args.seconds, args.episode_s, seed=0)
+        size_large = write_go2_bag(large, 2 * args.seconds, args.episode_s, seed=1)
+        print(f"bags: {size_small / 1e6:.1f} MB ({args.seconds:g} s), "
+              f"{size_large / 1e6:.1f} MB ({2 * args.seconds:g} s)")
+        raw = run_child("raw", large, tmp / "raw.mp4")
+        conv_large = run_child("convert", large, tmp / "ds_large")
+        conv_small = run_child("convert", small, tmp / "ds_small")
+        print(f"convert large: {conv_large}")
+        print(f"convert small: {conv_small}")
+        print(f"raw limit:     {raw}")
+    fps = conv_large["frames"] / conv_large["seconds"]
+    raw_fps = raw["frames"] / raw["seconds"]
+    ratio = fps / raw_fps
+    s_per_gb = conv_large["seconds"] / (size_large / 1e9)
+    rss_ratio = conv_large["peak_rss_mb"] / conv_small["peak_rss_mb"]
+
+    def line(name: str, value: float, target: str, ok: bool) -> None:
+        print(f"RESULT {name} value={value:.3g} target={target} {'ok' if ok else 'short'}")
+
+    line("convert_fps", fps, "-", True)
+    line("raw_limit_fps", raw_fps, "-", True)
+    line("convert_vs_raw_ratio", ratio, ">=0.7", ratio >= 0.7)
+    line("seconds_per_gb", s_per_gb, "<60", s_per_gb < 60)
+    line("convert_process_startup_s", conv_large["imports_s"], "-", True)
+    line("peak_rss_mb_small", conv_small["peak_rss_mb"], "-", True)
+    line("peak_rss_mb_large", conv_large["peak_rss_mb"], "-", True)
+    line("peak_rss_ratio", rss_ratio, "<=1.3", rss_ratio <= 1.3)
+
+
+if __name__ == "__main__":
+    main()
