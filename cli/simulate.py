@@ -4,8 +4,9 @@ from __future__ import annotations
 
 import argparse
 
-from lspe_offline.sim.recorder import SimConfig, simulate
 from lspe_offline_cli.common import add_verb, resolve
+
+from lspe_offline.sim.recorder import SimConfig, simulate
 
 
 def register(subparsers) -> None:

@@ -12,6 +12,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import yaml
+from lspe_offline_cli.main import main
 
 from lspe_offline.bags import topics
 from lspe_offline.bags.messages import quaternion_yaw, stamp_ns
@@ -20,9 +21,8 @@ from lspe_offline.errors import LspeError
 from lspe_offline.sim import ENV_ID, NavEnv, SimConfig, generate_layout, simulate
 from lspe_offline.sim.behaviour import follow_path
 from lspe_offline.sim.layout import AGENT_RADIUS
-from lspe_offline_cli.main import main
 
-HARD = dict(level="hard", runs=4, seed=1, max_run_seconds=8.0, layouts=2, image_width=80, image_height=60)
+HARD = {"level": "hard", "runs": 4, "seed": 1, "max_run_seconds": 8.0, "layouts": 2, "image_width": 80, "image_height": 60}
 
 
 @pytest.fixture(scope="module")
@@ -208,7 +208,7 @@ def test_shortest_path_and_floor_plan() -> None:
         room = lay.rooms[lay.room_at(*p)]
         assert room.contains(p[0], p[1], margin=lay.inset - 1e-9)
     img, tf = lay.floor_plan(px_per_m=20)
-    x0, y0, x1, y1 = lay.bounds
+    x0, _y0, x1, _y1 = lay.bounds
     assert img.dtype == np.uint8 and img.shape[2] == 3
     assert img.shape[1] == pytest.approx((x1 - x0 + 1.0) * 20, abs=2)
     col, row = np.round(tf.to_pixel(np.array(lay.goal))).astype(int)
@@ -261,13 +261,13 @@ def test_driving_into_a_wall_collides_and_stops(env) -> None:
 
 @pytest.mark.parametrize("level,seed", [("easy", 2), ("hard", 3)])
 def test_oracle_on_the_shortest_path_reaches_the_goal(env, level: str, seed: int) -> None:
-    obs, info = env.reset(options={"level": level, "layout_seed": seed})
+    _, info = env.reset(options={"level": level, "layout_seed": seed})
     lay = env.unwrapped.layout
     oracle = follow_path(lay, info["pose"], info["goal"])
     travelled, steps = 0.0, 0
     for steps in range(1, 400):
         prev = info["pose"]
-        obs, reward, terminated, truncated, info = env.step(oracle.command(info["pose"]))
+        _obs, reward, terminated, truncated, info = env.step(oracle.command(info["pose"]))
         travelled += math.dist(prev[:2], info["pose"][:2])
         assert not info["collision"], f"oracle hit something at {info['pose']}"
         if terminated or truncated:
@@ -278,7 +278,7 @@ def test_oracle_on_the_shortest_path_reaches_the_goal(env, level: str, seed: int
 
 def test_gymnasium_make() -> None:
     env = gym.make(ENV_ID, level="hard", layout_seed=4, width=48, height=32)
-    obs, info = env.reset(seed=1)
+    obs, _info = env.reset(seed=1)
     assert obs.shape == (32, 48, 3) and env.unwrapped.layout.level == "hard"
     assert len(env.unwrapped.layout.distractors) > 0
     env.close()

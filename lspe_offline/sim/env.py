@@ -13,7 +13,7 @@ there), else 0. ``info`` carries the ground truth a policy does not see:
 from __future__ import annotations
 
 import math
-from typing import Any
+from typing import Any, ClassVar
 
 import gymnasium as gym
 import numpy as np
@@ -28,7 +28,7 @@ ENV_ID = "LspeNav-v0"
 class NavEnv(gym.Env):
     """Goal navigation in a procedurally generated MiniWorld layout with Go2-like kinematics."""
 
-    metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
+    metadata: ClassVar[dict[str, Any]] = {"render_modes": ["rgb_array"], "render_fps": 10}
 
     def __init__(self, level: str = "easy", layout_seed: int = 0, width: int = 64, height: int = 64,
                  dt: float = 0.1, max_episode_steps: int = 600, success_radius: float = 0.5,

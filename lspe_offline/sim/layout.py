@@ -314,14 +314,14 @@ class Layout:
             raise LspeError(f"px_per_m: must be positive, got {px_per_m}")
         x0, y0, x1, y1 = self.bounds
         tf = PlanTransform(float(px_per_m), x0 - margin_m, y1 + margin_m)
-        width = int(math.ceil((x1 - x0 + 2 * margin_m) * px_per_m))
-        height = int(math.ceil((y1 - y0 + 2 * margin_m) * px_per_m))
+        width = math.ceil((x1 - x0 + 2 * margin_m) * px_per_m)
+        height = math.ceil((y1 - y0 + 2 * margin_m) * px_per_m)
         img = np.full((height, width, 3), 40, dtype=np.uint8)
 
         def rect(xa: float, ya: float, xb: float, yb: float, color: tuple[int, ...]) -> None:
             (ca, ra), (cb, rb) = tf.to_pixel(np.array([[xa, yb], [xb, ya]]))
-            cv2.rectangle(img, (int(round(ca)), int(round(ra))),
-                          (int(round(cb)) - 1, int(round(rb)) - 1), color, thickness=-1)
+            cv2.rectangle(img, (round(ca), round(ra)),
+                          (round(cb) - 1, round(rb) - 1), color, thickness=-1)
 
         for r in self.rooms:
             rect(r.x0, r.y0, r.x1, r.y1, texture_color(r.wall_texture))
@@ -336,7 +336,7 @@ class Layout:
 
         def disc(x: float, y: float, radius: float, color: tuple[int, ...]) -> None:
             c, r = tf.to_pixel(np.array([x, y]))
-            cv2.circle(img, (int(round(c)), int(round(r))), max(1, int(round(radius * px_per_m))),
+            cv2.circle(img, (round(c), round(r)), max(1, round(radius * px_per_m)),
                        color, thickness=-1, lineType=cv2.LINE_AA)
 
         for o in self.distractors:
@@ -352,12 +352,12 @@ class Layout:
         return out
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def texture_color(name: str) -> tuple[int, int, int]:
     """Mean RGB of MiniWorld's ``<name>_1.png`` (found without importing MiniWorld, which opens a GL context)."""
     spec = importlib.util.find_spec("miniworld")
     if spec is not None and spec.submodule_search_locations:
-        path = Path(list(spec.submodule_search_locations)[0]) / "textures" / f"{name}_1.png"
+        path = Path(next(iter(spec.submodule_search_locations))) / "textures" / f"{name}_1.png"
         if path.is_file():
             import cv2
 
@@ -398,7 +398,7 @@ def generate_layout(level: str, seed: int) -> Layout:
     doors = [_make_door(rng, rooms[a], rooms[b], spec) for a, b in sorted(tree + extra)]
 
     layout = Layout(level, int(seed), rooms, doors, [], (0.0, 0.0, 0.0), (0.0, 0.0), 0, 0)
-    layout.distractors = _place_distractors(rng, layout, int(round(spec.distractors_per_room * len(rooms))))
+    layout.distractors = _place_distractors(rng, layout, round(spec.distractors_per_room * len(rooms)))
 
     start_room = int(rng.integers(len(rooms)))
     hops = layout.room_hops(start_room)

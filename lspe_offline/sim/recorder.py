@@ -228,7 +228,7 @@ class _Latency:
     def log_time(self, topic: str, stamp_ns: int) -> int:
         base, share = LATENCY[topic]
         extra = self.rng.exponential(self.jitter_ms * share) if self.jitter_ms > 0 and share > 0 else 0.0
-        t = stamp_ns + int(round((base + extra) * 1e6))
+        t = stamp_ns + round((base + extra) * 1e6)
         t = max(t, self._last.get(topic, -1) + 1000)
         self._last[topic] = t
         return t
@@ -248,14 +248,14 @@ def bulk_float64_arrays() -> Iterator[None]:
     writers, coerce = _dynamic.ARRAY_WRITERS, _dynamic._coerce_values
     original_writer = writers["float64"]
 
-    def write_float64_array(writer, values) -> None:  # noqa: ANN001 - mcap_ros2's signature
+    def write_float64_array(writer, values) -> None:
         n = len(values)
         if n:
             writer._align(8)  # CDR aligns each float64; consecutive ones stay aligned
             writer.output.write(struct.pack(f"{'<' if writer.little_endian else '>'}{n}d", *values))
             writer.offset += 8 * n
 
-    def coerce_values(values, type_name, default_value):  # noqa: ANN001
+    def coerce_values(values, type_name, default_value):
         if type_name == "float64" and None not in values:
             return values
         return coerce(values, type_name, default_value)
@@ -300,15 +300,15 @@ def simulate(cfg: SimConfig, progress: bool = True) -> SimResult:
     layouts: dict[int, Layout] = {}
     timer = _Timer()
     started = time.perf_counter()
-    dt_ns = int(round(1e9 / cfg.cmd_hz))
+    dt_ns = round(1e9 / cfg.cmd_hz)
     dt = dt_ns / 1e9
-    odom_ns = int(round(1e9 / cfg.odom_hz))
-    cam_ns = int(round(1e9 / cfg.camera_hz))
+    odom_ns = round(1e9 / cfg.odom_hz)
+    cam_ns = round(1e9 / cfg.camera_hz)
     max_steps = max(1, int(cfg.max_run_seconds * cfg.cmd_hz))
     cam_topic = topics.CAMERA_RAW if cfg.raw_image else topics.CAMERA_COMPRESSED
     cam_type = "sensor_msgs/msg/Image" if cfg.raw_image else "sensor_msgs/msg/CompressedImage"
     goal_runs = set(np.random.default_rng(np.random.SeedSequence([cfg.seed, 0x5C5]))
-                    .permutation(cfg.runs)[: int(round(cfg.success_share * cfg.runs))].tolist())
+                    .permutation(cfg.runs)[: round(cfg.success_share * cfg.runs)].tolist())
     world = None
     truths: list[RunTruth] = []
     clock = BASE_TIME_NS

@@ -14,7 +14,10 @@ Coordinates: the layout's ``(x, y, yaw)`` (ROS, y north) map to MiniWorld's
 
 Rendering is headless (EGL, or Mesa's llvmpipe on a CPU): ``pyglet.options
 ["headless"]`` is set before MiniWorld is imported, which is why this module
-is imported only when a world is first made.
+is imported only when a world is first made. Frames go into an 8-bit frame
+buffer (:class:`ByteFrameBuffer`) rather than MiniWorld's float multisampled
+one, and collisions are tested vectorised (:meth:`LayoutWorld.blocked`); both
+give MiniWorld's results at a fraction of the cost (tests check the latter).
 """
 
 from __future__ import annotations
@@ -23,52 +26,59 @@ import contextlib
 import ctypes
 import io
 import math
+import os
 from dataclasses import dataclass
 
 import numpy as np
+
+# Mesa's llvmpipe splits each frame across threads; for camera-sized frames on a busy
+# CPU the hand-offs cost more than the drawing (bench/simulate.py: about 2x slower).
+# Set LP_NUM_THREADS yourself to override; GPU drivers ignore it.
+os.environ.setdefault("LP_NUM_THREADS", "0")
+
 import pyglet
 
 pyglet.options["headless"] = True
 # pyglet checks glGetError after every call by default; that is most of a frame's Python time.
 pyglet.options["debug_gl"] = False
 
-from miniworld.entity import Box  # noqa: E402 - must follow the headless switch
-from miniworld.miniworld import MiniWorldEnv  # noqa: E402
-from miniworld.opengl import FrameBuffer, Texture  # noqa: E402
-from miniworld.params import DEFAULT_PARAMS  # noqa: E402
-from miniworld.utils import get_file_path  # noqa: E402
-from pyglet.gl import (  # noqa: E402
+from miniworld.entity import Box
+from miniworld.miniworld import MiniWorldEnv
+from miniworld.opengl import FrameBuffer, Texture
+from miniworld.params import DEFAULT_PARAMS
+from miniworld.utils import get_file_path
+from pyglet.gl import (
     GL_AMBIENT,
     GL_AMBIENT_AND_DIFFUSE,
-    GL_COLOR_MATERIAL,
     GL_COLOR_ATTACHMENT0,
+    GL_COLOR_MATERIAL,
     GL_COMPILE,
     GL_DEPTH_ATTACHMENT,
     GL_DEPTH_COMPONENT16,
+    GL_DIFFUSE,
     GL_FRAMEBUFFER,
     GL_FRAMEBUFFER_COMPLETE,
-    GL_PACK_ALIGNMENT,
-    GL_RENDERBUFFER,
-    GL_RGBA8,
-    GL_DIFFUSE,
     GL_FRONT_AND_BACK,
-    GL_LIGHT0,
     GL_GENERATE_MIPMAP_HINT,
+    GL_LIGHT0,
     GL_LIGHTING,
     GL_LINEAR,
     GL_LINEAR_MIPMAP_LINEAR,
     GL_NICEST,
+    GL_PACK_ALIGNMENT,
+    GL_POSITION,
+    GL_RENDERBUFFER,
     GL_RGB,
     GL_RGBA,
+    GL_RGBA8,
+    GL_SMOOTH,
+    GL_TEXTURE_2D,
     GL_TEXTURE_MAG_FILTER,
     GL_TEXTURE_MIN_FILTER,
     GL_UNSIGNED_BYTE,
+    GLfloat,
     GLubyte,
     GLuint,
-    GL_POSITION,
-    GL_SMOOTH,
-    GL_TEXTURE_2D,
-    GLfloat,
     glBindFramebuffer,
     glBindRenderbuffer,
     glBindTexture,
@@ -77,12 +87,12 @@ from pyglet.gl import (  # noqa: E402
     glColorMaterial,
     glDeleteLists,
     glEnable,
-    glFramebufferRenderbuffer,
-    glGenFramebuffers,
-    glGenRenderbuffers,
     glEndList,
+    glFramebufferRenderbuffer,
     glGenerateMipmap,
+    glGenFramebuffers,
     glGenLists,
+    glGenRenderbuffers,
     glGenTextures,
     glHint,
     glLightfv,
@@ -96,9 +106,8 @@ from pyglet.gl import (  # noqa: E402
     glViewport,
 )
 
-from lspe_offline.data.features import VX_LIMITS, WZ_LIMITS  # noqa: E402
-from lspe_offline.sim.layout import AGENT_RADIUS, Layout  # noqa: E402
-
+from lspe_offline.data.features import VX_LIMITS, WZ_LIMITS
+from lspe_offline.sim.layout import AGENT_RADIUS, Layout
 
 CAMERA_HEIGHT = 0.45
 """Height (m) of the Go2's head camera above the floor."""
@@ -326,7 +335,7 @@ class LayoutWorld(MiniWorldEnv):
                 ent.render()
         glEndList()
 
-    def _render_world(self, frame_buffer, render_agent):  # noqa: ANN001 - MiniWorld's signature
+    def _render_world(self, frame_buffer, render_agent):
         glCallList(self._list_id)
         for ent in self.entities:
             if not ent.is_static and ent is not self.agent:
@@ -380,9 +389,9 @@ class LayoutWorld(MiniWorldEnv):
         end = np.array([pose[0], pose[1], target[2]])
         for cand in ((target[0], pose[1]), (pose[0], target[1])):
             moved = abs(cand[0] - pose[0]) + abs(cand[1] - pose[1])
-            if moved > 1e-9 and not self.blocked(*cand):
-                if moved > abs(end[0] - pose[0]) + abs(end[1] - pose[1]):
-                    end = np.array([cand[0], cand[1], target[2]])
+            farther = moved > max(1e-9, abs(end[0] - pose[0]) + abs(end[1] - pose[1]))
+            if farther and not self.blocked(*cand):
+                end = np.array([cand[0], cand[1], target[2]])
         return Move(pose, end, cmd, dt, True)
 
     def render_at(self, pose: np.ndarray) -> np.ndarray:
