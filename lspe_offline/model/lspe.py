@@ -35,7 +35,7 @@ class ModelConfig:
     encoder: Literal["lspe", "mico"] = "lspe"
     """lspe: u = g([z; ẑ_{t+k}]) with the D-SPN in the loop; mico: the "LSPE w MSD" ablation, u = g([z; 0])."""
     image_size: int = 64
-    """Side of the square RGB input in pixels (taken from the dataset when training)."""
+    """Side of the square RGB input in pixels (pretrain converts a bag at this size; a dataset's own size wins)."""
     action_dim: int = 2
     """Size of the recorded action the inverse-dynamics head predicts (vx, wz)."""
     conv_channels: int = 32
@@ -136,6 +136,13 @@ class LSPEModel(nn.Module):
         if self.config.encoder == "mico":
             z_future = torch.zeros_like(z)
         return self.fusion(z, z_future)
+
+    def fuse_target(self, z: torch.Tensor, z_future: torch.Tensor) -> torch.Tensor:
+        """ū = g_target([z; ẑ]) with the EMA fusion head (Eq. 7's target side); no gradient."""
+        with torch.no_grad():
+            if self.config.encoder == "mico":
+                z_future = torch.zeros_like(z)
+            return self.fusion_target(z, z_future.detach())
 
     def future_latents(self, z: torch.Tensor, samples: torch.Tensor) -> torch.Tensor:
         """The latent of each predicted future, [B, M, d]: what Σ_t of Eq. 9 is the covariance of.

@@ -1,0 +1,321 @@
+"""``pretrain``: train the LSPE encoder φ and the D-SPN ψ jointly on recorded trajectories.
+
+Algorithm 1, lines 10–12, offline: sample a minibatch of windows
+(s_t, s_{t+1}, s_{t+k}) from the dataset, and take one Adam step on
+
+    L = w_bisim · L_Eq.7 + w_dspn · L_Eq.5 + w_inverse · L_inverse
+
+(lines 11 and 12 share one step: the D-SPN gets Eq. 5 and, through ẑ, Eq. 7).
+Then the EMA targets move (τ, Eq. 7). In ``lspe`` mode the D-SPN is
+conditioned on the *online* z_t, so Eq. 5 also trains the trunk to make the
+future predictable (the SPR/BYOL mechanism DESIGN.md relies on against
+collapse); in ``mico`` mode the condition is detached and the D-SPN is a
+passenger that only serves the exploration reward's Σ.
+
+Everything random is drawn from seeded generators (the sampler's and one
+torch generator), and a checkpoint carries all of them, so ``--resume``
+continues bit-identically on a CPU.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from lspe_offline.checkpoint import (
+    CONFIG_JSON,
+    TRAINING_STATE,
+    load_pretrained,
+    load_training_state,
+    read_json,
+    write_json,
+)
+from lspe_offline.config import resolve_device, save_config, to_dict
+from lspe_offline.errors import LspeError
+from lspe_offline.model.diagnostics import diagnose, effective_rank, latent_std
+from lspe_offline.model.encoder import random_shift
+from lspe_offline.model.lspe import LSPEModel, ModelConfig
+from lspe_offline.model.objectives import (
+    dspn_loss,
+    ema_update,
+    inverse_dynamics_loss,
+    temporal_bisimulation_loss,
+)
+
+log = logging.getLogger(__name__)
+
+CHECKPOINT_DIR = "checkpoint"
+DIAGNOSTICS_JSON = "diagnostics.json"
+NORMALIZATION_JSON = "normalization.json"
+
+
+@dataclass
+class PretrainConfig(ModelConfig):
+    """Pretraining of the LSPE representation; the model's architecture fields are inherited."""
+
+    data: str = ""
+    """Training data: an MCAP file, a ROS 2 bag folder, or a LeRobot dataset root."""
+    cache_dir: str | None = None
+    """Where a bag's conversion is cached (default: the data stage's default cache)."""
+    out: str = "runs/pretrain"
+    """Output folder: checkpoint/, tensorboard/, config.yaml, diagnostics.json."""
+    seed: int = 0
+    """Seed of the initial weights, the window sampler, augmentation, pairing and diffusion noise."""
+    device: str = "auto"
+    """auto, cpu or cuda."""
+    steps: int = 5000
+    """Optimizer steps in total (a resumed run continues up to this number)."""
+    batch_size: int = 64
+    """Windows per minibatch."""
+    lr: float = 3e-4
+    """Adam learning rate (constant, so a resumed run matches an uninterrupted one)."""
+    tau: float = 0.99
+    """EMA decay of the target trunk and fusion head (Eq. 7)."""
+    gamma: float = 0.99
+    """Discount γ of the temporal-aware bisimulation metric (Eq. 6-7)."""
+    bisim_weight: float = 1.0
+    """Weight of the temporal-aware bisimulation loss (Eq. 7)."""
+    dspn_weight: float = 1.0
+    """Weight of the D-SPN loss (Eq. 5)."""
+    inverse_weight: float = 1.0
+    """Weight of the inverse-dynamics collapse guard."""
+    augment_pad: int = 4
+    """DrQ random-shift padding in pixels (0: no augmentation)."""
+    train_future: Literal["onestep", "ddim"] = "onestep"
+    """Stand-in for the M-sample mean ẑ in training: onestep = x0 estimate at one noise level (1 net call); ddim = one short DDIM sample."""
+    onestep_level: int = 90
+    """Noise level (1..N) of the onestep estimate; high levels leak little of the true future."""
+    train_ddim_steps: int = 2
+    """DDIM steps of the ddim stand-in."""
+    save_every: int = 1000
+    """Write the checkpoint every this many steps (and always at the end)."""
+    log_every: int = 20
+    """TensorBoard and progress-bar interval in steps."""
+    resume: bool = False
+    """Continue from <out>/checkpoint (weights, optimizer, EMA, sampler and RNG state)."""
+    diagnostics: bool = True
+    """At the end: effective rank, latent std and the held-out pose probe, trained vs untrained."""
+    probe_holdout: float = 0.25
+    """Share of episodes held out for the pose probe."""
+    probe_ridge: float = 1.0
+    """L2 penalty of the ridge pose probe."""
+    probe_frames: int = 4000
+    """At most this many evenly spaced frames go into the diagnostics."""
+    progress: bool = True
+    """Show a progress bar."""
+
+    def model_config(self, **overrides: Any) -> ModelConfig:
+        """The architecture part of this config (data-given fields passed as overrides)."""
+        names = {f.name for f in dataclasses.fields(ModelConfig)}
+        return ModelConfig(**{**{n: getattr(self, n) for n in names}, **overrides})
+
+
+@dataclass
+class PretrainResult:
+    """What a pretraining run made and measured."""
+
+    out: Path
+    checkpoint: Path
+    steps: int
+    history: list[dict[str, float]] = field(default_factory=list)
+    diagnostics: dict[str, Any] | None = None
+    steps_per_second: float = 0.0
+
+    def loss_summary(self, window: int = 50) -> dict[str, tuple[float, float]]:
+        """(mean of the first ``window`` steps, mean of the last ``window``) per logged scalar."""
+        if not self.history:
+            return {}
+        out = {}
+        for k in self.history[0]:
+            series = [h[k] for h in self.history if k in h]
+            # Latent health is measured only on logging steps, so its window is the series' ends.
+            n = window if len(series) == len(self.history) else max(1, min(3, len(series) // 2))
+            out[k] = (float(np.mean(series[:n])), float(np.mean(series[-n:])))
+        return out
+
+
+# --- one update: a pure function of a batch that returns what it measured ------------
+
+def compute_losses(model: LSPEModel, batch: dict[str, torch.Tensor], cfg: PretrainConfig,
+                   generator: torch.Generator) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+    """The weighted objective on one batch of windows, and its parts for logging."""
+    pad = cfg.augment_pad
+    obs_t = random_shift(batch["obs_t"], pad, generator)
+    obs_t1 = random_shift(batch["obs_t1"], pad, generator)
+    obs_tk = random_shift(batch["obs_tk"], pad, generator)
+    b = obs_t.shape[0]
+
+    z_t, z_t1 = model.encode(torch.cat([obs_t, obs_t1])).split(b)
+    with torch.no_grad():
+        zbar_t1, zbar_tk = model.encode_target(torch.cat([obs_t1, obs_tk])).split(b)
+
+    lspe = model.config.encoder == "lspe"
+    cond = z_t if lspe else z_t.detach()
+    loss_dspn = dspn_loss(model.dspn, zbar_tk, cond, generator)
+
+    if not lspe:
+        z_future = torch.zeros_like(z_t)
+    elif cfg.train_future == "onestep":
+        z_future = model.dspn.onestep_estimate(zbar_tk, cond, cfg.onestep_level, generator)
+    else:
+        z_future = model.dspn.sample(cond, 1, cfg.train_ddim_steps, generator)[:, 0]
+
+    # s_{t+1} keeps the future prediction of s_t, as Eq. 7 writes ū_{i+1}.
+    u_t = model.fuse(z_t, z_future)
+    u_t1 = model.fuse(z_t1, z_future)
+    ubar_t1 = model.fuse_target(zbar_t1, z_future)
+
+    partner = torch.randperm(b, generator=generator).to(u_t.device)
+    loss_bisim = temporal_bisimulation_loss(u_t, ubar_t1, batch["reward"].float(), partner,
+                                            cfg.gamma, model.config.distance_beta)
+    action = (batch["action"].float() - model.action_mean) / model.action_std
+    loss_inverse = inverse_dynamics_loss(model.inverse, u_t, u_t1, action, batch["mask_t1"].float())
+
+    total = cfg.bisim_weight * loss_bisim + cfg.dspn_weight * loss_dspn + cfg.inverse_weight * loss_inverse
+    parts = {"loss/total": total, "loss/bisim": loss_bisim, "loss/dspn": loss_dspn,
+             "loss/inverse": loss_inverse}
+    return total, {**parts, "_u": u_t.detach(), "_z": z_t.detach()}
+
+
+def train_step(model: LSPEModel, optimizer: torch.optim.Optimizer, batch: dict[str, torch.Tensor],
+               cfg: PretrainConfig, generator: torch.Generator, measure: bool = True,
+               ) -> dict[str, float]:
+    """One Adam step and the EMA update; returns the losses (and latent health when ``measure``)."""
+    total, parts = compute_losses(model, batch, cfg, generator)
+    optimizer.zero_grad(set_to_none=True)
+    total.backward()
+    optimizer.step()
+    ema_update(model.trunk_target, model.trunk, cfg.tau)
+    ema_update(model.fusion_target, model.fusion, cfg.tau)
+    u, z = parts.pop("_u"), parts.pop("_z")
+    out = {k: float(v.detach()) for k, v in parts.items()}
+    if measure:
+        out.update({"latent/std_u": latent_std(u), "latent/std_z": latent_std(z),
+                    "latent/effective_rank_u": effective_rank(u),
+                    "latent/effective_rank_z": effective_rank(z)})
+    return out
+
+
+# --- the run ----------------------------------------------------------------------
+
+def _dataset_summary(dataset: Any, path: str) -> dict[str, Any]:
+    return {"path": str(path), "fingerprint": str(getattr(dataset, "fingerprint", "")),
+            "frames": int(len(dataset.images)),
+            "episodes": int(len(np.unique(np.asarray(dataset.episode_index)))),
+            "fps": float(getattr(dataset, "fps", 0.0) or 0.0)}
+
+
+def _check_resume(folder: Path, model_cfg: ModelConfig, summary: dict[str, Any]) -> None:
+    saved = read_json(folder / CONFIG_JSON)
+    if saved.get("model") != dataclasses.asdict(model_cfg):
+        raise LspeError(f"{folder}: --resume with a different model config than the checkpoint's")
+    saved_fp = saved.get("dataset", {}).get("fingerprint")
+    if saved_fp and saved_fp != summary["fingerprint"]:
+        raise LspeError(f"{folder}: --resume on different data (fingerprint {summary['fingerprint']} "
+                        f"!= {saved_fp})")
+
+
+def pretrain(cfg: PretrainConfig) -> PretrainResult:
+    """Train φ and ψ on ``cfg.data``; write ``<out>/checkpoint``, TensorBoard logs and diagnostics."""
+    from torch.utils.tensorboard import SummaryWriter
+
+    from lspe_offline.data.convert import ConvertConfig
+    from lspe_offline.data.sources import open_training_data
+    from lspe_offline.data.windows import WindowSampler
+
+    if not cfg.data:
+        raise LspeError("pretrain needs --data (an MCAP file, a bag folder or a LeRobot dataset)")
+    device = resolve_device(cfg.device)
+    out = Path(cfg.out)
+    ckpt = out / CHECKPOINT_DIR
+    # A bag is converted at the model's image size; a dataset's own frame size wins.
+    dataset = open_training_data(cfg.data, cache_dir=cfg.cache_dir,
+                                 convert_cfg=ConvertConfig(image_size=cfg.image_size))
+    _, h, w, _ = dataset.images.shape
+    if h != w:
+        raise LspeError(f"{cfg.data}: images are {h}x{w}; the encoder takes square frames")
+    model_cfg = cfg.model_config(image_size=int(h), action_dim=int(np.asarray(dataset.action).shape[1]))
+    summary = _dataset_summary(dataset, cfg.data)
+
+    model = LSPEModel(model_cfg, seed=cfg.seed).to(device)
+    actions = torch.as_tensor(np.asarray(dataset.action), dtype=torch.float32)
+    model.set_action_stats(actions.mean(0), actions.std(0))
+    optimizer = torch.optim.Adam(model.online_parameters(), lr=cfg.lr)
+    sampler = WindowSampler(dataset, horizon=cfg.horizon, batch_size=cfg.batch_size, seed=cfg.seed,
+                            device=device)
+    # A stream of its own (seed + 1) so that augmentation and noise do not echo the sampler's draws.
+    generator = torch.Generator().manual_seed(cfg.seed + 1)
+    step, history = 0, []
+
+    if cfg.resume and (ckpt / TRAINING_STATE).is_file():
+        _check_resume(ckpt, model_cfg, summary)
+        _, tensors = load_pretrained(ckpt)
+        model.load_state_dict(tensors)
+        state = load_training_state(ckpt)
+        optimizer.load_state_dict(state["optimizer"])
+        sampler.load_state_dict(state["sampler"])
+        generator.set_state(state["generator"])
+        torch.set_rng_state(state["torch_rng"])
+        step, history = int(state["step"]), list(state["history"])
+        log.info("resumed from %s at step %d", ckpt, step)
+    elif cfg.resume:
+        log.warning("--resume: no checkpoint in %s yet, starting from step 0", ckpt)
+
+    save_config(cfg, out)
+    writer = SummaryWriter(str(out / "tensorboard"), purge_step=step or None)
+
+    def save() -> None:
+        extra_config = {"pretrain": to_dict(cfg), "dataset": summary, "step": step}
+        norm = {"action": {"mean": model.action_mean.tolist(), "std": model.action_std.tolist()}}
+        state = {"step": step, "optimizer": optimizer.state_dict(), "sampler": sampler.state_dict(),
+                 "generator": generator.get_state(), "torch_rng": torch.get_rng_state(),
+                 "history": history}
+        model.save(ckpt, extra_json={NORMALIZATION_JSON: norm}, extra_config=extra_config,
+                   training_state=state)
+
+    model.train()
+    batches = iter(sampler)
+    bar = tqdm(total=cfg.steps, initial=step, disable=not cfg.progress, desc="pretrain",
+               dynamic_ncols=True)
+    t0, start_step = time.perf_counter(), step
+    while step < cfg.steps:
+        logging_step = (step + 1) % cfg.log_every == 0 or step + 1 == cfg.steps or step == 0
+        metrics = train_step(model, optimizer, next(batches), cfg, generator, measure=logging_step)
+        step += 1
+        history.append(metrics)
+        if logging_step:
+            for k, v in metrics.items():
+                writer.add_scalar(k, v, step)
+            rate = (step - start_step) / max(time.perf_counter() - t0, 1e-9)
+            writer.add_scalar("speed/steps_per_s", rate, step)
+            bar.set_postfix(bisim=f"{metrics['loss/bisim']:.3f}", dspn=f"{metrics['loss/dspn']:.3f}",
+                            inv=f"{metrics['loss/inverse']:.3f}", it_s=f"{rate:.1f}")
+        bar.update(1)
+        if step % cfg.save_every == 0 and step < cfg.steps:
+            save()
+    bar.close()
+    elapsed = time.perf_counter() - t0
+    save()
+
+    result = PretrainResult(out=out, checkpoint=ckpt, steps=step, history=history,
+                            steps_per_second=(step - start_step) / elapsed if elapsed > 0 else 0.0)
+    if cfg.diagnostics:
+        model.eval()
+        report = diagnose(model, dataset, seed=cfg.seed, holdout=cfg.probe_holdout,
+                          ridge=cfg.probe_ridge, max_frames=cfg.probe_frames)
+        report["loss"] = {k: {"start": s, "end": e} for k, (s, e) in result.loss_summary().items()}
+        write_json(out / DIAGNOSTICS_JSON, report)
+        for side in ("trained", "untrained"):
+            for k, v in report[side].items():
+                writer.add_scalar(f"diagnostics_{side}/{k}", v, step)
+        result.diagnostics = report
+    writer.close()
+    return result
