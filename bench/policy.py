@@ -1,0 +1,179 @@
+"""Benchmark: IQL updates/s of train-policy's loop against d3rlpy's IQL, same features and sizes.
+
+Both learn from one feature file: N transitions of [u ; goal ; state]
+(36 dimensions: the default LSPE latent d = 32 plus goal and body velocity),
+(vx, wz) actions scaled to [−1, 1], a sparse reward and terminals. Both use
+twin Q, V and a Gaussian actor with two hidden layers of 256, batch 256,
+expectile 0.9, inverse temperature 10, weights clipped at 100, γ = 0.99,
+Adam 3e-4, one torch thread, CPU.
+
+- ours: the body of :func:`lspe_offline.policy.train.train_policy`'s loop,
+  ``TransitionSet.sample`` + ``IQL.update`` (one fused Adam step over all
+  three networks, batched twin Q);
+- d3rlpy 2.8: ``IQL.fit`` for the same number of steps, without logging or
+  evaluators. d3rlpy pins gymnasium 1.0.0, which lerobot refuses, so it lives
+  in a venv of its own (made on first use in the cache: the base interpreter's
+  venv, with this venv's site-packages appended through a ``.pth`` file so that
+  torch is shared; its own gymnasium 1.0.0 shadows ours) and is run as a
+  subprocess on the features written to an ``.npz``.
+
+    python bench/policy.py [--steps 2000] [--d3rlpy-venv DIR]
+
+Prints ``RESULT iql_speedup_vs_d3rlpy value=<ratio> target=5 ok|short`` (or
+``value=nan ... short`` with the reason when d3rlpy cannot be installed).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import sysconfig
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+TARGET = 5.0
+OBS_DIM = 36
+
+D3RLPY_SCRIPT = r"""
+import json, sys, time
+import numpy as np
+import torch
+torch.set_num_threads(1)
+import d3rlpy
+from d3rlpy.models.encoders import VectorEncoderFactory
+data = np.load(sys.argv[1])
+steps, seed = int(sys.argv[2]), int(sys.argv[3])
+d3rlpy.seed(seed)
+dataset = d3rlpy.dataset.MDPDataset(
+    observations=data["observations"], actions=data["actions"], rewards=data["rewards"],
+    terminals=data["terminals"], timeouts=data["timeouts"],
+    action_space=d3rlpy.constants.ActionSpace.CONTINUOUS)
+enc = VectorEncoderFactory([256, 256])
+iql = d3rlpy.algos.IQLConfig(
+    batch_size=256, gamma=0.99, tau=0.005, n_critics=2, expectile=0.9, weight_temp=10.0,
+    max_weight=100.0, actor_learning_rate=3e-4, critic_learning_rate=3e-4,
+    actor_encoder_factory=enc, critic_encoder_factory=enc, value_encoder_factory=enc,
+).create(device="cpu:0")
+kw = dict(show_progress=False, save_interval=10**9, logger_adapter=d3rlpy.logging.NoopAdapterFactory(),
+          with_timestamp=False, experiment_name="bench")
+iql.fit(dataset, n_steps=50, n_steps_per_epoch=50, **kw)
+t = time.perf_counter()
+iql.fit(dataset, n_steps=steps, n_steps_per_epoch=steps, **kw)
+print(json.dumps({"updates_per_second": steps / (time.perf_counter() - t),
+                  "d3rlpy": d3rlpy.__version__}))
+"""
+
+
+def synthetic_features(n: int, episode_length: int, seed: int) -> dict[str, np.ndarray]:
+    """Normalised features in episodes; reward 1 and terminal at the end of every other episode."""
+    rng = np.random.default_rng(seed)
+    obs = rng.normal(size=(n, OBS_DIM)).astype(np.float32)
+    actions = rng.uniform(-1, 1, (n, 2)).astype(np.float32)
+    last = (np.arange(n) % episode_length) == episode_length - 1
+    success = last & ((np.arange(n) // episode_length) % 2 == 0)
+    return {"observations": obs, "actions": actions, "rewards": success.astype(np.float32),
+            "terminals": success.astype(np.float32), "timeouts": (last & ~success).astype(np.float32)}
+
+
+def ours_updates_per_second(features: dict[str, np.ndarray], steps: int, seed: int) -> float:
+    import torch
+
+    from lspe_offline.policy.iql import IQL, IQLConfig
+    from lspe_offline.policy.train import TransitionSet
+
+    torch.set_num_threads(1)
+    torch.manual_seed(seed)
+    obs = torch.from_numpy(features["observations"])
+    end = (features["terminals"] + features["timeouts"]) > 0
+    keep = np.flatnonzero(~end | (features["terminals"] > 0))
+    next_rows = np.where(end[keep], keep, np.minimum(keep + 1, len(obs) - 1))
+    data = TransitionSet(obs[keep], torch.from_numpy(features["actions"][keep]),
+                         torch.from_numpy(features["rewards"][keep]), obs[next_rows],
+                         torch.from_numpy(features["terminals"][keep]), obs[:1])
+    algo = IQL(IQLConfig(obs_dim=OBS_DIM, hidden_dim=256, num_layers=2, expectile=0.9, temperature=10.0))
+    generator = torch.Generator().manual_seed(seed)
+    for _ in range(50):
+        algo.update(data.sample(256, generator))
+    t = time.perf_counter()
+    for _ in range(steps):
+        algo.update(data.sample(256, generator))
+    return steps / (time.perf_counter() - t)
+
+
+def venv_python(venv: Path) -> Path:
+    return venv / "bin" / "python"
+
+
+def ensure_d3rlpy_venv(venv: Path) -> str | None:
+    """Make the d3rlpy venv if it is missing; returns an error message or None."""
+    python = venv_python(venv)
+    if python.is_file():
+        ok = subprocess.run([str(python), "-c", "import d3rlpy"], capture_output=True)
+        if ok.returncode == 0:
+            return None
+    base = getattr(sys, "_base_executable", sys.executable)
+    print(f"creating the d3rlpy venv in {venv} (one-off)", flush=True)
+    made = subprocess.run([base, "-m", "venv", str(venv)], capture_output=True, text=True)
+    if made.returncode != 0:
+        return f"venv creation failed: {made.stderr.strip().splitlines()[-1:]}"
+    ours = sysconfig.get_paths()["purelib"]
+    theirs = subprocess.run([str(python), "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"],
+                            capture_output=True, text=True).stdout.strip()
+    # Appended after the venv's own site-packages: torch is shared, d3rlpy's pins shadow ours.
+    Path(theirs, "zz_lspe_main_venv.pth").write_text(ours + "\n")
+    pip = subprocess.run([str(python), "-m", "pip", "install", "-q", "d3rlpy"], capture_output=True,
+                         text=True)
+    if pip.returncode != 0:
+        return "pip install d3rlpy failed: " + " ".join(pip.stderr.strip().splitlines()[-2:])
+    return None
+
+
+def d3rlpy_updates_per_second(features: dict[str, np.ndarray], steps: int, seed: int,
+                              venv: Path) -> tuple[float | None, str]:
+    error = ensure_d3rlpy_venv(venv)
+    if error:
+        return None, error
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "features.npz"
+        np.savez(path, **features)
+        run = subprocess.run([str(venv_python(venv)), "-c", D3RLPY_SCRIPT, str(path), str(steps), str(seed)],
+                             capture_output=True, text=True, cwd=tmp,
+                             env={**os.environ, "OMP_NUM_THREADS": "1"})
+    if run.returncode != 0:
+        return None, "d3rlpy run failed: " + " ".join(run.stderr.strip().splitlines()[-2:])
+    result = json.loads(run.stdout.strip().splitlines()[-1])
+    return result["updates_per_second"], f"d3rlpy {result['d3rlpy']}"
+
+
+def main() -> None:
+    cache = Path(os.environ.get("LSPE_CACHE", Path.home() / ".cache" / "lspe-offline"))
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--steps", type=int, default=2000, help="timed updates for each")
+    parser.add_argument("--transitions", type=int, default=20000)
+    parser.add_argument("--d3rlpy-venv", type=Path, default=cache / "d3rlpy-venv")
+    parser.add_argument("--seed", type=int, default=0)
+    args = parser.parse_args()
+
+    features = synthetic_features(args.transitions, 100, args.seed)
+    ours = ours_updates_per_second(features, args.steps, args.seed)
+    print(f"ours:   {ours:.0f} IQL updates/s (batch 256, 2x256 MLPs, 1 thread)", flush=True)
+    theirs, note = d3rlpy_updates_per_second(features, args.steps, args.seed, args.d3rlpy_venv)
+    if theirs is None:
+        print(f"d3rlpy: unavailable ({note})")
+        print(f"RESULT iql_speedup_vs_d3rlpy value=nan target={TARGET:.0f} short ({note})")
+        return
+    ratio = ours / theirs
+    print(f"{note}: {theirs:.0f} IQL updates/s (same sizes and features)")
+    print(f"RESULT iql_updates_per_s value={ours:.0f} target=none ok")
+    print(f"RESULT iql_speedup_vs_d3rlpy value={ratio:.2f} target={TARGET:.0f} "
+          f"{'ok' if ratio >= TARGET else 'short'}")
+
+
+if __name__ == "__main__":
+    main()
