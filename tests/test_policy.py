@@ -145,7 +145,7 @@ def trained(tmp_path_factory):
     model.save(root / "lspe")
     cfg = PolicyTrainConfig(out=root / "run", checkpoint=root / "lspe", steps=40, batch_size=16,
                             hidden_dim=32, num_samples=4, ddim_steps=3, log_every=10, save_every=20,
-                            cache_dir=root / "cache", progress=False, device="cpu")
+                            feature_cache_dir=root / "cache", progress=False, device="cpu")
     result = train_policy(cfg, dataset=data, model=model)
     return SimpleNamespace(root=root, cfg=cfg, result=result, data=data, model=model)
 
@@ -165,7 +165,7 @@ def test_train_policy_writes_its_outputs(trained):
 
 def test_resume_continues_exactly(trained, tmp_path):
     base = dict(checkpoint=trained.root / "lspe", batch_size=16, hidden_dim=32, num_samples=4,
-                ddim_steps=3, log_every=10, save_every=10, cache_dir=trained.root / "cache",
+                ddim_steps=3, log_every=10, save_every=10, feature_cache_dir=trained.root / "cache",
                 progress=False, device="cpu")
     train_policy(PolicyTrainConfig(out=tmp_path / "r", steps=20, **base), trained.data, trained.model)
     resumed = train_policy(PolicyTrainConfig(out=tmp_path / "r", steps=40, resume=True, **base),

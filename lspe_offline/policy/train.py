@@ -98,6 +98,8 @@ class PolicyTrainConfig:
     feature_seed: int = 0
     """Seed of the fixed D-SPN noise of the features (shared by training and the deployed policy)."""
     cache_dir: Path | None = None
+    """Cache folder of the data stage (bag conversions, decoded frames); default: its own."""
+    feature_cache_dir: Path | None = None
     """Feature cache folder (default $LSPE_CACHE/features or ~/.cache/lspe-offline/features)."""
     log_every: int = 500
     """Updates between TensorBoard / start-value logs."""
@@ -244,15 +246,15 @@ def train_policy(cfg: PolicyTrainConfig, dataset=None, model=None) -> dict[str, 
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
     save_config(cfg, out)
-    if dataset is None:
-        dataset = open_dataset(cfg.data)
     checkpoint_dir = resolve_checkpoint(cfg.checkpoint) if model is None or cfg.checkpoint else None
     if model is None:
         model = load_lspe_model(cfg.checkpoint, device)
+    if dataset is None:
+        dataset = open_dataset(cfg.data, model.config.image_size, cfg.cache_dir)
 
     images = np.asarray(dataset.images)
     u, noise, cache = cached_latents(model, images, checkpoint_dir, getattr(dataset, "fingerprint", None),
-                                     cfg.num_samples, cfg.ddim_steps, cfg.feature_seed, cfg.cache_dir,
+                                     cfg.num_samples, cfg.ddim_steps, cfg.feature_seed, cfg.feature_cache_dir,
                                      device=device, progress=cfg.progress)
     raw_obs = np.concatenate([u, np.asarray(dataset.goal, np.float32),
                               np.asarray(dataset.state, np.float32)], axis=1)

@@ -17,14 +17,19 @@ def image_batch(images: torch.Tensor) -> torch.Tensor:
 
 
 class ConvFeatures(nn.Module):
-    """conv 8/4 → conv 4/2 → conv 3/1 → linear: image [B, 3, H, W] → features [B, out_dim]."""
+    """conv 8/4 → conv 4/2 → conv 3/1 → linear: image [B, 3, H, W] → features [B, out_dim].
+
+    Frames under 36 pixels use conv 4/2 → conv 3/2 → conv 3/1 instead.
+    """
 
     def __init__(self, image_hw: tuple[int, int], out_dim: int = 128, channels: int = 3,
                  activation: type[nn.Module] = nn.LeakyReLU):
         super().__init__()
+        # Nature-DQN kernels need at least 36 pixels; smaller frames get a gentler first layer.
+        (k1, s1), (k2, s2) = ((8, 4), (4, 2)) if min(image_hw) >= 36 else ((4, 2), (3, 2))
         self.conv = nn.Sequential(
-            nn.Conv2d(channels, 32, 8, stride=4), activation(),
-            nn.Conv2d(32, 64, 4, stride=2), activation(),
+            nn.Conv2d(channels, 32, k1, stride=s1), activation(),
+            nn.Conv2d(32, 64, k2, stride=s2), activation(),
             nn.Conv2d(64, 64, 3, stride=1), activation(),
             nn.Flatten(),
         )

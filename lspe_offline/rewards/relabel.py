@@ -95,6 +95,8 @@ class RelabelConfig:
     """Adam learning rate of the ICM networks."""
     icm_forward_weight: float = 0.2
     """ICM's β between inverse and forward losses: (1 − β)·L_I + β·L_F."""
+    cache_dir: Path | None = None
+    """Cache folder of the data stage (bag conversions, decoded frames); default: its own."""
     out: Path = Path("runs/relabel")
     """Output folder (rewards.parquet, rewards.npz, relabel.json, config.yaml)."""
     seed: int = 0
@@ -157,10 +159,21 @@ def load_lspe_model(path: Path | None, device: str):
     return model
 
 
-def open_dataset(path: Path):
+def open_dataset(path: Path, image_size: int | None = None, cache_dir: Path | None = None):
+    """The decoded training data; a bag is converted at ``image_size`` (the checkpoint's), as pretrain does."""
+    from lspe_offline.data.convert import ConvertConfig
     from lspe_offline.data.sources import open_training_data
 
-    return open_training_data(path)
+    convert_cfg = ConvertConfig(image_size=image_size) if image_size else None
+    return open_training_data(path, cache_dir=cache_dir, convert_cfg=convert_cfg)
+
+
+def checkpoint_image_size(path: Path | None) -> int | None:
+    """The image size an LSPE checkpoint was trained at (None without a checkpoint)."""
+    if path is None:
+        return None
+    config = ckpt.read_json(resolve_checkpoint(path) / ckpt.CONFIG_JSON)
+    return int(config.get("model", {}).get("image_size", 0)) or None
 
 
 def dataset_rows(dataset) -> np.ndarray:
@@ -246,8 +259,11 @@ def relabel(cfg: RelabelConfig, dataset=None, model=None, write: bool = True) ->
     """
     device = resolve_device(cfg.device)
     torch.manual_seed(cfg.seed)
+    if cfg.bonus == "lspe" and model is None:
+        model = load_lspe_model(cfg.checkpoint, device)
     if dataset is None:
-        dataset = open_dataset(cfg.data)
+        size = model.config.image_size if model is not None else checkpoint_image_size(cfg.checkpoint)
+        dataset = open_dataset(cfg.data, size, cfg.cache_dir)
     images = np.asarray(dataset.images)
     episode_index = np.asarray(dataset.episode_index).astype(np.int64)
     frame_index = np.asarray(dataset.frame_index).astype(np.int64)
@@ -258,8 +274,6 @@ def relabel(cfg: RelabelConfig, dataset=None, model=None, write: bool = True) ->
     stats: dict[str, Any] = {}
 
     if cfg.bonus == "lspe":
-        if model is None:
-            model = load_lspe_model(cfg.checkpoint, device)
         raw = erf_bonus(model, images, episode_index, frame_index, successor, cfg.direction, cfg.seed,
                         cfg.num_samples, cfg.ddim_steps, cfg.batch_size, device, cfg.progress)
         normalised, normaliser = normalise_bonus(torch.from_numpy(raw), torch.from_numpy(has_next))
