@@ -1,0 +1,29 @@
+"""``lspe-offline run``: one method end to end on the bundled simulator (default LSPE, a few minutes)."""
+
+from __future__ import annotations
+
+import argparse
+
+from lspe_offline.evaluation.metrics import format_table
+from lspe_offline.pipeline import PipelineConfig, run_pipeline
+from lspe_offline_cli.common import add_verb, resolve
+
+
+def register(subparsers) -> None:
+    p = add_verb(subparsers, "run",
+                 "Simulate bags, convert, pretrain, relabel, train the policy and evaluate it in "
+                 "closed loop, for one method; finished steps under --out are reused.", PipelineConfig)
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    cfg = resolve(PipelineConfig, args)
+    result = run_pipeline(cfg)
+    row = result["methods"][cfg.method]
+    print(format_table(row["summary"], f"{row['label']} on {cfg.level} (seed {cfg.seed}), "
+                                       f"held-out layouts, {result['seconds']:.0f} s"))
+    for point in row["curve"]:
+        print(f"  after {point['step']:>6} policy updates: success {point['success_rate']:.2f}")
+    print(f"policy      {row['policy']}")
+    print(f"evaluation  {row['evaluation']}")
+    return 0

@@ -1,0 +1,361 @@
+"""One method, one dataset, end to end: simulate → convert → pretrain → relabel → train-policy → evaluate.
+
+Each step writes into a folder of its own and finishes by writing
+``done.json`` there (atomically, last), holding a fingerprint of the step's
+settings and of the steps it builds on. A later run reuses a step whose
+marker matches and redoes one whose settings changed, so an interrupted run
+(or benchmark) picks up where it stopped, and methods that share a step
+(one simulated dataset per level and seed, one pretraining per encoder) share
+its folder:
+
+```
+<root>/sim/bags/                     simulated Go2 bags            (shared)
+<root>/convert/dataset/              LeRobot v3 dataset             (shared)
+<root>/pretrain-<encoder>/           LSPE / MICo checkpoint         (shared per encoder)
+<root>/<method>/relabel/rewards/     r' = r + β·F̃
+<root>/<method>/train/               IQL; train/policy is the deployable policy
+<root>/<method>/train/policies/step-N/   the policy after N updates (learning curve)
+<root>/<method>/evaluate/            metrics.json, heatmap.png, frames.png, curve.json
+```
+
+The methods (:data:`METHODS`) are a choice of encoder and bonus on this same
+pipeline, as DESIGN.md asks ("each is a bonus (or encoder) choice, not a fork
+of the trainer"). The three ablation-style rows form a 2x2 with "no bonus":
+
+=============  =======  =====  ================================================
+method         encoder  bonus  what it isolates
+=============  =======  =====  ================================================
+LSPE           lspe     lspe   the full method
+LSPE w/o ERF   lspe     none   the exploration reward (vs LSPE)
+LSPE w MSD     mico     lspe   the temporal-aware encoder (vs LSPE)
+no bonus       mico     none   neither: plain MICo features, task reward only
+RND            mico     rnd    RND's bonus on the baseline features
+ICM            mico     icm    ICM's bonus on the baseline features
+=============  =======  =====  ================================================
+
+The paper's baselines are separate methods without LSPE's encoder, so no
+bonus, RND and ICM get the baseline (MICo) representation, and LSPE vs RND
+compares method with method as Table 1 does; the ablations change one LSPE
+component each. A ``mico`` checkpoint still trains its D-SPN (as a passenger),
+so the ERF works on it.
+
+The learning curve comes from training the policy in stages with
+``train-policy --resume`` (bit-identical continuation) and keeping the
+deployable policy after each stage.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import datetime as _dt
+import hashlib
+import json
+import logging
+import shutil
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any, Literal
+
+from lspe_offline.checkpoint import atomic_path, read_json, write_json
+from lspe_offline.config import save_config, to_dict
+from lspe_offline.errors import LspeError
+
+log = logging.getLogger(__name__)
+
+DONE_JSON = "done.json"
+STARTED_JSON = "started.json"
+CURVE_JSON = "curve.json"
+
+
+@dataclasses.dataclass(frozen=True)
+class Method:
+    """A row of the comparison: which encoder the policy's features come from, which bonus."""
+
+    label: str
+    encoder: Literal["lspe", "mico"]
+    bonus: Literal["lspe", "rnd", "icm", "none"]
+
+
+METHODS: dict[str, Method] = {
+    "lspe": Method("LSPE", "lspe", "lspe"),
+    "lspe_wo_erf": Method("LSPE w/o ERF", "lspe", "none"),
+    "lspe_w_msd": Method("LSPE w MSD", "mico", "lspe"),
+    "rnd": Method("RND", "mico", "rnd"),
+    "icm": Method("ICM", "mico", "icm"),
+    "no_bonus": Method("no bonus", "mico", "none"),
+}
+
+
+@dataclasses.dataclass
+class PipelineConfig:
+    """``lspe-offline run``: one method on one simulated dataset, sized to finish in minutes."""
+
+    method: Literal["lspe", "lspe_wo_erf", "lspe_w_msd", "rnd", "icm", "no_bonus"] = "lspe"
+    """Which row of the comparison to run (see the module docstring)."""
+    level: Literal["easy", "medium", "hard"] = "easy"
+    """Simulator difficulty for both the training bags and the evaluation."""
+    seed: int = 0
+    """Seed of the dataset, every training step and the held-out evaluation layouts."""
+    out: Path = Path("runs/run")
+    """Root folder; finished steps found there (done.json) are reused."""
+    runs: int = 12
+    """Simulated recording runs (episodes)."""
+    layouts: int = 6
+    """Distinct training layouts the runs cycle through."""
+    max_run_seconds: float = 40.0
+    """Longest recorded run."""
+    success_share: float = 0.5
+    """Share of recorded runs that drive to the goal (the rest wander)."""
+    image_size: int = 64
+    """Camera / encoder image side in pixels."""
+    pretrain_steps: int = 150
+    """Encoder + D-SPN updates."""
+    pretrain_batch_size: int = 32
+    """Windows per pretraining update."""
+    beta: float = 0.1
+    """β of r' = r + β·F̃."""
+    bonus_steps: int = 150
+    """Training steps of the RND / ICM networks."""
+    num_samples: int = 4
+    """M, D-SPN samples per frame (bonus Σ and policy features)."""
+    ddim_steps: int = 5
+    """DDIM steps per D-SPN sample."""
+    policy_steps: int = 1000
+    """IQL updates."""
+    policy_batch_size: int = 256
+    """Transitions per IQL update."""
+    curve_points: int = 2
+    """Policies evaluated along training for the learning curve (1 = the final one only)."""
+    eval_episodes: int = 4
+    """Held-out evaluation episodes per evaluated policy."""
+    eval_max_steps: int = 300
+    """Control steps before an evaluation episode fails."""
+    num_envs: int = 4
+    """Simulators stepped together during evaluation (batched policy inference)."""
+    device: str = "auto"
+    """auto, cpu or cuda[:N]."""
+    progress: bool = True
+    """Show progress bars."""
+
+
+def fingerprint(key: Any) -> str:
+    return hashlib.sha256(json.dumps(key, sort_keys=True, default=str).encode()).hexdigest()[:16]
+
+
+def step(folder: Path, name: str, key: dict[str, Any], work: Callable[[Path], dict[str, Any] | None],
+         keep_partial: bool = False) -> dict[str, Any]:
+    """Run ``work(folder)`` unless ``folder/done.json`` records the same ``key``; then mark it done.
+
+    A folder without a matching marker is a leftover of an interrupted or
+    differently configured run: it is cleared first, unless ``keep_partial``
+    (a step that resumes from its own checkpoints) and ``started.json`` shows
+    the leftover was begun with the same settings.
+    """
+    folder = Path(folder)
+    marker, started_marker = folder / DONE_JSON, folder / STARTED_JSON
+    fp = fingerprint(key)
+    if marker.is_file():
+        done = read_json(marker)
+        if done.get("fingerprint") == fp:
+            log.info("%s: reusing %s", name, folder)
+            return done
+        log.warning("%s: %s was made with other settings; redoing it", name, folder)
+    resumable = (keep_partial and not marker.is_file() and started_marker.is_file()
+                 and read_json(started_marker).get("fingerprint") == fp)
+    if folder.exists() and not resumable:
+        shutil.rmtree(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    with atomic_path(started_marker) as tmp:
+        write_json(tmp, {"step": name, "fingerprint": fp})
+    log.info("%s: %s%s", name, "resuming " if resumable else "", folder)
+    started = time.perf_counter()
+    info = work(folder) or {}
+    record = {"step": name, "fingerprint": fp, "seconds": time.perf_counter() - started,
+              "finished": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+              "key": key, **info}
+    with atomic_path(marker) as tmp:
+        write_json(tmp, record)
+    return record
+
+
+def _plain(cfg: Any, drop: tuple[str, ...] = ("progress", "device", "out")) -> dict[str, Any]:
+    """A step config as a fingerprint key: what changes results, not where or how visibly it runs."""
+    return {k: v for k, v in to_dict(cfg).items() if k not in drop}
+
+
+# --- the shared steps -----------------------------------------------------------------------
+
+
+def dataset_step(cfg: PipelineConfig, root: Path) -> tuple[Path, dict[str, Any]]:
+    """Simulate the training bags and convert them: the dataset every method of (level, seed) uses."""
+    from lspe_offline.data.convert import ConvertConfig, convert
+    from lspe_offline.sim import SimConfig, simulate
+
+    sim_cfg = SimConfig(level=cfg.level, runs=cfg.runs, seed=cfg.seed, out=root / "sim" / "bags",
+                        image_width=cfg.image_size, image_height=cfg.image_size,
+                        max_run_seconds=cfg.max_run_seconds, layouts=cfg.layouts,
+                        success_share=cfg.success_share)
+
+    def simulate_work(folder: Path) -> dict[str, Any]:
+        result = simulate(sim_cfg, progress=cfg.progress)
+        return {"runs": len(result.runs), "steps": result.steps, "successes": result.successes,
+                "layout_seeds": sorted({r.layout_seed for r in result.runs})}
+
+    sim = step(root / "sim", "simulate", {"sim": _plain(sim_cfg, ("out",))}, simulate_work)
+    conv_cfg = ConvertConfig(image_size=cfg.image_size, progress=cfg.progress)
+    dataset = root / "convert" / "dataset"
+
+    def convert_work(folder: Path) -> dict[str, Any]:
+        report = convert(sim_cfg.out, dataset, conv_cfg)
+        return {"episodes": report.episodes, "frames": report.frames}
+
+    conv = step(root / "convert", "convert", {"convert": _plain(conv_cfg), "sim": sim["fingerprint"]},
+                convert_work)
+    return dataset, conv
+
+
+def pretrain_step(cfg: PipelineConfig, root: Path, encoder: str, dataset: Path,
+                  upstream: dict[str, Any]) -> tuple[Path, dict[str, Any]]:
+    """Pretrain one encoder (lspe or mico) on the dataset; resumes from its own checkpoint."""
+    from lspe_offline.model.pretrain import PretrainConfig, pretrain
+
+    folder = root / f"pretrain-{encoder}"
+    pre_cfg = PretrainConfig(data=str(dataset), out=str(folder), seed=cfg.seed, device=cfg.device,
+                             steps=cfg.pretrain_steps, batch_size=cfg.pretrain_batch_size,
+                             encoder=encoder, num_samples=cfg.num_samples, ddim_steps=cfg.ddim_steps,
+                             save_every=max(50, cfg.pretrain_steps // 4), progress=cfg.progress)
+
+    def work(out: Path) -> dict[str, Any]:
+        resumable = (out / "checkpoint" / "training_state.pt").is_file()
+        result = pretrain(dataclasses.replace(pre_cfg, resume=resumable))
+        diag = result.diagnostics or {}
+        return {"steps_per_second": result.steps_per_second,
+                "diagnostics": {k: diag.get(k) for k in ("trained", "untrained") if k in diag}}
+
+    done = step(folder, f"pretrain {encoder}",
+                {"pretrain": _plain(pre_cfg, ("progress", "device", "out", "data", "resume")),
+                 "data": upstream["fingerprint"]}, work, keep_partial=True)
+    return folder, done
+
+
+# --- one method -----------------------------------------------------------------------------
+
+
+def curve_steps(total: int, points: int) -> list[int]:
+    """Policy update counts at which to keep a policy: ``points`` of them, evenly spaced, ending at ``total``."""
+    points = max(1, min(points, total))
+    return sorted({int(round(total * (i + 1) / points)) for i in range(points)})
+
+
+def method_steps(cfg: PipelineConfig, root: Path, method_name: str, dataset: Path,
+                 pretrained: Path, pretrain_done: dict[str, Any]) -> dict[str, Any]:
+    """Relabel, train the policy in stages, and evaluate each stage's policy."""
+    from lspe_offline.evaluation.rollout import EvaluateConfig, evaluate
+    from lspe_offline.policy.train import PolicyTrainConfig, train_policy
+    from lspe_offline.rewards.relabel import RelabelConfig, relabel
+
+    method = METHODS[method_name]
+    base = root / method_name
+    rel_cfg = RelabelConfig(data=dataset, checkpoint=pretrained, bonus=method.bonus, beta=cfg.beta,
+                            num_samples=cfg.num_samples, ddim_steps=cfg.ddim_steps,
+                            steps=cfg.bonus_steps, out=base / "relabel" / "rewards", seed=cfg.seed,
+                            device=cfg.device, progress=cfg.progress)
+
+    def relabel_work(folder: Path) -> dict[str, Any]:
+        meta = relabel(rel_cfg).meta
+        return {k: meta.get(k) for k in ("bonus", "beta", "normaliser", "bonus_normalised_mean",
+                                         "bonus_normalised_max", "seconds")}
+
+    rel = step(base / "relabel", f"relabel {method_name}",
+               {"relabel": _plain(rel_cfg, ("progress", "device", "out", "data", "checkpoint")),
+                "pretrain": pretrain_done["fingerprint"]}, relabel_work)
+
+    stages = curve_steps(cfg.policy_steps, cfg.curve_points)
+    train_cfg = PolicyTrainConfig(data=dataset, checkpoint=pretrained, rewards=rel_cfg.out,
+                                  out=base / "train", seed=cfg.seed, device=cfg.device,
+                                  batch_size=cfg.policy_batch_size, num_samples=cfg.num_samples,
+                                  ddim_steps=cfg.ddim_steps, feature_seed=cfg.seed,
+                                  progress=cfg.progress)
+
+    def train_work(folder: Path) -> dict[str, Any]:
+        policies = folder / "policies"
+        result: dict[str, Any] = {}
+        for n in stages:
+            kept = policies / f"step-{n:07d}"
+            if (kept / "config.json").is_file():
+                continue
+            resumable = (folder / "checkpoint" / "training_state.pt").is_file()
+            result = train_policy(dataclasses.replace(
+                train_cfg, steps=n, save_every=n, log_every=max(1, min(500, n)), resume=resumable))
+            with atomic_path(kept) as tmp:
+                shutil.copytree(folder / "policy", tmp)
+        return {"stages": stages, "updates_per_second": result.get("updates_per_second"),
+                "start_value_last": result.get("start_value_last")}
+
+    train = step(base / "train", f"train-policy {method_name}",
+                 {"train": _plain(train_cfg, ("progress", "device", "out", "data", "checkpoint",
+                                              "rewards", "steps", "save_every", "log_every", "resume")),
+                  "stages": stages, "relabel": rel["fingerprint"]}, train_work, keep_partial=True)
+
+    eval_cfg = EvaluateConfig(level=cfg.level, episodes=cfg.eval_episodes, seed=cfg.seed,
+                              max_steps=cfg.eval_max_steps, num_envs=cfg.num_envs, device=cfg.device,
+                              progress=cfg.progress)
+
+    def evaluate_work(folder: Path) -> dict[str, Any]:
+        curve = []
+        for n in stages:
+            policy = base / "train" / "policies" / f"step-{n:07d}"
+            final = n == stages[-1]
+            out = folder if final else folder / "curve" / f"step-{n:07d}"
+            ev_cfg = dataclasses.replace(eval_cfg, policy=str(policy), out=out)
+            if not final and (out / "metrics.json").is_file():
+                summary = read_json(out / "metrics.json")["summary"]
+            else:
+                summary = evaluate(ev_cfg, pictures=final)[0].summary
+            curve.append({"step": n, **summary})
+        with atomic_path(folder / CURVE_JSON) as tmp:
+            write_json(tmp, curve)
+        return {"summary": curve[-1], "curve": curve}
+
+    ev = step(base / "evaluate", f"evaluate {method_name}",
+              {"evaluate": _plain(eval_cfg, ("progress", "device", "out", "policy")),
+               "train": train["fingerprint"]}, evaluate_work, keep_partial=True)
+    return {"method": method_name, "label": method.label, "encoder": method.encoder,
+            "bonus": method.bonus, "summary": ev["summary"], "curve": ev["curve"],
+            "seconds": {"relabel": rel["seconds"], "train": train["seconds"], "evaluate": ev["seconds"]},
+            "policy": str(base / "train" / "policy"), "evaluation": str(base / "evaluate")}
+
+
+def run_methods(cfg: PipelineConfig, methods: list[str], root: Path | None = None) -> dict[str, Any]:
+    """Every method in ``methods`` on the one dataset of ``(cfg.level, cfg.seed)`` under ``root``."""
+    unknown = [m for m in methods if m not in METHODS]
+    if unknown:
+        raise LspeError(f"methods: unknown {', '.join(unknown)}; known: {', '.join(METHODS)}")
+    if cfg.image_size < 36 and any(METHODS[m].bonus in ("rnd", "icm") for m in methods):
+        # RND's and ICM's Nature-DQN conv stacks shrink a smaller frame below their kernels.
+        raise LspeError(f"image_size: RND and ICM need at least 36 pixels, got {cfg.image_size}")
+    root = Path(root if root is not None else cfg.out)
+    started = time.perf_counter()
+    dataset, conv = dataset_step(cfg, root)
+    pretrained: dict[str, tuple[Path, dict[str, Any]]] = {}
+    results = {}
+    for name in methods:
+        encoder = METHODS[name].encoder
+        if encoder not in pretrained:
+            pretrained[encoder] = pretrain_step(cfg, root, encoder, dataset, conv)
+        folder, done = pretrained[encoder]
+        results[name] = method_steps(cfg, root, name, dataset, folder, done)
+    return {"level": cfg.level, "seed": cfg.seed, "root": str(root), "dataset": str(dataset),
+            "methods": results, "seconds": time.perf_counter() - started}
+
+
+def run_pipeline(cfg: PipelineConfig) -> dict[str, Any]:
+    """``lspe-offline run``: ``cfg.method`` end to end under ``cfg.out``; writes ``run.json``."""
+    root = Path(cfg.out)
+    root.mkdir(parents=True, exist_ok=True)
+    save_config(cfg, root)
+    result = run_methods(cfg, [cfg.method], root)
+    with atomic_path(root / "run.json") as tmp:
+        write_json(tmp, result)
+    return result
