@@ -211,3 +211,89 @@ def test_export_matches_policy_act_on_100_inputs(trained, tmp_path):
         exported = module(torch.from_numpy(images), torch.from_numpy(goals), torch.from_numpy(states)).numpy()
     expected = np.array([policy.act(images[i], goals[i], states[i]) for i in range(100)])
     np.testing.assert_allclose(exported, expected, atol=1e-5, rtol=0)
+
+
+# --- the pipeline on simulated data: sim → pretrain → relabel → train-policy ----------------
+
+SIM_TINY = dict(image_size=32, conv_channels=16, conv_layers=3, trunk_dim=24, latent_dim=16,
+                fusion_hidden=64, dspn_hidden=96, dspn_layers=2, inverse_hidden=64, batch_size=32,
+                augment_pad=2, progress=False, device="cpu")
+
+
+@pytest.fixture(scope="module")
+def simulated(tmp_path_factory):
+    """Ten runs through one easy layout at 32x32, an LSPE checkpoint pretrained on them, the dataset."""
+    from lspe_offline.data.convert import ConvertConfig
+    from lspe_offline.data.sources import open_training_data
+    from lspe_offline.model.pretrain import PretrainConfig, pretrain
+    from lspe_offline.sim import SimConfig, simulate
+
+    root = tmp_path_factory.mktemp("sim_pipeline")
+    bag = root / "runs.mcap"
+    simulate(SimConfig(level="easy", runs=10, seed=3, out=bag, max_run_seconds=25.0, layouts=1,
+                       image_width=32, image_height=32), progress=False)
+    pretrain(PretrainConfig(data=str(bag), cache_dir=str(root / "cache"), out=str(root / "pre"),
+                            steps=200, lr=1e-3, seed=0, diagnostics=False, **SIM_TINY))
+    dataset = open_training_data(bag, cache_dir=root / "cache", convert_cfg=ConvertConfig(image_size=32))
+    return SimpleNamespace(root=root, bag=bag, checkpoint=root / "pre", dataset=dataset)
+
+
+def rarity_measure(dataset, bonus: np.ndarray, cell: float = 1.0) -> tuple[float, float]:
+    """(mean bonus on the rarest quarter / on the most visited quarter, Spearman ρ).
+
+    Each transition t → t+1 is placed by the visit count of the 1 m grid cell of
+    the pose it moves into (the start room is where every run begins, so it is
+    the most visited); episode ends, which have no bonus, are left out.
+    """
+    import pandas as pd
+
+    from lspe_offline.rewards.relabel import successor_rows
+
+    keys = np.floor(np.asarray(dataset.pose)[:, :2] / cell).astype(np.int64)
+    _, inverse, counts = np.unique(keys, axis=0, return_inverse=True, return_counts=True)
+    visits = counts[inverse.reshape(-1)]
+    successor = successor_rows(np.asarray(dataset.episode_index), np.asarray(dataset.frame_index))
+    ok = successor >= 0
+    visits_next, b = visits[successor[ok]], bonus[ok]
+    low, high = np.quantile(visits_next, [0.25, 0.75])
+    ratio = float(b[visits_next <= low].mean() / b[visits_next >= high].mean())
+    rho = float(np.corrcoef(pd.Series(b).rank(), pd.Series(visits_next).rank())[0, 1])
+    return ratio, rho
+
+
+@pytest.mark.slow
+def test_simulated_bonus_is_higher_where_the_robot_rarely_went(simulated):
+    from lspe_offline.rewards.relabel import RelabelConfig, relabel
+
+    measures = {}
+    for bonus in ("lspe", "rnd"):
+        cfg = RelabelConfig(data=simulated.bag, checkpoint=simulated.checkpoint, bonus=bonus,
+                            direction="expected", steps=200, out=simulated.root / f"rel_{bonus}",
+                            progress=False, device="cpu")
+        result = relabel(cfg, dataset=simulated.dataset)
+        measures[bonus] = rarity_measure(simulated.dataset, result.columns["bonus"])
+    print("rare/common bonus ratio, spearman(bonus, visits):", measures)
+    assert measures["lspe"][0] > 1.0, measures
+    assert measures["rnd"][0] > 1.0, measures
+
+
+@pytest.mark.slow
+def test_simulated_iql_on_the_sparse_reward_raises_start_value_and_heads_for_the_goal(simulated):
+    cfg = PolicyTrainConfig(data=simulated.bag, checkpoint=simulated.checkpoint, rewards=None,
+                            out=simulated.root / "policy_run", steps=1500, hidden_dim=128,
+                            log_every=250, save_every=1500, feature_cache_dir=simulated.root / "fc",
+                            progress=False, device="cpu")
+    result = train_policy(cfg, dataset=simulated.dataset)
+    values = [h["start_value"] for h in result["history"]]
+    policy = Policy.load(cfg.out / "policy")
+    data = simulated.dataset
+    actions = policy.act_batch(data.images, data.goal, data.state)
+    bearing = np.arctan2(data.goal[:, 1], data.goal[:, 0])
+    turning = np.abs(bearing) > 0.3
+    agree = float(np.mean(np.sign(actions[turning, 1]) == np.sign(bearing[turning])))
+    ahead = float(actions[np.abs(bearing) < 0.5, 0].mean())
+    print(f"start-state value {values[0]:.3f} -> {values[-1]:.3f}; yaw towards goal {agree:.2f}; "
+          f"vx when the goal is ahead {ahead:.2f} m/s")
+    assert values[-1] > values[0] + 0.03, values
+    # The recorded operator turns towards the goal on only ~54% of these frames; better than a coin.
+    assert agree > 0.5 and ahead > 0.0

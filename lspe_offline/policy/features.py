@@ -78,7 +78,7 @@ def compute_latents(model, images: np.ndarray, noise: torch.Tensor, ddim_steps: 
     with torch.inference_mode():
         for start in tqdm(range(0, len(images), batch_size), desc="features", disable=not progress,
                           leave=False):
-            obs = torch.from_numpy(images[start:start + batch_size]).to(device).permute(0, 3, 1, 2)
+            obs = torch.from_numpy(np.array(images[start:start + batch_size])).to(device).permute(0, 3, 1, 2)
             out.append(fixed_noise_latent(model, obs, noise, ddim_steps).float().cpu().numpy())
     return np.concatenate(out, axis=0)
 

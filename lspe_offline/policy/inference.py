@@ -164,7 +164,7 @@ class Policy:
         images = np.asarray(images)
         if images.dtype != np.uint8 or images.ndim != 4 or images.shape[-1] != 3:
             raise LspeError(f"images must be uint8 [B, H, W, 3], got {images.dtype} {images.shape}")
-        t = lambda a, dt: torch.as_tensor(np.asarray(a), dtype=dt, device=self.device)  # noqa: E731
+        t = lambda a, dt: torch.tensor(np.asarray(a), dtype=dt, device=self.device)  # noqa: E731
         out = self.module(t(images, torch.uint8), t(goals, torch.float32).reshape(-1, 2),
                           t(states, torch.float32).reshape(-1, 2))
         return out.cpu().numpy()

@@ -186,7 +186,7 @@ def dataset_rows(dataset) -> np.ndarray:
 
 def channels_first(images: np.ndarray, rows: np.ndarray, device: str) -> torch.Tensor:
     """uint8 (B, H, W, 3) rows of the dataset → uint8 tensor [B, 3, H, W] on ``device``."""
-    return torch.from_numpy(images[rows]).permute(0, 3, 1, 2).contiguous().to(device)
+    return torch.from_numpy(np.array(images[rows])).permute(0, 3, 1, 2).contiguous().to(device)
 
 
 # --- the ERF over a dataset -----------------------------------------------------------
