@@ -8,9 +8,9 @@ cost the same as trained ones):
 - ERF: ``--bonus lspe --direction random``: every frame encoded once, M = 8
   D-SPN samples of 10 DDIM steps, Eqs. 8–10, normalisation.
 - RND: ``--bonus rnd``: scoring every transition (target and predictor
-  forward passes, normalisation by the intrinsic-return std) is the
-  transitions/s figure; predictor training is a fixed cost independent of the
-  dataset's size and is timed and printed separately (seconds per step).
+  forward passes) is the transitions/s figure; predictor training is a fixed
+  cost independent of the dataset's size and is printed separately (seconds
+  per step), both as timed inside :func:`lspe_offline.rewards.rnd.rnd_bonus`.
 
 One torch thread by default: on a shared 2-core machine, two threads contend
 with other processes and run several times slower.
@@ -77,15 +77,12 @@ def main() -> None:
     print(f"erf: {transitions} transitions in {erf_s:.2f} s (M=8, 10 DDIM steps, batch "
           f"{args.batch_size}, {args.threads} threads)")
 
-    t = time.perf_counter()
-    rnd = relabel(RelabelConfig(bonus="rnd", steps=0, **base), dataset=data, write=False)
-    rnd_s = time.perf_counter() - t
-    rnd_rate = transitions / rnd_s
-    t = time.perf_counter()
-    relabel(RelabelConfig(bonus="rnd", steps=args.rnd_steps, **base), dataset=data, write=False)
-    train_s = (time.perf_counter() - t - rnd_s) / max(1, args.rnd_steps)
-    print(f"rnd: {transitions} transitions scored in {rnd_s:.2f} s; predictor training "
-          f"{train_s:.3f} s/step (batch {args.batch_size // 2}); normaliser {rnd.meta['normaliser']:.3g}")
+    rnd = relabel(RelabelConfig(bonus="rnd", steps=args.rnd_steps, **base), dataset=data, write=False)
+    timing = rnd.meta["training"]
+    rnd_rate = transitions / timing["score_seconds"]
+    print(f"rnd: {transitions} transitions scored in {timing['score_seconds']:.2f} s; predictor "
+          f"training {timing['train_seconds'] / max(1, args.rnd_steps):.3f} s/step "
+          f"(batch {args.batch_size // 2}); normaliser {rnd.meta['normaliser']:.3g}")
 
     verdict = lambda x: "ok" if x >= TARGET else "short"  # noqa: E731
     print(f"RESULT erf_transitions_per_s value={erf_rate:.0f} target={TARGET:.0f} {verdict(erf_rate)}")

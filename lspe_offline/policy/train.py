@@ -216,7 +216,9 @@ def save_policy(folder: Path, algo: IQL, obs_mean: np.ndarray, obs_std: np.ndarr
         save_file({k: v.detach().float().contiguous().cpu() for k, v in tensors.items()},
                   str(tmp / ckpt.WEIGHTS))
         if checkpoint_dir is not None and (Path(checkpoint_dir) / ckpt.WEIGHTS).is_file():
-            shutil.copytree(checkpoint_dir, tmp / ENCODER_DIR)
+            # The encoder's weights and config travel; its optimiser state does not.
+            shutil.copytree(checkpoint_dir, tmp / ENCODER_DIR,
+                            ignore=shutil.ignore_patterns(ckpt.TRAINING_STATE))
         else:
             model.save(tmp / ENCODER_DIR)
     return folder

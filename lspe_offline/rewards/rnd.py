@@ -13,6 +13,7 @@ which is what the running estimate converges to after one pass.
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -100,6 +101,7 @@ def rnd_bonus(images: np.ndarray, successor: np.ndarray, episode_index: np.ndarr
 
     optimiser = torch.optim.Adam(nets.predictor.parameters(), lr=cfg.lr)
     losses = []
+    started = time.perf_counter()
     for _ in tqdm(range(cfg.steps), desc="rnd train", disable=not progress, leave=False):
         rows = next_rows[torch.randint(len(next_rows), (cfg.batch_size,), generator=generator).numpy()]
         loss = nets.error(torch.from_numpy(images[rows]).to(device)).mean()
@@ -108,6 +110,8 @@ def rnd_bonus(images: np.ndarray, successor: np.ndarray, episode_index: np.ndarr
         optimiser.step()
         losses.append(float(loss.detach()))
 
+    train_seconds = time.perf_counter() - started
+    started = time.perf_counter()
     bonus = np.zeros(len(images), dtype=np.float32)
     nets.eval()
     with torch.inference_mode():
@@ -117,5 +121,6 @@ def rnd_bonus(images: np.ndarray, successor: np.ndarray, episode_index: np.ndarr
             err = nets.error(torch.from_numpy(images[successor[rows]]).to(device))
             bonus[rows] = err.cpu().numpy()
     normaliser = intrinsic_return_std(bonus, episode_index, cfg.gamma_int)
-    stats = {"loss_first": losses[0] if losses else None, "loss_last": losses[-1] if losses else None}
+    stats = {"loss_first": losses[0] if losses else None, "loss_last": losses[-1] if losses else None,
+             "train_seconds": train_seconds, "score_seconds": time.perf_counter() - started}
     return bonus, normaliser, stats
