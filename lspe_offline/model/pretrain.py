@@ -207,7 +207,10 @@ def train_step(model: LSPEModel, optimizer: torch.optim.Optimizer, batch: dict[s
 # --- the run ----------------------------------------------------------------------
 
 def _dataset_summary(dataset: Any, path: str) -> dict[str, Any]:
-    return {"path": str(path), "fingerprint": str(getattr(dataset, "fingerprint", "")),
+    # The decoded cache's folder is named by the dataset's fingerprint when it has no attribute.
+    fingerprint = getattr(dataset, "fingerprint", None) or Path(getattr(dataset, "root", "")).name
+    return {"path": str(path), "fingerprint": str(fingerprint),
+            "source": str(getattr(dataset, "meta", {}).get("source", "")),
             "frames": int(len(dataset.images)),
             "episodes": int(len(np.unique(np.asarray(dataset.episode_index)))),
             "fps": float(getattr(dataset, "fps", 0.0) or 0.0)}
