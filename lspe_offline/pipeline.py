@@ -57,6 +57,8 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any, Literal
 
+import torch
+
 from lspe_offline.checkpoint import atomic_path, read_json, write_json
 from lspe_offline.config import save_config, to_dict
 from lspe_offline.errors import LspeError
@@ -88,19 +90,11 @@ METHODS: dict[str, Method] = {
 
 
 @dataclasses.dataclass
-class PipelineConfig:
-    """``lspe-offline run``: one method on one simulated dataset, sized to finish in minutes."""
+class ScaleConfig:
+    """How big each step is: shared by ``run`` (one method) and ``benchmark`` (all of them)."""
 
-    method: Literal["lspe", "lspe_wo_erf", "lspe_w_msd", "rnd", "icm", "no_bonus"] = "lspe"
-    """Which row of the comparison to run (see the module docstring)."""
-    level: Literal["easy", "medium", "hard"] = "easy"
-    """Simulator difficulty for both the training bags and the evaluation."""
-    seed: int = 0
-    """Seed of the dataset, every training step and the held-out evaluation layouts."""
-    out: Path = Path("runs/run")
-    """Root folder; finished steps found there (done.json) are reused."""
     runs: int = 12
-    """Simulated recording runs (episodes)."""
+    """Simulated recording runs (episodes) per dataset."""
     layouts: int = 6
     """Distinct training layouts the runs cycle through."""
     max_run_seconds: float = 40.0
@@ -135,8 +129,24 @@ class PipelineConfig:
     """Simulators stepped together during evaluation (batched policy inference)."""
     device: str = "auto"
     """auto, cpu or cuda[:N]."""
+    threads: int = 1
+    """CPU threads for torch in every step; 0 keeps torch's default (one per core)."""
     progress: bool = True
     """Show progress bars."""
+
+
+@dataclasses.dataclass
+class PipelineConfig(ScaleConfig):
+    """``lspe-offline run``: one method on one simulated dataset, sized to finish in minutes."""
+
+    method: Literal["lspe", "lspe_wo_erf", "lspe_w_msd", "rnd", "icm", "no_bonus"] = "lspe"
+    """Which row of the comparison to run (see the module docstring)."""
+    level: Literal["easy", "medium", "hard"] = "easy"
+    """Simulator difficulty for both the training bags and the evaluation."""
+    seed: int = 0
+    """Seed of the dataset, every training step and the held-out evaluation layouts."""
+    out: Path = Path("runs/run")
+    """Root folder; finished steps found there (done.json) are reused."""
 
 
 def fingerprint(key: Any) -> str:
@@ -179,9 +189,13 @@ def step(folder: Path, name: str, key: dict[str, Any], work: Callable[[Path], di
     return record
 
 
-def _plain(cfg: Any, drop: tuple[str, ...] = ("progress", "device", "out")) -> dict[str, Any]:
+#: Fields that say where or how visibly a step runs, not what it makes.
+NOT_RESULTS = ("progress", "device", "out", "cache_dir", "feature_cache_dir", "threads")
+
+
+def _plain(cfg: Any, drop: tuple[str, ...] = ()) -> dict[str, Any]:
     """A step config as a fingerprint key: what changes results, not where or how visibly it runs."""
-    return {k: v for k, v in to_dict(cfg).items() if k not in drop}
+    return {k: v for k, v in to_dict(cfg).items() if k not in NOT_RESULTS + drop}
 
 
 # --- the shared steps -----------------------------------------------------------------------
@@ -202,7 +216,7 @@ def dataset_step(cfg: PipelineConfig, root: Path) -> tuple[Path, dict[str, Any]]
         return {"runs": len(result.runs), "steps": result.steps, "successes": result.successes,
                 "layout_seeds": sorted({r.layout_seed for r in result.runs})}
 
-    sim = step(root / "sim", "simulate", {"sim": _plain(sim_cfg, ("out",))}, simulate_work)
+    sim = step(root / "sim", "simulate", {"sim": _plain(sim_cfg)}, simulate_work)
     conv_cfg = ConvertConfig(image_size=cfg.image_size, progress=cfg.progress)
     dataset = root / "convert" / "dataset"
 
@@ -224,7 +238,8 @@ def pretrain_step(cfg: PipelineConfig, root: Path, encoder: str, dataset: Path,
     pre_cfg = PretrainConfig(data=str(dataset), out=str(folder), seed=cfg.seed, device=cfg.device,
                              steps=cfg.pretrain_steps, batch_size=cfg.pretrain_batch_size,
                              encoder=encoder, num_samples=cfg.num_samples, ddim_steps=cfg.ddim_steps,
-                             save_every=max(50, cfg.pretrain_steps // 4), progress=cfg.progress)
+                             save_every=max(50, cfg.pretrain_steps // 4), cache_dir=str(root / "cache"),
+                             progress=cfg.progress)
 
     def work(out: Path) -> dict[str, Any]:
         resumable = (out / "checkpoint" / "training_state.pt").is_file()
@@ -234,7 +249,7 @@ def pretrain_step(cfg: PipelineConfig, root: Path, encoder: str, dataset: Path,
                 "diagnostics": {k: diag.get(k) for k in ("trained", "untrained") if k in diag}}
 
     done = step(folder, f"pretrain {encoder}",
-                {"pretrain": _plain(pre_cfg, ("progress", "device", "out", "data", "resume")),
+                {"pretrain": _plain(pre_cfg, ("data", "resume")),
                  "data": upstream["fingerprint"]}, work, keep_partial=True)
     return folder, done
 
@@ -260,7 +275,7 @@ def method_steps(cfg: PipelineConfig, root: Path, method_name: str, dataset: Pat
     rel_cfg = RelabelConfig(data=dataset, checkpoint=pretrained, bonus=method.bonus, beta=cfg.beta,
                             num_samples=cfg.num_samples, ddim_steps=cfg.ddim_steps,
                             steps=cfg.bonus_steps, out=base / "relabel" / "rewards", seed=cfg.seed,
-                            device=cfg.device, progress=cfg.progress)
+                            device=cfg.device, cache_dir=root / "cache", progress=cfg.progress)
 
     def relabel_work(folder: Path) -> dict[str, Any]:
         meta = relabel(rel_cfg).meta
@@ -268,7 +283,7 @@ def method_steps(cfg: PipelineConfig, root: Path, method_name: str, dataset: Pat
                                          "bonus_normalised_max", "seconds")}
 
     rel = step(base / "relabel", f"relabel {method_name}",
-               {"relabel": _plain(rel_cfg, ("progress", "device", "out", "data", "checkpoint")),
+               {"relabel": _plain(rel_cfg, ("data", "checkpoint")),
                 "pretrain": pretrain_done["fingerprint"]}, relabel_work)
 
     stages = curve_steps(cfg.policy_steps, cfg.curve_points)
@@ -276,7 +291,8 @@ def method_steps(cfg: PipelineConfig, root: Path, method_name: str, dataset: Pat
                                   out=base / "train", seed=cfg.seed, device=cfg.device,
                                   batch_size=cfg.policy_batch_size, num_samples=cfg.num_samples,
                                   ddim_steps=cfg.ddim_steps, feature_seed=cfg.seed,
-                                  progress=cfg.progress)
+                                  cache_dir=root / "cache", feature_cache_dir=root / "cache" / "features",
+                                  threads=cfg.threads or torch.get_num_threads(), progress=cfg.progress)
 
     def train_work(folder: Path) -> dict[str, Any]:
         policies = folder / "policies"
@@ -294,8 +310,8 @@ def method_steps(cfg: PipelineConfig, root: Path, method_name: str, dataset: Pat
                 "start_value_last": result.get("start_value_last")}
 
     train = step(base / "train", f"train-policy {method_name}",
-                 {"train": _plain(train_cfg, ("progress", "device", "out", "data", "checkpoint",
-                                              "rewards", "steps", "save_every", "log_every", "resume")),
+                 {"train": _plain(train_cfg, ("data", "checkpoint", "rewards", "steps",
+                                              "save_every", "log_every", "resume")),
                   "stages": stages, "relabel": rel["fingerprint"]}, train_work, keep_partial=True)
 
     eval_cfg = EvaluateConfig(level=cfg.level, episodes=cfg.eval_episodes, seed=cfg.seed,
@@ -319,7 +335,7 @@ def method_steps(cfg: PipelineConfig, root: Path, method_name: str, dataset: Pat
         return {"summary": curve[-1], "curve": curve}
 
     ev = step(base / "evaluate", f"evaluate {method_name}",
-              {"evaluate": _plain(eval_cfg, ("progress", "device", "out", "policy")),
+              {"evaluate": _plain(eval_cfg, ("policy",)),
                "train": train["fingerprint"]}, evaluate_work, keep_partial=True)
     return {"method": method_name, "label": method.label, "encoder": method.encoder,
             "bonus": method.bonus, "summary": ev["summary"], "curve": ev["curve"],
@@ -332,10 +348,11 @@ def run_methods(cfg: PipelineConfig, methods: list[str], root: Path | None = Non
     unknown = [m for m in methods if m not in METHODS]
     if unknown:
         raise LspeError(f"methods: unknown {', '.join(unknown)}; known: {', '.join(METHODS)}")
-    if cfg.image_size < 36 and any(METHODS[m].bonus in ("rnd", "icm") for m in methods):
-        # RND's and ICM's Nature-DQN conv stacks shrink a smaller frame below their kernels.
-        raise LspeError(f"image_size: RND and ICM need at least 36 pixels, got {cfg.image_size}")
     root = Path(root if root is not None else cfg.out)
+    if cfg.threads > 0:
+        # On a busy 2-core machine pretraining ran 5x faster on 1 thread than on 2 (oversubscribed
+        # threads spin); train-policy sets its own count anyway, so set it once for every step.
+        torch.set_num_threads(cfg.threads)
     started = time.perf_counter()
     dataset, conv = dataset_step(cfg, root)
     pretrained: dict[str, tuple[Path, dict[str, Any]]] = {}

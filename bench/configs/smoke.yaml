@@ -1,0 +1,23 @@
+# CI plumbing check: every method, one level, two seeds (so mean ± std has something to say),
+# everything tiny. The numbers mean nothing; that every artifact appears is the point.
+# lspe-offline benchmark --config bench/configs/smoke.yaml --out runs/bench-smoke
+out: runs/bench-smoke
+levels: [easy]
+seeds: [0, 1]
+methods: [lspe, lspe_wo_erf, lspe_w_msd, rnd, icm, no_bonus]
+references: [oracle, random]
+runs: 4
+layouts: 2
+max_run_seconds: 15
+image_size: 32
+pretrain_steps: 8
+pretrain_batch_size: 8
+bonus_steps: 8
+num_samples: 2
+ddim_steps: 2
+policy_steps: 40
+policy_batch_size: 64
+curve_points: 2
+eval_episodes: 2
+eval_max_steps: 250
+num_envs: 2

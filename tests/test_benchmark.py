@@ -1,0 +1,120 @@
+"""The benchmark: step reuse, the Table 1 maths, and the smoke config end to end."""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import cv2
+import pytest
+
+from lspe_offline.config import from_dict, load_yaml
+from lspe_offline.errors import LspeError
+from lspe_offline.evaluation.benchmark import BenchmarkConfig, aggregate, check, markdown, run_benchmark
+from lspe_offline.pipeline import DONE_JSON, METHODS, curve_steps, step
+
+REPO = Path(__file__).resolve().parents[1]
+SMOKE = REPO / "bench" / "configs" / "smoke.yaml"
+PAPER = REPO / "bench" / "configs" / "paper.yaml"
+
+
+def test_a_finished_step_is_reused_and_a_changed_one_redone(tmp_path):
+    calls = []
+
+    def work(folder: Path):
+        calls.append(folder)
+        (folder / "made.txt").write_text("x")
+        return {"answer": 42}
+
+    first = step(tmp_path / "s", "demo", {"a": 1}, work)
+    again = step(tmp_path / "s", "demo", {"a": 1}, work)
+    assert len(calls) == 1 and again["fingerprint"] == first["fingerprint"] and again["answer"] == 42
+    step(tmp_path / "s", "demo", {"a": 2}, work)
+    assert len(calls) == 2
+
+
+def test_an_interrupted_step_leaves_no_marker_and_is_cleared_unless_resumable(tmp_path):
+    def crash(folder: Path):
+        (folder / "partial.txt").write_text("half")
+        raise RuntimeError("power cut")
+
+    with pytest.raises(RuntimeError):
+        step(tmp_path / "s", "demo", {"a": 1}, crash)
+    assert not (tmp_path / "s" / DONE_JSON).exists()
+    seen = []
+    step(tmp_path / "s", "demo", {"a": 1}, lambda f: seen.append((f / "partial.txt").exists()),
+         keep_partial=True)
+    assert seen == [True]  # same settings: the step may resume from what it left
+    with pytest.raises(RuntimeError):
+        step(tmp_path / "t", "demo", {"a": 1}, crash)
+    step(tmp_path / "t", "demo", {"a": 9}, lambda f: seen.append((f / "partial.txt").exists()),
+         keep_partial=True)
+    assert seen[-1] is False  # other settings: the leftover is not trusted
+
+
+def test_curve_steps_end_at_the_total():
+    assert curve_steps(1000, 4) == [250, 500, 750, 1000]
+    assert curve_steps(1000, 1) == [1000]
+    assert curve_steps(3, 10) == [1, 2, 3]
+
+
+def test_table_is_mean_and_sample_std_over_seeds():
+    cfg = BenchmarkConfig(levels=["easy"], seeds=[0, 1], methods=["lspe", "rnd"], references=[])
+    runs = [
+        {"row": "lspe", "level": "easy", "seed": 0, "summary": {"success_rate": 1.0, "spl": 0.8, "coverage": 0.1},
+         "curve": [{"step": 10, "success_rate": 0.5}, {"step": 20, "success_rate": 1.0}]},
+        {"row": "lspe", "level": "easy", "seed": 1, "summary": {"success_rate": 0.5, "spl": 0.4, "coverage": 0.3},
+         "curve": [{"step": 10, "success_rate": 0.0}, {"step": 20, "success_rate": 0.5}]},
+        {"row": "rnd", "level": "easy", "seed": 0, "summary": {"success_rate": 0.0, "spl": 0.0, "coverage": 0.2},
+         "curve": []},
+    ]
+    agg = aggregate(cfg, runs)
+    mean, std, n = agg["table"]["lspe"]["easy"]["success_rate"]
+    assert (mean, n) == (0.75, 2) and std == pytest.approx(0.35355, abs=1e-4)
+    assert agg["table"]["rnd"]["easy"]["success_rate"] == (0.0, 0.0, 1)
+    assert agg["curves"]["easy"]["LSPE"] == [(10, 0.25, pytest.approx(0.35355, abs=1e-4)),
+                                             (20, 0.75, pytest.approx(0.35355, abs=1e-4))]
+    text = markdown(cfg, agg, 60.0, "lspe-offline benchmark --config x.yaml")
+    assert "| LSPE | 75.0 ± 35.4 |" in text and "| RND | 0.0 ± 0.0 |" in text
+    assert "lspe-offline benchmark --config x.yaml" in text
+
+
+def test_configs_in_the_repo_load_and_cover_the_comparison():
+    for path in (SMOKE, PAPER):
+        cfg = from_dict(BenchmarkConfig, load_yaml(path), source=str(path))
+        check(cfg)
+        assert set(cfg.methods) == set(METHODS)
+    paper = from_dict(BenchmarkConfig, load_yaml(PAPER))
+    assert len(paper.seeds) >= 3 and set(paper.levels) == {"easy", "medium", "hard"}
+    with pytest.raises(LspeError, match="methods"):
+        check(BenchmarkConfig(methods=["lspe", "noisynet"]))
+
+
+@pytest.mark.slow
+def test_smoke_benchmark_writes_all_four_artifacts_and_resumes(tmp_path):
+    data = load_yaml(SMOKE) | {"out": str(tmp_path / "bench"), "progress": False}
+    cfg = from_dict(BenchmarkConfig, data)
+    result = run_benchmark(cfg)
+    paths = result["paths"]
+    for name in ("results", "markdown", "bars", "learning_curve"):
+        assert paths[name].is_file(), name
+    for name in ("bars", "learning_curve"):
+        assert cv2.imread(str(paths[name])) is not None
+    results = json.loads(paths["results"].read_text())
+    rows = {r["row"] for r in results["runs"]}
+    assert set(cfg.methods) <= rows and "scripted:oracle" in rows
+    assert len(results["runs"]) == len(cfg.seeds) * (len(cfg.methods) + len(cfg.references))
+    assert all(len(r["curve"]) == cfg.curve_points for r in results["runs"] if r["row"] in METHODS)
+    # The oracle on the same held-out layouts is the plumbing's sanity check: it must succeed.
+    assert results["table"]["scripted:oracle"]["easy"]["success_rate"]["mean"] == 1.0
+    table = paths["markdown"].read_text()
+    assert all(METHODS[m].label in table for m in cfg.methods)
+    evaluation = Path(results["runs"][0]["evaluation"])
+    assert (evaluation / "heatmap.png").is_file() and (evaluation / "metrics.json").is_file()
+
+    # A second run finds every step done and only rewrites the summary artifacts.
+    started = time.perf_counter()
+    again = run_benchmark(cfg)
+    assert time.perf_counter() - started < 60
+    assert [r["summary"] for r in again["runs"]] == [r["summary"] for r in results["runs"]]
