@@ -149,6 +149,19 @@ class PipelineConfig(ScaleConfig):
     """Root folder; finished steps found there (done.json) are reused."""
 
 
+def check_scale(cfg: ScaleConfig) -> None:
+    """Raise :class:`LspeError` naming the first size that cannot work, before any step runs."""
+    for name in ("runs", "layouts", "pretrain_steps", "pretrain_batch_size", "num_samples", "ddim_steps",
+                 "policy_steps", "policy_batch_size", "curve_points", "eval_episodes", "eval_max_steps",
+                 "num_envs"):
+        if getattr(cfg, name) < 1:
+            raise LspeError(f"config field '{name}': must be at least 1, got {getattr(cfg, name)}")
+    if not 16 <= cfg.image_size <= 480:
+        raise LspeError(f"config field 'image_size': must be in 16..480, got {cfg.image_size}")
+    if cfg.threads < 0:
+        raise LspeError(f"config field 'threads': must not be negative, got {cfg.threads}")
+
+
 def fingerprint(key: Any) -> str:
     return hashlib.sha256(json.dumps(key, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
@@ -348,6 +361,7 @@ def run_methods(cfg: PipelineConfig, methods: list[str], root: Path | None = Non
     unknown = [m for m in methods if m not in METHODS]
     if unknown:
         raise LspeError(f"methods: unknown {', '.join(unknown)}; known: {', '.join(METHODS)}")
+    check_scale(cfg)
     root = Path(root if root is not None else cfg.out)
     if cfg.threads > 0:
         # On a busy 2-core machine pretraining ran 5x faster on 1 thread than on 2 (oversubscribed
@@ -369,6 +383,7 @@ def run_methods(cfg: PipelineConfig, methods: list[str], root: Path | None = Non
 
 def run_pipeline(cfg: PipelineConfig) -> dict[str, Any]:
     """``lspe-offline run``: ``cfg.method`` end to end under ``cfg.out``; writes ``run.json``."""
+    check_scale(cfg)
     root = Path(cfg.out)
     root.mkdir(parents=True, exist_ok=True)
     save_config(cfg, root)

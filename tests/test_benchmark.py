@@ -118,3 +118,12 @@ def test_smoke_benchmark_writes_all_four_artifacts_and_resumes(tmp_path):
     again = run_benchmark(cfg)
     assert time.perf_counter() - started < 60
     assert [r["summary"] for r in again["runs"]] == [r["summary"] for r in results["runs"]]
+
+
+def test_benchmark_verb_names_a_bad_field(tmp_path, capsys):
+    from lspe_offline_cli.main import main
+
+    assert main(["benchmark", "--config", str(SMOKE), "--methods", "lspe,noisynet",
+                 "--out", str(tmp_path)]) == 2
+    assert "noisynet" in capsys.readouterr().err
+    assert main(["run", "--method", "lspe", "--runs", "0", "--out", str(tmp_path / "r")]) == 2

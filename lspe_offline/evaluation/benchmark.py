@@ -36,7 +36,7 @@ from lspe_offline.checkpoint import atomic_path, write_json
 from lspe_offline.config import save_config, to_dict
 from lspe_offline.errors import LspeError
 from lspe_offline.evaluation import plots
-from lspe_offline.pipeline import METHODS, PipelineConfig, ScaleConfig, run_methods
+from lspe_offline.pipeline import METHODS, PipelineConfig, ScaleConfig, check_scale, run_methods
 
 log = logging.getLogger(__name__)
 
@@ -72,6 +72,7 @@ def check(cfg: BenchmarkConfig) -> None:
                             f"known: {', '.join(known)}")
     if not cfg.levels or not cfg.seeds or not cfg.methods:
         raise LspeError("benchmark config: levels, seeds and methods must each name at least one")
+    check_scale(cfg)
     if len(set(cfg.seeds)) != len(cfg.seeds):
         raise LspeError(f"benchmark config field 'seeds': repeated seed in {cfg.seeds}")
 
