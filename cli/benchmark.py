@@ -6,8 +6,9 @@ import argparse
 import shlex
 import sys
 
-from lspe_offline.evaluation.benchmark import BenchmarkConfig, run_benchmark
 from lspe_offline_cli.common import add_verb, resolve
+
+from lspe_offline.evaluation.benchmark import BenchmarkConfig, run_benchmark
 
 
 def register(subparsers) -> None:

@@ -4,8 +4,9 @@ from __future__ import annotations
 
 import argparse
 
-from lspe_offline.evaluation.rollout import EvaluateConfig, evaluate, metrics_table
 from lspe_offline_cli.common import add_verb, resolve
+
+from lspe_offline.evaluation.rollout import EvaluateConfig, evaluate, metrics_table
 
 
 def register(subparsers) -> None:

@@ -4,9 +4,10 @@ from __future__ import annotations
 
 import argparse
 
+from lspe_offline_cli.common import add_verb, resolve
+
 from lspe_offline.evaluation.metrics import format_table
 from lspe_offline.pipeline import PipelineConfig, run_pipeline
-from lspe_offline_cli.common import add_verb, resolve
 
 
 def register(subparsers) -> None:

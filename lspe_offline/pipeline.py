@@ -195,7 +195,7 @@ def step(folder: Path, name: str, key: dict[str, Any], work: Callable[[Path], di
     started = time.perf_counter()
     info = work(folder) or {}
     record = {"step": name, "fingerprint": fp, "seconds": time.perf_counter() - started,
-              "finished": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+              "finished": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
               "key": key, **info}
     with atomic_path(marker) as tmp:
         write_json(tmp, record)
@@ -273,7 +273,7 @@ def pretrain_step(cfg: PipelineConfig, root: Path, encoder: str, dataset: Path,
 def curve_steps(total: int, points: int) -> list[int]:
     """Policy update counts at which to keep a policy: ``points`` of them, evenly spaced, ending at ``total``."""
     points = max(1, min(points, total))
-    return sorted({int(round(total * (i + 1) / points)) for i in range(points)})
+    return sorted({round(total * (i + 1) / points) for i in range(points)})
 
 
 def method_steps(cfg: PipelineConfig, root: Path, method_name: str, dataset: Path,

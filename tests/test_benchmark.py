@@ -11,7 +11,13 @@ import pytest
 
 from lspe_offline.config import from_dict, load_yaml
 from lspe_offline.errors import LspeError
-from lspe_offline.evaluation.benchmark import BenchmarkConfig, aggregate, check, markdown, run_benchmark
+from lspe_offline.evaluation.benchmark import (
+    BenchmarkConfig,
+    aggregate,
+    check,
+    markdown,
+    run_benchmark,
+)
 from lspe_offline.pipeline import DONE_JSON, METHODS, curve_steps, step
 
 REPO = Path(__file__).resolve().parents[1]

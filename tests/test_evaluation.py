@@ -4,12 +4,12 @@ from __future__ import annotations
 
 import json
 import math
-from pathlib import Path
 
 import cv2
 import gymnasium as gym
 import numpy as np
 import pytest
+from lspe_offline_cli.main import main
 
 from lspe_offline.errors import LspeError
 from lspe_offline.evaluation.metrics import (
@@ -30,8 +30,6 @@ from lspe_offline.evaluation.rollout import (
     heldout_layout_seeds,
     rollout,
 )
-from lspe_offline_cli.main import main
-
 
 # --- maths ------------------------------------------------------------------------------
 

@@ -12,7 +12,12 @@ Importing this package loads no simulator and opens no GL context.
 """
 
 from lspe_offline.evaluation.metrics import EpisodeResult, spl, summarize
-from lspe_offline.evaluation.rollout import EVAL_SEED_BASE, EvaluateConfig, evaluate, heldout_layout_seeds
+from lspe_offline.evaluation.rollout import (
+           EVAL_SEED_BASE,
+           EvaluateConfig,
+           evaluate,
+           heldout_layout_seeds,
+)
 
 __all__ = ["EVAL_SEED_BASE", "EpisodeResult", "EvaluateConfig", "evaluate", "heldout_layout_seeds",
            "spl", "summarize"]

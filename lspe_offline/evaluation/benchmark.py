@@ -139,10 +139,10 @@ def markdown(cfg: BenchmarkConfig, agg: dict[str, Any], seconds: float, command:
     """results.md: the Table 1 form, then SPL and coverage, then how it was made."""
     lines = [f"# Benchmark: {len(cfg.methods)} methods × {len(cfg.levels)} levels × {len(cfg.seeds)} seeds",
              "",
-             f"Made {_dt.date.today().isoformat()} by `{command}` in {seconds / 60:.1f} min "
+             (f"Made {_dt.date.today().isoformat()} by `{command}` in {seconds / 60:.1f} min "
              f"({platform.machine()}, {platform.python_version()}). Mean ± std over seeds "
              f"{', '.join(map(str, cfg.seeds))}; each seed is {cfg.eval_episodes} held-out layouts "
-             f"(never in the training bags), {cfg.eval_max_steps} control steps each.",
+             f"(never in the training bags), {cfg.eval_max_steps} control steps each."),
              ""]
     for key, title, scale in METRICS:
         lines += [f"## {title}", "", "| method | " + " | ".join(cfg.levels) + " |",
@@ -165,7 +165,7 @@ def write_results(cfg: BenchmarkConfig, runs: list[dict[str, Any]], seconds: flo
     out = Path(cfg.out)
     agg = aggregate(cfg, runs)
     results = {"config": to_dict(cfg), "command": command, "seconds": seconds,
-               "date": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+               "date": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
                "labels": {row: row_label(row) for row in agg["table"]},
                "table": {row: {lv: {m: {"mean": v[0], "std": v[1], "n": v[2]} for m, v in per.items()}
                                for lv, per in levels.items()} for row, levels in agg["table"].items()},

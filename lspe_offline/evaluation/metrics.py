@@ -14,6 +14,7 @@ embodied-navigation ones:
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import math
 from collections.abc import Callable, Iterable, Sequence
 from typing import Any
@@ -55,8 +56,8 @@ def densify(xy: np.ndarray, spacing: float) -> np.ndarray:
     if len(xy) < 2:
         return xy
     points = [xy[:1]]
-    for a, b in zip(xy[:-1], xy[1:]):
-        n = max(1, int(math.ceil(np.linalg.norm(b - a) / spacing)))
+    for a, b in itertools.pairwise(xy):
+        n = max(1, math.ceil(np.linalg.norm(b - a) / spacing))
         t = np.arange(1, n + 1, dtype=np.float64)[:, None] / n
         points.append(a + t * (b - a))
     return np.concatenate(points, axis=0)
@@ -102,7 +103,7 @@ class CoverageGrid:
         return float(visited.sum() / total)
 
     @classmethod
-    def around(cls, trajectories: Sequence[np.ndarray], cell: float = DEFAULT_CELL_M) -> "CoverageGrid":
+    def around(cls, trajectories: Sequence[np.ndarray], cell: float = DEFAULT_CELL_M) -> CoverageGrid:
         """A pose grid for environments without a floor plan.
 
         The free floor is unknown there, so the cells any of the evaluated
@@ -125,17 +126,17 @@ class CoverageGrid:
         return grid
 
     @classmethod
-    def from_mask(cls, free: np.ndarray, origin: tuple[float, float], cell: float) -> "CoverageGrid":
+    def from_mask(cls, free: np.ndarray, origin: tuple[float, float], cell: float) -> CoverageGrid:
         return cls(origin=(float(origin[0]), float(origin[1])), cell=float(cell),
                    free=np.asarray(free, dtype=bool))
 
     @classmethod
     def from_predicate(cls, is_free: Callable[[float, float], bool], bounds: tuple[float, float, float, float],
-                       cell: float) -> "CoverageGrid":
+                       cell: float) -> CoverageGrid:
         """Rasterise ``is_free(x, y)`` at cell centres over ``bounds = (xmin, ymin, xmax, ymax)``."""
         xmin, ymin, xmax, ymax = bounds
-        cols = max(1, int(math.ceil((xmax - xmin) / cell)))
-        rows = max(1, int(math.ceil((ymax - ymin) / cell)))
+        cols = max(1, math.ceil((xmax - xmin) / cell))
+        rows = max(1, math.ceil((ymax - ymin) / cell))
         free = np.zeros((rows, cols), dtype=bool)
         for i in range(rows):
             for j in range(cols):

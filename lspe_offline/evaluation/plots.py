@@ -130,7 +130,7 @@ def coverage_heatmap(panels: Sequence[HeatmapPanel], path: str | Path, title: st
     plt = _pyplot()
     n = max(1, len(panels))
     cols = min(n, 4)
-    rows = int(math.ceil(n / cols))
+    rows = math.ceil(n / cols)
     fig, axes = plt.subplots(rows, cols, figsize=(3.2 * cols, 3.2 * rows + 0.4), squeeze=False)
     for ax in axes.flat:
         ax.axis("off")
@@ -155,7 +155,7 @@ def frame_strip(frames: Sequence[np.ndarray], path: str | Path, count: int = 8,
     idx = np.unique(np.linspace(0, len(frames) - 1, num=min(count, len(frames))).round().astype(int))
     chosen = [np.asarray(frames[i], dtype=np.uint8) for i in idx]
     h, w = chosen[0].shape[:2]
-    scale = max(1, int(math.ceil(min_height / h)))
+    scale = max(1, math.ceil(min_height / h))
     tiles = [cv2.resize(f, (w * scale, h * scale), interpolation=cv2.INTER_NEAREST) for f in chosen]
     gap = np.full((h * scale, 2, 3), 255, dtype=np.uint8)
     row = [tiles[0]]

@@ -358,9 +358,8 @@ def write_artifacts(cfg: EvaluateConfig, evaluation: Evaluation, agent_name: str
     with atomic_path(out / "config.yaml") as tmp:
         save_config(cfg, tmp.parent, tmp.name)
     paths["config"] = out / "config.yaml"
-    with atomic_path(out / TRAJECTORIES_NPZ) as tmp:
-        with open(tmp, "wb") as fh:
-            np.savez_compressed(fh, **{f"episode_{e.index}": np.array(e.poses) for e in evaluation.episodes})
+    with atomic_path(out / TRAJECTORIES_NPZ) as tmp, open(tmp, "wb") as fh:
+        np.savez_compressed(fh, **{f"episode_{e.index}": np.array(e.poses) for e in evaluation.episodes})
     paths["trajectories"] = out / TRAJECTORIES_NPZ
     if pictures:
         title = f"{agent_name} · {cfg.env or cfg.level} · success {evaluation.summary['success_rate']:.2f}"
