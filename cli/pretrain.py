@@ -4,9 +4,10 @@ from __future__ import annotations
 
 import argparse
 
+from lspe_offline_cli.common import add_verb, resolve
+
 from lspe_offline.model.diagnostics import format_report
 from lspe_offline.model.pretrain import PretrainConfig, pretrain
-from lspe_offline_cli.common import add_verb, resolve
 
 
 def register(subparsers) -> None:

@@ -5,8 +5,9 @@ from __future__ import annotations
 import argparse
 import json
 
-from lspe_offline.model.diagnostics import ProbeConfig, format_report, run_probe
 from lspe_offline_cli.common import add_verb, resolve
+
+from lspe_offline.model.diagnostics import ProbeConfig, format_report, run_probe
 
 
 def register(subparsers) -> None:

@@ -118,7 +118,7 @@ def test_inverse_dynamics_loss_masks_missing_next_frames():
     mask = torch.tensor([1.0, 0.0, 1.0])
     full = (head(torch.cat([u, u], -1)) - action).pow(2).mean(-1)
     assert float(inverse_dynamics_loss(head, u, u, action, mask).detach()) == pytest.approx(
-        float((full[0] + full[2]) / 2), rel=1e-6)
+        float((full[0] + full[2]).detach() / 2), rel=1e-6)
 
 
 # --- the diffusion process (Eq. 4-5) and DDIM -------------------------------------
@@ -152,7 +152,7 @@ def test_dspn_loss_is_eq5_on_a_perfect_network():
     g = torch.Generator().manual_seed(0)
     target, cond = torch.randn(16, 3), torch.randn(16, 3)
     # With the same generator state, the drawn noise is known: a network that outputs it scores 0.
-    n, noise = dspn.draw_noise(16, torch.Generator().manual_seed(0), "cpu")
+    _, noise = dspn.draw_noise(16, torch.Generator().manual_seed(0), "cpu")
     dspn.epsilon = lambda x_n, c, lv: noise  # type: ignore[method-assign]
     assert float(dspn_loss(dspn, target, cond, g)) == 0.0
 

@@ -41,7 +41,7 @@ def trained(bag, cache_dir, tmp_path_factory):
 
 
 def test_pretrain_learns_without_collapse_and_beats_the_untrained_probe(trained):
-    cfg, result = trained
+    _, result = trained
     summary = result.loss_summary(window=30)
     for name in ("loss/total", "loss/dspn", "loss/inverse"):
         start, end = summary[name]
@@ -68,7 +68,7 @@ def test_checkpoint_is_a_hugging_face_style_folder(trained):
 
 
 def test_second_run_on_the_bag_reuses_the_conversion(bag, cache_dir, tmp_path, monkeypatch, trained):
-    import lspe_offline.data.sources as sources
+    from lspe_offline.data import sources
 
     def no_convert(*args, **kwargs):
         raise AssertionError("the bag was converted a second time")

@@ -86,7 +86,7 @@ def holdout_split(episode: np.ndarray, holdout: float = 0.25, seed: int = 0,
     if len(episodes) < 2:
         raise LspeError("the pose probe needs at least two episodes (it tests on held-out ones)")
     rng = np.random.default_rng(seed)
-    n_test = min(len(episodes) - 1, max(1, int(round(holdout * len(episodes)))))
+    n_test = min(len(episodes) - 1, max(1, round(holdout * len(episodes))))
     test_eps = rng.permutation(episodes)[:n_test]
     test = np.isin(episode, test_eps)
     return ~test, test
@@ -121,9 +121,9 @@ def diagnose(model: LSPEModel, dataset: Any, seed: int = 0, holdout: float = 0.2
     train, test = holdout_split(trained_frames.episode, holdout, seed)
     untrained_frames = encode_frames(untrained, dataset, max_frames, seed=seed)
     return {
-        "frames": int(len(trained_frames.episode)),
+        "frames": len(trained_frames.episode),
         "test_frames": int(test.sum()),
-        "test_episodes": int(len(np.unique(trained_frames.episode[test]))),
+        "test_episodes": len(np.unique(trained_frames.episode[test])),
         "trained": latent_report(trained_frames, train, test, ridge),
         "untrained": latent_report(untrained_frames, train, test, ridge),
     }

@@ -67,7 +67,7 @@ def random_shift(obs: torch.Tensor, pad: int, generator: torch.Generator | None 
     """
     if pad <= 0:
         return obs
-    b, c, h, w = obs.shape
+    b, _, h, w = obs.shape
     padded = F.pad(obs.float(), (pad, pad, pad, pad), mode="replicate").to(obs.dtype)
     dx = torch.randint(0, 2 * pad + 1, (b,), generator=generator).to(obs.device)
     dy = torch.randint(0, 2 * pad + 1, (b,), generator=generator).to(obs.device)

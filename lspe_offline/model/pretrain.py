@@ -211,8 +211,8 @@ def _dataset_summary(dataset: Any, path: str) -> dict[str, Any]:
     fingerprint = getattr(dataset, "fingerprint", None) or Path(getattr(dataset, "root", "")).name
     return {"path": str(path), "fingerprint": str(fingerprint),
             "source": str(getattr(dataset, "meta", {}).get("source", "")),
-            "frames": int(len(dataset.images)),
-            "episodes": int(len(np.unique(np.asarray(dataset.episode_index)))),
+            "frames": len(dataset.images),
+            "episodes": len(np.unique(np.asarray(dataset.episode_index))),
             "fps": float(getattr(dataset, "fps", 0.0) or 0.0)}
 
 
