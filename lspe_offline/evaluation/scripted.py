@@ -119,7 +119,7 @@ SCRIPTED = {"oracle": OracleAgent, "still": StillAgent, "random": RandomAgent}
 
 
 def load_agent(spec: str | Path, seed: int = 0, device: str = "cpu") -> Agent:
-    """``scripted:oracle|still|random``, or the folder of a trained policy."""
+    """``scripted:oracle|still|random``, or the folder of a trained policy (or the train-policy ``out``)."""
     text = str(spec)
     if text.startswith(SCRIPTED_PREFIX):
         kind = text[len(SCRIPTED_PREFIX):]
@@ -128,6 +128,8 @@ def load_agent(spec: str | Path, seed: int = 0, device: str = "cpu") -> Agent:
                             f"{', '.join(SCRIPTED_PREFIX + k for k in SCRIPTED)}")
         return RandomAgent(seed) if kind == "random" else SCRIPTED[kind]()
     path = Path(text)
+    if not (path / "config.json").is_file() and (path / "policy" / "config.json").is_file():
+        path = path / "policy"  # the train-policy output folder was named instead of its policy/
     if not path.is_dir():
         raise LspeError(f"policy: {path} is neither a policy folder nor scripted:oracle|still|random")
     from lspe_offline.policy.inference import Policy
