@@ -329,7 +329,7 @@ def method_steps(cfg: PipelineConfig, root: Path, method_name: str, dataset: Pat
 
     eval_cfg = EvaluateConfig(level=cfg.level, episodes=cfg.eval_episodes, seed=cfg.seed,
                               max_steps=cfg.eval_max_steps, num_envs=cfg.num_envs, device=cfg.device,
-                              progress=cfg.progress)
+                              threads=cfg.threads, progress=cfg.progress)
 
     def evaluate_work(folder: Path) -> dict[str, Any]:
         curve = []

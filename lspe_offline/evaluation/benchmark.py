@@ -99,7 +99,7 @@ def reference_rows(cfg: BenchmarkConfig, level: str, seed: int, root: Path) -> d
             ev_cfg = EvaluateConfig(policy=f"scripted:{name}", level=level, episodes=cfg.eval_episodes,
                                     seed=seed, out=out, image_size=cfg.image_size,
                                     max_steps=cfg.eval_max_steps, num_envs=cfg.num_envs,
-                                    progress=cfg.progress)
+                                    threads=cfg.threads, progress=cfg.progress)
             summary = evaluate(ev_cfg)[0].summary
         rows[name] = summary
     return rows

@@ -32,6 +32,7 @@ from typing import Any, Literal
 
 import cv2
 import numpy as np
+import torch
 from tqdm import tqdm
 
 from lspe_offline.checkpoint import atomic_path, write_json
@@ -92,6 +93,8 @@ class EvaluateConfig:
     """First-person frames of episode 0 in frames.png."""
     device: str = "cpu"
     """Torch device of the policy (cpu, cuda or auto)."""
+    threads: int = 1
+    """CPU threads for torch; 0 keeps torch's default (one per core)."""
     progress: bool = True
     """Show a progress bar over episodes."""
 
@@ -234,6 +237,10 @@ def rollout(cfg: EvaluateConfig, agent: Agent | None = None) -> Evaluation:
         raise LspeError(f"max_steps: must be at least 1, got {cfg.max_steps}")
     if cfg.cell <= 0:
         raise LspeError(f"cell: must be positive, got {cfg.cell}")
+    if cfg.threads > 0:
+        # The renderer (llvmpipe) runs threads of its own; two torch threads beside it on a busy
+        # 2-core machine made a trained policy's rollout 14x slower (14 vs 204 steps/s).
+        torch.set_num_threads(cfg.threads)
     agent = agent if agent is not None else load_agent(cfg.policy, cfg.seed, resolve_device(cfg.device))
     image_size = cfg.image_size or policy_image_size(agent) or 64
     env_name = cfg.env or "LspeNav-v0"
