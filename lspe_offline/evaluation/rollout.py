@@ -369,7 +369,8 @@ def write_artifacts(cfg: EvaluateConfig, evaluation: Evaluation, agent_name: str
         np.savez_compressed(fh, **{f"episode_{e.index}": np.array(e.poses) for e in evaluation.episodes})
     paths["trajectories"] = out / TRAJECTORIES_NPZ
     if pictures:
-        title = f"{agent_name} · {cfg.env or cfg.level} · success {evaluation.summary['success_rate']:.2f}"
+        short = agent_name if agent_name.startswith("scripted:") else "/".join(Path(agent_name).parts[-3:])
+        title = f"{short} · {cfg.env or cfg.level} · success {evaluation.summary['success_rate']:.2f}"
         paths["heatmap"] = plots.coverage_heatmap(
             heatmap_panels(evaluation, cfg.heatmap_episodes, cfg.cell), out / HEATMAP_PNG, title)
         first = evaluation.episodes[0]
