@@ -1,9 +1,16 @@
 """The state encoder φ: a DrQ/DBC conv trunk e(s) → z, and the future-fusion head g([z; ẑ]) → u.
 
 The trunk follows DBC (Zhang et al. 2021) and DrQ (Kostrikov et al. 2020):
-four 3×3 convolutions of 32 channels, the first with stride 2, then a linear
-layer and a LayerNorm. Images arrive as uint8 and are scaled inside, so every
-caller hands over what the dataset holds.
+four 3×3 convolutions of 32 channels, then a linear layer and a LayerNorm.
+Images arrive as uint8 and are scaled inside, so every caller hands over what
+the dataset holds.
+
+One change, measured: DrQ strides only the first layer, which on 84x84 frames
+leaves a 35x35 map; on our 64x64 frames the first *two* layers have stride 2
+(64 → 31 → 15 → 13 → 11). That is 21 M → 5.6 M multiply-adds per frame, the
+cost that bounds pretraining, relabelling, policy features and closed-loop
+evaluation on a CPU, while the final map (11x11) still resolves where walls
+and doors are. ``conv_stride2_layers=1`` restores DrQ's trunk.
 """
 
 from __future__ import annotations
@@ -11,6 +18,8 @@ from __future__ import annotations
 import torch
 import torch.nn.functional as F
 from torch import nn
+
+from lspe_offline.errors import LspeError
 
 
 def to_float_image(obs: torch.Tensor) -> torch.Tensor:
@@ -29,12 +38,20 @@ class ConvTrunk(nn.Module):
     Eq. 5 and Eq. 7 would otherwise both reward.
     """
 
-    def __init__(self, image_size: int = 64, channels: int = 32, layers: int = 4, dim: int = 50):
+    def __init__(self, image_size: int = 64, channels: int = 32, layers: int = 4, dim: int = 50,
+                 stride2_layers: int = 2):
         super().__init__()
-        convs: list[nn.Module] = [nn.Conv2d(3, channels, 3, stride=2), nn.ReLU()]
-        for _ in range(layers - 1):
-            convs += [nn.Conv2d(channels, channels, 3, stride=1), nn.ReLU()]
+        convs: list[nn.Module] = []
+        for i in range(layers):
+            convs += [nn.Conv2d(3 if i == 0 else channels, channels, 3,
+                                stride=2 if i < stride2_layers else 1), nn.ReLU()]
         self.convs = nn.Sequential(*convs)
+        side = image_size
+        for i in range(layers):
+            side = (side - 3) // (2 if i < stride2_layers else 1) + 1
+        if side < 1:
+            raise LspeError(f"model config: image_size {image_size} is too small for {layers} conv "
+                            f"layers ({stride2_layers} with stride 2); use fewer conv_layers")
         with torch.no_grad():
             flat = self.convs(torch.zeros(1, 3, image_size, image_size)).numel()
         self.linear = nn.Linear(flat, dim)

@@ -41,7 +41,9 @@ class ModelConfig:
     conv_channels: int = 32
     """Channels of every conv layer of the trunk."""
     conv_layers: int = 4
-    """Number of 3x3 conv layers (the first has stride 2)."""
+    """Number of 3x3 conv layers of the trunk."""
+    conv_stride2_layers: int = 2
+    """How many leading conv layers have stride 2 (DrQ's 84x84 trunk: 1; see encoder.py)."""
     trunk_dim: int = 50
     """dz: size of the trunk latent z = e(s), the space the D-SPN models."""
     latent_dim: int = 32
@@ -50,7 +52,7 @@ class ModelConfig:
     """Hidden width of the fusion head g."""
     horizon: int = 5
     """k: how many frames ahead the D-SPN predicts."""
-    dspn_hidden: int = 256
+    dspn_hidden: int = 128
     """Hidden width of the D-SPN ε-network."""
     dspn_layers: int = 3
     """Hidden layers of the D-SPN ε-network."""
@@ -89,7 +91,8 @@ class LSPEModel(nn.Module):
         with torch.random.fork_rng(devices=[]) if seed is not None else contextlib.nullcontext():
             if seed is not None:
                 torch.manual_seed(seed)
-            self.trunk = ConvTrunk(c.image_size, c.conv_channels, c.conv_layers, c.trunk_dim)
+            self.trunk = ConvTrunk(c.image_size, c.conv_channels, c.conv_layers, c.trunk_dim,
+                                   c.conv_stride2_layers)
             self.fusion = FusionHead(c.trunk_dim, c.latent_dim, c.fusion_hidden)
             self.dspn = DSPN(c.trunk_dim, c.dspn_hidden, c.dspn_layers, c.time_embed_dim,
                              c.diffusion_steps)

@@ -98,7 +98,7 @@ def fixed_noise_latent(model: LSPEModel, obs: torch.Tensor, noise: torch.Tensor,
     rows = z.repeat_interleave(m, dim=0)
     start = noise.unsqueeze(0).expand(z.shape[0], m, noise.shape[1]).reshape(-1, noise.shape[1])
     dspn = model.dspn
-    x = ddim_sample(dspn.epsilon, dspn.alpha_bar, rows, dspn.dim, ddim_steps, noise=start)
+    x = ddim_sample(dspn.denoiser(rows), dspn.alpha_bar, rows, dspn.dim, ddim_steps, noise=start)
     samples = x.view(z.shape[0], m, -1)
     return model.fuse(z, samples.mean(dim=1))
 
