@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import logging
 import os
-from collections.abc import Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -39,6 +39,16 @@ class BagMessage:
     publish_time_ns: int
     data: bytes
     decoded: Any = None
+    header: Any = None
+    """The decoded leading ``std_msgs/Header`` of a message read lazily (see ``messages(lazy=...)``)."""
+    decoder: Callable[[bytes], Any] | None = field(default=None, repr=False, compare=False)
+    """The full decoder of a message read lazily; :meth:`decode` applies it once."""
+
+    def decode(self) -> Any:
+        """The decoded message: ``decoded``, computed now (and kept) for a lazily read one."""
+        if self.decoded is None and self.decoder is not None:
+            self.decoded = self.decoder(self.data)
+        return self.decoded
 
 
 @dataclass
@@ -170,15 +180,34 @@ class BagReader:
                     )
 
     def messages(self, topics: Iterable[str] | None = None, decode: bool = True,
-                 ) -> Iterator[BagMessage]:
-        """Every message on ``topics`` (all when None), file by file, in file order."""
+                 lazy: Iterable[str] = ()) -> Iterator[BagMessage]:
+        """Every message on ``topics`` (all when None), file by file, in file order.
+
+        Messages on the ``lazy`` topics are not decoded as they are read: they
+        carry their leading ``std_msgs/Header`` (decoded alone, by mcap-ros2's
+        decoder generated for that prefix of the schema) in ``header``, and
+        :meth:`BagMessage.decode` decodes the whole message when it is needed.
+        """
         topics = list(topics) if topics is not None else None
+        lazy = set(lazy)
         for path in self.files:
             factory = DecoderFactory()  # schema ids are per file
             decoders: dict[int, Any] = {}
+            header_decoders: dict[int, Any] = {}
             for schema, channel, message in self._walk(path, topics):
                 decoded = None
-                if decode:
+                header = None
+                full = None
+                if decode and channel.topic in lazy:
+                    full = self._decoder(factory, decoders, path, schema, channel)
+                    if channel.id not in header_decoders:
+                        header_decoders[channel.id] = header_decoder(schema)
+                    hdec = header_decoders[channel.id]
+                    if hdec is None:
+                        decoded, full = full(message.data), None
+                    else:
+                        header = hdec(message.data).header
+                elif decode:
                     dec = decoders.get(channel.id)
                     if dec is None:
                         dec = factory.decoder_for(channel.message_encoding, schema)
@@ -197,7 +226,51 @@ class BagReader:
                     publish_time_ns=message.publish_time,
                     data=message.data,
                     decoded=decoded,
+                    header=header,
+                    decoder=full,
                 )
+
+    @staticmethod
+    def _decoder(factory: DecoderFactory, decoders: dict[int, Any], path: Path,
+                 schema: Schema | None, channel: Channel) -> Any:
+        dec = decoders.get(channel.id)
+        if dec is None:
+            dec = factory.decoder_for(channel.message_encoding, schema)
+            if dec is None:
+                raise LspeError(f"{path}: topic {channel.topic} has encoding "
+                                f"{channel.message_encoding!r}, not ROS 2 CDR")
+            decoders[channel.id] = dec
+        return dec
+
+
+_HEADER_TYPES = ("std_msgs/Header", "std_msgs/msg/Header", "Header")
+
+
+def header_decoder(schema: Schema | None) -> Callable[[bytes], Any] | None:
+    """A decoder of only the leading ``std_msgs/Header`` of a ros2msg schema, or None.
+
+    CDR is read field by field in order, so the schema cut down to its first
+    field (with the same sub-definitions) decodes the header of a full message
+    and stops there. The decoder is ``mcap-ros2-support``'s own, generated for
+    that schema; None when the message does not start with a header.
+    """
+    from mcap.well_known import SchemaEncoding
+    from mcap_ros2._dynamic import generate_dynamic
+
+    if schema is None or schema.encoding != SchemaEncoding.ROS2:
+        return None
+    text = schema.data.decode()
+    top, sep, rest = text.partition("\n=")
+    fields = [ln.split("#", 1)[0].split() for ln in top.splitlines()]
+    fields = [f for f in fields if f]
+    if not fields or len(fields[0]) != 2 or fields[0][0] not in _HEADER_TYPES or fields[0][1] != "header":
+        return None
+    name = f"{schema.name}LspeHeaderPrefix"
+    try:
+        types = generate_dynamic(name, f"{fields[0][0]} header\n{sep.lstrip(chr(10))}{rest}")
+    except Exception:  # noqa: BLE001 - an unusual schema: decode the whole message instead
+        return None
+    return types.get(name)
 
 
 def bag_size_bytes(path: str | Path) -> int:

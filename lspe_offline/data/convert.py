@@ -29,7 +29,10 @@ import dataclasses
 import hashlib
 import logging
 import os
+import queue
+import threading
 import time
+from concurrent.futures import Executor, Future, ThreadPoolExecutor
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -39,7 +42,7 @@ import cv2
 import numpy as np
 from tqdm import tqdm
 
-from lspe_offline.bags.reader import BagReader, bag_files, is_bag
+from lspe_offline.bags.reader import BagMessage, BagReader, bag_files, is_bag
 from lspe_offline.bags.topics import TopicMap
 from lspe_offline.checkpoint import atomic_path, write_json
 from lspe_offline.config import save_config, to_dict
@@ -294,10 +297,15 @@ class EpisodeFrames:
 
 
 def align_episode(buf: EpisodeBuffer, cfg: ConvertConfig, decoder: ImageDecoder,
-                  camera_topic: str) -> EpisodeFrames | None:
-    """Put one episode on the fps grid; None when nothing aligns (no camera or no odometry)."""
+                  camera_topic: str, pool: Executor | None = None) -> EpisodeFrames | None:
+    """Put one episode on the fps grid; None when nothing aligns (no camera or no odometry).
+
+    Only the images frames pick are decoded (with ``pool``, several at once:
+    OpenCV releases the GIL), and only the odometry samples that bracket a
+    frame time are decoded for the interpolation.
+    """
     cam_t, cam_msgs = buf.sorted_camera()
-    odom_t, odom_pose, odom_twist = buf.sorted_odometry()
+    odom_t, odom_at = buf.odometry_sampler()
     cmd_t, cmd_v = buf.sorted_commands()
     if len(cam_t) == 0 or len(odom_t) == 0:
         return None
@@ -313,22 +321,32 @@ def align_episode(buf: EpisodeBuffer, cfg: ConvertConfig, decoder: ImageDecoder,
     _, odom_err = align.nearest(odom_t, grid)
     keep = (cam_err <= tol) & (odom_err <= tol)
 
+    def decode(j: int) -> np.ndarray | None:
+        msg = cam_msgs[j]
+        return decoder(msg.decode() if isinstance(msg, BagMessage) else msg, camera_topic)
+
     # Decode the chosen images; a corrupt one falls back to its other neighbour in tolerance.
+    first = list(dict.fromkeys(int(j) for j in cam_idx[keep]))
+    decoded: dict[int, Any] = {}
+    if pool is not None and first:
+        # The first image alone, so the decoder settles its JPEG scale before the others run.
+        decoded[first[0]] = decode(first[0])
+        decoded.update({j: pool.submit(decode, j) for j in first[1:]})
     images = np.zeros((len(grid), cfg.image_size, cfg.image_size, 3), dtype=np.uint8)
     bad: set[int] = set()
-    decoded: dict[int, np.ndarray] = {}
     for i in np.flatnonzero(keep):
         img, used, err = None, None, None
         for j in _neighbours(cam_t, int(cam_idx[i]), int(grid[i]), tol):
             if j in bad:
                 continue
-            img = decoded.get(j)
+            if j not in decoded:
+                decoded[j] = decode(j)
+            img = decoded[j]
+            if isinstance(img, Future):
+                img = decoded[j] = img.result()
             if img is None:
-                img = decoder(cam_msgs[j], camera_topic)
-                if img is None:
-                    bad.add(j)
-                    continue
-                decoded = {j: img}  # consecutive frames reuse at most the last image
+                bad.add(j)
+                continue
             used, err = j, abs(int(cam_t[j]) - int(grid[i]))
             break
         if img is None:
@@ -336,12 +354,17 @@ def align_episode(buf: EpisodeBuffer, cfg: ConvertConfig, decoder: ImageDecoder,
             continue
         images[i] = img
         cam_idx[i], cam_err[i] = used, err
+    decoded.clear()
 
     dropped = int((~keep).sum())
     grid, images, cam_err, odom_err = grid[keep], images[keep], cam_err[keep], odom_err[keep]
     if len(grid) == 0:
         return None
-    pose, twist = align.interpolate_odometry(odom_t, odom_pose, odom_twist, grid)
+    # np.interp reads only the two samples around each query: decode just those.
+    below = np.searchsorted(odom_t, grid, side="right") - 1
+    need = np.unique(np.concatenate([below, below + 1]).clip(0, len(odom_t) - 1))
+    odom_pose, odom_twist = odom_at(need)
+    pose, twist = align.interpolate_odometry(odom_t[need], odom_pose, odom_twist, grid)
     # A small lookahead absorbs log-time jitter of commands issued at the frame's own step.
     action, _ = align.hold_last(cmd_t, cmd_v, grid, lookahead_ns=int(0.3 * period))
     goal_world, source = _goals(buf, cfg, grid, pose)
@@ -546,15 +569,20 @@ def convert(bags: Sequence[str | Path] | str | Path, out: str | Path | None = No
     errors_ms: list[np.ndarray] = []
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
-    with _lerobot_writer_settings(), atomic_path(out, overwrite=cfg.overwrite) as tmp:
+    pool = ThreadPoolExecutor(max_workers=max(1, min(4, os.cpu_count() or 1)),
+                              thread_name_prefix="lspe-jpeg")
+    with pool, _lerobot_writer_settings(), atomic_path(out, overwrite=cfg.overwrite) as tmp:
         ds = LeRobotDataset.create(
             repo_id=cfg.repo_id, fps=cfg.fps, features=dataset_features(cfg.image_size),
             root=tmp, robot_type=topic_map.robot_type, use_videos=True,
             video_backend="pyav", streaming_encoding=True,
+            # LeRobot drops a frame whose put waits 0.1 s on a full queue: on a busy machine
+            # the encoder may lag, so the queue holds a whole episode (already in memory).
+            encoder_queue_maxsize=1 << 20,
         )
         try:
             for path, roles, split in plans:
-                _convert_bag(ds, path, roles, split, cfg, decoder, report, errors_ms)
+                _convert_bag(ds, path, roles, split, cfg, decoder, report, errors_ms, pool)
         except BaseException:
             if ds.has_pending_frames():
                 ds.clear_episode_buffer()
@@ -574,17 +602,70 @@ def convert(bags: Sequence[str | Path] | str | Path, out: str | Path | None = No
     return report
 
 
+def _ahead(items: Iterator[Any], depth: int = 1) -> Iterator[Any]:
+    """``items`` produced in a background thread, at most ``depth`` ahead of the consumer.
+
+    Converting one episode (reading and decoding the bag, aligning, JPEG
+    decoding) then overlaps with writing the one before (LeRobot's encoder
+    thread and ``save_episode``), which mostly runs outside the GIL. Memory
+    stays bounded by a few episodes, whatever the bag's length. An exception
+    in the producer is raised here, in the consumer, in order.
+    """
+    q: queue.Queue = queue.Queue(maxsize=depth)
+    stop = threading.Event()
+    end = object()
+
+    def put(item: Any) -> bool:
+        while not stop.is_set():
+            try:
+                q.put(item, timeout=0.1)
+                return True
+            except queue.Full:
+                continue
+        return False
+
+    def produce() -> None:
+        try:
+            for item in items:
+                if not put((None, item)):
+                    return
+        except BaseException as exc:  # noqa: BLE001 - handed to the consumer
+            put((exc, None))
+            return
+        put((None, end))
+
+    thread = threading.Thread(target=produce, name="lspe-convert-read", daemon=True)
+    thread.start()
+    try:
+        while True:
+            exc, item = q.get()
+            if exc is not None:
+                raise exc
+            if item is end:
+                return
+            yield item
+    finally:
+        stop.set()
+        thread.join()
+
+
 def _convert_bag(ds: Any, path: Path, roles: dict[str, str], split: str, cfg: ConvertConfig,
-                 decoder: ImageDecoder, report: ConvertReport, errors_ms: list[np.ndarray]) -> None:
+                 decoder: ImageDecoder, report: ConvertReport, errors_ms: list[np.ndarray],
+                 pool: Executor | None = None) -> None:
     reader = BagReader(path)
     topics = sorted(set(roles.values()))
     stats = SplitStats()
-    bar = tqdm(reader.messages(topics), total=_message_total(reader, topics), unit="msg",
+    # Camera and odometry are read with their header alone decoded; the rest on demand.
+    lazy = [roles[r] for r in ("camera", "odometry") if r in roles]
+    bar = tqdm(reader.messages(topics, lazy=lazy), total=_message_total(reader, topics), unit="msg",
                desc=f"convert {path.name}", disable=None if cfg.progress else True,
                mininterval=0.5, leave=False)
     try:
-        for buf in split_episodes(bar, roles, path, split, cfg.gap_s, cfg.duration_s, stats):
-            ep = align_episode(buf, cfg, decoder, roles["camera"])
+        def aligned() -> Iterator[tuple[EpisodeBuffer, EpisodeFrames | None]]:
+            for buf in split_episodes(bar, roles, path, split, cfg.gap_s, cfg.duration_s, stats):
+                yield buf, align_episode(buf, cfg, decoder, roles["camera"], pool)
+
+        for buf, ep in _ahead(aligned()):
             if ep is None or len(ep) < cfg.min_episode_frames:
                 report.episodes_skipped += 1
                 if ep is not None:

@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import json
 import logging
-from collections.abc import Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -42,7 +42,7 @@ def message_time_ns(msg: BagMessage) -> int:
     Header stamps say when the data was measured; log times say when the
     recorder saw it (late, and jittered), so stamps win when present.
     """
-    hdr = getattr(msg.decoded, "header", None)
+    hdr = msg.header if msg.decoded is None else getattr(msg.decoded, "header", None)
     if hdr is not None:
         t = stamp_ns(hdr.stamp)
         if t > 0:
@@ -58,6 +58,8 @@ class EpisodeBuffer:
     index_in_bag: int
     camera: list[tuple[int, Any]] = field(default_factory=list)
     odom: list[tuple[int, float, float, float, float, float]] = field(default_factory=list)
+    odom_lazy: list[tuple[int, BagMessage]] = field(default_factory=list)
+    """Odometry read lazily (stamp, undecoded message): decoded only where alignment needs it."""
     cmd: list[tuple[int, float, float]] = field(default_factory=list)
     goal: list[tuple[int, float, float]] = field(default_factory=list)
     inherited_goal: tuple[float, float] | None = None
@@ -68,18 +70,37 @@ class EpisodeBuffer:
 
     @property
     def empty(self) -> bool:
-        return not (self.camera or self.odom or self.cmd)
+        return not (self.camera or self.odom or self.odom_lazy or self.cmd)
+
+    def odometry_sampler(self) -> tuple[np.ndarray, Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]]:
+        """Sorted unique odometry stamps, and ``at(indices) -> (pose, twist)`` for some of them.
+
+        The order and duplicate handling are those of :meth:`sorted_odometry`;
+        lazily read messages are decoded only for the indices asked for.
+        """
+        n_eager = len(self.odom)
+        t = np.array([row[0] for row in self.odom] + [row[0] for row in self.odom_lazy], dtype=np.int64)
+        order = np.argsort(t, kind="stable")
+        t = t[order]
+        keep = np.concatenate([[True], np.diff(t) > 0]) if len(t) else np.zeros(0, bool)
+        src = order[keep]
+
+        def at(indices: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+            rows = np.zeros((len(indices), 5), dtype=np.float64)
+            for r, i in enumerate(indices):
+                k = int(src[i])
+                rows[r] = self.odom[k][1:] if k < n_eager else _odom_row(self.odom_lazy[k - n_eager][1].decode())
+            return rows[:, 0:3], rows[:, 3:5]
+
+        return t[keep], at
 
     def sorted_odometry(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(t, pose (x, y, yaw), twist (vx, wz)) sorted by stamp, duplicate stamps dropped."""
-        if not self.odom:
+        t, at = self.odometry_sampler()
+        if len(t) == 0:
             return np.zeros(0, np.int64), np.zeros((0, 3)), np.zeros((0, 2))
-        arr = np.array(self.odom, dtype=np.float64)
-        t = np.array([row[0] for row in self.odom], dtype=np.int64)
-        order = np.argsort(t, kind="stable")
-        t, arr = t[order], arr[order]
-        keep = np.concatenate([[True], np.diff(t) > 0])
-        return t[keep], arr[keep, 1:4], arr[keep, 4:6]
+        pose, twist = at(np.arange(len(t)))
+        return t, pose, twist
 
     def sorted_commands(self) -> tuple[np.ndarray, np.ndarray]:
         if not self.cmd:
@@ -205,13 +226,15 @@ def _file(buf: EpisodeBuffer, role: str, msg: BagMessage) -> None:
     buf.last_log_ns = msg.log_time_ns if buf.last_log_ns is None else max(buf.last_log_ns, msg.log_time_ns)
     d = msg.decoded
     if role == "camera":
-        buf.camera.append((t, d))
+        # A lazily read image stays a BagMessage until a frame picks it (convert decodes it then).
+        buf.camera.append((t, d if d is not None else msg))
     elif role == "odometry":
-        p = d.pose.pose
-        tw = d.twist.twist
-        buf.odom.append((t, float(p.position.x), float(p.position.y), quaternion_yaw(p.orientation),
-                         float(tw.linear.x), float(tw.angular.z)))
+        if d is None and msg.decoder is not None:
+            buf.odom_lazy.append((t, msg))
+        else:
+            buf.odom.append((t, *_odom_row(d)))
     elif role == "command":
+        d = msg.decode()
         # geometry_msgs/Twist has no header: its log time is when it was issued.
         buf.cmd.append((t, float(d.linear.x), float(d.angular.z)))
     elif role == "goal":
@@ -219,14 +242,22 @@ def _file(buf: EpisodeBuffer, role: str, msg: BagMessage) -> None:
         buf.goal.append((t, x, y))
 
 
+def _odom_row(d: Any) -> tuple[float, float, float, float, float]:
+    """(x, y, yaw, vx, wz) of a decoded nav_msgs/Odometry."""
+    p = d.pose.pose
+    tw = d.twist.twist
+    return (float(p.position.x), float(p.position.y), quaternion_yaw(p.orientation),
+            float(tw.linear.x), float(tw.angular.z))
+
+
 def _goal_xy(msg: BagMessage) -> tuple[float, float]:
-    pos = msg.decoded.pose.position
+    pos = msg.decode().pose.position
     return float(pos.x), float(pos.y)
 
 
 def _parse_marker(msg: BagMessage, bag: Path) -> dict[str, Any] | None:
     try:
-        event = json.loads(msg.decoded.data)
+        event = json.loads(msg.decode().data)
     except (json.JSONDecodeError, TypeError):
         log.warning("%s: %s message at %d ns is not JSON; ignored", bag, msg.topic, msg.log_time_ns)
         return None
