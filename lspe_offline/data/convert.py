@@ -469,7 +469,8 @@ def _write_episode(ds: Any, ep: EpisodeFrames, task: str) -> None:
 
 @contextlib.contextmanager
 def _lerobot_writer_settings() -> Iterator[None]:
-    """Quiet SVT-AV1 and the datasets progress bars; skip LeRobot's no-op per-row image embedding.
+    """Quiet SVT-AV1 and the datasets progress bars; skip LeRobot's no-op per-row image embedding
+    and the content hash of each episode's throwaway in-memory ``datasets.Dataset``.
 
     ``save_episode`` runs ``embed_images`` on every episode: a per-row
     ``datasets.map`` that embeds image files into parquet. A dataset whose
@@ -478,10 +479,13 @@ def _lerobot_writer_settings() -> Iterator[None]:
     exactly when no column needs embedding, and runs unchanged otherwise.
     """
     import datasets
+    from datasets import arrow_dataset
+    from datasets.fingerprint import generate_random_fingerprint
     from datasets.features.features import require_storage_embed
     from lerobot.datasets import dataset_writer
 
     original = dataset_writer.embed_images
+    original_fingerprint = arrow_dataset.generate_fingerprint
 
     def embed_images(dataset: Any) -> Any:
         if not any(require_storage_embed(f) for f in dataset.features.values()):
@@ -492,10 +496,14 @@ def _lerobot_writer_settings() -> Iterator[None]:
     was_enabled = datasets.is_progress_bar_enabled()
     datasets.disable_progress_bars()
     dataset_writer.embed_images = embed_images
+    # Each episode's rows become an in-memory datasets.Dataset only to be written to
+    # parquet and dropped; hashing its whole table for a cache fingerprint is wasted.
+    arrow_dataset.generate_fingerprint = lambda dataset: generate_random_fingerprint()
     try:
         yield
     finally:
         dataset_writer.embed_images = original
+        arrow_dataset.generate_fingerprint = original_fingerprint
         if was_enabled:
             datasets.enable_progress_bars()
 
