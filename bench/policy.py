@@ -99,10 +99,10 @@ def ours_updates_per_second(features: dict[str, np.ndarray], steps: int, seed: i
     algo = IQL(IQLConfig(obs_dim=OBS_DIM, hidden_dim=256, num_layers=2, expectile=0.9, temperature=10.0))
     generator = torch.Generator().manual_seed(seed)
     for _ in range(50):
-        algo.update(data.sample(256, generator))
+        algo.step(data.sample(256, generator))
     t = time.perf_counter()
     for _ in range(steps):
-        algo.update(data.sample(256, generator))
+        algo.step(data.sample(256, generator))
     return steps / (time.perf_counter() - t)
 
 

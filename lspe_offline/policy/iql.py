@@ -38,6 +38,9 @@ IQL_PRESETS = {
 }
 
 
+_HALF_LOG_2PI = 0.5 * math.log(2.0 * math.pi)
+
+
 @dataclass
 class IQLConfig:
     """IQL's knobs. V ← expectile_τ(Q̄ − V); Q ← r + γ(1−d)V(s'); π ← AWR with exp(β·A) ≤ w_max."""
@@ -80,6 +83,17 @@ def expectile_loss(diff: torch.Tensor, expectile: float) -> torch.Tensor:
 def advantage_weights(advantage: torch.Tensor, temperature: float, max_weight: float) -> torch.Tensor:
     """exp(β·A) clipped at w_max: the AWR weights of IQL's policy extraction (Eq. 7)."""
     return torch.exp(temperature * advantage).clamp(max=max_weight)
+
+
+def actor_log_prob(actor: GaussianActor, obs: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+    """``actor.log_prob(obs, actions)`` written out: log N(a; tanh μ(s), σ²) summed over actions.
+
+    The same density as ``torch.distributions.Normal(...).log_prob``, without the distribution
+    object, whose argument validation costs more than the maths at these sizes.
+    """
+    log_std = actor.log_std.clamp(actor.log_std_min, actor.log_std_max)
+    z = (actions - actor(obs)) * torch.exp(-log_std)
+    return (-0.5 * z.square() - log_std).sum(-1) - actor.log_std.numel() * _HALF_LOG_2PI
 
 
 # --- networks --------------------------------------------------------------------------
@@ -172,20 +186,25 @@ class IQL(nn.Module):
         qs = self.q(obs, actions)
         q_loss = (qs - q_target.unsqueeze(0)).square().mean(dim=1).sum() / 2
         weights = advantage_weights(advantage.detach(), self.cfg.temperature, self.cfg.max_weight)
-        actor_loss = -(weights * self.actor.log_prob(obs, actions)).mean()
+        actor_loss = -(weights * actor_log_prob(self.actor, obs, actions)).mean()
         return {"value_loss": value_loss, "q_loss": q_loss, "actor_loss": actor_loss,
                 "v_mean": v.detach().mean(), "q_mean": qs.detach().mean(),
                 "weight_mean": weights.mean()}
 
-    def update(self, batch: dict[str, torch.Tensor]) -> dict[str, float]:
-        """One gradient step on all three losses and a Polyak step of Q̄; returns the scalars."""
+    def step(self, batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+        """One gradient step on all three losses and a Polyak step of Q̄; returns the scalars as
+        detached 0-d tensors (no host sync: ``train-policy`` converts them on logging steps only)."""
         out = self.losses(batch)
         self.optimizer.zero_grad(set_to_none=True)
         (out["value_loss"] + out["q_loss"] + out["actor_loss"]).backward()
         self.optimizer.step()
         with torch.no_grad():
             torch._foreach_lerp_(self._target, self._online, self.cfg.tau)
-        return {k: float(v.detach()) for k, v in out.items()}
+        return {k: v.detach() for k, v in out.items()}
+
+    def update(self, batch: dict[str, torch.Tensor]) -> dict[str, float]:
+        """:meth:`step`, with the scalars as floats."""
+        return {k: float(v) for k, v in self.step(batch).items()}
 
     @torch.no_grad()
     def value(self, obs: torch.Tensor) -> torch.Tensor:

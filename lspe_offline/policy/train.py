@@ -127,11 +127,26 @@ class TransitionSet:
     def __len__(self) -> int:
         return len(self.observations)
 
+    def packed(self) -> tuple[torch.Tensor, list[tuple[str, int, int]]]:
+        """[s ; a ; r ; s' ; done] as one contiguous [N, 2·obs + act + 2] table (made once), and
+        its column spans, so that a batch is a single gather."""
+        if getattr(self, "_packed", None) is None:
+            names = ["observations", "actions", "rewards", "next_observations", "dones"]
+            cols = [getattr(self, k).reshape(len(self), -1) for k in names]
+            spans, at = [], 0
+            for name, col in zip(names, cols):
+                spans.append((name, at, col.shape[1]))
+                at += col.shape[1]
+            self._packed = (torch.cat(cols, dim=1).contiguous(), spans)
+        return self._packed
+
     def sample(self, batch_size: int, generator: torch.Generator) -> dict[str, torch.Tensor]:
-        idx = torch.randint(len(self), (batch_size,), generator=generator).to(self.observations.device)
-        return {"observations": self.observations[idx], "actions": self.actions[idx],
-                "rewards": self.rewards[idx], "next_observations": self.next_observations[idx],
-                "dones": self.dones[idx]}
+        table, spans = self.packed()
+        idx = torch.randint(len(self), (batch_size,), generator=generator).to(table.device)
+        rows = table.index_select(0, idx)
+        batch = {name: rows[:, at:at + width] for name, at, width in spans}
+        batch["rewards"], batch["dones"] = batch["rewards"][:, 0], batch["dones"][:, 0]
+        return batch
 
 
 # --- helpers -----------------------------------------------------------------------------
@@ -296,10 +311,11 @@ def train_policy(cfg: PolicyTrainConfig, dataset=None, model=None) -> dict[str, 
     metrics: dict[str, float] = {}
     bar = tqdm(total=cfg.steps, initial=step, desc="iql", disable=not cfg.progress)
     while step < cfg.steps:
-        metrics = algo.update(data.sample(cfg.batch_size, generator))
+        scalars = algo.step(data.sample(cfg.batch_size, generator))
         step += 1
         bar.update(1)
         if step % cfg.log_every == 0 or step == cfg.steps:
+            metrics = {k: float(v) for k, v in scalars.items()}  # host sync on logging steps only
             for k, v in metrics.items():
                 writer.add_scalar(f"iql/{k}", v, step)
             history.append({"step": step, "start_value": start_value(), **metrics})
