@@ -36,6 +36,7 @@ import torch
 from tqdm import tqdm
 
 from lspe_offline.checkpoint import atomic_path, write_json
+from lspe_offline.data import align
 from lspe_offline.config import resolve_device, save_config, to_dict
 from lspe_offline.errors import LspeError
 from lspe_offline.evaluation import plots
@@ -109,10 +110,14 @@ def heldout_layout_seeds(seed: int, episodes: int) -> list[int]:
 
 
 def goal_in_robot_frame(pose: np.ndarray, goal: np.ndarray) -> np.ndarray:
-    """(forward, left) of ``goal − position`` rotated by −yaw: the goal as the robot sees it."""
-    dx, dy = float(goal[0] - pose[0]), float(goal[1] - pose[1])
-    c, s = math.cos(float(pose[2])), math.sin(float(pose[2]))
-    return np.array([c * dx + s * dy, -s * dx + c * dy], dtype=np.float32)
+    """(forward, left) of ``goal − position`` rotated by −yaw: the goal as the robot sees it.
+
+    The same transform the converter applies to recorded frames, so the policy
+    sees its goal feature computed one way in training and in closed loop.
+    """
+    robot = align.goal_in_robot_frame(np.asarray(goal, dtype=np.float64)[None, :2],
+                                      np.asarray(pose, dtype=np.float64)[None, :3])
+    return robot[0].astype(np.float32)
 
 
 def body_velocity(prev: np.ndarray, pose: np.ndarray, dt: float) -> np.ndarray:

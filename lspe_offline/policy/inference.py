@@ -54,6 +54,17 @@ def from_unit_actions(unit: torch.Tensor) -> torch.Tensor:
     return low + (unit + 1.0) * 0.5 * (high - low)
 
 
+def mlp(inp: int, hidden: int, num_layers: int, out: int) -> nn.Sequential:
+    """``num_layers`` ReLU layers of width ``hidden``, then a linear output (actor and V share it)."""
+    layers: list[nn.Module] = []
+    width = inp
+    for _ in range(num_layers):
+        layers += [nn.Linear(width, hidden), nn.ReLU()]
+        width = hidden
+    layers.append(nn.Linear(width, out))
+    return nn.Sequential(*layers)
+
+
 class GaussianActor(nn.Module):
     """π(a|s) = N(tanh(μ(s)), σ²) with a state-independent log σ (CORL's GaussianPolicy).
 
@@ -66,13 +77,7 @@ class GaussianActor(nn.Module):
 
     def __init__(self, obs_dim: int, action_dim: int = 2, hidden_dim: int = 256, num_layers: int = 2):
         super().__init__()
-        layers: list[nn.Module] = []
-        width = obs_dim
-        for _ in range(num_layers):
-            layers += [nn.Linear(width, hidden_dim), nn.ReLU()]
-            width = hidden_dim
-        layers.append(nn.Linear(width, action_dim))
-        self.net = nn.Sequential(*layers)
+        self.net = mlp(obs_dim, hidden_dim, num_layers, action_dim)
         self.log_std = nn.Parameter(torch.zeros(action_dim))
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:

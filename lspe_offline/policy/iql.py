@@ -29,7 +29,7 @@ from dataclasses import dataclass
 import torch
 from torch import nn
 
-from lspe_offline.policy.inference import GaussianActor
+from lspe_offline.policy.inference import GaussianActor, mlp
 
 #: Reference hyper-parameters (CORL / d3rlpy): "locomotion" (dense rewards) and AntMaze's for sparse goals.
 IQL_PRESETS = {
@@ -137,13 +137,7 @@ class ValueFunction(nn.Module):
 
     def __init__(self, obs_dim: int, hidden_dim: int = 256, num_layers: int = 2):
         super().__init__()
-        layers: list[nn.Module] = []
-        width = obs_dim
-        for _ in range(num_layers):
-            layers += [nn.Linear(width, hidden_dim), nn.ReLU()]
-            width = hidden_dim
-        layers.append(nn.Linear(width, 1))
-        self.net = nn.Sequential(*layers)
+        self.net = mlp(obs_dim, hidden_dim, num_layers, 1)
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
         return self.net(obs).squeeze(-1)
