@@ -21,6 +21,5 @@ def register(subparsers) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    policy = args.policy / "policy" if (args.policy / "policy" / "config.json").is_file() else args.policy
-    print(json.dumps(export_policy(policy, args.out), indent=2))
+    print(json.dumps(export_policy(args.policy, args.out), indent=2))
     return 0

@@ -127,12 +127,11 @@ def load_agent(spec: str | Path, seed: int = 0, device: str = "cpu") -> Agent:
             raise LspeError(f"policy: unknown scripted policy {kind!r}; one of "
                             f"{', '.join(SCRIPTED_PREFIX + k for k in SCRIPTED)}")
         return RandomAgent(seed) if kind == "random" else SCRIPTED[kind]()
-    path = Path(text)
-    if not (path / "config.json").is_file() and (path / "policy" / "config.json").is_file():
-        path = path / "policy"  # the train-policy output folder was named instead of its policy/
+    from lspe_offline.policy.inference import Policy, policy_folder
+
+    path = policy_folder(text)
     if not path.is_dir():
         raise LspeError(f"policy: {path} is neither a policy folder nor scripted:oracle|still|random")
-    from lspe_offline.policy.inference import Policy
 
     return PolicyAgent(Policy.load(path, device=device), name=str(path))
 

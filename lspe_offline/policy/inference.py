@@ -54,6 +54,14 @@ def from_unit_actions(unit: torch.Tensor) -> torch.Tensor:
     return low + (unit + 1.0) * 0.5 * (high - low)
 
 
+def policy_folder(path: str | Path) -> Path:
+    """The policy folder itself, also when the train-policy output folder above it is named."""
+    path = Path(path)
+    if not (path / "config.json").is_file() and (path / "policy" / "config.json").is_file():
+        return path / "policy"
+    return path
+
+
 def mlp(inp: int, hidden: int, num_layers: int, out: int) -> nn.Sequential:
     """``num_layers`` ReLU layers of width ``hidden``, then a linear output (actor and V share it)."""
     layers: list[nn.Module] = []
@@ -145,8 +153,8 @@ class Policy:
 
     @classmethod
     def load(cls, path: str | Path, device: str = "cpu") -> Policy:
-        """Read a policy folder (see the module docstring)."""
-        path = Path(path)
+        """Read a policy folder (see the module docstring), or the train-policy output holding one."""
+        path = policy_folder(path)
         config, tensors = load_pretrained(path)
         if config.get("policy_type") != POLICY_TYPE:
             raise LspeError(f"{path}: not a policy folder (config.json policy_type is "
