@@ -306,3 +306,13 @@ def test_simulated_iql_on_the_sparse_reward_raises_start_value_and_heads_for_the
     assert values[-1] > values[0] + 0.03, values
     # The recorded operator turns towards the goal on only ~54% of these frames; better than a coin.
     assert agree > 0.5 and ahead > 0.0
+
+
+def test_policy_folder_accepts_the_train_policy_output(tmp_path):
+    from lspe_offline.policy.inference import policy_folder
+
+    (tmp_path / "out" / "policy").mkdir(parents=True)
+    (tmp_path / "out" / "policy" / "config.json").write_text("{}")
+    assert policy_folder(tmp_path / "out") == tmp_path / "out" / "policy"
+    assert policy_folder(tmp_path / "out" / "policy") == tmp_path / "out" / "policy"
+    assert policy_folder(tmp_path / "elsewhere") == tmp_path / "elsewhere"
