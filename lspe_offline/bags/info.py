@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -139,7 +138,3 @@ def bag_info(path: str | Path, gap_threshold_s: float = 2.0) -> BagInfo:
         gap_threshold_s=gap_threshold_s,
         warnings=warnings,
     )
-
-
-def info_json(path: str | Path) -> str:
-    return json.dumps(bag_info(path).to_dict(), indent=2)

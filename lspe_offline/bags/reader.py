@@ -10,7 +10,6 @@ loss is reported through :class:`ReadReport` instead of raising.
 from __future__ import annotations
 
 import logging
-import os
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -63,8 +62,6 @@ class ReadReport:
     problems: list[str] = field(default_factory=list)
 
     def warn(self) -> None:
-        for path in self.truncated:
-            log.warning("%s: truncated", path)
         for p in self.problems:
             log.warning("%s", p)
 
@@ -170,12 +167,12 @@ class BagReader:
             except (McapError, EOFError, ValueError, OSError, Exception) as exc:  # noqa: BLE001
                 # Any failure mid-stream means the file ends in a broken record:
                 # keep what came before, say what was lost.
-                pos = fh.tell() if not fh.closed else size
+                lost = unread_bytes(path)
                 if count:
                     self.report.truncated.append(path)
-                    self.report.bytes_unread += max(0, size - pos)
+                    self.report.bytes_unread += lost
                     self.report.problems.append(
-                        f"{path}: truncated or corrupt after byte {pos} of {size} "
+                        f"{path}: truncated or corrupt after byte {size - lost} of {size} "
                         f"({type(exc).__name__}); messages in its last incomplete chunk are lost"
                     )
 
@@ -273,5 +270,21 @@ def header_decoder(schema: Schema | None) -> Callable[[bytes], Any] | None:
     return types.get(name)
 
 
-def bag_size_bytes(path: str | Path) -> int:
-    return sum(os.path.getsize(f) for f in bag_files(path))
+def unread_bytes(path: Path) -> int:
+    """Bytes after the last complete top-level record of an MCAP file (what a cut loses).
+
+    A failed reader's file position is at the end of the file (it reads ahead),
+    so this walks the records again without decompressing chunks.
+    """
+    from mcap.stream_reader import StreamReader
+
+    size = path.stat().st_size
+    with open(path, "rb") as fh:
+        reader = StreamReader(fh, emit_chunks=True, record_size_limit=size + 1)
+        good = 0
+        try:
+            for _ in reader.records:
+                good = reader._stream.count  # noqa: SLF001 - the only public-enough byte counter
+        except Exception:  # noqa: BLE001 - the broken record is where the loss starts
+            pass
+    return max(0, size - good)

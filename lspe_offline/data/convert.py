@@ -508,26 +508,6 @@ def _lerobot_writer_settings() -> Iterator[None]:
             datasets.enable_progress_bars()
 
 
-def readable_loss(path: Path) -> int:
-    """Bytes after the last complete top-level record of an MCAP file (what a cut loses).
-
-    The reader's own position is at end of file once it has failed (it reads
-    ahead), so this walks the records without decompressing chunks.
-    """
-    from mcap.stream_reader import StreamReader
-
-    size = path.stat().st_size
-    with open(path, "rb") as fh:
-        reader = StreamReader(fh, emit_chunks=True, record_size_limit=size + 1)
-        good = 0
-        try:
-            for _ in reader.records:
-                good = reader._stream.count  # noqa: SLF001 - the only public-enough byte counter
-        except Exception:  # noqa: BLE001 - the broken record is where the loss starts
-            pass
-    return max(0, size - good)
-
-
 def _message_total(reader: BagReader, topics: list[str]) -> int | None:
     """Message count of the topics from the files' summaries (None for a file without one)."""
     from mcap.reader import make_reader
@@ -709,8 +689,7 @@ def _convert_bag(ds: Any, path: Path, roles: dict[str, str], split: str, cfg: Co
     report.bytes_total += reader.report.bytes_total
     report.bytes_unread += reader.report.bytes_unread
     if reader.report.truncated:
-        lost = sum(readable_loss(f) for f in reader.report.truncated)
-        report.bytes_unread += lost - reader.report.bytes_unread
+        lost = reader.report.bytes_unread
         pct = 100.0 * lost / max(1, reader.report.bytes_total)
         msg = (f"{path}: truncated; converted what its complete chunks hold, "
                f"{lost} bytes ({pct:.1f}%) unread")
