@@ -119,6 +119,10 @@ class ScaleConfig:
     """IQL updates."""
     policy_batch_size: int = 256
     """Transitions per IQL update."""
+    state_feature: Literal["previous", "none"] = "none"
+    """Body velocity the policy sees: the previous frame's, or none (see :mod:`lspe_offline.policy.train`)."""
+    hindsight: float = 0.5
+    """Share of each IQL batch with a hindsight goal (see :mod:`lspe_offline.policy.hindsight`)."""
     curve_points: int = 2
     """Policies evaluated along training for the learning curve (1 = the final one only)."""
     eval_episodes: int = 4
@@ -302,7 +306,9 @@ def method_steps(cfg: PipelineConfig, root: Path, method_name: str, dataset: Pat
     stages = curve_steps(cfg.policy_steps, cfg.curve_points)
     train_cfg = PolicyTrainConfig(data=dataset, checkpoint=pretrained, rewards=rel_cfg.out,
                                   out=base / "train", seed=cfg.seed, device=cfg.device,
-                                  batch_size=cfg.policy_batch_size, num_samples=cfg.num_samples,
+                                  batch_size=cfg.policy_batch_size, hindsight=cfg.hindsight,
+                                  state_feature=cfg.state_feature,
+                                  num_samples=cfg.num_samples,
                                   ddim_steps=cfg.ddim_steps, feature_seed=cfg.seed,
                                   cache_dir=root / "cache", feature_cache_dir=root / "cache" / "features",
                                   threads=cfg.threads or torch.get_num_threads(), progress=cfg.progress)

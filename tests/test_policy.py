@@ -105,12 +105,84 @@ def test_build_transitions_handles_episode_ends():
     frame = np.array([0, 1, 2, 0, 1])
     task = np.array([0, 0, 1, 0, 0], dtype=np.float32)
     obs = np.arange(5, dtype=np.float32)[:, None]
-    data, counts = build_transitions(obs, np.zeros((5, 2), np.float32), task, task, episode, frame, "cpu")
+    data, counts, _ = build_transitions(obs, np.zeros((5, 2), np.float32), task, task, episode, frame, "cpu")
     # Row 2 reached the goal: terminal. Row 4 timed out: dropped.
     assert counts == {"transitions": 4, "terminal": 1, "dropped_timeouts": 1, "episodes": 2}
     assert data.next_observations[:, 0].tolist() == [1, 2, 2, 4]
     assert data.dones.tolist() == [0, 0, 1, 0]
     assert data.start_observations[:, 0].tolist() == [0, 3]
+
+
+def _batch_of(data, idx):
+    return {"observations": data.observations[idx], "next_observations": data.next_observations[idx],
+            "rewards": data.rewards[idx], "dones": data.dones[idx], "actions": data.actions[idx]}
+
+
+def test_hindsight_goals_are_future_positions_in_the_robot_frame():
+    from lspe_offline.data.align import goal_in_robot_frame
+    from lspe_offline.policy.hindsight import HindsightGoals
+
+    # Two episodes, rows shuffled: episode 0 drives along +x facing +y (yaw π/2), episode 1 along +y.
+    n0, n1 = 30, 20
+    pose = np.concatenate([np.stack([np.arange(n0) * 0.1, np.zeros(n0), np.full(n0, np.pi / 2)], 1),
+                           np.stack([np.full(n1, 5.0), np.arange(n1) * 0.1, np.zeros(n1)], 1)])
+    episode = np.r_[np.zeros(n0, int), np.ones(n1, int)]
+    frame = np.r_[np.arange(n0), np.arange(n1)]
+    shuffle = np.random.default_rng(0).permutation(n0 + n1)
+    pose, episode, frame = pose[shuffle], episode[shuffle], frame[shuffle]
+    d, n = 3, n0 + n1  # the goal columns follow 3 latent columns
+    task = np.zeros(n, np.float32)
+    bonus = np.linspace(0, 1, n).astype(np.float32)
+    data, _, (keep, next_rows) = build_transitions(np.zeros((n, d + 4), np.float32), np.zeros((n, 2), np.float32),
+                                                    task + bonus, task, episode, frame, "cpu")
+    mean, std = np.full(d + 4, 0.5, np.float32), np.full(d + 4, 2.0, np.float32)
+    hs = HindsightGoals.build(pose, episode, frame, keep, next_rows, bonus[keep], d, mean, std,
+                              share=1.0, radius=0.15, device="cpu")
+    idx = torch.arange(len(data)).repeat(10)
+    batch = hs.relabel(_batch_of(data, idx), idx, torch.Generator().manual_seed(0))
+    goal_now = batch["observations"][:, d:d + 2].numpy() * 2.0 + 0.5
+    goal_next = batch["next_observations"][:, d:d + 2].numpy() * 2.0 + 0.5
+    ahead, expected = [], []
+    for i, k in enumerate(idx.tolist()):
+        r, nxt = keep[k], pose[next_rows[k]]
+        c, s = np.cos(pose[r, 2]), np.sin(pose[r, 2])
+        world = pose[r, :2] + np.array([c * goal_now[i, 0] - s * goal_now[i, 1],
+                                        s * goal_now[i, 0] + c * goal_now[i, 1]])
+        # The goal is the position of a later frame of the same episode.
+        later = np.flatnonzero((episode == episode[r]) & (frame > frame[r]))
+        dist = np.linalg.norm(pose[later, :2] - world, axis=1)
+        assert dist.min() < 1e-4, (i, r)
+        ahead.append(frame[later[dist.argmin()]] - frame[r])
+        expected.append((len(later) + 1) / 2)  # uniform on {1, ..., T - t}
+        np.testing.assert_allclose(goal_next[i], goal_in_robot_frame(world[None], nxt[None])[0], atol=1e-4)
+        hit = np.linalg.norm(nxt[:2] - world) <= 0.15
+        assert batch["dones"][i].item() == float(hit)
+        assert batch["rewards"][i].item() == pytest.approx(float(hit) + bonus[r], abs=1e-5)
+    # The look-ahead is uniform over the rest of the episode (HER's "future").
+    assert 1 in ahead and max(ahead) > 25
+    assert np.mean(ahead) == pytest.approx(np.mean(expected), rel=0.1)
+
+
+def test_hindsight_share_replaces_that_share_of_goals():
+    from lspe_offline.policy.hindsight import HindsightGoals
+
+    n = 40
+    pose = np.stack([np.arange(n) * 0.1, np.zeros(n), np.zeros(n)], 1)
+    episode, frame = np.zeros(n, int), np.arange(n)
+    obs = np.random.default_rng(1).normal(size=(n, 5)).astype(np.float32)
+    task = np.zeros(n, np.float32)
+    data, _, (keep, next_rows) = build_transitions(obs, np.zeros((n, 2), np.float32), task, task, episode,
+                                                    frame, "cpu")
+    hs = HindsightGoals.build(pose, episode, frame, keep, next_rows, task[keep], 1, np.zeros(5, np.float32),
+                              np.ones(5, np.float32), share=0.0, radius=0.5, device="cpu")
+    idx = torch.randint(len(data), (4000,), generator=torch.Generator().manual_seed(3))
+    for share, expected in ((0.0, 0.0), (0.3, 0.3), (1.0, 1.0)):
+        hs.share = share
+        batch = hs.relabel(_batch_of(data, idx), idx, torch.Generator().manual_seed(4))
+        changed = (batch["observations"] != data.observations[idx]).any(1).float().mean().item()
+        assert changed == pytest.approx(expected, abs=0.03), share
+        # Only the goal columns change.
+        assert torch.equal(batch["observations"][:, [0, 3, 4]], data.observations[idx][:, [0, 3, 4]])
 
 
 # --- training, the deployable policy and export ---------------------------------------------
@@ -278,12 +350,14 @@ def test_simulated_rnd_bonus_is_higher_where_the_robot_rarely_went(simulated):
     assert _rarity_of(simulated, "rnd")[0] > 1.0
 
 
-@pytest.mark.xfail(strict=True, reason=(
+@pytest.mark.xfail(strict=False, reason=(
     "measured, not yet true: offline, Σ (Eq. 9) is the D-SPN's spread over futures, which is "
-    "widest where recorded runs diverge (the start room), so the ERF is not higher in rarely "
-    "visited cells (rare/common ratio 0.85 after 200 pretraining steps, 0.42 after 600)"))
+    "widest where recorded runs diverge (the start room), so the ERF is not clearly higher in rarely "
+    "visited cells (rare/common ratio 0.85-1.12 on this fixture across builds, 0.42 after 600 "
+    "pretraining steps; Spearman with visits about 0). RND's ratio is 1.5."))
 def test_simulated_erf_bonus_is_higher_where_the_robot_rarely_went(simulated):
-    assert _rarity_of(simulated, "lspe")[0] > 1.0
+    # A clear margin, as RND shows, not a coin flip around 1.
+    assert _rarity_of(simulated, "lspe")[0] > 1.25
 
 
 @pytest.mark.slow

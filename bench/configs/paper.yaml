@@ -6,9 +6,9 @@ out: runs/bench-paper
 levels: [easy, medium, hard]
 seeds: [0, 1, 2]
 methods: [lspe, lspe_wo_erf, lspe_w_msd, rnd, icm, no_bonus]
-references: [oracle, random]
+references: [oracle, greedy, random]
 # One dataset per level x seed, shared by all methods: 24 runs over 12 training layouts, half of
-# them driving to the goal; evaluation is on 6 other (held-out) layouts.
+# them driving to the goal; evaluation is on 12 other (held-out) layouts.
 runs: 24
 layouts: 12
 max_run_seconds: 60
@@ -24,7 +24,7 @@ ddim_steps: 5
 policy_steps: 1500
 policy_batch_size: 256
 curve_points: 3
-eval_episodes: 6
+eval_episodes: 12
 eval_max_steps: 400
 num_envs: 6
 threads: 1

@@ -41,7 +41,8 @@ from lspe_offline.pipeline import METHODS, PipelineConfig, ScaleConfig, check_sc
 log = logging.getLogger(__name__)
 
 LEVEL_NAMES = ("easy", "medium", "hard")
-REFERENCES = {"oracle": "oracle (shortest path)", "random": "random", "still": "still"}
+REFERENCES = {"oracle": "oracle (shortest path)", "greedy": "greedy (goal vector only)", "random": "random",
+              "still": "still"}
 METRICS = (("success_rate", "Success rate (%)", 100.0), ("spl", "SPL (%)", 100.0),
            ("coverage", "Coverage of the free floor (%)", 100.0))
 
@@ -59,7 +60,7 @@ class BenchmarkConfig(ScaleConfig):
     methods: list[str] = dataclasses.field(default_factory=lambda: list(METHODS))
     """Methods to compare: lspe, lspe_wo_erf, lspe_w_msd, rnd, icm, no_bonus."""
     references: list[str] = dataclasses.field(default_factory=lambda: ["oracle", "random"])
-    """Scripted reference rows on the same layouts: oracle, random, still."""
+    """Scripted reference rows on the same layouts: oracle, greedy, random, still."""
 
 
 def check(cfg: BenchmarkConfig) -> None:

@@ -13,6 +13,9 @@ outcome.
 - ``scripted:still`` never moves: the lower bound, success 0, coverage ≈ 0.
 - ``scripted:random`` draws each command uniformly in the robot's limits from
   a seeded generator: what no learning at all looks like.
+- ``scripted:greedy`` steers straight at the goal from the goal vector alone
+  (what the policy sees too, minus the image), backing off after a bump: what
+  the goal feature buys without any knowledge of walls and doors.
 """
 
 from __future__ import annotations
@@ -70,6 +73,39 @@ class RandomAgent:
         return self.rng.uniform(low, high, size=(len(slots), 2)).astype(np.float32)
 
 
+class GreedyAgent:
+    """Turn toward the goal (robot frame) and drive; after a collision, back off and turn away.
+
+    Uses the goal vector a trained policy sees, plus the bump flag of ``info``
+    (a robot feels a bump): a floor for "does the policy learn more than the
+    goal direction".
+    """
+
+    name = "scripted:greedy"
+
+    def __init__(self, seed: int = 0):
+        self.rng = np.random.default_rng(seed)
+        self.backoff: dict[int, tuple[int, float]] = {}
+
+    def begin(self, slot: int, env: Any, info: dict[str, Any]) -> None:
+        self.backoff[slot] = (0, 0.0)
+
+    def act(self, slots, images, goals, states, infos) -> np.ndarray:
+        from lspe_offline.sim.behaviour import steer
+
+        out = np.zeros((len(slots), 2), dtype=np.float32)
+        for k, (slot, goal, info) in enumerate(zip(slots, goals, infos)):
+            left, turn = self.backoff.get(slot, (0, 0.0))
+            if info.get("collision") and left == 0:
+                left, turn = int(self.rng.integers(5, 12)), float(self.rng.choice([-1.0, 1.0]))
+            if left > 0:
+                out[k] = (-0.3, turn)
+                self.backoff[slot] = (left - 1, turn)
+                continue
+            out[k] = steer(np.zeros(3), np.asarray(goal[:2], dtype=np.float64))
+        return out
+
+
 class OracleAgent:
     """Drives the layout's shortest path from the episode's start to its goal.
 
@@ -115,23 +151,23 @@ class PolicyAgent:
         return np.asarray(self.policy.act_batch(images, goals, states), dtype=np.float32)
 
 
-SCRIPTED = {"oracle": OracleAgent, "still": StillAgent, "random": RandomAgent}
+SCRIPTED = {"oracle": OracleAgent, "still": StillAgent, "random": RandomAgent, "greedy": GreedyAgent}
 
 
 def load_agent(spec: str | Path, seed: int = 0, device: str = "cpu") -> Agent:
-    """``scripted:oracle|still|random``, or the folder of a trained policy (or the train-policy ``out``)."""
+    """``scripted:oracle|still|random|greedy``, or the folder of a trained policy (or the train-policy ``out``)."""
     text = str(spec)
     if text.startswith(SCRIPTED_PREFIX):
         kind = text[len(SCRIPTED_PREFIX):]
         if kind not in SCRIPTED:
             raise LspeError(f"policy: unknown scripted policy {kind!r}; one of "
                             f"{', '.join(SCRIPTED_PREFIX + k for k in SCRIPTED)}")
-        return RandomAgent(seed) if kind == "random" else SCRIPTED[kind]()
+        return SCRIPTED[kind](seed) if kind in ("random", "greedy") else SCRIPTED[kind]()
     from lspe_offline.policy.inference import Policy, policy_folder
 
     path = policy_folder(text)
     if not path.is_dir():
-        raise LspeError(f"policy: {path} is neither a policy folder nor scripted:oracle|still|random")
+        raise LspeError(f"policy: {path} is neither a policy folder nor scripted:oracle|still|random|greedy")
 
     return PolicyAgent(Policy.load(path, device=device), name=str(path))
 

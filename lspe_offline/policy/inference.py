@@ -8,7 +8,8 @@ self-contained and needs no dataset or training code:
     actor's sizes and the training provenance.
 ``model.safetensors``
     ``actor.*`` (the IQL actor), ``obs_mean`` / ``obs_std`` (feature
-    normalisation of [u ; goal ; state]) and ``noise`` [M, dz] (the D-SPN
+    normalisation of [u ; goal ; state]), ``state_gate`` (1, or 0 for a policy
+    trained without the body velocity) and ``noise`` [M, dz] (the D-SPN
     starting noise, fixed so that actions are a deterministic function of the
     input — the same noise was used for the training features).
 ``encoder/``
@@ -120,7 +121,8 @@ class PolicyModule(nn.Module):
     """image uint8 [B, H, W, 3], goal [B, 2], state [B, 2] → (vx, wz) [B, 2]."""
 
     def __init__(self, model: LSPEModel, actor: GaussianActor, obs_mean: torch.Tensor,
-                 obs_std: torch.Tensor, noise: torch.Tensor, ddim_steps: int):
+                 obs_std: torch.Tensor, noise: torch.Tensor, ddim_steps: int,
+                 state_gate: torch.Tensor | None = None):
         super().__init__()
         self.model = model
         self.ddim_steps = ddim_steps
@@ -128,14 +130,15 @@ class PolicyModule(nn.Module):
         self.register_buffer("obs_mean", obs_mean.float())
         self.register_buffer("obs_std", obs_std.float())
         self.register_buffer("noise", noise.float())
+        self.register_buffer("state_gate", torch.ones(2) if state_gate is None else state_gate.float())
         self.register_buffer("action_low", ACTION_LOW.clone())
         self.register_buffer("action_high", ACTION_HIGH.clone())
 
     def features(self, image: torch.Tensor, goal: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
-        """[u ; goal ; state], normalised as in training."""
+        """[u ; goal ; state], normalised as in training (state: the velocity achieved over the last step)."""
         u = fixed_noise_latent(self.model, image.permute(0, 3, 1, 2), self.noise,
                                self.ddim_steps)
-        obs = torch.cat([u, goal.to(u.dtype), state.to(u.dtype)], dim=-1)
+        obs = torch.cat([u, goal.to(u.dtype), state.to(u.dtype) * self.state_gate.to(u.dtype)], dim=-1)
         return (obs - self.obs_mean) / self.obs_std
 
     def forward(self, image: torch.Tensor, goal: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
@@ -164,7 +167,7 @@ class Policy:
                               config["num_layers"])
         actor.load_state_dict({k[len("actor."):]: v for k, v in tensors.items() if k.startswith("actor.")})
         module = PolicyModule(model, actor, tensors["obs_mean"], tensors["obs_std"], tensors["noise"],
-                              config["ddim_steps"])
+                              config["ddim_steps"], tensors.get("state_gate"))
         return cls(module, config, device)
 
     @property

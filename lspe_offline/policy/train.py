@@ -19,6 +19,17 @@ is unknown, and treating it as terminal would teach V that time-outs are
 worth nothing).
 
 Start-state value: the mean of V over the first frame of every episode.
+
+The body-velocity feature. A recorded frame's odometry twist is the velocity
+the robot is executing *at* that frame, i.e. the very command a_t the policy is
+asked to choose (correlation 0.998 on simulated bags). Fed as is, IQL learns
+to copy it, and in closed loop the copying policy stands still. The previous
+frame's velocity (what the robot knows when it decides; ``state_feature:
+previous``) still predicts a_t with correlation 0.91, and a policy given it
+ignores the goal: on a 24-run easy dataset, moving the goal from the robot's
+left to its right changed the mean yaw command by 0.08 rad/s with it, and by
+0.78 rad/s without it (behaviour cloning on hindsight goals). So the default
+is ``none``: the policy sees [u ; goal], and ``previous`` stays available.
 """
 
 from __future__ import annotations
@@ -38,6 +49,7 @@ from lspe_offline import checkpoint as ckpt
 from lspe_offline.config import resolve_device, save_config, to_dict
 from lspe_offline.errors import LspeError
 from lspe_offline.policy.features import cached_latents
+from lspe_offline.policy.hindsight import HindsightGoals
 from lspe_offline.policy.inference import ENCODER_DIR, POLICY_TYPE, to_unit_actions
 from lspe_offline.policy.iql import IQL, IQL_PRESETS, IQLConfig
 from lspe_offline.rewards.relabel import (
@@ -105,6 +117,14 @@ class PolicyTrainConfig:
     """Updates between TensorBoard / start-value logs."""
     save_every: int = 5000
     """Updates between checkpoints."""
+    state_feature: Literal["previous", "none"] = "none"
+    """Body velocity fed to the policy: the previous frame's (what the robot knows when it acts), or none.
+    See the module docstring for why never the frame's own."""
+    hindsight: float = 0.5
+    """Share of each batch whose goal is a position the episode reaches later (0 = recorded goals only;
+    see :mod:`lspe_offline.policy.hindsight`)."""
+    success_radius: float = 0.5
+    """Metres within which a hindsight goal counts as reached (the converter's default)."""
     threads: int = 1
     """CPU threads for torch (small MLPs run fastest on one)."""
     progress: bool = True
@@ -123,6 +143,7 @@ class TransitionSet:
     next_observations: torch.Tensor
     dones: torch.Tensor
     start_observations: torch.Tensor
+    hindsight: HindsightGoals | None = None
 
     def __len__(self) -> int:
         return len(self.observations)
@@ -146,6 +167,8 @@ class TransitionSet:
         rows = table.index_select(0, idx)
         batch = {name: rows[:, at:at + width] for name, at, width in spans}
         batch["rewards"], batch["dones"] = batch["rewards"][:, 0], batch["dones"][:, 0]
+        if self.hindsight is not None and self.hindsight.share > 0:
+            batch = self.hindsight.relabel(batch, idx, generator)
         return batch
 
 
@@ -183,10 +206,20 @@ def policy_rewards(dataset, rewards_dir: Path | None) -> tuple[np.ndarray, dict[
     return result.columns["reward"][rows].astype(np.float32), {**result.meta, "source": str(rewards_dir)}
 
 
+def previous_state(state: np.ndarray, episode_index: np.ndarray, frame_index: np.ndarray) -> np.ndarray:
+    """Each row's predecessor's state in its episode (zeros on first frames): what was known at t."""
+    successor = successor_rows(episode_index, frame_index)
+    out = np.zeros_like(state)
+    rows = np.flatnonzero(successor >= 0)
+    out[successor[rows]] = state[rows]
+    return out
+
+
 def build_transitions(obs: np.ndarray, actions: np.ndarray, rewards: np.ndarray,
                       task_reward: np.ndarray, episode_index: np.ndarray, frame_index: np.ndarray,
-                      device: str) -> tuple[TransitionSet, dict[str, int]]:
-    """Pair each frame with its successor; see the module docstring for episode ends."""
+                      device: str) -> tuple[TransitionSet, dict[str, int], tuple[np.ndarray, np.ndarray]]:
+    """Pair each frame with its successor (see the module docstring for episode ends); also returns
+    the rows of each transition's s_t and s_{t+1}."""
     successor = successor_rows(episode_index, frame_index)
     has_next = successor >= 0
     terminal = ~has_next & (task_reward > 0)
@@ -205,7 +238,7 @@ def build_transitions(obs: np.ndarray, actions: np.ndarray, rewards: np.ndarray,
     )
     counts = {"transitions": int(len(keep)), "terminal": int(terminal.sum()),
               "dropped_timeouts": int((~has_next & ~terminal).sum()), "episodes": int(len(first))}
-    return data, counts
+    return data, counts, (keep, next_rows)
 
 
 def save_policy(folder: Path, algo: IQL, obs_mean: np.ndarray, obs_std: np.ndarray,
@@ -219,10 +252,13 @@ def save_policy(folder: Path, algo: IQL, obs_mean: np.ndarray, obs_std: np.ndarr
         "hidden_dim": algo.cfg.hidden_dim, "num_layers": algo.cfg.num_layers,
         "num_samples": int(noise.shape[0]), "ddim_steps": cfg.ddim_steps,
         "feature_seed": cfg.feature_seed, "action_names": ["vx", "wz"],
+        "state_feature": cfg.state_feature,
         **extra,
     }
     tensors = {f"actor.{k}": v for k, v in algo.actor.state_dict().items()}
-    tensors.update(obs_mean=torch.as_tensor(obs_mean), obs_std=torch.as_tensor(obs_std), noise=noise)
+    gate = torch.full((2,), 0.0 if cfg.state_feature == "none" else 1.0)
+    tensors.update(obs_mean=torch.as_tensor(obs_mean), obs_std=torch.as_tensor(obs_std), noise=noise,
+                   state_gate=gate)
     with ckpt.atomic_path(folder) as tmp:
         tmp.mkdir(parents=True)
         ckpt.write_json(tmp / ckpt.CONFIG_JSON, config)
@@ -258,6 +294,8 @@ def train_policy(cfg: PolicyTrainConfig, dataset=None, model=None) -> dict[str, 
     """Train IQL per ``cfg`` and write ``cfg.out``; returns the metrics that went to metrics.json."""
     from torch.utils.tensorboard import SummaryWriter
 
+    if not 0.0 <= cfg.hindsight <= 1.0:
+        raise LspeError(f"config field 'hindsight': a share in [0, 1], got {cfg.hindsight}")
     device = resolve_device(cfg.device)
     torch.set_num_threads(max(1, cfg.threads))
     out = Path(cfg.out)
@@ -273,18 +311,32 @@ def train_policy(cfg: PolicyTrainConfig, dataset=None, model=None) -> dict[str, 
     u, noise, cache = cached_latents(model, images, checkpoint_dir, getattr(dataset, "fingerprint", None),
                                      cfg.num_samples, cfg.ddim_steps, cfg.feature_seed, cfg.feature_cache_dir,
                                      device=device, progress=cfg.progress)
-    raw_obs = np.concatenate([u, np.asarray(dataset.goal, np.float32),
-                              np.asarray(dataset.state, np.float32)], axis=1)
+    episode_index, frame_index = np.asarray(dataset.episode_index), np.asarray(dataset.frame_index)
+    state = previous_state(np.asarray(dataset.state, np.float32), episode_index, frame_index)
+    if cfg.state_feature == "none":
+        state = np.zeros_like(state)
+    raw_obs = np.concatenate([u, np.asarray(dataset.goal, np.float32), state], axis=1)
     obs_mean = raw_obs.mean(0).astype(np.float32)
     obs_std = (raw_obs.std(0) + 1e-3).astype(np.float32)
+    if cfg.state_feature == "none":
+        obs_mean[-2:], obs_std[-2:] = 0.0, 1.0
     obs = (raw_obs - obs_mean) / obs_std
     rewards, reward_meta = policy_rewards(dataset, cfg.rewards)
-    data, counts = build_transitions(
-        obs, np.asarray(dataset.action, np.float32), rewards,
-        np.asarray(dataset.reward, np.float32).reshape(-1),
-        np.asarray(dataset.episode_index), np.asarray(dataset.frame_index), device)
+    task_reward = np.asarray(dataset.reward, np.float32).reshape(-1)
+    data, counts, (keep, next_rows) = build_transitions(
+        obs, np.asarray(dataset.action, np.float32), rewards, task_reward, episode_index, frame_index,
+        device)
     if len(data) == 0:
         raise LspeError(f"{cfg.data}: no usable transitions")
+    if cfg.hindsight > 0:
+        pose = np.asarray(dataset.pose, np.float64)
+        if not np.isfinite(pose[:, :3]).all():
+            raise LspeError(f"{cfg.data}: hindsight goals need odometry poses (observation.pose), "
+                            "and this dataset has none; pass --hindsight 0")
+        data.hindsight = HindsightGoals.build(
+            pose, episode_index, frame_index, keep, next_rows, (rewards - task_reward)[keep],
+            u.shape[1], obs_mean, obs_std, cfg.hindsight, cfg.success_radius,
+            device)
 
     torch.manual_seed(cfg.seed)
     algo = IQL(iql_config(cfg, obs.shape[1])).to(device)
