@@ -136,12 +136,15 @@ def child_raw(bag: Path, out: Path) -> dict:
             frames += 1
         pending.clear()
 
+    inside = False  # camera frames between an episode's start and end markers, as convert takes them
     for msg in BagReader(bag).messages([CAMERA_COMPRESSED, ODOM, CMD_VEL, EPISODE]):
-        if msg.topic == CAMERA_COMPRESSED:
+        if msg.topic == CAMERA_COMPRESSED and inside:
             pending.append((msg.decoded.header.stamp.sec * NS + msg.decoded.header.stamp.nanosec,
                             msg.decoded))
-        elif msg.topic == EPISODE and b"end" in msg.data:
-            flush()
+        elif msg.topic == EPISODE:
+            inside = b'"start"' in msg.data
+            if not inside:
+                flush()
     flush()
     for packet in stream.encode():
         container.mux(packet)

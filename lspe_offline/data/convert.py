@@ -477,6 +477,11 @@ def _lerobot_writer_settings() -> Iterator[None]:
     images are all videos has nothing to embed, yet the map cost more per
     frame than decoding its JPEG (see ``bench/convert.py``), so it is skipped
     exactly when no column needs embedding, and runs unchanged otherwise.
+
+    ``save_episode`` also looks up the task index of every frame through a
+    pandas ``.loc`` on the tasks table (0.6 ms a frame, 15% of a conversion);
+    the lookup is memoised for tasks already registered, whose index never
+    changes (the table is append-only).
     """
     import datasets
     from datasets import arrow_dataset
@@ -484,8 +489,21 @@ def _lerobot_writer_settings() -> Iterator[None]:
     from datasets.features.features import require_storage_embed
     from lerobot.datasets import dataset_writer
 
+    from lerobot.datasets.dataset_metadata import LeRobotDatasetMetadata
+
     original = dataset_writer.embed_images
     original_fingerprint = arrow_dataset.generate_fingerprint
+    original_task_index = LeRobotDatasetMetadata.get_task_index
+    known: dict[tuple[int, str], int] = {}
+
+    def get_task_index(meta: Any, task: str) -> int | None:
+        key = (id(meta), task)
+        if key not in known:
+            index = original_task_index(meta, task)
+            if index is None:
+                return None  # not registered yet: never memoised
+            known[key] = index
+        return known[key]
 
     def embed_images(dataset: Any) -> Any:
         if not any(require_storage_embed(f) for f in dataset.features.values()):
@@ -499,11 +517,13 @@ def _lerobot_writer_settings() -> Iterator[None]:
     # Each episode's rows become an in-memory datasets.Dataset only to be written to
     # parquet and dropped; hashing its whole table for a cache fingerprint is wasted.
     arrow_dataset.generate_fingerprint = lambda dataset: generate_random_fingerprint()
+    LeRobotDatasetMetadata.get_task_index = get_task_index
     try:
         yield
     finally:
         dataset_writer.embed_images = original
         arrow_dataset.generate_fingerprint = original_fingerprint
+        LeRobotDatasetMetadata.get_task_index = original_task_index
         if was_enabled:
             datasets.enable_progress_bars()
 
