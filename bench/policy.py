@@ -20,7 +20,11 @@ Adam 3e-4, one torch thread, CPU.
     python bench/policy.py [--steps 2000] [--d3rlpy-venv DIR]
 
 Prints ``RESULT iql_speedup_vs_d3rlpy value=<ratio> target=5 ok|short`` (or
-``value=nan ... short`` with the reason when d3rlpy cannot be installed).
+``value=nan ... short`` with the reason when d3rlpy cannot be installed), the
+same for ``--precision bf16``, and the roofline: the matmul GFLOP of one
+update, this CPU's measured single-thread fp32 matmul peak, the share of it
+that ours reaches, and the ceiling ratio (peak-bound updates/s over d3rlpy's):
+a target above that ceiling cannot be met in fp32 on one thread.
 """
 
 from __future__ import annotations
@@ -81,7 +85,8 @@ def synthetic_features(n: int, episode_length: int, seed: int) -> dict[str, np.n
             "terminals": success.astype(np.float32), "timeouts": (last & ~success).astype(np.float32)}
 
 
-def ours_updates_per_second(features: dict[str, np.ndarray], steps: int, seed: int) -> float:
+def ours_updates_per_second(features: dict[str, np.ndarray], steps: int, seed: int,
+                            precision: str = "fp32") -> float:
     import torch
 
     from lspe_offline.policy.iql import IQL, IQLConfig
@@ -96,7 +101,8 @@ def ours_updates_per_second(features: dict[str, np.ndarray], steps: int, seed: i
     data = TransitionSet(obs[keep], torch.from_numpy(features["actions"][keep]),
                          torch.from_numpy(features["rewards"][keep]), obs[next_rows],
                          torch.from_numpy(features["terminals"][keep]), obs[:1])
-    algo = IQL(IQLConfig(obs_dim=OBS_DIM, hidden_dim=256, num_layers=2, expectile=0.9, temperature=10.0))
+    algo = IQL(IQLConfig(obs_dim=OBS_DIM, hidden_dim=256, num_layers=2, expectile=0.9, temperature=10.0,
+                         precision=precision))
     generator = torch.Generator().manual_seed(seed)
     for _ in range(50):
         algo.step(data.sample(256, generator))
@@ -104,6 +110,36 @@ def ours_updates_per_second(features: dict[str, np.ndarray], steps: int, seed: i
     for _ in range(steps):
         algo.step(data.sample(256, generator))
     return steps / (time.perf_counter() - t)
+
+
+def macs_per_update(batch: int = 256, obs: int = OBS_DIM, act: int = 2, hidden: int = 256) -> int:
+    """Multiply-accumulates of one IQL update's matmuls (two hidden layers everywhere).
+
+    Trained: twin Q(s, a), V(s), π(s): forward, then backward (weight gradients, and input gradients
+    of every layer but the first). Not trained: the target twin Q(s, a) and V(s').
+    """
+    def net(inp: int, out: int) -> int:
+        return inp * hidden + hidden * hidden + hidden * out
+
+    q, v, pi = 2 * net(obs + act, 1), net(obs, 1), net(obs, act)
+    trained = q + v + pi
+    first_inputs = 2 * (obs + act) * hidden + obs * hidden + obs * hidden
+    return batch * (trained + (2 * trained - first_inputs) + q + v)
+
+
+def matmul_peak_gflops(dtype: str = "float32", size: int = 256, reps: int = 400) -> float:
+    """Measured single-thread GFLOP/s of a [size, size] @ [size, size] matmul: this CPU's practical peak."""
+    import torch
+
+    torch.set_num_threads(1)
+    a = torch.randn(size, size, dtype=getattr(torch, dtype))
+    b = torch.randn(size, size, dtype=getattr(torch, dtype))
+    for _ in range(20):
+        a @ b
+    t = time.perf_counter()
+    for _ in range(reps):
+        a @ b
+    return 2 * size**3 * reps / (time.perf_counter() - t) / 1e9
 
 
 def venv_python(venv: Path) -> Path:
@@ -163,16 +199,29 @@ def main() -> None:
     features = synthetic_features(args.transitions, 100, args.seed)
     ours = ours_updates_per_second(features, args.steps, args.seed)
     print(f"ours:   {ours:.0f} IQL updates/s (batch 256, 2x256 MLPs, 1 thread)", flush=True)
+    ours_bf16 = ours_updates_per_second(features, args.steps, args.seed, precision="bf16")
+    print(f"ours, --precision bf16: {ours_bf16:.0f} IQL updates/s", flush=True)
+    # The roofline: an update's matmuls at this CPU's measured single-thread matmul peak.
+    gflop = 2 * macs_per_update() / 1e9
+    peak = matmul_peak_gflops()
+    ceiling = peak / gflop
+    print(f"one update = {gflop:.3f} GFLOP of matmuls; fp32 matmul peak {peak:.0f} GFLOP/s -> at most "
+          f"{ceiling:.0f} fp32 updates/s; ours runs at {ours / ceiling:.0%} of that", flush=True)
     theirs, note = d3rlpy_updates_per_second(features, args.steps, args.seed, args.d3rlpy_venv)
     if theirs is None:
         print(f"d3rlpy: unavailable ({note})")
         print(f"RESULT iql_speedup_vs_d3rlpy value=nan target={TARGET:.0f} short ({note})")
         return
-    ratio = ours / theirs
+    ratio, ratio_bf16 = ours / theirs, ours_bf16 / theirs
     print(f"{note}: {theirs:.0f} IQL updates/s (same sizes and features)")
     print(f"RESULT iql_updates_per_s value={ours:.0f} target=none ok")
+    print(f"RESULT iql_fp32_share_of_matmul_peak value={ours / ceiling:.2f} target=none ok")
+    print(f"RESULT iql_fp32_ceiling_vs_d3rlpy value={ceiling / theirs:.2f} target=none ok "
+          f"(the most any fp32 update could reach on this CPU)")
     print(f"RESULT iql_speedup_vs_d3rlpy value={ratio:.2f} target={TARGET:.0f} "
           f"{'ok' if ratio >= TARGET else 'short'}")
+    print(f"RESULT iql_bf16_speedup_vs_d3rlpy value={ratio_bf16:.2f} target={TARGET:.0f} "
+          f"{'ok' if ratio_bf16 >= TARGET else 'short'}")
 
 
 if __name__ == "__main__":

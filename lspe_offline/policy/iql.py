@@ -69,6 +69,9 @@ class IQLConfig:
     """Adam learning rate of V."""
     actor_lr: float = 3e-4
     """Adam learning rate of π."""
+    precision: str = "fp32"
+    """"fp32", or "bf16": the forward and backward matmuls under CPU/CUDA bfloat16 autocast, with fp32
+    weights, optimiser state and losses (1.45x the updates/s on an AVX-512-bf16 CPU; see bench/policy.py)."""
 
 
 # --- helpers ---------------------------------------------------------------------------
@@ -151,6 +154,8 @@ class IQL(nn.Module):
 
     def __init__(self, cfg: IQLConfig):
         super().__init__()
+        if cfg.precision not in ("fp32", "bf16"):
+            raise ValueError(f"IQL precision must be fp32 or bf16, got {cfg.precision!r}")
         self.cfg = cfg
         self.q = TwinQ(cfg.obs_dim, cfg.action_dim, cfg.hidden_dim, cfg.num_layers)
         self.q_target = TwinQ(cfg.obs_dim, cfg.action_dim, cfg.hidden_dim, cfg.num_layers)
@@ -188,7 +193,13 @@ class IQL(nn.Module):
     def step(self, batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
         """One gradient step on all three losses and a Polyak step of Q̄; returns the scalars as
         detached 0-d tensors (no host sync: ``train-policy`` converts them on logging steps only)."""
-        out = self.losses(batch)
+        if self.cfg.precision == "bf16":
+            device = batch["observations"].device.type
+            with torch.autocast(device, dtype=torch.bfloat16):
+                out = self.losses(batch)
+            out = {k: v.float() for k, v in out.items()}
+        else:
+            out = self.losses(batch)
         self.optimizer.zero_grad(set_to_none=True)
         (out["value_loss"] + out["q_loss"] + out["actor_loss"]).backward()
         self.optimizer.step()

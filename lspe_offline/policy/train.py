@@ -125,6 +125,8 @@ class PolicyTrainConfig:
     see :mod:`lspe_offline.policy.hindsight`)."""
     success_radius: float = 0.5
     """Metres within which a hindsight goal counts as reached (the converter's default)."""
+    precision: Literal["fp32", "bf16"] = "fp32"
+    """Matmul precision of the IQL updates: fp32, or bf16 autocast (faster on CPUs with bf16 units)."""
     threads: int = 1
     """CPU threads for torch (small MLPs run fastest on one)."""
     progress: bool = True
@@ -182,7 +184,7 @@ def iql_config(cfg: PolicyTrainConfig, obs_dim: int) -> IQLConfig:
         expectile=cfg.expectile if cfg.expectile is not None else preset["expectile"],
         temperature=cfg.temperature if cfg.temperature is not None else preset["temperature"],
         max_weight=cfg.max_weight, discount=cfg.discount, tau=cfg.tau,
-        q_lr=cfg.lr, v_lr=cfg.lr, actor_lr=cfg.lr,
+        q_lr=cfg.lr, v_lr=cfg.lr, actor_lr=cfg.lr, precision=cfg.precision,
     )
 
 
