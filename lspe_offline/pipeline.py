@@ -119,9 +119,9 @@ class ScaleConfig:
     """IQL updates."""
     policy_batch_size: int = 256
     """Transitions per IQL update."""
-    state_feature: Literal["previous", "none"] = "none"
-    """Body velocity the policy sees: the previous frame's, or none (see :mod:`lspe_offline.policy.train`)."""
-    hindsight: float = 0.5
+    state_feature: Literal["previous", "slip", "none"] = "slip"
+    """Body-velocity feature of the policy: slip, previous or none (see :mod:`lspe_offline.policy.train`)."""
+    hindsight: float = 0.8
     """Share of each IQL batch with a hindsight goal (see :mod:`lspe_offline.policy.hindsight`)."""
     curve_points: int = 2
     """Policies evaluated along training for the learning curve (1 = the final one only)."""

@@ -198,6 +198,18 @@ def test_any_env_with_pose_and_goal_in_info(tmp_path):
                                progress=False))
 
 
+def test_greedy_reference_drives_straight_to_an_open_goal(tmp_path):
+    """scripted:greedy steers by the goal vector alone: on an open plane it reaches the goal."""
+    env = f"{__name__}:PointEnv"
+    s = rollout(EvaluateConfig(policy="scripted:greedy", env=env, episodes=2, out=tmp_path,
+                               max_steps=60, progress=False)).summary
+    assert s["success_rate"] == 1.0
+    assert s["spl"] > 0.8
+    still = rollout(EvaluateConfig(policy="scripted:still", env=env, episodes=1, out=tmp_path / "still",
+                                   max_steps=60, progress=False)).summary
+    assert still["success_rate"] == 0.0
+
+
 def test_bad_inputs_are_one_line_errors(tmp_path, capsys):
     assert main(["evaluate", "--policy", "scripted:teleport", "--out", str(tmp_path)]) == 2
     assert "scripted:oracle" in capsys.readouterr().err

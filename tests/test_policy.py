@@ -249,12 +249,37 @@ def test_resume_continues_exactly(trained, tmp_path):
 def test_policy_acts_within_limits_and_deterministically(trained):
     policy = Policy.load(trained.cfg.out / "policy")
     image = trained.data.images[3]
-    vx, wz = policy.act(image, [1.0, 0.5], [0.1, 0.0])
+    vx, wz = policy.act(image, [1.0, 0.5], [0.1, 0.0], command=[0.5, 0.0])
     assert VX_LIMITS[0] <= vx <= VX_LIMITS[1] and WZ_LIMITS[0] <= wz <= WZ_LIMITS[1]
-    assert policy.act(image, [1.0, 0.5], [0.1, 0.0]) == (vx, wz)
-    batch = policy.act_batch(trained.data.images[:5], trained.data.goal[:5], trained.data.state[:5])
-    one = [policy.act(trained.data.images[i], trained.data.goal[i], trained.data.state[i]) for i in range(5)]
+    assert policy.act(image, [1.0, 0.5], [0.1, 0.0], command=[0.5, 0.0]) == (vx, wz)
+    data = trained.data
+    batch = policy.act_batch(data.images[:5], data.goal[:5], data.state[:5], data.action[:5])
+    one = [policy.act(data.images[i], data.goal[i], data.state[i], data.action[i]) for i in range(5)]
     np.testing.assert_allclose(batch, np.array(one), atol=1e-5)
+
+
+def test_slip_policy_feels_a_blocked_step_and_ignores_free_driving(trained):
+    """Default feature: last command − achieved velocity; equal command and velocity read as zero slip."""
+    policy = Policy.load(trained.cfg.out / "policy")
+    assert policy.config["state_feature"] == "slip"
+    image, goal = trained.data.images[3], [2.0, 0.0]
+    free = [policy.act(image, goal, state=[v, w], command=[v, w]) for v, w in ((0.0, 0.0), (0.6, 0.2))]
+    assert free[0] == pytest.approx(free[1], abs=1e-6)
+    blocked = policy.act(image, goal, state=[0.0, 0.0], command=[0.8, 0.0])
+    assert blocked != pytest.approx(free[0], abs=1e-4)
+
+
+def test_body_feature_is_what_the_robot_knew_before_acting(tmp_path, trained):
+    """Training features take the previous frame's velocity and command, never the frame's own."""
+    from lspe_offline.policy.train import previous_state
+
+    episode, frame = np.array([0, 0, 0, 1, 1]), np.array([0, 1, 2, 0, 1])
+    state = np.arange(10, dtype=np.float32).reshape(5, 2)
+    got = previous_state(state, episode, frame)
+    np.testing.assert_array_equal(got, [[0, 0], [0, 1], [2, 3], [0, 0], [6, 7]])
+    shuffled = np.array([2, 0, 4, 1, 3])
+    np.testing.assert_array_equal(previous_state(state[shuffled], episode[shuffled], frame[shuffled]),
+                                  got[shuffled])
 
 
 def test_policy_features_match_the_training_features(trained):
@@ -264,7 +289,8 @@ def test_policy_features_match_the_training_features(trained):
     with torch.inference_mode():
         obs = policy.module.features(torch.from_numpy(trained.data.images[:8]),
                                      torch.from_numpy(trained.data.goal[:8]),
-                                     torch.from_numpy(trained.data.state[:8]))
+                                     torch.from_numpy(trained.data.state[:8]),
+                                     torch.from_numpy(trained.data.action[:8]))
     u = obs[:, :cached.shape[1]] * policy.module.obs_std[:cached.shape[1]] + policy.module.obs_mean[:cached.shape[1]]
     np.testing.assert_allclose(u.numpy(), cached[:8], atol=1e-5)
 
@@ -279,9 +305,10 @@ def test_export_matches_policy_act_on_100_inputs(trained, tmp_path):
     images = rng.integers(0, 256, (100, 32, 32, 3), dtype=np.uint8)
     goals = rng.normal(0, 2, (100, 2)).astype(np.float32)
     states = rng.normal(0, 0.5, (100, 2)).astype(np.float32)
+    commands = rng.normal(0, 0.5, (100, 2)).astype(np.float32)
     with torch.inference_mode():
-        exported = module(torch.from_numpy(images), torch.from_numpy(goals), torch.from_numpy(states)).numpy()
-    expected = np.array([policy.act(images[i], goals[i], states[i]) for i in range(100)])
+        exported = module(*(torch.from_numpy(a) for a in (images, goals, states, commands))).numpy()
+    expected = np.array([policy.act(images[i], goals[i], states[i], commands[i]) for i in range(100)])
     np.testing.assert_allclose(exported, expected, atol=1e-5, rtol=0)
 
 
@@ -370,7 +397,10 @@ def test_simulated_iql_on_the_sparse_reward_raises_start_value_and_heads_for_the
     values = [h["start_value"] for h in result["history"]]
     policy = Policy.load(cfg.out / "policy")
     data = simulated.dataset
-    actions = policy.act_batch(data.images, data.goal, data.state)
+    from lspe_offline.policy.train import previous_state
+
+    before = lambda a: previous_state(np.asarray(a, np.float32), data.episode_index, data.frame_index)  # noqa: E731
+    actions = policy.act_batch(data.images, data.goal, before(data.state), before(data.action))
     bearing = np.arctan2(data.goal[:, 1], data.goal[:, 0])
     turning = np.abs(bearing) > 0.3
     agree = float(np.mean(np.sign(actions[turning, 1]) == np.sign(bearing[turning])))

@@ -138,17 +138,26 @@ class OracleAgent:
 
 
 class PolicyAgent:
-    """A trained, deployable policy (``Policy.load(folder)``), acting on all running slots at once."""
+    """A trained, deployable policy (``Policy.load(folder)``), acting on all running slots at once.
+
+    Each slot's last command is kept and handed back with the next step's
+    state, as a robot would (see :class:`~lspe_offline.policy.inference.Policy`).
+    """
 
     def __init__(self, policy: Any, name: str):
         self.policy = policy
         self.name = name
+        self.last: dict[int, np.ndarray] = {}
 
     def begin(self, slot: int, env: Any, info: dict[str, Any]) -> None:
-        return None
+        self.last[slot] = np.zeros(2, dtype=np.float32)
 
     def act(self, slots, images, goals, states, infos) -> np.ndarray:
-        return np.asarray(self.policy.act_batch(images, goals, states), dtype=np.float32)
+        commands = np.stack([self.last.get(s, np.zeros(2, np.float32)) for s in slots])
+        actions = np.asarray(self.policy.act_batch(images, goals, states, commands), dtype=np.float32)
+        for slot, action in zip(slots, actions):
+            self.last[slot] = action
+        return actions
 
 
 SCRIPTED = {"oracle": OracleAgent, "still": StillAgent, "random": RandomAgent, "greedy": GreedyAgent}

@@ -8,8 +8,9 @@ self-contained and needs no dataset or training code:
     actor's sizes and the training provenance.
 ``model.safetensors``
     ``actor.*`` (the IQL actor), ``obs_mean`` / ``obs_std`` (feature
-    normalisation of [u ; goal ; state]), ``state_gate`` (1, or 0 for a policy
-    trained without the body velocity) and ``noise`` [M, dz] (the D-SPN
+    normalisation of [u ; goal ; state]), ``state_weight`` / ``command_weight``
+    (how the body-velocity slot is made from the inputs, see below) and
+    ``noise`` [M, dz] (the D-SPN
     starting noise, fixed so that actions are a deterministic function of the
     input — the same noise was used for the training features).
 ``encoder/``
@@ -17,8 +18,16 @@ self-contained and needs no dataset or training code:
     :meth:`LSPEModel.load`.
 
 The whole forward pass is one ``nn.Module``, :class:`PolicyModule`, taking
-(image uint8 [B, H, W, 3], goal [B, 2], state [B, 2]) → actions [B, 2]; the
-exporter traces exactly this module.
+(image uint8 [B, H, W, 3], goal [B, 2], state [B, 2], command [B, 2]) →
+actions [B, 2]; the exporter traces exactly this module.
+
+``state`` is the body velocity (vx, wz) achieved over the last control step
+(odometry), ``command`` the command the robot was given for that step (its
+previous action; zeros at the start). The policy's body-velocity feature is
+``command_weight · command + state_weight · state``: the slip ``command −
+state`` (``state_feature: slip``, what a robot pushing against a wall feels),
+the velocity itself (``previous``), or nothing (``none``); see
+:mod:`lspe_offline.policy.train` for why never the frame's own velocity.
 """
 
 from __future__ import annotations
@@ -118,11 +127,11 @@ def fixed_noise_latent(model: LSPEModel, obs: torch.Tensor, noise: torch.Tensor,
 
 
 class PolicyModule(nn.Module):
-    """image uint8 [B, H, W, 3], goal [B, 2], state [B, 2] → (vx, wz) [B, 2]."""
+    """image uint8 [B, H, W, 3], goal [B, 2], state [B, 2], command [B, 2] → (vx, wz) [B, 2]."""
 
     def __init__(self, model: LSPEModel, actor: GaussianActor, obs_mean: torch.Tensor,
                  obs_std: torch.Tensor, noise: torch.Tensor, ddim_steps: int,
-                 state_gate: torch.Tensor | None = None):
+                 state_weight: torch.Tensor | None = None, command_weight: torch.Tensor | None = None):
         super().__init__()
         self.model = model
         self.ddim_steps = ddim_steps
@@ -130,24 +139,33 @@ class PolicyModule(nn.Module):
         self.register_buffer("obs_mean", obs_mean.float())
         self.register_buffer("obs_std", obs_std.float())
         self.register_buffer("noise", noise.float())
-        self.register_buffer("state_gate", torch.ones(2) if state_gate is None else state_gate.float())
+        self.register_buffer("state_weight", torch.ones(2) if state_weight is None else state_weight.float())
+        self.register_buffer("command_weight",
+                             torch.zeros(2) if command_weight is None else command_weight.float())
         self.register_buffer("action_low", ACTION_LOW.clone())
         self.register_buffer("action_high", ACTION_HIGH.clone())
 
-    def features(self, image: torch.Tensor, goal: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
-        """[u ; goal ; state], normalised as in training (state: the velocity achieved over the last step)."""
+    def features(self, image: torch.Tensor, goal: torch.Tensor, state: torch.Tensor,
+                 command: torch.Tensor) -> torch.Tensor:
+        """[u ; goal ; body-velocity feature], normalised as in training."""
         u = fixed_noise_latent(self.model, image.permute(0, 3, 1, 2), self.noise,
                                self.ddim_steps)
-        obs = torch.cat([u, goal.to(u.dtype), state.to(u.dtype) * self.state_gate.to(u.dtype)], dim=-1)
+        body = self.state_weight * state.to(u.dtype) + self.command_weight * command.to(u.dtype)
+        obs = torch.cat([u, goal.to(u.dtype), body], dim=-1)
         return (obs - self.obs_mean) / self.obs_std
 
-    def forward(self, image: torch.Tensor, goal: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
-        unit = self.actor(self.features(image, goal, state))
+    def forward(self, image: torch.Tensor, goal: torch.Tensor, state: torch.Tensor,
+                command: torch.Tensor) -> torch.Tensor:
+        unit = self.actor(self.features(image, goal, state, command))
         return self.action_low + (unit + 1.0) * 0.5 * (self.action_high - self.action_low)
 
 
 class Policy:
-    """A trained policy, ready to drive: no dataset, no training code."""
+    """A trained policy, ready to drive: no dataset, no training code.
+
+    Each control step: ``cmd = policy.act(image, goal, state, command=last_cmd)``, then
+    ``last_cmd = cmd`` (start from zeros).
+    """
 
     def __init__(self, module: PolicyModule, config: dict, device: str = "cpu"):
         self.module = module.to(device).eval()
@@ -167,7 +185,7 @@ class Policy:
                               config["num_layers"])
         actor.load_state_dict({k[len("actor."):]: v for k, v in tensors.items() if k.startswith("actor.")})
         module = PolicyModule(model, actor, tensors["obs_mean"], tensors["obs_std"], tensors["noise"],
-                              config["ddim_steps"], tensors.get("state_gate"))
+                              config["ddim_steps"], tensors.get("state_weight"), tensors.get("command_weight"))
         return cls(module, config, device)
 
     @property
@@ -175,18 +193,23 @@ class Policy:
         return self.module.model.config.image_size
 
     @torch.inference_mode()
-    def act_batch(self, images: np.ndarray, goals: np.ndarray, states: np.ndarray) -> np.ndarray:
-        """uint8 [B, H, W, 3], goals [B, 2] (robot frame), states [B, 2] → actions [B, 2]."""
+    def act_batch(self, images: np.ndarray, goals: np.ndarray, states: np.ndarray,
+                  commands: np.ndarray | None = None) -> np.ndarray:
+        """uint8 [B, H, W, 3], goals [B, 2] (robot frame), states [B, 2] (velocity achieved over the
+        last step), commands [B, 2] (the command of that step; zeros when None) → actions [B, 2]."""
         images = np.asarray(images)
         if images.dtype != np.uint8 or images.ndim != 4 or images.shape[-1] != 3:
             raise LspeError(f"images must be uint8 [B, H, W, 3], got {images.dtype} {images.shape}")
         t = lambda a, dt: torch.tensor(np.asarray(a), dtype=dt, device=self.device)  # noqa: E731
-        out = self.module(t(images, torch.uint8), t(goals, torch.float32).reshape(-1, 2),
-                          t(states, torch.float32).reshape(-1, 2))
+        states = t(states, torch.float32).reshape(-1, 2)
+        commands = torch.zeros_like(states) if commands is None else t(commands, torch.float32).reshape(-1, 2)
+        out = self.module(t(images, torch.uint8), t(goals, torch.float32).reshape(-1, 2), states, commands)
         return out.cpu().numpy()
 
-    def act(self, image: np.ndarray, goal, state) -> tuple[float, float]:
-        """One frame: uint8 [H, W, 3], goal (2,) in the robot frame, state (2,) → (vx, wz)."""
+    def act(self, image: np.ndarray, goal, state, command=(0.0, 0.0)) -> tuple[float, float]:
+        """One frame: uint8 [H, W, 3], goal (2,) in the robot frame, state (2,) the velocity achieved
+        over the last step, command (2,) the previous (vx, wz) command → (vx, wz)."""
         vx, wz = self.act_batch(np.asarray(image)[None], np.asarray(goal, np.float32)[None],
-                                np.asarray(state, np.float32)[None])[0]
+                                np.asarray(state, np.float32)[None],
+                                np.asarray(command, np.float32)[None])[0]
         return float(vx), float(wz)

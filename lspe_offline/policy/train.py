@@ -28,8 +28,12 @@ frame's velocity (what the robot knows when it decides; ``state_feature:
 previous``) still predicts a_t with correlation 0.91, and a policy given it
 ignores the goal: on a 24-run easy dataset, moving the goal from the robot's
 left to its right changed the mean yaw command by 0.08 rad/s with it, and by
-0.78 rad/s without it (behaviour cloning on hindsight goals). So the default
-is ``none``: the policy sees [u ; goal], and ``previous`` stays available.
+0.78 rad/s without it (behaviour cloning on hindsight goals). What the
+velocity does carry that the image does not is whether the robot is blocked,
+so the default feature is the *slip* of the last step: its command minus the
+velocity achieved (``slip``; zero while driving freely, the missing speed
+against a wall). It cut closed-loop collisions from 60% to 23% of steps on
+easy layouts. ``none`` gives the policy [u ; goal] only.
 """
 
 from __future__ import annotations
@@ -63,6 +67,9 @@ from lspe_offline.rewards.relabel import (
 log = logging.getLogger(__name__)
 
 IQL_TYPE = "lspe-iql"
+
+BODY_FEATURE_WEIGHTS = {"slip": (-1.0, 1.0), "previous": (1.0, 0.0), "none": (0.0, 0.0)}
+"""(state, command) weights of the body-velocity feature: slip = command − achieved velocity."""
 
 
 @dataclass
@@ -117,10 +124,10 @@ class PolicyTrainConfig:
     """Updates between TensorBoard / start-value logs."""
     save_every: int = 5000
     """Updates between checkpoints."""
-    state_feature: Literal["previous", "none"] = "none"
-    """Body velocity fed to the policy: the previous frame's (what the robot knows when it acts), or none.
-    See the module docstring for why never the frame's own."""
-    hindsight: float = 0.5
+    state_feature: Literal["previous", "slip", "none"] = "slip"
+    """Body-velocity feature: slip (last command − velocity achieved), previous (the velocity achieved
+    over the last step) or none. See the module docstring for why never the frame's own."""
+    hindsight: float = 0.8
     """Share of each batch whose goal is a position the episode reaches later (0 = recorded goals only;
     see :mod:`lspe_offline.policy.hindsight`)."""
     success_radius: float = 0.5
@@ -258,9 +265,9 @@ def save_policy(folder: Path, algo: IQL, obs_mean: np.ndarray, obs_std: np.ndarr
         **extra,
     }
     tensors = {f"actor.{k}": v for k, v in algo.actor.state_dict().items()}
-    gate = torch.full((2,), 0.0 if cfg.state_feature == "none" else 1.0)
+    state_w, command_w = BODY_FEATURE_WEIGHTS[cfg.state_feature]
     tensors.update(obs_mean=torch.as_tensor(obs_mean), obs_std=torch.as_tensor(obs_std), noise=noise,
-                   state_gate=gate)
+                   state_weight=torch.full((2,), state_w), command_weight=torch.full((2,), command_w))
     with ckpt.atomic_path(folder) as tmp:
         tmp.mkdir(parents=True)
         ckpt.write_json(tmp / ckpt.CONFIG_JSON, config)
@@ -314,9 +321,11 @@ def train_policy(cfg: PolicyTrainConfig, dataset=None, model=None) -> dict[str, 
                                      cfg.num_samples, cfg.ddim_steps, cfg.feature_seed, cfg.feature_cache_dir,
                                      device=device, progress=cfg.progress)
     episode_index, frame_index = np.asarray(dataset.episode_index), np.asarray(dataset.frame_index)
-    state = previous_state(np.asarray(dataset.state, np.float32), episode_index, frame_index)
-    if cfg.state_feature == "none":
-        state = np.zeros_like(state)
+    # What the robot knows when it picks a_t: the velocity achieved over the last step and that
+    # step's command (both zeros on a first frame), weighted as the deployed policy weights them.
+    state_w, command_w = BODY_FEATURE_WEIGHTS[cfg.state_feature]
+    state = (state_w * previous_state(np.asarray(dataset.state, np.float32), episode_index, frame_index)
+             + command_w * previous_state(np.asarray(dataset.action, np.float32), episode_index, frame_index))
     raw_obs = np.concatenate([u, np.asarray(dataset.goal, np.float32), state], axis=1)
     obs_mean = raw_obs.mean(0).astype(np.float32)
     obs_std = (raw_obs.std(0) + 1e-3).astype(np.float32)

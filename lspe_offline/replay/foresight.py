@@ -154,17 +154,23 @@ def compute_foresight(dataset, checkpoint: Path, num_samples: int, ddim_steps: i
 
 
 def policy_actions(policy_path: Path, dataset, batch_size: int, device: str) -> np.ndarray:
-    """The policy's action for every row of ``dataset``, in batches: (N, 2)."""
+    """The policy's action for every row of ``dataset``, in batches: (N, 2).
+
+    Each row gets what the robot knew then: the previous frame's velocity and command.
+    """
     from lspe_offline.policy.inference import Policy
+    from lspe_offline.policy.train import previous_state
 
     policy = Policy.load(policy_path, device=device)
     images = np.asarray(dataset.images)
     goals = np.asarray(dataset.goal, np.float32)
-    states = np.asarray(dataset.state, np.float32)
+    episode, frame = np.asarray(dataset.episode_index), np.asarray(dataset.frame_index)
+    states = previous_state(np.asarray(dataset.state, np.float32), episode, frame)
+    commands = previous_state(np.asarray(dataset.action, np.float32), episode, frame)
     parts = []
     for a in tqdm(range(0, len(images), batch_size), desc="policy", leave=False):
         # A copy per batch: the dataset's images are a read-only memory map.
         act = policy.act_batch(np.array(images[a:a + batch_size]), goals[a:a + batch_size],
-                               states[a:a + batch_size])
+                               states[a:a + batch_size], commands[a:a + batch_size])
         parts.append(np.asarray(act, np.float32))
     return np.concatenate(parts) if parts else np.zeros((0, 2), np.float32)
