@@ -8,7 +8,7 @@ seeds: [0, 1, 2]
 methods: [lspe, lspe_wo_erf, lspe_w_msd, rnd, icm, no_bonus]
 references: [oracle, greedy, random]
 # One dataset per level x seed, shared by all methods: 24 runs over 12 training layouts, half of
-# them driving to the goal; evaluation is on 12 other (held-out) layouts.
+# them driving to the goal; evaluation is on 24 other (held-out) layouts.
 runs: 24
 layouts: 12
 max_run_seconds: 60
@@ -23,8 +23,8 @@ num_samples: 4
 ddim_steps: 5
 policy_steps: 1500
 policy_batch_size: 256
-curve_points: 3
-eval_episodes: 12
+curve_points: 2
+eval_episodes: 24
 eval_max_steps: 400
 num_envs: 6
 threads: 1
