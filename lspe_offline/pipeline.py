@@ -210,7 +210,7 @@ def step(folder: Path, name: str, key: dict[str, Any], work: Callable[[Path], di
 NOT_RESULTS = ("progress", "device", "out", "cache_dir", "feature_cache_dir", "threads")
 
 
-def _plain(cfg: Any, drop: tuple[str, ...] = ()) -> dict[str, Any]:
+def plain_key(cfg: Any, drop: tuple[str, ...] = ()) -> dict[str, Any]:
     """A step config as a fingerprint key: what changes results, not where or how visibly it runs."""
     return {k: v for k, v in to_dict(cfg).items() if k not in NOT_RESULTS + drop}
 
@@ -233,7 +233,7 @@ def dataset_step(cfg: PipelineConfig, root: Path) -> tuple[Path, dict[str, Any]]
         return {"runs": len(result.runs), "steps": result.steps, "successes": result.successes,
                 "layout_seeds": sorted({r.layout_seed for r in result.runs})}
 
-    sim = step(root / "sim", "simulate", {"sim": _plain(sim_cfg)}, simulate_work)
+    sim = step(root / "sim", "simulate", {"sim": plain_key(sim_cfg)}, simulate_work)
     conv_cfg = ConvertConfig(image_size=cfg.image_size, progress=cfg.progress)
     dataset = root / "convert" / "dataset"
 
@@ -241,7 +241,7 @@ def dataset_step(cfg: PipelineConfig, root: Path) -> tuple[Path, dict[str, Any]]
         report = convert(sim_cfg.out, dataset, conv_cfg)
         return {"episodes": report.episodes, "frames": report.frames}
 
-    conv = step(root / "convert", "convert", {"convert": _plain(conv_cfg), "sim": sim["fingerprint"]},
+    conv = step(root / "convert", "convert", {"convert": plain_key(conv_cfg), "sim": sim["fingerprint"]},
                 convert_work)
     return dataset, conv
 
@@ -266,7 +266,7 @@ def pretrain_step(cfg: PipelineConfig, root: Path, encoder: str, dataset: Path,
                 "diagnostics": {k: diag.get(k) for k in ("trained", "untrained") if k in diag}}
 
     done = step(folder, f"pretrain {encoder}",
-                {"pretrain": _plain(pre_cfg, ("data", "resume")),
+                {"pretrain": plain_key(pre_cfg, ("data", "resume")),
                  "data": upstream["fingerprint"]}, work, keep_partial=True)
     return folder, done
 
@@ -275,7 +275,8 @@ def pretrain_step(cfg: PipelineConfig, root: Path, encoder: str, dataset: Path,
 
 
 def curve_steps(total: int, points: int) -> list[int]:
-    """Policy update counts at which to keep a policy: ``points`` of them, evenly spaced, ending at ``total``."""
+    """Policy update counts at which to keep a policy: ``points`` of them, evenly spaced, ending at
+    ``total``."""
     points = max(1, min(points, total))
     return sorted({round(total * (i + 1) / points) for i in range(points)})
 
@@ -300,7 +301,7 @@ def method_steps(cfg: PipelineConfig, root: Path, method_name: str, dataset: Pat
                                          "bonus_normalised_max", "seconds")}
 
     rel = step(base / "relabel", f"relabel {method_name}",
-               {"relabel": _plain(rel_cfg, ("data", "checkpoint")),
+               {"relabel": plain_key(rel_cfg, ("data", "checkpoint")),
                 "pretrain": pretrain_done["fingerprint"]}, relabel_work)
 
     stages = curve_steps(cfg.policy_steps, cfg.curve_points)
@@ -329,7 +330,7 @@ def method_steps(cfg: PipelineConfig, root: Path, method_name: str, dataset: Pat
                 "start_value_last": result.get("start_value_last")}
 
     train = step(base / "train", f"train-policy {method_name}",
-                 {"train": _plain(train_cfg, ("data", "checkpoint", "rewards", "steps",
+                 {"train": plain_key(train_cfg, ("data", "checkpoint", "rewards", "steps",
                                               "save_every", "log_every", "resume")),
                   "stages": stages, "relabel": rel["fingerprint"]}, train_work, keep_partial=True)
 
@@ -354,7 +355,7 @@ def method_steps(cfg: PipelineConfig, root: Path, method_name: str, dataset: Pat
         return {"summary": curve[-1], "curve": curve}
 
     ev = step(base / "evaluate", f"evaluate {method_name}",
-              {"evaluate": _plain(eval_cfg, ("policy",)),
+              {"evaluate": plain_key(eval_cfg, ("policy",)),
                "train": train["fingerprint"]}, evaluate_work, keep_partial=True)
     return {"method": method_name, "label": method.label, "encoder": method.encoder,
             "bonus": method.bonus, "summary": ev["summary"], "curve": ev["curve"],

@@ -36,7 +36,8 @@ from lspe_offline.checkpoint import atomic_path, write_json
 from lspe_offline.config import save_config, to_dict
 from lspe_offline.errors import LspeError
 from lspe_offline.evaluation import plots
-from lspe_offline.pipeline import METHODS, PipelineConfig, ScaleConfig, check_scale, run_methods
+from lspe_offline.pipeline import (METHODS, PipelineConfig, ScaleConfig, check_scale, plain_key, run_methods,
+                                   step)
 
 log = logging.getLogger(__name__)
 
@@ -87,22 +88,18 @@ def _mean_std(values: list[float]) -> tuple[float, float, int]:
 
 
 def reference_rows(cfg: BenchmarkConfig, level: str, seed: int, root: Path) -> dict[str, dict[str, Any]]:
-    """Scripted policies on the held-out layouts of (level, seed); reused when already measured."""
-    from lspe_offline.checkpoint import read_json
+    """Scripted policies on the held-out layouts of (level, seed); reused when measured alike."""
     from lspe_offline.evaluation.rollout import EvaluateConfig, evaluate
 
     rows = {}
     for name in cfg.references:
-        out = root / "reference" / name
-        if (out / "metrics.json").is_file():
-            summary = read_json(out / "metrics.json")["summary"]
-        else:
-            ev_cfg = EvaluateConfig(policy=f"scripted:{name}", level=level, episodes=cfg.eval_episodes,
-                                    seed=seed, out=out, image_size=cfg.image_size,
-                                    max_steps=cfg.eval_max_steps, num_envs=cfg.num_envs,
-                                    threads=cfg.threads, progress=cfg.progress)
-            summary = evaluate(ev_cfg)[0].summary
-        rows[name] = summary
+        ev_cfg = EvaluateConfig(policy=f"scripted:{name}", level=level, episodes=cfg.eval_episodes,
+                                seed=seed, out=root / "reference" / name, image_size=cfg.image_size,
+                                max_steps=cfg.eval_max_steps, num_envs=cfg.num_envs,
+                                threads=cfg.threads, progress=cfg.progress)
+        done = step(ev_cfg.out, f"reference {name}", {"evaluate": plain_key(ev_cfg)},
+                    lambda folder, c=ev_cfg: {"summary": evaluate(c)[0].summary})
+        rows[name] = done["summary"]
     return rows
 
 
