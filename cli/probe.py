@@ -1,4 +1,5 @@
-"""``lspe-offline probe --checkpoint C --data D``: is a trained representation alive, and does it know the pose?"""
+"""``lspe-offline probe --checkpoint C --data D``: is a trained representation alive, and does it know
+the pose?"""
 
 from __future__ import annotations
 

@@ -68,11 +68,14 @@ def test_curve_steps_end_at_the_total():
 def test_table_is_mean_and_sample_std_over_seeds():
     cfg = BenchmarkConfig(levels=["easy"], seeds=[0, 1], methods=["lspe", "rnd"], references=[])
     runs = [
-        {"row": "lspe", "level": "easy", "seed": 0, "summary": {"success_rate": 1.0, "spl": 0.8, "coverage": 0.1},
+        {"row": "lspe", "level": "easy", "seed": 0,
+         "summary": {"success_rate": 1.0, "spl": 0.8, "coverage": 0.1},
          "curve": [{"step": 10, "success_rate": 0.5}, {"step": 20, "success_rate": 1.0}]},
-        {"row": "lspe", "level": "easy", "seed": 1, "summary": {"success_rate": 0.5, "spl": 0.4, "coverage": 0.3},
+        {"row": "lspe", "level": "easy", "seed": 1,
+         "summary": {"success_rate": 0.5, "spl": 0.4, "coverage": 0.3},
          "curve": [{"step": 10, "success_rate": 0.0}, {"step": 20, "success_rate": 0.5}]},
-        {"row": "rnd", "level": "easy", "seed": 0, "summary": {"success_rate": 0.0, "spl": 0.0, "coverage": 0.2},
+        {"row": "rnd", "level": "easy", "seed": 0,
+         "summary": {"success_rate": 0.0, "spl": 0.0, "coverage": 0.2},
          "curve": []},
     ]
     agg = aggregate(cfg, runs)

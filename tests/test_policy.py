@@ -133,7 +133,8 @@ def test_hindsight_goals_are_future_positions_in_the_robot_frame():
     d, n = 3, n0 + n1  # the goal columns follow 3 latent columns
     task = np.zeros(n, np.float32)
     bonus = np.linspace(0, 1, n).astype(np.float32)
-    data, _, (keep, next_rows) = build_transitions(np.zeros((n, d + 4), np.float32), np.zeros((n, 2), np.float32),
+    data, _, (keep, next_rows) = build_transitions(np.zeros((n, d + 4), np.float32),
+                                                    np.zeros((n, 2), np.float32),
                                                     task + bonus, task, episode, frame, "cpu")
     mean, std = np.full(d + 4, 0.5, np.float32), np.full(d + 4, 2.0, np.float32)
     hs = HindsightGoals.build(pose, episode, frame, keep, next_rows, bonus[keep], d, mean, std,
@@ -291,7 +292,8 @@ def test_policy_features_match_the_training_features(trained):
                                      torch.from_numpy(trained.data.goal[:8]),
                                      torch.from_numpy(trained.data.state[:8]),
                                      torch.from_numpy(trained.data.action[:8]))
-    u = obs[:, :cached.shape[1]] * policy.module.obs_std[:cached.shape[1]] + policy.module.obs_mean[:cached.shape[1]]
+    u = (obs[:, :cached.shape[1]] * policy.module.obs_std[:cached.shape[1]]
+         + policy.module.obs_mean[:cached.shape[1]])
     np.testing.assert_allclose(u.numpy(), cached[:8], atol=1e-5)
 
 

@@ -185,9 +185,9 @@ def dataset_from_bag(bag: Path, size: int = 16):
 def tiny_checkpoint(folder: Path, size: int = 16) -> Path:
     from lspe_offline.model.lspe import LSPEModel, ModelConfig
 
-    cfg = ModelConfig(image_size=size, conv_channels=8, conv_layers=2, trunk_dim=8, latent_dim=6, fusion_hidden=16,
-                      horizon=2, dspn_hidden=32, dspn_layers=2, time_embed_dim=8, diffusion_steps=20,
-                      inverse_hidden=16)
+    cfg = ModelConfig(image_size=size, conv_channels=8, conv_layers=2, trunk_dim=8, latent_dim=6,
+                      fusion_hidden=16, horizon=2, dspn_hidden=32, dspn_layers=2, time_embed_dim=8,
+                      diffusion_steps=20, inverse_hidden=16)
     return LSPEModel(cfg, seed=0).save(folder)
 
 

@@ -22,7 +22,8 @@ from lspe_offline.sim import ENV_ID, NavEnv, SimConfig, generate_layout, simulat
 from lspe_offline.sim.behaviour import follow_path
 from lspe_offline.sim.layout import AGENT_RADIUS
 
-HARD = {"level": "hard", "runs": 4, "seed": 1, "max_run_seconds": 8.0, "layouts": 2, "image_width": 80, "image_height": 60}
+HARD = {"level": "hard", "runs": 4, "seed": 1, "max_run_seconds": 8.0, "layouts": 2, "image_width": 80,
+        "image_height": 60}
 
 
 @pytest.fixture(scope="module")
@@ -285,7 +286,8 @@ def test_gymnasium_make() -> None:
 
 
 def test_fast_paths_match_what_they_replace() -> None:
-    """The vectorised collision test and the bulk CDR float64 packing give MiniWorld's and mcap-ros2's answers."""
+    """The vectorised collision test and the bulk CDR float64 packing give MiniWorld's and mcap-ros2's
+    answers."""
     from mcap_ros2._dynamic import serialize_dynamic
 
     from lspe_offline.bags.messages import DEFINITIONS
@@ -297,7 +299,8 @@ def test_fast_paths_match_what_they_replace() -> None:
     x0, y0, x1, y1 = lay.bounds
     pts = np.random.default_rng(0).uniform([x0 - 1, y0 - 1], [x1 + 1, y1 + 1], size=(1500, 2))
     ours = np.array([world.blocked(x, y) for x, y in pts])
-    theirs = np.array([bool(world.intersect(world.agent, np.array([x, 0.0, -y]), AGENT_RADIUS)) for x, y in pts])
+    theirs = np.array([bool(world.intersect(world.agent, np.array([x, 0.0, -y]), AGENT_RADIUS))
+                       for x, y in pts])
     np.testing.assert_array_equal(ours, theirs)
     assert 0.05 < ours.mean() < 0.95
     world.close()

@@ -67,7 +67,8 @@ class TopicMap:
             cands[role] = [value] if isinstance(value, str) else list(value or [])
         unknown = set(data) - set(ROLES) - {"required", "robot_type"}
         if unknown:
-            raise LspeError(f"{path}: unknown role(s) {', '.join(sorted(unknown))}; known: {', '.join(ROLES)}")
+            raise LspeError(f"{path}: unknown role(s) {', '.join(sorted(unknown))}; "
+                            f"known: {', '.join(ROLES)}")
         required = tuple(data.get("required", ("camera", "odometry", "command")))
         return cls(cands, required, data.get("robot_type", "unitree_go2"), str(path))
 

@@ -283,7 +283,8 @@ def _decode_videos(root: Path, key: str, episodes: dict[str, list[Any]], info: d
     import cv2
 
     fps = float(info["fps"])
-    template = info.get("video_path") or "videos/{video_key}/chunk-{chunk_index:03d}/file-{file_index:03d}.mp4"
+    template = (info.get("video_path")
+                or "videos/{video_key}/chunk-{chunk_index:03d}/file-{file_index:03d}.mp4")
     by_file: dict[tuple[int, int], list[int]] = {}
     for e in range(len(episodes["episode_index"])):
         k = (int(episodes[f"videos/{key}/chunk_index"][e]), int(episodes[f"videos/{key}/file_index"][e]))

@@ -73,7 +73,8 @@ class ConvertConfig:
     topic_map: Path | None = None
     """Topic map YAML (default datasets/go2.yaml)."""
     split: Literal["auto", "marker", "gap", "duration", "bag"] = "auto"
-    """Episode split: marker topic, time gap, fixed duration, one per bag; auto = marker if present else gap."""
+    """Episode split: marker topic, time gap, fixed duration, one per bag; auto = marker if present
+    else gap."""
     gap_s: float = 2.0
     """Silence (s) that starts a new episode in split 'gap'."""
     duration_s: float = 30.0

@@ -89,7 +89,8 @@ class EpisodeBuffer:
             rows = np.zeros((len(indices), 5), dtype=np.float64)
             for r, i in enumerate(indices):
                 k = int(src[i])
-                rows[r] = self.odom[k][1:] if k < n_eager else _odom_row(self.odom_lazy[k - n_eager][1].decode())
+                rows[r] = (self.odom[k][1:] if k < n_eager
+                           else _odom_row(self.odom_lazy[k - n_eager][1].decode()))
             return rows[:, 0:3], rows[:, 3:5]
 
         return t[keep], at

@@ -131,8 +131,8 @@ class CoverageGrid:
                    free=np.asarray(free, dtype=bool))
 
     @classmethod
-    def from_predicate(cls, is_free: Callable[[float, float], bool], bounds: tuple[float, float, float, float],
-                       cell: float) -> CoverageGrid:
+    def from_predicate(cls, is_free: Callable[[float, float], bool],
+                       bounds: tuple[float, float, float, float], cell: float) -> CoverageGrid:
         """Rasterise ``is_free(x, y)`` at cell centres over ``bounds = (xmin, ymin, xmax, ymax)``."""
         xmin, ymin, xmax, ymax = bounds
         cols = max(1, math.ceil((xmax - xmin) / cell))

@@ -168,7 +168,8 @@ def _image(obs: Any, env_name: str) -> np.ndarray:
                 obs = obs[key]
                 break
         else:
-            raise LspeError(f"env {env_name}: dict observation without an image key ({', '.join(IMAGE_KEYS)})")
+            raise LspeError(f"env {env_name}: dict observation without an image key "
+                            f"({', '.join(IMAGE_KEYS)})")
     img = np.asarray(obs)
     if img.ndim != 3 or img.shape[-1] != 3:
         raise LspeError(f"env {env_name}: observation must be an RGB image (H, W, 3), got shape {img.shape}")
@@ -349,7 +350,8 @@ def heatmap_panels(evaluation: Evaluation, count: int, cell: float) -> list[plot
     for ep in episodes:
         r = ep.result
         title = (f"ep {ep.index}" + (f" · layout {ep.layout_seed - EVAL_SEED_BASE}"
-                                     if ep.layout_seed is not None and ep.layout_seed >= EVAL_SEED_BASE else "")
+                                     if ep.layout_seed is not None and ep.layout_seed >= EVAL_SEED_BASE
+                                     else "")
                  + f"\n{'success' if r.success else 'fail'} · SPL {r.spl:.2f} · cov {r.coverage:.2f}")
         if ep.layout is not None:
             plan, transform = ep.layout.floor_plan(px_per_m=20.0)

@@ -164,7 +164,8 @@ SCRIPTED = {"oracle": OracleAgent, "still": StillAgent, "random": RandomAgent, "
 
 
 def load_agent(spec: str | Path, seed: int = 0, device: str = "cpu") -> Agent:
-    """``scripted:oracle|still|random|greedy``, or the folder of a trained policy (or the train-policy ``out``)."""
+    """``scripted:oracle|still|random|greedy``, or the folder of a trained policy (or the train-policy
+    ``out``)."""
     text = str(spec)
     if text.startswith(SCRIPTED_PREFIX):
         kind = text[len(SCRIPTED_PREFIX):]

@@ -33,9 +33,11 @@ class ModelConfig:
     """Architecture of the LSPE encoder and D-SPN (everything needed to rebuild the weights)."""
 
     encoder: Literal["lspe", "mico"] = "lspe"
-    """lspe: u = g([z; ẑ_{t+k}]) with the D-SPN in the loop; mico: the "LSPE w MSD" ablation, u = g([z; 0])."""
+    """lspe: u = g([z; ẑ_{t+k}]) with the D-SPN in the loop; mico: the "LSPE w MSD" ablation,
+    u = g([z; 0])."""
     image_size: int = 64
-    """Side of the square RGB input in pixels (pretrain converts a bag at this size; a dataset's own size wins)."""
+    """Side of the square RGB input in pixels (pretrain converts a bag at this size; a dataset's own
+    size wins)."""
     action_dim: int = 2
     """Size of the recorded action the inverse-dynamics head predicts (vx, wz)."""
     conv_channels: int = 32

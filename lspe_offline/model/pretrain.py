@@ -90,7 +90,8 @@ class PretrainConfig(ModelConfig):
     augment_pad: int = 4
     """DrQ random-shift padding in pixels (0: no augmentation)."""
     train_future: Literal["onestep", "ddim"] = "onestep"
-    """Stand-in for the M-sample mean ẑ in training: onestep = x0 estimate at one noise level (1 net call); ddim = one short DDIM sample."""
+    """Stand-in for the M-sample mean ẑ in training: onestep = x0 estimate at one noise level
+    (1 net call); ddim = one short DDIM sample."""
     onestep_level: int = 90
     """Noise level (1..N) of the onestep estimate; high levels leak little of the true future."""
     train_ddim_steps: int = 2

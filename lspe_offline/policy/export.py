@@ -6,11 +6,12 @@ the policy's stored noise), fusion head, feature normalisation and actor. Its
 signature is ``actions = module(image, goal, state, command)`` with image
 uint8 [B, H, W, 3], goal float32 [B, 2] (robot frame), state float32 [B, 2]
 (vx, wz achieved over the last step), command float32 [B, 2] (that step's
-command, the module's previous output) and actions float32 [B, 2] (vx m/s, wz rad/s) within the robot's limits. It is
-deterministic and needs only libtorch (``torch.jit.load`` in Python, or
-``torch::jit::load`` in C++). ONNX is not used: the onnx package is not a
-dependency. After tracing, the file is loaded back and checked against
-:meth:`Policy.act_batch` on random inputs of two batch sizes.
+command, the module's previous output) and actions float32 [B, 2] (vx m/s,
+wz rad/s) within the robot's limits. It is deterministic and needs only
+libtorch (``torch.jit.load`` in Python, or ``torch::jit::load`` in C++). ONNX
+is not used: the onnx package is not a dependency. After tracing, the file is
+loaded back and checked against :meth:`Policy.act_batch` on random inputs of
+two batch sizes.
 """
 
 from __future__ import annotations

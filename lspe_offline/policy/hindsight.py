@@ -10,13 +10,14 @@ reaches later: the robot's own future is, in hindsight, a goal it reached.
 For a sampled transition (s_t, a_t, s_{t+1}) of an episode that ends at frame
 T, the hindsight goal is the odometry position of frame t + k with k uniform
 on {1, ..., T − t} (HER's "future" strategy), so hindsight goals range from
-the next step to the end of the run, the same distances as recorded goals. It is written into both observations
-as the goal in that frame's robot frame (:func:`goal_in_robot_frame`, then the
-dataset's feature normalisation), the task reward becomes 1 when s_{t+1} lies
-within the success radius of it (and the transition terminal), and the
-exploration bonus of the transition is kept: r' = 1[reached] + β·F̃_t. The
-bonus belongs to the transition, not to the goal, so LSPE, RND and ICM still
-shape exploration value on relabelled goals.
+the next step to the end of the run, the same distances as recorded goals.
+It is written into both observations as the goal in that frame's robot frame
+(:func:`goal_in_robot_frame`, then the dataset's feature normalisation), the
+task reward becomes 1 when s_{t+1} lies within the success radius of it (and
+the transition terminal), and the exploration bonus of the transition is
+kept: r' = 1[reached] + β·F̃_t. The bonus belongs to the transition, not to
+the goal, so LSPE, RND and ICM still shape exploration value on relabelled
+goals.
 
 Measured on the paper benchmark's easy datasets (24 runs, 1,500 IQL updates,
 36 held-out layouts): success 8% with a share of 0.5, 11–17% with 0.8 and

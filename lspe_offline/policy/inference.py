@@ -185,7 +185,8 @@ class Policy:
                               config["num_layers"])
         actor.load_state_dict({k[len("actor."):]: v for k, v in tensors.items() if k.startswith("actor.")})
         module = PolicyModule(model, actor, tensors["obs_mean"], tensors["obs_std"], tensors["noise"],
-                              config["ddim_steps"], tensors.get("state_weight"), tensors.get("command_weight"))
+                              config["ddim_steps"], tensors.get("state_weight"),
+                              tensors.get("command_weight"))
         return cls(module, config, device)
 
     @property

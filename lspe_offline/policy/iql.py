@@ -173,7 +173,8 @@ class IQL(nn.Module):
         self._target = list(self.q_target.parameters())
 
     def losses(self, batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
-        """IQL's three losses on one batch (keys: observations, actions, rewards, next_observations, dones)."""
+        """IQL's three losses on one batch (keys: observations, actions, rewards, next_observations,
+        dones)."""
         obs, actions = batch["observations"], batch["actions"]
         with torch.no_grad():
             target_q = self.q_target(obs, actions).min(dim=0).values

@@ -1,10 +1,11 @@
 """The run to replay, one row per frame, read from an MCAP bag or from a dataset.
 
 A bag is replayed as it was recorded: one frame per camera message, stamped
-with its header time (log time when unset, as the converter does), its JPEG bytes kept as they are, and the pose and
-command that were current when the frame arrived (the last odometry and
-velocity command at or before it). A dataset is replayed at its own frame
-rate, from the decoded arrays every training stage reads.
+with its header time (log time when unset, as the converter does), its JPEG
+bytes kept as they are, and the pose and command that were current when the
+frame arrived (the last odometry and velocity command at or before it). A
+dataset is replayed at its own frame rate, from the decoded arrays every
+training stage reads.
 """
 
 from __future__ import annotations
@@ -77,7 +78,8 @@ class RunFrames:
             reward=take(self.reward),
             goal_world=take(self.goal_world),
             episode_time_s=take(self.episode_time_s),
-            episodes_meta={e: m for e, m in self.episodes_meta.items() if e in set(self.episode[idx].tolist())},
+            episodes_meta={e: m for e, m in self.episodes_meta.items()
+                           if e in set(self.episode[idx].tolist())},
         )
 
 

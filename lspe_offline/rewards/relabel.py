@@ -76,7 +76,8 @@ class RelabelConfig:
     data: Path = Path("datasets/sim")
     """Training data: an MCAP bag, a bag directory or a LeRobot dataset root."""
     checkpoint: Path | None = None
-    """LSPE checkpoint folder (``<pretrain out>`` or ``<pretrain out>/checkpoint``); needed for --bonus lspe."""
+    """LSPE checkpoint folder (``<pretrain out>`` or ``<pretrain out>/checkpoint``); needed for
+    --bonus lspe."""
     bonus: Literal["lspe", "rnd", "icm", "none"] = "lspe"
     """Exploration bonus: the ERF (lspe), RND, ICM, or none."""
     direction: Literal["random", "expected"] = "random"
@@ -160,7 +161,8 @@ def load_lspe_model(path: Path | None, device: str):
 
 
 def open_dataset(path: Path, image_size: int | None = None, cache_dir: Path | None = None):
-    """The decoded training data; a bag is converted at ``image_size`` (the checkpoint's), as pretrain does."""
+    """The decoded training data; a bag is converted at ``image_size`` (the checkpoint's), as pretrain
+    does."""
     from lspe_offline.data.convert import ConvertConfig
     from lspe_offline.data.sources import open_training_data
 

@@ -72,7 +72,8 @@ class PathFollower:
 
 
 def follow_path(layout: Layout, pose: np.ndarray, goal: np.ndarray) -> PathFollower:
-    """An oracle that drives the shortest path from ``pose`` to ``goal``; call ``.command(pose)`` each step."""
+    """An oracle that drives the shortest path from ``pose`` to ``goal``; call ``.command(pose)`` each
+    step."""
     return PathFollower(layout.shortest_path(pose[:2], goal))
 
 

@@ -54,7 +54,8 @@ class NavEnv(gym.Env):
         self._obs: np.ndarray | None = None
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
-        """Start an episode; ``options`` may name ``level``, ``layout_seed``, and override ``start`` / ``goal``."""
+        """Start an episode; ``options`` may name ``level``, ``layout_seed``, and override ``start`` /
+        ``goal``."""
         super().reset(seed=seed)
         options = dict(options or {})
         level = check_level(options.get("level", self.level), "options['level']")

@@ -237,7 +237,8 @@ class Layout:
         b = (float(b[0]), float(b[1]))
         ra, rb = self.room_at(*a), self.room_at(*b)
         if ra is None or rb is None:
-            raise LspeError(f"layout {self.level}/{self.seed}: point {a if ra is None else b} is outside every room")
+            raise LspeError(f"layout {self.level}/{self.seed}: point {a if ra is None else b} "
+                            "is outside every room")
         nodes: list[tuple[float, float]] = [a, b]
         node_room: list[int] = [ra, rb]
         for d in self.doors:
@@ -354,7 +355,8 @@ class Layout:
 
 @functools.cache
 def texture_color(name: str) -> tuple[int, int, int]:
-    """Mean RGB of MiniWorld's ``<name>_1.png`` (found without importing MiniWorld, which opens a GL context)."""
+    """Mean RGB of MiniWorld's ``<name>_1.png`` (found without importing MiniWorld, which opens a GL
+    context)."""
     spec = importlib.util.find_spec("miniworld")
     if spec is not None and spec.submodule_search_locations:
         path = Path(next(iter(spec.submodule_search_locations))) / "textures" / f"{name}_1.png"
@@ -479,6 +481,7 @@ def _place_distractors(rng: np.random.Generator, layout: Layout, count: int) -> 
             )
             crowded = any(math.dist((x, y), (o.x, o.y)) < o.radius + off + 0.1 for o in placed)
             if not (near_door or crowded):
-                placed.append(Distractor(x, y, size, DISTRACTOR_COLORS[int(rng.integers(len(DISTRACTOR_COLORS)))]))
+                placed.append(Distractor(x, y, size,
+                                         DISTRACTOR_COLORS[int(rng.integers(len(DISTRACTOR_COLORS)))]))
                 break
     return placed

@@ -331,7 +331,8 @@ def simulate(cfg: SimConfig, progress: bool = True) -> SimResult:
             latency = _Latency(noise_rng, cfg.jitter_ms)
             goal = np.array(layout.goal)
             # The robot is set down near the layout's start, facing any way.
-            pose = np.array([layout.start[0] + rng.uniform(-0.3, 0.3), layout.start[1] + rng.uniform(-0.3, 0.3),
+            pose = np.array([layout.start[0] + rng.uniform(-0.3, 0.3),
+                             layout.start[1] + rng.uniform(-0.3, 0.3),
                              rng.uniform(-math.pi, math.pi)])
             operator = Operator(layout, goal, rng, to_goal=episode in goal_runs, dt=dt)
             t0 = clock

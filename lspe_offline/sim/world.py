@@ -290,7 +290,8 @@ class LayoutWorld(MiniWorldEnv):
 
     def _gen_world(self) -> None:
         lay = self.layout
-        for name in {r.wall_texture for r in lay.rooms} | {r.floor_texture for r in lay.rooms} | {"ceiling_tiles"}:
+        for name in ({r.wall_texture for r in lay.rooms} | {r.floor_texture for r in lay.rooms}
+                     | {"ceiling_tiles"}):
             _preload_texture(name)
         rooms = []
         for r in lay.rooms:
@@ -367,7 +368,8 @@ class LayoutWorld(MiniWorldEnv):
         closest = a + t[:, None] * ab
         if np.any(((closest - p) ** 2).sum(axis=1) < AGENT_RADIUS**2):
             return True
-        return bool(len(radii)) and bool(np.any(((centres - p) ** 2).sum(axis=1) < (radii + AGENT_RADIUS) ** 2))
+        return bool(len(radii)) and bool(np.any(((centres - p) ** 2).sum(axis=1)
+                                                < (radii + AGENT_RADIUS) ** 2))
 
     def _prepare_collision(self) -> None:
         segs = np.asarray(self.wall_segs, dtype=np.float64)[:, :, [0, 2]]  # (N, 2 ends, x/z)
