@@ -121,7 +121,7 @@ class ScaleConfig:
     """Transitions per IQL update."""
     state_feature: Literal["previous", "slip", "none"] = "slip"
     """Body-velocity feature of the policy: slip, previous or none (see :mod:`lspe_offline.policy.train`)."""
-    hindsight: float = 0.8
+    hindsight: float = 1.0
     """Share of each IQL batch with a hindsight goal (see :mod:`lspe_offline.policy.hindsight`)."""
     curve_points: int = 2
     """Policies evaluated along training for the learning curve (1 = the final one only)."""

@@ -390,11 +390,13 @@ def test_simulated_erf_bonus_is_higher_where_the_robot_rarely_went(simulated):
 
 
 @pytest.mark.slow
-def test_simulated_iql_on_the_sparse_reward_raises_start_value_and_heads_for_the_goal(simulated):
+@pytest.mark.parametrize("hindsight", [0.0, 1.0])
+def test_simulated_iql_on_the_sparse_reward_raises_start_value_and_heads_for_the_goal(simulated, hindsight):
+    """hindsight 0: the recorded goals' sparse reward alone; 1: the default, hindsight goals."""
     cfg = PolicyTrainConfig(data=simulated.bag, checkpoint=simulated.checkpoint, rewards=None,
-                            out=simulated.root / "policy_run", steps=1500, hidden_dim=128,
+                            out=simulated.root / f"policy_run_h{hindsight}", steps=1500, hidden_dim=128,
                             log_every=250, save_every=1500, feature_cache_dir=simulated.root / "fc",
-                            progress=False, device="cpu")
+                            hindsight=hindsight, progress=False, device="cpu")
     result = train_policy(cfg, dataset=simulated.dataset)
     values = [h["start_value"] for h in result["history"]]
     policy = Policy.load(cfg.out / "policy")
@@ -406,12 +408,18 @@ def test_simulated_iql_on_the_sparse_reward_raises_start_value_and_heads_for_the
     bearing = np.arctan2(data.goal[:, 1], data.goal[:, 0])
     turning = np.abs(bearing) > 0.3
     agree = float(np.mean(np.sign(actions[turning, 1]) == np.sign(bearing[turning])))
+    recorded = float(np.mean(np.sign(data.action[turning, 1]) == np.sign(bearing[turning])))
     ahead = float(actions[np.abs(bearing) < 0.5, 0].mean())
-    print(f"start-state value {values[0]:.3f} -> {values[-1]:.3f}; yaw towards goal {agree:.2f}; "
-          f"vx when the goal is ahead {ahead:.2f} m/s")
+    print(f"hindsight {hindsight}: start-state value {values[0]:.3f} -> {values[-1]:.3f}; yaw towards "
+          f"goal {agree:.2f} (recorded operator {recorded:.2f}); vx when the goal is ahead {ahead:.2f} m/s")
     assert values[-1] > values[0] + 0.03, values
-    # The recorded operator turns towards the goal on only ~54% of these frames; better than a coin.
-    assert agree > 0.5 and ahead > 0.0
+    assert ahead > 0.0
+    if hindsight:
+        # Hindsight goals teach what the goal vector means: the policy turns towards the goal more
+        # often than the recorded operator, who aims for it on about half of these frames.
+        assert agree > recorded + 0.1, (agree, recorded)
+    else:
+        assert agree > 0.5
 
 
 def test_policy_folder_accepts_the_train_policy_output(tmp_path):

@@ -19,10 +19,12 @@ kept: r' = 1[reached] + β·F̃_t. The bonus belongs to the transition, not to
 the goal, so LSPE, RND and ICM still shape exploration value on relabelled
 goals.
 
-Measured on the paper benchmark's easy datasets (24 runs, 1,500 IQL updates,
-36 held-out layouts): success 8% with a share of 0.5, 11–17% with 0.8 and
-11–25% with 1.0 across three datasets; the default is HER's 0.8, which keeps
-the recorded goals and their task reward in a fifth of every batch.
+Measured on the paper benchmark's three easy datasets (24 runs each, 1,500
+IQL updates, 36 held-out layouts each, 108 episodes in all): success 8% with a
+share of 0.5 (one dataset), 11% with 0.8 and 16% with 1.0. The default is 1.0:
+every goal the policy trains on is one the run reached, and the recorded goal
+enters through the features' normalisation and evaluation only. Lower it when
+the recorded goals are the task and plentiful.
 
 Everything is precomputed as tensors on the transitions' device, so a batch
 costs one gather and a few element-wise operations, not a Python loop.

@@ -32,8 +32,9 @@ left to its right changed the mean yaw command by 0.08 rad/s with it, and by
 velocity does carry that the image does not is whether the robot is blocked,
 so the default feature is the *slip* of the last step: its command minus the
 velocity achieved (``slip``; zero while driving freely, the missing speed
-against a wall). It cut closed-loop collisions from 60% to 23% of steps on
-easy layouts. ``none`` gives the policy [u ; goal] only.
+against a wall). Against ``none`` ([u ; goal] only) it kept held-out success
+equal (17 of 108 easy episodes each) and cut collisions from 57% to 23% of
+steps.
 """
 
 from __future__ import annotations
@@ -127,7 +128,7 @@ class PolicyTrainConfig:
     state_feature: Literal["previous", "slip", "none"] = "slip"
     """Body-velocity feature: slip (last command − velocity achieved), previous (the velocity achieved
     over the last step) or none. See the module docstring for why never the frame's own."""
-    hindsight: float = 0.8
+    hindsight: float = 1.0
     """Share of each batch whose goal is a position the episode reaches later (0 = recorded goals only;
     see :mod:`lspe_offline.policy.hindsight`)."""
     success_radius: float = 0.5
