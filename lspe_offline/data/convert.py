@@ -612,7 +612,8 @@ def convert(bags: Sequence[str | Path] | str | Path, out: str | Path | None = No
 
 
 def _ahead(items: Iterator[Any], depth: int = 1) -> Iterator[Any]:
-    """``items`` produced in a background thread, at most ``depth`` ahead of the consumer.
+    """``items`` produced in a background thread, at most ``depth`` ahead of the consumer (convert
+    uses 2: one episode of slack absorbed the producer's stalls, 0.65 -> 0.67 of the raw limit).
 
     Converting one episode (reading and decoding the bag, aligning, JPEG
     decoding) then overlaps with writing the one before (LeRobot's encoder
@@ -674,7 +675,7 @@ def _convert_bag(ds: Any, path: Path, roles: dict[str, str], split: str, cfg: Co
             for buf in split_episodes(bar, roles, path, split, cfg.gap_s, cfg.duration_s, stats):
                 yield buf, align_episode(buf, cfg, decoder, roles["camera"], pool)
 
-        for buf, ep in _ahead(aligned()):
+        for buf, ep in _ahead(aligned(), depth=2):
             if ep is None or len(ep) < cfg.min_episode_frames:
                 report.episodes_skipped += 1
                 if ep is not None:
