@@ -613,7 +613,7 @@ def convert(bags: Sequence[str | Path] | str | Path, out: str | Path | None = No
 
 def _ahead(items: Iterator[Any], depth: int = 1) -> Iterator[Any]:
     """``items`` produced in a background thread, at most ``depth`` ahead of the consumer (convert
-    uses 2: one episode of slack absorbed the producer's stalls, 0.65 -> 0.67 of the raw limit).
+    uses 2: a second episode of slack absorbs the producer's stalls).
 
     Converting one episode (reading and decoding the bag, aligning, JPEG
     decoding) then overlaps with writing the one before (LeRobot's encoder
