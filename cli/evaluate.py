@@ -11,7 +11,7 @@ from lspe_offline.evaluation.rollout import EvaluateConfig, evaluate, metrics_ta
 
 def register(subparsers) -> None:
     p = add_verb(subparsers, "evaluate",
-                 "Drive a policy (or scripted:oracle|still|random) in closed loop on held-out "
+                 "Drive a policy (or scripted:oracle|greedy|still|random) in closed loop on held-out "
                  "layouts: success rate, SPL, steps to goal, collisions, coverage; writes "
                  "metrics.json, heatmap.png and frames.png.", EvaluateConfig)
     p.set_defaults(func=run)

@@ -3,7 +3,7 @@
 - :mod:`~lspe_offline.evaluation.rollout`: ``evaluate(EvaluateConfig)`` drives a policy through
   held-out layouts and writes metrics.json, heatmap.png and frames.png.
 - :mod:`~lspe_offline.evaluation.metrics`: success, SPL, steps to goal, collisions, coverage.
-- :mod:`~lspe_offline.evaluation.scripted`: the oracle, still and random reference policies.
+- :mod:`~lspe_offline.evaluation.scripted`: the oracle, greedy, still and random reference policies.
 - :mod:`~lspe_offline.evaluation.plots`: coverage heatmaps (Fig. 2), frame strips, bars, curves.
 - :mod:`~lspe_offline.evaluation.benchmark`: ``run_benchmark(BenchmarkConfig)``, the paper's
   comparison (Table 1 form) over methods × levels × seeds.

@@ -67,7 +67,7 @@ class EvaluateConfig:
     """What ``lspe-offline evaluate`` runs."""
 
     policy: str = "scripted:oracle"
-    """A policy folder (``<train-policy out>/policy``) or scripted:oracle|still|random."""
+    """A policy folder (``<train-policy out>/policy``) or scripted:oracle|greedy|still|random."""
     level: Literal["easy", "medium", "hard"] = "easy"
     """Layout difficulty of the bundled simulator."""
     episodes: int = 10
