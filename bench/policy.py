@@ -17,14 +17,14 @@ Adam 3e-4, one torch thread, CPU.
   torch is shared; its own gymnasium 1.0.0 shadows ours) and is run as a
   subprocess on the features written to an ``.npz``.
 
-    python bench/policy.py [--steps 2000] [--d3rlpy-venv DIR]
+    python bench/policy.py [--steps 2000] [--threads 1] [--d3rlpy-venv DIR]
 
 Prints ``RESULT iql_speedup_vs_d3rlpy value=<ratio> target=5 ok|short`` (or
 ``value=nan ... short`` with the reason when d3rlpy cannot be installed), the
 same for ``--precision bf16``, and the roofline: the matmul GFLOP of one
-update, this CPU's measured single-thread fp32 matmul peak, the share of it
-that ours reaches, and the ceiling ratio (peak-bound updates/s over d3rlpy's):
-a target above that ceiling cannot be met in fp32 on one thread.
+update, this CPU's measured fp32 matmul peak on the same threads, the share of
+it that ours reaches, and the ceiling ratio (peak-bound updates/s over
+d3rlpy's): a target above that ceiling cannot be met in fp32.
 """
 
 from __future__ import annotations
@@ -86,13 +86,13 @@ def synthetic_features(n: int, episode_length: int, seed: int) -> dict[str, np.n
 
 
 def ours_updates_per_second(features: dict[str, np.ndarray], steps: int, seed: int,
-                            precision: str = "fp32") -> float:
+                            precision: str = "fp32", threads: int = 1) -> float:
     import torch
 
     from lspe_offline.policy.iql import IQL, IQLConfig
     from lspe_offline.policy.train import TransitionSet
 
-    torch.set_num_threads(1)
+    torch.set_num_threads(threads)
     torch.manual_seed(seed)
     obs = torch.from_numpy(features["observations"])
     end = (features["terminals"] + features["timeouts"]) > 0
@@ -127,11 +127,12 @@ def macs_per_update(batch: int = 256, obs: int = OBS_DIM, act: int = 2, hidden: 
     return batch * (trained + (2 * trained - first_inputs) + q + v)
 
 
-def matmul_peak_gflops(dtype: str = "float32", size: int = 256, reps: int = 400) -> float:
-    """Measured single-thread GFLOP/s of a [size, size] @ [size, size] matmul: this CPU's practical peak."""
+def matmul_peak_gflops(dtype: str = "float32", size: int = 256, reps: int = 400, threads: int = 1) -> float:
+    """Measured GFLOP/s of a [size, size] @ [size, size] matmul on ``threads`` threads: this CPU's
+    practical peak."""
     import torch
 
-    torch.set_num_threads(1)
+    torch.set_num_threads(threads)
     a = torch.randn(size, size, dtype=getattr(torch, dtype))
     b = torch.randn(size, size, dtype=getattr(torch, dtype))
     for _ in range(20):
@@ -171,16 +172,17 @@ def ensure_d3rlpy_venv(venv: Path) -> str | None:
 
 
 def d3rlpy_updates_per_second(features: dict[str, np.ndarray], steps: int, seed: int,
-                              venv: Path) -> tuple[float | None, str]:
+                              venv: Path, threads: int = 1) -> tuple[float | None, str]:
     error = ensure_d3rlpy_venv(venv)
     if error:
         return None, error
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "features.npz"
         np.savez(path, **features)
-        run = subprocess.run([str(venv_python(venv)), "-c", D3RLPY_SCRIPT, str(path), str(steps), str(seed)],
-                             capture_output=True, text=True, cwd=tmp,
-                             env={**os.environ, "OMP_NUM_THREADS": "1"})
+        script = D3RLPY_SCRIPT.replace("torch.set_num_threads(1)", f"torch.set_num_threads({threads})")
+        run = subprocess.run([str(venv_python(venv)), "-c", script, str(path), str(steps), str(seed)],
+                             capture_output=True, text=True, cwd=tmp, check=False,
+                             env={**os.environ, "OMP_NUM_THREADS": str(threads)})
     if run.returncode != 0:
         return None, "d3rlpy run failed: " + " ".join(run.stderr.strip().splitlines()[-2:])
     result = json.loads(run.stdout.strip().splitlines()[-1])
@@ -194,20 +196,23 @@ def main() -> None:
     parser.add_argument("--transitions", type=int, default=20000)
     parser.add_argument("--d3rlpy-venv", type=Path, default=cache / "d3rlpy-venv")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--threads", type=int, default=1, help="torch threads, the same on both sides")
     args = parser.parse_args()
 
     features = synthetic_features(args.transitions, 100, args.seed)
-    ours = ours_updates_per_second(features, args.steps, args.seed)
-    print(f"ours:   {ours:.0f} IQL updates/s (batch 256, 2x256 MLPs, 1 thread)", flush=True)
-    ours_bf16 = ours_updates_per_second(features, args.steps, args.seed, precision="bf16")
+    ours = ours_updates_per_second(features, args.steps, args.seed, threads=args.threads)
+    print(f"ours:   {ours:.0f} IQL updates/s (batch 256, 2x256 MLPs, {args.threads} thread(s))", flush=True)
+    ours_bf16 = ours_updates_per_second(features, args.steps, args.seed, precision="bf16",
+                                        threads=args.threads)
     print(f"ours, --precision bf16: {ours_bf16:.0f} IQL updates/s", flush=True)
     # The roofline: an update's matmuls at this CPU's measured single-thread matmul peak.
     gflop = 2 * macs_per_update() / 1e9
-    peak = matmul_peak_gflops()
+    peak = matmul_peak_gflops(threads=args.threads)
     ceiling = peak / gflop
     print(f"one update = {gflop:.3f} GFLOP of matmuls; fp32 matmul peak {peak:.0f} GFLOP/s -> at most "
           f"{ceiling:.0f} fp32 updates/s; ours runs at {ours / ceiling:.0%} of that", flush=True)
-    theirs, note = d3rlpy_updates_per_second(features, args.steps, args.seed, args.d3rlpy_venv)
+    theirs, note = d3rlpy_updates_per_second(features, args.steps, args.seed, args.d3rlpy_venv,
+                                             args.threads)
     if theirs is None:
         print(f"d3rlpy: unavailable ({note})")
         print(f"RESULT iql_speedup_vs_d3rlpy value=nan target={TARGET:.0f} short ({note})")
