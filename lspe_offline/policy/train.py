@@ -1,8 +1,10 @@
 """``train-policy``: IQL on frozen LSPE features and (relabelled) rewards, then a deployable policy.
 
 Pipeline: open the dataset → load the LSPE checkpoint → u for every frame
-(cached, :mod:`lspe_offline.policy.features`) → features [u ; goal ; state],
-normalised by their dataset mean/std → transitions → IQL updates → folders:
+(cached, :mod:`lspe_offline.policy.features`) → features [u ; goal ; slip],
+normalised by their dataset mean/std → transitions → IQL updates on batches
+whose goals are mostly hindsight goals (:mod:`lspe_offline.policy.hindsight`)
+→ folders:
 
 ``<out>/checkpoint``  the IQL state (config.json + model.safetensors, atomic) and
                       ``training_state.pt`` for ``--resume``;
