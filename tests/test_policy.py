@@ -270,6 +270,26 @@ def test_slip_policy_feels_a_blocked_step_and_ignores_free_driving(trained):
     assert blocked != pytest.approx(free[0], abs=1e-4)
 
 
+def test_a_foreign_dataset_without_poses_or_velocity_state_still_trains(tmp_path, trained, caplog):
+    """Another robot's LeRobot data: a 3-value state (no slip against 2-value actions), no poses."""
+    data = tiny_dataset(seed=3)
+    data.state = np.random.default_rng(3).normal(size=(len(data.action), 3)).astype(np.float32)
+    data.pose = np.full((len(data.action), 3), np.nan, np.float32)
+    cfg = PolicyTrainConfig(out=tmp_path / "run", checkpoint=trained.root / "lspe", steps=5, batch_size=8,
+                            hidden_dim=16, num_samples=4, ddim_steps=3, feature_cache_dir=tmp_path / "cache",
+                            progress=False, device="cpu")
+    with caplog.at_level("WARNING"):
+        train_policy(cfg, dataset=data, model=trained.model)
+    assert "no slip" in caplog.text and "no hindsight goals" in caplog.text
+    policy = Policy.load(cfg.out / "policy")
+    assert policy.config["state_feature"] == "previous" and policy.config["state_dim"] == 3
+    vx, wz = policy.act(data.images[0], [1.0, 0.0], [0.1, 0.2, 0.3])
+    assert VX_LIMITS[0] <= vx <= VX_LIMITS[1] and WZ_LIMITS[0] <= wz <= WZ_LIMITS[1]
+    # "previous" ignores the command input entirely.
+    assert policy.act(data.images[0], [1.0, 0.0], [0.1, 0.2, 0.3], command=[0.9, -1.0]) == (vx, wz)
+    assert export_policy(cfg.out / "policy", tmp_path / "p.pt")["max_abs_diff"] <= 1e-5
+
+
 def test_body_feature_is_what_the_robot_knew_before_acting(tmp_path, trained):
     """Training features take the previous frame's velocity and command, never the frame's own."""
     from lspe_offline.policy.train import previous_state

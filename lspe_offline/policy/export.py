@@ -27,12 +27,12 @@ from lspe_offline.errors import LspeError
 from lspe_offline.policy.inference import Policy
 
 
-def example_inputs(size: int, batch: int, seed: int) -> tuple[np.ndarray, ...]:
+def example_inputs(size: int, batch: int, seed: int, state_dim: int = 2) -> tuple[np.ndarray, ...]:
     """Random (image uint8, goal, state, command) inputs for tracing and parity checks."""
     rng = np.random.default_rng(seed)
     return (rng.integers(0, 256, (batch, size, size, 3), dtype=np.uint8),
             rng.normal(0, 2, (batch, 2)).astype(np.float32),
-            rng.normal(0, 0.5, (batch, 2)).astype(np.float32),
+            rng.normal(0, 0.5, (batch, state_dim)).astype(np.float32),
             rng.normal(0, 0.5, (batch, 2)).astype(np.float32))
 
 
@@ -40,7 +40,8 @@ def export_policy(policy_dir: str | Path, out_file: str | Path, tolerance: float
     """Trace the policy to ``out_file`` (TorchScript); returns the parity check's numbers."""
     policy = Policy.load(policy_dir, "cpu")
     module = policy.module.eval()
-    inputs = tuple(torch.from_numpy(a) for a in example_inputs(policy.image_size, 2, seed=0))
+    state_dim = int(policy.config.get("state_dim", 2))
+    inputs = tuple(torch.from_numpy(a) for a in example_inputs(policy.image_size, 2, 0, state_dim))
     with torch.inference_mode(), warnings.catch_warnings():
         # The DDIM schedule is a constant of the policy, which is what the tracer warns about.
         warnings.simplefilter("ignore", torch.jit.TracerWarning)
@@ -52,7 +53,7 @@ def export_policy(policy_dir: str | Path, out_file: str | Path, tolerance: float
         loaded = torch.jit.load(str(tmp))
         worst = 0.0
         for batch, seed in ((1, 1), (7, 2)):
-            arrays = example_inputs(policy.image_size, batch, seed)
+            arrays = example_inputs(policy.image_size, batch, seed, state_dim)
             with torch.inference_mode():
                 got = loaded(*(torch.from_numpy(a) for a in arrays)).numpy()
             worst = max(worst, float(np.abs(got - policy.act_batch(*arrays)).max()))

@@ -142,6 +142,8 @@ class PolicyModule(nn.Module):
         self.register_buffer("state_weight", torch.ones(2) if state_weight is None else state_weight.float())
         self.register_buffer("command_weight",
                              torch.zeros(2) if command_weight is None else command_weight.float())
+        # Only a slip feature reads the command (state and command then have the same size).
+        self.uses_command = bool((self.command_weight != 0).any())
         self.register_buffer("action_low", ACTION_LOW.clone())
         self.register_buffer("action_high", ACTION_HIGH.clone())
 
@@ -150,7 +152,9 @@ class PolicyModule(nn.Module):
         """[u ; goal ; body-velocity feature], normalised as in training."""
         u = fixed_noise_latent(self.model, image.permute(0, 3, 1, 2), self.noise,
                                self.ddim_steps)
-        body = self.state_weight * state.to(u.dtype) + self.command_weight * command.to(u.dtype)
+        body = self.state_weight * state.to(u.dtype)
+        if self.uses_command:
+            body = body + self.command_weight * command.to(u.dtype)
         obs = torch.cat([u, goal.to(u.dtype), body], dim=-1)
         return (obs - self.obs_mean) / self.obs_std
 
@@ -196,15 +200,18 @@ class Policy:
     @torch.inference_mode()
     def act_batch(self, images: np.ndarray, goals: np.ndarray, states: np.ndarray,
                   commands: np.ndarray | None = None) -> np.ndarray:
-        """uint8 [B, H, W, 3], goals [B, 2] (robot frame), states [B, 2] (velocity achieved over the
-        last step), commands [B, 2] (the command of that step; zeros when None) → actions [B, 2]."""
+        """uint8 [B, H, W, 3], goals [B, 2] (robot frame), states [B, S] (velocity achieved over the
+        last step; S = 2 on a Go2), commands [B, 2] (the command of that step; zeros when None) →
+        actions [B, 2]."""
         images = np.asarray(images)
         if images.dtype != np.uint8 or images.ndim != 4 or images.shape[-1] != 3:
             raise LspeError(f"images must be uint8 [B, H, W, 3], got {images.dtype} {images.shape}")
         t = lambda a, dt: torch.tensor(np.asarray(a), dtype=dt, device=self.device)  # noqa: E731
-        states = t(states, torch.float32).reshape(-1, 2)
-        commands = torch.zeros_like(states) if commands is None else t(commands, torch.float32).reshape(-1, 2)
-        out = self.module(t(images, torch.uint8), t(goals, torch.float32).reshape(-1, 2), states, commands)
+        b = len(images)
+        states = t(states, torch.float32).reshape(b, -1)
+        commands = (torch.zeros(b, 2, device=self.device) if commands is None
+                    else t(commands, torch.float32).reshape(b, -1))
+        out = self.module(t(images, torch.uint8), t(goals, torch.float32).reshape(b, 2), states, commands)
         return out.cpu().numpy()
 
     def act(self, image: np.ndarray, goal, state, command=(0.0, 0.0)) -> tuple[float, float]:

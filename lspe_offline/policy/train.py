@@ -264,13 +264,14 @@ def save_policy(folder: Path, algo: IQL, obs_mean: np.ndarray, obs_std: np.ndarr
         "hidden_dim": algo.cfg.hidden_dim, "num_layers": algo.cfg.num_layers,
         "num_samples": int(noise.shape[0]), "ddim_steps": cfg.ddim_steps,
         "feature_seed": cfg.feature_seed, "action_names": ["vx", "wz"],
-        "state_feature": cfg.state_feature,
         **extra,
     }
     tensors = {f"actor.{k}": v for k, v in algo.actor.state_dict().items()}
-    state_w, command_w = BODY_FEATURE_WEIGHTS[cfg.state_feature]
+    state_w, command_w = BODY_FEATURE_WEIGHTS[extra["state_feature"]]
+    state_dim = int(extra["state_dim"])
     tensors.update(obs_mean=torch.as_tensor(obs_mean), obs_std=torch.as_tensor(obs_std), noise=noise,
-                   state_weight=torch.full((2,), state_w), command_weight=torch.full((2,), command_w))
+                   state_weight=torch.full((state_dim,), state_w),
+                   command_weight=torch.full((algo.cfg.action_dim,), command_w))
     with ckpt.atomic_path(folder) as tmp:
         tmp.mkdir(parents=True)
         ckpt.write_json(tmp / ckpt.CONFIG_JSON, config)
@@ -326,14 +327,23 @@ def train_policy(cfg: PolicyTrainConfig, dataset=None, model=None) -> dict[str, 
     episode_index, frame_index = np.asarray(dataset.episode_index), np.asarray(dataset.frame_index)
     # What the robot knows when it picks a_t: the velocity achieved over the last step and that
     # step's command (both zeros on a first frame), weighted as the deployed policy weights them.
-    state_w, command_w = BODY_FEATURE_WEIGHTS[cfg.state_feature]
-    state = (state_w * previous_state(np.asarray(dataset.state, np.float32), episode_index, frame_index)
-             + command_w * previous_state(np.asarray(dataset.action, np.float32), episode_index, frame_index))
-    raw_obs = np.concatenate([u, np.asarray(dataset.goal, np.float32), state], axis=1)
+    state_feature = cfg.state_feature
+    recorded_state = np.asarray(dataset.state, np.float32).reshape(len(episode_index), -1)
+    recorded_action = np.asarray(dataset.action, np.float32).reshape(len(episode_index), -1)
+    if state_feature == "slip" and recorded_state.shape[1] != recorded_action.shape[1]:
+        log.warning("%s: observation.state has %d values and action %d: no slip between them; the "
+                    "policy sees the previous frame's state instead", cfg.data, recorded_state.shape[1],
+                    recorded_action.shape[1])
+        state_feature = "previous"
+    state_w, command_w = BODY_FEATURE_WEIGHTS[state_feature]
+    body = state_w * previous_state(recorded_state, episode_index, frame_index)
+    if command_w:
+        body = body + command_w * previous_state(recorded_action, episode_index, frame_index)
+    raw_obs = np.concatenate([u, np.asarray(dataset.goal, np.float32), body], axis=1)
     obs_mean = raw_obs.mean(0).astype(np.float32)
     obs_std = (raw_obs.std(0) + 1e-3).astype(np.float32)
-    if cfg.state_feature == "none":
-        obs_mean[-2:], obs_std[-2:] = 0.0, 1.0
+    if state_feature == "none":
+        obs_mean[-body.shape[1]:], obs_std[-body.shape[1]:] = 0.0, 1.0
     obs = (raw_obs - obs_mean) / obs_std
     rewards, reward_meta = policy_rewards(dataset, cfg.rewards)
     task_reward = np.asarray(dataset.reward, np.float32).reshape(-1)
@@ -342,14 +352,16 @@ def train_policy(cfg: PolicyTrainConfig, dataset=None, model=None) -> dict[str, 
         device)
     if len(data) == 0:
         raise LspeError(f"{cfg.data}: no usable transitions")
-    if cfg.hindsight > 0:
-        pose = np.asarray(dataset.pose, np.float64)
-        if not np.isfinite(pose[:, :3]).all():
-            raise LspeError(f"{cfg.data}: hindsight goals need odometry poses (observation.pose), "
-                            "and this dataset has none; pass --hindsight 0")
+    pose = np.asarray(dataset.pose, np.float64)
+    hindsight = cfg.hindsight
+    if hindsight > 0 and not np.isfinite(pose[:, :3]).all():
+        log.warning("%s: no odometry poses (observation.pose), so no hindsight goals: the policy "
+                    "learns from the recorded goals alone", cfg.data)
+        hindsight = 0.0
+    if hindsight > 0:
         data.hindsight = HindsightGoals.build(
             pose, episode_index, frame_index, keep, next_rows, (rewards - task_reward)[keep],
-            u.shape[1], obs_mean, obs_std, cfg.hindsight, cfg.success_radius,
+            u.shape[1], obs_mean, obs_std, hindsight, cfg.success_radius,
             device)
 
     torch.manual_seed(cfg.seed)
@@ -394,7 +406,8 @@ def train_policy(cfg: PolicyTrainConfig, dataset=None, model=None) -> dict[str, 
     seconds = time.perf_counter() - started
 
     save_policy(out / "policy", algo, obs_mean, obs_std, noise, checkpoint_dir, model, cfg,
-                {"train": {"data": str(cfg.data), "rewards": reward_meta,
+                {"state_feature": state_feature, "state_dim": int(body.shape[1]),
+                 "train": {"data": str(cfg.data), "rewards": reward_meta, "hindsight": hindsight,
                            "dataset_fingerprint": getattr(dataset, "fingerprint", None),
                            "checkpoint": str(checkpoint_dir) if checkpoint_dir else None,
                            "iql": asdict(algo.cfg), "steps": step}})
