@@ -49,6 +49,9 @@ class StillAgent:
 
     name = "scripted:still"
 
+    def __init__(self, seed: int = 0):
+        del seed  # nothing random
+
     def begin(self, slot: int, env: Any, info: dict[str, Any]) -> None:
         return None
 
@@ -116,7 +119,8 @@ class OracleAgent:
 
     name = "scripted:oracle"
 
-    def __init__(self) -> None:
+    def __init__(self, seed: int = 0) -> None:
+        del seed  # nothing random
         self.followers: dict[int, Any] = {}
 
     def begin(self, slot: int, env: Any, info: dict[str, Any]) -> None:
@@ -172,7 +176,7 @@ def load_agent(spec: str | Path, seed: int = 0, device: str = "cpu") -> Agent:
         if kind not in SCRIPTED:
             raise LspeError(f"policy: unknown scripted policy {kind!r}; one of "
                             f"{', '.join(SCRIPTED_PREFIX + k for k in SCRIPTED)}")
-        return SCRIPTED[kind](seed) if kind in ("random", "greedy") else SCRIPTED[kind]()
+        return SCRIPTED[kind](seed)
     from lspe_offline.policy.inference import Policy, policy_folder
 
     path = policy_folder(text)

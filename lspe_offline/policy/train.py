@@ -336,14 +336,17 @@ def train_policy(cfg: PolicyTrainConfig, dataset=None, model=None) -> dict[str, 
                     recorded_action.shape[1])
         state_feature = "previous"
     state_w, command_w = BODY_FEATURE_WEIGHTS[state_feature]
-    body = state_w * previous_state(recorded_state, episode_index, frame_index)
     if command_w:
-        body = body + command_w * previous_state(recorded_action, episode_index, frame_index)
+        # One pass over the episodes for both: slip = command − velocity, of the previous frame.
+        before = previous_state(np.concatenate([recorded_state, recorded_action], axis=1),
+                                episode_index, frame_index)
+        width = recorded_state.shape[1]
+        body = state_w * before[:, :width] + command_w * before[:, width:]
+    else:
+        body = state_w * previous_state(recorded_state, episode_index, frame_index)
     raw_obs = np.concatenate([u, np.asarray(dataset.goal, np.float32), body], axis=1)
     obs_mean = raw_obs.mean(0).astype(np.float32)
     obs_std = (raw_obs.std(0) + 1e-3).astype(np.float32)
-    if state_feature == "none":
-        obs_mean[-body.shape[1]:], obs_std[-body.shape[1]:] = 0.0, 1.0
     obs = (raw_obs - obs_mean) / obs_std
     rewards, reward_meta = policy_rewards(dataset, cfg.rewards)
     task_reward = np.asarray(dataset.reward, np.float32).reshape(-1)
