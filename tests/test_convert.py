@@ -400,3 +400,55 @@ def test_simulator_round_trip(tmp_path: Path) -> None:
         np.testing.assert_allclose(col[F.POSE][sel][:n, :2], run.pose[:n, :2], atol=0.05)
         assert bool(col[F.REWARD][sel].sum() > 0) == run.success
     assert report.worst_align_error_ms < 75.0
+
+
+# --- LeRobot's image statistics -----------------------------------------------------------------
+
+
+def test_exact_uint8_stats_match_lerobot_and_defer_for_floats() -> None:
+    from lerobot.datasets.compute_stats import RunningQuantileStats
+
+    from lspe_offline.data.image_stats import uint8_stats_class
+
+    exact_cls = uint8_stats_class(RunningQuantileStats)
+    rng = np.random.default_rng(3)
+    frames = [np.clip(rng.normal(90 + 3 * i, 35, (IMG * IMG, 3)), 0, 255).astype(np.uint8)
+              for i in range(40)]
+    ours, theirs = exact_cls(), RunningQuantileStats()
+    for f in frames:
+        ours.update(f)
+        theirs.update(f)
+    got, want = ours.get_statistics(), theirs.get_statistics()
+    assert got.keys() == want.keys()
+    every = np.concatenate(frames).astype(np.float64)
+    np.testing.assert_array_equal(got["count"], want["count"])
+    np.testing.assert_array_equal(got["min"], every.min(axis=0))
+    np.testing.assert_array_equal(got["max"], every.max(axis=0))
+    np.testing.assert_allclose(got["mean"], every.mean(axis=0), rtol=1e-6)
+    np.testing.assert_allclose(got["std"], every.std(axis=0), rtol=1e-5)
+    for key in ("q01", "q10", "q50", "q90", "q99"):
+        np.testing.assert_allclose(got[key], want[key], atol=0.1)  # LeRobot's bins: 255/5000 wide
+        assert got[key].dtype == want[key].dtype and got[key].shape == want[key].shape
+    # Float vectors (state, action) take LeRobot's own path unchanged.
+    floats = rng.normal(size=(50, 2)).astype(np.float32)
+    ours_f, theirs_f = exact_cls(), RunningQuantileStats()
+    ours_f.update(floats)
+    theirs_f.update(floats)
+    for key, value in theirs_f.get_statistics().items():
+        np.testing.assert_array_equal(ours_f.get_statistics()[key], value)
+
+
+def test_converted_image_stats_describe_the_frames(tmp_path: Path) -> None:
+    from lerobot.datasets import compute_stats
+
+    before = compute_stats.RunningQuantileStats
+    bag = tmp_path / "b.mcap"
+    write_bag(bag, runs=2, steps=20, seed=2)
+    convert(bag, tmp_path / "ds", cfg())
+    assert compute_stats.RunningQuantileStats is before  # the patch is scoped to convert
+    ds = load(tmp_path / "ds")
+    stats = ds.meta.stats[F.IMAGE]
+    frames = np.stack([ds[i][F.IMAGE].numpy() for i in range(ds.num_frames)])  # (N, 3, H, W) in [0, 1]
+    np.testing.assert_allclose(np.ravel(stats["mean"]), frames.mean(axis=(0, 2, 3)), atol=0.01)
+    np.testing.assert_allclose(np.ravel(stats["max"]), frames.max(axis=(0, 2, 3)), atol=0.03)
+    assert int(np.ravel(stats["count"])[0]) == ds.num_frames * IMG * IMG

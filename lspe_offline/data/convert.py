@@ -483,6 +483,10 @@ def _lerobot_writer_settings() -> Iterator[None]:
     pandas ``.loc`` on the tasks table (0.6 ms a frame, 15% of a conversion);
     the lookup is memoised for tasks already registered, whose index never
     changes (the table is append-only).
+
+    The streaming encoder's per-frame image statistics take the exact uint8
+    path of :mod:`lspe_offline.data.image_stats` (18x cheaper a frame; the same
+    keys and values to within LeRobot's own histogram binning).
     """
     import datasets
     from datasets import arrow_dataset
@@ -490,11 +494,15 @@ def _lerobot_writer_settings() -> Iterator[None]:
     from datasets.features.features import require_storage_embed
     from lerobot.datasets import dataset_writer
 
+    from lerobot.datasets import compute_stats
     from lerobot.datasets.dataset_metadata import LeRobotDatasetMetadata
+
+    from lspe_offline.data.image_stats import uint8_stats_class
 
     original = dataset_writer.embed_images
     original_fingerprint = arrow_dataset.generate_fingerprint
     original_task_index = LeRobotDatasetMetadata.get_task_index
+    original_stats = compute_stats.RunningQuantileStats
     known: dict[tuple[int, str], int] = {}
 
     def get_task_index(meta: Any, task: str) -> int | None:
@@ -519,12 +527,15 @@ def _lerobot_writer_settings() -> Iterator[None]:
     # parquet and dropped; hashing its whole table for a cache fingerprint is wasted.
     arrow_dataset.generate_fingerprint = lambda dataset: generate_random_fingerprint()
     LeRobotDatasetMetadata.get_task_index = get_task_index
+    # The encoder thread imports the class from the module when it starts an episode.
+    compute_stats.RunningQuantileStats = uint8_stats_class(original_stats)
     try:
         yield
     finally:
         dataset_writer.embed_images = original
         arrow_dataset.generate_fingerprint = original_fingerprint
         LeRobotDatasetMetadata.get_task_index = original_task_index
+        compute_stats.RunningQuantileStats = original_stats
         if was_enabled:
             datasets.enable_progress_bars()
 
