@@ -19,6 +19,6 @@ def register(subparsers) -> None:
 def run(args: argparse.Namespace) -> int:
     result = relabel(resolve(RelabelConfig, args))
     summary = {k: result.meta[k] for k in ("bonus", "beta", "normaliser", "direction", "rows",
-                                           "bonus_normalised_mean", "seconds")}
+                                           "bonus_normalised_mean", "seconds", "diagnostics")}
     print(json.dumps(summary, indent=2))
     return 0

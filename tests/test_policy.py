@@ -359,54 +359,34 @@ def simulated(tmp_path_factory):
     return SimpleNamespace(root=root, bag=bag, checkpoint=root / "pre", dataset=dataset)
 
 
-def rarity_measure(dataset, bonus: np.ndarray, cell: float = 1.0) -> tuple[float, float]:
-    """(mean bonus on the rarest quarter / on the most visited quarter, Spearman ρ).
-
-    Each transition t → t+1 is placed by the visit count of the 1 m grid cell of
-    the pose it moves into (the start room is where every run begins, so it is
-    the most visited); episode ends, which have no bonus, are left out.
-    """
-    import pandas as pd
-
-    from lspe_offline.rewards.relabel import successor_rows
-
-    keys = np.floor(np.asarray(dataset.pose)[:, :2] / cell).astype(np.int64)
-    _, inverse, counts = np.unique(keys, axis=0, return_inverse=True, return_counts=True)
-    visits = counts[inverse.reshape(-1)]
-    successor = successor_rows(np.asarray(dataset.episode_index), np.asarray(dataset.frame_index))
-    ok = successor >= 0
-    visits_next, b = visits[successor[ok]], bonus[ok]
-    low, high = np.quantile(visits_next, [0.25, 0.75])
-    ratio = float(b[visits_next <= low].mean() / b[visits_next >= high].mean())
-    rho = float(np.corrcoef(pd.Series(b).rank(), pd.Series(visits_next).rank())[0, 1])
-    return ratio, rho
-
-
-@pytest.mark.slow
-def _rarity_of(simulated, bonus: str) -> tuple[float, float]:
+def _rarity_of(simulated, bonus: str) -> dict:
+    """relabel's own diagnostics of the bonus on the simulated runs (rewards/diagnostics.py): the
+    rare/common ratio places each transition by the visit count of the 1 m cell it moves into."""
     from lspe_offline.rewards.relabel import RelabelConfig, relabel
 
     cfg = RelabelConfig(data=simulated.bag, checkpoint=simulated.checkpoint, bonus=bonus,
                         direction="expected", steps=200, out=simulated.root / f"rel_{bonus}",
                         progress=False, device="cpu")
-    result = relabel(cfg, dataset=simulated.dataset)
-    measure = rarity_measure(simulated.dataset, result.columns["bonus"])
-    print(f"{bonus}: rare/common bonus ratio, spearman(bonus, visits): {measure}")
-    return measure
+    diagnostics = relabel(cfg, dataset=simulated.dataset).meta["diagnostics"]
+    print(f"{bonus}: {diagnostics}")
+    return diagnostics
 
 
 def test_simulated_rnd_bonus_is_higher_where_the_robot_rarely_went(simulated):
-    assert _rarity_of(simulated, "rnd")[0] > 1.0
+    diagnostics = _rarity_of(simulated, "rnd")
+    assert diagnostics["rare_common_ratio"] > 1.0
+    assert diagnostics["spearman_visits"] < 0
 
 
 @pytest.mark.xfail(strict=False, reason=(
-    "measured, not yet true: offline, Σ (Eq. 9) is the D-SPN's spread over futures, which is "
-    "widest where recorded runs diverge (the start room), so the ERF is not clearly higher in rarely "
-    "visited cells (rare/common ratio 0.85-1.12 on this fixture across builds, 0.42 after 600 "
-    "pretraining steps; Spearman with visits about 0). RND's ratio is 1.5."))
+    "measured, not yet true: on this fixture the ERF's rare/common ratio is 0.83 after 200 pretraining "
+    "steps and 0.32 after 600 (Spearman with visits +0.09 / +0.16). Neither factor is rarity-aware: "
+    "||Δ||² 0.88 / 0.44, tr Σ 0.93 / 0.85; the disagreement of a 4-head bootstrapped D-SPN ensemble "
+    "was no better (0.88-0.92). The start room, where runs turn and diverge, has the widest latent "
+    "motion and futures. RND's ratio is 1.5."))
 def test_simulated_erf_bonus_is_higher_where_the_robot_rarely_went(simulated):
     # A clear margin, as RND shows, not a coin flip around 1.
-    assert _rarity_of(simulated, "lspe")[0] > 1.25
+    assert _rarity_of(simulated, "lspe")["rare_common_ratio"] > 1.25
 
 
 @pytest.mark.slow

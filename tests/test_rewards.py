@@ -256,3 +256,34 @@ def test_baseline_bonuses_are_finite_and_normalised(tmp_path, data_and_model, bo
         assert np.all(bn[~last] > 0)
         assert result.meta["normaliser"] > 0
         np.testing.assert_allclose(result.reward, data.reward + 0.2 * bn, rtol=1e-6)
+
+
+# --- what a bonus tracks ------------------------------------------------------------------------
+
+
+def test_bonus_diagnostics_tell_rarity_from_commonness():
+    from lspe_offline.rewards.diagnostics import bonus_diagnostics, cell_visits, rank, spearman
+
+    rng = np.random.default_rng(0)
+    # One long episode: 100 frames in a busy cell at the origin, then 120 spread over 6 far cells.
+    xy = np.concatenate([rng.uniform(0, 1, (100, 2)), np.repeat(np.arange(2, 8), 20)[:, None]
+                         + rng.uniform(0, 1, (120, 2))])
+    pose = np.concatenate([xy, np.zeros((len(xy), 1))], axis=1)
+    successor = np.append(np.arange(1, len(xy)), -1)
+    visits = cell_visits(xy, 1.0)
+    assert visits[0] == 100 and visits[-1] == 20
+    novelty = np.append(1.0 / visits[1:], 0.0)  # the bonus of t is about the cell of t+1
+    rare = bonus_diagnostics(novelty, successor, pose)
+    assert rare["rare_common_ratio"] == pytest.approx(5.0) and rare["spearman_visits"] < -0.8
+    common = bonus_diagnostics(np.append(visits[1:], 0.0).astype(float), successor, pose)
+    assert common["rare_common_ratio"] == pytest.approx(1 / 5) and common["spearman_visits"] > 0.8
+    # Motion confounds: a bonus equal to the yaw rate correlates with it, not with speed.
+    action = np.stack([rng.uniform(0, 1, len(xy)), rng.uniform(-1, 1, len(xy))], axis=1)
+    turn = bonus_diagnostics(np.abs(action[:, 1]), successor, pose, action)
+    assert turn["spearman_turn"] > 0.99 and abs(turn["spearman_speed"]) < 0.2
+    # No poses (or unknown ones): no diagnostics.
+    assert bonus_diagnostics(novelty, successor, None) is None
+    assert bonus_diagnostics(novelty, successor, np.full_like(pose, np.nan)) is None
+    # Ties get their average rank.
+    np.testing.assert_array_equal(rank(np.array([3.0, 1.0, 3.0, 2.0])), [3.5, 1.0, 3.5, 2.0])
+    assert spearman(np.arange(5.0), -np.arange(5.0)) == pytest.approx(-1.0)

@@ -18,7 +18,10 @@ bonus kind and writes the result as a folder:
     ``bonus`` kind, ``beta``, ``normaliser``, ``checkpoint`` path,
     ``dataset`` path and ``dataset_fingerprint``, ``direction`` mode,
     ``seed``, ``num_samples`` (M), ``ddim_steps``, the row count and
-    bonus statistics, plus the baselines' training losses.
+    bonus statistics, the baselines' training losses, and ``diagnostics``:
+    what the bonus tracks when the dataset has poses (visit rarity of the
+    cell each transition leads into, correlation with the commanded motion;
+    :mod:`lspe_offline.rewards.diagnostics`).
 ``config.yaml``
     The resolved :class:`RelabelConfig`.
 
@@ -48,6 +51,7 @@ from tqdm.auto import tqdm
 from lspe_offline import checkpoint as ckpt
 from lspe_offline.config import resolve_device, save_config, to_dict
 from lspe_offline.errors import LspeError
+from lspe_offline.rewards.diagnostics import bonus_diagnostics
 from lspe_offline.rewards.erf import (
     directional_variance_reward,
     expected_directional_variance_reward,
@@ -311,6 +315,14 @@ def relabel(cfg: RelabelConfig, dataset=None, model=None, write: bool = True) ->
         "reward": reward.astype(np.float32),
     }
     valid = normalised[has_next]
+    diagnostics = None
+    if cfg.bonus != "none":
+        diagnostics = bonus_diagnostics(raw, successor, getattr(dataset, "pose", None),
+                                        getattr(dataset, "action", None))
+        if diagnostics is not None:
+            log.info("%s bonus: rare/common %.2f, spearman with visits %.2f, with |yaw rate| %.2f",
+                     cfg.bonus, diagnostics["rare_common_ratio"], diagnostics["spearman_visits"],
+                     diagnostics.get("spearman_turn", float("nan")))
     meta = {
         "bonus": cfg.bonus,
         "beta": cfg.beta,
@@ -330,6 +342,7 @@ def relabel(cfg: RelabelConfig, dataset=None, model=None, write: bool = True) ->
         "bonus_normalised_mean": float(valid.mean()) if len(valid) else 0.0,
         "bonus_normalised_max": float(valid.max()) if len(valid) else 0.0,
         "seconds": seconds,
+        "diagnostics": diagnostics,
         "training": stats,
     }
     result = RelabelResult(columns, meta)
