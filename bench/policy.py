@@ -24,7 +24,8 @@ Prints ``RESULT iql_speedup_vs_d3rlpy value=<ratio> target=5 ok|short`` (or
 same for ``--precision bf16``, and the roofline: the matmul GFLOP of one
 update, this CPU's measured fp32 matmul peak on the same threads, the share of
 it that ours reaches, and the ceiling ratio (peak-bound updates/s over
-d3rlpy's): a target above that ceiling cannot be met in fp32.
+d3rlpy's): a target above that ceiling cannot be met in fp32; the same for the
+bf16 matmul peak, with the share of it a 5x update would need.
 """
 
 from __future__ import annotations
@@ -211,6 +212,9 @@ def main() -> None:
     ceiling = peak / gflop
     print(f"one update = {gflop:.3f} GFLOP of matmuls; fp32 matmul peak {peak:.0f} GFLOP/s -> at most "
           f"{ceiling:.0f} fp32 updates/s; ours runs at {ours / ceiling:.0%} of that", flush=True)
+    ceiling_bf16 = matmul_peak_gflops("bfloat16", threads=args.threads) / gflop
+    print(f"bf16 matmul peak {ceiling_bf16 * gflop:.0f} GFLOP/s -> at most {ceiling_bf16:.0f} bf16 updates/s; "
+          f"ours runs at {ours_bf16 / ceiling_bf16:.0%} of that", flush=True)
     theirs, note = d3rlpy_updates_per_second(features, args.steps, args.seed, args.d3rlpy_venv,
                                              args.threads)
     if theirs is None:
@@ -223,6 +227,9 @@ def main() -> None:
     print(f"RESULT iql_fp32_share_of_matmul_peak value={ours / ceiling:.2f} target=none ok")
     print(f"RESULT iql_fp32_ceiling_vs_d3rlpy value={ceiling / theirs:.2f} target=none ok "
           f"(the most any fp32 update could reach on this CPU)")
+    print(f"RESULT iql_bf16_ceiling_vs_d3rlpy value={ceiling_bf16 / theirs:.2f} target=none ok "
+          f"(the same for bf16 matmuls; reaching {TARGET:.0f}x needs {TARGET * theirs / ceiling_bf16:.0%} "
+          f"of the bf16 peak over the whole update)")
     print(f"RESULT iql_speedup_vs_d3rlpy value={ratio:.2f} target={TARGET:.0f} "
           f"{'ok' if ratio >= TARGET else 'short'}")
     print(f"RESULT iql_bf16_speedup_vs_d3rlpy value={ratio_bf16:.2f} target={TARGET:.0f} "
