@@ -4,7 +4,9 @@ Prints, in one run on the same bag:
 
 - convert frames/s, and the raw limit: the same mcap read + JPEG decode +
   resize + AV1 encode of the same frames done alone, with nothing else; their
-  ratio (target >= 0.7);
+  ratio (target >= 0.7); and the same against a raw limit that decodes JPEGs
+  on convert's own thread pool, so that convert's parallelism is not credited
+  to it;
 - seconds per GB of bag (target < 60);
 - peak RSS of converting a bag and one twice as long, each in its own process
   (target: flat, ratio <= 1.3), since memory is bounded by one episode.
@@ -29,6 +31,8 @@ import cv2
 import numpy as np
 
 NS = 1_000_000_000
+#: The JPEG pool size convert uses on this machine (lspe_offline.data.convert: min(4, cpus)).
+JPEG_THREADS = max(1, min(4, os.cpu_count() or 1))
 
 
 def write_go2_bag(path: Path, seconds: float, episode_s: float, seed: int = 0) -> int:
@@ -97,8 +101,14 @@ def child_convert(bag: Path, out: Path) -> dict:
             "import_rss_mb": base_rss / 1024}
 
 
-def child_raw(bag: Path, out: Path) -> dict:
-    """The same work with nothing else: read, decode + resize the frames convert uses, encode."""
+def child_raw(bag: Path, out: Path, threads: int = 1) -> dict:
+    """The same work with nothing else: read, decode + resize the frames convert uses, encode.
+
+    ``threads`` > 1 decodes each episode's JPEGs on a thread pool of that size, as
+    convert does (OpenCV releases the GIL), while frames are encoded in order.
+    """
+    from concurrent.futures import ThreadPoolExecutor
+
     import av
     from lerobot.configs.video import RGBEncoderConfig
 
@@ -118,6 +128,7 @@ def child_raw(bag: Path, out: Path) -> dict:
     stream.time_base = Fraction(1, 10)
     frames = 0
     pending: list = []
+    pool = ThreadPoolExecutor(max_workers=threads) if threads > 1 else None
 
     def flush() -> None:
         # Per episode: the frames nearest a 10 Hz grid, as convert picks them.
@@ -127,8 +138,10 @@ def child_raw(bag: Path, out: Path) -> dict:
         cam_t = np.array([p[0] for p in pending], dtype=np.int64)
         grid = align.frame_grid(int(cam_t[0]), int(cam_t[-1]), 10)
         idx, _ = align.nearest(cam_t, grid)
-        for j in idx:
-            img = decoder(pending[j][1], CAMERA_COMPRESSED)
+        msgs = [pending[j][1] for j in idx]
+        images = (pool.map(decoder, msgs, [CAMERA_COMPRESSED] * len(msgs)) if pool is not None
+                  else (decoder(m, CAMERA_COMPRESSED) for m in msgs))
+        for img in images:
             vf = av.VideoFrame.from_ndarray(img, format="rgb24")
             vf.pts = frames
             for packet in stream.encode(vf):
@@ -149,6 +162,8 @@ def child_raw(bag: Path, out: Path) -> dict:
     for packet in stream.encode():
         container.mux(packet)
     container.close()
+    if pool is not None:
+        pool.shutdown()
     return {"frames": frames, "seconds": time.perf_counter() - t}
 
 
@@ -169,8 +184,11 @@ def main() -> None:
     args = parser.parse_args()
     if args.child:
         kind, bag, out = args.child
-        fn = child_convert if kind == "convert" else child_raw
-        print(json.dumps(fn(Path(bag), Path(out))))
+        if kind == "convert":
+            result = child_convert(Path(bag), Path(out))
+        else:  # raw or raw-parallel: the JPEG pool convert itself uses
+            result = child_raw(Path(bag), Path(out), JPEG_THREADS if kind == "raw-parallel" else 1)
+        print(json.dumps(result))
         return
     with tempfile.TemporaryDirectory(prefix="bench_convert_") as tmp:
         tmp = Path(tmp)
@@ -180,14 +198,18 @@ def main() -> None:
         print(f"bags: {size_small / 1e6:.1f} MB ({args.seconds:g} s), "
               f"{size_large / 1e6:.1f} MB ({2 * args.seconds:g} s)")
         raw = run_child("raw", large, tmp / "raw.mp4")
+        raw_par = run_child("raw-parallel", large, tmp / "raw_parallel.mp4")
         conv_large = run_child("convert", large, tmp / "ds_large")
         conv_small = run_child("convert", small, tmp / "ds_small")
         print(f"convert large: {conv_large}")
         print(f"convert small: {conv_small}")
         print(f"raw limit:     {raw}")
+        print(f"raw, {JPEG_THREADS} JPEG threads: {raw_par}")
     fps = conv_large["frames"] / conv_large["seconds"]
     raw_fps = raw["frames"] / raw["seconds"]
     ratio = fps / raw_fps
+    raw_par_fps = raw_par["frames"] / raw_par["seconds"]
+    ratio_par = fps / raw_par_fps
     s_per_gb = conv_large["seconds"] / (size_large / 1e9)
     rss_ratio = conv_large["peak_rss_mb"] / conv_small["peak_rss_mb"]
 
@@ -197,6 +219,8 @@ def main() -> None:
     line("convert_fps", fps, "-", True)
     line("raw_limit_fps", raw_fps, "-", True)
     line("convert_vs_raw_ratio", ratio, ">=0.7", ratio >= 0.7)
+    line("raw_limit_parallel_jpeg_fps", raw_par_fps, "-", True)
+    line("convert_vs_raw_parallel_jpeg_ratio", ratio_par, ">=0.7", ratio_par >= 0.7)
     line("seconds_per_gb", s_per_gb, "<60", s_per_gb < 60)
     line("convert_process_startup_s", conv_large["imports_s"], "-", True)
     line("peak_rss_mb_small", conv_small["peak_rss_mb"], "-", True)

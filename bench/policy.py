@@ -213,8 +213,8 @@ def main() -> None:
     print(f"one update = {gflop:.3f} GFLOP of matmuls; fp32 matmul peak {peak:.0f} GFLOP/s -> at most "
           f"{ceiling:.0f} fp32 updates/s; ours runs at {ours / ceiling:.0%} of that", flush=True)
     ceiling_bf16 = matmul_peak_gflops("bfloat16", threads=args.threads) / gflop
-    print(f"bf16 matmul peak {ceiling_bf16 * gflop:.0f} GFLOP/s -> at most {ceiling_bf16:.0f} bf16 updates/s; "
-          f"ours runs at {ours_bf16 / ceiling_bf16:.0%} of that", flush=True)
+    print(f"bf16 matmul peak {ceiling_bf16 * gflop:.0f} GFLOP/s -> at most {ceiling_bf16:.0f} bf16 "
+          f"updates/s; ours runs at {ours_bf16 / ceiling_bf16:.0%} of that", flush=True)
     theirs, note = d3rlpy_updates_per_second(features, args.steps, args.seed, args.d3rlpy_venv,
                                              args.threads)
     if theirs is None:
