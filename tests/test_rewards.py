@@ -281,6 +281,9 @@ def test_bonus_diagnostics_tell_rarity_from_commonness():
     action = np.stack([rng.uniform(0, 1, len(xy)), rng.uniform(-1, 1, len(xy))], axis=1)
     turn = bonus_diagnostics(np.abs(action[:, 1]), successor, pose, action)
     assert turn["spearman_turn"] > 0.99 and abs(turn["spearman_speed"]) < 0.2
+    # A constant bonus has no ranks: null in relabel.json, not NaN.
+    flat = bonus_diagnostics(np.zeros(len(xy)), successor, pose, action)
+    assert flat["spearman_visits"] is None and flat["rare_common_ratio"] is None
     # No poses (or unknown ones): no diagnostics.
     assert bonus_diagnostics(novelty, successor, None) is None
     assert bonus_diagnostics(novelty, successor, np.full_like(pose, np.nan)) is None

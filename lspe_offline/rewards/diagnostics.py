@@ -56,7 +56,10 @@ def cell_visits(xy: np.ndarray, cell: float) -> np.ndarray:
 
 def bonus_diagnostics(bonus: np.ndarray, successor: np.ndarray, pose: np.ndarray | None,
                       action: np.ndarray | None = None, cell: float = 1.0) -> dict[str, Any] | None:
-    """The measures of the module docstring, or None without usable poses (NaN or missing)."""
+    """The measures of the module docstring, or None without usable poses (NaN or missing).
+
+    A measure that is undefined (a constant bonus has no ranks, a zero one no ratio) is None.
+    """
     if pose is None or len(pose) == 0 or np.asarray(pose).shape[-1] < 2:
         return None
     xy = np.asarray(pose, dtype=np.float64)[:, :2]
@@ -77,4 +80,5 @@ def bonus_diagnostics(bonus: np.ndarray, successor: np.ndarray, pose: np.ndarray
         act = np.abs(np.asarray(action, dtype=np.float64)[ok])
         out["spearman_speed"] = spearman(b, act[:, 0])
         out["spearman_turn"] = spearman(b, act[:, 1])
-    return out
+    # NaN (a constant bonus has no ranks) is not JSON: it is written as null.
+    return {k: None if isinstance(v, float) and not np.isfinite(v) else v for k, v in out.items()}

@@ -320,9 +320,10 @@ def relabel(cfg: RelabelConfig, dataset=None, model=None, write: bool = True) ->
         diagnostics = bonus_diagnostics(raw, successor, getattr(dataset, "pose", None),
                                         getattr(dataset, "action", None))
         if diagnostics is not None:
-            log.info("%s bonus: rare/common %.2f, spearman with visits %.2f, with |yaw rate| %.2f",
-                     cfg.bonus, diagnostics["rare_common_ratio"], diagnostics["spearman_visits"],
-                     diagnostics.get("spearman_turn", float("nan")))
+            shown = [f"{v:.2f}" if isinstance(v, float) else "n/a" for v in (
+                diagnostics.get(k) for k in ("rare_common_ratio", "spearman_visits", "spearman_turn"))]
+            log.info("%s bonus: rare/common %s, spearman with visits %s, with |yaw rate| %s",
+                     cfg.bonus, *shown)
     meta = {
         "bonus": cfg.bonus,
         "beta": cfg.beta,
