@@ -452,3 +452,43 @@ def test_converted_image_stats_describe_the_frames(tmp_path: Path) -> None:
     np.testing.assert_allclose(np.ravel(stats["mean"]), frames.mean(axis=(0, 2, 3)), atol=0.01)
     np.testing.assert_allclose(np.ravel(stats["max"]), frames.max(axis=(0, 2, 3)), atol=0.03)
     assert int(np.ravel(stats["count"])[0]) == ds.num_frames * IMG * IMG
+
+
+@pytest.mark.parametrize("encoding", ["rgb8", "bgr8", "mono8", "yuv422", "yuv422_yuy2"])
+def test_raw_image_encodings_decode_to_rgb(encoding: str) -> None:
+    from types import SimpleNamespace
+
+    from lspe_offline.data.convert import ImageDecoder
+
+    rgb = np.zeros((8, 16, 3), dtype=np.uint8)
+    rgb[:, :8] = (200, 60, 30)  # an orange left half, a black right half
+    if encoding == "mono8":
+        rgb = np.repeat(cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY)[..., None], 3, axis=2)
+    if encoding.startswith("yuv"):
+        r, g, b = (rgb[..., i].astype(float) for i in range(3))  # BT.601, video range
+        y, u, v = (np.clip(np.round(c), 0, 255).astype(np.uint8) for c in (
+            16 + 0.257 * r + 0.504 * g + 0.098 * b, 128 - 0.148 * r - 0.291 * g + 0.439 * b,
+            128 + 0.439 * r - 0.368 * g - 0.071 * b))
+        # 4:2:2 packing, chroma of each pixel pair from its first pixel.
+        pairs = [u[:, 0::2], y[:, 0::2], v[:, 0::2], y[:, 1::2]]
+        if encoding == "yuv422_yuy2":
+            pairs = [pairs[1], pairs[0], pairs[3], pairs[2]]
+        data = np.stack(pairs, axis=-1).reshape(8, 32)
+    else:
+        data = {"rgb8": rgb, "bgr8": rgb[..., ::-1], "mono8": rgb[..., 0]}[encoding]
+    data = np.ascontiguousarray(data)
+    msg = SimpleNamespace(encoding=encoding, height=8, width=16, step=data.nbytes // 8,
+                          data=data.tobytes())
+    got = ImageDecoder(8)._raw(msg, "/camera")
+    assert got.shape == (8, 16, 3)
+    np.testing.assert_allclose(got.astype(float), rgb.astype(float), atol=6)
+
+
+def test_unknown_raw_encoding_names_the_topic() -> None:
+    from types import SimpleNamespace
+
+    from lspe_offline.data.convert import ImageDecoder
+
+    msg = SimpleNamespace(encoding="32FC1", height=2, width=2, step=8, data=bytes(16))
+    with pytest.raises(LspeError, match=r"/camera: sensor_msgs/Image encoding '32FC1' not supported"):
+        ImageDecoder(8)._raw(msg, "/camera")

@@ -246,27 +246,29 @@ class ImageDecoder:
                 return flag
         return cv2.IMREAD_COLOR
 
+    #: sensor_msgs/Image encodings -> (bytes per pixel, OpenCV conversion to RGB or None).
+    #: ROS's "yuv422" is UYVY; "yuv422_yuy2" is YUYV; OpenCV-style 8UC1/8UC3 are mono and BGR.
+    RAW_ENCODINGS: dict[str, tuple[int, int | None]] = {
+        "rgb8": (3, None), "bgr8": (3, cv2.COLOR_BGR2RGB), "8uc3": (3, cv2.COLOR_BGR2RGB),
+        "rgba8": (4, cv2.COLOR_RGBA2RGB), "bgra8": (4, cv2.COLOR_BGRA2RGB),
+        "mono8": (1, cv2.COLOR_GRAY2RGB), "8uc1": (1, cv2.COLOR_GRAY2RGB),
+        "yuv422": (2, cv2.COLOR_YUV2RGB_UYVY), "uyvy": (2, cv2.COLOR_YUV2RGB_UYVY),
+        "yuv422_yuy2": (2, cv2.COLOR_YUV2RGB_YUYV), "yuyv": (2, cv2.COLOR_YUV2RGB_YUYV),
+    }
+
     def _raw(self, msg: Any, topic: str) -> np.ndarray:
         enc = str(msg.encoding).lower()
-        channels = {"rgb8": 3, "bgr8": 3, "rgba8": 4, "bgra8": 4, "mono8": 1}.get(enc)
-        if channels is None:
+        if enc not in self.RAW_ENCODINGS:
             raise LspeError(f"{topic}: sensor_msgs/Image encoding {msg.encoding!r} not supported "
-                            f"(use rgb8, bgr8, rgba8, bgra8 or mono8)")
+                            f"(use one of {', '.join(self.RAW_ENCODINGS)})")
+        channels, conversion = self.RAW_ENCODINGS[enc]
         h, w, step = int(msg.height), int(msg.width), int(msg.step)
         data = np.frombuffer(msg.data, dtype=np.uint8)
         if data.size < h * step or step < w * channels:
             raise LspeError(f"{topic}: sensor_msgs/Image data has {data.size} bytes, "
                             f"expected {h}x{step}")
         img = data[: h * step].reshape(h, step)[:, : w * channels].reshape(h, w, channels)
-        if enc == "bgr8":
-            return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
-        if enc == "rgba8":
-            return cv2.cvtColor(img, cv2.COLOR_RGBA2RGB)
-        if enc == "bgra8":
-            return cv2.cvtColor(img, cv2.COLOR_BGRA2RGB)
-        if enc == "mono8":
-            return cv2.cvtColor(img, cv2.COLOR_GRAY2RGB)
-        return img
+        return img if conversion is None else cv2.cvtColor(img, conversion)
 
 
 # --- alignment of one episode -------------------------------------------------------------
