@@ -281,6 +281,14 @@ def test_bonus_diagnostics_tell_rarity_from_commonness():
     action = np.stack([rng.uniform(0, 1, len(xy)), rng.uniform(-1, 1, len(xy))], axis=1)
     turn = bonus_diagnostics(np.abs(action[:, 1]), successor, pose, action)
     assert turn["spearman_turn"] > 0.99 and abs(turn["spearman_speed"]) < 0.2
+    # Turning where it is busy: a bonus equal to the yaw rate looks rare-averse overall, and
+    # holding the turning down (the calmer half of transitions) takes that away.
+    # Half the busy cell's transitions turn hard; the rest, and all far ones, are calm.
+    hard = (visits >= 100) & (np.arange(len(xy)) % 2 == 0)
+    action[:, 1] = np.where(hard, rng.uniform(0.6, 1.0, len(xy)), rng.uniform(0, 0.4, len(xy)))
+    confounded = bonus_diagnostics(np.abs(action[:, 1]), successor, pose, action)
+    assert confounded["rare_common_ratio"] < 0.55
+    assert 0.7 < confounded["rare_common_ratio_low_turn"] < 1.3
     # A constant bonus has no ranks: null in relabel.json, not NaN.
     flat = bonus_diagnostics(np.zeros(len(xy)), successor, pose, action)
     assert flat["spearman_visits"] is None and flat["rare_common_ratio"] is None

@@ -15,7 +15,10 @@ that cell), and :func:`bonus_diagnostics` reports
 - ``spearman_speed`` / ``spearman_turn``: rank correlation of bonus with the
   commanded |forward speed| and |yaw rate|, the confounds a latent-motion
   bonus is prone to (an encoder whose latent encodes the action rewards
-  turning, wherever it happens).
+  turning, wherever it happens);
+- ``rare_common_ratio_low_turn``: the rare/common ratio among transitions whose
+  |yaw rate| is at most the median, the same places with the turning confound
+  held down.
 
 ``relabel`` stores the result in ``relabel.json`` under ``diagnostics``;
 episode ends (no successor, no bonus) are left out.
@@ -54,6 +57,12 @@ def cell_visits(xy: np.ndarray, cell: float) -> np.ndarray:
     return counts[inverse.reshape(-1)]
 
 
+def _ratio(bonus: np.ndarray, rare: np.ndarray, common: np.ndarray) -> float:
+    if not rare.any() or not common.any() or bonus[common].mean() <= 0:
+        return float("nan")
+    return float(bonus[rare].mean() / bonus[common].mean())
+
+
 def bonus_diagnostics(bonus: np.ndarray, successor: np.ndarray, pose: np.ndarray | None,
                       action: np.ndarray | None = None, cell: float = 1.0) -> dict[str, Any] | None:
     """The measures of the module docstring, or None without usable poses (NaN or missing).
@@ -68,17 +77,18 @@ def bonus_diagnostics(bonus: np.ndarray, successor: np.ndarray, pose: np.ndarray
         return None
     visits = cell_visits(xy, cell)[successor[ok]]
     b = np.asarray(bonus, dtype=np.float64)[ok]
-    low, high = np.quantile(visits, [0.25, 0.75])
-    common = b[visits >= high].mean()
+    rare, common = visits <= np.quantile(visits, 0.25), visits >= np.quantile(visits, 0.75)
     out: dict[str, Any] = {
         "cell_m": cell,
         "cells": int(len(np.unique(np.floor(xy / cell), axis=0))),
-        "rare_common_ratio": float(b[visits <= low].mean() / common) if common > 0 else float("nan"),
+        "rare_common_ratio": _ratio(b, rare, common),
         "spearman_visits": spearman(b, visits),
     }
     if action is not None and np.asarray(action).shape[-1] >= 2:
         act = np.abs(np.asarray(action, dtype=np.float64)[ok])
         out["spearman_speed"] = spearman(b, act[:, 0])
         out["spearman_turn"] = spearman(b, act[:, 1])
+        calm = act[:, 1] <= np.median(act[:, 1])
+        out["rare_common_ratio_low_turn"] = _ratio(b, rare & calm, common & calm)
     # NaN (a constant bonus has no ranks) is not JSON: it is written as null.
     return {k: None if isinstance(v, float) and not np.isfinite(v) else v for k, v in out.items()}
