@@ -27,4 +27,8 @@ def run(args: argparse.Namespace) -> int:
         print(f"  after {point['step']:>6} policy updates: success {point['success_rate']:.2f}")
     print(f"policy      {row['policy']}")
     print(f"evaluation  {row['evaluation']}")
+    if cfg.eval_episodes < 20:
+        print(f"({cfg.eval_episodes} held-out episodes is a smoke test, not a measurement: "
+              f"`lspe-offline benchmark --config bench/configs/paper.yaml` runs the paper's comparison "
+              f"with scripted references; README, 'Results so far')")
     return 0
