@@ -48,7 +48,7 @@ def camera_green(index: int) -> int:
 def write_bag(path: Path, runs: int = 2, steps: int = 40, *, raw: bool = False, markers: bool = True,
               goal_topic: bool = True, gap_s: float = 5.0, seed: int = 0, odom_shuffle_ms: float = 0.0,
               corrupt: tuple[int, ...] = (), drop_camera: float = 0.0, chunk_size: int = 64 * 1024,
-              goal_step: int | None = None) -> list[Truth]:
+              goal_step: int | None = None, compression: str = "zstd") -> list[Truth]:
     """Record ``runs`` runs of ``steps`` control steps; returns each run's truth."""
     rng = np.random.default_rng(seed)
     truths: list[Truth] = []
@@ -129,7 +129,7 @@ def write_bag(path: Path, runs: int = 2, steps: int = 40, *, raw: bool = False, 
         truths.append(truth)
         t_run = end + int(gap_s * NS)
     rows.sort(key=lambda row: row[0])
-    with BagWriter(path, chunk_size=chunk_size) as w:
+    with BagWriter(path, chunk_size=chunk_size, compression=compression) as w:
         for log_t, topic, msgtype, msg in rows:
             w.write(topic, msgtype, msg, log_t)
     return truths
@@ -311,21 +311,54 @@ def test_truncated_bag_recovers_messages_before_cut(tmp_path: Path) -> None:
     from lspe_offline.bags.reader import BagReader
 
     bag = tmp_path / "full.mcap"
-    write_bag(bag, runs=2, steps=40, chunk_size=4096)
+    # Many small chunks: a chunk is as small a share of this bag as rosbag2's 768 KiB one of a long run.
+    write_bag(bag, runs=2, steps=40, chunk_size=1024)
     data = bag.read_bytes()
     cut = tmp_path / "cut.mcap"
     cut.write_bytes(data[: int(len(data) * 0.6)])
     full_msgs = list(BagReader(bag).messages(decode=False))
     part = BagReader(cut)
     got = list(part.messages(decode=False))
-    # Messages whose chunk ended before the cut: the file order is log-time order.
-    last_t = max(m.log_time_ns for m in got)
+    # "Before the cut": every message of a chunk that starts before the cut byte, from the intact
+    # file's own chunk index (chunks are written in log-time order), the chunk cut in two included.
+    from mcap.reader import make_reader
+
+    with open(bag, "rb") as fh:
+        chunks = make_reader(fh).get_summary().chunk_indexes
+    cut_at = int(len(data) * 0.6)
+    started = [c for c in chunks if c.chunk_start_offset < cut_at]
+    assert 0 < len(started) < len(chunks)
+    last_t = max(c.message_end_time for c in started)
     before = [m for m in full_msgs if m.log_time_ns <= last_t]
     assert len(got) >= 0.99 * len(before) and len(got) < len(full_msgs)
     report = convert(cut, tmp_path / "ds", cfg())
     assert report.truncated_files and report.bytes_unread > 0
     assert any("truncated" in w for w in report.warnings)
     assert report.frames > 0
+
+
+@pytest.mark.parametrize("compression", ["zstd", "lz4", "none"])
+def test_the_chunk_a_bag_was_cut_in_is_salvaged(tmp_path: Path, compression: str) -> None:
+    """One chunk holds the whole bag (a short run at rosbag2's chunk size): cut, it still converts."""
+    from lspe_offline.bags.reader import BagReader
+
+    bag = tmp_path / "full.mcap"
+    write_bag(bag, runs=2, steps=40, chunk_size=1 << 24, compression=compression)
+    data = bag.read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[: int(len(data) * 0.6)])
+    full = list(BagReader(bag).messages(decode=False))
+    reader = BagReader(cut)
+    got = list(reader.messages(decode=False))
+    # What comes back is exactly the start of the recording, nothing made up or reordered.
+    assert 0.3 * len(full) < len(got) < len(full)
+    assert reader.report.messages_salvaged == len(got)
+    assert [(m.topic, m.log_time_ns, m.data) for m in got] == [
+        (m.topic, m.log_time_ns, m.data) for m in full[: len(got)]]
+    if compression == "none":  # every message record wholly before the cut byte, but at most one
+        assert sum(len(m.data) + 31 for m in full[: len(got) + 1]) > 0.6 * len(data) - 4096
+    report = convert(cut, tmp_path / "ds", cfg())
+    assert report.frames > 0 and any("recovered from the cut chunk" in w for w in report.warnings)
 
 
 def test_out_of_order_stamps_give_the_same_dataset(tmp_path: Path) -> None:

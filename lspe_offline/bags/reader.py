@@ -3,7 +3,8 @@
 Reading goes through ``mcap``'s record stream and ``mcap-ros2-support``'s CDR
 decoders. Messages come out in file order, one at a time, so memory stays
 bounded by what the caller keeps. A file without its footer (a recorder that
-was killed, a copy cut short) is read up to its last complete chunk, and the
+was killed, a copy cut short) is read up to its last complete chunk, plus
+the complete messages of the chunk it was cut in (:mod:`.salvage`), and the
 loss is reported through :class:`ReadReport` instead of raising.
 """
 
@@ -21,6 +22,7 @@ from mcap.reader import NonSeekingReader, make_reader
 from mcap.records import Channel, Message, Schema
 from mcap_ros2.decoder import DecoderFactory
 
+from lspe_offline.bags.salvage import salvage_cut_chunk
 from lspe_offline.errors import LspeError
 
 log = logging.getLogger(__name__)
@@ -59,6 +61,8 @@ class ReadReport:
     bytes_total: int = 0
     bytes_unread: int = 0
     messages: int = 0
+    messages_salvaged: int = 0
+    """Messages recovered from inside the chunk a truncated file was cut in (see :mod:`.salvage`)."""
     problems: list[str] = field(default_factory=list)
 
     def warn(self) -> None:
@@ -166,14 +170,22 @@ class BagReader:
                 yield from it
             except (McapError, EOFError, ValueError, OSError, Exception) as exc:  # noqa: BLE001
                 # Any failure mid-stream means the file ends in a broken record:
-                # keep what came before, say what was lost.
+                # keep what came before, recover what the cut chunk still holds,
+                # say what was lost.
                 lost = unread_bytes(path)
+                salvaged = 0
+                for item in salvage_cut_chunk(path, size - lost, dict(getattr(reader, "_schemas", {})),
+                                              dict(getattr(reader, "_channels", {})), topics):
+                    salvaged += 1
+                    yield item
                 if count:
                     self.report.truncated.append(path)
                     self.report.bytes_unread += lost
+                    self.report.messages_salvaged += salvaged
                     self.report.problems.append(
                         f"{path}: truncated or corrupt after byte {size - lost} of {size} "
-                        f"({type(exc).__name__}); messages in its last incomplete chunk are lost"
+                        f"({type(exc).__name__}); {salvaged} messages recovered from the cut chunk, "
+                        f"the rest of its {lost} bytes is lost"
                     )
 
     def messages(self, topics: Iterable[str] | None = None, decode: bool = True,

@@ -135,6 +135,7 @@ class ConvertReport:
     messages_outside_episodes: int = 0
     bytes_total: int = 0
     bytes_unread: int = 0
+    messages_salvaged: int = 0
     truncated_files: list[str] = field(default_factory=list)
     warnings: list[str] = field(default_factory=list)
     episode_lengths: list[int] = field(default_factory=list)
@@ -723,11 +724,13 @@ def _convert_bag(ds: Any, path: Path, roles: dict[str, str], split: str, cfg: Co
     report.messages_outside_episodes += stats.outside_episodes
     report.bytes_total += reader.report.bytes_total
     report.bytes_unread += reader.report.bytes_unread
+    report.messages_salvaged += reader.report.messages_salvaged
     if reader.report.truncated:
         lost = reader.report.bytes_unread
         pct = 100.0 * lost / max(1, reader.report.bytes_total)
-        msg = (f"{path}: truncated; converted what its complete chunks hold, "
-               f"{lost} bytes ({pct:.1f}%) unread")
+        msg = (f"{path}: truncated; converted what its complete chunks hold and "
+               f"{reader.report.messages_salvaged} messages recovered from the cut chunk; "
+               f"{lost} bytes ({pct:.1f}%) from the cut on could not be read whole")
         log.warning("%s", msg)
         report.warnings.append(msg)
         report.truncated_files.extend(str(p) for p in reader.report.truncated)
