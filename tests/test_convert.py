@@ -307,18 +307,23 @@ def test_cli_one_line_error(tmp_path: Path, capsys: pytest.CaptureFixture[str]) 
     assert len(err) == 1 and "not an MCAP" in err[0]
 
 
-def test_truncated_bag_recovers_messages_before_cut(tmp_path: Path) -> None:
+def cut_bag(tmp_path: Path, **kw):
+    """A bag cut at 60% of its bytes: (bag, cut, bag bytes, its messages, the cut's reader, its messages)."""
     from lspe_offline.bags.reader import BagReader
 
     bag = tmp_path / "full.mcap"
-    # Many small chunks: a chunk is as small a share of this bag as rosbag2's 768 KiB one of a long run.
-    write_bag(bag, runs=2, steps=40, chunk_size=1024)
+    write_bag(bag, runs=2, steps=40, **kw)
     data = bag.read_bytes()
     cut = tmp_path / "cut.mcap"
     cut.write_bytes(data[: int(len(data) * 0.6)])
-    full_msgs = list(BagReader(bag).messages(decode=False))
-    part = BagReader(cut)
-    got = list(part.messages(decode=False))
+    reader = BagReader(cut)
+    return (bag, cut, data, list(BagReader(bag).messages(decode=False)), reader,
+            list(reader.messages(decode=False)))
+
+
+def test_truncated_bag_recovers_messages_before_cut(tmp_path: Path) -> None:
+    # Many small chunks: a chunk is as small a share of this bag as rosbag2's 768 KiB one of a long run.
+    bag, cut, data, full_msgs, _, got = cut_bag(tmp_path, chunk_size=1024)
     # "Before the cut": every message of a chunk that starts before the cut byte, from the intact
     # file's own chunk index (chunks are written in log-time order), the chunk cut in two included.
     from mcap.reader import make_reader
@@ -340,16 +345,7 @@ def test_truncated_bag_recovers_messages_before_cut(tmp_path: Path) -> None:
 @pytest.mark.parametrize("compression", ["zstd", "lz4", "none"])
 def test_the_chunk_a_bag_was_cut_in_is_salvaged(tmp_path: Path, compression: str) -> None:
     """One chunk holds the whole bag (a short run at rosbag2's chunk size): cut, it still converts."""
-    from lspe_offline.bags.reader import BagReader
-
-    bag = tmp_path / "full.mcap"
-    write_bag(bag, runs=2, steps=40, chunk_size=1 << 24, compression=compression)
-    data = bag.read_bytes()
-    cut = tmp_path / "cut.mcap"
-    cut.write_bytes(data[: int(len(data) * 0.6)])
-    full = list(BagReader(bag).messages(decode=False))
-    reader = BagReader(cut)
-    got = list(reader.messages(decode=False))
+    _, cut, data, full, reader, got = cut_bag(tmp_path, chunk_size=1 << 24, compression=compression)
     # What comes back is exactly the start of the recording, nothing made up or reordered.
     assert 0.3 * len(full) < len(got) < len(full)
     assert reader.report.messages_salvaged == len(got)
