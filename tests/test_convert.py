@@ -521,3 +521,25 @@ def test_unknown_raw_encoding_names_the_topic() -> None:
     msg = SimpleNamespace(encoding="32FC1", height=2, width=2, step=8, data=bytes(16))
     with pytest.raises(LspeError, match=r"/camera: sensor_msgs/Image encoding '32FC1' not supported"):
         ImageDecoder(8)._raw(msg, "/camera")
+
+
+def test_info_on_a_converted_dataset(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from lspe_offline_cli.main import main
+
+    bag = tmp_path / "b.mcap"
+    write_bag(bag, runs=2, steps=30, goal_step=20, drop_camera=0.05, seed=4)
+    report = convert(bag, tmp_path / "ds", cfg())
+    assert main(["info", str(tmp_path / "ds"), "--json"]) == 0
+    info = json.loads(capsys.readouterr().out)
+    assert info["robot_type"] == "unitree_go2" and info["fps"] == 10
+    assert info["episodes"] == 2 and info["frames"] == report.frames
+    assert sum(report.episode_lengths) == report.frames
+    assert info["episode_frames"][0] == min(report.episode_lengths)
+    assert info["episode_frames"][2] == max(report.episode_lengths)
+    assert info["camera"] == {"key": F.IMAGE, "dtype": "video", "height": IMG, "width": IMG, "codec": "av1"}
+    assert info["reward_key"] == F.REWARD and info["reward_total"] == pytest.approx(2.0)  # both reach it
+    assert info["usable"] == {"pretrain": "yes", "relabel": "yes", "train-policy": "yes"}
+    assert info["conversion"]["frames_dropped"] == report.frames_dropped
+    assert main(["info", str(tmp_path / "ds")]) == 0
+    text = capsys.readouterr().out
+    assert "episodes:  2," in text and f"{F.POSE:<28} float32" in text

@@ -162,6 +162,14 @@ def test_foreign_dataset_without_our_keys(tmp_path: Path) -> None:
                           "reward": np.array([float(i == 7)], np.float32), "task": "t"})
         ds.save_episode()
     ds.finalize()
+    from lspe_offline.data.dataset_info import dataset_info
+
+    info = dataset_info(root)
+    assert info.camera["key"] == "observation.images.top" and info.reward_key == "reward"
+    assert info.episodes == 2 and info.frames == 16 and info.reward_total == pytest.approx(2.0)
+    assert info.usable["pretrain"] == "yes" and info.conversion is None
+    assert "without hindsight goals" in info.usable["train-policy"]
+    assert "previous frame's state" in info.usable["train-policy"]
     dec = DecodedDataset.open(root, cache_dir=tmp_path / "cache", progress=False)
     assert dec.images.shape == (16, 32, 32, 3) and dec.action.shape == (16, 3)
     assert np.isnan(dec.pose).all() and (dec.goal == 0).all()
@@ -169,3 +177,21 @@ def test_foreign_dataset_without_our_keys(tmp_path: Path) -> None:
     assert dec.success.sum() == 2 and dec.meta["present"]["observation.pose"] is False
     batch = next(WindowSampler(dec, horizon=3, batch_size=4))
     assert batch["obs_t"].shape == (4, 3, 32, 32)
+
+
+def test_info_says_what_a_dataset_lacks(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    from lspe_offline_cli.main import main
+
+    feats = {"observation.state": {"dtype": "float32", "shape": (4,), "names": None}}
+    root = tmp_path / "states_only"
+    ds = LeRobotDataset.create("x/states", fps=5, features=feats, root=root, use_videos=False)
+    for i in range(3):
+        ds.add_frame({"observation.state": np.full(4, i, np.float32), "task": "t"})
+    ds.save_episode()
+    ds.finalize()
+    assert main(["info", str(root)]) == 0
+    out = capsys.readouterr().out
+    needs = "no: needs an image or video feature, 'action', a reward ('next.reward' or 'reward')"
+    assert f"pretrain:      {needs}" in out and f"train-policy:  {needs}" in out

@@ -155,7 +155,8 @@ class DecodedDataset:
         return cls(root=folder, images=images, fps=int(meta["fps"]), meta=meta, **arrays)
 
 
-def _image_key(info: dict[str, Any], image_key: str | None, root: Path) -> str:
+def find_image_key(info: dict[str, Any], image_key: str | None, root: Path) -> str:
+    """``image_key`` checked, or the first image / video feature that is not a depth map."""
     feats = info["features"]
     if image_key is not None:
         if image_key not in feats or feats[image_key]["dtype"] not in ("video", "image"):
@@ -194,7 +195,7 @@ def build_cache(root: Path, folder: Path, image_key: str | None = None,
                 image_size: int | None = None, progress: bool = True) -> Path:
     """Decode a dataset into ``folder`` (atomically: a crash leaves no half-built cache)."""
     info = read_json(root / "meta" / "info.json")
-    key = _image_key(info, image_key, root)
+    key = find_image_key(info, image_key, root)
     spec = info["features"][key]
     h, w = int(spec["shape"][0]), int(spec["shape"][1])
     if image_size is not None:
