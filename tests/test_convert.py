@@ -543,3 +543,39 @@ def test_info_on_a_converted_dataset(tmp_path: Path, capsys: pytest.CaptureFixtu
     assert main(["info", str(tmp_path / "ds")]) == 0
     text = capsys.readouterr().out
     assert "episodes:  2," in text and f"{F.POSE:<28} float32" in text
+
+
+def test_file_compressed_ros2_bag_converts_like_the_plain_one(tmp_path: Path) -> None:
+    """``ros2 bag record --compression-mode file --compression-format zstd``: ``*.mcap.zstd`` files."""
+    import yaml
+    import zstandard
+
+    bag = tmp_path / "plain.mcap"
+    # rosbag2 compresses the file instead of its chunks; zstd decodes it in 128 KiB blocks.
+    write_bag(bag, runs=2, steps=30, seed=5, compression="none")
+    folder = tmp_path / "compressed_bag"
+    folder.mkdir()
+    packed = zstandard.ZstdCompressor().compress(bag.read_bytes())
+    (folder / "compressed_bag_0.mcap.zstd").write_bytes(packed)
+    (folder / "metadata.yaml").write_text(yaml.safe_dump({"rosbag2_bagfile_information": {
+        "version": 5, "storage_identifier": "mcap", "compression_format": "zstd",
+        "compression_mode": "FILE", "relative_file_paths": ["compressed_bag_0.mcap.zstd"]}}))
+    plain = convert(bag, tmp_path / "ds_plain", cfg())
+    report = convert(folder, tmp_path / "ds_zstd", cfg())
+    assert report.frames == plain.frames > 0 and report.episode_lengths == plain.episode_lengths
+    a, b = columns(load(tmp_path / "ds_plain")), columns(load(tmp_path / "ds_zstd"))
+    for key in (F.ACTION, F.POSE, F.REWARD):
+        np.testing.assert_array_equal(a[key], b[key])
+    # Cut short, it keeps what the stream held, with a warning; garbage is refused by name.
+    cut = tmp_path / "cut.mcap.zstd"
+    cut.write_bytes(packed[: len(packed) * 2 // 3])
+    partial = convert(cut, tmp_path / "ds_cut", cfg())
+    assert 0 < partial.frames < plain.frames and partial.truncated_files == [str(cut)]
+    bad = tmp_path / "bad.mcap.zstd"
+    bad.write_bytes(b"not zstd at all")
+    with pytest.raises(LspeError, match="bad.mcap.zstd: not a zstd-compressed MCAP file"):
+        convert(bad, tmp_path / "ds_bad", cfg())
+    early = tmp_path / "early.mcap.zstd"
+    early.write_bytes(packed[:100])
+    with pytest.raises(LspeError, match="early.mcap.zstd: zstd-compressed file cut before its first"):
+        convert(early, tmp_path / "ds_early", cfg())

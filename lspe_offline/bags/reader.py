@@ -10,6 +10,7 @@ loss is reported through :class:`ReadReport` instead of raising.
 
 from __future__ import annotations
 
+import contextlib
 import logging
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
@@ -28,6 +29,26 @@ from lspe_offline.errors import LspeError
 log = logging.getLogger(__name__)
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
+#: Suffix of an MCAP file compressed whole, as ``ros2 bag record --compression-mode file`` writes it.
+FILE_COMPRESSED = ".zstd"
+
+
+def is_file_compressed(path: Path) -> bool:
+    """True for ``*.mcap.zstd``: a whole file compressed by rosbag2, readable only front to back."""
+    return path.name.endswith(FILE_COMPRESSED)
+
+
+@contextlib.contextmanager
+def open_stream(path: Path) -> Iterator[Any]:
+    """The MCAP bytes of ``path``: the file itself, or a zstd stream of a file-compressed bag."""
+    with open(path, "rb") as fh:
+        if not is_file_compressed(path):
+            yield fh
+            return
+        import zstandard
+
+        with zstandard.ZstdDecompressor().stream_reader(fh, read_across_frames=True) as stream:
+            yield stream
 
 
 @dataclass
@@ -74,7 +95,7 @@ def bag_files(path: str | Path) -> list[Path]:
     """The ``.mcap`` files of a bag: the file itself, or those of a ``ros2 bag`` directory.
 
     A directory with ``metadata.yaml`` lists its files in ``relative_file_paths``;
-    without one, every ``*.mcap`` in it (sorted) is taken.
+    without one, every ``*.mcap`` (or file-compressed ``*.mcap.zstd``) in it, sorted.
     """
     path = Path(path)
     if not path.exists():
@@ -94,7 +115,7 @@ def bag_files(path: str | Path) -> list[Path]:
         if missing:
             raise LspeError(f"{meta}: lists files that are missing: {', '.join(missing)}")
     if not files:
-        files = sorted(path.glob("*.mcap"))
+        files = sorted([*path.glob("*.mcap"), *path.glob("*.mcap" + FILE_COMPRESSED)])
     if not files:
         raise LspeError(f"{path}: a directory with no .mcap files (not a ROS 2 bag)")
     for f in files:
@@ -105,8 +126,14 @@ def bag_files(path: str | Path) -> list[Path]:
 def _check_magic(path: Path) -> None:
     if path.stat().st_size == 0:
         raise LspeError(f"{path}: empty file, not an MCAP bag")
-    with open(path, "rb") as fh:
-        head = fh.read(len(MCAP_MAGIC))
+    try:
+        with open_stream(path) as fh:
+            head = fh.read(len(MCAP_MAGIC))
+    except Exception:  # noqa: BLE001 - zstd says "unknown frame descriptor" and the like
+        raise LspeError(f"{path}: not a zstd-compressed MCAP file") from None
+    if is_file_compressed(path) and len(head) < len(MCAP_MAGIC):
+        raise LspeError(f"{path}: zstd-compressed file cut before its first complete block, "
+                        f"nothing to read")
     if head != MCAP_MAGIC:
         raise LspeError(f"{path}: not an MCAP file (bad magic bytes)")
 
@@ -142,16 +169,12 @@ class BagReader:
         return out
 
     def _channels(self, path: Path) -> Iterator[tuple[Schema | None, Channel]]:
-        with open(path, "rb") as fh:
-            try:
-                summary = make_reader(fh).get_summary()
-            except (McapError, OSError, ValueError, EOFError, Exception):  # noqa: BLE001 - no footer
-                summary = None
-            if summary is not None and summary.channels:
-                for ch in summary.channels.values():
-                    yield summary.schemas.get(ch.schema_id), ch
-                return
-        # No summary (a truncated file): walk the stream for channel records.
+        summary = read_summary(path)
+        if summary is not None and summary.channels:
+            for ch in summary.channels.values():
+                yield summary.schemas.get(ch.schema_id), ch
+            return
+        # No summary (a truncated file; a file-compressed one cannot seek to it): walk the stream.
         seen: dict[int, Schema] = {}
         for schema, channel, _ in self._walk(path, topics=None, count=False):
             if channel.id not in seen:
@@ -163,8 +186,10 @@ class BagReader:
         size = path.stat().st_size
         if count:
             self.report.bytes_total += size
-        with open(path, "rb") as fh:
-            reader = NonSeekingReader(fh, record_size_limit=size + 1)
+        compressed = is_file_compressed(path)
+        with open_stream(path) as fh:
+            # A record cannot be longer than its file, unless the file is compressed whole.
+            reader = NonSeekingReader(fh, record_size_limit=None if compressed else size + 1)
             it = reader.iter_messages(topics=topics, log_time_order=False)
             try:
                 yield from it
@@ -172,6 +197,14 @@ class BagReader:
                 # Any failure mid-stream means the file ends in a broken record:
                 # keep what came before, recover what the cut chunk still holds,
                 # say what was lost.
+                if compressed:
+                    # No byte offsets into a zstd stream: the loss is what the stream had left.
+                    if count:
+                        self.report.truncated.append(path)
+                        self.report.problems.append(
+                            f"{path}: file-compressed bag truncated or corrupt ({type(exc).__name__}); "
+                            f"messages after its last complete record are lost")
+                    return
                 lost = unread_bytes(path)
                 salvaged = 0
                 for item in salvage_cut_chunk(path, size - lost, dict(getattr(reader, "_schemas", {})),
@@ -250,6 +283,18 @@ class BagReader:
                                 f"{channel.message_encoding!r}, not ROS 2 CDR")
             decoders[channel.id] = dec
         return dec
+
+
+def read_summary(path: Path) -> Any:
+    """The summary section of an MCAP file (channels, statistics), or None: a truncated file has
+    none, and a file-compressed one cannot seek to it."""
+    if is_file_compressed(path):
+        return None
+    with open(path, "rb") as fh:
+        try:
+            return make_reader(fh).get_summary()
+        except Exception:  # noqa: BLE001 - no footer, or a damaged one
+            return None
 
 
 _HEADER_TYPES = ("std_msgs/Header", "std_msgs/msg/Header", "Header")

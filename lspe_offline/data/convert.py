@@ -160,8 +160,9 @@ def expand_inputs(paths: Sequence[str | Path]) -> list[Path]:
     """Bags named by the user: ``.mcap`` files, ros2 bag directories, or folders holding them.
 
     A directory with ``metadata.yaml`` is one bag; any other directory is a
-    folder of bags: each ``.mcap`` file in it and each sub-directory that is a
-    bag. Broken files raise here (empty, not MCAP) before anything is written.
+    folder of bags: each ``.mcap`` (or file-compressed ``.mcap.zstd``) file in
+    it and each sub-directory that is a bag. Broken files raise here (empty,
+    not MCAP) before anything is written.
     """
     if isinstance(paths, (str, Path)):
         paths = [paths]
@@ -173,7 +174,8 @@ def expand_inputs(paths: Sequence[str | Path]) -> list[Path]:
             bag_files(p)
             out.append(p)
             continue
-        found = sorted(p.glob("*.mcap")) + sorted(d for d in p.iterdir() if d.is_dir() and is_bag(d))
+        found = (sorted([*p.glob("*.mcap"), *p.glob("*.mcap.zstd")])
+                 + sorted(d for d in p.iterdir() if d.is_dir() and is_bag(d)))
         for f in found:
             bag_files(f)
         if not found:
@@ -545,15 +547,11 @@ def _lerobot_writer_settings() -> Iterator[None]:
 
 def _message_total(reader: BagReader, topics: list[str]) -> int | None:
     """Message count of the topics from the files' summaries (None for a file without one)."""
-    from mcap.reader import make_reader
+    from lspe_offline.bags.reader import read_summary
 
     total = 0
     for f in reader.files:
-        try:
-            with open(f, "rb") as fh:
-                summary = make_reader(fh).get_summary()
-        except Exception:  # noqa: BLE001 - a truncated file has no summary to read
-            return None
+        summary = read_summary(f)
         if summary is None or summary.statistics is None:
             return None
         ids = [c.id for c in summary.channels.values() if c.topic in topics]
