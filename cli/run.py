@@ -25,6 +25,9 @@ def run(args: argparse.Namespace) -> int:
                                        f"held-out layouts, {result['seconds']:.0f} s"))
     for point in row["curve"]:
         print(f"  after {point['step']:>6} policy updates: success {point['success_rate']:.2f}")
+    if row.get("train_layouts"):
+        print(f"  in its {cfg.train_layout_episodes} training-layout episodes (sanity row): success "
+              f"{row['train_layouts']['success_rate']:.2f}")
     print(f"policy      {row['policy']}")
     print(f"evaluation  {row['evaluation']}")
     if cfg.eval_episodes < 20:

@@ -127,6 +127,9 @@ class ScaleConfig:
     """Policies evaluated along training for the learning curve (1 = the final one only)."""
     eval_episodes: int = 4
     """Held-out evaluation episodes per evaluated policy."""
+    train_layout_episodes: int = 0
+    """Episodes of the final policy in its own training layouts (a sanity row: does it fit what it
+    was trained on?); 0 skips it."""
     eval_max_steps: int = 300
     """Control steps before an evaluation episode fails."""
     num_envs: int = 4
@@ -164,6 +167,9 @@ def check_scale(cfg: ScaleConfig) -> None:
         raise LspeError(f"config field 'image_size': must be in 16..480, got {cfg.image_size}")
     if cfg.threads < 0:
         raise LspeError(f"config field 'threads': must not be negative, got {cfg.threads}")
+    if cfg.train_layout_episodes < 0:
+        raise LspeError(f"config field 'train_layout_episodes': must not be negative, "
+                        f"got {cfg.train_layout_episodes}")
 
 
 def fingerprint(key: Any) -> str:
@@ -338,6 +344,9 @@ def method_steps(cfg: PipelineConfig, root: Path, method_name: str, dataset: Pat
                               max_steps=cfg.eval_max_steps, num_envs=cfg.num_envs, device=cfg.device,
                               threads=cfg.threads, progress=cfg.progress)
 
+    train_layouts_cfg = dataclasses.replace(eval_cfg, episodes=cfg.train_layout_episodes,
+                                            layouts_of=str(root / "sim" / "bags"))
+
     def evaluate_work(folder: Path) -> dict[str, Any]:
         curve = []
         for n in stages:
@@ -352,13 +361,21 @@ def method_steps(cfg: PipelineConfig, root: Path, method_name: str, dataset: Pat
             curve.append({"step": n, **summary})
         with atomic_path(folder / CURVE_JSON) as tmp:
             write_json(tmp, curve)
-        return {"summary": curve[-1], "curve": curve}
+        done: dict[str, Any] = {"summary": curve[-1], "curve": curve}
+        if cfg.train_layout_episodes:
+            final_policy = base / "train" / "policies" / f"step-{stages[-1]:07d}"
+            done["train_layouts"] = evaluate(dataclasses.replace(
+                train_layouts_cfg, policy=str(final_policy), out=folder / "training_layouts"),
+                pictures=False)[0].summary
+        return done
 
-    ev = step(base / "evaluate", f"evaluate {method_name}",
-              {"evaluate": plain_key(eval_cfg, ("policy",)),
-               "train": train["fingerprint"]}, evaluate_work, keep_partial=True)
+    ev_key = {"evaluate": plain_key(eval_cfg, ("policy",)), "train": train["fingerprint"]}
+    if cfg.train_layout_episodes:  # absent otherwise, so earlier runs' evaluations stay reusable
+        ev_key["train_layouts"] = cfg.train_layout_episodes
+    ev = step(base / "evaluate", f"evaluate {method_name}", ev_key, evaluate_work, keep_partial=True)
     return {"method": method_name, "label": method.label, "encoder": method.encoder,
             "bonus": method.bonus, "summary": ev["summary"], "curve": ev["curve"],
+            "train_layouts": ev.get("train_layouts"),
             "seconds": {"relabel": rel["seconds"], "train": train["seconds"], "evaluate": ev["seconds"]},
             "policy": str(base / "train" / "policy"), "evaluation": str(base / "evaluate")}
 

@@ -76,7 +76,7 @@ def test_table_is_mean_and_sample_std_over_seeds():
          "curve": [{"step": 10, "success_rate": 0.0}, {"step": 20, "success_rate": 0.5}]},
         {"row": "rnd", "level": "easy", "seed": 0,
          "summary": {"success_rate": 0.0, "spl": 0.0, "coverage": 0.2},
-         "curve": []},
+         "curve": [], "train_layouts": {"success_rate": 0.25}},
     ]
     agg = aggregate(cfg, runs)
     mean, std, n = agg["table"]["lspe"]["easy"]["success_rate"]
@@ -87,6 +87,11 @@ def test_table_is_mean_and_sample_std_over_seeds():
     text = markdown(cfg, agg, 60.0, "lspe-offline benchmark --config x.yaml")
     assert "| LSPE | 75.0 ± 35.4 |" in text and "| RND | 0.0 ± 0.0 |" in text
     assert "lspe-offline benchmark --config x.yaml" in text
+    # The training-layout sanity row appears where it was measured, n/a where not.
+    assert agg["train_layouts"]["rnd"]["easy"] == (0.25, 0.0, 1)
+    assert agg["train_layouts"]["lspe"]["easy"][2] == 0
+    sanity = text[text.index("## Success in the training layouts"):]
+    assert "| RND | 25.0 ± 0.0 |" in sanity and "| LSPE | n/a |" in sanity
 
 
 def test_configs_in_the_repo_load_and_cover_the_comparison():
@@ -115,10 +120,12 @@ def test_smoke_benchmark_writes_all_four_artifacts_and_resumes(tmp_path):
     assert set(cfg.methods) <= rows and "scripted:oracle" in rows
     assert len(results["runs"]) == len(cfg.seeds) * (len(cfg.methods) + len(cfg.references))
     assert all(len(r["curve"]) == cfg.curve_points for r in results["runs"] if r["row"] in METHODS)
+    assert all(r["train_layouts"]["success_rate"] is not None for r in results["runs"] if r["row"] in METHODS)
     # The oracle on the same held-out layouts is the plumbing's sanity check: it must succeed.
     assert results["table"]["scripted:oracle"]["easy"]["success_rate"]["mean"] == 1.0
     table = paths["markdown"].read_text()
     assert all(METHODS[m].label in table for m in cfg.methods)
+    assert "## Success in the training layouts" in table
     evaluation = Path(results["runs"][0]["evaluation"])
     assert (evaluation / "heatmap.png").is_file() and (evaluation / "metrics.json").is_file()
 

@@ -232,3 +232,33 @@ def test_frame_strip_bars_and_curves_are_written(tmp_path):
     curves = {"easy": {"LSPE": [(0, 0.1, 0.0), (100, 0.5, 0.1)], "RND": [(100, 0.2, 0.05)]}}
     assert cv2.imread(str(learning_curve(curves, tmp_path / "curve.png"))) is not None
     assert sorted(p.name for p in tmp_path.iterdir()) == ["bars.png", "curve.png", "f.png"]
+
+
+def test_layouts_of_a_simulated_bag_replays_its_training_layouts(tmp_path):
+    from lspe_offline.evaluation.rollout import recorded_layout_seeds
+    from lspe_offline.sim import SimConfig, simulate
+    from lspe_offline.sim.recorder import layout_seeds
+
+    sim_cfg = SimConfig(level="easy", runs=3, seed=11, layouts=2, out=tmp_path / "runs.mcap",
+                        max_run_seconds=2.0, image_width=32, image_height=32)
+    simulate(sim_cfg, progress=False)
+    trained_in = layout_seeds(sim_cfg)
+    assert recorded_layout_seeds(sim_cfg.out, "easy", 5) == [trained_in[i % 2] for i in range(5)]
+    cfg = EvaluateConfig(policy="scripted:oracle", level="easy", episodes=2, out=tmp_path / "ev",
+                         image_size=32, num_envs=2, layouts_of=str(sim_cfg.out), progress=False)
+    evaluate(cfg)
+    metrics = json.loads((tmp_path / "ev" / "metrics.json").read_text())
+    assert metrics["layout_seeds"] == trained_in and metrics["layouts"].startswith("recorded in")
+    assert metrics["summary"]["success_rate"] == 1.0
+    with pytest.raises(LspeError, match="its runs are easy layouts; pass --level easy"):
+        recorded_layout_seeds(sim_cfg.out, "hard", 2)
+    # A robot's bag has episode markers but no simulator layouts.
+    from lspe_offline.bags.topics import EPISODE
+    from lspe_offline.bags.writer import BagWriter
+
+    robot = tmp_path / "robot.mcap"
+    with BagWriter(robot) as w:
+        w.write(EPISODE, "std_msgs/msg/String", {"data": json.dumps({"event": "start", "episode": 0})},
+                log_time_ns=1_000_000_000)
+    with pytest.raises(LspeError, match="robot.mcap: no simulator layout seeds"):
+        recorded_layout_seeds(robot, "easy", 2)

@@ -19,5 +19,6 @@ policy_steps: 40
 policy_batch_size: 64
 curve_points: 2
 eval_episodes: 2
+train_layout_episodes: 1
 eval_max_steps: 250
 num_envs: 2

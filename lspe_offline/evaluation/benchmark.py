@@ -124,7 +124,11 @@ def aggregate(cfg: BenchmarkConfig, runs: list[dict[str, Any]]) -> dict[str, Any
                                           if p["step"] == n])
                 points.append((n, mean, std))
             curves[level][METHODS[method].label] = points
-    return {"table": table, "curves": curves}
+    # The sanity row: success of the final policies in their own training layouts, where measured.
+    train_layouts = {row: {lv: _mean_std([r["train_layouts"]["success_rate"] for r in runs
+                                          if r["row"] == row and r["level"] == lv and r.get("train_layouts")])
+                           for lv in cfg.levels} for row in cfg.methods}
+    return {"table": table, "curves": curves, "train_layouts": train_layouts}
 
 
 def row_label(row: str) -> str:
@@ -150,6 +154,18 @@ def markdown(cfg: BenchmarkConfig, agg: dict[str, Any], seconds: float, command:
             for level in cfg.levels:
                 mean, std, n = per_level[level][key]
                 cells.append("n/a" if n == 0 else f"{scale * mean:.1f} ± {scale * std:.1f}")
+            lines.append(f"| {row_label(row)} | " + " | ".join(cells) + " |")
+        lines.append("")
+    if any(n for per_level in agg.get("train_layouts", {}).values() for _, _, n in per_level.values()):
+        lines += [f"## Success in the training layouts (%): a sanity row, {cfg.train_layout_episodes} "
+                  f"episodes each", "",
+                  "Not a result: the layouts the recorded runs went through (start poses differ). A "
+                  "method low here has not fit its own data; one high here and low above does not "
+                  "generalise to new floor plans.", "",
+                  "| method | " + " | ".join(cfg.levels) + " |", "|---|" + "---|" * len(cfg.levels)]
+        for row, per_level in agg["train_layouts"].items():
+            cells = ["n/a" if per_level[lv][2] == 0
+                     else f"{100 * per_level[lv][0]:.1f} ± {100 * per_level[lv][1]:.1f}" for lv in cfg.levels]
             lines.append(f"| {row_label(row)} | " + " | ".join(cells) + " |")
         lines.append("")
     sizes = {k: v for k, v in to_dict(cfg).items() if k in {f.name for f in dataclasses.fields(ScaleConfig)}}
@@ -199,7 +215,8 @@ def run_benchmark(cfg: BenchmarkConfig, command: str = "lspe-offline benchmark")
         result = run_methods(pipe_cfg, list(cfg.methods), root)
         for name, row in result["methods"].items():
             runs.append({"row": name, "level": level, "seed": seed, "summary": row["summary"],
-                         "curve": row["curve"], "seconds": row["seconds"], "evaluation": row["evaluation"]})
+                         "curve": row["curve"], "seconds": row["seconds"], "evaluation": row["evaluation"],
+                         "train_layouts": row.get("train_layouts")})
         for name, summary in reference_rows(cfg, level, seed, root).items():
             runs.append({"row": f"scripted:{name}", "level": level, "seed": seed, "summary": summary,
                          "curve": []})

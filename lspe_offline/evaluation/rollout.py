@@ -12,7 +12,9 @@ little and cost the scripted oracle its direct view of the layout.
 :func:`lspe_offline.sim.recorder.layout_seeds` draws from ``[0, 2**31 - 1)``.
 Evaluation layouts are ``EVAL_SEED_BASE + 100_000 · seed + episode`` with
 ``EVAL_SEED_BASE = 2**31``: disjoint from every training layout by
-construction, whatever the training seed.
+construction, whatever the training seed. ``--layouts-of BAG`` instead
+replays the layouts a simulated bag was recorded in (a sanity row: a policy
+that fails there has not fit its training data).
 
 **What the agent sees** is what a robot would: the camera image, the goal in
 the robot's frame (forward, left) and the body velocity (vx, wz) achieved over
@@ -24,6 +26,7 @@ from __future__ import annotations
 
 import dataclasses
 import importlib
+import json
 import logging
 import math
 import time
@@ -92,6 +95,10 @@ class EvaluateConfig:
     """Episodes drawn in heatmap.png, one panel each."""
     frames: int = 8
     """First-person frames of episode 0 in frames.png."""
+    layouts_of: str = ""
+    """A simulated bag (or folder of bags): evaluate in the layouts its runs were recorded in, in
+    turn, instead of held-out ones. A sanity row, not a result: does the policy fit its training
+    layouts? (Read from the bag's episode markers; their level must be --level.)"""
     device: str = "cpu"
     """Torch device of the policy (cpu, cuda or auto)."""
     threads: int = 1
@@ -107,6 +114,37 @@ def heldout_layout_seeds(seed: int, episodes: int) -> list[int]:
     if seed < 0:
         raise LspeError(f"seed: must not be negative, got {seed}")
     return [EVAL_SEED_BASE + SEEDS_PER_EVAL_SEED * int(seed) + i for i in range(int(episodes))]
+
+
+def recorded_layout_seeds(bags: str | Path, level: str, episodes: int) -> list[int]:
+    """``episodes`` layout seeds cycling through those the simulator recorded ``bags`` in.
+
+    The seeds come from the runs' episode-start markers (``lspe-offline simulate``
+    writes ``layout_seed`` and ``level`` there); a bag of another level, or with
+    no such markers (a real robot's), is an error that says so.
+    """
+    from lspe_offline.bags.reader import BagReader
+    from lspe_offline.bags.topics import EPISODE
+    from lspe_offline.data.convert import expand_inputs
+
+    seeds: list[int] = []
+    for bag in expand_inputs([bags]):
+        for msg in BagReader(bag).messages([EPISODE]):
+            try:
+                marker = json.loads(msg.decoded.data)
+            except (ValueError, AttributeError):
+                continue
+            if marker.get("event") != "start" or "layout_seed" not in marker:
+                continue
+            if marker.get("level", level) != level:
+                raise LspeError(f"{bag}: its runs are {marker['level']} layouts; pass --level "
+                                f"{marker['level']} to evaluate in them")
+            if int(marker["layout_seed"]) not in seeds:
+                seeds.append(int(marker["layout_seed"]))
+    if not seeds:
+        raise LspeError(f"{bags}: no simulator layout seeds in its {EPISODE} markers "
+                        f"(--layouts-of needs a bag recorded by lspe-offline simulate)")
+    return [seeds[i % len(seeds)] for i in range(int(episodes))]
 
 
 def goal_in_robot_frame(pose: np.ndarray, goal: np.ndarray) -> np.ndarray:
@@ -250,7 +288,10 @@ def rollout(cfg: EvaluateConfig, agent: Agent | None = None) -> Evaluation:
     agent = agent if agent is not None else load_agent(cfg.policy, cfg.seed, resolve_device(cfg.device))
     image_size = cfg.image_size or policy_image_size(agent) or 64
     env_name = cfg.env or "LspeNav-v0"
-    seeds = heldout_layout_seeds(cfg.seed, cfg.episodes)
+    if cfg.layouts_of and cfg.env:
+        raise LspeError("layouts_of: the recorded layouts are the bundled simulator's; drop --env")
+    seeds = (recorded_layout_seeds(cfg.layouts_of, cfg.level, cfg.episodes) if cfg.layouts_of
+             else heldout_layout_seeds(cfg.seed, cfg.episodes))
     envs = [make_env(cfg, image_size) for _ in range(min(cfg.num_envs, cfg.episodes))]
     dt = float(getattr(envs[0].unwrapped, "dt", 0.1))
     nav = _is_nav_env(envs[0])
@@ -389,6 +430,7 @@ def write_artifacts(cfg: EvaluateConfig, evaluation: Evaluation, agent_name: str
         "level": cfg.level if not cfg.env else None,
         "seed": cfg.seed,
         "layout_seeds": [e.layout_seed for e in evaluation.episodes],
+        "layouts": f"recorded in {cfg.layouts_of}" if cfg.layouts_of else "held-out",
         "summary": evaluation.summary,
         "episodes": [e.result.to_dict() for e in evaluation.episodes],
         "config": to_dict(cfg),
