@@ -1,4 +1,4 @@
-"""``lspe-offline export``: a trained policy folder → a TorchScript file."""
+"""``lspe-offline export``: a trained policy folder → a TorchScript or ONNX file."""
 
 from __future__ import annotations
 
@@ -10,13 +10,15 @@ from lspe_offline.policy.export import export_policy
 
 
 def register(subparsers) -> None:
-    p = subparsers.add_parser("export", help="export a policy folder to TorchScript",
-                              description="Trace <train-policy out>/policy into one TorchScript file "
-                                          "(image uint8 [B,H,W,3], goal [B,2], state [B,2]) -> "
+    p = subparsers.add_parser("export", help="export a policy folder to TorchScript or ONNX",
+                              description="Write <train-policy out>/policy as one TorchScript file "
+                                          "(or ONNX, for an --out ending in .onnx): (image uint8 "
+                                          "[B,H,W,3], goal [B,2], state [B,2], command [B,2]) -> "
                                           "actions [B,2], checked against Policy.act.")
     p.add_argument("--policy", type=Path, required=True,
                    help="policy folder (<train-policy out>/policy, or the train-policy out itself)")
-    p.add_argument("--out", "-o", type=Path, required=True, help="output file, e.g. policy.pt")
+    p.add_argument("--out", "-o", type=Path, required=True,
+                   help="output file: policy.pt (TorchScript) or policy.onnx")
     p.set_defaults(func=run)
 
 

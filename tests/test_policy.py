@@ -9,6 +9,7 @@ import pytest
 import torch
 
 from lspe_offline.data.features import VX_LIMITS, WZ_LIMITS
+from lspe_offline.errors import LspeError
 from lspe_offline.model.lspe import LSPEModel, ModelConfig
 from lspe_offline.policy.export import export_policy
 from lspe_offline.policy.inference import Policy, from_unit_actions, to_unit_actions
@@ -317,21 +318,40 @@ def test_policy_features_match_the_training_features(trained):
     np.testing.assert_allclose(u.numpy(), cached[:8], atol=1e-5)
 
 
+def _hundred_inputs() -> tuple[np.ndarray, ...]:
+    rng = np.random.default_rng(7)
+    return (rng.integers(0, 256, (100, 32, 32, 3), dtype=np.uint8),
+            rng.normal(0, 2, (100, 2)).astype(np.float32),
+            rng.normal(0, 0.5, (100, 2)).astype(np.float32),
+            rng.normal(0, 0.5, (100, 2)).astype(np.float32))
+
+
+def _one_by_one(policy_dir, inputs) -> np.ndarray:
+    policy = Policy.load(policy_dir)
+    return np.array([policy.act(*(a[i] for a in inputs)) for i in range(len(inputs[0]))])
+
+
 def test_export_matches_policy_act_on_100_inputs(trained, tmp_path):
     policy_dir = trained.cfg.out / "policy"
     info = export_policy(policy_dir, tmp_path / "policy.pt")
-    assert info["max_abs_diff"] <= 1e-5
+    assert info["max_abs_diff"] <= 1e-5 and info["format"] == "torchscript"
     module = torch.jit.load(str(tmp_path / "policy.pt"))
-    policy = Policy.load(policy_dir)
-    rng = np.random.default_rng(7)
-    images = rng.integers(0, 256, (100, 32, 32, 3), dtype=np.uint8)
-    goals = rng.normal(0, 2, (100, 2)).astype(np.float32)
-    states = rng.normal(0, 0.5, (100, 2)).astype(np.float32)
-    commands = rng.normal(0, 0.5, (100, 2)).astype(np.float32)
+    inputs = _hundred_inputs()
     with torch.inference_mode():
-        exported = module(*(torch.from_numpy(a) for a in (images, goals, states, commands))).numpy()
-    expected = np.array([policy.act(images[i], goals[i], states[i], commands[i]) for i in range(100)])
-    np.testing.assert_allclose(exported, expected, atol=1e-5, rtol=0)
+        exported = module(*(torch.from_numpy(a) for a in inputs)).numpy()
+    np.testing.assert_allclose(exported, _one_by_one(policy_dir, inputs), atol=1e-5, rtol=0)
+
+
+def test_onnx_export_matches_policy_act_on_100_inputs(trained, tmp_path):
+    import onnxruntime as ort  # the dev extra installs it: a missing one fails, not skips
+    policy_dir = trained.cfg.out / "policy"
+    info = export_policy(policy_dir, tmp_path / "policy.onnx")
+    assert info["max_abs_diff"] <= 1e-5 and info["format"] == "onnx"
+    session = ort.InferenceSession(str(tmp_path / "policy.onnx"), providers=["CPUExecutionProvider"])
+    assert [i.name for i in session.get_inputs()] == ["image", "goal", "state", "command"]
+    inputs = _hundred_inputs()  # one batch of 100: the batch size is free
+    exported = session.run(None, dict(zip(["image", "goal", "state", "command"], inputs)))[0]
+    np.testing.assert_allclose(exported, _one_by_one(policy_dir, inputs), atol=1e-5, rtol=0)
 
 
 # --- the pipeline on simulated data: sim → pretrain → relabel → train-policy ----------------
@@ -432,3 +452,12 @@ def test_policy_folder_accepts_the_train_policy_output(tmp_path):
     assert policy_folder(tmp_path / "out") == tmp_path / "out" / "policy"
     assert policy_folder(tmp_path / "out" / "policy") == tmp_path / "out" / "policy"
     assert policy_folder(tmp_path / "elsewhere") == tmp_path / "elsewhere"
+
+
+def test_onnx_export_without_the_extra_names_it(trained, tmp_path, monkeypatch):
+    import sys
+
+    monkeypatch.setitem(sys.modules, "onnxscript", None)  # import fails as if not installed
+    with pytest.raises(LspeError, match=r"needs the onnx extra \(pip install 'lspe-offline\[onnx\]'\)"):
+        export_policy(trained.cfg.out / "policy", tmp_path / "policy.onnx")
+    assert not list(tmp_path.iterdir())  # nothing half-written

@@ -1,21 +1,31 @@
-"""``export``: a policy folder → one TorchScript file for on-robot inference.
+"""``export``: a policy folder → one TorchScript or ONNX file for on-robot inference.
 
-The file holds :class:`~lspe_offline.policy.inference.PolicyModule` traced
-with ``torch.jit.trace``: encoder, D-SPN DDIM chains (unrolled, starting from
-the policy's stored noise), fusion head, feature normalisation and actor. Its
-signature is ``actions = module(image, goal, state, command)`` with image
-uint8 [B, H, W, 3], goal float32 [B, 2] (robot frame), state float32 [B, 2]
-(vx, wz achieved over the last step), command float32 [B, 2] (that step's
-command, the module's previous output) and actions float32 [B, 2] (vx m/s,
-wz rad/s) within the robot's limits. It is deterministic and needs only
-libtorch (``torch.jit.load`` in Python, or ``torch::jit::load`` in C++). ONNX
-is not used: the onnx package is not a dependency. After tracing, the file is
-loaded back and checked against :meth:`Policy.act_batch` on random inputs of
-two batch sizes.
+The file holds :class:`~lspe_offline.policy.inference.PolicyModule`: encoder,
+D-SPN DDIM chains (unrolled, starting from the policy's stored noise), fusion
+head, feature normalisation and actor. Its signature is ``actions =
+module(image, goal, state, command)`` with image uint8 [B, H, W, 3], goal
+float32 [B, 2] (robot frame), state float32 [B, 2] (vx, wz achieved over the
+last step), command float32 [B, 2] (that step's command, the module's previous
+output) and actions float32 [B, 2] (vx m/s, wz rad/s) within the robot's
+limits; the batch size B is free. It is deterministic.
+
+- ``*.onnx``: ``torch.onnx.export`` (the dynamo exporter, opset of the
+  installed onnxscript), for ONNX Runtime, TensorRT and the like; needs the
+  ``onnx`` extra (``pip install 'lspe-offline[onnx]'``), and is checked with
+  ONNX Runtime.
+- anything else (``*.pt``): ``torch.jit.trace``, for libtorch
+  (``torch.jit.load`` in Python, ``torch::jit::load`` in C++).
+
+After writing, the file is loaded back and checked against
+:meth:`Policy.act_batch` on random inputs of two batch sizes; one that
+differs by more than the tolerance is not written.
 """
 
 from __future__ import annotations
 
+import contextlib
+import io
+import logging
 import warnings
 from pathlib import Path
 
@@ -36,31 +46,76 @@ def example_inputs(size: int, batch: int, seed: int, state_dim: int = 2) -> tupl
             rng.normal(0, 0.5, (batch, 2)).astype(np.float32))
 
 
-def export_policy(policy_dir: str | Path, out_file: str | Path, tolerance: float = 1e-5) -> dict:
-    """Trace the policy to ``out_file`` (TorchScript); returns the parity check's numbers."""
-    policy = Policy.load(policy_dir, "cpu")
-    module = policy.module.eval()
-    state_dim = int(policy.config.get("state_dim", 2))
-    inputs = tuple(torch.from_numpy(a) for a in example_inputs(policy.image_size, 2, 0, state_dim))
+INPUT_NAMES = ("image", "goal", "state", "command")
+
+
+def _torchscript(module: torch.nn.Module, inputs: tuple[torch.Tensor, ...], path: Path):
+    """Trace and save; returns a function of numpy inputs that runs the saved file."""
     with torch.inference_mode(), warnings.catch_warnings():
         # The DDIM schedule is a constant of the policy, which is what the tracer warns about.
         warnings.simplefilter("ignore", torch.jit.TracerWarning)
         warnings.simplefilter("ignore", DeprecationWarning)
         traced = torch.jit.trace(module, inputs, check_trace=False)
+    traced.save(str(path))
+    loaded = torch.jit.load(str(path))
+
+    def run(*arrays: np.ndarray) -> np.ndarray:
+        with torch.inference_mode():
+            return loaded(*(torch.from_numpy(a) for a in arrays)).numpy()
+
+    return run
+
+
+def _onnx(module: torch.nn.Module, inputs: tuple[torch.Tensor, ...], path: Path):
+    """Export with the dynamo exporter (free batch size); returns a function that runs it in ONNX Runtime."""
+    try:
+        import onnxruntime
+        import onnxscript  # noqa: F401 - the exporter needs it; fail here with the extra's name
+    except ImportError as exc:
+        raise LspeError(f"{path}: ONNX export needs the onnx extra (pip install 'lspe-offline[onnx]'): "
+                        f"{exc.name} is missing") from None
+    from torch.export import Dim
+
+    batch = Dim("batch", min=1, max=1 << 16)
+    # The exporter's optimiser logs every pass at INFO: keep it to warnings while it runs.
+    chatty = [logging.getLogger(name) for name in ("onnxscript", "onnx_ir", "torch.onnx")]
+    levels = [lg.level for lg in chatty]
+    for lg in chatty:
+        lg.setLevel(logging.WARNING)
+    with (torch.inference_mode(), warnings.catch_warnings(), contextlib.redirect_stdout(io.StringIO()),
+          contextlib.ExitStack() as restore):
+        restore.callback(lambda: [lg.setLevel(lv) for lg, lv in zip(chatty, levels, strict=True)])
+        warnings.simplefilter("ignore")  # the exporter's own deprecation and fallback chatter
+        torch.onnx.export(module, inputs, str(path), dynamo=True, input_names=list(INPUT_NAMES),
+                          output_names=["actions"], dynamic_shapes=tuple({0: batch} for _ in inputs),
+                          verbose=False)
+    session = onnxruntime.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+
+    def run(*arrays: np.ndarray) -> np.ndarray:
+        return session.run(None, dict(zip(INPUT_NAMES, arrays, strict=True)))[0]
+
+    return run
+
+
+def export_policy(policy_dir: str | Path, out_file: str | Path, tolerance: float = 1e-5) -> dict:
+    """Write the policy to ``out_file`` (ONNX for ``*.onnx``, else TorchScript); returns the parity
+    check's numbers."""
+    policy = Policy.load(policy_dir, "cpu")
+    module = policy.module.eval()
+    state_dim = int(policy.config.get("state_dim", 2))
+    inputs = tuple(torch.from_numpy(a) for a in example_inputs(policy.image_size, 2, 0, state_dim))
     out_file = Path(out_file)
+    fmt = "onnx" if out_file.suffix.lower() == ".onnx" else "torchscript"
     with atomic_path(out_file) as tmp:
-        traced.save(str(tmp))
-        loaded = torch.jit.load(str(tmp))
+        run = (_onnx if fmt == "onnx" else _torchscript)(module, inputs, tmp)
         worst = 0.0
         for batch, seed in ((1, 1), (7, 2)):
             arrays = example_inputs(policy.image_size, batch, seed, state_dim)
-            with torch.inference_mode():
-                got = loaded(*(torch.from_numpy(a) for a in arrays)).numpy()
-            worst = max(worst, float(np.abs(got - policy.act_batch(*arrays)).max()))
+            worst = max(worst, float(np.abs(run(*arrays) - policy.act_batch(*arrays)).max()))
         if not worst <= tolerance:
             raise LspeError(f"{out_file}: exported actions differ from Policy.act by {worst:.2e} "
                             f"(> {tolerance:.0e}); not written")
-    info = {"format": "torchscript", "file": str(out_file), "policy": str(policy_dir),
+    info = {"format": fmt, "file": str(out_file), "policy": str(policy_dir),
             "image_size": policy.image_size, "max_abs_diff": worst,
             "inputs": "image uint8 [B,H,W,3], goal float32 [B,2], state float32 [B,2], "
                       "command float32 [B,2]",
