@@ -31,7 +31,7 @@ def run(args: argparse.Namespace) -> int:
     print(f"policy      {row['policy']}")
     print(f"evaluation  {row['evaluation']}")
     if cfg.eval_episodes < 20:
-        print(f"({cfg.eval_episodes} held-out episodes is a smoke test, not a measurement: "
+        print(f"({cfg.eval_episodes} held-out episodes: a smoke test, not a measurement; "
               f"`lspe-offline benchmark --config bench/configs/paper.yaml` runs the paper's comparison "
               f"with scripted references; README, 'Results so far')")
     return 0

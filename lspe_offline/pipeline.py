@@ -369,7 +369,8 @@ def method_steps(cfg: PipelineConfig, root: Path, method_name: str, dataset: Pat
                 pictures=False)[0].summary
         return done
 
-    ev_key = {"evaluate": plain_key(eval_cfg, ("policy",)), "train": train["fingerprint"]}
+    # layouts_of is always empty here: left out so that keys made before the field existed still match.
+    ev_key = {"evaluate": plain_key(eval_cfg, ("policy", "layouts_of")), "train": train["fingerprint"]}
     if cfg.train_layout_episodes:  # absent otherwise, so earlier runs' evaluations stay reusable
         ev_key["train_layouts"] = cfg.train_layout_episodes
     ev = step(base / "evaluate", f"evaluate {method_name}", ev_key, evaluate_work, keep_partial=True)

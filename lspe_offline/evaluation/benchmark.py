@@ -97,7 +97,8 @@ def reference_rows(cfg: BenchmarkConfig, level: str, seed: int, root: Path) -> d
                                 seed=seed, out=root / "reference" / name, image_size=cfg.image_size,
                                 max_steps=cfg.eval_max_steps, num_envs=cfg.num_envs,
                                 threads=cfg.threads, progress=cfg.progress)
-        done = step(ev_cfg.out, f"reference {name}", {"evaluate": plain_key(ev_cfg)},
+        # layouts_of is always empty for references (held-out layouts): not part of the key.
+        done = step(ev_cfg.out, f"reference {name}", {"evaluate": plain_key(ev_cfg, ("layouts_of",))},
                     lambda folder, c=ev_cfg: {"summary": evaluate(c)[0].summary})
         rows[name] = done["summary"]
     return rows
