@@ -342,6 +342,17 @@ def test_export_matches_policy_act_on_100_inputs(trained, tmp_path):
     np.testing.assert_allclose(exported, _one_by_one(policy_dir, inputs), atol=1e-5, rtol=0)
 
 
+def test_torch_export_program_matches_policy_act_on_100_inputs(trained, tmp_path):
+    policy_dir = trained.cfg.out / "policy"
+    info = export_policy(policy_dir, tmp_path / "policy.pt2")
+    assert info["max_abs_diff"] <= 1e-5 and info["format"] == "torch.export"
+    module = torch.export.load(str(tmp_path / "policy.pt2")).module()
+    inputs = _hundred_inputs()
+    with torch.inference_mode():
+        exported = module(*(torch.from_numpy(a) for a in inputs)).numpy()
+    np.testing.assert_allclose(exported, _one_by_one(policy_dir, inputs), atol=1e-5, rtol=0)
+
+
 def test_onnx_export_matches_policy_act_on_100_inputs(trained, tmp_path):
     import onnxruntime as ort  # the dev extra installs it: a missing one fails, not skips
     policy_dir = trained.cfg.out / "policy"

@@ -1,4 +1,4 @@
-"""``export``: a policy folder → one TorchScript or ONNX file for on-robot inference.
+"""``export``: a policy folder → one TorchScript, torch.export or ONNX file for on-robot inference.
 
 The file holds :class:`~lspe_offline.policy.inference.PolicyModule`: encoder,
 D-SPN DDIM chains (unrolled, starting from the policy's stored noise), fusion
@@ -13,8 +13,12 @@ limits; the batch size B is free. It is deterministic.
   installed onnxscript), for ONNX Runtime, TensorRT and the like; needs the
   ``onnx`` extra (``pip install 'lspe-offline[onnx]'``), and is checked with
   ONNX Runtime.
+- ``*.pt2``: ``torch.export`` (an ``ExportedProgram``, free batch size), the
+  format PyTorch is moving to: ``torch.export.load(f).module()`` in Python, or
+  AOTInductor for a compiled C++ artifact;
 - anything else (``*.pt``): ``torch.jit.trace``, for libtorch
-  (``torch.jit.load`` in Python, ``torch::jit::load`` in C++).
+  (``torch.jit.load`` in Python, ``torch::jit::load`` in C++; torch 2.11
+  marks TorchScript deprecated).
 
 After writing, the file is loaded back and checked against
 :meth:`Policy.act_batch` on random inputs of two batch sizes; one that
@@ -28,6 +32,7 @@ import io
 import logging
 import warnings
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
@@ -66,6 +71,30 @@ def _torchscript(module: torch.nn.Module, inputs: tuple[torch.Tensor, ...], path
     return run
 
 
+def _free_batch(inputs: tuple[torch.Tensor, ...]) -> tuple[dict[int, Any], ...]:
+    """``dynamic_shapes`` for torch.export: every input's first dimension is one free batch size."""
+    from torch.export import Dim
+
+    batch = Dim("batch", min=1, max=1 << 16)
+    return tuple({0: batch} for _ in inputs)
+
+
+def _exported_program(module: torch.nn.Module, inputs: tuple[torch.Tensor, ...], path: Path):
+    """``torch.export`` and save; returns a function that runs the file loaded back."""
+    with torch.inference_mode():
+        program = torch.export.export(module, inputs, dynamic_shapes=_free_batch(inputs))
+    torch.export.save(program, str(path))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)  # torch.frombuffer on a read-only buffer
+        loaded = torch.export.load(str(path)).module()
+
+    def run(*arrays: np.ndarray) -> np.ndarray:
+        with torch.inference_mode():
+            return loaded(*(torch.from_numpy(a) for a in arrays)).numpy()
+
+    return run
+
+
 def _onnx(module: torch.nn.Module, inputs: tuple[torch.Tensor, ...], path: Path):
     """Export with the dynamo exporter (free batch size); returns a function that runs it in ONNX Runtime."""
     try:
@@ -74,9 +103,6 @@ def _onnx(module: torch.nn.Module, inputs: tuple[torch.Tensor, ...], path: Path)
     except ImportError as exc:
         raise LspeError(f"{path}: ONNX export needs the onnx extra (pip install 'lspe-offline[onnx]'): "
                         f"{exc.name} is missing") from None
-    from torch.export import Dim
-
-    batch = Dim("batch", min=1, max=1 << 16)
     # The exporter's optimiser logs every pass at INFO: keep it to warnings while it runs.
     chatty = [logging.getLogger(name) for name in ("onnxscript", "onnx_ir", "torch.onnx")]
     levels = [lg.level for lg in chatty]
@@ -87,7 +113,7 @@ def _onnx(module: torch.nn.Module, inputs: tuple[torch.Tensor, ...], path: Path)
         restore.callback(lambda: [lg.setLevel(lv) for lg, lv in zip(chatty, levels, strict=True)])
         warnings.simplefilter("ignore")  # the exporter's own deprecation and fallback chatter
         torch.onnx.export(module, inputs, str(path), dynamo=True, input_names=list(INPUT_NAMES),
-                          output_names=["actions"], dynamic_shapes=tuple({0: batch} for _ in inputs),
+                          output_names=["actions"], dynamic_shapes=_free_batch(inputs),
                           verbose=False)
     session = onnxruntime.InferenceSession(str(path), providers=["CPUExecutionProvider"])
 
@@ -98,16 +124,17 @@ def _onnx(module: torch.nn.Module, inputs: tuple[torch.Tensor, ...], path: Path)
 
 
 def export_policy(policy_dir: str | Path, out_file: str | Path, tolerance: float = 1e-5) -> dict:
-    """Write the policy to ``out_file`` (ONNX for ``*.onnx``, else TorchScript); returns the parity
-    check's numbers."""
+    """Write the policy to ``out_file`` (ONNX for ``*.onnx``, torch.export for ``*.pt2``, else
+    TorchScript); returns the parity check's numbers."""
     policy = Policy.load(policy_dir, "cpu")
     module = policy.module.eval()
     state_dim = int(policy.config.get("state_dim", 2))
     inputs = tuple(torch.from_numpy(a) for a in example_inputs(policy.image_size, 2, 0, state_dim))
     out_file = Path(out_file)
-    fmt = "onnx" if out_file.suffix.lower() == ".onnx" else "torchscript"
+    fmt = {".onnx": "onnx", ".pt2": "torch.export"}.get(out_file.suffix.lower(), "torchscript")
+    writer = {"onnx": _onnx, "torch.export": _exported_program, "torchscript": _torchscript}[fmt]
     with atomic_path(out_file) as tmp:
-        run = (_onnx if fmt == "onnx" else _torchscript)(module, inputs, tmp)
+        run = writer(module, inputs, tmp)
         worst = 0.0
         for batch, seed in ((1, 1), (7, 2)):
             arrays = example_inputs(policy.image_size, batch, seed, state_dim)
