@@ -331,23 +331,16 @@ def _one_by_one(policy_dir, inputs) -> np.ndarray:
     return np.array([policy.act(*(a[i] for a in inputs)) for i in range(len(inputs[0]))])
 
 
-def test_export_matches_policy_act_on_100_inputs(trained, tmp_path):
+@pytest.mark.parametrize("name, fmt, load", [
+    ("policy.pt", "torchscript", lambda f: torch.jit.load(f)),
+    ("policy.pt2", "torch.export", lambda f: torch.export.load(f).module()),
+])
+def test_export_matches_policy_act_on_100_inputs(trained, tmp_path, name, fmt, load):
     policy_dir = trained.cfg.out / "policy"
-    info = export_policy(policy_dir, tmp_path / "policy.pt")
-    assert info["max_abs_diff"] <= 1e-5 and info["format"] == "torchscript"
-    module = torch.jit.load(str(tmp_path / "policy.pt"))
-    inputs = _hundred_inputs()
-    with torch.inference_mode():
-        exported = module(*(torch.from_numpy(a) for a in inputs)).numpy()
-    np.testing.assert_allclose(exported, _one_by_one(policy_dir, inputs), atol=1e-5, rtol=0)
-
-
-def test_torch_export_program_matches_policy_act_on_100_inputs(trained, tmp_path):
-    policy_dir = trained.cfg.out / "policy"
-    info = export_policy(policy_dir, tmp_path / "policy.pt2")
-    assert info["max_abs_diff"] <= 1e-5 and info["format"] == "torch.export"
-    module = torch.export.load(str(tmp_path / "policy.pt2")).module()
-    inputs = _hundred_inputs()
+    info = export_policy(policy_dir, tmp_path / name)
+    assert info["max_abs_diff"] <= 1e-5 and info["format"] == fmt
+    module = load(str(tmp_path / name))
+    inputs = _hundred_inputs()  # one batch of 100: the batch size is free
     with torch.inference_mode():
         exported = module(*(torch.from_numpy(a) for a in inputs)).numpy()
     np.testing.assert_allclose(exported, _one_by_one(policy_dir, inputs), atol=1e-5, rtol=0)
