@@ -155,6 +155,11 @@ class DecodedDataset:
         return cls(root=folder, images=images, fps=int(meta["fps"]), meta=meta, **arrays)
 
 
+def find_reward_key(names: Any) -> str | None:
+    """The reward feature among ``names``: ``next.reward`` (LeRobot's convention), else ``reward``."""
+    return F.REWARD if F.REWARD in names else "reward" if "reward" in names else None
+
+
 def find_image_key(info: dict[str, Any], image_key: str | None, root: Path) -> str:
     """``image_key`` checked, or the first image / video feature that is not a depth map."""
     feats = info["features"]
@@ -205,7 +210,7 @@ def build_cache(root: Path, folder: Path, image_key: str | None = None,
     n = table.num_rows
     if "action" not in names:
         raise LspeError(f"{root}: no 'action' feature; features: {', '.join(sorted(names))}")
-    reward_key = F.REWARD if F.REWARD in names else "reward" if "reward" in names else None
+    reward_key = find_reward_key(names)
     if reward_key is None:
         raise LspeError(f"{root}: no reward feature ('next.reward' or 'reward'); "
                         f"features: {', '.join(sorted(names))}")

@@ -8,9 +8,11 @@ the stages need, in their own words:
 - ``pretrain`` / ``relabel`` need an image or video feature, ``action`` and a
   reward (``next.reward`` or ``reward``); without one, they fail with the same
   message the decoder gives;
-- ``train-policy`` uses ``observation.pose`` for hindsight goals and a 2-value
-  ``observation.state`` (vx, wz) for the slip feature, and falls back (with a
-  warning) without them, as this report says ahead of time;
+- ``train-policy`` uses ``observation.pose`` for hindsight goals and an
+  ``observation.state`` the size of ``action`` (a velocity) for the slip
+  feature, and falls back (with a warning) without them, by the same rule
+  (:func:`~lspe_offline.policy.train.body_feature_for`), as this report says
+  ahead of time;
 - a dataset made by ``convert`` also carries ``meta/lspe_conversion.json``:
   its frames dropped, worst alignment error and truncated sources are shown.
 """
@@ -25,7 +27,7 @@ import numpy as np
 
 from lspe_offline.checkpoint import read_json
 from lspe_offline.data import features as F
-from lspe_offline.data.cache import find_image_key
+from lspe_offline.data.cache import find_image_key, find_reward_key
 from lspe_offline.data.convert import REPORT_FILE
 from lspe_offline.errors import LspeError
 
@@ -97,12 +99,13 @@ def dataset_info(root: str | Path) -> DatasetInfo:
     """Summarise the LeRobot dataset at ``root`` (its ``meta/`` only)."""
     from lerobot.datasets.dataset_metadata import LeRobotDatasetMetadata
 
+    from lspe_offline.policy.train import body_feature_for  # torch and the model: only when used
+
     root = Path(root)
     if not (root / "meta" / "info.json").is_file():
         raise LspeError(f"{root}: not a LeRobot dataset (no meta/info.json)")
-    info = read_json(root / "meta" / "info.json")
     try:
-        meta = LeRobotDatasetMetadata(info.get("repo_id") or f"local/{root.name}", root=root)
+        meta = LeRobotDatasetMetadata(f"local/{root.name}", root=root)
     except Exception as exc:  # noqa: BLE001 - LeRobot's own reading errors come in many types
         raise LspeError(f"{root}: LeRobot cannot read its metadata ({type(exc).__name__}: "
                         f"{str(exc)[:160]})") from None
@@ -113,7 +116,7 @@ def dataset_info(root: str | Path) -> DatasetInfo:
     usable: dict[str, str] = {}
     missing = []
     try:
-        key = find_image_key(info, None, root)
+        key = find_image_key({"features": meta.features}, None, root)
         spec = meta.features[key]
         camera = {"key": key, "dtype": spec["dtype"], "height": int(spec["shape"][0]),
                   "width": int(spec["shape"][1]), "codec": (spec.get("info") or {}).get("video.codec")}
@@ -121,7 +124,7 @@ def dataset_info(root: str | Path) -> DatasetInfo:
         missing.append("an image or video feature")
     if "action" not in feats:
         missing.append("'action'")
-    reward_key = F.REWARD if F.REWARD in feats else "reward" if "reward" in feats else None
+    reward_key = find_reward_key(feats)
     if reward_key is None:
         missing.append("a reward ('next.reward' or 'reward')")
     training = "yes" if not missing else f"no: needs {', '.join(missing)}"
@@ -132,8 +135,11 @@ def dataset_info(root: str | Path) -> DatasetInfo:
         falls = []
         if F.POSE not in feats:
             falls.append("no observation.pose: trains without hindsight goals")
-        if feats.get(F.STATE, {}).get("shape") != [2]:
-            falls.append("observation.state is not (vx, wz): uses the previous frame's state, not the slip")
+        # Without observation.state the decoded cache holds a 2-value zero state.
+        state_width = feats[F.STATE]["shape"][0] if F.STATE in feats else 2
+        if body_feature_for("slip", state_width, feats["action"]["shape"][0]) != "slip":
+            falls.append("observation.state is not the size of action: uses the previous frame's "
+                         "state, not the slip")
         usable["train-policy"] = "yes" if not falls else "yes, " + "; ".join(falls)
 
     reward_total = None
@@ -154,7 +160,7 @@ def dataset_info(root: str | Path) -> DatasetInfo:
                       "messages_salvaged": int(report.get("messages_salvaged", 0))}
         warnings += list(report.get("warnings", []))
     return DatasetInfo(
-        root=str(root), repo_id=meta.repo_id, codebase_version=info.get("codebase_version"),
+        root=str(root), repo_id=meta.repo_id, codebase_version=getattr(meta.info, "codebase_version", None),
         robot_type=meta.robot_type, fps=int(meta.fps), episodes=int(meta.total_episodes),
         frames=int(meta.total_frames),
         episode_frames=(int(lengths.min()), round(float(lengths.mean()), 2), int(lengths.max())),

@@ -167,7 +167,7 @@ def split_episodes(messages: Iterable[BagMessage], roles: dict[str, str], bag: P
         if role is None:
             continue
         if role == "episode":
-            event = _parse_marker(msg, bag)
+            event = parse_marker(msg, bag)
             if event is None or split != "marker":
                 continue
             if event.get("event") == "start":
@@ -256,7 +256,8 @@ def _goal_xy(msg: BagMessage) -> tuple[float, float]:
     return float(pos.x), float(pos.y)
 
 
-def _parse_marker(msg: BagMessage, bag: Path) -> dict[str, Any] | None:
+def parse_marker(msg: BagMessage, bag: Path) -> dict[str, Any] | None:
+    """An episode marker's JSON object, or None (logged) for one that is not JSON."""
     try:
         event = json.loads(msg.decode().data)
     except (json.JSONDecodeError, TypeError):

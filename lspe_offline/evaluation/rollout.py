@@ -26,7 +26,6 @@ from __future__ import annotations
 
 import dataclasses
 import importlib
-import json
 import logging
 import math
 import time
@@ -126,14 +125,12 @@ def recorded_layout_seeds(bags: str | Path, level: str, episodes: int) -> list[i
     from lspe_offline.bags.reader import BagReader
     from lspe_offline.bags.topics import EPISODE
     from lspe_offline.data.convert import expand_inputs
+    from lspe_offline.data.episodes import parse_marker
 
     seeds: list[int] = []
     for bag in expand_inputs([bags]):
         for msg in BagReader(bag).messages([EPISODE]):
-            try:
-                marker = json.loads(msg.decoded.data)
-            except (ValueError, AttributeError):
-                continue
+            marker = parse_marker(msg, bag) or {}
             if marker.get("event") != "start" or "layout_seed" not in marker:
                 continue
             if marker.get("level", level) != level:

@@ -62,7 +62,11 @@ def _torchscript(module: torch.nn.Module, inputs: tuple[torch.Tensor, ...], path
         warnings.simplefilter("ignore", DeprecationWarning)
         traced = torch.jit.trace(module, inputs, check_trace=False)
     traced.save(str(path))
-    loaded = torch.jit.load(str(path))
+    return _torch_runner(torch.jit.load(str(path)))
+
+
+def _torch_runner(loaded: Any):
+    """A function of numpy inputs that runs a loaded torch module."""
 
     def run(*arrays: np.ndarray) -> np.ndarray:
         with torch.inference_mode():
@@ -86,13 +90,7 @@ def _exported_program(module: torch.nn.Module, inputs: tuple[torch.Tensor, ...],
     torch.export.save(program, str(path))
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", UserWarning)  # torch.frombuffer on a read-only buffer
-        loaded = torch.export.load(str(path)).module()
-
-    def run(*arrays: np.ndarray) -> np.ndarray:
-        with torch.inference_mode():
-            return loaded(*(torch.from_numpy(a) for a in arrays)).numpy()
-
-    return run
+        return _torch_runner(torch.export.load(str(path)).module())
 
 
 def _onnx(module: torch.nn.Module, inputs: tuple[torch.Tensor, ...], path: Path):

@@ -75,6 +75,12 @@ BODY_FEATURE_WEIGHTS = {"slip": (-1.0, 1.0), "previous": (1.0, 0.0), "none": (0.
 """(state, command) weights of the body-velocity feature: slip = command − achieved velocity."""
 
 
+def body_feature_for(requested: str, state_width: int, action_width: int) -> str:
+    """The body feature a dataset supports: the slip needs a state the size of the action (a velocity
+    to compare the command with); without one, the previous frame's state."""
+    return "previous" if requested == "slip" and state_width != action_width else requested
+
+
 @dataclass
 class PolicyTrainConfig:
     """Offline policy training: IQL on frozen LSPE features."""
@@ -327,14 +333,13 @@ def train_policy(cfg: PolicyTrainConfig, dataset=None, model=None) -> dict[str, 
     episode_index, frame_index = np.asarray(dataset.episode_index), np.asarray(dataset.frame_index)
     # What the robot knows when it picks a_t: the velocity achieved over the last step and that
     # step's command (both zeros on a first frame), weighted as the deployed policy weights them.
-    state_feature = cfg.state_feature
     recorded_state = np.asarray(dataset.state, np.float32).reshape(len(episode_index), -1)
     recorded_action = np.asarray(dataset.action, np.float32).reshape(len(episode_index), -1)
-    if state_feature == "slip" and recorded_state.shape[1] != recorded_action.shape[1]:
+    state_feature = body_feature_for(cfg.state_feature, recorded_state.shape[1], recorded_action.shape[1])
+    if state_feature != cfg.state_feature:
         log.warning("%s: observation.state has %d values and action %d: no slip between them; the "
                     "policy sees the previous frame's state instead", cfg.data, recorded_state.shape[1],
                     recorded_action.shape[1])
-        state_feature = "previous"
     state_w, command_w = BODY_FEATURE_WEIGHTS[state_feature]
     if command_w:
         # One pass over the episodes for both: slip = command − velocity, of the previous frame.
