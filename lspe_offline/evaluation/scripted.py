@@ -158,7 +158,10 @@ class PolicyAgent:
 
     def act(self, slots, images, goals, states, infos) -> np.ndarray:
         commands = np.stack([self.last.get(s, np.zeros(2, np.float32)) for s in slots])
-        actions = np.asarray(self.policy.act_batch(images, goals, states, commands), dtype=np.float32)
+        # A privileged diagnostic policy is handed the true pose; a deployable one never sees it.
+        poses = (np.stack([np.asarray(i["pose"], np.float32)[:3] for i in infos])
+                 if getattr(self.policy, "privileged", False) else None)
+        actions = np.asarray(self.policy.act_batch(images, goals, states, commands, poses), dtype=np.float32)
         for slot, action in zip(slots, actions):
             self.last[slot] = action
         return actions

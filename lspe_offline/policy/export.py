@@ -125,6 +125,9 @@ def export_policy(policy_dir: str | Path, out_file: str | Path, tolerance: float
     """Write the policy to ``out_file`` (ONNX for ``*.onnx``, torch.export for ``*.pt2``, else
     TorchScript); returns the parity check's numbers."""
     policy = Policy.load(policy_dir, "cpu")
+    if policy.privileged:
+        raise LspeError(f"{policy_dir}: trained on privileged features (the true pose), a diagnostic that "
+                        "cannot drive a robot; export a policy trained with features: latent")
     module = policy.module.eval()
     state_dim = int(policy.config.get("state_dim", 2))
     inputs = tuple(torch.from_numpy(a) for a in example_inputs(policy.image_size, 2, 0, state_dim))

@@ -83,6 +83,19 @@ def compute_latents(model, images: np.ndarray, noise: torch.Tensor, ddim_steps: 
     return np.concatenate(out, axis=0)
 
 
+def compute_trunk(model, images: np.ndarray, batch_size: int = 512, device: str = "cpu",
+                  progress: bool = True) -> np.ndarray:
+    """The trunk latent z = e(s) of every frame (uint8 [N, H, W, 3]) → float32 [N, dz]: what the graph
+    learner localises with (cheap next to u, which runs the D-SPN)."""
+    out = []
+    with torch.inference_mode():
+        for start in tqdm(range(0, len(images), batch_size), desc="places", disable=not progress,
+                          leave=False):
+            obs = torch.from_numpy(np.array(images[start:start + batch_size])).to(device).permute(0, 3, 1, 2)
+            out.append(model.encode(obs).float().cpu().numpy())
+    return np.concatenate(out, axis=0)
+
+
 def cached_latents(model, images: np.ndarray, checkpoint_dir: Path | None,
                    dataset_fingerprint: str | None, num_samples: int, ddim_steps: int, seed: int,
                    cache_dir: Path | None = None, batch_size: int = 256, device: str = "cpu",

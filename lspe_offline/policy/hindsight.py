@@ -62,12 +62,14 @@ class HindsightGoals:
     """Columns of (goal_forward, goal_left) in the observation vector."""
     goal_mean: torch.Tensor
     goal_std: torch.Tensor
+    horizon: int = 0
+    """Hindsight goals at most this many frames ahead (0: up to the episode's end)."""
 
     @classmethod
     def build(cls, pose: np.ndarray, episode_index: np.ndarray, frame_index: np.ndarray,
               keep: np.ndarray, next_rows: np.ndarray, bonus: np.ndarray, goal_column: int,
               obs_mean: np.ndarray, obs_std: np.ndarray, share: float, radius: float,
-              device: str) -> "HindsightGoals":
+              device: str, horizon: int = 0) -> "HindsightGoals":
         order = np.lexsort((frame_index, episode_index))
         position = np.empty(len(order), dtype=np.int64)
         position[order] = np.arange(len(order))
@@ -85,7 +87,17 @@ class HindsightGoals:
                    last=t(last_of_sorted[position[keep]], torch.int64),
                    sorted_xy=t(pose[order, :2]), bonus=t(bonus),
                    goal_columns=(goal_column, goal_column + 1),
-                   goal_mean=t(obs_mean[cols]), goal_std=t(obs_std[cols]))
+                   goal_mean=t(obs_mean[cols]), goal_std=t(obs_std[cols]), horizon=int(horizon))
+
+    def future_positions(self, idx: torch.Tensor, draw: torch.Tensor) -> torch.Tensor:
+        """Sorted row positions of the hindsight goals of transitions ``idx``, from uniform ``draw`` in
+        [0, 1): t + k with k uniform on {1, ..., min(T − t, horizon)}, never past the episode's end."""
+        now_at, last = self.position[idx], self.last[idx]
+        span = (last - now_at).clamp_min(1)
+        if self.horizon > 0:
+            span = span.clamp_max(self.horizon)
+        k = 1 + torch.floor(draw * span).long()
+        return torch.minimum(now_at + k, last)
 
     def relabel(self, batch: dict[str, torch.Tensor], idx: torch.Tensor,
                 generator: torch.Generator) -> dict[str, torch.Tensor]:
@@ -93,10 +105,8 @@ class HindsightGoals:
         n = len(idx)
         draws = torch.rand(n, 2, generator=generator).to(idx.device)
         chosen = draws[:, 0] < self.share
-        # k uniform on {1, ..., T − t}; a terminal transition (t = T) keeps its own position.
-        now_at, last = self.position[idx], self.last[idx]
-        k = 1 + torch.floor(draws[:, 1] * (last - now_at).clamp_min(1)).long()
-        future = torch.minimum(now_at + k, last)
+        # k uniform on {1, ..., min(T − t, horizon)}; a terminal transition (t = T) keeps its own position.
+        future = self.future_positions(idx, draws[:, 1])
         goal = self.sorted_xy[future]
         now, nxt = self.pose[idx], self.next_pose[idx]
         g_now = (robot_frame(goal, now) - self.goal_mean) / self.goal_std

@@ -108,9 +108,10 @@ class GaussianActor(nn.Module):
         return torch.distributions.Normal(self.forward(obs), std).log_prob(actions).sum(-1)
 
 
-def fixed_noise_latent(model: LSPEModel, obs: torch.Tensor, noise: torch.Tensor,
-                       ddim_steps: int) -> torch.Tensor:
-    """u = g([z ; mean of M D-SPN samples]) with the M starting noises fixed: [B, d].
+def fixed_noise_latents(model: LSPEModel, obs: torch.Tensor, noise: torch.Tensor,
+                        ddim_steps: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """(z [B, dz], u [B, d]): the trunk latent, and u = g([z ; mean of M D-SPN samples]) with the M
+    starting noises fixed.
 
     The same computation as ``LSPEModel.future_aware(...)['u']``, but every
     frame starts its M DDIM chains from the same ``noise`` [M, dz] (common
@@ -123,19 +124,39 @@ def fixed_noise_latent(model: LSPEModel, obs: torch.Tensor, noise: torch.Tensor,
     dspn = model.dspn
     x = ddim_sample(dspn.denoiser(rows), dspn.alpha_bar, rows, dspn.dim, ddim_steps, noise=start)
     samples = x.view(z.shape[0], m, -1)
-    return model.fuse(z, samples.mean(dim=1))
+    return z, model.fuse(z, samples.mean(dim=1))
+
+
+def fixed_noise_latent(model: LSPEModel, obs: torch.Tensor, noise: torch.Tensor,
+                       ddim_steps: int) -> torch.Tensor:
+    """u of :func:`fixed_noise_latents` alone, [B, d]."""
+    return fixed_noise_latents(model, obs, noise, ddim_steps)[1]
+
+
+def pose_features(pose: torch.Tensor) -> torch.Tensor:
+    """The privileged stand-in for u: (x, y, cos yaw, sin yaw) [B, 4] of the true pose (a diagnostic)."""
+    return torch.stack([pose[:, 0], pose[:, 1], torch.cos(pose[:, 2]), torch.sin(pose[:, 2])], dim=1)
 
 
 class PolicyModule(nn.Module):
-    """image uint8 [B, H, W, 3], goal [B, 2], state [B, 2], command [B, 2] → (vx, wz) [B, 2]."""
+    """image uint8 [B, H, W, 3], goal [B, 2], state [B, 2], command [B, 2] → (vx, wz) [B, 2].
+
+    With a :class:`~lspe_offline.policy.planner.WaypointPlanner` (the ``graph``
+    learner) the actor's goal slot holds the planner's waypoint instead of the
+    goal itself. A ``privileged`` module (a diagnostic, never exported) sees the
+    true pose instead of u, and its planner uses it instead of localising.
+    """
 
     def __init__(self, model: LSPEModel, actor: GaussianActor, obs_mean: torch.Tensor,
                  obs_std: torch.Tensor, noise: torch.Tensor, ddim_steps: int,
-                 state_weight: torch.Tensor | None = None, command_weight: torch.Tensor | None = None):
+                 state_weight: torch.Tensor | None = None, command_weight: torch.Tensor | None = None,
+                 planner: nn.Module | None = None, privileged: bool = False):
         super().__init__()
         self.model = model
         self.ddim_steps = ddim_steps
         self.actor = actor
+        self.planner = planner
+        self.privileged = bool(privileged)
         self.register_buffer("obs_mean", obs_mean.float())
         self.register_buffer("obs_std", obs_std.float())
         self.register_buffer("noise", noise.float())
@@ -147,20 +168,36 @@ class PolicyModule(nn.Module):
         self.register_buffer("action_low", ACTION_LOW.clone())
         self.register_buffer("action_high", ACTION_HIGH.clone())
 
+    def goal_slot(self, image: torch.Tensor, goal: torch.Tensor,
+                  pose: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """(the vector the actor gets in its goal slot [B, 2], the place feature u or the pose's)."""
+        goal = goal.float()
+        if self.privileged:
+            if pose is None:
+                raise LspeError("this policy was trained on privileged features (the true pose): "
+                                "a diagnostic that needs pose=; it cannot drive a robot")
+            place = pose_features(pose.float())
+            if self.planner is not None:
+                goal = self.planner.plan(pose.float(), goal)[0]
+            return goal, place
+        z, u = fixed_noise_latents(self.model, image.permute(0, 3, 1, 2), self.noise, self.ddim_steps)
+        if self.planner is not None:
+            goal = self.planner(z, goal)
+        return goal, u
+
     def features(self, image: torch.Tensor, goal: torch.Tensor, state: torch.Tensor,
-                 command: torch.Tensor) -> torch.Tensor:
-        """[u ; goal ; body-velocity feature], normalised as in training."""
-        u = fixed_noise_latent(self.model, image.permute(0, 3, 1, 2), self.noise,
-                               self.ddim_steps)
-        body = self.state_weight * state.to(u.dtype)
+                 command: torch.Tensor, pose: torch.Tensor | None = None) -> torch.Tensor:
+        """[u ; goal (or waypoint) ; body-velocity feature], normalised as in training."""
+        goal, place = self.goal_slot(image, goal, pose)
+        body = self.state_weight * state.to(place.dtype)
         if self.uses_command:
-            body = body + self.command_weight * command.to(u.dtype)
-        obs = torch.cat([u, goal.to(u.dtype), body], dim=-1)
+            body = body + self.command_weight * command.to(place.dtype)
+        obs = torch.cat([place, goal.to(place.dtype), body], dim=-1)
         return (obs - self.obs_mean) / self.obs_std
 
     def forward(self, image: torch.Tensor, goal: torch.Tensor, state: torch.Tensor,
-                command: torch.Tensor) -> torch.Tensor:
-        unit = self.actor(self.features(image, goal, state, command))
+                command: torch.Tensor, pose: torch.Tensor | None = None) -> torch.Tensor:
+        unit = self.actor(self.features(image, goal, state, command, pose))
         return self.action_low + (unit + 1.0) * 0.5 * (self.action_high - self.action_low)
 
 
@@ -188,10 +225,23 @@ class Policy:
         actor = GaussianActor(config["obs_dim"], config["action_dim"], config["hidden_dim"],
                               config["num_layers"])
         actor.load_state_dict({k[len("actor."):]: v for k, v in tensors.items() if k.startswith("actor.")})
+        planner = None
+        if config.get("learner") == "graph":
+            from lspe_offline.policy.planner import WaypointPlanner
+
+            p = {k[len("planner."):]: v for k, v in tensors.items() if k.startswith("planner.")}
+            planner = WaypointPlanner(p["bank"], p["bank_pose"], p["feature_mean"], p["feature_std"],
+                                      p["cell_xy"], p["dist"], **config["planner"])
         module = PolicyModule(model, actor, tensors["obs_mean"], tensors["obs_std"], tensors["noise"],
                               config["ddim_steps"], tensors.get("state_weight"),
-                              tensors.get("command_weight"))
+                              tensors.get("command_weight"), planner,
+                              config.get("features", "latent") == "pose")
         return cls(module, config, device)
+
+    @property
+    def privileged(self) -> bool:
+        """True for a diagnostic policy that sees the true pose (``act`` then needs ``pose=``)."""
+        return self.module.privileged
 
     @property
     def image_size(self) -> int:
@@ -199,7 +249,7 @@ class Policy:
 
     @torch.inference_mode()
     def act_batch(self, images: np.ndarray, goals: np.ndarray, states: np.ndarray,
-                  commands: np.ndarray | None = None) -> np.ndarray:
+                  commands: np.ndarray | None = None, poses: np.ndarray | None = None) -> np.ndarray:
         """uint8 [B, H, W, 3], goals [B, 2] (robot frame), states [B, S] (velocity achieved over the
         last step; S = 2 on a Go2), commands [B, 2] (the command of that step; zeros when None) →
         actions [B, 2]."""
@@ -211,13 +261,35 @@ class Policy:
         states = t(states, torch.float32).reshape(b, -1)
         commands = (torch.zeros(b, 2, device=self.device) if commands is None
                     else t(commands, torch.float32).reshape(b, -1))
-        out = self.module(t(images, torch.uint8), t(goals, torch.float32).reshape(b, 2), states, commands)
+        poses = None if poses is None else t(poses, torch.float32).reshape(b, -1)
+        out = self.module(t(images, torch.uint8), t(goals, torch.float32).reshape(b, 2), states, commands,
+                          poses)
         return out.cpu().numpy()
 
-    def act(self, image: np.ndarray, goal, state, command=(0.0, 0.0)) -> tuple[float, float]:
+    @torch.inference_mode()
+    def waypoints(self, images: np.ndarray, goals: np.ndarray,
+                  poses: np.ndarray | None = None) -> dict[str, np.ndarray] | None:
+        """What the ``graph`` learner's high level chose for each frame: the estimated pose [B, 3] and
+        the waypoint in the robot frame [B, 2] (the goal itself once it is near); None for a flat policy."""
+        planner = self.module.planner
+        if planner is None:
+            return None
+        t = lambda a, dt: torch.tensor(np.asarray(a), dtype=dt, device=self.device)  # noqa: E731
+        images, goals = t(images, torch.uint8), t(goals, torch.float32).reshape(-1, 2)
+        if poses is not None:
+            pose = t(poses, torch.float32).reshape(len(goals), -1)
+        else:
+            z = self.module.model.encode(images.permute(0, 3, 1, 2))
+            pose = planner.localise(z)
+        waypoint, cell = planner.plan(pose, goals)
+        return {"pose": pose.cpu().numpy(), "waypoint": waypoint.cpu().numpy(), "cell": cell.cpu().numpy()}
+
+    def act(self, image: np.ndarray, goal, state, command=(0.0, 0.0), pose=None) -> tuple[float, float]:
         """One frame: uint8 [H, W, 3], goal (2,) in the robot frame, state (2,) the velocity achieved
-        over the last step, command (2,) the previous (vx, wz) command → (vx, wz)."""
+        over the last step, command (2,) the previous (vx, wz) command → (vx, wz). ``pose`` only for a
+        :attr:`privileged` diagnostic policy."""
         vx, wz = self.act_batch(np.asarray(image)[None], np.asarray(goal, np.float32)[None],
                                 np.asarray(state, np.float32)[None],
-                                np.asarray(command, np.float32)[None])[0]
+                                np.asarray(command, np.float32)[None],
+                                None if pose is None else np.asarray(pose, np.float32)[None])[0]
         return float(vx), float(wz)

@@ -55,9 +55,10 @@ from tqdm.auto import tqdm
 from lspe_offline import checkpoint as ckpt
 from lspe_offline.config import resolve_device, save_config, to_dict
 from lspe_offline.errors import LspeError
-from lspe_offline.policy.features import cached_latents
+from lspe_offline.policy.features import cached_latents, compute_trunk
 from lspe_offline.policy.hindsight import HindsightGoals
-from lspe_offline.policy.inference import ENCODER_DIR, POLICY_TYPE, to_unit_actions
+from lspe_offline.policy.inference import ENCODER_DIR, POLICY_TYPE, pose_features, to_unit_actions
+from lspe_offline.policy.planner import build_place_graph
 from lspe_offline.policy.iql import IQL, IQL_PRESETS, IQLConfig
 from lspe_offline.rewards.relabel import (
     load_lspe_model,
@@ -70,6 +71,11 @@ from lspe_offline.rewards.relabel import (
 log = logging.getLogger(__name__)
 
 IQL_TYPE = "lspe-iql"
+
+GRAPH_HORIZON = 30
+"""Frames (3 s at 10 Hz) within which the graph learner's actor is trained to reach its hindsight goals."""
+MAX_PLACES = 20_000
+"""Recorded frames kept in the graph learner's place bank (evenly subsampled beyond that)."""
 
 BODY_FEATURE_WEIGHTS = {"slip": (-1.0, 1.0), "previous": (1.0, 0.0), "none": (0.0, 0.0)}
 """(state, command) weights of the body-velocity feature: slip = command − achieved velocity."""
@@ -141,6 +147,24 @@ class PolicyTrainConfig:
     see :mod:`lspe_offline.policy.hindsight`)."""
     success_radius: float = 0.5
     """Metres within which a hindsight goal counts as reached (the converter's default)."""
+    learner: Literal["iql", "gcbc", "graph"] = "iql"
+    """iql: flat goal-conditioned IQL; gcbc: goal-conditioned behaviour cloning (the same actor loss with
+    every advantage weight 1); graph: a waypoint planner over the recorded places (localisation by the
+    latent, geodesic distances over the cells the runs drove through; :mod:`lspe_offline.policy.planner`)
+    above an IQL actor that reaches waypoints a few seconds ahead."""
+    features: Literal["latent", "pose"] = "latent"
+    """latent: the actor sees u (what a robot has); pose: the true odometry pose instead (x, y, cos yaw,
+    sin yaw), and the graph learner plans from it: a privileged diagnostic of whether the representation
+    or the learner is what fails. Such a policy needs the pose to act and cannot be exported."""
+    hindsight_horizon: int = 0
+    """Hindsight goals at most this many frames ahead; 0: to the episode's end for iql / gcbc, and
+    :data:`GRAPH_HORIZON` for graph (its actor only ever reaches nearby waypoints)."""
+    lookahead: float = 1.5
+    """graph: how far (m, along the map's graph) the next waypoint may lie."""
+    cell: float = 0.5
+    """graph: side (m) of the map's cells."""
+    places: int = 5
+    """graph: recorded places that vote on where the robot is."""
     precision: Literal["fp32", "bf16"] = "fp32"
     """Matmul precision of the IQL updates: fp32, or bf16 autocast (faster on CPUs with bf16 units)."""
     threads: int = 1
@@ -195,10 +219,12 @@ class TransitionSet:
 
 def iql_config(cfg: PolicyTrainConfig, obs_dim: int) -> IQLConfig:
     preset = IQL_PRESETS[cfg.preset]
+    temperature = cfg.temperature if cfg.temperature is not None else preset["temperature"]
     return IQLConfig(
         obs_dim=obs_dim, action_dim=2, hidden_dim=cfg.hidden_dim, num_layers=cfg.num_layers,
         expectile=cfg.expectile if cfg.expectile is not None else preset["expectile"],
-        temperature=cfg.temperature if cfg.temperature is not None else preset["temperature"],
+        # GCBC is AWR with β = 0: every recorded action weighs the same.
+        temperature=0.0 if cfg.learner == "gcbc" else temperature,
         max_weight=cfg.max_weight, discount=cfg.discount, tau=cfg.tau,
         q_lr=cfg.lr, v_lr=cfg.lr, actor_lr=cfg.lr, precision=cfg.precision,
     )
@@ -261,11 +287,12 @@ def build_transitions(obs: np.ndarray, actions: np.ndarray, rewards: np.ndarray,
 
 def save_policy(folder: Path, algo: IQL, obs_mean: np.ndarray, obs_std: np.ndarray,
                 noise: torch.Tensor, checkpoint_dir: Path | None, model, cfg: PolicyTrainConfig,
-                extra: dict[str, Any]) -> Path:
+                extra: dict[str, Any], planner_tensors: dict[str, torch.Tensor] | None = None) -> Path:
     """Write the self-contained policy folder (actor + normalisation + noise + encoder)."""
     config = {
         "policy_type": POLICY_TYPE,
-        "obs_layout": ["u", "goal_forward", "goal_left", "vx", "wz"],
+        "obs_layout": [("x, y, cos_yaw, sin_yaw" if extra.get("features") == "pose" else "u"),
+                       "goal_forward", "goal_left", "vx", "wz"],
         "obs_dim": algo.cfg.obs_dim, "action_dim": algo.cfg.action_dim,
         "hidden_dim": algo.cfg.hidden_dim, "num_layers": algo.cfg.num_layers,
         "num_samples": int(noise.shape[0]), "ddim_steps": cfg.ddim_steps,
@@ -278,6 +305,7 @@ def save_policy(folder: Path, algo: IQL, obs_mean: np.ndarray, obs_std: np.ndarr
     tensors.update(obs_mean=torch.as_tensor(obs_mean), obs_std=torch.as_tensor(obs_std), noise=noise,
                    state_weight=torch.full((state_dim,), state_w),
                    command_weight=torch.full((algo.cfg.action_dim,), command_w))
+    tensors.update({f"planner.{k}": v for k, v in (planner_tensors or {}).items()})
     with ckpt.atomic_path(folder) as tmp:
         tmp.mkdir(parents=True)
         ckpt.write_json(tmp / ckpt.CONFIG_JSON, config)
@@ -304,6 +332,32 @@ def save_training_checkpoint(folder: Path, algo: IQL, step: int, generator: torc
                         "generator": generator.get_state(), "history": history,
                         "torch_rng": torch.get_rng_state()},
     )
+
+
+def build_planner(cfg: PolicyTrainConfig, model, images: np.ndarray, pose: np.ndarray,
+                  episode_index: np.ndarray, frame_index: np.ndarray, device: str) -> dict[str, Any]:
+    """The graph learner's map: the place bank (unit-length trunk latents and their poses, at most
+    :data:`MAX_PLACES`) and the cell graph with its all-pairs distances (:mod:`lspe_offline.policy.planner`)."""
+    graph = build_place_graph(pose, episode_index, frame_index, cell=cfg.cell)
+    keep = np.linspace(0, len(images) - 1, min(len(images), MAX_PLACES)).round().astype(np.int64)
+    if cfg.features == "pose":  # privileged: the planner is handed the true pose, no bank needed
+        z = np.zeros((1, 1), np.float32)
+        keep = keep[:1]
+    else:
+        z = compute_trunk(model, images[keep] if len(keep) < len(images) else images, device=device,
+                          progress=cfg.progress)
+    mean, std = z.mean(0), z.std(0) + 1e-6
+    bank = (z - mean) / std
+    bank /= np.maximum(np.linalg.norm(bank, axis=1, keepdims=True), 1e-6)
+    t = lambda a: torch.as_tensor(np.ascontiguousarray(a), dtype=torch.float32)  # noqa: E731
+    tensors = {"bank": t(bank), "bank_pose": t(pose[keep, :3]), "feature_mean": t(mean),
+               "feature_std": t(std), "cell_xy": t(graph.cell_xy), "dist": t(graph.dist)}
+    connected = float((graph.dist < 1e8).mean())
+    log.info("graph learner: %d places, %d cells of %.2f m, %.0f%% of cell pairs connected",
+             len(keep), graph.num_cells, cfg.cell, 100 * connected)
+    return {"tensors": tensors, "config": {"k": cfg.places, "lookahead": cfg.lookahead},
+            "map": {"places": int(len(keep)), "cells": graph.num_cells, "cell": cfg.cell,
+                    "link": graph.link, "connected_pairs": connected}}
 
 
 # --- the loop ------------------------------------------------------------------------------
@@ -349,7 +403,14 @@ def train_policy(cfg: PolicyTrainConfig, dataset=None, model=None) -> dict[str, 
         body = state_w * before[:, :width] + command_w * before[:, width:]
     else:
         body = state_w * previous_state(recorded_state, episode_index, frame_index)
-    raw_obs = np.concatenate([u, np.asarray(dataset.goal, np.float32), body], axis=1)
+    pose = np.asarray(dataset.pose, np.float64)
+    if cfg.features == "pose" or cfg.learner == "graph":
+        if not np.isfinite(pose[:, :3]).all():
+            raise LspeError(f"{cfg.data}: the {cfg.learner} learner with {cfg.features} features needs "
+                            "odometry poses (observation.pose), and this dataset has none")
+    place = (pose_features(torch.as_tensor(pose, dtype=torch.float32)).numpy() if cfg.features == "pose"
+             else u)
+    raw_obs = np.concatenate([place, np.asarray(dataset.goal, np.float32), body], axis=1)
     obs_mean = raw_obs.mean(0).astype(np.float32)
     obs_std = (raw_obs.std(0) + 1e-3).astype(np.float32)
     obs = (raw_obs - obs_mean) / obs_std
@@ -360,8 +421,8 @@ def train_policy(cfg: PolicyTrainConfig, dataset=None, model=None) -> dict[str, 
         device)
     if len(data) == 0:
         raise LspeError(f"{cfg.data}: no usable transitions")
-    pose = np.asarray(dataset.pose, np.float64)
     hindsight = cfg.hindsight
+    horizon = cfg.hindsight_horizon or (GRAPH_HORIZON if cfg.learner == "graph" else 0)
     if hindsight > 0 and not np.isfinite(pose[:, :3]).all():
         log.warning("%s: no odometry poses (observation.pose), so no hindsight goals: the policy "
                     "learns from the recorded goals alone", cfg.data)
@@ -369,8 +430,11 @@ def train_policy(cfg: PolicyTrainConfig, dataset=None, model=None) -> dict[str, 
     if hindsight > 0:
         data.hindsight = HindsightGoals.build(
             pose, episode_index, frame_index, keep, next_rows, (rewards - task_reward)[keep],
-            u.shape[1], obs_mean, obs_std, hindsight, cfg.success_radius,
-            device)
+            place.shape[1], obs_mean, obs_std, hindsight, cfg.success_radius,
+            device, horizon=horizon)
+    planner = None
+    if cfg.learner == "graph":
+        planner = build_planner(cfg, model, images, pose, episode_index, frame_index, device)
 
     torch.manual_seed(cfg.seed)
     algo = IQL(iql_config(cfg, obs.shape[1])).to(device)
@@ -415,10 +479,13 @@ def train_policy(cfg: PolicyTrainConfig, dataset=None, model=None) -> dict[str, 
 
     save_policy(out / "policy", algo, obs_mean, obs_std, noise, checkpoint_dir, model, cfg,
                 {"state_feature": state_feature, "state_dim": int(body.shape[1]),
+                 "learner": cfg.learner, "features": cfg.features, "hindsight_horizon": horizon,
+                 **({"planner": planner["config"], "map": planner["map"]} if planner else {}),
                  "train": {"data": str(cfg.data), "rewards": reward_meta, "hindsight": hindsight,
                            "dataset_fingerprint": getattr(dataset, "fingerprint", None),
                            "checkpoint": str(checkpoint_dir) if checkpoint_dir else None,
-                           "iql": asdict(algo.cfg), "steps": step}})
+                           "iql": asdict(algo.cfg), "steps": step}},
+                planner["tensors"] if planner else None)
     result = {
         "start_value_first": history[0]["start_value"],
         "start_value_last": history[-1]["start_value"],

@@ -1,0 +1,186 @@
+"""The high level of the ``graph`` learner: where am I, where is the goal, which way to the next waypoint.
+
+A flat goal-conditioned value function has to rank actions by their effect on
+reaching a goal hundreds of steps away, and on a few dozen recorded runs those
+differences drown in noise (OGBench: flat GCIQL / GCIVL 4–22 % on pixel
+navigation, where planners over dataset states and hierarchical HIQL reach
+53–94 %). This module takes the topological-navigation route of ViNT / ReViND
+(Shah et al. 2023, 2022) and of SoRB (Eysenbach et al. 2019): the recorded runs
+themselves are the map.
+
+**The map** (built once, at ``train-policy`` time, from the recording):
+
+- *Places.* Every recorded frame's trunk latent z (normalised, unit length) with
+  the odometry pose it was recorded at: a bank the robot looks itself up in.
+- *Cells.* The floor is cut into ``cell`` m squares; a cell the robot visited is
+  a node, at the mean position of the frames recorded in it.
+- *Edges.* Two cells are joined when the recording drove from one to the other
+  (consecutive frames of a run), or when their mean positions are closer than
+  ``link`` m. The second rule cannot join cells on opposite sides of a wall:
+  recorded positions keep the robot's radius (0.3 m) from walls 0.2 m thick, so
+  positions on opposite sides are at least 0.8 m apart, and so are the means of
+  any two sets of them (each lies in its own half-plane). Edge length is the
+  distance between cell means; :func:`all_pairs_shortest` gives the geodesic
+  distance between every two cells (Floyd–Warshall, batched in torch).
+
+**Acting** (every control step, :class:`WaypointPlanner`, a pure tensor
+function, so it exports with the rest of the policy):
+
+1. *Localise.* The ``k`` places whose latent is most similar (cosine) to the
+   current frame's vote: position = their median, heading = their circular
+   mean. On a 40-run easy recording, held-out runs were localised to 0.14 m
+   median (0.13 m for the best match alone) and 1.9° of heading; 16 % of frames
+   were off by more than 1 m (a blank wall looks like another blank wall),
+   which the per-step re-planning rides out.
+2. *Goal.* The goal the robot is given in its own frame, put on the map through
+   the estimated pose, snapped to the nearest cell.
+3. *Waypoint.* Among the cells within ``lookahead`` m of the current cell along
+   the graph, the one with the shortest graph distance to the goal's cell: the
+   farthest point of the way that is still close by. Once the goal cell is within
+   the lookahead, the waypoint is the goal itself, exactly as given (so the last
+   metres do not depend on localisation).
+4. The waypoint, in the robot's frame (through the estimated pose), is the goal
+   of the low-level policy: a goal-conditioned IQL actor trained on hindsight
+   goals at most a few seconds ahead, where value differences stand out.
+
+With ``privileged`` poses (a diagnostic only, never deployed) step 1 is
+replaced by the true pose, which tells how much localisation costs.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from torch import nn
+
+INF = 1e9
+"""Graph distance of unconnected cells."""
+
+
+@dataclass
+class PlaceGraph:
+    """The map of a recording: visited cells, their geodesic distances, and each frame's cell."""
+
+    cell_xy: np.ndarray
+    """[C, 2] mean recorded position of each visited cell (m)."""
+    dist: np.ndarray
+    """[C, C] graph distance between cells (m); :data:`INF` where unconnected."""
+    frame_cell: np.ndarray
+    """[N] cell of every frame."""
+    cell: float
+    link: float
+
+    @property
+    def num_cells(self) -> int:
+        return len(self.cell_xy)
+
+
+def all_pairs_shortest(weights: torch.Tensor) -> torch.Tensor:
+    """Floyd–Warshall on a dense [C, C] weight matrix (INF = no edge), one vectorised pass per node."""
+    d = weights.clone()
+    for k in range(d.shape[0]):
+        d = torch.minimum(d, d[:, k:k + 1] + d[k:k + 1, :])
+    return d
+
+
+def build_place_graph(pose: np.ndarray, episode_index: np.ndarray, frame_index: np.ndarray,
+                      cell: float = 0.5, link: float = 0.75) -> PlaceGraph:
+    """Cells, edges and all-pairs graph distances of the recorded positions (see the module docstring)."""
+    xy = np.asarray(pose, dtype=np.float64)[:, :2]
+    keys = np.floor(xy / cell).astype(np.int64)
+    uniq, frame_cell = np.unique(keys, axis=0, return_inverse=True)
+    frame_cell = frame_cell.reshape(-1)
+    c = len(uniq)
+    counts = np.bincount(frame_cell, minlength=c).astype(np.float64)
+    cell_xy = np.stack([np.bincount(frame_cell, weights=xy[:, i], minlength=c) for i in range(2)], 1)
+    cell_xy /= counts[:, None]
+    w = np.full((c, c), INF)
+    np.fill_diagonal(w, 0.0)
+    gap = np.linalg.norm(cell_xy[:, None, :] - cell_xy[None, :, :], axis=-1)
+    near = gap < link
+    w[near] = gap[near]
+    order = np.lexsort((frame_index, episode_index))
+    a, b = frame_cell[order[:-1]], frame_cell[order[1:]]
+    same_run = episode_index[order[:-1]] == episode_index[order[1:]]
+    a, b = a[same_run], b[same_run]
+    w[a, b] = np.minimum(w[a, b], gap[a, b])
+    w[b, a] = np.minimum(w[b, a], gap[b, a])
+    dist = all_pairs_shortest(torch.from_numpy(w).float()).numpy()
+    dist[dist >= INF / 2] = INF
+    return PlaceGraph(cell_xy.astype(np.float32), dist.astype(np.float32), frame_cell.astype(np.int64),
+                      float(cell), float(link))
+
+
+def unit_rows(x: torch.Tensor, mean: torch.Tensor, std: torch.Tensor) -> torch.Tensor:
+    """Standardise by (mean, std), then scale every row to unit length (cosine similarity by dot product)."""
+    x = (x - mean) / std
+    return x / torch.linalg.vector_norm(x, dim=-1, keepdim=True).clamp_min(1e-6)
+
+
+def to_robot_frame(xy: torch.Tensor, pose: torch.Tensor) -> torch.Tensor:
+    """(forward, left) of the world points ``xy`` [B, 2] as seen from ``pose`` [B, 3]."""
+    dx, dy = xy[:, 0] - pose[:, 0], xy[:, 1] - pose[:, 1]
+    c, s = torch.cos(pose[:, 2]), torch.sin(pose[:, 2])
+    return torch.stack([c * dx + s * dy, -s * dx + c * dy], dim=1)
+
+
+def to_world(vec: torch.Tensor, pose: torch.Tensor) -> torch.Tensor:
+    """World (x, y) of the robot-frame vectors ``vec`` [B, 2] seen from ``pose`` [B, 3]."""
+    c, s = torch.cos(pose[:, 2]), torch.sin(pose[:, 2])
+    return torch.stack([pose[:, 0] + c * vec[:, 0] - s * vec[:, 1],
+                        pose[:, 1] + s * vec[:, 0] + c * vec[:, 1]], dim=1)
+
+
+class WaypointPlanner(nn.Module):
+    """(trunk latent z [B, dz], goal in the robot frame [B, 2]) → the waypoint in the robot frame [B, 2].
+
+    Also keeps the estimated pose and the chosen cell of the last call
+    (:attr:`last`), for replay. See the module docstring for the steps.
+    """
+
+    def __init__(self, bank: torch.Tensor, bank_pose: torch.Tensor, feature_mean: torch.Tensor,
+                 feature_std: torch.Tensor, cell_xy: torch.Tensor, dist: torch.Tensor,
+                 k: int = 5, lookahead: float = 1.5):
+        super().__init__()
+        self.register_buffer("bank", bank.float())
+        self.register_buffer("bank_pose", bank_pose.float())
+        self.register_buffer("feature_mean", feature_mean.float())
+        self.register_buffer("feature_std", feature_std.float())
+        self.register_buffer("cell_xy", cell_xy.float())
+        self.register_buffer("dist", dist.float())
+        self.k = int(min(k, len(bank)))
+        self.lookahead = float(lookahead)
+
+    def localise(self, z: torch.Tensor) -> torch.Tensor:
+        """Estimated pose (x, y, yaw) [B, 3]: the median position and circular-mean heading of the k
+        most similar recorded places."""
+        q = unit_rows(z.float(), self.feature_mean, self.feature_std)
+        top = (q @ self.bank.T).topk(self.k, dim=1).indices
+        votes = self.bank_pose[top]  # [B, k, 3]
+        xy = votes[..., :2].median(dim=1).values
+        yaw = torch.atan2(torch.sin(votes[..., 2]).mean(1), torch.cos(votes[..., 2]).mean(1))
+        return torch.cat([xy, yaw[:, None]], dim=1)
+
+    def nearest_cell(self, xy: torch.Tensor) -> torch.Tensor:
+        return torch.cdist(xy, self.cell_xy).argmin(dim=1)
+
+    def plan(self, pose: torch.Tensor, goal: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(waypoint in the robot frame [B, 2], waypoint cell [B], −1 where it is the goal itself)."""
+        here = self.nearest_cell(pose[:, :2])
+        there = self.nearest_cell(to_world(goal, pose))
+        from_here = self.dist[here]  # [B, C]
+        to_goal = self.dist[:, there].T  # [B, C]
+        reachable = from_here <= self.lookahead
+        cost = torch.where(reachable, to_goal, torch.full_like(to_goal, math.inf))
+        best = cost.argmin(dim=1)
+        waypoint = to_robot_frame(self.cell_xy[best], pose)
+        close = from_here.gather(1, there[:, None])[:, 0] <= self.lookahead
+        waypoint = torch.where(close[:, None], goal, waypoint)
+        return waypoint, torch.where(close, torch.full_like(best, -1), best)
+
+    def forward(self, z: torch.Tensor, goal: torch.Tensor) -> torch.Tensor:
+        waypoint, _ = self.plan(self.localise(z), goal)
+        return waypoint
