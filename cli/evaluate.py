@@ -1,4 +1,9 @@
-"""``lspe-offline evaluate --policy P --level L``: closed-loop metrics, heatmap and frames."""
+"""``lspe-offline evaluate --policy P --level L``: closed-loop metrics, heatmap, path map and frames.
+
+``--protocol target --layouts-of BAG`` evaluates in the building the bag was
+recorded in, from new start/goal pairs (the paper's real-robot protocol);
+the default ``heldout`` protocol drives in new layouts.
+"""
 
 from __future__ import annotations
 
@@ -12,9 +17,10 @@ from lspe_offline.evaluation.rollout import EvaluateConfig, evaluate, metrics_ta
 def register(subparsers) -> None:
     p = add_verb(subparsers, "evaluate",
                  "Drive a policy (or scripted:oracle|greedy|still|random) in closed loop on held-out "
-                 "layouts (or, --layouts-of BAG, those a simulated bag was recorded in): success "
-                 "rate, SPL, steps to goal, collisions, coverage; writes "
-                 "metrics.json, heatmap.png and frames.png.", EvaluateConfig)
+                 "layouts (or, --layouts-of BAG, those a simulated bag was recorded in; with "
+                 "--protocol target, from new start/goal pairs in that recorded building): success "
+                 "rate (also by doors between start and goal), SPL, steps to goal, collisions, "
+                 "coverage; writes metrics.json, heatmap.png, paths.png and frames.png.", EvaluateConfig)
     p.set_defaults(func=run)
 
 
@@ -22,8 +28,11 @@ def run(args: argparse.Namespace) -> int:
     cfg = resolve(EvaluateConfig, args)
     evaluation, paths = evaluate(cfg)
     where = cfg.env or f"LspeNav-v0 {cfg.level}"
-    which = f"in the layouts of {cfg.layouts_of}" if cfg.layouts_of else "held-out"
-    print(metrics_table(evaluation, f"{cfg.policy} on {where}, {len(evaluation.episodes)} {which} episodes"))
+    if cfg.protocol == "target":
+        which = f"target-protocol episodes (new start/goal pairs in the building of {cfg.layouts_of})"
+    else:
+        which = f"episodes in the layouts of {cfg.layouts_of}" if cfg.layouts_of else "held-out episodes"
+    print(metrics_table(evaluation, f"{cfg.policy} on {where}, {len(evaluation.episodes)} {which}"))
     for name, path in paths.items():
         print(f"{name:<12}  {path}")
     return 0

@@ -1,4 +1,9 @@
-"""``lspe-offline simulate``: record Go2-style MCAP bags in the bundled simulator."""
+"""``lspe-offline simulate``: record Go2-style MCAP bags in the bundled simulator.
+
+``--starts anywhere --layouts 1`` records one building all over (runs set down
+in any room, each with its own goal), the recording ``evaluate --protocol
+target`` evaluates in.
+"""
 
 from __future__ import annotations
 
@@ -11,7 +16,8 @@ from lspe_offline.sim.recorder import SimConfig, simulate
 
 def register(subparsers) -> None:
     p = add_verb(subparsers, "simulate",
-                 "record runs of a simulated Go2 in a procedural indoor layout as a ROS 2 MCAP bag",
+                 "record runs of a simulated Go2 in a procedural indoor layout as a ROS 2 MCAP bag "
+                 "(--starts anywhere: runs start in any room, each with its own goal)",
                  SimConfig)
     p.set_defaults(func=run)
 

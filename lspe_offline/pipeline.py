@@ -72,11 +72,18 @@ CURVE_JSON = "curve.json"
 
 @dataclasses.dataclass(frozen=True)
 class Method:
-    """A row of the comparison: which encoder the policy's features come from, which bonus."""
+    """A row of the comparison: which encoder the policy's features come from, which bonus, which learner.
+
+    ``learner`` None takes the config's (``learner``); ``features`` "pose" is the privileged diagnostic
+    (the true pose instead of u); ``beta_scale`` multiplies the config's β (−1 subtracts the bonus:
+    anti-exploration, as offline RL usually uses novelty; other values make the β sweep)."""
 
     label: str
     encoder: Literal["lspe", "mico"]
     bonus: Literal["lspe", "rnd", "icm", "none"]
+    learner: Literal["iql", "gcbc", "graph"] | None = None
+    features: Literal["latent", "pose"] = "latent"
+    beta_scale: float = 1.0
 
 
 METHODS: dict[str, Method] = {
@@ -86,6 +93,20 @@ METHODS: dict[str, Method] = {
     "rnd": Method("RND", "mico", "rnd"),
     "icm": Method("ICM", "mico", "icm"),
     "no_bonus": Method("no bonus", "mico", "none"),
+    # Reference rows: the same data and features, another learner or another use of the bonus.
+    "lspe_penalty": Method("LSPE, bonus as penalty (−β)", "lspe", "lspe", beta_scale=-1.0),
+    "lspe_beta_x0.1": Method("LSPE, β × 0.1", "lspe", "lspe", beta_scale=0.1),
+    "lspe_beta_x10": Method("LSPE, β × 10", "lspe", "lspe", beta_scale=10.0),
+    "lspe_flat": Method("LSPE · flat IQL", "lspe", "lspe", learner="iql"),
+    "no_bonus_flat": Method("no bonus · flat IQL", "mico", "none", learner="iql"),
+    "gcbc": Method("GCBC", "lspe", "none", learner="gcbc"),
+    # Privileged diagnostics: the true pose instead of u (never deployable).
+    "priv_iql": Method("flat IQL on the true pose (diagnostic)", "lspe", "none", learner="iql",
+                       features="pose"),
+    "priv_gcbc": Method("GCBC on the true pose (diagnostic)", "lspe", "none", learner="gcbc",
+                        features="pose"),
+    "priv_graph": Method("graph on the true pose (diagnostic)", "lspe", "none", learner="graph",
+                         features="pose"),
 }
 
 
@@ -101,6 +122,11 @@ class ScaleConfig:
     """Longest recorded run."""
     success_share: float = 0.5
     """Share of recorded runs that drive to the goal (the rest wander)."""
+    protocol: Literal["heldout", "target"] = "heldout"
+    """target: the paper's real-robot protocol, recorded runs and evaluation in one building (runs set
+    down anywhere in it; new start/goal pairs); heldout: evaluation in floor plans never recorded."""
+    learner: Literal["iql", "gcbc", "graph"] = "iql"
+    """The policy learner of the method rows (see ``train-policy --learner``)."""
     image_size: int = 64
     """Camera / encoder image side in pixels."""
     pretrain_steps: int = 150
@@ -146,8 +172,8 @@ class ScaleConfig:
 class PipelineConfig(ScaleConfig):
     """``lspe-offline run``: one method on one simulated dataset, sized to finish in minutes."""
 
-    method: Literal["lspe", "lspe_wo_erf", "lspe_w_msd", "rnd", "icm", "no_bonus"] = "lspe"
-    """Which row of the comparison to run (see the module docstring)."""
+    method: str = "lspe"
+    """Which row of the comparison to run: a key of :data:`METHODS` (see the module docstring)."""
     level: Literal["easy", "medium", "hard"] = "easy"
     """Simulator difficulty for both the training bags and the evaluation."""
     seed: int = 0
@@ -229,23 +255,28 @@ def dataset_step(cfg: PipelineConfig, root: Path) -> tuple[Path, dict[str, Any]]
     from lspe_offline.data.convert import ConvertConfig, convert
     from lspe_offline.sim import SimConfig, simulate
 
+    target = cfg.protocol == "target"
     sim_cfg = SimConfig(level=cfg.level, runs=cfg.runs, seed=cfg.seed, out=root / "sim" / "bags",
                         image_width=cfg.image_size, image_height=cfg.image_size,
-                        max_run_seconds=cfg.max_run_seconds, layouts=cfg.layouts,
-                        success_share=cfg.success_share)
+                        max_run_seconds=cfg.max_run_seconds, layouts=1 if target else cfg.layouts,
+                        success_share=cfg.success_share, starts="anywhere" if target else "layout")
 
     def simulate_work(folder: Path) -> dict[str, Any]:
         result = simulate(sim_cfg, progress=cfg.progress)
         return {"runs": len(result.runs), "steps": result.steps, "successes": result.successes,
-                "layout_seeds": sorted({r.layout_seed for r in result.runs})}
+                "layout_seeds": sorted({r.layout_seed for r in result.runs}),
+                "driving_minutes": result.steps / sim_cfg.cmd_hz / 60}
 
-    sim = step(root / "sim", "simulate", {"sim": plain_key(sim_cfg)}, simulate_work)
+    # starts is left out of the key while it holds its default, so earlier datasets stay reusable.
+    sim = step(root / "sim", "simulate", {"sim": plain_key(sim_cfg, () if target else ("starts",))},
+               simulate_work)
     conv_cfg = ConvertConfig(image_size=cfg.image_size, progress=cfg.progress)
     dataset = root / "convert" / "dataset"
 
     def convert_work(folder: Path) -> dict[str, Any]:
         report = convert(sim_cfg.out, dataset, conv_cfg)
-        return {"episodes": report.episodes, "frames": report.frames}
+        return {"episodes": report.episodes, "frames": report.frames,
+                "driving_minutes": sim.get("driving_minutes")}
 
     conv = step(root / "convert", "convert", {"convert": plain_key(conv_cfg), "sim": sim["fingerprint"]},
                 convert_work)
@@ -290,13 +321,15 @@ def curve_steps(total: int, points: int) -> list[int]:
 def method_steps(cfg: PipelineConfig, root: Path, method_name: str, dataset: Path,
                  pretrained: Path, pretrain_done: dict[str, Any]) -> dict[str, Any]:
     """Relabel, train the policy in stages, and evaluate each stage's policy."""
-    from lspe_offline.evaluation.rollout import EvaluateConfig, evaluate
+    from lspe_offline.evaluation.rollout import evaluate
     from lspe_offline.policy.train import PolicyTrainConfig, train_policy
     from lspe_offline.rewards.relabel import RelabelConfig, relabel
 
     method = METHODS[method_name]
     base = root / method_name
-    rel_cfg = RelabelConfig(data=dataset, checkpoint=pretrained, bonus=method.bonus, beta=cfg.beta,
+    learner = method.learner or cfg.learner
+    rel_cfg = RelabelConfig(data=dataset, checkpoint=pretrained, bonus=method.bonus,
+                            beta=method.beta_scale * cfg.beta, feature_seed=cfg.seed,
                             num_samples=cfg.num_samples, ddim_steps=cfg.ddim_steps,
                             steps=cfg.bonus_steps, out=base / "relabel" / "rewards", seed=cfg.seed,
                             device=cfg.device, cache_dir=root / "cache", progress=cfg.progress)
@@ -314,7 +347,8 @@ def method_steps(cfg: PipelineConfig, root: Path, method_name: str, dataset: Pat
     train_cfg = PolicyTrainConfig(data=dataset, checkpoint=pretrained, rewards=rel_cfg.out,
                                   out=base / "train", seed=cfg.seed, device=cfg.device,
                                   batch_size=cfg.policy_batch_size, hindsight=cfg.hindsight,
-                                  state_feature=cfg.state_feature,
+                                  state_feature=cfg.state_feature, learner=learner,
+                                  features=method.features,
                                   num_samples=cfg.num_samples,
                                   ddim_steps=cfg.ddim_steps, feature_seed=cfg.seed,
                                   cache_dir=root / "cache", feature_cache_dir=root / "cache" / "features",
@@ -333,18 +367,17 @@ def method_steps(cfg: PipelineConfig, root: Path, method_name: str, dataset: Pat
             with atomic_path(kept) as tmp:
                 shutil.copytree(folder / "policy", tmp)
         return {"stages": stages, "updates_per_second": result.get("updates_per_second"),
-                "start_value_last": result.get("start_value_last")}
+                "start_value_last": result.get("start_value_last"),
+                "return_decomposition": result.get("return_decomposition")}
 
     train = step(base / "train", f"train-policy {method_name}",
                  {"train": plain_key(train_cfg, ("data", "checkpoint", "rewards", "steps",
                                               "save_every", "log_every", "resume")),
                   "stages": stages, "relabel": rel["fingerprint"]}, train_work, keep_partial=True)
 
-    eval_cfg = EvaluateConfig(level=cfg.level, episodes=cfg.eval_episodes, seed=cfg.seed,
-                              max_steps=cfg.eval_max_steps, num_envs=cfg.num_envs, device=cfg.device,
-                              threads=cfg.threads, progress=cfg.progress)
+    eval_cfg = evaluate_config(cfg, root)
 
-    train_layouts_cfg = dataclasses.replace(eval_cfg, episodes=cfg.train_layout_episodes,
+    train_layouts_cfg = dataclasses.replace(eval_cfg, episodes=cfg.train_layout_episodes, protocol="heldout",
                                             layouts_of=str(root / "sim" / "bags"))
 
     def evaluate_work(folder: Path) -> dict[str, Any]:
@@ -369,16 +402,37 @@ def method_steps(cfg: PipelineConfig, root: Path, method_name: str, dataset: Pat
                 pictures=False)[0].summary
         return done
 
-    # layouts_of is always empty here: left out so that keys made before the field existed still match.
-    ev_key = {"evaluate": plain_key(eval_cfg, ("policy", "layouts_of")), "train": train["fingerprint"]}
+    # layouts_of is the dataset's own bag (target protocol) or empty: not a setting, left out of the key.
+    ev_key = {"evaluate": plain_key(eval_cfg, ("policy", "layouts_of", *_DEFAULT_PROTOCOL(eval_cfg))),
+              "train": train["fingerprint"]}
     if cfg.train_layout_episodes:  # absent otherwise, so earlier runs' evaluations stay reusable
         ev_key["train_layouts"] = cfg.train_layout_episodes
     ev = step(base / "evaluate", f"evaluate {method_name}", ev_key, evaluate_work, keep_partial=True)
     return {"method": method_name, "label": method.label, "encoder": method.encoder,
             "bonus": method.bonus, "summary": ev["summary"], "curve": ev["curve"],
             "train_layouts": ev.get("train_layouts"),
+            "learner": learner, "features": method.features, "beta": rel_cfg.beta,
+            "return_decomposition": train.get("return_decomposition"),
             "seconds": {"relabel": rel["seconds"], "train": train["seconds"], "evaluate": ev["seconds"]},
             "policy": str(base / "train" / "policy"), "evaluation": str(base / "evaluate")}
+
+
+def _DEFAULT_PROTOCOL(eval_cfg) -> tuple[str, ...]:
+    """Key fields left out when they hold their defaults, so that earlier runs' keys still match."""
+    return ("protocol",) if eval_cfg.protocol == "heldout" else ()
+
+
+def evaluate_config(cfg: ScaleConfig, root: Path, level: str | None = None, seed: int | None = None):
+    """The evaluation every row of (level, seed) gets: held-out layouts, or the target protocol's new
+    start/goal pairs in the building the dataset under ``root`` was recorded in."""
+    from lspe_offline.evaluation.rollout import EvaluateConfig
+
+    target = cfg.protocol == "target"
+    return EvaluateConfig(level=level or cfg.level, episodes=cfg.eval_episodes,
+                          seed=cfg.seed if seed is None else seed, max_steps=cfg.eval_max_steps,
+                          num_envs=cfg.num_envs, device=cfg.device, threads=cfg.threads,
+                          progress=cfg.progress, protocol=cfg.protocol,
+                          layouts_of=str(root / "sim" / "bags") if target else "")
 
 
 def run_methods(cfg: PipelineConfig, methods: list[str], root: Path | None = None) -> dict[str, Any]:
@@ -403,7 +457,8 @@ def run_methods(cfg: PipelineConfig, methods: list[str], root: Path | None = Non
         folder, done = pretrained[encoder]
         results[name] = method_steps(cfg, root, name, dataset, folder, done)
     return {"level": cfg.level, "seed": cfg.seed, "root": str(root), "dataset": str(dataset),
-            "methods": results, "seconds": time.perf_counter() - started}
+            "driving_minutes": conv.get("driving_minutes"), "methods": results,
+            "seconds": time.perf_counter() - started}
 
 
 def run_pipeline(cfg: PipelineConfig) -> dict[str, Any]:

@@ -22,6 +22,8 @@ from lspe_offline.pipeline import DONE_JSON, METHODS, curve_steps, step
 
 REPO = Path(__file__).resolve().parents[1]
 SMOKE = REPO / "bench" / "configs" / "smoke.yaml"
+TARGET = REPO / "bench" / "configs" / "target.yaml"
+QUICK = REPO / "bench" / "configs" / "quick.yaml"
 PAPER = REPO / "bench" / "configs" / "paper.yaml"
 
 
@@ -95,10 +97,18 @@ def test_table_is_mean_and_sample_std_over_seeds():
 
 
 def test_configs_in_the_repo_load_and_cover_the_comparison():
-    for path in (SMOKE, PAPER):
+    paper_rows = {"lspe", "lspe_wo_erf", "lspe_w_msd", "rnd", "icm", "no_bonus"}
+    for path in (SMOKE, PAPER, TARGET, QUICK):
         cfg = from_dict(BenchmarkConfig, load_yaml(path), source=str(path))
         check(cfg)
-        assert set(cfg.methods) == set(METHODS)
+        assert paper_rows <= set(cfg.methods) or path == QUICK, path
+    target = from_dict(BenchmarkConfig, load_yaml(TARGET))
+    assert set(target.methods) == set(METHODS)  # every row, the diagnostics included
+    assert target.protocol == "target" and target.eval_episodes >= 50 and len(target.seeds) >= 3
+    assert target.num_samples == 8 and target.ddim_steps == 10  # DESIGN.md's M and DDIM steps
+    quick = from_dict(BenchmarkConfig, load_yaml(QUICK))
+    assert {"lspe", "no_bonus", "gcbc"} <= set(quick.methods) and "greedy" in quick.references
+    assert quick.levels == ["easy"] and len(quick.seeds) == 3 and quick.protocol == "target"
     paper = from_dict(BenchmarkConfig, load_yaml(PAPER))
     assert len(paper.seeds) >= 3 and set(paper.levels) == {"easy", "medium", "hard"}
     with pytest.raises(LspeError, match="methods"):
@@ -111,14 +121,23 @@ def test_smoke_benchmark_writes_all_four_artifacts_and_resumes(tmp_path):
     cfg = from_dict(BenchmarkConfig, data)
     result = run_benchmark(cfg)
     paths = result["paths"]
-    for name in ("results", "markdown", "bars", "learning_curve"):
+    for name in ("results", "markdown", "bars", "learning_curve", "data_curve", "paths_easy"):
         assert paths[name].is_file(), name
-    for name in ("bars", "learning_curve"):
+    for name in ("bars", "learning_curve", "data_curve", "paths_easy"):
         assert cv2.imread(str(paths[name])) is not None
     results = json.loads(paths["results"].read_text())
+    assert results["config"]["protocol"] == "target"
     rows = {r["row"] for r in results["runs"]}
     assert set(cfg.methods) <= rows and "scripted:oracle" in rows
-    assert len(results["runs"]) == len(cfg.seeds) * (len(cfg.methods) + len(cfg.references))
+    data_rows = len(cfg.data_minutes) * len(cfg.data_methods)
+    assert len(results["runs"]) == len(cfg.seeds) * (len(cfg.methods) + len(cfg.references) + data_rows)
+    # Target protocol: every row is measured on the same new pairs in the recorded building.
+    for run in results["runs"]:
+        if run["row"] in METHODS:
+            metrics = json.loads((Path(run["evaluation"]) / "metrics.json").read_text())
+            assert metrics["protocol"] == "target" and len(metrics["pairs"]) == cfg.eval_episodes
+    learners = {r["row"]: r["learner"] for r in results["runs"] if r["row"] in METHODS}
+    assert learners["lspe"] == "graph" and learners["lspe_flat"] == "iql" and learners["gcbc"] == "gcbc"
     assert all(len(r["curve"]) == cfg.curve_points for r in results["runs"] if r["row"] in METHODS)
     assert all(r["train_layouts"]["success_rate"] is not None for r in results["runs"] if r["row"] in METHODS)
     # The oracle on the same held-out layouts is the plumbing's sanity check: it must succeed.
@@ -126,6 +145,8 @@ def test_smoke_benchmark_writes_all_four_artifacts_and_resumes(tmp_path):
     table = paths["markdown"].read_text()
     assert all(METHODS[m].label in table for m in cfg.methods)
     assert "## Success in the training layouts" in table
+    assert "## Success by doors" in table and "## What the return is about" in table
+    assert "## Success against recorded driving time" in table
     evaluation = Path(results["runs"][0]["evaluation"])
     assert (evaluation / "heatmap.png").is_file() and (evaluation / "metrics.json").is_file()
 

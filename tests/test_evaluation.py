@@ -84,6 +84,20 @@ def test_summary_means_and_steps_to_goal_over_successes_only():
     assert s["collision_rate"] == pytest.approx(3 / 40)
     assert s["coverage"] == pytest.approx((0.5 + 0.25) / 2)
     assert summarize([bad])["steps_to_goal"] is None
+    assert s["success_by_doors"] == {}  # no episode knows its doors
+
+
+def test_success_by_doors_buckets_only_the_door_counts_that_occur():
+    grid = CoverageGrid.from_mask(np.ones((2, 2), bool), (0.0, 0.0), 1.0)
+    xy = np.array([[0.5, 0.5], [1.5, 0.5]])
+    eps = [episode_result(i, 0, ok, xy, 1.0, 0, grid, steps=5, doors=d, max_steps=50)
+           for i, (ok, d) in enumerate([(True, 0), (False, 1), (True, 1), (True, 1), (False, 3), (True, 5)])]
+    by = summarize(eps)["success_by_doors"]
+    assert list(by) == ["0", "1", "3+"]
+    assert by["0"] == {"episodes": 1, "success_rate": 1.0}
+    assert by["1"] == {"episodes": 3, "success_rate": pytest.approx(2 / 3)}
+    assert by["3+"] == {"episodes": 2, "success_rate": 0.5}
+    assert eps[0].to_dict()["doors"] == 0 and eps[0].to_dict()["max_steps"] == 50
 
 
 def test_goal_in_robot_frame_and_body_velocity():
@@ -125,6 +139,16 @@ def test_oracle_reaches_easy_goals_with_spl_near_one(tmp_path):
     assert metrics["summary"]["success_rate"] == 1.0
     assert len(metrics["episodes"]) == 3
     assert min(metrics["layout_seeds"]) >= EVAL_SEED_BASE
+    # The held-out protocol: each layout's own start and goal, the doors between their rooms.
+    assert metrics["protocol"] == "heldout"
+    for ep, row, pair in zip(evaluation.episodes, metrics["episodes"], metrics["pairs"]):
+        lay = ep.layout
+        assert row["doors"] == pair["doors"] == lay.room_hops(lay.start_room)[lay.goal_room] >= 1
+        assert row["max_steps"] == pair["max_steps"] == cfg.max_steps
+        assert pair["goal"] == pytest.approx(list(lay.goal)) and pair["start"] == pytest.approx(list(lay.start))
+    assert sum(r["episodes"] for r in s["success_by_doors"].values()) == 3
+    picture = cv2.imread(str(paths["paths"]))
+    assert paths["paths"].name == "paths.png" and picture is not None and picture.shape[1] > 3 * 200
     assert (tmp_path / "config.yaml").is_file()
     heat = cv2.imread(str(paths["heatmap"]))
     assert heat is not None and heat.shape[0] > 100 and heat.shape[1] > 3 * 100

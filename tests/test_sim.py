@@ -169,6 +169,52 @@ def test_sim_bag_fixture(sim_bag) -> None:
     assert any(r.success for r in sim_bag.runs), "no run of the shared fixture reaches its goal"
 
 
+def test_runs_can_start_anywhere_in_one_building(tmp_path: Path) -> None:
+    """starts="anywhere": any room, any heading, each run its own goal in another room; seeded."""
+    import hashlib
+
+    opts = {"level": "easy", "runs": 8, "seed": 3, "layouts": 1, "max_run_seconds": 2.0,
+            "image_width": 32, "image_height": 32}
+    result = simulate(SimConfig(out=tmp_path / "a.mcap", starts="anywhere", **opts), progress=False)
+    lay = generate_layout("easy", result.runs[0].layout_seed)
+    start_rooms = [lay.room_at(*r.pose[0, :2]) for r in result.runs]
+    goal_rooms = [lay.room_at(*r.goal) for r in result.runs]
+    assert len(set(start_rooms)) >= 3 and len(set(goal_rooms)) >= 3
+    assert all(a != b for a, b in zip(start_rooms, goal_rooms))
+    assert len({round(r.pose[0, 2], 6) for r in result.runs}) == 8
+    for r, room in zip(result.runs, start_rooms):
+        assert lay.rooms[room].contains(*r.pose[0, :2], margin=lay.inset - 1e-9)
+    events = [json.loads(m.decoded.data) for m in read_all(result.path)[topics.EPISODE]]
+    for e, r in zip([e for e in events if e["event"] == "start"], result.runs):
+        assert e["start"] == pytest.approx(list(r.pose[0])) and e["goal"] == pytest.approx(list(r.goal))
+    # The same config through the command line records the same bytes.
+    flags = [x for k, v in opts.items() for x in (f"--{k.replace('_', '-')}", str(v))]
+    assert main(["simulate", *flags, "--starts", "anywhere", "--out", str(tmp_path / "b.mcap")]) == 0
+    digest = [hashlib.sha256((tmp_path / n).read_bytes()).hexdigest() for n in ("a.mcap", "b.mcap")]
+    assert digest[0] == digest[1]
+    # The default keeps every run at the layout's start, driving for the layout's goal.
+    assert SimConfig().starts == "layout"
+    layout_mode = simulate(SimConfig(out=tmp_path / "c.mcap", **opts), progress=False)
+    for r in layout_mode.runs:
+        assert np.all(np.abs(r.pose[0, :2] - np.array(lay.start[:2])) <= 0.3) and r.goal == lay.goal
+    with pytest.raises(LspeError, match="starts"):
+        simulate(SimConfig(out=tmp_path / "d.mcap", starts="nowhere"))
+
+
+def test_wandering_avoids_the_goal_room_only_where_runs_share_it() -> None:
+    from lspe_offline.sim.behaviour import Operator
+
+    lay = generate_layout("medium", 4)
+    for avoid in (True, False):
+        op = Operator(lay, np.array(lay.goal), np.random.default_rng(0), to_goal=False,
+                      avoid_goal_room=avoid)
+        here = np.array(lay.rooms[lay.goal_room].center + (0.0,))
+        visited = {op._wander_room(np.array(lay.rooms[r].center + (0.0,))) for r in range(len(lay.rooms))
+                   for _ in range(30)} | {op._wander_room(here) for _ in range(30)}
+        assert (lay.goal_room in visited) != avoid
+        assert len(visited) >= len(lay.rooms) - 1
+
+
 # --- layouts ------------------------------------------------------------------------------
 
 

@@ -4,7 +4,9 @@
 out: runs/bench-smoke
 levels: [easy]
 seeds: [0, 1]
-methods: [lspe, lspe_wo_erf, lspe_w_msd, rnd, icm, no_bonus]
+protocol: target
+learner: graph
+methods: [lspe, lspe_wo_erf, lspe_w_msd, rnd, icm, no_bonus, lspe_penalty, lspe_flat, gcbc, priv_graph]
 references: [oracle, random]
 runs: 4
 layouts: 2
@@ -21,4 +23,6 @@ curve_points: 2
 eval_episodes: 2
 train_layout_episodes: 1
 eval_max_steps: 250
+data_minutes: [0.5]
+data_methods: [lspe]
 num_envs: 2

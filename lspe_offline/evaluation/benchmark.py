@@ -26,6 +26,7 @@ import dataclasses
 import datetime as _dt
 import logging
 import platform
+import shutil
 import time
 from pathlib import Path
 from typing import Any
@@ -36,8 +37,16 @@ from lspe_offline.checkpoint import atomic_path, write_json
 from lspe_offline.config import save_config, to_dict
 from lspe_offline.errors import LspeError
 from lspe_offline.evaluation import plots
-from lspe_offline.pipeline import (METHODS, PipelineConfig, ScaleConfig, check_scale, plain_key, run_methods,
-                                   step)
+from lspe_offline.pipeline import (
+    METHODS,
+    PipelineConfig,
+    ScaleConfig,
+    check_scale,
+    evaluate_config,
+    plain_key,
+    run_methods,
+    step,
+)
 
 log = logging.getLogger(__name__)
 
@@ -45,7 +54,9 @@ LEVEL_NAMES = ("easy", "medium", "hard")
 REFERENCES = {"oracle": "oracle (shortest path)", "greedy": "greedy (goal vector only)", "random": "random",
               "still": "still"}
 METRICS = (("success_rate", "Success rate (%)", 100.0), ("spl", "SPL (%)", 100.0),
+           ("collision_rate", "Collisions (% of steps)", 100.0),
            ("coverage", "Coverage of the free floor (%)", 100.0))
+DOOR_KEYS = ("0", "1", "2", "3+")
 
 
 @dataclasses.dataclass
@@ -62,12 +73,19 @@ class BenchmarkConfig(ScaleConfig):
     """Methods to compare: lspe, lspe_wo_erf, lspe_w_msd, rnd, icm, no_bonus."""
     references: list[str] = dataclasses.field(default_factory=lambda: ["oracle", "random"])
     """Scripted reference rows on the same layouts: oracle, greedy, random, still."""
+    data_minutes: list[float] = dataclasses.field(default_factory=list)
+    """Recorded driving time (minutes) of the datasets of the data curve: success against how much was
+    recorded, on the first level, for ``data_methods``; empty skips it. Each is its own recording
+    (``runs`` scaled to the minutes, same run length)."""
+    data_methods: list[str] = dataclasses.field(default_factory=lambda: ["lspe", "no_bonus"])
+    """Methods of the data curve."""
 
 
 def check(cfg: BenchmarkConfig) -> None:
     """Raise :class:`LspeError` naming the first field that cannot work."""
     for name, values, known in (("levels", cfg.levels, LEVEL_NAMES), ("methods", cfg.methods, METHODS),
-                                ("references", cfg.references, REFERENCES)):
+                                ("references", cfg.references, REFERENCES),
+                                ("data_methods", cfg.data_methods, METHODS)):
         bad = [v for v in values if v not in known]
         if bad:
             raise LspeError(f"benchmark config field '{name}': unknown {', '.join(map(str, bad))}; "
@@ -77,6 +95,8 @@ def check(cfg: BenchmarkConfig) -> None:
     check_scale(cfg)
     if len(set(cfg.seeds)) != len(cfg.seeds):
         raise LspeError(f"benchmark config field 'seeds': repeated seed in {cfg.seeds}")
+    if any(m <= 0 for m in cfg.data_minutes):
+        raise LspeError(f"benchmark config field 'data_minutes': minutes must be positive, got {cfg.data_minutes}")
 
 
 def _mean_std(values: list[float]) -> tuple[float, float, int]:
@@ -89,16 +109,16 @@ def _mean_std(values: list[float]) -> tuple[float, float, int]:
 
 def reference_rows(cfg: BenchmarkConfig, level: str, seed: int, root: Path) -> dict[str, dict[str, Any]]:
     """Scripted policies on the held-out layouts of (level, seed); reused when measured alike."""
-    from lspe_offline.evaluation.rollout import EvaluateConfig, evaluate
+    from lspe_offline.evaluation.rollout import evaluate
 
     rows = {}
+    base = evaluate_config(cfg, root, level, seed)
     for name in cfg.references:
-        ev_cfg = EvaluateConfig(policy=f"scripted:{name}", level=level, episodes=cfg.eval_episodes,
-                                seed=seed, out=root / "reference" / name, image_size=cfg.image_size,
-                                max_steps=cfg.eval_max_steps, num_envs=cfg.num_envs,
-                                threads=cfg.threads, progress=cfg.progress)
-        # layouts_of is always empty for references (held-out layouts): not part of the key.
-        done = step(ev_cfg.out, f"reference {name}", {"evaluate": plain_key(ev_cfg, ("layouts_of",))},
+        ev_cfg = dataclasses.replace(base, policy=f"scripted:{name}", out=root / "reference" / name,
+                                     image_size=cfg.image_size)
+        # layouts_of is the dataset's own bag or empty: not part of the key (nor a default protocol).
+        drop = ("layouts_of",) + (("protocol",) if cfg.protocol == "heldout" else ())
+        done = step(ev_cfg.out, f"reference {name}", {"evaluate": plain_key(ev_cfg, drop)},
                     lambda folder, c=ev_cfg: {"summary": evaluate(c)[0].summary})
         rows[name] = done["summary"]
     return rows
@@ -129,7 +149,25 @@ def aggregate(cfg: BenchmarkConfig, runs: list[dict[str, Any]]) -> dict[str, Any
     train_layouts = {row: {lv: _mean_std([r["train_layouts"]["success_rate"] for r in runs
                                           if r["row"] == row and r["level"] == lv and r.get("train_layouts")])
                            for lv in cfg.levels} for row in cfg.methods}
-    return {"table": table, "curves": curves, "train_layouts": train_layouts}
+    doors = {row: {lv: {key: _mean_std([r["summary"].get("success_by_doors", {}).get(key, {}).get("success_rate")
+                                        for r in runs if r["row"] == row and r["level"] == lv])
+                        for key in DOOR_KEYS} for lv in cfg.levels} for row in rows}
+    decomposition = {row: {lv: {part: _mean_std([(r.get("return_decomposition") or {}).get(part)
+                                                 for r in runs if r["row"] == row and r["level"] == lv])
+                                for part in ("start_goal", "start_bonus", "goal_share")}
+                           for lv in cfg.levels} for row in cfg.methods}
+    data_curve: dict[str, list[tuple[float, float, float, int]]] = {}
+    for method in cfg.data_methods:
+        points = []
+        for minutes in cfg.data_minutes:
+            mean, std, n = _mean_std([r["summary"]["success_rate"] for r in runs
+                                      if r["row"] == f"data:{minutes:g}:{method}"])
+            if n:
+                points.append((float(minutes), mean, std, n))
+        if points:
+            data_curve[METHODS[method].label] = points
+    return {"table": table, "curves": curves, "train_layouts": train_layouts, "doors": doors,
+            "decomposition": decomposition, "data_curve": data_curve}
 
 
 def row_label(row: str) -> str:
@@ -144,8 +182,15 @@ def markdown(cfg: BenchmarkConfig, agg: dict[str, Any], seconds: float, command:
              "",
              (f"Made {_dt.date.today().isoformat()} by `{command}` in {seconds / 60:.1f} min "
              f"({platform.machine()}, {platform.python_version()}). Mean ± std over seeds "
-             f"{', '.join(map(str, cfg.seeds))}; each seed is {cfg.eval_episodes} held-out layouts "
-             f"(never in the training bags), {cfg.eval_max_steps} control steps each."),
+             f"{', '.join(map(str, cfg.seeds))}; "
+             + (f"**target-domain protocol**: per level and seed one building, {cfg.runs} recorded runs "
+                f"of up to {cfg.max_run_seconds:g} s set down anywhere in it, and {cfg.eval_episodes} new "
+                f"start/goal pairs there per seed (seeded apart from the recorder, distinct, none a "
+                f"recorded run's, most across rooms), each with a step limit from its shortest path "
+                f"(at most {cfg.eval_max_steps})." if cfg.protocol == "target" else
+                f"each seed is {cfg.eval_episodes} held-out layouts (never in the training bags), "
+                f"{cfg.eval_max_steps} control steps each.")
+             + f" Learner of the method rows: `{cfg.learner}`; β = {cfg.beta:g}."),
              ""]
     for key, title, scale in METRICS:
         lines += [f"## {title}", "", "| method | " + " | ".join(cfg.levels) + " |",
@@ -158,16 +203,50 @@ def markdown(cfg: BenchmarkConfig, agg: dict[str, Any], seconds: float, command:
             lines.append(f"| {row_label(row)} | " + " | ".join(cells) + " |")
         lines.append("")
     if any(n for per_level in agg.get("train_layouts", {}).values() for _, _, n in per_level.values()):
-        lines += [f"## Success in the training layouts (%): a sanity row, {cfg.train_layout_episodes} "
-                  f"episodes each", "",
-                  "Not a result: the layouts the recorded runs went through (start poses differ). A "
+        lines += [(f"## Success in the training layouts (%): a sanity row, {cfg.train_layout_episodes} "
+                  f"episodes each"), "",
+                  ("Not a result: the layouts the recorded runs went through (start poses differ). A "
                   "method low here has not fit its own data; one high here and low above does not "
-                  "generalise to new floor plans.", "",
+                  "generalise to new floor plans."), "",
                   "| method | " + " | ".join(cfg.levels) + " |", "|---|" + "---|" * len(cfg.levels)]
         for row, per_level in agg["train_layouts"].items():
             cells = ["n/a" if per_level[lv][2] == 0
                      else f"{100 * per_level[lv][0]:.1f} ± {100 * per_level[lv][1]:.1f}" for lv in cfg.levels]
             lines.append(f"| {row_label(row)} | " + " | ".join(cells) + " |")
+        lines.append("")
+    if any(n for per in agg["doors"].values() for lv in per.values() for _, _, n in lv.values()):
+        lines += ["## Success by doors between start and goal (%)", "",
+                  "| method | " + " | ".join(f"{lv} {k}" for lv in cfg.levels for k in DOOR_KEYS) + " |",
+                  "|---|" + "---|" * (len(cfg.levels) * len(DOOR_KEYS))]
+        for row, per_level in agg["doors"].items():
+            cells = ["–" if per_level[lv][k][2] == 0 else f"{100 * per_level[lv][k][0]:.0f}"
+                     for lv in cfg.levels for k in DOOR_KEYS]
+            lines.append(f"| {row_label(row)} | " + " | ".join(cells) + " |")
+        lines.append("")
+    if any(n for per in agg["decomposition"].values() for lv in per.values() for _, _, n in lv.values()):
+        lines += ["## What the return is about: goal vs bonus, from episode starts", "",
+                  ("Monte Carlo over each learner's own hindsight goals: the discounted goal reward "
+                  "γ^(k−1) and the discounted bonus collected on the way; goal share = goal / (goal + "
+                  "|bonus|) over all transitions."), "",
+                  "| method | " + " | ".join(f"{lv} goal | {lv} bonus | {lv} share" for lv in cfg.levels) + " |",
+                  "|---|" + "---|" * (3 * len(cfg.levels))]
+        for row, per_level in agg["decomposition"].items():
+            cells = []
+            for lv in cfg.levels:
+                for part in ("start_goal", "start_bonus", "goal_share"):
+                    mean, _, n = per_level[lv][part]
+                    cells.append("–" if n == 0 else f"{mean:.3f}")
+            lines.append(f"| {row_label(row)} | " + " | ".join(cells) + " |")
+        lines.append("")
+    if agg["data_curve"]:
+        lines += [f"## Success against recorded driving time ({cfg.levels[0]}, %)", "",
+                  "| method | " + " | ".join(f"{m:g} min" for m in cfg.data_minutes) + " |",
+                  "|---|" + "---|" * len(cfg.data_minutes)]
+        for label, points in agg["data_curve"].items():
+            by = {m: (mean, std) for m, mean, std, _ in points}
+            lines.append(f"| {label} | " + " | ".join(
+                f"{100 * by[m][0]:.1f} ± {100 * by[m][1]:.1f}" if m in by else "–" for m in cfg.data_minutes)
+                + " |")
         lines.append("")
     sizes = {k: v for k, v in to_dict(cfg).items() if k in {f.name for f in dataclasses.fields(ScaleConfig)}}
     lines += ["## Sizes", "", "```", *(f"{k}: {v}" for k, v in sizes.items()), "```", ""]
@@ -195,6 +274,17 @@ def write_results(cfg: BenchmarkConfig, runs: list[dict[str, Any]], seconds: flo
             for row, levels in agg["table"].items()}
     plots.bar_chart(bars, paths["bars"], title="success rate on held-out layouts (mean ± std over seeds)")
     plots.learning_curve(agg["curves"], paths["learning_curve"])
+    if agg["data_curve"]:
+        paths["data_curve"] = plots.learning_curve(
+            {cfg.levels[0]: {k: [(m, mean, std) for m, mean, std, _ in v] for k, v in agg["data_curve"].items()}},
+            out / "data_curve.png", xlabel="recorded driving (min)")
+    # The floor plan with the evaluation paths of the first method, first seed, per level.
+    for level in cfg.levels:
+        first = [r for r in runs if r["row"] == cfg.methods[0] and r["level"] == level]
+        source = Path(first[0]["evaluation"]) / "paths.png" if first and first[0].get("evaluation") else None
+        if source is not None and source.is_file():
+            paths[f"paths_{level}"] = out / f"paths-{level}.png"
+            shutil.copyfile(source, paths[f"paths_{level}"])
     return paths
 
 
@@ -217,11 +307,26 @@ def run_benchmark(cfg: BenchmarkConfig, command: str = "lspe-offline benchmark")
         for name, row in result["methods"].items():
             runs.append({"row": name, "level": level, "seed": seed, "summary": row["summary"],
                          "curve": row["curve"], "seconds": row["seconds"], "evaluation": row["evaluation"],
-                         "train_layouts": row.get("train_layouts")})
+                         "train_layouts": row.get("train_layouts"), "learner": row.get("learner"),
+                         "return_decomposition": row.get("return_decomposition"),
+                         "driving_minutes": result.get("driving_minutes")})
         for name, summary in reference_rows(cfg, level, seed, root).items():
             runs.append({"row": f"scripted:{name}", "level": level, "seed": seed, "summary": summary,
                          "curve": []})
         paths = write_results(cfg, runs, time.perf_counter() - started, command)
+    for seed in cfg.seeds if cfg.data_minutes else []:
+        for minutes in cfg.data_minutes:
+            level = cfg.levels[0]
+            root = out / level / f"seed-{seed}" / f"data-{minutes:g}min"
+            runs_needed = max(1, round(minutes * 60 / cfg.max_run_seconds))
+            pipe_cfg = PipelineConfig(**{**sizes, "runs": runs_needed}, method=cfg.data_methods[0],
+                                      level=level, seed=seed, out=root)
+            result = run_methods(pipe_cfg, list(cfg.data_methods), root)
+            for name, row in result["methods"].items():
+                runs.append({"row": f"data:{minutes:g}:{name}", "level": level, "seed": seed,
+                             "summary": row["summary"], "curve": [], "seconds": row["seconds"],
+                             "driving_minutes": result.get("driving_minutes")})
+            paths = write_results(cfg, runs, time.perf_counter() - started, command)
     seconds = time.perf_counter() - started
     paths = write_results(cfg, runs, seconds, command)
     log.info("benchmark done in %.1f min: %s", seconds / 60, paths["markdown"])

@@ -9,6 +9,9 @@ embodied-navigation ones:
   start to goal and ``p`` the length of the path the robot drove.
 - **Coverage**: the share of the floor's free cells the robot's position passed
   through (the quantity the paper's Fig. 1b calls "explored rate" and Fig. 2 draws).
+- **Success by doors**: the success rate of the episodes whose start and goal
+  are 0, 1, 2 and 3 or more doors apart on the layout's door graph; a policy that
+  only reaches goals in sight of its start shows it there.
 """
 
 from __future__ import annotations
@@ -168,6 +171,10 @@ class EpisodeResult:
     """Success weighted by path length."""
     return_: float = 0.0
     """Sum of the environment's rewards."""
+    doors: int | None = None
+    """Doors between the start's room and the goal's on the door graph (None without a layout)."""
+    max_steps: int | None = None
+    """The episode's step limit."""
 
     def to_dict(self) -> dict[str, Any]:
         data = dataclasses.asdict(self)
@@ -177,14 +184,16 @@ class EpisodeResult:
 
 def episode_result(episode: int, layout_seed: int | None, success: bool, xy: np.ndarray,
                    shortest: float, collisions: int, grid: CoverageGrid, steps: int,
-                   return_: float = 0.0) -> EpisodeResult:
+                   return_: float = 0.0, doors: int | None = None,
+                   max_steps: int | None = None) -> EpisodeResult:
     """Measure one episode from its position trace ``xy`` [T, 2] (start pose included)."""
     driven = path_length(xy)
     return EpisodeResult(
         episode=episode, layout_seed=layout_seed, success=bool(success), steps=int(steps),
         path_length=driven, shortest_path_length=float(shortest), collisions=int(collisions),
         coverage=grid.coverage(xy), spl=spl(bool(success), float(shortest), driven),
-        return_=float(return_),
+        return_=float(return_), doors=None if doors is None else int(doors),
+        max_steps=None if max_steps is None else int(max_steps),
     )
 
 
@@ -193,16 +202,33 @@ def _mean(values: Iterable[float]) -> float | None:
     return float(np.mean(values)) if values else None
 
 
+def doors_bucket(doors: int) -> str:
+    """The ``success_by_doors`` key of an episode ``doors`` apart: "0", "1", "2" or "3+"."""
+    return str(doors) if doors < 3 else "3+"
+
+
+def success_by_doors(episodes: Sequence[EpisodeResult]) -> dict[str, dict[str, Any]]:
+    """``{"0": {"episodes": n, "success_rate": r}, "1": ..., "2": ..., "3+": ...}`` over the episodes
+    that know their doors; only the keys that occur, in that order."""
+    buckets: dict[str, list[bool]] = {}
+    for e in sorted((e for e in episodes if e.doors is not None), key=lambda e: min(e.doors, 3)):
+        buckets.setdefault(doors_bucket(e.doors), []).append(e.success)
+    return {k: {"episodes": len(v), "success_rate": float(sum(v) / len(v))} for k, v in buckets.items()}
+
+
 def summarize(episodes: Sequence[EpisodeResult]) -> dict[str, Any]:
     """The evaluation's headline numbers.
 
     ``steps_to_goal`` averages over successful episodes only (None when none
     succeeded): a failed episode has no steps to the goal, and mixing in the
     step limit would hide how fast the successful ones were.
+    ``success_by_doors`` is :func:`success_by_doors` (empty where no episode
+    knows its doors).
     """
     if not episodes:
         return {"episodes": 0, "success_rate": None, "spl": None, "steps_to_goal": None,
-                "collisions": None, "collision_rate": None, "coverage": None, "path_length": None}
+                "collisions": None, "collision_rate": None, "coverage": None, "path_length": None,
+                "success_by_doors": {}}
     successes = [e for e in episodes if e.success]
     total_steps = sum(e.steps for e in episodes)
     return {
@@ -214,17 +240,23 @@ def summarize(episodes: Sequence[EpisodeResult]) -> dict[str, Any]:
         "collision_rate": float(sum(e.collisions for e in episodes) / max(1, total_steps)),
         "coverage": _mean(e.coverage for e in episodes),
         "path_length": _mean(e.path_length for e in episodes),
+        "success_by_doors": success_by_doors(episodes),
     }
 
 
 def format_table(summary: dict[str, Any], title: str | None = None) -> str:
-    """The summary as an aligned two-column text table."""
+    """The summary as an aligned two-column text table (success by doors last, with their episode counts)."""
     rows = [(k, summary[k]) for k in ("episodes", "success_rate", "spl", "steps_to_goal",
                                      "collisions", "collision_rate", "coverage", "path_length")
             if k in summary]
-    width = max(len(k) for k, _ in rows)
+    by_doors = summary.get("success_by_doors") or {}
+    width = max([len(k) for k, _ in rows] + [len(f"success {k} doors") for k in by_doors])
     lines = [title] if title else []
     for key, value in rows:
         text = "n/a" if value is None else (f"{value:.3f}" if isinstance(value, float) else str(value))
         lines.append(f"{key:<{width}}  {text}")
+    for key, row in by_doors.items():
+        n = row["episodes"]
+        lines.append(f"{f'success {key} doors':<{width}}  {row['success_rate']:.3f}  "
+                     f"({n} episode{'' if n == 1 else 's'})")
     return "\n".join(lines)

@@ -1,4 +1,4 @@
-"""The evaluation's pictures: coverage heatmaps (the paper's Fig. 2), frame strips, bars, curves.
+"""The evaluation's pictures: coverage heatmaps (the paper's Fig. 2), path maps, frame strips, bars, curves.
 
 Everything is drawn with matplotlib's non-interactive Agg backend and written
 through :func:`~lspe_offline.checkpoint.atomic_path`, so a crash never leaves a
@@ -143,6 +143,82 @@ def coverage_heatmap(panels: Sequence[HeatmapPanel], path: str | Path, title: st
     return _save(fig, path)
 
 
+SUCCESS_COLOR = "#1a9641"
+FAILURE_COLOR = "#d7191c"
+
+
+@dataclasses.dataclass
+class PathsPanel:
+    """Every evaluation path driven in one layout, to draw over its floor plan."""
+
+    floor_plan: np.ndarray
+    """RGB uint8 top-down image of the layout (``Layout.floor_plan(markers=False)``)."""
+    transform: Any
+    """World → floor-plan pixel transform (see :func:`world_to_pixels`)."""
+    paths: list[np.ndarray]
+    """World positions [T, 2] of each episode, its start first."""
+    successes: list[bool]
+    goals: list[tuple[float, float]]
+    title: str = ""
+
+
+def _draw_paths(ax: Any, panel: PathsPanel) -> tuple[int, int]:
+    from matplotlib import patheffects
+
+    # Washed-out floor plan, so that green and red paths stand out on every room's colour.
+    plan = np.asarray(panel.floor_plan, dtype=np.float64)
+    ax.imshow((0.5 * plan + 0.5 * 255.0).astype(np.uint8))
+    outline = [patheffects.withStroke(linewidth=2.6, foreground="black", alpha=0.6)]
+    order = sorted(range(len(panel.paths)), key=lambda i: panel.successes[i])  # failures beneath
+    for i in order:
+        color = SUCCESS_COLOR if panel.successes[i] else FAILURE_COLOR
+        uv = world_to_pixels(panel.transform, panel.paths[i])
+        if len(uv) > 1:
+            ax.plot(uv[:, 0], uv[:, 1], color=color, linewidth=1.3, alpha=0.85, solid_capstyle="round")
+        ax.plot(uv[0, 0], uv[0, 1], "o", color=color, markersize=4.5, markeredgecolor="black",
+                markeredgewidth=0.6)
+        g = world_to_pixels(panel.transform, np.array([panel.goals[i]]))
+        ax.plot(g[0, 0], g[0, 1], "x", color=color, markersize=7, markeredgewidth=2.0,
+                path_effects=outline)
+    ax.set_title(panel.title, fontsize=9)
+    ax.set_xticks([])
+    ax.set_yticks([])
+    ok = sum(bool(s) for s in panel.successes)
+    return ok, len(panel.successes) - ok
+
+
+def path_map(panels: Sequence[PathsPanel], path: str | Path, title: str = "") -> Path:
+    """Evaluation paths over floor plans, one panel per layout: successes green, failures red, each
+    start a dot and each goal a cross, with a legend of the counts."""
+    from matplotlib.lines import Line2D
+
+    plt = _pyplot()
+    n = max(1, len(panels))
+    cols = min(n, 4)
+    rows = math.ceil(n / cols)
+    aspect = max((p.floor_plan.shape[0] / max(1, p.floor_plan.shape[1]) for p in panels), default=1.0)
+    width = 5.0 if n == 1 else 3.6
+    fig, axes = plt.subplots(rows, cols, figsize=(width * cols, width * aspect * rows + 0.9),
+                             squeeze=False, layout="constrained")
+    for ax in axes.flat:
+        ax.axis("off")
+    ok = failed = 0
+    for ax, panel in zip(axes.flat, panels):
+        ax.axis("on")
+        a, b = _draw_paths(ax, panel)
+        ok, failed = ok + a, failed + b
+    handles = [Line2D([], [], color=SUCCESS_COLOR, linewidth=2, label=f"success ({ok})"),
+               Line2D([], [], color=FAILURE_COLOR, linewidth=2, label=f"failure ({failed})"),
+               Line2D([], [], linestyle="none", marker="o", color="white", markeredgecolor="black",
+                      markersize=5, label="start"),
+               Line2D([], [], linestyle="none", marker="x", color="black", markersize=6,
+                      markeredgewidth=2, label="goal")]
+    fig.legend(handles=handles, loc="outside lower center", ncol=4, fontsize=8, frameon=False)
+    if title:
+        fig.suptitle(title, fontsize=10)
+    return _save(fig, path)
+
+
 def frame_strip(frames: Sequence[np.ndarray], path: str | Path, count: int = 8,
                 min_height: int = 96) -> Path:
     """A row of ``count`` first-person frames taken evenly from one episode.
@@ -202,9 +278,10 @@ def bar_chart(table: dict[str, dict[str, tuple[float, float]]], path: str | Path
     return _save(fig, path)
 
 
-def learning_curve(curves: dict[str, dict[str, list[tuple[int, float, float]]]], path: str | Path,
-                   metric: str = "success rate") -> Path:
-    """``curves[level][method] = [(policy step, mean, std), ...]``: one panel per level."""
+def learning_curve(curves: dict[str, dict[str, list[tuple[float, float, float]]]], path: str | Path,
+                   metric: str = "success rate", xlabel: str = "policy training steps") -> Path:
+    """``curves[level][method] = [(x, mean, std), ...]`` (x: policy steps, or minutes recorded): one
+    panel per level."""
     plt = _pyplot()
     levels = list(curves) or [""]
     fig, axes = plt.subplots(1, len(levels), figsize=(3.6 * len(levels), 3.2), squeeze=False)
@@ -219,7 +296,7 @@ def learning_curve(curves: dict[str, dict[str, list[tuple[int, float, float]]]],
             ax.plot(steps, mean, marker="o", markersize=3, label=method)
             ax.fill_between(steps, mean - std, mean + std, alpha=0.15)
         ax.set_title(level, fontsize=10)
-        ax.set_xlabel("policy training steps")
+        ax.set_xlabel(xlabel)
         ax.set_ylabel(metric)
         ax.set_ylim(-0.02, 1.05)
     axes[0][0].legend(fontsize=7)

@@ -8,13 +8,28 @@ when its current one ends. Rendering is a few milliseconds a frame, far less
 than the policy's forward pass on a CPU, so subprocess environments would buy
 little and cost the scripted oracle its direct view of the layout.
 
-**Held-out layouts.** Training bags cycle through layout seeds that
-:func:`lspe_offline.sim.recorder.layout_seeds` draws from ``[0, 2**31 - 1)``.
-Evaluation layouts are ``EVAL_SEED_BASE + 100_000 · seed + episode`` with
+**Protocols.** ``protocol="heldout"`` (the default) is the generalisation
+table: new buildings. Training bags cycle through layout seeds that
+:func:`lspe_offline.sim.recorder.layout_seeds` draws from ``[0, 2**31 - 1)``;
+evaluation layouts are ``EVAL_SEED_BASE + 100_000 · seed + episode`` with
 ``EVAL_SEED_BASE = 2**31``: disjoint from every training layout by
-construction, whatever the training seed. ``--layouts-of BAG`` instead
-replays the layouts a simulated bag was recorded in (a sanity row: a policy
-that fails there has not fit its training data).
+construction, whatever the training seed, each episode from its layout's own
+start to its goal. ``--layouts-of BAG`` with it instead replays the layouts a
+simulated bag was recorded in, from their own start and goal (a sanity row: a
+policy that fails there has not fit its training data).
+
+``protocol="target"`` is the paper's real-robot setting: the recorded building
+*is* the evaluation building (one layout per level and seed, best recorded
+with ``simulate --starts anywhere``), and the episodes are new start/goal pairs
+in it (:func:`lspe_offline.evaluation.pairs.target_pairs`: seeded apart from
+the recorder, distinct, none repeating a recorded run, most crossing doors).
+It needs ``--layouts-of BAG``; a bag of several layouts gets the episodes
+round-robin. Each episode's step limit is the smaller of ``max_steps`` and the
+pair's own (:func:`~lspe_offline.evaluation.pairs.step_limit`, from its
+shortest path), so success means getting there about as directly as a driver
+who knows the way, not wandering into the goal eventually. Results are also
+broken down by the doors between start and goal (``success_by_doors``), in
+both protocols.
 
 **What the agent sees** is what a robot would: the camera image, the goal in
 the robot's frame (forward, left) and the body velocity (vx, wz) achieved over
@@ -38,8 +53,8 @@ import torch
 from tqdm import tqdm
 
 from lspe_offline.checkpoint import atomic_path, write_json
-from lspe_offline.data import align
 from lspe_offline.config import resolve_device, save_config, to_dict
+from lspe_offline.data import align
 from lspe_offline.errors import LspeError
 from lspe_offline.evaluation import plots
 from lspe_offline.evaluation.metrics import (
@@ -49,6 +64,7 @@ from lspe_offline.evaluation.metrics import (
     format_table,
     summarize,
 )
+from lspe_offline.evaluation.pairs import Pair, recorded_runs, target_pairs
 from lspe_offline.evaluation.scripted import Agent, load_agent, policy_image_size
 
 log = logging.getLogger(__name__)
@@ -57,8 +73,11 @@ EVAL_SEED_BASE = 2**31
 """First held-out layout seed; training layout seeds are all below it."""
 SEEDS_PER_EVAL_SEED = 100_000
 """Layout seeds reserved for each evaluation seed (the most episodes one evaluation can run)."""
+PATH_PANELS = 12
+"""Most layouts paths.png draws (the held-out protocol has one per episode)."""
 METRICS_JSON = "metrics.json"
 HEATMAP_PNG = "heatmap.png"
+PATHS_PNG = "paths.png"
 FRAMES_PNG = "frames.png"
 TRAJECTORIES_NPZ = "trajectories.npz"
 IMAGE_KEYS = ("image", "rgb", "pixels", "observation.image")
@@ -73,11 +92,12 @@ class EvaluateConfig:
     level: Literal["easy", "medium", "hard"] = "easy"
     """Layout difficulty of the bundled simulator."""
     episodes: int = 10
-    """Episodes to run, one held-out layout each."""
+    """Episodes to run, one held-out layout each (target protocol: one start/goal pair each)."""
     seed: int = 0
-    """Picks the held-out layouts (and seeds the random policy and generic environments)."""
+    """Picks the held-out layouts or the target protocol's start/goal pairs (and seeds the random
+    policy and generic environments)."""
     out: Path = Path("runs/evaluate")
-    """Output folder: metrics.json, heatmap.png, frames.png, trajectories.npz, config.yaml."""
+    """Output folder: metrics.json, heatmap.png, paths.png, frames.png, trajectories.npz, config.yaml."""
     env: str = ""
     """A Gymnasium id or "module:Class" to evaluate on instead of the bundled simulator."""
     env_kwargs: dict = dataclasses.field(default_factory=dict)
@@ -97,7 +117,12 @@ class EvaluateConfig:
     layouts_of: str = ""
     """A simulated bag (or folder of bags): evaluate in the layouts its runs were recorded in, in
     turn, instead of held-out ones. A sanity row, not a result: does the policy fit its training
-    layouts? (Read from the bag's episode markers; their level must be --level.)"""
+    layouts? (Read from the bag's episode markers; their level must be --level.) With --protocol
+    target: the building to evaluate in."""
+    protocol: Literal["heldout", "target"] = "heldout"
+    """heldout: new layouts, each from its own start to its goal (or --layouts-of's layouts).
+    target: the paper's real-robot setting, new start/goal pairs in the building --layouts-of was
+    recorded in, each with a step limit from its shortest path."""
     device: str = "cpu"
     """Torch device of the policy (cpu, cuda or auto)."""
     threads: int = 1
@@ -119,29 +144,43 @@ def recorded_layout_seeds(bags: str | Path, level: str, episodes: int) -> list[i
     """``episodes`` layout seeds cycling through those the simulator recorded ``bags`` in.
 
     The seeds come from the runs' episode-start markers (``lspe-offline simulate``
-    writes ``layout_seed`` and ``level`` there); a bag of another level, or with
-    no such markers (a real robot's), is an error that says so.
+    writes ``layout_seed`` and ``level`` there, :func:`~lspe_offline.evaluation.pairs.recorded_runs`
+    reads them); a bag of another level, or with no such markers (a real
+    robot's), is an error that says so.
     """
-    from lspe_offline.bags.reader import BagReader
-    from lspe_offline.bags.topics import EPISODE
-    from lspe_offline.data.convert import expand_inputs
-    from lspe_offline.data.episodes import parse_marker
-
-    seeds: list[int] = []
-    for bag in expand_inputs([bags]):
-        for msg in BagReader(bag).messages([EPISODE]):
-            marker = parse_marker(msg, bag) or {}
-            if marker.get("event") != "start" or "layout_seed" not in marker:
-                continue
-            if marker.get("level", level) != level:
-                raise LspeError(f"{bag}: its runs are {marker['level']} layouts; pass --level "
-                                f"{marker['level']} to evaluate in them")
-            if int(marker["layout_seed"]) not in seeds:
-                seeds.append(int(marker["layout_seed"]))
-    if not seeds:
-        raise LspeError(f"{bags}: no simulator layout seeds in its {EPISODE} markers "
-                        f"(--layouts-of needs a bag recorded by lspe-offline simulate)")
+    seeds = _distinct_seeds(recorded_runs(bags, level))
     return [seeds[i % len(seeds)] for i in range(int(episodes))]
+
+
+def _distinct_seeds(runs: list[dict[str, Any]]) -> list[int]:
+    seeds: list[int] = []
+    for run in runs:
+        if run["layout_seed"] not in seeds:
+            seeds.append(run["layout_seed"])
+    return seeds
+
+
+def recorded_target_pairs(bags: str | Path, level: str, seed: int, episodes: int,
+                          dt: float = 0.1) -> list[Pair]:
+    """The target protocol's ``episodes`` pairs in the layouts ``bags`` were recorded in.
+
+    Episode ``i`` is in the ``i mod L``-th of the bags' ``L`` layouts (in
+    recording order); each layout's pairs are
+    :func:`~lspe_offline.evaluation.pairs.target_pairs` of its share of the
+    episodes, kept apart from the runs recorded in it.
+    """
+    from lspe_offline.sim.layout import generate_layout
+
+    runs = recorded_runs(bags, level)
+    seeds = _distinct_seeds(runs)
+    per_layout: dict[int, list[Pair]] = {}
+    for k, lseed in enumerate(seeds):
+        count = len(range(k, int(episodes), len(seeds)))
+        recorded = [(r["start"], r["goal"]) for r in runs
+                    if r["layout_seed"] == lseed and r["start"] is not None and r["goal"] is not None]
+        per_layout[lseed] = target_pairs(generate_layout(level, lseed), seed=seed, count=count,
+                                         recorded=recorded, dt=dt)
+    return [per_layout[seeds[i % len(seeds)]][i // len(seeds)] for i in range(int(episodes))]
 
 
 def goal_in_robot_frame(pose: np.ndarray, goal: np.ndarray) -> np.ndarray:
@@ -223,6 +262,12 @@ def _pose_goal(info: dict[str, Any], env_name: str) -> tuple[np.ndarray, np.ndar
     return pose[:3], goal[:2]
 
 
+def doors_between(layout: Any, start: np.ndarray, goal: np.ndarray) -> int | None:
+    """Doors on the door graph between the rooms of ``start`` and ``goal`` (None outside every room)."""
+    a, b = layout.room_at(float(start[0]), float(start[1])), layout.room_at(float(goal[0]), float(goal[1]))
+    return None if a is None or b is None else layout.room_hops(a).get(b)
+
+
 def layout_grid(layout: Any, cell: float) -> CoverageGrid:
     """Free floor cells of a simulator layout: cells whose centre lies inside a room."""
     x0, y0, x1, y1 = layout.bounds
@@ -248,6 +293,10 @@ class Episode:
     frames: list[np.ndarray] | None = None
     layout: Any = None
     result: EpisodeResult | None = None
+    max_steps: int = 0
+    """This episode's step limit (``cfg.max_steps``, or less for a target pair)."""
+    pair: Pair | None = None
+    """The target protocol's start/goal pair (None in the held-out protocol)."""
 
     @property
     def xy(self) -> np.ndarray:
@@ -285,10 +334,22 @@ def rollout(cfg: EvaluateConfig, agent: Agent | None = None) -> Evaluation:
     agent = agent if agent is not None else load_agent(cfg.policy, cfg.seed, resolve_device(cfg.device))
     image_size = cfg.image_size or policy_image_size(agent) or 64
     env_name = cfg.env or "LspeNav-v0"
+    if cfg.protocol not in ("heldout", "target"):
+        raise LspeError(f"protocol: must be heldout or target, got {cfg.protocol!r}")
+    if cfg.protocol == "target" and not cfg.layouts_of:
+        raise LspeError("protocol: target evaluates in a recorded building; pass --layouts-of BAG "
+                        "(a simulated bag or folder of bags)")
     if cfg.layouts_of and cfg.env:
         raise LspeError("layouts_of: the recorded layouts are the bundled simulator's; drop --env")
-    seeds = (recorded_layout_seeds(cfg.layouts_of, cfg.level, cfg.episodes) if cfg.layouts_of
-             else heldout_layout_seeds(cfg.seed, cfg.episodes))
+    pairs: list[Pair | None] = [None] * cfg.episodes
+    if cfg.protocol == "target":
+        from lspe_offline.sim.env import CONTROL_DT
+
+        pairs = recorded_target_pairs(cfg.layouts_of, cfg.level, cfg.seed, cfg.episodes, CONTROL_DT)
+        seeds = [p.layout_seed for p in pairs]
+    else:
+        seeds = (recorded_layout_seeds(cfg.layouts_of, cfg.level, cfg.episodes) if cfg.layouts_of
+                 else heldout_layout_seeds(cfg.seed, cfg.episodes))
     envs = [make_env(cfg, image_size) for _ in range(min(cfg.num_envs, cfg.episodes))]
     dt = float(getattr(envs[0].unwrapped, "dt", 0.1))
     nav = _is_nav_env(envs[0])
@@ -306,14 +367,20 @@ def rollout(cfg: EvaluateConfig, agent: Agent | None = None) -> Evaluation:
     def start(slot: int) -> None:
         index = queue.pop(0)
         env = envs[slot]
+        pair = pairs[index]
         if nav:
-            o, info = env.reset(seed=cfg.seed, options={"layout_seed": seeds[index], "level": cfg.level})
+            options = {"layout_seed": seeds[index], "level": cfg.level}
+            if pair is not None:
+                options.update(start=pair.start, goal=pair.goal)
+            o, info = env.reset(seed=cfg.seed, options=options)
         else:
             o, info = env.reset(seed=seeds[index] % 2**32)
         pose, goal = _pose_goal(info, env_name)
         layout = getattr(env.unwrapped, "layout", None) if nav else None
         running[slot] = Episode(index, seeds[index] if nav else info.get("layout_seed"), [pose], goal,
-                                frames=[_image(o, env_name)] if index == 0 else None, layout=layout)
+                                frames=[_image(o, env_name)] if index == 0 else None, layout=layout,
+                                max_steps=cfg.max_steps if pair is None else min(cfg.max_steps, pair.max_steps),
+                                pair=pair)
         obs[slot], infos[slot] = _image(o, env_name), info
         states[slot] = np.zeros(2, dtype=np.float32)
         agent.begin(slot, env, info)
@@ -343,7 +410,7 @@ def rollout(cfg: EvaluateConfig, agent: Agent | None = None) -> Evaluation:
                 obs[slot], infos[slot] = _image(o, env_name), info
                 if ep.frames is not None:
                     ep.frames.append(obs[slot])
-                if terminated or truncated or ep.success or ep.steps >= cfg.max_steps:
+                if terminated or truncated or ep.success or ep.steps >= ep.max_steps:
                     finished.append(running.pop(slot))
                     bar.update(1)
                     if queue:
@@ -356,14 +423,19 @@ def rollout(cfg: EvaluateConfig, agent: Agent | None = None) -> Evaluation:
     finished.sort(key=lambda e: e.index)
     pooled = None if nav else CoverageGrid.around([e.xy for e in finished], cfg.cell)
     for ep in finished:
-        if ep.layout is not None:
+        doors = None
+        if ep.pair is not None:
+            grid, shortest, doors = layout_grid(ep.layout, cfg.cell), ep.pair.shortest, ep.pair.doors
+        elif ep.layout is not None:
             grid = layout_grid(ep.layout, cfg.cell)
             shortest = ep.layout.shortest_path_length(ep.poses[0][:2], ep.goal)
+            doors = doors_between(ep.layout, ep.poses[0], ep.goal)
         else:
             grid = pooled
             shortest = float(np.linalg.norm(ep.goal - ep.poses[0][:2]))
         ep.result = episode_result(ep.index, ep.layout_seed, ep.success, ep.xy, shortest,
-                                   ep.collisions, grid, ep.steps, ep.reward)
+                                   ep.collisions, grid, ep.steps, ep.reward, doors=doors,
+                                   max_steps=ep.max_steps)
     summary = summarize([e.result for e in finished])
     seconds = time.perf_counter() - started
     summary["seconds"] = seconds
@@ -392,13 +464,40 @@ def heatmap_panels(evaluation: Evaluation, count: int, cell: float) -> list[plot
                                      else "")
                  + f"\n{'success' if r.success else 'fail'} · SPL {r.spl:.2f} · cov {r.coverage:.2f}")
         if ep.layout is not None:
-            plan, transform = ep.layout.floor_plan(px_per_m=20.0)
+            # A target pair is not the layout's own start and goal: leave those off the plan.
+            plan, transform = ep.layout.floor_plan(px_per_m=20.0, markers=ep.pair is None)
             panels.append(plots.HeatmapPanel([ep.xy], layout_grid(ep.layout, cell), plan, transform,
                                              tuple(ep.poses[0][:2]), tuple(ep.goal), title))
         else:
             panels.append(plots.HeatmapPanel([ep.xy], pooled, None, None, tuple(ep.poses[0][:2]),
                                              tuple(ep.goal), title))
     return panels
+
+
+def path_panels(evaluation: Evaluation, limit: int = PATH_PANELS) -> tuple[list[plots.PathsPanel], int]:
+    """One panel per evaluated layout (the first ``limit``) with all its episodes' paths, and the
+    number of layouts there were."""
+    groups: dict[tuple[str, int], list[Episode]] = {}
+    for ep in evaluation.episodes:
+        if ep.layout is not None:
+            groups.setdefault((ep.layout.level, ep.layout.seed), []).append(ep)
+    panels = []
+    for (_level, seed), eps in list(groups.items())[:limit]:
+        plan, transform = eps[0].layout.floor_plan(px_per_m=40.0, markers=False)
+        name = f"held-out layout {seed - EVAL_SEED_BASE}" if seed >= EVAL_SEED_BASE else f"layout {seed}"
+        reached = sum(e.success for e in eps)
+        panels.append(plots.PathsPanel(plan, transform, [e.xy for e in eps], [e.success for e in eps],
+                                       [(float(e.goal[0]), float(e.goal[1])) for e in eps],
+                                       f"{name}: {reached} of {len(eps)} reached"))
+    return panels, len(groups)
+
+
+def episode_pairs(evaluation: Evaluation) -> list[dict[str, Any]]:
+    """Each episode's start (x, y, yaw), goal (x, y), doors, shortest path (m) and step limit."""
+    return [{"start": [float(v) for v in (e.pair.start if e.pair else e.poses[0][:3])],
+             "goal": [float(v) for v in (e.pair.goal if e.pair else e.goal[:2])],
+             "doors": e.result.doors, "shortest": e.result.shortest_path_length,
+             "max_steps": e.result.max_steps} for e in evaluation.episodes]
 
 
 def write_artifacts(cfg: EvaluateConfig, evaluation: Evaluation, agent_name: str,
@@ -421,6 +520,13 @@ def write_artifacts(cfg: EvaluateConfig, evaluation: Evaluation, agent_name: str
         first = evaluation.episodes[0]
         if first.frames:
             paths["frames"] = plots.frame_strip(first.frames, out / FRAMES_PNG, count=cfg.frames)
+        panels, layouts = path_panels(evaluation)
+        if panels:
+            shown = f" (first {len(panels)} of {layouts} layouts)" if layouts > len(panels) else ""
+            paths["paths"] = plots.path_map(
+                panels, out / PATHS_PNG,
+                f"{short} · {cfg.level} · {cfg.protocol} protocol · {len(evaluation.episodes)} episodes"
+                f"{shown} · success {evaluation.summary['success_rate']:.2f}")
     metrics = {
         "policy": agent_name,
         "env": cfg.env or "LspeNav-v0",
@@ -428,6 +534,8 @@ def write_artifacts(cfg: EvaluateConfig, evaluation: Evaluation, agent_name: str
         "seed": cfg.seed,
         "layout_seeds": [e.layout_seed for e in evaluation.episodes],
         "layouts": f"recorded in {cfg.layouts_of}" if cfg.layouts_of else "held-out",
+        "protocol": cfg.protocol,
+        "pairs": episode_pairs(evaluation),
         "summary": evaluation.summary,
         "episodes": [e.result.to_dict() for e in evaluation.episodes],
         "config": to_dict(cfg),

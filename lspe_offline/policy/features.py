@@ -110,7 +110,6 @@ def cached_latents(model, images: np.ndarray, checkpoint_dir: Path | None,
             log.info("features from cache %s", path)
             return u, noise, path
     u = compute_latents(model, images, noise, ddim_steps, batch_size, device, progress)
-    with atomic_path(path) as tmp:
-        with open(tmp, "wb") as f:
-            np.save(f, u)
+    with atomic_path(path) as tmp, open(tmp, "wb") as f:
+        np.save(f, u)
     return u, noise, path

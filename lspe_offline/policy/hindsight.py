@@ -69,7 +69,7 @@ class HindsightGoals:
     def build(cls, pose: np.ndarray, episode_index: np.ndarray, frame_index: np.ndarray,
               keep: np.ndarray, next_rows: np.ndarray, bonus: np.ndarray, goal_column: int,
               obs_mean: np.ndarray, obs_std: np.ndarray, share: float, radius: float,
-              device: str, horizon: int = 0) -> "HindsightGoals":
+              device: str, horizon: int = 0) -> HindsightGoals:
         order = np.lexsort((frame_index, episode_index))
         position = np.empty(len(order), dtype=np.int64)
         position[order] = np.arange(len(order))
@@ -78,7 +78,7 @@ class HindsightGoals:
         is_last = np.r_[ep_sorted[1:] != ep_sorted[:-1], True]
         last_positions = np.flatnonzero(is_last)
         last_of_sorted = last_positions[np.searchsorted(last_positions, np.arange(len(order)))]
-        t = lambda a, dt=torch.float32: torch.as_tensor(np.ascontiguousarray(a), dtype=dt,  # noqa: E731
+        t = lambda a, dt=torch.float32: torch.as_tensor(np.ascontiguousarray(a), dtype=dt,
                                                         device=device)
         cols = slice(goal_column, goal_column + 2)
         return cls(share=float(share), radius=float(radius),

@@ -256,7 +256,7 @@ class Policy:
         images = np.asarray(images)
         if images.dtype != np.uint8 or images.ndim != 4 or images.shape[-1] != 3:
             raise LspeError(f"images must be uint8 [B, H, W, 3], got {images.dtype} {images.shape}")
-        t = lambda a, dt: torch.tensor(np.asarray(a), dtype=dt, device=self.device)  # noqa: E731
+        t = lambda a, dt: torch.tensor(np.asarray(a), dtype=dt, device=self.device)
         b = len(images)
         states = t(states, torch.float32).reshape(b, -1)
         commands = (torch.zeros(b, 2, device=self.device) if commands is None
@@ -274,7 +274,7 @@ class Policy:
         planner = self.module.planner
         if planner is None:
             return None
-        t = lambda a, dt: torch.tensor(np.asarray(a), dtype=dt, device=self.device)  # noqa: E731
+        t = lambda a, dt: torch.tensor(np.asarray(a), dtype=dt, device=self.device)
         images, goals = t(images, torch.uint8), t(goals, torch.float32).reshape(-1, 2)
         if poses is not None:
             pose = t(poses, torch.float32).reshape(len(goals), -1)

@@ -160,7 +160,8 @@ class WaypointPlanner(nn.Module):
         q = unit_rows(z.float(), self.feature_mean, self.feature_std)
         top = (q @ self.bank.T).topk(self.k, dim=1).indices
         votes = self.bank_pose[top]  # [B, k, 3]
-        xy = votes[..., :2].median(dim=1).values
+        # The (lower) median per axis, by sorting: ONNX has no median operator.
+        xy = votes[..., :2].sort(dim=1).values[:, (self.k - 1) // 2]
         yaw = torch.atan2(torch.sin(votes[..., 2]).mean(1), torch.cos(votes[..., 2]).mean(1))
         return torch.cat([xy, yaw[:, None]], dim=1)
 
@@ -169,6 +170,7 @@ class WaypointPlanner(nn.Module):
 
     def plan(self, pose: torch.Tensor, goal: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """(waypoint in the robot frame [B, 2], waypoint cell [B], −1 where it is the goal itself)."""
+        pose, goal = pose.to(self.cell_xy.dtype), goal.to(self.cell_xy.dtype)
         here = self.nearest_cell(pose[:, :2])
         there = self.nearest_cell(to_world(goal, pose))
         from_here = self.dist[here]  # [B, C]

@@ -58,8 +58,8 @@ from lspe_offline.errors import LspeError
 from lspe_offline.policy.features import cached_latents, compute_trunk
 from lspe_offline.policy.hindsight import HindsightGoals
 from lspe_offline.policy.inference import ENCODER_DIR, POLICY_TYPE, pose_features, to_unit_actions
-from lspe_offline.policy.planner import build_place_graph
 from lspe_offline.policy.iql import IQL, IQL_PRESETS, IQLConfig
+from lspe_offline.policy.planner import build_place_graph
 from lspe_offline.rewards.relabel import (
     load_lspe_model,
     load_rewards,
@@ -271,7 +271,7 @@ def build_transitions(obs: np.ndarray, actions: np.ndarray, rewards: np.ndarray,
     next_rows = np.where(has_next[keep], successor[keep], keep)
     order = np.lexsort((frame_index, episode_index))
     first = order[np.r_[True, episode_index[order][1:] != episode_index[order][:-1]]]
-    t = lambda a: torch.as_tensor(np.ascontiguousarray(a), dtype=torch.float32, device=device)  # noqa: E731
+    t = lambda a: torch.as_tensor(np.ascontiguousarray(a), dtype=torch.float32, device=device)
     data = TransitionSet(
         observations=t(obs[keep]),
         actions=to_unit_actions(t(actions[keep])),
@@ -280,8 +280,8 @@ def build_transitions(obs: np.ndarray, actions: np.ndarray, rewards: np.ndarray,
         dones=t(terminal[keep].astype(np.float32)),
         start_observations=t(obs[first]),
     )
-    counts = {"transitions": int(len(keep)), "terminal": int(terminal.sum()),
-              "dropped_timeouts": int((~has_next & ~terminal).sum()), "episodes": int(len(first))}
+    counts = {"transitions": len(keep), "terminal": int(terminal.sum()),
+              "dropped_timeouts": int((~has_next & ~terminal).sum()), "episodes": len(first)}
     return data, counts, (keep, next_rows)
 
 
@@ -334,6 +334,44 @@ def save_training_checkpoint(folder: Path, algo: IQL, step: int, generator: torc
     )
 
 
+def return_decomposition(hindsight: HindsightGoals, discount: float, seed: int,
+                         samples: int = 8192) -> dict[str, float]:
+    """What the value regresses to, split: the discounted goal reward γ^(k−1) of reaching a hindsight
+    goal k frames ahead, and the discounted bonus Σ_{i<k} γ^i·r'_bonus collected on the way (Monte
+    Carlo over the learner's own goal distribution). ``goal_share`` = goal / (goal + |bonus|): near 1
+    when reaching the goal is what the return is about; ``start_*`` from episodes' first frames."""
+    g = torch.Generator().manual_seed(seed + 17)
+    n = len(hindsight.position)
+    idx = torch.randint(n, (samples,), generator=g)
+    first = torch.nonzero(_first_frames(hindsight)).flatten()
+    start_idx = first[torch.randint(len(first), (samples,), generator=g)] if len(first) else idx
+    # Bonus per sorted row position (transitions cover every row but time-outs; those add 0).
+    bonus = torch.zeros(len(hindsight.sorted_xy), dtype=torch.float64)
+    bonus[hindsight.position.cpu()] = hindsight.bonus.double().cpu()
+
+    def parts(rows: torch.Tensor) -> tuple[float, float]:
+        now = hindsight.position[rows].cpu()
+        future = hindsight.future_positions(rows, torch.rand(len(rows), generator=g).to(rows.device)).cpu()
+        k = (future - now).clamp_min(1)
+        offsets = torch.arange(int(k.max()))
+        at = (now[:, None] + offsets).clamp_max(len(bonus) - 1)
+        weights = (discount ** offsets.double()) * (offsets[None, :] < k[:, None])
+        on_way = (bonus[at] * weights).sum(1)
+        return float((discount ** (k - 1).double()).mean()), float(on_way.mean())
+
+    goal, bonus_part = parts(idx)
+    start_goal, start_bonus = parts(start_idx)
+    return {"goal": goal, "bonus": bonus_part, "goal_share": goal / max(goal + abs(bonus_part), 1e-12),
+            "start_goal": start_goal, "start_bonus": start_bonus,
+            "start_goal_share": start_goal / max(start_goal + abs(start_bonus), 1e-12)}
+
+
+def _first_frames(hindsight: HindsightGoals) -> torch.Tensor:
+    """Mask of transitions that start an episode (their sorted position follows another episode's last)."""
+    pos = hindsight.position
+    return (pos == 0) | torch.isin(pos - 1, hindsight.last)
+
+
 def build_planner(cfg: PolicyTrainConfig, model, images: np.ndarray, pose: np.ndarray,
                   episode_index: np.ndarray, frame_index: np.ndarray, device: str) -> dict[str, Any]:
     """The graph learner's map: the place bank (unit-length trunk latents and their poses, at most
@@ -349,14 +387,14 @@ def build_planner(cfg: PolicyTrainConfig, model, images: np.ndarray, pose: np.nd
     mean, std = z.mean(0), z.std(0) + 1e-6
     bank = (z - mean) / std
     bank /= np.maximum(np.linalg.norm(bank, axis=1, keepdims=True), 1e-6)
-    t = lambda a: torch.as_tensor(np.ascontiguousarray(a), dtype=torch.float32)  # noqa: E731
+    t = lambda a: torch.as_tensor(np.ascontiguousarray(a), dtype=torch.float32)
     tensors = {"bank": t(bank), "bank_pose": t(pose[keep, :3]), "feature_mean": t(mean),
                "feature_std": t(std), "cell_xy": t(graph.cell_xy), "dist": t(graph.dist)}
     connected = float((graph.dist < 1e8).mean())
     log.info("graph learner: %d places, %d cells of %.2f m, %.0f%% of cell pairs connected",
              len(keep), graph.num_cells, cfg.cell, 100 * connected)
     return {"tensors": tensors, "config": {"k": cfg.places, "lookahead": cfg.lookahead},
-            "map": {"places": int(len(keep)), "cells": graph.num_cells, "cell": cfg.cell,
+            "map": {"places": len(keep), "cells": graph.num_cells, "cell": cfg.cell,
                     "link": graph.link, "connected_pairs": connected}}
 
 
@@ -404,10 +442,9 @@ def train_policy(cfg: PolicyTrainConfig, dataset=None, model=None) -> dict[str, 
     else:
         body = state_w * previous_state(recorded_state, episode_index, frame_index)
     pose = np.asarray(dataset.pose, np.float64)
-    if cfg.features == "pose" or cfg.learner == "graph":
-        if not np.isfinite(pose[:, :3]).all():
-            raise LspeError(f"{cfg.data}: the {cfg.learner} learner with {cfg.features} features needs "
-                            "odometry poses (observation.pose), and this dataset has none")
+    if (cfg.features == "pose" or cfg.learner == "graph") and not np.isfinite(pose[:, :3]).all():
+        raise LspeError(f"{cfg.data}: the {cfg.learner} learner with {cfg.features} features needs "
+                        "odometry poses (observation.pose), and this dataset has none")
     place = (pose_features(torch.as_tensor(pose, dtype=torch.float32)).numpy() if cfg.features == "pose"
              else u)
     raw_obs = np.concatenate([place, np.asarray(dataset.goal, np.float32), body], axis=1)
@@ -432,6 +469,13 @@ def train_policy(cfg: PolicyTrainConfig, dataset=None, model=None) -> dict[str, 
             pose, episode_index, frame_index, keep, next_rows, (rewards - task_reward)[keep],
             place.shape[1], obs_mean, obs_std, hindsight, cfg.success_radius,
             device, horizon=horizon)
+    decomposition = None
+    if data.hindsight is not None:
+        decomposition = return_decomposition(data.hindsight, cfg.discount, cfg.seed)
+        log.info("return of the hindsight goals, mean over transitions: goal %.3f, bonus %+.3f (goal share "
+                 "%.2f); from episode starts: goal %.3f, bonus %+.3f", decomposition["goal"],
+                 decomposition["bonus"], decomposition["goal_share"], decomposition["start_goal"],
+                 decomposition["start_bonus"])
     planner = None
     if cfg.learner == "graph":
         planner = build_planner(cfg, model, images, pose, episode_index, frame_index, device)
@@ -493,6 +537,7 @@ def train_policy(cfg: PolicyTrainConfig, dataset=None, model=None) -> dict[str, 
         "updates_per_second": (step - first_step) / seconds if seconds > 0 and step > first_step else None,
         "feature_cache": str(cache),
         "rewards": {k: v for k, v in reward_meta.items() if k != "config"},
+        "return_decomposition": decomposition,
         **counts,
     }
     ckpt.write_json(out / "metrics.json", result)

@@ -6,7 +6,11 @@ graph (waypoint following with hand noise), wander with a random walk for a
 few seconds, pause, and back off after bumping into something. A *goal run*
 ends by driving to the run's goal along the layout's shortest path (sometimes
 after a short wander); a *wandering run* visits random spots and never aims for
-the goal. Every random choice comes from the generator it is given.
+the goal. By default a wandering run also keeps out of the layout's goal room
+(the recorder's ``starts="layout"`` mode, where every run shares that goal);
+with ``avoid_goal_room=False`` it may visit every room (``starts="anywhere"``, where
+each run has its own goal). Every random choice comes from the generator it is
+given.
 
 :func:`follow_path` is also the oracle that evaluation uses as an upper bound:
 without noise it tracks the shortest path's straight segments, which the
@@ -89,12 +93,15 @@ class Operator:
     """A teleoperator's commands for one run: segments of driving, wandering, pausing and backing off.
 
     ``to_goal`` makes it a goal run. ``noise`` scales the hand noise (an
-    Ornstein-Uhlenbeck process on both sticks).
+    Ornstein-Uhlenbeck process on both sticks). ``avoid_goal_room`` keeps
+    wandering out of the layout's goal room (``layout.goal_room``); without it
+    every room may be a destination.
     """
 
     def __init__(self, layout: Layout, goal: np.ndarray, rng: np.random.Generator, to_goal: bool,
-                 dt: float = 0.1, noise: float = 1.0):
+                 dt: float = 0.1, noise: float = 1.0, avoid_goal_room: bool = True):
         self.layout = layout
+        self.avoid_room = layout.goal_room if avoid_goal_room else None
         self.goal = np.asarray(goal, dtype=np.float64)
         self.rng = rng
         self.to_goal = to_goal
@@ -157,10 +164,10 @@ class Operator:
         return _Segment("pause", int(rng.uniform(0.5, 2.0) / self.dt))
 
     def _wander_room(self, pose: np.ndarray) -> int:
-        """A room to visit: usually a neighbour of the current one, never the goal's."""
+        """A room to visit: usually a neighbour of the current one, never the avoided room."""
         here = self.layout.room_at(pose[0], pose[1])
         here = 0 if here is None else here
-        options = [r for r in self.layout.neighbours(here) if r != self.layout.goal_room]
+        options = [r for r in self.layout.neighbours(here) if r != self.avoid_room]
         if not options or self.rng.random() < 0.3:
-            options = [r.index for r in self.layout.rooms if r.index != self.layout.goal_room] or [here]
+            options = [r.index for r in self.layout.rooms if r.index != self.avoid_room] or [here]
         return int(options[int(self.rng.integers(len(options)))])

@@ -23,6 +23,8 @@ from lspe_offline.errors import LspeError
 from lspe_offline.sim.layout import Layout, check_level, generate_layout
 
 ENV_ID = "LspeNav-v0"
+CONTROL_DT = 0.1
+"""Default control step (s): the recorder's 10 Hz command rate."""
 
 
 class NavEnv(gym.Env):
@@ -31,7 +33,7 @@ class NavEnv(gym.Env):
     metadata: ClassVar[dict[str, Any]] = {"render_modes": ["rgb_array"], "render_fps": 10}
 
     def __init__(self, level: str = "easy", layout_seed: int = 0, width: int = 64, height: int = 64,
-                 dt: float = 0.1, max_episode_steps: int = 600, success_radius: float = 0.5,
+                 dt: float = CONTROL_DT, max_episode_steps: int = 600, success_radius: float = 0.5,
                  render_mode: str | None = None):
         self.level = check_level(level)
         self.layout_seed = int(layout_seed)

@@ -302,12 +302,13 @@ class Layout:
 
     # --- pictures -------------------------------------------------------------------
 
-    def floor_plan(self, px_per_m: float = 20.0, margin_m: float = 0.5) -> tuple[np.ndarray, PlanTransform]:
+    def floor_plan(self, px_per_m: float = 20.0, margin_m: float = 0.5,
+                   markers: bool = True) -> tuple[np.ndarray, PlanTransform]:
         """A top-down RGB uint8 picture of the layout and the world->pixel transform that goes with it.
 
         Rooms are filled with the mean colour of their wall texture, walls and
-        the outside are dark, distractors grey discs, the start a green disc
-        and the goal a red one.
+        the outside are dark, distractors grey discs and, with ``markers``, the
+        layout's start a green disc and its goal a red one.
         """
         import cv2
 
@@ -342,8 +343,9 @@ class Layout:
 
         for o in self.distractors:
             disc(o.x, o.y, o.size / 2, (110, 110, 110))
-        disc(self.start[0], self.start[1], 0.3, (40, 200, 60))
-        disc(self.goal[0], self.goal[1], 0.3, (220, 40, 40))
+        if markers:
+            disc(self.start[0], self.start[1], 0.3, (40, 200, 60))
+            disc(self.goal[0], self.goal[1], 0.3, (220, 40, 40))
         return img, tf
 
     def to_dict(self) -> dict:

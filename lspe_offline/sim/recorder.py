@@ -20,6 +20,20 @@ Messages are written in log-time order through a small reorder buffer. The
 camera is rendered only at camera times, at the pose interpolated inside the
 control step.
 
+**Where runs start.** With ``starts="layout"`` (the default) every run is set
+down within 0.3 m of its layout's start pose, facing any way, and drives
+toward (or wanders away from) the layout's one goal; wandering runs keep out
+of the goal room. With ``starts="anywhere"`` each run is set down where an
+operator would put the robot in a building they know: a uniformly random
+room, a uniform point at least ``inset`` from its walls, any heading; and it
+gets a goal of its own, a uniform point of another room. Goal runs drive to it
+as before; wandering runs may then visit every room, the goal's included.
+This is the paper's real-robot setting, where one building is recorded and
+then evaluated on new start/goal pairs
+(:func:`lspe_offline.evaluation.pairs.target_pairs`, seeded apart from the
+recorder's generators). A run's start and goal are in its episode-start
+marker and its ``/goal_pose`` in both modes.
+
 The resolved config is written beside the bag: ``<out>.config.yaml`` next to
 a file bag, ``config.yaml`` inside a directory bag. Nothing is left behind if
 recording fails (:class:`~lspe_offline.bags.writer.BagWriter` writes to a
@@ -66,6 +80,9 @@ LATENCY = {
     topics.EPISODE: (0.5, 0.1),
 }
 TASK = "navigate to the goal"
+PLACEMENT_TAG = 0x57A27
+"""SeedSequence tag of a run's start and goal draws with ``starts="anywhere"`` (the evaluation pairs
+use another, :data:`lspe_offline.evaluation.pairs.PAIRS_TAG`)."""
 
 
 @dataclass
@@ -108,6 +125,10 @@ class SimConfig:
     """Distance to the goal (m) that counts as reaching it."""
     gap_seconds: float = 5.0
     """Silence between runs, so that splitting by time gap also finds the episodes."""
+    starts: Literal["layout", "anywhere"] = "layout"
+    """Where runs start: "layout" near each layout's start pose, all driving for its one goal;
+    "anywhere" in a random room at a random point and heading, each run with its own goal in
+    another room (one building recorded all over, as for the target-domain evaluation)."""
 
 
 @dataclass
@@ -169,6 +190,7 @@ def check_config(cfg: SimConfig) -> None:
         ("jpeg_quality", 1 <= cfg.jpeg_quality <= 100, "must be in 1..100"),
         ("success_radius", cfg.success_radius > 0, "must be positive"),
         ("gap_seconds", cfg.gap_seconds >= 0, "must not be negative"),
+        ("starts", cfg.starts in ("layout", "anywhere"), "must be layout or anywhere"),
     ]
     for name, ok, why in checks:
         if not ok:
@@ -288,6 +310,21 @@ def _twist(cmd: np.ndarray) -> dict:
             "angular": {"x": 0.0, "y": 0.0, "z": float(cmd[1])}}
 
 
+def place_run(layout: Layout, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """Start pose (x, y, yaw) and goal (x, y) of a ``starts="anywhere"`` run.
+
+    The start is a uniform point (at least ``layout.inset`` from the walls) of a
+    uniformly chosen room, with a uniform heading; the goal a uniform point of
+    a uniformly chosen *other* room (the start's own in a one-room layout).
+    """
+    start_room = int(rng.integers(len(layout.rooms)))
+    sx, sy = layout.random_point(rng, start_room)
+    yaw = float(rng.uniform(-math.pi, math.pi))
+    others = [r.index for r in layout.rooms if r.index != start_room] or [start_room]
+    goal_room = others[int(rng.integers(len(others)))]
+    return np.array([sx, sy, yaw]), np.array(layout.random_point(rng, goal_room))
+
+
 def simulate(cfg: SimConfig, progress: bool = True) -> SimResult:
     """Record ``cfg.runs`` runs into the bag at ``cfg.out`` and return their ground truth."""
     import cv2
@@ -329,12 +366,17 @@ def simulate(cfg: SimConfig, progress: bool = True) -> SimResult:
             rng = np.random.default_rng(np.random.SeedSequence([cfg.seed, episode, 0xB1]))
             noise_rng = np.random.default_rng(np.random.SeedSequence([cfg.seed, episode, 0x7E]))
             latency = _Latency(noise_rng, cfg.jitter_ms)
-            goal = np.array(layout.goal)
-            # The robot is set down near the layout's start, facing any way.
-            pose = np.array([layout.start[0] + rng.uniform(-0.3, 0.3),
-                             layout.start[1] + rng.uniform(-0.3, 0.3),
-                             rng.uniform(-math.pi, math.pi)])
-            operator = Operator(layout, goal, rng, to_goal=episode in goal_runs, dt=dt)
+            if cfg.starts == "anywhere":
+                pose, goal = place_run(layout, np.random.default_rng(
+                    np.random.SeedSequence([cfg.seed, episode, PLACEMENT_TAG])))
+            else:
+                goal = np.array(layout.goal)
+                # The robot is set down near the layout's start, facing any way.
+                pose = np.array([layout.start[0] + rng.uniform(-0.3, 0.3),
+                                 layout.start[1] + rng.uniform(-0.3, 0.3),
+                                 rng.uniform(-math.pi, math.pi)])
+            operator = Operator(layout, goal, rng, to_goal=episode in goal_runs, dt=dt,
+                                avoid_goal_room=cfg.starts == "layout")
             t0 = clock
             start_msg = {"event": "start", "episode": episode, "level": cfg.level, "layout_seed": lseed,
                          "goal": [float(goal[0]), float(goal[1])], "task": TASK,

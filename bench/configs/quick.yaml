@@ -1,0 +1,31 @@
+# The target-domain protocol at a size that finishes in about 20 minutes on a 2-core CPU:
+# easy only; LSPE and no bonus with the graph learner, the flat IQL learner and GCBC on the same
+# LSPE features, and the greedy / oracle references; 3 seeds.
+# lspe-offline benchmark --config bench/configs/quick.yaml
+# Interrupt it at will: a rerun reuses every finished step (done.json) under `out`.
+out: runs/bench-quick
+protocol: target
+learner: graph
+levels: [easy]
+seeds: [0, 1, 2]
+methods: [lspe, no_bonus, lspe_flat, gcbc]
+references: [oracle, greedy]
+# One building per seed: 30 runs of up to 60 s, set down anywhere in it, half of them driving to a
+# place in another room (about 20 minutes of driving); 50 new start/goal pairs per seed.
+runs: 30
+max_run_seconds: 60
+success_share: 0.5
+image_size: 64
+pretrain_steps: 600
+pretrain_batch_size: 32
+beta: 0.01
+bonus_steps: 200
+num_samples: 8
+ddim_steps: 10
+policy_steps: 2000
+policy_batch_size: 256
+curve_points: 1
+eval_episodes: 50
+eval_max_steps: 600
+num_envs: 6
+threads: 1

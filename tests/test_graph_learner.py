@@ -1,0 +1,204 @@
+"""The learners of ``train-policy``: the graph learner's map and planner, GCBC, the privileged diagnostic,
+the hindsight horizon, and the goal-vs-bonus split of the return."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+from test_policy import _hundred_inputs, _one_by_one, tiny_dataset, tiny_model
+
+from lspe_offline.errors import LspeError
+from lspe_offline.policy.export import export_policy
+from lspe_offline.policy.hindsight import HindsightGoals
+from lspe_offline.policy.inference import Policy
+from lspe_offline.policy.iql import advantage_weights
+from lspe_offline.policy.planner import INF, WaypointPlanner, build_place_graph
+from lspe_offline.policy.train import (
+    PolicyTrainConfig,
+    build_transitions,
+    iql_config,
+    return_decomposition,
+    train_policy,
+)
+
+
+def _hindsight(lengths: list[int], horizon: int, bonus: float = 0.0, seed: int = 0):
+    """Episodes driving along +x at 0.1 m a frame, rows shuffled; their hindsight goals."""
+    pose = np.concatenate([np.stack([np.arange(n) * 0.1, np.full(n, 3.0 * e), np.zeros(n)], 1)
+                           for e, n in enumerate(lengths)])
+    episode = np.concatenate([np.full(n, e) for e, n in enumerate(lengths)])
+    frame = np.concatenate([np.arange(n) for n in lengths])
+    shuffle = np.random.default_rng(seed).permutation(len(pose))
+    pose, episode, frame = pose[shuffle], episode[shuffle], frame[shuffle]
+    n = len(pose)
+    task = np.zeros(n, np.float32)
+    reward = task + bonus
+    data, _, (keep, next_rows) = build_transitions(np.zeros((n, 5), np.float32), np.zeros((n, 2), np.float32),
+                                                    reward, task, episode, frame, "cpu")
+    hs = HindsightGoals.build(pose, episode, frame, keep, next_rows, (reward - task)[keep], 1,
+                              np.zeros(5, np.float32), np.ones(5, np.float32), share=1.0, radius=0.05,
+                              device="cpu", horizon=horizon)
+    return hs, data, pose, episode, frame, keep
+
+
+@pytest.mark.parametrize("horizon", [0, 7])
+def test_hindsight_goals_stay_in_the_episode_and_within_the_horizon(horizon):
+    hs, data, _pose, episode, frame, keep = _hindsight([40, 25, 12], horizon)
+    idx = torch.arange(len(data)).repeat(20)
+    future = hs.future_positions(idx, torch.rand(len(idx), generator=torch.Generator().manual_seed(1)))
+    order = np.lexsort((frame, episode))
+    target_rows = order[future.numpy()]
+    rows = keep[idx.numpy()]
+    ahead = frame[target_rows] - frame[rows]
+    assert (episode[target_rows] == episode[rows]).all()  # never another episode's frame
+    last = np.array([frame[episode == e].max() for e in episode[rows]])
+    assert ((ahead >= 1) | (frame[rows] == last)).all() and (frame[target_rows] <= last).all()
+    if horizon:
+        assert ahead.max() == horizon and set(range(1, horizon + 1)) <= set(ahead.tolist())
+    else:
+        assert ahead.max() > 30  # up to the end of the 40-frame episode
+
+
+def test_return_decomposition_splits_goal_and_bonus():
+    gamma, b, horizon = 0.9, 0.05, 4
+    hs, *_ = _hindsight([60, 60], horizon, bonus=b)
+    d = return_decomposition(hs, gamma, seed=0, samples=20000)
+    # k uniform on {1, ..., 4} away from episode ends: E[γ^(k−1)] and E[b·Σ_{i<k} γ^i].
+    ks = np.arange(1, horizon + 1)
+    assert d["goal"] == pytest.approx(np.mean(gamma ** (ks - 1)), rel=0.03)
+    assert d["bonus"] == pytest.approx(np.mean([b * sum(gamma ** i for i in range(k)) for k in ks]), rel=0.03)
+    assert d["goal_share"] == pytest.approx(d["goal"] / (d["goal"] + d["bonus"]), rel=1e-6)
+    assert d["start_goal"] == pytest.approx(d["goal"], rel=0.05)
+    none = return_decomposition(_hindsight([60, 60], horizon, bonus=0.0)[0], gamma, seed=0)
+    assert none["bonus"] == 0.0 and none["goal_share"] == 1.0
+
+
+def test_gcbc_is_awr_with_every_weight_one():
+    cfg = iql_config(PolicyTrainConfig(learner="gcbc"), obs_dim=4)
+    assert cfg.temperature == 0.0
+    weights = advantage_weights(torch.tensor([-3.0, 0.0, 5.0]), cfg.temperature, cfg.max_weight)
+    assert torch.equal(weights, torch.ones(3))
+    assert iql_config(PolicyTrainConfig(learner="iql"), obs_dim=4).temperature == 10.0
+
+
+# --- the map ---------------------------------------------------------------------------------
+
+
+def _two_rooms():
+    """Room A (x < 2.2) and room B (x > 2.4) with a wall between, a door at y = 5: one run walks each
+    room's near-wall line, one crosses through the door."""
+    ys = np.arange(0, 5.01, 0.1)
+    a = np.stack([np.full_like(ys, 1.9), ys, np.full_like(ys, math.pi / 2)], 1)
+    b = np.stack([np.full_like(ys, 2.7), ys, np.full_like(ys, math.pi / 2)], 1)
+    xs = np.arange(1.9, 2.71, 0.1)
+    door = np.stack([xs, np.full_like(xs, 5.0), np.zeros_like(xs)], 1)
+    pose = np.concatenate([a, b, door])
+    episode = np.r_[np.zeros(len(a)), np.ones(len(b)), np.full(len(door), 2)].astype(int)
+    frame = np.r_[np.arange(len(a)), np.arange(len(b)), np.arange(len(door))]
+    return pose, episode, frame
+
+
+def test_place_graph_goes_through_the_door_not_the_wall():
+    pose, episode, frame = _two_rooms()
+    graph = build_place_graph(pose, episode, frame, cell=0.5, link=0.75)
+    here = graph.frame_cell[0]  # (1.9, 0) in room A
+    there = graph.frame_cell[np.flatnonzero(episode == 1)[0]]  # (2.7, 0) in room B, 0.8 m away
+    assert graph.dist[here, there] > 9.0  # up to the door at y = 5 and back down
+    assert graph.dist[here, there] < INF
+    assert np.allclose(graph.dist, graph.dist.T) and (np.diag(graph.dist) == 0).all()
+
+
+def test_planner_localises_by_the_latent_and_heads_for_the_door():
+    pose, episode, frame = _two_rooms()
+    graph = build_place_graph(pose, episode, frame)
+    rng = np.random.default_rng(0)
+    bank = torch.from_numpy(rng.normal(size=(len(pose), 16)).astype(np.float32))
+    planner = WaypointPlanner(bank / bank.norm(dim=1, keepdim=True), torch.from_numpy(pose).float(),
+                              torch.zeros(16), torch.ones(16), torch.from_numpy(graph.cell_xy),
+                              torch.from_numpy(graph.dist), k=1, lookahead=1.5)
+    # A frame's own latent (scaled: cosine similarity) finds its own recorded pose.
+    est = planner.localise(3.0 * bank[[0, 60, 100]])
+    np.testing.assert_allclose(est.numpy(), pose[[0, 60, 100]], atol=1e-6)
+    # From (1.9, 0.5) facing +y, a goal in room B just across the wall: the waypoint lies ahead, towards
+    # the door, about the lookahead away, not through the wall to the right.
+    start = torch.tensor([[1.9, 0.5, math.pi / 2]])
+    goal_world = np.array([2.7, 0.5])
+    goal = torch.tensor([[0.0, -(goal_world[0] - 1.9)]])  # 0.8 m to the robot's right
+    waypoint, cell = planner.plan(start, goal)
+    assert cell.item() >= 0
+    assert waypoint[0, 0] > 1.0 and abs(waypoint[0, 1]) < 0.3
+    # A goal within the lookahead along the graph is driven to directly, exactly as given.
+    near = torch.tensor([[1.0, 0.0]])
+    waypoint, cell = planner.plan(start, near)
+    assert cell.item() == -1 and torch.equal(waypoint, near)
+
+
+# --- the learners end to end ------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def graph_policy(tmp_path_factory):
+    root = tmp_path_factory.mktemp("graph")
+    model, data = tiny_model(), tiny_dataset()
+    model.save(root / "lspe")
+    cfg = PolicyTrainConfig(out=root / "run", checkpoint=root / "lspe", steps=30, batch_size=16,
+                            hidden_dim=32, num_samples=4, ddim_steps=3, log_every=10, save_every=30,
+                            feature_cache_dir=root / "cache", progress=False, device="cpu", learner="graph")
+    result = train_policy(cfg, dataset=data, model=model)
+    return root, cfg, result, data
+
+
+def test_graph_policy_acts_through_its_planner(graph_policy):
+    _root, cfg, result, data = graph_policy
+    policy = Policy.load(cfg.out / "policy")
+    assert policy.config["learner"] == "graph" and policy.config["hindsight_horizon"] == 30
+    assert policy.config["map"]["places"] == len(data.images)
+    plan = policy.waypoints(data.images[:5], data.goal[:5])
+    assert plan["pose"].shape == (5, 3) and plan["waypoint"].shape == (5, 2)
+    # The actor's goal slot holds the planner's waypoint, not the goal.
+    with torch.inference_mode():
+        obs = policy.module.features(torch.from_numpy(data.images[:5]), torch.from_numpy(data.goal[:5]),
+                                     torch.from_numpy(data.state[:5]), torch.from_numpy(data.action[:5]))
+    d = policy.module.model.latent_dim
+    slot = obs[:, d:d + 2] * policy.module.obs_std[d:d + 2] + policy.module.obs_mean[d:d + 2]
+    np.testing.assert_allclose(slot.numpy(), plan["waypoint"], atol=1e-4)
+    assert result["return_decomposition"]["goal_share"] > 0
+
+
+@pytest.mark.parametrize("name", ["graph.pt", "graph.onnx"])
+def test_graph_policy_exports_as_one_file_equal_to_policy_act(graph_policy, tmp_path, name):
+    _root, cfg, _, _ = graph_policy
+    info = export_policy(cfg.out / "policy", tmp_path / name)
+    assert info["max_abs_diff"] <= 1e-5
+    inputs = _hundred_inputs()
+    if name.endswith(".onnx"):
+        import onnxruntime as ort
+
+        session = ort.InferenceSession(str(tmp_path / name), providers=["CPUExecutionProvider"])
+        exported = session.run(None, dict(zip(["image", "goal", "state", "command"], inputs)))[0]
+    else:
+        with torch.inference_mode():
+            exported = torch.jit.load(str(tmp_path / name))(*(torch.from_numpy(a) for a in inputs)).numpy()
+    np.testing.assert_allclose(exported, _one_by_one(cfg.out / "policy", inputs), atol=1e-5, rtol=0)
+
+
+def test_privileged_policy_needs_the_pose_and_is_never_exported(tmp_path):
+    model, data = tiny_model(), tiny_dataset()
+    model.save(tmp_path / "lspe")
+    cfg = PolicyTrainConfig(out=tmp_path / "run", checkpoint=tmp_path / "lspe", steps=5, batch_size=16,
+                            hidden_dim=16, num_samples=4, ddim_steps=3, log_every=5, save_every=5,
+                            feature_cache_dir=tmp_path / "cache", progress=False, device="cpu",
+                            learner="graph", features="pose")
+    train_policy(cfg, dataset=data, model=model)
+    policy = Policy.load(cfg.out / "policy")
+    assert policy.privileged and policy.config["obs_layout"][0].startswith("x, y")
+    with pytest.raises(LspeError, match="privileged"):
+        policy.act(data.images[0], data.goal[0], data.state[0])
+    vx, wz = policy.act(data.images[0], data.goal[0], data.state[0], pose=data.pose[0])
+    assert np.isfinite([vx, wz]).all()
+    with pytest.raises(LspeError, match="privileged"):
+        export_policy(cfg.out / "policy", tmp_path / "p.pt")
+    assert not (tmp_path / "p.pt").exists()
