@@ -121,6 +121,109 @@ def test_inverse_dynamics_loss_masks_missing_next_frames():
         float((full[0] + full[2]).detach() / 2), rel=1e-6)
 
 
+def test_bisimulation_is_terminal_where_a_next_state_is_past_the_episode_end():
+    """Eq. 7 with ``next_valid``: no γ·d(ū_{i+1}, ū_{j+1}) for a pair where i's or j's s_{t+1} is missing."""
+    g = torch.Generator().manual_seed(2)
+    u, u_next = torch.randn(8, 5, generator=g), torch.randn(8, 5, generator=g)
+    reward = (torch.rand(8, generator=g) < 0.3).float()
+    partner = torch.randperm(8, generator=g)
+    plain = temporal_bisimulation_loss(u, u_next, reward, partner, 0.9, 0.1)
+    # Inside episodes (all valid): exactly today's loss.
+    assert torch.equal(temporal_bisimulation_loss(u, u_next, reward, partner, 0.9, 0.1,
+                                                  next_valid=torch.ones(8)), plain)
+    # Crossing an episode end: another loss, and the one a done flag gives.
+    valid = torch.tensor([1.0, 0.0, 1.0, 1.0, 1.0, 1.0, 0.0, 1.0])
+    masked = temporal_bisimulation_loss(u, u_next, reward, partner, 0.9, 0.1, next_valid=valid)
+    assert abs(float(masked - plain)) > 1e-3
+    both = valid * valid[partner]
+    online = mico_distance(u, u[partner], 0.1)
+    target = (reward - reward[partner]).abs() + 0.9 * both * mico_distance(u_next, u_next[partner], 0.1)
+    torch.testing.assert_close(masked, (online - target).pow(2).mean())
+    # Every pair terminal: the target is |r_i − r_j| alone, as with γ = 0.
+    torch.testing.assert_close(
+        temporal_bisimulation_loss(u, u_next, reward, partner, 0.9, 0.1, next_valid=torch.zeros(8)),
+        temporal_bisimulation_loss(u, u_next, reward, partner, 0.0, 0.1))
+
+
+def test_dspn_loss_trains_only_on_windows_whose_future_is_in_the_episode():
+    """Eq. 5 with ``valid``: the loss on the valid items alone, noise and all."""
+    dspn = DSPN(dim=4, hidden=16, layers=1, num_steps=100)
+    g = torch.Generator().manual_seed(0)
+    target, cond = torch.randn(10, 4, generator=g), torch.randn(10, 4, generator=g)
+    valid = torch.tensor([1.0, 1.0, 0.0, 1.0, 0.0, 1.0, 1.0, 1.0, 0.0, 1.0])
+    keep = valid.bool()
+
+    def loss(*args, **kw):
+        return dspn_loss(dspn, *args, generator=torch.Generator().manual_seed(7), **kw)
+
+    with torch.no_grad():
+        plain = loss(target, cond)
+        assert torch.equal(loss(target, cond, valid=torch.ones(10)), plain)
+        masked = loss(target, cond, valid=valid)
+        assert torch.equal(masked, loss(target[keep], cond[keep]))
+        assert abs(float(masked - plain)) > 1e-4
+    # No valid item: zero, and still a loss one can step on.
+    none = loss(target, cond, valid=torch.zeros(10))
+    assert float(none.detach()) == 0.0
+    none.backward()
+    assert dspn.out[1].weight.grad is not None
+
+
+class _Frames:
+    """The decoded-dataset fields ``windows.gather`` reads: two episodes of 6 and 5 frames."""
+
+    def __init__(self, size: int = 32):
+        g = np.random.default_rng(0)
+        lengths = [6, 5]
+        n = sum(lengths)
+        self.episode_index = np.repeat(np.arange(2), lengths)
+        self.episode_last = np.repeat(np.cumsum(lengths) - 1, lengths)
+        self.images = g.integers(0, 256, (n, size, size, 3), dtype=np.uint8)
+        self.action = g.normal(size=(n, 2)).astype(np.float32)
+        self.reward = np.zeros(n, np.float32)
+        self.done = np.zeros(n, bool)
+        self.goal = g.normal(size=(n, 2)).astype(np.float32)
+        self.state = g.normal(size=(n, 2)).astype(np.float32)
+        self.pose = g.normal(size=(n, 3)).astype(np.float32)
+
+    def __len__(self) -> int:
+        return len(self.images)
+
+
+@pytest.mark.parametrize("encoder,future", [("lspe", "onestep"), ("lspe", "ddim"), ("mico", "onestep")])
+def test_pretraining_losses_honour_episode_ends(encoder, future):
+    """A window batch across an episode end: on every path its masks keep Eq. 5 off the clamped
+    futures and the inverse head off missing successors; Eq. 7 bootstraps a last frame from itself."""
+    from lspe_offline.data.windows import gather
+
+    frames = _Frames()
+    # Horizon 2: frames 4 and 5 of episode 0 (and 9, 10 of episode 1) have no t+2; 5 and 10 no t+1.
+    batch = gather(frames, np.array([0, 1, 4, 5, 6, 9, 10, 2]), horizon=2)
+    assert batch["mask_t1"].tolist() == [1, 1, 1, 0, 1, 1, 0, 1]
+    assert batch["mask_tk"].tolist() == [1, 1, 0, 0, 1, 0, 0, 1]
+    assert torch.equal(batch["obs_tk"][2], batch["obs_t1"][2])  # clamped to the last frame, 5
+    assert torch.equal(batch["obs_t1"][3], batch["obs_t"][3])  # a last frame is its own successor
+    cfg = PretrainConfig(encoder=encoder, train_future=future, augment_pad=2, **SMALL)
+    model = LSPEModel(cfg.model_config(), seed=0)
+
+    def losses(b):
+        _, parts = compute_losses(model, b, cfg, torch.Generator().manual_seed(0))
+        return {k: float(v.detach()) for k, v in parts.items() if k.startswith("loss/")}
+
+    masked = losses(batch)
+    no_tk = losses({**batch, "mask_tk": torch.ones(8)})
+    no_t1 = losses({**batch, "mask_t1": torch.ones(8)})
+    assert masked["loss/dspn"] != no_tk["loss/dspn"]
+    # mask_t1 acts after Eq. 5, so it leaves Eq. 5 (and its noise) alone; Eq. 7 does not read it
+    # (the absorbing last frame, see pretrain's docstring); the inverse-dynamics head does.
+    assert masked["loss/dspn"] == no_t1["loss/dspn"] and masked["loss/bisim"] == no_t1["loss/bisim"]
+    assert abs(masked["loss/inverse"] - no_t1["loss/inverse"]) > 1e-7
+    # A batch inside the episodes: its masks are all ones and change nothing.
+    inside = gather(frames, np.array([0, 1, 2, 6, 7, 2, 1, 0]), horizon=2)
+    assert all(bool((inside[k] == 1).all()) for k in ("mask_t1", "mask_tk", "mask_tk1"))
+    assert losses(inside) == losses({**inside, **{k: torch.ones(8) for k in ("mask_t1", "mask_tk")}})
+
+
 # --- the diffusion process (Eq. 4-5) and DDIM -------------------------------------
 
 def test_cosine_schedule_shape_and_ends():

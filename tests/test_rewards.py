@@ -258,6 +258,51 @@ def test_baseline_bonuses_are_finite_and_normalised(tmp_path, data_and_model, bo
         np.testing.assert_allclose(result.reward, data.reward + 0.2 * bn, rtol=1e-6)
 
 
+def test_erf_uses_the_policy_features_u_and_their_fixed_noise():
+    """Δ_t and Σ_t of the ERF are built on the u the policy sees: u = g([z; mean of M samples from
+    the policy's fixed noise]), the same for every frame (common random numbers), whatever the batch."""
+    from lspe_offline.model.dspn import fixed_start_noise
+    from lspe_offline.model.lspe import LSPEModel, ModelConfig
+    from lspe_offline.policy.features import compute_latents, fixed_noise
+    from lspe_offline.rewards.relabel import erf_bonus
+
+    model = LSPEModel(ModelConfig(image_size=16, conv_channels=4, conv_layers=2, trunk_dim=6, latent_dim=5,
+                                  fusion_hidden=16, dspn_hidden=16, dspn_layers=1, time_embed_dim=8,
+                                  inverse_hidden=8), seed=0).eval()
+    data = tiny_dataset(episodes=3, length=7, hw=16, seed=1)
+    shuffle = np.random.default_rng(0).permutation(len(data.images))  # rows not in episode order
+    images, episode, frame = data.images[shuffle], data.episode_index[shuffle], data.frame_index[shuffle]
+    successor = successor_rows(episode, frame)
+    m, steps, seed = 4, 3, 11
+    assert torch.equal(fixed_start_noise(model.trunk_dim, m, seed), fixed_noise(model.trunk_dim, m, seed))
+    bonus, u = erf_bonus(model, images, episode, frame, successor, "expected", 0, m, steps, batch_size=5,
+                         device="cpu", progress=False, feature_seed=seed, return_latents=True)
+    policy_u = compute_latents(model, images, fixed_noise(model.trunk_dim, m, seed), steps, progress=False)
+    np.testing.assert_allclose(u, policy_u, atol=1e-5, rtol=0)
+    # Σ_t: the covariance over those very M samples, fused (Eq. 9); Δ_t from the policy's u (Eq. 8).
+    obs = torch.from_numpy(images).permute(0, 3, 1, 2)
+    with torch.no_grad():
+        fused = model.future_aware(obs, ddim_steps=steps, noise=fixed_noise(model.trunk_dim, m, seed))
+    has_next = successor >= 0
+    delta = torch.from_numpy(policy_u[has_next] - policy_u[successor[has_next]])
+    sigma = predictive_covariance(fused["u_samples"][has_next])
+    expected = expected_directional_variance_reward(delta, sigma)
+    np.testing.assert_allclose(bonus[has_next], expected.numpy(), rtol=1e-4, atol=1e-9)
+    assert np.all(bonus[~has_next] == 0) and np.all(bonus[has_next] > 0)
+    # Another feature seed is other noise, so another u: the comparison above can fail.
+    _, other = erf_bonus(model, images, episode, frame, successor, "expected", 0, m, steps, batch_size=5,
+                         device="cpu", progress=False, feature_seed=seed + 1, return_latents=True)
+    assert np.abs(other - policy_u).max() > 1e-3
+
+
+def test_relabel_records_its_feature_seed(tmp_path, data_and_model):
+    a, _ = run_relabel(tmp_path, data_and_model, feature_seed=3, direction="expected")
+    b, _ = run_relabel(tmp_path, data_and_model, feature_seed=4, direction="expected")
+    assert a.meta["feature_seed"] == 3 and load_rewards(tmp_path / "r0").meta["feature_seed"] == 3
+    assert not np.allclose(a.columns["bonus"], b.columns["bonus"])
+    assert run_relabel(tmp_path, data_and_model, bonus="none")[0].meta["feature_seed"] is None
+
+
 # --- what a bonus tracks ------------------------------------------------------------------------
 
 

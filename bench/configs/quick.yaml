@@ -29,3 +29,4 @@ eval_episodes: 50
 eval_max_steps: 600
 num_envs: 6
 threads: 1
+workers: 2

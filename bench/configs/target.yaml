@@ -31,3 +31,4 @@ num_envs: 6
 threads: 1
 data_minutes: [7.5, 15, 30]
 data_methods: [lspe, no_bonus]
+workers: 2

@@ -7,8 +7,14 @@ s_{t+k+1} (the next state's future), plus a_t, r_t, done, goal, state, pose.
 Contract (``WindowSampler`` and ``iter_sequential`` yield the same keys):
 
 - ``obs_t, obs_t1, obs_tk, obs_tk1``: uint8 [B, 3, H, W], frames t, t+1, t+k,
-  t+k+1 of t's episode; an offset past the episode's last frame clamps to it;
-- ``mask_t1, mask_tk, mask_tk1``: float32 [B], 1.0 where that offset stays in the episode;
+  t+k+1 of t's episode; an offset past the episode's last frame clamps to it
+  (so a window never shows another episode's frame, but a clamped frame is not
+  the frame the offset names);
+- ``mask_t1, mask_tk, mask_tk1``: float32 [B], 1.0 where that offset stays in the
+  episode. A consumer must honour them where a clamped frame would be wrong:
+  pretraining's Eq. 5 keeps only ``mask_tk`` items and the inverse-dynamics head
+  only ``mask_t1`` items, while Eq. 7 takes the clamped s_{t+1} of a last frame
+  as an absorbing state (:mod:`lspe_offline.model.pretrain` says why);
 - ``action`` [B, A], ``reward`` [B], ``done`` [B] (float32, of transition t),
   ``goal`` [B, 2], ``state`` [B, S], ``pose`` [B, 3] (at t), float32;
 - ``index`` int64 [B] (global frame index of t), ``episode`` int64 [B].

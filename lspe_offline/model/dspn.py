@@ -91,8 +91,31 @@ class DSPN(nn.Module):
         return predict_x0(self.alpha_bar, x_n, n, self.epsilon(x_n, cond, n))
 
     def sample(self, cond: torch.Tensor, num_samples: int = 8, ddim_steps: int = 10,
-               generator: torch.Generator | None = None) -> torch.Tensor:
-        """M DDIM samples of z_{t+k} per condition row, in one batched call: [B, M, dim]."""
+               generator: torch.Generator | None = None, noise: torch.Tensor | None = None,
+               ) -> torch.Tensor:
+        """M DDIM samples of z_{t+k} per condition row, in one batched call: [B, M, dim].
+
+        ``noise`` [M, dim], when given, is the starting draw of the M chains for
+        *every* row (common random numbers, :func:`fixed_start_noise`); M is then
+        its first dimension and ``generator`` is not used.
+        """
+        if noise is not None:
+            num_samples = noise.shape[0]
+            noise = noise.to(cond.device).unsqueeze(0).expand(cond.shape[0], num_samples, self.dim)
+            noise = noise.reshape(-1, self.dim)
         rows = cond.repeat_interleave(num_samples, dim=0)
-        x = ddim_sample(self.denoiser(rows), self.alpha_bar, rows, self.dim, ddim_steps, generator=generator)
+        x = ddim_sample(self.denoiser(rows), self.alpha_bar, rows, self.dim, ddim_steps,
+                        generator=generator, noise=noise)
         return x.view(cond.shape[0], num_samples, self.dim)
+
+
+def fixed_start_noise(dim: int, num_samples: int, seed: int) -> torch.Tensor:
+    """The M DDIM starting noises [M, dim] that every frame shares, drawn from ``seed`` alone.
+
+    Common random numbers: with one fixed start per chain, u = g([z; mean ẑ]) is a
+    deterministic function of the frame, so differences between frames (Δ_t of
+    Eq. 8) carry no sampling noise. This is the very draw of the policy's
+    features (``lspe_offline.policy.features.fixed_noise``; a test holds the two
+    equal), so relabel's ERF sees the u the policy is trained on.
+    """
+    return torch.randn(num_samples, dim, generator=torch.Generator().manual_seed(seed))

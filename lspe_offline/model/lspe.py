@@ -2,7 +2,8 @@
 
 This is what every later stage loads. ``future_aware`` gives the quantities
 the exploration reward needs (Eq. 8–9): the trunk latent z_t, M D-SPN samples
-of z_{t+k}, the future-aware latent u_t = g([z_t; mean ẑ]) and the latent of
+of z_{t+k} (from a generator, or from M fixed starting noises shared by every
+frame), the future-aware latent u_t = g([z_t; mean ẑ]) and the latent of
 each sample. A checkpoint is a folder in the Hugging Face habit
 (``config.json`` + ``model.safetensors``), see :meth:`LSPEModel.save`.
 """
@@ -126,10 +127,16 @@ class LSPEModel(nn.Module):
 
     def sample_future(self, z: torch.Tensor, num_samples: int | None = None,
                       ddim_steps: int | None = None, generator: torch.Generator | None = None,
-                      ) -> torch.Tensor:
-        """M D-SPN samples of z_{t+k} given z_t, one batched DDIM call: [B, M, dz]."""
+                      noise: torch.Tensor | None = None) -> torch.Tensor:
+        """M D-SPN samples of z_{t+k} given z_t, one batched DDIM call: [B, M, dz].
+
+        ``noise`` [M, dz] fixes the M chains' starting draws for every row (common
+        random numbers; then M = ``noise.shape[0]``); else they come from ``generator``.
+        """
+        if noise is not None and num_samples is not None and num_samples != noise.shape[0]:
+            raise LspeError(f"num_samples {num_samples} != the fixed noise's M {noise.shape[0]}")
         return self.dspn.sample(z, num_samples or self.config.num_samples,
-                                ddim_steps or self.config.ddim_steps, generator)
+                                ddim_steps or self.config.ddim_steps, generator, noise)
 
     def fuse(self, z: torch.Tensor, z_future: torch.Tensor) -> torch.Tensor:
         """u = g([z; ẑ]); ``z_future`` [B, dz] → [B, d] or [B, M, dz] → [B, M, d].
@@ -163,14 +170,17 @@ class LSPEModel(nn.Module):
     @torch.no_grad()
     def future_aware(self, obs: torch.Tensor, num_samples: int | None = None,
                      ddim_steps: int | None = None, generator: torch.Generator | None = None,
-                     ) -> dict[str, torch.Tensor]:
+                     noise: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
         """Everything Eq. 8–9 need for a batch of frames (no gradients).
 
         Returns z [B, dz], samples [B, M, dz], u [B, d] (fused with the mean of
         the samples) and u_samples [B, M, d] (see :meth:`future_latents`).
+        With ``noise`` [M, dz] (:func:`~lspe_offline.model.dspn.fixed_start_noise`)
+        every frame starts its M chains there: u is then the policy's feature
+        (``policy.inference.fixed_noise_latent``), a deterministic function of the frame.
         """
         z = self.encode(obs)
-        samples = self.sample_future(z, num_samples, ddim_steps, generator)
+        samples = self.sample_future(z, num_samples, ddim_steps, generator, noise)
         return {
             "z": z,
             "samples": samples,

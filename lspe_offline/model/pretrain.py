@@ -6,11 +6,30 @@ Algorithm 1, lines 10–12, offline: sample a minibatch of windows
     L = w_bisim · L_Eq.7 + w_dspn · L_Eq.5 + w_inverse · L_inverse
 
 (lines 11 and 12 share one step: the D-SPN gets Eq. 5 and, through ẑ, Eq. 7).
-Then the EMA targets move (τ, Eq. 7). In ``lspe`` mode the D-SPN is
-conditioned on the *online* z_t, so Eq. 5 also trains the trunk to make the
-future predictable (the SPR/BYOL mechanism DESIGN.md relies on against
-collapse); in ``mico`` mode the condition is detached and the D-SPN is a
-passenger that only serves the exploration reward's Σ.
+Then the EMA targets move (τ, Eq. 7).
+
+Episode ends. Episodes never mix: the sampler clamps an offset past an
+episode's last frame to it and marks it (``mask_t1``, ``mask_tk``). Eq. 5
+trains only on windows whose t+k is in the episode (elsewhere its target would
+be the clamped last frame, not z_{t+k}); the inverse-dynamics head skips
+windows without a t+1. Eq. 7 keeps the clamp on purpose: an episode's last
+frame is its own successor, an absorbing state, so γ·d(ū_{i+1}, ū_{j+1}) there
+bootstraps from the same frame, never from another episode. A done-flag cut
+(target |r_i − r_j| alone, ``temporal_bisimulation_loss(next_valid=...)``) was
+measured and rejected: MICo's reduced distance has d(x, x) = ‖x‖², not 0, so
+a terminal target near 0 can only be met by shrinking every latent's norm
+(the partner j is any frame). On 10 simulated runs (600 steps, 3 seeds, the
+Eq. 5 mask on in both) it raised L_bisim from ~0.003 to 3–5, nearly halved the
+std of u (0.59 → 0.33) and took u's held-out pose R² from 0.14 to 0.02. Most recorded episodes also end by
+time-out or by the recording stopping, which are truncations, not terminals;
+and the goal frame, the only one with r = 1, is an episode's last frame, so
+leaving those pairs out instead would remove every reward from Eq. 7.
+
+In ``lspe`` mode the D-SPN is conditioned on the *online* z_t, so Eq. 5 also
+trains the trunk to make the future predictable (the SPR/BYOL mechanism
+DESIGN.md relies on against collapse); in ``mico`` mode the condition is
+detached and the D-SPN is a passenger that only serves the exploration
+reward's Σ.
 
 Everything random is drawn from seeded generators (the sampler's and one
 torch generator), and a checkpoint carries all of them, so ``--resume``
@@ -147,7 +166,11 @@ class PretrainResult:
 
 def compute_losses(model: LSPEModel, batch: dict[str, torch.Tensor], cfg: PretrainConfig,
                    generator: torch.Generator) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
-    """The weighted objective on one batch of windows, and its parts for logging."""
+    """The weighted objective on one batch of windows, and its parts for logging.
+
+    Every path (onestep or ddim stand-in, lspe or mico encoder) uses the batch's
+    episode-end masks the same way (see the module docstring).
+    """
     pad = cfg.augment_pad
     obs_t = random_shift(batch["obs_t"], pad, generator)
     obs_t1 = random_shift(batch["obs_t1"], pad, generator)
@@ -158,9 +181,14 @@ def compute_losses(model: LSPEModel, batch: dict[str, torch.Tensor], cfg: Pretra
     with torch.no_grad():
         zbar_t1, zbar_tk = model.encode_target(torch.cat([obs_t1, obs_tk])).split(b)
 
+    # Episode ends (module docstring): the sampler clamped offsets past an episode's last frame.
+    # Eq. 5 trains only on items whose t+k exists; the inverse-dynamics head skips items without
+    # a t+1; Eq. 7 bootstraps a last frame from itself (an absorbing state), not a done flag.
+    mask_t1, mask_tk = batch["mask_t1"].float(), batch["mask_tk"].float()
+
     lspe = model.config.encoder == "lspe"
     cond = z_t if lspe else z_t.detach()
-    loss_dspn = dspn_loss(model.dspn, zbar_tk, cond, generator)
+    loss_dspn = dspn_loss(model.dspn, zbar_tk, cond, generator, valid=mask_tk)
 
     if not lspe:
         z_future = torch.zeros_like(z_t)
@@ -169,7 +197,8 @@ def compute_losses(model: LSPEModel, batch: dict[str, torch.Tensor], cfg: Pretra
     else:
         z_future = model.dspn.sample(cond, 1, cfg.train_ddim_steps, generator)[:, 0]
 
-    # s_{t+1} keeps the future prediction of s_t, as Eq. 7 writes ū_{i+1}.
+    # s_{t+1} keeps the future prediction of s_t, as Eq. 7 writes ū_{i+1}. Items whose t+k is
+    # past the episode's end still get a prediction (u needs one); they only do not train ψ.
     u_t = model.fuse(z_t, z_future)
     u_t1 = model.fuse(z_t1, z_future)
     ubar_t1 = model.fuse_target(zbar_t1, z_future)
@@ -178,7 +207,7 @@ def compute_losses(model: LSPEModel, batch: dict[str, torch.Tensor], cfg: Pretra
     loss_bisim = temporal_bisimulation_loss(u_t, ubar_t1, batch["reward"].float(), partner,
                                             cfg.gamma, model.config.distance_beta)
     action = (batch["action"].float() - model.action_mean) / model.action_std
-    loss_inverse = inverse_dynamics_loss(model.inverse, u_t, u_t1, action, batch["mask_t1"].float())
+    loss_inverse = inverse_dynamics_loss(model.inverse, u_t, u_t1, action, mask_t1)
 
     total = cfg.bisim_weight * loss_bisim + cfg.dspn_weight * loss_dspn + cfg.inverse_weight * loss_inverse
     parts = {"loss/total": total, "loss/bisim": loss_bisim, "loss/dspn": loss_dspn,

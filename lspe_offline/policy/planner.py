@@ -27,18 +27,28 @@ themselves are the map.
 function, so it exports with the rest of the policy):
 
 1. *Localise.* The ``k`` places whose latent is most similar (cosine) to the
-   current frame's vote: position = their median, heading = their circular
-   mean. On a 40-run easy recording, held-out runs were localised to 0.14 m
-   median (0.13 m for the best match alone) and 1.9° of heading; 16 % of frames
-   were off by more than 1 m (a blank wall looks like another blank wall),
-   which the per-step re-planning rides out.
+   current frame vote: position = their median, heading = their circular mean.
+   On a 40-run easy recording, held-out runs were localised to 0.14 m median
+   (k = 5; the trunk latent z did better than u, 0.22 m, and as well as 16x16
+   pixel thumbnails) and 1.9° of heading; 16 % of frames were off by more than
+   1 m whatever the feature (a blank wall close up looks like another blank
+   wall), which the per-step re-planning mostly rides out. The default is the
+   best match alone (k = 1): closed-loop success 84 % against 78 % with k = 5,
+   80 % with k = 3 and 10, on 50 tuning pairs (another pair seed than the
+   benchmark's) of one easy building. A look-around rule (turn in place while
+   the k = 5 votes disagree by more than 1 m) cost more than it saved: 34 %;
+   with a 2.5 m threshold 82 %.
 2. *Goal.* The goal the robot is given in its own frame, put on the map through
    the estimated pose, snapped to the nearest cell.
 3. *Waypoint.* Among the cells within ``lookahead`` m of the current cell along
    the graph, the one with the shortest graph distance to the goal's cell: the
    farthest point of the way that is still close by. Once the goal cell is within
-   the lookahead, the waypoint is the goal itself, exactly as given (so the last
-   metres do not depend on localisation).
+   the lookahead along the graph, the waypoint is the goal itself, exactly as
+   given (so the last metres do not depend on localisation); a goal merely near
+   in a straight line may be behind a wall, and driving to it whenever it was
+   nearer than the lookahead measured no better (78 % either way, k = 5).
+   Lookahead 1.5 m: 1.0 m gave 80 % and 2.0 m 78 % on the tuning pairs (84 % at
+   1.5 m).
 4. The waypoint, in the robot's frame (through the estimated pose), is the goal
    of the low-level policy: a goal-conditioned IQL actor trained on hindsight
    goals at most a few seconds ahead, where value differences stand out.
@@ -143,7 +153,7 @@ class WaypointPlanner(nn.Module):
 
     def __init__(self, bank: torch.Tensor, bank_pose: torch.Tensor, feature_mean: torch.Tensor,
                  feature_std: torch.Tensor, cell_xy: torch.Tensor, dist: torch.Tensor,
-                 k: int = 5, lookahead: float = 1.5):
+                 k: int = 1, lookahead: float = 1.5):
         super().__init__()
         self.register_buffer("bank", bank.float())
         self.register_buffer("bank_pose", bank_pose.float())
@@ -156,7 +166,7 @@ class WaypointPlanner(nn.Module):
 
     def localise(self, z: torch.Tensor) -> torch.Tensor:
         """Estimated pose (x, y, yaw) [B, 3]: the median position and circular-mean heading of the k
-        most similar recorded places."""
+        most similar recorded places (k = 1: the best match's own pose)."""
         q = unit_rows(z.float(), self.feature_mean, self.feature_std)
         top = (q @ self.bank.T).topk(self.k, dim=1).indices
         votes = self.bank_pose[top]  # [B, k, 3]

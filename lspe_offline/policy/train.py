@@ -163,8 +163,9 @@ class PolicyTrainConfig:
     """graph: how far (m, along the map's graph) the next waypoint may lie."""
     cell: float = 0.5
     """graph: side (m) of the map's cells."""
-    places: int = 5
-    """graph: recorded places that vote on where the robot is."""
+    places: int = 1
+    """graph: recorded places that vote on where the robot is (1: the best match; see
+    :mod:`lspe_offline.policy.planner` for what more votes measured)."""
     precision: Literal["fp32", "bf16"] = "fp32"
     """Matmul precision of the IQL updates: fp32, or bf16 autocast (faster on CPUs with bf16 units)."""
     threads: int = 1

@@ -17,10 +17,11 @@ bonus kind and writes the result as a folder:
 ``relabel.json``
     ``bonus`` kind, ``beta``, ``normaliser``, ``checkpoint`` path,
     ``dataset`` path and ``dataset_fingerprint``, ``direction`` mode,
-    ``seed``, ``num_samples`` (M), ``ddim_steps``, the row count and
-    bonus statistics, the baselines' training losses, and ``diagnostics``:
-    what the bonus tracks when the dataset has poses (visit rarity of the
-    cell each transition leads into, correlation with the commanded motion;
+    ``seed``, ``feature_seed`` (lspe only), ``num_samples`` (M),
+    ``ddim_steps``, the row count and bonus statistics, the baselines'
+    training losses, and ``diagnostics``: what the bonus tracks when the
+    dataset has poses (visit rarity of the cell each transition leads into,
+    correlation with the commanded motion;
     :mod:`lspe_offline.rewards.diagnostics`).
 ``config.yaml``
     The resolved :class:`RelabelConfig`.
@@ -31,9 +32,13 @@ Bonus kinds: ``lspe`` (the ERF, Eqs. 8–11, needs an LSPE checkpoint; on a
 encoder this is "LSPE w/o ERF"). The last frame of each episode has no
 successor and gets bonus 0 for every kind.
 
-Reproducibility: the same seed, data, checkpoint and batch size give identical
-rewards. The ERF draws its per-episode directions from ``seed`` and its D-SPN
-noise from ``seed + 1``.
+Reproducibility: the same seed, feature seed, data, checkpoint and batch size
+give identical rewards (another batch size: the same up to float rounding).
+The ERF draws its per-episode directions from ``seed``; its D-SPN samples
+start from M noises drawn once from ``feature_seed`` and shared by every
+frame, the policy features' own (train-policy's ``feature_seed``): the u_t in
+Δ_t = u_t − u_{t+1} is then the u the policy sees, and Δ_t holds no sampling
+noise. Σ_t is the covariance over those same M samples, fused.
 """
 
 from __future__ import annotations
@@ -51,6 +56,7 @@ from tqdm.auto import tqdm
 from lspe_offline import checkpoint as ckpt
 from lspe_offline.config import resolve_device, save_config, to_dict
 from lspe_offline.errors import LspeError
+from lspe_offline.model.dspn import fixed_start_noise
 from lspe_offline.rewards.diagnostics import bonus_diagnostics
 from lspe_offline.rewards.erf import (
     directional_variance_reward,
@@ -105,7 +111,10 @@ class RelabelConfig:
     out: Path = Path("runs/relabel")
     """Output folder (rewards.parquet, rewards.npz, relabel.json, config.yaml)."""
     seed: int = 0
-    """Seed of the ERF directions, the D-SPN noise and the baselines' training."""
+    """Seed of the ERF directions and the baselines' training."""
+    feature_seed: int = 0
+    """Seed of the M fixed D-SPN starting noises every frame shares in the ERF (common random
+    numbers); must equal train-policy's ``feature_seed`` so the ERF's u_t is the policy's feature."""
     device: str = "auto"
     """auto, cpu or cuda[:N]."""
     batch_size: int = 256
@@ -201,19 +210,28 @@ def channels_first(images: np.ndarray, rows: np.ndarray, device: str) -> torch.T
 def erf_bonus(model, images: np.ndarray, episode_index: np.ndarray, frame_index: np.ndarray,
               successor: np.ndarray,
               direction: str, seed: int, num_samples: int, ddim_steps: int, batch_size: int,
-              device: str, progress: bool = True) -> np.ndarray:
+              device: str, progress: bool = True, feature_seed: int = 0,
+              return_latents: bool = False) -> np.ndarray | tuple[np.ndarray, np.ndarray]:
     """F for every transition of a dataset (Eqs. 8–11), 0 on episode ends.
 
     Every frame is encoded once: ``future_aware`` gives its u (fused with the
     mean of its own M D-SPN samples) and its M fused samples, so u_{t+1} in
-    Δ_t uses samples drawn from z_{t+1} (Eq. 8). Frames are visited in
-    episode/frame order and a frame whose successor is in the next batch waits
-    for it with its Σ.
+    Δ_t uses samples drawn from z_{t+1} (Eq. 8). The M chains of every frame
+    start from the same fixed noise, drawn from ``feature_seed``
+    (:func:`~lspe_offline.model.dspn.fixed_start_noise`): u_t is then exactly the
+    policy's feature of the frame (train-policy's ``feature_seed`` must match),
+    Δ_t = u_t − u_{t+1} carries no sampling noise (common random numbers), and
+    Σ_t (Eq. 9) is the covariance over those same M samples, fused. Directions
+    (Eq. 10) come from ``seed``. Frames are visited in episode/frame order and a
+    frame whose successor is in the next batch waits for it with its Σ.
+
+    ``return_latents`` also returns the u_t of every row ([N, d], float32): the
+    u the bonus was computed from.
     """
     n = len(images)
     order = np.lexsort((frame_index, episode_index))
     episodes, episode_slot = np.unique(episode_index, return_inverse=True)
-    noise = torch.Generator().manual_seed(seed + 1)
+    noise = fixed_start_noise(model.trunk_dim, num_samples, feature_seed).to(device)
     directions = None
     u_all: torch.Tensor | None = None
     have_u = np.zeros(n, dtype=bool)
@@ -232,7 +250,7 @@ def erf_bonus(model, images: np.ndarray, episode_index: np.ndarray, frame_index:
         for start in tqdm(range(0, n, batch_size), desc="erf", disable=not progress, leave=False):
             rows = order[start:start + batch_size]
             out = model.future_aware(channels_first(images, rows, device), num_samples=num_samples,
-                                     ddim_steps=ddim_steps, generator=noise)
+                                     ddim_steps=ddim_steps, noise=noise)
             u, u_samples = out["u"].float(), out["u_samples"].float()
             if u_all is None:
                 u_all = torch.zeros(n, u.shape[-1], device=u.device)
@@ -252,6 +270,9 @@ def erf_bonus(model, images: np.ndarray, episode_index: np.ndarray, frame_index:
                 score(np.array(done), torch.stack([pending.pop(r) for r in done]))
     if pending:
         raise LspeError("internal: ERF frames left without a successor latent")
+    if return_latents:
+        latents = u_all.cpu().numpy() if u_all is not None else np.zeros((0, 0), np.float32)
+        return bonus, latents
     return bonus
 
 
@@ -281,7 +302,8 @@ def relabel(cfg: RelabelConfig, dataset=None, model=None, write: bool = True) ->
 
     if cfg.bonus == "lspe":
         raw = erf_bonus(model, images, episode_index, frame_index, successor, cfg.direction, cfg.seed,
-                        cfg.num_samples, cfg.ddim_steps, cfg.batch_size, device, cfg.progress)
+                        cfg.num_samples, cfg.ddim_steps, cfg.batch_size, device, cfg.progress,
+                        feature_seed=cfg.feature_seed)
         normalised, normaliser = normalise_bonus(torch.from_numpy(raw), torch.from_numpy(has_next))
         normalised = normalised.numpy()
     elif cfg.bonus == "rnd":
@@ -336,6 +358,7 @@ def relabel(cfg: RelabelConfig, dataset=None, model=None, write: bool = True) ->
         "dataset_fingerprint": getattr(dataset, "fingerprint", None),
         "direction": cfg.direction if cfg.bonus == "lspe" else None,
         "seed": cfg.seed,
+        "feature_seed": cfg.feature_seed if cfg.bonus == "lspe" else None,
         "num_samples": cfg.num_samples,
         "ddim_steps": cfg.ddim_steps,
         "rows": int(len(reward)),
