@@ -32,6 +32,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import torch
 
 from lspe_offline.checkpoint import atomic_path, write_json
 from lspe_offline.config import save_config, to_dict
@@ -79,6 +80,9 @@ class BenchmarkConfig(ScaleConfig):
     (``runs`` scaled to the minutes, same run length)."""
     data_methods: list[str] = dataclasses.field(default_factory=lambda: ["lspe", "no_bonus"])
     """Methods of the data curve."""
+    workers: int = 1
+    """Processes that run (level, seed) jobs side by side (each with ``threads`` torch threads); 2 on a
+    2-core machine. Results are the same as with one: every job has its own folder and seeds."""
 
 
 def check(cfg: BenchmarkConfig) -> None:
@@ -95,6 +99,8 @@ def check(cfg: BenchmarkConfig) -> None:
     check_scale(cfg)
     if len(set(cfg.seeds)) != len(cfg.seeds):
         raise LspeError(f"benchmark config field 'seeds': repeated seed in {cfg.seeds}")
+    if cfg.workers < 1:
+        raise LspeError(f"benchmark config field 'workers': must be at least 1, got {cfg.workers}")
     if any(m <= 0 for m in cfg.data_minutes):
         raise LspeError(f"benchmark config field 'data_minutes': minutes must be positive, got {cfg.data_minutes}")
 
@@ -156,14 +162,15 @@ def aggregate(cfg: BenchmarkConfig, runs: list[dict[str, Any]]) -> dict[str, Any
                                                  for r in runs if r["row"] == row and r["level"] == lv])
                                 for part in ("start_goal", "start_bonus", "goal_share")}
                            for lv in cfg.levels} for row in cfg.methods}
-    data_curve: dict[str, list[tuple[float, float, float, int]]] = {}
+    data_curve: dict[str, list[tuple[float, float, float, int, float]]] = {}
     for method in cfg.data_methods:
         points = []
         for minutes in cfg.data_minutes:
-            mean, std, n = _mean_std([r["summary"]["success_rate"] for r in runs
-                                      if r["row"] == f"data:{minutes:g}:{method}"])
+            mine = [r for r in runs if r["row"] == f"data:{minutes:g}:{method}"]
+            mean, std, n = _mean_std([r["summary"]["success_rate"] for r in mine])
+            driven = _mean_std([r.get("driving_minutes") for r in mine])[0]
             if n:
-                points.append((float(minutes), mean, std, n))
+                points.append((float(minutes), mean, std, n, driven))
         if points:
             data_curve[METHODS[method].label] = points
     return {"table": table, "curves": curves, "train_layouts": train_layouts, "doors": doors,
@@ -240,13 +247,15 @@ def markdown(cfg: BenchmarkConfig, agg: dict[str, Any], seconds: float, command:
         lines.append("")
     if agg["data_curve"]:
         lines += [f"## Success against recorded driving time ({cfg.levels[0]}, %)", "",
-                  "| method | " + " | ".join(f"{m:g} min" for m in cfg.data_minutes) + " |",
+                  ("Each column is its own recording of runs up to that budget; goal runs end on arrival, "
+                   "so the driving recorded (in brackets, mean over seeds) is less."), "",
+                  "| method | " + " | ".join(f"{m:g} min of runs" for m in cfg.data_minutes) + " |",
                   "|---|" + "---|" * len(cfg.data_minutes)]
         for label, points in agg["data_curve"].items():
-            by = {m: (mean, std) for m, mean, std, _ in points}
+            by = {m: (mean, std, driven) for m, mean, std, _, driven in points}
             lines.append(f"| {label} | " + " | ".join(
-                f"{100 * by[m][0]:.1f} ± {100 * by[m][1]:.1f}" if m in by else "–" for m in cfg.data_minutes)
-                + " |")
+                f"{100 * by[m][0]:.1f} ± {100 * by[m][1]:.1f} ({by[m][2]:.1f} min driven)" if m in by else "–"
+                for m in cfg.data_minutes) + " |")
         lines.append("")
     sizes = {k: v for k, v in to_dict(cfg).items() if k in {f.name for f in dataclasses.fields(ScaleConfig)}}
     lines += ["## Sizes", "", "```", *(f"{k}: {v}" for k, v in sizes.items()), "```", ""]
@@ -276,7 +285,8 @@ def write_results(cfg: BenchmarkConfig, runs: list[dict[str, Any]], seconds: flo
     plots.learning_curve(agg["curves"], paths["learning_curve"])
     if agg["data_curve"]:
         paths["data_curve"] = plots.learning_curve(
-            {cfg.levels[0]: {k: [(m, mean, std) for m, mean, std, _ in v] for k, v in agg["data_curve"].items()}},
+            {cfg.levels[0]: {k: [(driven, mean, std) for _, mean, std, _, driven in v]
+                             for k, v in agg["data_curve"].items()}},
             out / "data_curve.png", xlabel="recorded driving (min)")
     # The floor plan with the evaluation paths of the first method, first seed, per level.
     for level in cfg.levels:
@@ -288,45 +298,84 @@ def write_results(cfg: BenchmarkConfig, runs: list[dict[str, Any]], seconds: flo
     return paths
 
 
+def _job_rows(cfg: BenchmarkConfig, job: tuple[str, str, int, float | None]) -> list[dict[str, Any]]:
+    """The result rows of one job: every method and reference of (level, seed), or one point of the
+    data curve. A top-level function, so that a worker process can run it."""
+    kind, level, seed, minutes = job
+    if cfg.threads > 0:
+        torch.set_num_threads(cfg.threads)
+    sizes = {f.name: getattr(cfg, f.name) for f in dataclasses.fields(ScaleConfig)}
+    out = Path(cfg.out)
+    rows: list[dict[str, Any]] = []
+    if kind == "data":
+        root = out / level / f"seed-{seed}" / f"data-{minutes:g}min"
+        sizes["runs"] = _runs_for(cfg, minutes)
+        methods = list(cfg.data_methods)
+    else:
+        root = out / level / f"seed-{seed}"
+        methods = list(cfg.methods)
+    pipe_cfg = PipelineConfig(**sizes, method=methods[0], level=level, seed=seed, out=root)
+    result = run_methods(pipe_cfg, methods, root)
+    for name, row in result["methods"].items():
+        rows.append({"row": f"data:{minutes:g}:{name}" if kind == "data" else name, "level": level,
+                     "seed": seed, "summary": row["summary"], "curve": [] if kind == "data" else row["curve"],
+                     "seconds": row["seconds"], "evaluation": row["evaluation"],
+                     "train_layouts": row.get("train_layouts"), "learner": row.get("learner"),
+                     "return_decomposition": row.get("return_decomposition"),
+                     "driving_minutes": result.get("driving_minutes")})
+    if kind == "main":
+        for name, summary in reference_rows(cfg, level, seed, root).items():
+            rows.append({"row": f"scripted:{name}", "level": level, "seed": seed, "summary": summary,
+                         "curve": []})
+    return rows
+
+
+def _runs_for(cfg: BenchmarkConfig, minutes: float) -> int:
+    """Recording runs of a data-curve point: ``minutes`` of runs of ``max_run_seconds`` (goal runs end
+    early, so the driving actually recorded is less; results record it)."""
+    return max(1, round(minutes * 60 / cfg.max_run_seconds))
+
+
+def _sorted(cfg: BenchmarkConfig, runs: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Rows in (level, seed, job) order whatever order the workers finished in."""
+    level_at = {lv: i for i, lv in enumerate(cfg.levels)}
+    return sorted(runs, key=lambda r: (level_at.get(r["level"], 99), r["seed"], r["row"].startswith("data:"),
+                                       r["row"]))
+
+
 def run_benchmark(cfg: BenchmarkConfig, command: str = "lspe-offline benchmark") -> dict[str, Any]:
-    """Every level × seed × method; returns results.json's content plus the artifact paths."""
+    """Every level × seed × method (and the data curve); returns results.json's content plus the
+    artifact paths. With ``workers`` > 1 the (level, seed) jobs run in that many processes."""
     check(cfg)
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
     save_config(cfg, out)
     started = time.perf_counter()
+    jobs = [("main", lv, s, None) for lv in cfg.levels for s in cfg.seeds]
+    # A data-curve point as long as the main recording is the main job itself: its rows are reused.
+    same = [m for m in cfg.data_minutes if _runs_for(cfg, m) == cfg.runs and set(cfg.data_methods) <= set(cfg.methods)]
+    jobs += [("data", cfg.levels[0], s, m) for s in cfg.seeds for m in cfg.data_minutes if m not in same]
     runs: list[dict[str, Any]] = []
-    sizes = {f.name: getattr(cfg, f.name) for f in dataclasses.fields(ScaleConfig)}
-    total = len(cfg.levels) * len(cfg.seeds)
     paths: dict[str, Path] = {}
-    for k, (level, seed) in enumerate((lv, s) for lv in cfg.levels for s in cfg.seeds):
-        root = out / level / f"seed-{seed}"
-        log.info("benchmark %d/%d: %s seed %d under %s", k + 1, total, level, seed, root)
-        pipe_cfg = PipelineConfig(**sizes, method=cfg.methods[0], level=level, seed=seed, out=root)
-        result = run_methods(pipe_cfg, list(cfg.methods), root)
-        for name, row in result["methods"].items():
-            runs.append({"row": name, "level": level, "seed": seed, "summary": row["summary"],
-                         "curve": row["curve"], "seconds": row["seconds"], "evaluation": row["evaluation"],
-                         "train_layouts": row.get("train_layouts"), "learner": row.get("learner"),
-                         "return_decomposition": row.get("return_decomposition"),
-                         "driving_minutes": result.get("driving_minutes")})
-        for name, summary in reference_rows(cfg, level, seed, root).items():
-            runs.append({"row": f"scripted:{name}", "level": level, "seed": seed, "summary": summary,
-                         "curve": []})
-        paths = write_results(cfg, runs, time.perf_counter() - started, command)
-    for seed in cfg.seeds if cfg.data_minutes else []:
-        for minutes in cfg.data_minutes:
-            level = cfg.levels[0]
-            root = out / level / f"seed-{seed}" / f"data-{minutes:g}min"
-            runs_needed = max(1, round(minutes * 60 / cfg.max_run_seconds))
-            pipe_cfg = PipelineConfig(**{**sizes, "runs": runs_needed}, method=cfg.data_methods[0],
-                                      level=level, seed=seed, out=root)
-            result = run_methods(pipe_cfg, list(cfg.data_methods), root)
-            for name, row in result["methods"].items():
-                runs.append({"row": f"data:{minutes:g}:{name}", "level": level, "seed": seed,
-                             "summary": row["summary"], "curve": [], "seconds": row["seconds"],
-                             "driving_minutes": result.get("driving_minutes")})
+    if cfg.workers <= 1:
+        for k, job in enumerate(jobs):
+            log.info("benchmark %d/%d: %s %s seed %d", k + 1, len(jobs), job[0], job[1], job[2])
+            runs = _sorted(cfg, runs + _job_rows(cfg, job))
             paths = write_results(cfg, runs, time.perf_counter() - started, command)
+    else:
+        import multiprocessing
+        from concurrent.futures import ProcessPoolExecutor, as_completed
+
+        # spawn: each worker opens its own GL context and sets its own torch threads.
+        with ProcessPoolExecutor(cfg.workers, mp_context=multiprocessing.get_context("spawn")) as pool:
+            futures = {pool.submit(_job_rows, cfg, job): job for job in jobs}
+            for k, future in enumerate(as_completed(futures)):
+                job = futures[future]
+                log.info("benchmark %d/%d done: %s %s seed %d", k + 1, len(jobs), job[0], job[1], job[2])
+                runs = _sorted(cfg, runs + future.result())
+                paths = write_results(cfg, runs, time.perf_counter() - started, command)
+    runs = _sorted(cfg, runs + [{**r, "row": f"data:{m:g}:{r['row']}", "curve": []} for m in same for r in runs
+                                if r["row"] in cfg.data_methods and r["level"] == cfg.levels[0]])
     seconds = time.perf_counter() - started
     paths = write_results(cfg, runs, seconds, command)
     log.info("benchmark done in %.1f min: %s", seconds / 60, paths["markdown"])
