@@ -326,3 +326,28 @@ def test_cli_replays_a_simulated_bag(sim_run: dict, tmp_path: Path) -> None:
     plans = read_entities(out)[ent.MAP_FLOOR]
     assert len(plans[ent.FRAME_TIMELINE]) == 1  # the one episode's floor plan
     assert main(["replay", "--data", str(sim_run["bag"]), "--out", str(tmp_path / "x.txt")]) == 2
+
+
+def test_graph_policy_replay_shows_its_localisation_and_waypoints(tmp_path: Path) -> None:
+    """A hierarchical (graph) policy's replay draws where it believed the robot was and the waypoint
+    it drove to, for every frame, on the map."""
+    from lspe_offline.model.lspe import LSPEModel
+    from lspe_offline.policy.train import PolicyTrainConfig, train_policy
+
+    bag = write_bag(tmp_path / "run.mcap", episodes=3, frames=10)
+    ds = dataset_from_bag(bag)
+    ckpt = tiny_checkpoint(tmp_path / "ckpt")
+    train_policy(PolicyTrainConfig(out=tmp_path / "pol", checkpoint=ckpt, steps=5, batch_size=8, hidden_dim=16,
+                                   num_samples=4, ddim_steps=3, log_every=5, save_every=5, learner="graph",
+                                   feature_cache_dir=tmp_path / "cache", progress=False, device="cpu"),
+                 dataset=ds, model=LSPEModel.load(ckpt))
+    cfg = ReplayConfig(data=tmp_path / "ds", policy=tmp_path / "pol" / "policy", out=tmp_path / "g.rrd",
+                       batch_size=7)
+    entities = read_entities(replay(cfg, dataset=ds))
+    n = 30
+    for path in (ent.MAP_LOCALISED, ent.MAP_WAYPOINT, ent.MAP_WAYPOINT_LINE):
+        assert path in entities, path
+    localised = entities[ent.MAP_LOCALISED]["Points2D:positions"]
+    waypoints = entities[ent.MAP_WAYPOINT]["Points2D:positions"]
+    assert len(localised) == n and len(waypoints) == n
+    assert np.isfinite(np.concatenate(waypoints)).all()

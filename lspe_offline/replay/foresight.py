@@ -9,8 +9,8 @@ batch was), so the latents and samples shown are the ones F_t was computed
 from, at the cost of a single pass.
 
 It always runs over every frame of the dataset, even when replay shows only
-some episodes: the D-SPN noise is drawn from one generator in dataset order,
-so scoring a subset alone would give other numbers than relabel does.
+some episodes, as relabel does (the ERF's D-SPN samples start from the policy
+features' fixed noise, ``feature_seed`` 0 as in relabel's default).
 """
 
 from __future__ import annotations
@@ -92,13 +92,15 @@ def _own_pass(model, images: np.ndarray, num_samples: int, ddim_steps: int, batc
     """The latents from replay's own batched pass (used only if listening in failed)."""
     from lspe_offline.rewards.relabel import channels_first
 
-    gen = torch.Generator().manual_seed(seed + 1)
+    from lspe_offline.model.dspn import fixed_start_noise
+
+    noise = fixed_start_noise(model.trunk_dim, num_samples, 0).to(device)
     parts: list[dict[str, np.ndarray]] = []
     with torch.inference_mode():
         for start in range(0, len(images), batch_size):
             rows = np.arange(start, min(start + batch_size, len(images)))
             out = model.future_aware(channels_first(images, rows, device), num_samples=num_samples,
-                                     ddim_steps=ddim_steps, generator=gen)
+                                     ddim_steps=ddim_steps, noise=noise)
             parts.append({k: v.float().cpu().numpy() for k, v in out.items()})
     return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
 
@@ -153,24 +155,40 @@ def compute_foresight(dataset, checkpoint: Path, num_samples: int, ddim_steps: i
                      horizon=k, z_future=z_future)
 
 
-def policy_actions(policy_path: Path, dataset, batch_size: int, device: str) -> np.ndarray:
-    """The policy's action for every row of ``dataset``, in batches: (N, 2).
+def policy_actions(policy_path: Path, dataset, batch_size: int, device: str,
+                   ) -> tuple[np.ndarray, dict[str, np.ndarray] | None]:
+    """The policy's action for every row of ``dataset``, in batches: (N, 2); and, for the ``graph``
+    learner, its high level's view of each row (world coordinates): ``localised`` (N, 2), where it
+    believed the robot was, and ``waypoint`` (N, 2), the subgoal it sent the actor to.
 
     Each row gets what the robot knew then: the previous frame's velocity and command.
     """
     from lspe_offline.policy.inference import Policy
+    from lspe_offline.policy.planner import to_world
     from lspe_offline.policy.train import previous_state
 
     policy = Policy.load(policy_path, device=device)
     images = np.asarray(dataset.images)
     goals = np.asarray(dataset.goal, np.float32)
+    poses = np.asarray(dataset.pose, np.float32) if policy.privileged else None
     episode, frame = np.asarray(dataset.episode_index), np.asarray(dataset.frame_index)
     states = previous_state(np.asarray(dataset.state, np.float32), episode, frame)
     commands = previous_state(np.asarray(dataset.action, np.float32), episode, frame)
-    parts = []
+    parts, plans = [], []
     for a in tqdm(range(0, len(images), batch_size), desc="policy", leave=False):
         # A copy per batch: the dataset's images are a read-only memory map.
-        act = policy.act_batch(np.array(images[a:a + batch_size]), goals[a:a + batch_size],
-                               states[a:a + batch_size], commands[a:a + batch_size])
+        batch = np.array(images[a:a + batch_size])
+        pose = None if poses is None else poses[a:a + batch_size]
+        act = policy.act_batch(batch, goals[a:a + batch_size], states[a:a + batch_size],
+                               commands[a:a + batch_size], pose)
         parts.append(np.asarray(act, np.float32))
-    return np.concatenate(parts) if parts else np.zeros((0, 2), np.float32)
+        plan = policy.waypoints(batch, goals[a:a + batch_size], pose)
+        if plan is not None:
+            est = torch.from_numpy(plan["pose"])
+            plans.append((plan["pose"][:, :2],
+                          to_world(torch.from_numpy(plan["waypoint"]), est).numpy()))
+    actions = np.concatenate(parts) if parts else np.zeros((0, 2), np.float32)
+    if not plans:
+        return actions, None
+    return actions, {"localised": np.concatenate([p[0] for p in plans]).astype(np.float32),
+                     "waypoint": np.concatenate([p[1] for p in plans]).astype(np.float32)}

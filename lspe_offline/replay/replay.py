@@ -189,6 +189,8 @@ class ReplayView:
     task_reward: np.ndarray | None = None
     foresight: Foresight | None = None
     policy_action: np.ndarray | None = None
+    policy_plan: dict[str, np.ndarray] | None = None
+    """The graph learner's localisation and waypoint per dataset row (world x, y), or None."""
 
     def model_times(self) -> ent.Timelines:
         f, p = self.frames, self.pos
@@ -272,9 +274,9 @@ def prepare(cfg: ReplayConfig, dataset=None) -> ReplayView:
     if cfg.checkpoint is not None:
         foresight = compute_foresight(dataset, Path(cfg.checkpoint), cfg.num_samples, cfg.ddim_steps,
                                       cfg.batch_size, cfg.seed, device)
-    actions = None
+    actions = plan = None
     if cfg.policy is not None:
-        actions = policy_actions(Path(cfg.policy), dataset, cfg.batch_size, device)
+        actions, plan = policy_actions(Path(cfg.policy), dataset, cfg.batch_size, device)
     reward = np.asarray(dataset.reward, np.float32).reshape(-1)
 
     keep_frames = np.ones(len(frames), bool) if not cfg.episodes else np.isin(frames.episode, cfg.episodes)
@@ -287,6 +289,7 @@ def prepare(cfg: ReplayConfig, dataset=None) -> ReplayView:
         task_reward=reward[rows],
         foresight=None if foresight is None else foresight.take(rows),
         policy_action=None if actions is None else actions[rows],
+        policy_plan=None if plan is None else {k: v[rows] for k, v in plan.items()},
     )
 
 
@@ -313,6 +316,9 @@ def write_recording(rec: rr.RecordingStream, view: ReplayView, cfg: ReplayConfig
         ent.log_map(rec, times, xy, -frames.pose[:, 2], frames.episode, goal,
                     arrow_len=0.5 * cfg.map_px_per_m)
         ent.log_floor_plans(rec, times, world.plan_rows, world.plans)
+        if view.policy_plan is not None:
+            ent.log_waypoints(rec, view.model_times(), world.to_map(view.policy_plan["localised"]),
+                              world.to_map(view.policy_plan["waypoint"]), radius=0.25 * cfg.map_px_per_m)
         bar.update()
         if view.policy_action is not None:
             # The policy scored dataset rows; it is shown against the command of those same rows.

@@ -24,6 +24,9 @@ MAP_ROBOT = "map/robot"
 MAP_HEADING = "map/heading"
 MAP_TRAIL = "map/trail"
 MAP_GOAL = "map/goal"
+MAP_LOCALISED = "map/policy/localised"
+MAP_WAYPOINT = "map/policy/waypoint"
+MAP_WAYPOINT_LINE = "map/policy/to_waypoint"
 COMMAND_VX = "command/vx"
 COMMAND_WZ = "command/wz"
 RECORDED = "recorded"
@@ -150,6 +153,25 @@ def log_map(rec: rr.RecordingStream, times: Timelines, xy_map: np.ndarray, yaw_m
                                                          colors=np.tile([[255, 215, 0]], (ok.size, 1)),
                                                          radii=np.full(ok.size, arrow_len * 0.5,
                                                                        np.float32)))
+
+
+def log_waypoints(rec: rr.RecordingStream, times: Timelines, localised_map: np.ndarray,
+                  waypoint_map: np.ndarray, radius: float) -> None:
+    """The graph learner's high level, in map coordinates: where it believed the robot was (a cyan
+    ring) and the waypoint it sent the actor to, with the line between them."""
+    n = localised_map.shape[0]
+    cols = times.columns()
+    rec.send_columns(MAP_LOCALISED, indexes=cols,
+                     columns=rr.Points2D.columns(positions=localised_map.astype(np.float32),
+                                                 colors=np.tile([[0, 200, 255]], (n, 1)),
+                                                 radii=np.full(n, radius, np.float32)))
+    strips = [np.stack([a, b]).astype(np.float32) for a, b in zip(localised_map, waypoint_map)]
+    rec.send_columns(MAP_WAYPOINT, indexes=cols,
+                     columns=rr.Points2D.columns(positions=waypoint_map.astype(np.float32),
+                                                 colors=np.tile([[255, 80, 200]], (n, 1)),
+                                                 radii=np.full(n, radius, np.float32)))
+    rec.send_columns(MAP_WAYPOINT_LINE, indexes=cols,
+                     columns=rr.LineStrips2D.columns(strips=strips, colors=np.tile([[255, 80, 200]], (n, 1))))
 
 
 def log_floor_plans(rec: rr.RecordingStream, times: Timelines, rows: list[int],
