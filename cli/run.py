@@ -21,8 +21,10 @@ def run(args: argparse.Namespace) -> int:
     cfg = resolve(PipelineConfig, args)
     result = run_pipeline(cfg)
     row = result["methods"][cfg.method]
-    print(format_table(row["summary"], f"{row['label']} on {cfg.level} (seed {cfg.seed}), "
-                                       f"held-out layouts, {result['seconds']:.0f} s"))
+    where = ("new start/goal pairs in the recorded building" if cfg.protocol == "target"
+             else "held-out layouts")
+    print(format_table(row["summary"], f"{row['label']} ({row['learner']} learner) on {cfg.level} "
+                                       f"(seed {cfg.seed}), {where}, {result['seconds']:.0f} s"))
     for point in row["curve"]:
         print(f"  after {point['step']:>6} policy updates: success {point['success_rate']:.2f}")
     if row.get("train_layouts"):
@@ -30,8 +32,8 @@ def run(args: argparse.Namespace) -> int:
               f"{row['train_layouts']['success_rate']:.2f}")
     print(f"policy      {row['policy']}")
     print(f"evaluation  {row['evaluation']}")
-    if cfg.eval_episodes < 20:
-        print(f"({cfg.eval_episodes} held-out episodes: a smoke test, not a measurement; "
-              f"`lspe-offline benchmark --config bench/configs/paper.yaml` runs the paper's comparison "
-              f"with scripted references; README, 'Results so far')")
+    if cfg.eval_episodes < 50:
+        print(f"({cfg.eval_episodes} episodes of one seed: a smoke test, not a measurement; "
+              f"`lspe-offline benchmark --config bench/configs/quick.yaml` (about 20 min) or target.yaml "
+              f"runs the comparison over seeds with scripted references; README, 'Results')")
     return 0

@@ -172,6 +172,13 @@ class ScaleConfig:
 class PipelineConfig(ScaleConfig):
     """``lspe-offline run``: one method on one simulated dataset, sized to finish in minutes."""
 
+    protocol: Literal["heldout", "target"] = "target"
+    """target (the default here): the runs and the evaluation in one building, as a robot owner
+    records and drives; heldout: evaluation in floor plans never recorded."""
+    learner: Literal["iql", "gcbc", "graph"] = "graph"
+    """The policy learner (see ``train-policy --learner``); graph reaches far goals, iql is flat IQL."""
+    eval_episodes: int = 20
+    """Evaluation episodes (new start/goal pairs, or held-out layouts)."""
     method: str = "lspe"
     """Which row of the comparison to run: a key of :data:`METHODS` (see the module docstring)."""
     level: Literal["easy", "medium", "hard"] = "easy"

@@ -1,8 +1,12 @@
-# The paper's comparison (Table 1 / Fig. 7 form) at a size that finishes in about two hours on a
-# 2-core CPU with nothing else running: 6 methods x 3 levels x 3 seeds.
+# Generalisation to new buildings (the second table): the paper's comparison (Table 1 / Fig. 7 form)
+# trained in 12 floor plans and evaluated in 24 never recorded, with the flat IQL learner: 6 methods x
+# 3 levels x 3 seeds, about two hours on a 2-core CPU with nothing else running. The primary table is
+# the target-domain protocol: bench/configs/target.yaml.
 # lspe-offline benchmark --config bench/configs/paper.yaml
 # Interrupt it at will: a rerun reuses every finished step (done.json) under `out`.
 out: runs/bench-paper
+protocol: heldout
+learner: iql
 levels: [easy, medium, hard]
 seeds: [0, 1, 2]
 methods: [lspe, lspe_wo_erf, lspe_w_msd, rnd, icm, no_bonus]

@@ -525,7 +525,7 @@ def write_artifacts(cfg: EvaluateConfig, evaluation: Evaluation, agent_name: str
             shown = f" (first {len(panels)} of {layouts} layouts)" if layouts > len(panels) else ""
             paths["paths"] = plots.path_map(
                 panels, out / PATHS_PNG,
-                f"{short} · {cfg.level} · {cfg.protocol} protocol · {len(evaluation.episodes)} episodes"
+                f"{short}\n{cfg.level} · {cfg.protocol} protocol · {len(evaluation.episodes)} episodes"
                 f"{shown} · success {evaluation.summary['success_rate']:.2f}")
     metrics = {
         "policy": agent_name,
