@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 import torch
-from test_policy import _hundred_inputs, _one_by_one, tiny_dataset, tiny_model
+from test_policy import _hundred_inputs, _one_by_one, train_tiny
 
 from lspe_offline.errors import LspeError
 from lspe_offline.policy.export import export_policy
@@ -141,14 +141,8 @@ def test_planner_localises_by_the_latent_and_heads_for_the_door():
 
 @pytest.fixture(scope="module")
 def graph_policy(tmp_path_factory):
-    root = tmp_path_factory.mktemp("graph")
-    model, data = tiny_model(), tiny_dataset()
-    model.save(root / "lspe")
-    cfg = PolicyTrainConfig(out=root / "run", checkpoint=root / "lspe", steps=30, batch_size=16,
-                            hidden_dim=32, num_samples=4, ddim_steps=3, log_every=10, save_every=30,
-                            feature_cache_dir=root / "cache", progress=False, device="cpu", learner="graph")
-    result = train_policy(cfg, dataset=data, model=model)
-    return root, cfg, result, data
+    t = train_tiny(tmp_path_factory.mktemp("graph"), steps=30, save_every=30, learner="graph")
+    return t.root, t.cfg, t.result, t.data
 
 
 def test_graph_policy_acts_through_its_planner(graph_policy):
@@ -186,13 +180,8 @@ def test_graph_policy_exports_as_one_file_equal_to_policy_act(graph_policy, tmp_
 
 
 def test_privileged_policy_needs_the_pose_and_is_never_exported(tmp_path):
-    model, data = tiny_model(), tiny_dataset()
-    model.save(tmp_path / "lspe")
-    cfg = PolicyTrainConfig(out=tmp_path / "run", checkpoint=tmp_path / "lspe", steps=5, batch_size=16,
-                            hidden_dim=16, num_samples=4, ddim_steps=3, log_every=5, save_every=5,
-                            feature_cache_dir=tmp_path / "cache", progress=False, device="cpu",
-                            learner="graph", features="pose")
-    train_policy(cfg, dataset=data, model=model)
+    t = train_tiny(tmp_path, steps=5, save_every=5, learner="graph", features="pose")
+    cfg, data = t.cfg, t.data
     policy = Policy.load(cfg.out / "policy")
     assert policy.privileged and policy.config["obs_layout"][0].startswith("x, y")
     with pytest.raises(LspeError, match="privileged"):

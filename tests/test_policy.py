@@ -212,16 +212,21 @@ def tiny_dataset(episodes: int = 4, length: int = 10, hw: int = 32, seed: int = 
         fingerprint=f"tiny-{seed}", root=None)
 
 
-@pytest.fixture(scope="module")
-def trained(tmp_path_factory):
-    root = tmp_path_factory.mktemp("policy")
+def train_tiny(root, steps: int = 40, save_every: int = 20, **fields) -> SimpleNamespace:
+    """A tiny policy trained under ``root`` on :func:`tiny_dataset` with :func:`tiny_model` (any config
+    field can be overridden: the learner, the features, ...)."""
     model, data = tiny_model(), tiny_dataset()
     model.save(root / "lspe")
-    cfg = PolicyTrainConfig(out=root / "run", checkpoint=root / "lspe", steps=40, batch_size=16,
-                            hidden_dim=32, num_samples=4, ddim_steps=3, log_every=10, save_every=20,
-                            feature_cache_dir=root / "cache", progress=False, device="cpu")
+    cfg = PolicyTrainConfig(out=root / "run", checkpoint=root / "lspe", steps=steps, batch_size=16,
+                            hidden_dim=32, num_samples=4, ddim_steps=3, log_every=10, save_every=save_every,
+                            feature_cache_dir=root / "cache", progress=False, device="cpu", **fields)
     result = train_policy(cfg, dataset=data, model=model)
     return SimpleNamespace(root=root, cfg=cfg, result=result, data=data, model=model)
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory):
+    return train_tiny(tmp_path_factory.mktemp("policy"))
 
 
 def test_train_policy_writes_its_outputs(trained):
