@@ -21,7 +21,6 @@ from lspe_offline.policy.train import (
     build_transitions,
     iql_config,
     return_decomposition,
-    train_policy,
 )
 
 
