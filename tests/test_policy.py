@@ -408,9 +408,10 @@ def test_simulated_rnd_bonus_is_higher_where_the_robot_rarely_went(simulated):
 
 
 @pytest.mark.xfail(strict=False, reason=(
-    "measured, not yet true: on this fixture the ERF's rare/common ratio is 0.83-1.12 after 200 "
-    "pretraining steps (1.12 on one thread, as here; 0.83 on two) and 0.32 after 600 (Spearman with "
-    "visits -0.02 to +0.16). Neither factor is rarity-aware: "
+    "measured, not yet true: on this fixture the ERF's rare/common ratio is 0.54 after 200 "
+    "pretraining steps with the fixed-noise ERF and the Eq. 5 episode-end mask (0.85 before either; "
+    "the noise-free bonus tracks turning more: 1.92 among the calmer half by yaw rate), earlier 0.83-1.12, "
+    "and 0.32 after 600 (Spearman with visits -0.02 to +0.16). Neither factor is rarity-aware: "
     "||Δ||² 0.88 / 0.44, tr Σ 0.93 / 0.85; the disagreement of a 4-head bootstrapped D-SPN ensemble "
     "was no better (0.88-0.92). The start room, where runs turn and diverge, has the widest latent "
     "motion and futures; among the calmer half of transitions by yaw rate the ratio is 0.81-1.21 "
