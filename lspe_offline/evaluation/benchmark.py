@@ -160,7 +160,7 @@ def aggregate(cfg: BenchmarkConfig, runs: list[dict[str, Any]]) -> dict[str, Any
                         for key in DOOR_KEYS} for lv in cfg.levels} for row in rows}
     decomposition = {row: {lv: {part: _mean_std([(r.get("return_decomposition") or {}).get(part)
                                                  for r in runs if r["row"] == row and r["level"] == lv])
-                                for part in ("start_goal", "start_bonus", "goal_share")}
+                                for part in ("start_goal", "start_bonus", "start_goal_share")}
                            for lv in cfg.levels} for row in cfg.methods}
     data_curve: dict[str, list[tuple[float, float, float, int, float]]] = {}
     for method in cfg.data_methods:
@@ -240,7 +240,7 @@ def markdown(cfg: BenchmarkConfig, agg: dict[str, Any], seconds: float, command:
         for row, per_level in agg["decomposition"].items():
             cells = []
             for lv in cfg.levels:
-                for part in ("start_goal", "start_bonus", "goal_share"):
+                for part in ("start_goal", "start_bonus", "start_goal_share"):
                     mean, _, n = per_level[lv][part]
                     cells.append("–" if n == 0 else f"{mean:.3f}")
             lines.append(f"| {row_label(row)} | " + " | ".join(cells) + " |")
