@@ -87,7 +87,8 @@ def test_table_is_mean_and_sample_std_over_seeds():
     assert agg["curves"]["easy"]["LSPE"] == [(10, 0.25, pytest.approx(0.35355, abs=1e-4)),
                                              (20, 0.75, pytest.approx(0.35355, abs=1e-4))]
     text = markdown(cfg, agg, 60.0, "lspe-offline benchmark --config x.yaml")
-    assert "| LSPE | 75.0 ± 35.4 |" in text and "| RND | 0.0 ± 0.0 |" in text
+    # RND was measured on one of the two seeds so far: the table says so.
+    assert "| LSPE | 75.0 ± 35.4 |" in text and "| RND | 0.0 ± 0.0 (1 seed) |" in text
     assert "lspe-offline benchmark --config x.yaml" in text
     # The training-layout sanity row appears where it was measured, n/a where not.
     assert agg["train_layouts"]["rnd"]["easy"] == (0.25, 0.0, 1)
@@ -113,6 +114,9 @@ def test_configs_in_the_repo_load_and_cover_the_comparison():
     assert len(paper.seeds) >= 3 and set(paper.levels) == {"easy", "medium", "hard"}
     with pytest.raises(LspeError, match="methods"):
         check(BenchmarkConfig(methods=["lspe", "noisynet"]))
+    with pytest.raises(LspeError, match="repeated seed"):
+        check(BenchmarkConfig(seeds=[0, 1], extra_seeds=[1, 2]))
+    assert set(target.extra_methods) == {"lspe", "no_bonus"} and len(target.seeds + target.extra_seeds) >= 5
 
 
 @pytest.mark.slow

@@ -31,4 +31,7 @@ num_envs: 6
 threads: 1
 data_minutes: [7.5, 15, 30]
 data_methods: [lspe, no_bonus]
+# LSPE and no bonus, the rows the comparison rests on, get seeds 3 and 4 too (5 in all).
+extra_seeds: [3, 4]
+extra_methods: [lspe, no_bonus]
 workers: 2

@@ -80,6 +80,11 @@ class BenchmarkConfig(ScaleConfig):
     (``runs`` scaled to the minutes, same run length)."""
     data_methods: list[str] = dataclasses.field(default_factory=lambda: ["lspe", "no_bonus"])
     """Methods of the data curve."""
+    extra_seeds: list[int] = dataclasses.field(default_factory=list)
+    """More seeds for ``extra_methods`` only (every level; no reference rows): the rows a claim rests
+    on get more seeds than the rest."""
+    extra_methods: list[str] = dataclasses.field(default_factory=lambda: ["lspe", "no_bonus"])
+    """Methods of the extra seeds."""
     workers: int = 1
     """Processes that run (level, seed) jobs side by side (each with ``threads`` torch threads); 2 on a
     2-core machine. Results are the same as with one: every job has its own folder and seeds."""
@@ -89,7 +94,8 @@ def check(cfg: BenchmarkConfig) -> None:
     """Raise :class:`LspeError` naming the first field that cannot work."""
     for name, values, known in (("levels", cfg.levels, LEVEL_NAMES), ("methods", cfg.methods, METHODS),
                                 ("references", cfg.references, REFERENCES),
-                                ("data_methods", cfg.data_methods, METHODS)):
+                                ("data_methods", cfg.data_methods, METHODS),
+                                ("extra_methods", cfg.extra_methods, METHODS)):
         bad = [v for v in values if v not in known]
         if bad:
             raise LspeError(f"benchmark config field '{name}': unknown {', '.join(map(str, bad))}; "
@@ -97,8 +103,9 @@ def check(cfg: BenchmarkConfig) -> None:
     if not cfg.levels or not cfg.seeds or not cfg.methods:
         raise LspeError("benchmark config: levels, seeds and methods must each name at least one")
     check_scale(cfg)
-    if len(set(cfg.seeds)) != len(cfg.seeds):
-        raise LspeError(f"benchmark config field 'seeds': repeated seed in {cfg.seeds}")
+    if len(set(cfg.seeds + cfg.extra_seeds)) != len(cfg.seeds) + len(cfg.extra_seeds):
+        raise LspeError(f"benchmark config fields 'seeds', 'extra_seeds': repeated seed in "
+                        f"{cfg.seeds + cfg.extra_seeds}")
     if cfg.workers < 1:
         raise LspeError(f"benchmark config field 'workers': must be at least 1, got {cfg.workers}")
     if any(m <= 0 for m in cfg.data_minutes):
@@ -189,7 +196,10 @@ def markdown(cfg: BenchmarkConfig, agg: dict[str, Any], seconds: float, command:
              "",
              (f"Made {_dt.date.today().isoformat()} by `{command}` in {seconds / 60:.1f} min "
              f"({platform.machine()}, {platform.python_version()}). Mean ± std over seeds "
-             f"{', '.join(map(str, cfg.seeds))}; "
+             f"{', '.join(map(str, cfg.seeds))}"
+             + (f" (and {', '.join(map(str, cfg.extra_seeds))} for "
+                f"{', '.join(METHODS[m].label for m in cfg.extra_methods)})" if cfg.extra_seeds else "")
+             + "; "
              + (f"**target-domain protocol**: per level and seed one building, {cfg.runs} recorded runs "
                 f"of up to {cfg.max_run_seconds:g} s set down anywhere in it, and {cfg.eval_episodes} new "
                 f"start/goal pairs there per seed (seeded apart from the recorder, distinct, none a "
@@ -206,7 +216,11 @@ def markdown(cfg: BenchmarkConfig, agg: dict[str, Any], seconds: float, command:
             cells = []
             for level in cfg.levels:
                 mean, std, n = per_level[level][key]
-                cells.append("n/a" if n == 0 else f"{scale * mean:.1f} ± {scale * std:.1f}")
+                # A row measured on another number of seeds than the config's (extra seeds, or a partial
+                # benchmark) says so.
+                seeds = (f" ({n} seed{'s' if n != 1 else ''})"
+                         if n and not row.startswith("scripted:") and n != len(cfg.seeds) else "")
+                cells.append("n/a" if n == 0 else f"{scale * mean:.1f} ± {scale * std:.1f}{seeds}")
             lines.append(f"| {row_label(row)} | " + " | ".join(cells) + " |")
         lines.append("")
     if any(n for per_level in agg.get("train_layouts", {}).values() for _, _, n in per_level.values()):
@@ -315,7 +329,7 @@ def _job_rows(cfg: BenchmarkConfig, job: tuple[str, str, int, float | None]) -> 
         methods = list(cfg.data_methods)
     else:
         root = out / level / f"seed-{seed}"
-        methods = list(cfg.methods)
+        methods = list(cfg.extra_methods if kind == "extra" else cfg.methods)
     pipe_cfg = PipelineConfig(**sizes, method=methods[0], level=level, seed=seed, out=root)
     result = run_methods(pipe_cfg, methods, root)
     for name, row in result["methods"].items():
@@ -354,6 +368,7 @@ def run_benchmark(cfg: BenchmarkConfig, command: str = "lspe-offline benchmark")
     save_config(cfg, out)
     started = time.perf_counter()
     jobs = [("main", lv, s, None) for lv in cfg.levels for s in cfg.seeds]
+    jobs += [("extra", lv, s, None) for lv in cfg.levels for s in cfg.extra_seeds]
     # A data-curve point as long as the main recording is the main job itself: its rows are reused.
     same = [m for m in cfg.data_minutes if _runs_for(cfg, m) == cfg.runs and set(cfg.data_methods) <= set(cfg.methods)]
     jobs += [("data", cfg.levels[0], s, m) for s in cfg.seeds for m in cfg.data_minutes if m not in same]
