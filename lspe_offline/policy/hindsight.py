@@ -10,7 +10,9 @@ reaches later: the robot's own future is, in hindsight, a goal it reached.
 For a sampled transition (s_t, a_t, s_{t+1}) of an episode that ends at frame
 T, the hindsight goal is the odometry position of frame t + k with k uniform
 on {1, ..., T − t} (HER's "future" strategy), so hindsight goals range from
-the next step to the end of the run, the same distances as recorded goals.
+the next step to the end of the run, the same distances as recorded goals;
+with a ``horizon`` H, k is uniform on {1, ..., min(T − t, H)} (the graph
+learner's actor, which only reaches waypoints a few seconds ahead).
 It is written into both observations as the goal in that frame's robot frame
 (:func:`goal_in_robot_frame`, then the dataset's feature normalisation), the
 task reward becomes 1 when s_{t+1} lies within the success radius of it (and

@@ -22,6 +22,21 @@ worth nothing).
 
 Start-state value: the mean of V over the first frame of every episode.
 
+Learners (``learner``). ``iql``: one flat goal-conditioned IQL whose goals
+reach to the episode's end. ``gcbc``: the same actor loss with every advantage
+weight 1 (behaviour cloning on hindsight goals). ``graph``: the same IQL, its
+hindsight goals at most :data:`GRAPH_HORIZON` frames ahead, under a waypoint
+planner built here from the recording (:func:`build_planner`,
+:mod:`lspe_offline.policy.planner`); the deployed policy feeds the actor the
+planner's waypoint in the goal slot. Measured on the target-domain benchmark
+(README, "Results"). ``features: pose`` swaps u for the true pose: the
+privileged diagnostic.
+
+What the value is about: :func:`return_decomposition` splits the Monte Carlo
+return of the learner's own hindsight goals into the discounted goal reward
+and the discounted bonus on the way (``return_decomposition`` in
+metrics.json), so that a bonus that outweighs the goal is seen, not guessed.
+
 The body-velocity feature. A recorded frame's odometry twist is the velocity
 the robot is executing *at* that frame, i.e. the very command a_t the policy is
 asked to choose (correlation 0.998 on simulated bags). Fed as is, IQL learns
