@@ -316,8 +316,12 @@ def _job_rows(cfg: BenchmarkConfig, job: tuple[str, str, int, float | None]) -> 
     """The result rows of one job: every method and reference of (level, seed), or one point of the
     data curve. A top-level function, so that a worker process can run it."""
     kind, level, seed, minutes = job
-    if not logging.getLogger().handlers:  # a spawned worker: log as the command line does
-        logging.basicConfig(level=logging.INFO, format=f"%(levelname)s [{level} seed {seed}] %(name)s: %(message)s")
+    root_logger = logging.getLogger()
+    if not root_logger.handlers or getattr(root_logger, "_lspe_worker", False):
+        # A spawned worker: log as the command line does, each line naming this job.
+        logging.basicConfig(level=logging.INFO, force=True,
+                            format=f"%(levelname)s [{level} seed {seed}] %(name)s: %(message)s")
+        root_logger._lspe_worker = True
     if cfg.threads > 0:
         torch.set_num_threads(cfg.threads)
     sizes = {f.name: getattr(cfg, f.name) for f in dataclasses.fields(ScaleConfig)}
