@@ -246,9 +246,9 @@ def markdown(cfg: BenchmarkConfig, agg: dict[str, Any], seconds: float, command:
         lines.append("")
     if any(n for per in agg["decomposition"].values() for lv in per.values() for _, _, n in lv.values()):
         lines += ["## What the return is about: goal vs bonus, from episode starts", "",
-                  ("Monte Carlo over each learner's own hindsight goals: the discounted goal reward "
-                  "γ^(k−1) and the discounted bonus collected on the way; goal share = goal / (goal + "
-                  "|bonus|) over all transitions."), "",
+                  ("Monte Carlo over each learner's own hindsight goals from the episodes' first frames: "
+                   "the discounted goal reward γ^(k−1), the discounted bonus collected on the way, and the "
+                   "goal's share = goal / (goal + |bonus|); mean over seeds."), "",
                   "| method | " + " | ".join(f"{lv} goal | {lv} bonus | {lv} share" for lv in cfg.levels) + " |",
                   "|---|" + "---|" * (3 * len(cfg.levels))]
         for row, per_level in agg["decomposition"].items():
