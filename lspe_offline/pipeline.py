@@ -133,8 +133,8 @@ class ScaleConfig:
     """Encoder + D-SPN updates."""
     pretrain_batch_size: int = 32
     """Windows per pretraining update."""
-    beta: float = 0.1
-    """β of r' = r + β·F̃."""
+    beta: float = 0.01
+    """β of r' = r + β·F̃ (see ``relabel --beta``)."""
     bonus_steps: int = 150
     """Training steps of the RND / ICM networks."""
     num_samples: int = 4
