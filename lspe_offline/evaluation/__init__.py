@@ -1,8 +1,11 @@
 """Closed-loop evaluation in the simulator (or any Gymnasium env with pose and goal in ``info``).
 
 - :mod:`~lspe_offline.evaluation.rollout`: ``evaluate(EvaluateConfig)`` drives a policy through
-  held-out layouts and writes metrics.json, heatmap.png and frames.png.
-- :mod:`~lspe_offline.evaluation.metrics`: success, SPL, steps to goal, collisions, coverage.
+  held-out layouts, or (``protocol="target"``) from new start/goal pairs in a recorded building, and
+  writes metrics.json, heatmap.png, paths.png and frames.png.
+- :mod:`~lspe_offline.evaluation.pairs`: the target protocol's start/goal pairs and step limits.
+- :mod:`~lspe_offline.evaluation.metrics`: success (also by doors), SPL, steps to goal, collisions,
+  coverage.
 - :mod:`~lspe_offline.evaluation.scripted`: the oracle, greedy, still and random reference policies.
 - :mod:`~lspe_offline.evaluation.plots`: coverage heatmaps (Fig. 2), frame strips, bars, curves.
 - :mod:`~lspe_offline.evaluation.benchmark`: ``run_benchmark(BenchmarkConfig)``, the paper's
