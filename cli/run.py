@@ -34,6 +34,6 @@ def run(args: argparse.Namespace) -> int:
     print(f"evaluation  {row['evaluation']}")
     if cfg.eval_episodes < 50:
         print(f"({cfg.eval_episodes} episodes of one seed: a smoke test, not a measurement; "
-              f"`lspe-offline benchmark --config bench/configs/quick.yaml` (about 20 min) or target.yaml "
+              f"`lspe-offline benchmark --config bench/configs/quick.yaml` (about 10 min) or target.yaml "
               f"runs the comparison over seeds with scripted references; README, 'Results')")
     return 0

@@ -1,4 +1,4 @@
-# The target-domain protocol at a size that finishes in about 20 minutes on a 2-core CPU:
+# The target-domain protocol at a size that finishes in about 10 minutes on a 2-core CPU (9.2 min):
 # easy only; LSPE and no bonus with the graph learner, the flat IQL learner and GCBC on the same
 # LSPE features, and the greedy / oracle references; 3 seeds.
 # lspe-offline benchmark --config bench/configs/quick.yaml
@@ -11,7 +11,7 @@ seeds: [0, 1, 2]
 methods: [lspe, no_bonus, lspe_flat, gcbc]
 references: [oracle, greedy]
 # One building per seed: 30 runs of up to 60 s, set down anywhere in it, half of them driving to a
-# place in another room (about 20 minutes of driving); 50 new start/goal pairs per seed.
+# place in another room (about 16 minutes of driving); 50 new start/goal pairs per seed.
 runs: 30
 max_run_seconds: 60
 success_share: 0.5
