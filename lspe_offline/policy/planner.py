@@ -33,11 +33,12 @@ function, so it exports with the rest of the policy):
    pixel thumbnails) and 1.9° of heading; 16 % of frames were off by more than
    1 m whatever the feature (a blank wall close up looks like another blank
    wall), which the per-step re-planning mostly rides out. The default is the
-   best match alone (k = 1): closed-loop success 84 % against 78 % with k = 5,
-   80 % with k = 3 and 10, on 50 tuning pairs (another pair seed than the
-   benchmark's) of one easy building. A look-around rule (turn in place while
-   the k = 5 votes disagree by more than 1 m) cost more than it saved: 34 %;
-   with a 2.5 m threshold 82 %.
+   best match alone (k = 1): closed-loop success 84 % against 78 % with k = 5
+   and 80 % with k = 3, on 50 tuning pairs (another pair seed than the
+   benchmark's) of one easy building (on that building's benchmark pairs: 92 %
+   with k = 1, 82 % with k = 10, 78 % with k = 5). A look-around rule (turn in
+   place while the k = 5 votes disagree by more than 1 m) cost more than it
+   saved: 34 %; with a 2.5 m threshold 82 %.
 2. *Goal.* The goal the robot is given in its own frame, put on the map through
    the estimated pose, snapped to the nearest cell.
 3. *Waypoint.* Among the cells within ``lookahead`` m of the current cell along
@@ -46,7 +47,8 @@ function, so it exports with the rest of the policy):
    the lookahead along the graph, the waypoint is the goal itself, exactly as
    given (so the last metres do not depend on localisation); a goal merely near
    in a straight line may be behind a wall, and driving to it whenever it was
-   nearer than the lookahead measured no better (78 % either way, k = 5).
+   nearer than the lookahead measured no better (84 % either way on the tuning
+   pairs, k = 1).
    Lookahead 1.5 m: 1.0 m gave 80 % and 2.0 m 78 % on the tuning pairs (84 % at
    1.5 m).
 4. The waypoint, in the robot's frame (through the estimated pose), is the goal
