@@ -35,9 +35,10 @@ function, so it exports with the rest of the policy):
    wall), which the per-step re-planning mostly rides out. The default is the
    best match alone (k = 1): closed-loop success 84 % against 78 % with k = 5
    and 80 % with k = 3, on 50 tuning pairs (another pair seed than the
-   benchmark's) of one easy building (with a policy trained there before this
-   session's fidelity fixes, on the benchmark's pairs: 92 % with k = 1, 82 % with
-   k = 10, 78 % with k = 5). A look-around rule (turn in
+   benchmark's) of one easy building, all with one policy trained there (while
+   the fidelity fixes of relabel and pretraining were still landing); on that
+   building's benchmark pairs: 92 % with k = 1, 82 % with k = 10, 78 % with
+   k = 5. A look-around rule (turn in
    place while the k = 5 votes disagree by more than 1 m) cost more than it
    saved: 34 %; with a 2.5 m threshold 82 %.
 2. *Goal.* The goal the robot is given in its own frame, put on the map through
