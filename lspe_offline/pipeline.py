@@ -410,7 +410,7 @@ def method_steps(cfg: PipelineConfig, root: Path, method_name: str, dataset: Pat
         return done
 
     # layouts_of is the dataset's own bag (target protocol) or empty: not a setting, left out of the key.
-    ev_key = {"evaluate": plain_key(eval_cfg, ("policy", "layouts_of", *_DEFAULT_PROTOCOL(eval_cfg))),
+    ev_key = {"evaluate": evaluation_key(eval_cfg, ("policy", "layouts_of")),
               "train": train["fingerprint"]}
     if cfg.train_layout_episodes:  # absent otherwise, so earlier runs' evaluations stay reusable
         ev_key["train_layouts"] = cfg.train_layout_episodes
@@ -424,9 +424,10 @@ def method_steps(cfg: PipelineConfig, root: Path, method_name: str, dataset: Pat
             "policy": str(base / "train" / "policy"), "evaluation": str(base / "evaluate")}
 
 
-def _DEFAULT_PROTOCOL(eval_cfg) -> tuple[str, ...]:
-    """Key fields left out when they hold their defaults, so that earlier runs' keys still match."""
-    return ("protocol",) if eval_cfg.protocol == "heldout" else ()
+def evaluation_key(eval_cfg, drop: tuple[str, ...]) -> dict[str, Any]:
+    """An evaluation's step key without ``drop`` and, while it holds its default, ``protocol`` (so that
+    evaluations made before the field existed stay reusable)."""
+    return plain_key(eval_cfg, drop + (("protocol",) if eval_cfg.protocol == "heldout" else ()))
 
 
 def evaluate_config(cfg: ScaleConfig, root: Path, level: str | None = None, seed: int | None = None):

@@ -44,7 +44,7 @@ from lspe_offline.pipeline import (
     ScaleConfig,
     check_scale,
     evaluate_config,
-    plain_key,
+    evaluation_key,
     run_methods,
     step,
 )
@@ -129,9 +129,8 @@ def reference_rows(cfg: BenchmarkConfig, level: str, seed: int, root: Path) -> d
     for name in cfg.references:
         ev_cfg = dataclasses.replace(base, policy=f"scripted:{name}", out=root / "reference" / name,
                                      image_size=cfg.image_size)
-        # layouts_of is the dataset's own bag or empty: not part of the key (nor a default protocol).
-        drop = ("layouts_of",) + (("protocol",) if cfg.protocol == "heldout" else ())
-        done = step(ev_cfg.out, f"reference {name}", {"evaluate": plain_key(ev_cfg, drop)},
+        # layouts_of is the dataset's own bag or empty: not part of the key.
+        done = step(ev_cfg.out, f"reference {name}", {"evaluate": evaluation_key(ev_cfg, ("layouts_of",))},
                     lambda folder, c=ev_cfg: {"summary": evaluate(c)[0].summary})
         rows[name] = done["summary"]
     return rows

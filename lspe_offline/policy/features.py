@@ -27,6 +27,7 @@ import torch
 from tqdm.auto import tqdm
 
 from lspe_offline.checkpoint import WEIGHTS, atomic_path
+from lspe_offline.model.dspn import fixed_start_noise
 from lspe_offline.policy.inference import fixed_noise_latent
 
 log = logging.getLogger(__name__)
@@ -66,34 +67,34 @@ def feature_cache_key(checkpoint_dir: Path | None, dataset_fingerprint: str | No
 
 
 def fixed_noise(trunk_dim: int, num_samples: int, seed: int) -> torch.Tensor:
-    """The M D-SPN starting noises [M, dz] that every frame shares (training and deployment)."""
-    return torch.randn(num_samples, trunk_dim, generator=torch.Generator().manual_seed(seed))
+    """The M D-SPN starting noises [M, dz] that every frame shares (training and deployment):
+    :func:`lspe_offline.model.dspn.fixed_start_noise`, the draw relabel's ERF uses too."""
+    return fixed_start_noise(trunk_dim, num_samples, seed)
+
+
+def _per_batch(fn, images: np.ndarray, batch_size: int, device: str, desc: str, progress: bool) -> np.ndarray:
+    """``fn(uint8 [B, 3, H, W] on device)`` over ``images`` (uint8 [N, H, W, 3]) in batches → float32 [N, ...]."""
+    out = []
+    with torch.inference_mode():
+        for start in tqdm(range(0, len(images), batch_size), desc=desc, disable=not progress, leave=False):
+            obs = torch.from_numpy(np.array(images[start:start + batch_size])).to(device).permute(0, 3, 1, 2)
+            out.append(fn(obs).float().cpu().numpy())
+    return np.concatenate(out, axis=0)
 
 
 def compute_latents(model, images: np.ndarray, noise: torch.Tensor, ddim_steps: int,
                     batch_size: int = 256, device: str = "cpu", progress: bool = True) -> np.ndarray:
     """u for every frame of ``images`` (uint8 [N, H, W, 3]) → float32 [N, d]."""
-    out = []
     noise = noise.to(device)
-    with torch.inference_mode():
-        for start in tqdm(range(0, len(images), batch_size), desc="features", disable=not progress,
-                          leave=False):
-            obs = torch.from_numpy(np.array(images[start:start + batch_size])).to(device).permute(0, 3, 1, 2)
-            out.append(fixed_noise_latent(model, obs, noise, ddim_steps).float().cpu().numpy())
-    return np.concatenate(out, axis=0)
+    return _per_batch(lambda obs: fixed_noise_latent(model, obs, noise, ddim_steps), images, batch_size,
+                      device, "features", progress)
 
 
 def compute_trunk(model, images: np.ndarray, batch_size: int = 512, device: str = "cpu",
                   progress: bool = True) -> np.ndarray:
     """The trunk latent z = e(s) of every frame (uint8 [N, H, W, 3]) → float32 [N, dz]: what the graph
     learner localises with (cheap next to u, which runs the D-SPN)."""
-    out = []
-    with torch.inference_mode():
-        for start in tqdm(range(0, len(images), batch_size), desc="places", disable=not progress,
-                          leave=False):
-            obs = torch.from_numpy(np.array(images[start:start + batch_size])).to(device).permute(0, 3, 1, 2)
-            out.append(model.encode(obs).float().cpu().numpy())
-    return np.concatenate(out, axis=0)
+    return _per_batch(model.encode, images, batch_size, device, "places", progress)
 
 
 def cached_latents(model, images: np.ndarray, checkpoint_dir: Path | None,

@@ -39,6 +39,8 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from lspe_offline.policy.planner import to_robot_frame as robot_frame
+
 
 @dataclass
 class HindsightGoals:
@@ -124,10 +126,3 @@ class HindsightGoals:
         batch["rewards"] = torch.where(chosen, reached + self.bonus[idx], batch["rewards"])
         batch["dones"] = torch.where(chosen, reached, batch["dones"])
         return batch
-
-
-def robot_frame(goal_xy: torch.Tensor, pose: torch.Tensor) -> torch.Tensor:
-    """Torch twin of :func:`lspe_offline.data.align.goal_in_robot_frame`: (forward, left) [B, 2]."""
-    dx, dy = goal_xy[:, 0] - pose[:, 0], goal_xy[:, 1] - pose[:, 1]
-    c, s = torch.cos(pose[:, 2]), torch.sin(pose[:, 2])
-    return torch.stack([c * dx + s * dy, -s * dx + c * dy], dim=1)

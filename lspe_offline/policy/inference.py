@@ -41,7 +41,6 @@ from torch import nn
 from lspe_offline.checkpoint import load_pretrained
 from lspe_offline.data.features import VX_LIMITS, WZ_LIMITS
 from lspe_offline.errors import LspeError
-from lspe_offline.model.diffusion import ddim_sample
 from lspe_offline.model.lspe import LSPEModel
 
 POLICY_TYPE = "lspe-iql-policy"
@@ -118,12 +117,7 @@ def fixed_noise_latents(model: LSPEModel, obs: torch.Tensor, noise: torch.Tensor
     random numbers), so u is a deterministic function of the image.
     """
     z = model.encode(obs)
-    m = noise.shape[0]
-    rows = z.repeat_interleave(m, dim=0)
-    start = noise.unsqueeze(0).expand(z.shape[0], m, noise.shape[1]).reshape(-1, noise.shape[1])
-    dspn = model.dspn
-    x = ddim_sample(dspn.denoiser(rows), dspn.alpha_bar, rows, dspn.dim, ddim_steps, noise=start)
-    samples = x.view(z.shape[0], m, -1)
+    samples = model.dspn.sample(z, noise.shape[0], ddim_steps, noise=noise)
     return z, model.fuse(z, samples.mean(dim=1))
 
 

@@ -135,7 +135,8 @@ def unit_rows(x: torch.Tensor, mean: torch.Tensor, std: torch.Tensor) -> torch.T
 
 
 def to_robot_frame(xy: torch.Tensor, pose: torch.Tensor) -> torch.Tensor:
-    """(forward, left) of the world points ``xy`` [B, 2] as seen from ``pose`` [B, 3]."""
+    """(forward, left) of the world points ``xy`` [B, 2] as seen from ``pose`` [B, 3]: the torch twin of
+    :func:`lspe_offline.data.align.goal_in_robot_frame` (hindsight goals use it too)."""
     dx, dy = xy[:, 0] - pose[:, 0], xy[:, 1] - pose[:, 1]
     c, s = torch.cos(pose[:, 2]), torch.sin(pose[:, 2])
     return torch.stack([c * dx + s * dy, -s * dx + c * dy], dim=1)

@@ -94,8 +94,8 @@ class RelabelConfig:
     """ERF direction: one random unit z per episode (Eq. 10) or the closed-form expectation (Eq. 11)."""
     beta: float = 0.01
     """β in r' = r + β·F̃: weight of the normalised bonus. 0.01 keeps the goal what the return is about
-    (the bonus 2–5 % of the return from an episode's start on the target-domain benchmark; 0.1 made it
-    34–44 %, README "Results")."""
+    (the bonus 4–5 % of the return from an episode's start on the target-domain benchmark; 0.1 made it
+    29–32 %, README "Results")."""
     num_samples: int = 8
     """M, D-SPN samples per frame for Σ (Eq. 9)."""
     ddim_steps: int = 10
