@@ -92,7 +92,8 @@ def icm_bonus(images: np.ndarray, action: np.ndarray, successor: np.ndarray, cfg
         optimiser.zero_grad(set_to_none=True)
         loss.backward()
         optimiser.step()
-        history.append((float(inverse.mean()), float(forward.mean())))
+        # detach: a float of a tensor that needs grad makes torch warn on every step.
+        history.append((float(inverse.detach().mean()), float(forward.detach().mean())))
 
     bonus = np.zeros(len(images), dtype=np.float32)
     nets.eval()
