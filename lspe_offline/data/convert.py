@@ -9,9 +9,12 @@ The path of the data, per bag:
 3. :func:`align_episode` sorts each stream by stamp and puts it on the fps grid
    (:mod:`lspe_offline.data.align`): nearest image, interpolated odometry, held
    command, goal, sparse reward;
-4. only the images the frames use are decoded and resized (``cv2.INTER_AREA``;
-   JPEGs are decoded at a reduced DCT scale when the target is small, which
-   is several times faster than a full decode and then the same area filter);
+4. only the images the frames use are decoded and made square
+   (:func:`~lspe_offline.data.images.fit_image`: centre-cropped to a square,
+   then resized with ``cv2.INTER_AREA``, unless ``image_fit`` says pad or
+   stretch; JPEGs are decoded at a reduced DCT scale when the target is small,
+   which is several times faster than a full decode and then the same area
+   filter);
 5. frames go to LeRobot through ``LeRobotDataset.create / add_frame /
    save_episode / finalize`` with streaming video encoding (frames go straight
    to the encoder thread instead of PNG files on disk).
@@ -49,12 +52,19 @@ from lspe_offline.config import save_config, to_dict
 from lspe_offline.data import align
 from lspe_offline.data import features as F
 from lspe_offline.data.episodes import EpisodeBuffer, SplitStats, split_episodes
+from lspe_offline.data.images import FIT_DESCRIPTIONS, IMAGE_FITS, ImageFit, fit_image
 from lspe_offline.errors import LspeError
+from lspe_offline.outputs import OutputSpec, prepare_output
+from lspe_offline.outputs import OutputSpec, prepare_output
 
 log = logging.getLogger(__name__)
 
 REPORT_FILE = "meta/lspe_conversion.json"
 CONFIG_FILE = "meta/lspe_convert_config.yaml"
+#: A dataset folder is convert's own when it carries the conversion report, and holds LeRobot's folders.
+OUTPUT = OutputSpec("convert", marker=REPORT_FILE, known=("meta", "data", "videos", "images"), atomic=True)
+#: A dataset folder is convert's own when it carries the conversion report, and holds LeRobot's folders.
+OUTPUT = OutputSpec("convert", marker=REPORT_FILE, known=("meta", "data", "videos", "images"), atomic=True)
 NS = align.NS
 
 
@@ -63,13 +73,16 @@ class ConvertConfig:
     """How bags become a LeRobot dataset."""
 
     out: Path | None = None
-    """Output dataset folder (must not exist unless --overwrite)."""
+    """Output dataset folder (must not exist, or be empty, unless --overwrite)."""
     repo_id: str = "local/go2_lspe"
     """LeRobot repo id written into the dataset's metadata."""
     fps: int = 10
     """Frame rate of the aligned dataset."""
     image_size: int = 64
-    """Images are resized to image_size x image_size (cv2.INTER_AREA)."""
+    """Frames become image_size x image_size, the aspect ratio kept as --image-fit says (cv2.INTER_AREA)."""
+    image_fit: ImageFit = "crop"
+    """How a non-square camera frame becomes square: crop (centre square, then resize), pad (resize the
+    long side, black borders) or stretch (resize as is, squashing the long side)."""
     topic_map: Path | None = None
     """Topic map YAML (default datasets/go2.yaml)."""
     split: Literal["auto", "marker", "gap", "duration", "bag"] = "auto"
@@ -95,7 +108,7 @@ class ConvertConfig:
     fast_jpeg: bool = True
     """Decode JPEGs at a reduced DCT scale when the target size allows it."""
     overwrite: bool = False
-    """Replace an existing output folder."""
+    """Replace an existing output folder that convert wrote (any other folder is refused)."""
     progress: bool = True
     """Show a tqdm progress bar."""
 
@@ -141,6 +154,8 @@ class ConvertReport:
     episode_lengths: list[int] = field(default_factory=list)
     episode_summaries: list[EpisodeSummary] = field(default_factory=list)
     sources: list[dict[str, Any]] = field(default_factory=list)
+    images: dict[str, Any] = field(default_factory=dict)
+    """Frame size, fit and the camera sizes seen, with what was done to them in words."""
     seconds: float = 0.0
 
     def to_dict(self) -> dict[str, Any]:
@@ -207,11 +222,21 @@ def bag_fingerprint(path: Path) -> dict[str, Any]:
 
 
 class ImageDecoder:
-    """Camera message -> RGB uint8 (size, size, 3), or None for an image that will not decode."""
+    """Camera message -> RGB uint8 (size, size, 3), or None for an image that will not decode.
 
-    def __init__(self, size: int, fast_jpeg: bool = True):
+    ``fit`` is :func:`~lspe_offline.data.images.fit_image`'s mode; ``camera_sizes``
+    collects the cameras' (height, width), before fitting (a JPEG decoded at a
+    reduced DCT scale counts at full scale, to within the scale factor).
+    """
+
+    _REDUCTIONS = ((8, cv2.IMREAD_REDUCED_COLOR_8), (4, cv2.IMREAD_REDUCED_COLOR_4),
+                   (2, cv2.IMREAD_REDUCED_COLOR_2))
+
+    def __init__(self, size: int, fast_jpeg: bool = True, fit: ImageFit = "crop"):
         self.size = size
         self.fast_jpeg = fast_jpeg
+        self.fit = fit
+        self.camera_sizes: set[tuple[int, int]] = set()
         self._reduce_flag: int | None = None
 
     def __call__(self, msg: Any, topic: str) -> np.ndarray | None:
@@ -221,9 +246,8 @@ class ImageDecoder:
                 return None
         else:
             img = self._raw(msg, topic)
-        if img.shape[0] != self.size or img.shape[1] != self.size:
-            img = cv2.resize(img, (self.size, self.size), interpolation=cv2.INTER_AREA)
-        return np.ascontiguousarray(img)
+            self.camera_sizes.add((int(img.shape[0]), int(img.shape[1])))
+        return np.ascontiguousarray(fit_image(img, self.size, self.fit))
 
     def _decode_compressed(self, msg: Any) -> np.ndarray | None:
         buf = np.frombuffer(msg.data, dtype=np.uint8)
@@ -236,6 +260,8 @@ class ImageDecoder:
             return None
         if img is None or img.ndim != 3:
             return None
+        scale = next((f for f, fl in self._REDUCTIONS if fl == flag), 1)
+        self.camera_sizes.add((int(img.shape[0]) * scale, int(img.shape[1]) * scale))
         if self._reduce_flag is None and self.fast_jpeg and "jp" in str(msg.format).lower():
             self._reduce_flag = self._pick_reduction(img.shape[0], img.shape[1])
         return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
@@ -243,8 +269,7 @@ class ImageDecoder:
     def _pick_reduction(self, h: int, w: int) -> int:
         # The largest DCT scale that still leaves at least the target size, so
         # the final INTER_AREA step only ever shrinks.
-        for factor, flag in ((8, cv2.IMREAD_REDUCED_COLOR_8), (4, cv2.IMREAD_REDUCED_COLOR_4),
-                             (2, cv2.IMREAD_REDUCED_COLOR_2)):
+        for factor, flag in self._REDUCTIONS:
             if h // factor >= self.size and w // factor >= self.size:
                 return flag
         return cv2.IMREAD_COLOR
@@ -272,6 +297,16 @@ class ImageDecoder:
                             f"expected {h}x{step}")
         img = data[: h * step].reshape(h, step)[:, : w * channels].reshape(h, w, channels)
         return img if conversion is None else cv2.cvtColor(img, conversion)
+
+
+def image_summary(cfg: ConvertConfig, camera_sizes: set[tuple[int, int]]) -> dict[str, Any]:
+    """What the conversion did to the camera frames, for ``meta/lspe_conversion.json``."""
+    sizes = sorted(camera_sizes)
+    square = all(h == w for h, w in sizes)
+    how = FIT_DESCRIPTIONS[cfg.image_fit].format(size=cfg.image_size)
+    return {"size": cfg.image_size, "fit": cfg.image_fit,
+            "camera_sizes": [[h, w] for h, w in sizes],
+            "how": f"square frames resized to {cfg.image_size}x{cfg.image_size}" if square and sizes else how}
 
 
 # --- alignment of one episode -------------------------------------------------------------
@@ -567,10 +602,11 @@ def convert(bags: Sequence[str | Path] | str | Path, out: str | Path | None = No
     if not str(out) or out == Path("."):
         raise LspeError("convert needs an output folder (--out DIR)")
     cfg = dataclasses.replace(cfg, out=out)
-    if out.exists() and not cfg.overwrite:
-        raise LspeError(f"{out}: already exists (pass --overwrite to replace it)")
+    prepare_output(out, OUTPUT, overwrite=cfg.overwrite)
     if cfg.fps <= 0 or cfg.image_size <= 0:
         raise LspeError(f"fps and image_size must be positive (got {cfg.fps}, {cfg.image_size})")
+    if cfg.image_fit not in IMAGE_FITS:
+        raise LspeError(f"config field 'image_fit': one of {', '.join(IMAGE_FITS)}, got {cfg.image_fit!r}")
     sources = expand_inputs(bags if not isinstance(bags, (str, Path)) else [bags])
     topic_map = TopicMap.load(cfg.topic_map)
 
@@ -586,13 +622,13 @@ def convert(bags: Sequence[str | Path] | str | Path, out: str | Path | None = No
 
     started = time.perf_counter()
     report = ConvertReport(out=str(out), sources=[bag_fingerprint(p) for p in sources])
-    decoder = ImageDecoder(cfg.image_size, cfg.fast_jpeg)
+    decoder = ImageDecoder(cfg.image_size, cfg.fast_jpeg, cfg.image_fit)
     errors_ms: list[np.ndarray] = []
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
     pool = ThreadPoolExecutor(max_workers=max(1, min(4, os.cpu_count() or 1)),
                               thread_name_prefix="lspe-jpeg")
-    with pool, _lerobot_writer_settings(), atomic_path(out, overwrite=cfg.overwrite) as tmp:
+    with pool, _lerobot_writer_settings(), atomic_path(out) as tmp:  # prepare_output allowed it
         ds = LeRobotDataset.create(
             repo_id=cfg.repo_id, fps=cfg.fps, features=dataset_features(cfg.image_size),
             root=tmp, robot_type=topic_map.robot_type, use_videos=True,
@@ -616,10 +652,11 @@ def convert(bags: Sequence[str | Path] | str | Path, out: str | Path | None = No
         if errors_ms:
             all_err = np.concatenate(errors_ms)
             report.mean_align_error_ms = float(all_err.mean())
+        report.images = image_summary(cfg, decoder.camera_sizes)
         report.seconds = time.perf_counter() - started
         save_config(cfg, tmp / Path(CONFIG_FILE).parent, Path(CONFIG_FILE).name)
         write_json(tmp / REPORT_FILE, {"config": to_dict(cfg), **report.to_dict()})
-    log.info("%s", report.format())
+    log.debug("%s", report.format())  # debug: the command line prints the report itself
     return report
 
 
