@@ -81,7 +81,30 @@ def _grid_to_pixels(grid: CoverageGrid) -> Callable[[np.ndarray], np.ndarray]:
     return f
 
 
-def _draw_panel(ax: Any, panel: HeatmapPanel) -> None:
+VISITS_CMAP = "inferno"
+VISITS_LABEL = "visits per cell (path samples every half cell; log scale)"
+"""The heatmap's colour bar: what a cell's colour counts (:meth:`CoverageGrid.visits`)."""
+
+
+def _panel_counts(panel: HeatmapPanel) -> np.ndarray:
+    counts = np.zeros(panel.grid.free.shape, dtype=np.float64)
+    for t in panel.trajectories:
+        counts += panel.grid.visits(t)
+    return counts
+
+
+def _visits_colouring(top: float) -> tuple[Any, Any]:
+    """(norm, colormap) of visit counts: log(1 + visits) over [0, top], on the upper three quarters
+    of inferno, so that one visit still stands out from the floor."""
+    from matplotlib.colors import FuncNorm, ListedColormap
+
+    plt = _pyplot()
+    cmap = ListedColormap(plt.get_cmap(VISITS_CMAP)(np.linspace(0.25, 1.0, 256)))
+    norm = FuncNorm((np.log1p, np.expm1), vmin=0.0, vmax=max(float(top), 1.0))
+    return norm, cmap
+
+
+def _draw_panel(ax: Any, panel: HeatmapPanel, norm: Any, cmap: Any) -> None:
     grid = panel.grid
     transform = panel.transform
     if panel.floor_plan is None or transform is None:
@@ -93,23 +116,15 @@ def _draw_panel(ax: Any, panel: HeatmapPanel) -> None:
     else:
         background = np.asarray(panel.floor_plan, dtype=np.uint8)
     ax.imshow(background)
-    counts = np.zeros(grid.free.shape, dtype=np.float64)
-    for t in panel.trajectories:
-        counts += grid.visits(t)
+    counts = _panel_counts(panel)
     # Each visited cell becomes a filled quad in pixel space, coloured by log visits.
-    rows_, cols_ = np.nonzero(counts)
-    if len(rows_):
-        plt = _pyplot()
-        cmap = plt.get_cmap("inferno")
-        top = math.log1p(counts.max())
-        for i, j in zip(rows_, cols_):
-            x0 = grid.origin[0] + j * grid.cell
-            y0 = grid.origin[1] + i * grid.cell
-            corners = np.array([[x0, y0], [x0 + grid.cell, y0], [x0 + grid.cell, y0 + grid.cell],
-                                [x0, y0 + grid.cell]])
-            uv = world_to_pixels(transform, corners)
-            level = math.log1p(counts[i, j]) / top if top > 0 else 1.0
-            ax.fill(uv[:, 0], uv[:, 1], color=cmap(0.25 + 0.75 * level), alpha=0.6, linewidth=0)
+    for i, j in zip(*np.nonzero(counts)):
+        x0 = grid.origin[0] + j * grid.cell
+        y0 = grid.origin[1] + i * grid.cell
+        corners = np.array([[x0, y0], [x0 + grid.cell, y0], [x0 + grid.cell, y0 + grid.cell],
+                            [x0, y0 + grid.cell]])
+        uv = world_to_pixels(transform, corners)
+        ax.fill(uv[:, 0], uv[:, 1], color=cmap(norm(counts[i, j])), alpha=0.6, linewidth=0)
     for t in panel.trajectories:
         if len(t) > 1:
             uv = world_to_pixels(transform, t)
@@ -125,22 +140,44 @@ def _draw_panel(ax: Any, panel: HeatmapPanel) -> None:
     ax.set_yticks([])
 
 
-def coverage_heatmap(panels: Sequence[HeatmapPanel], path: str | Path, title: str = "") -> Path:
-    """Visit heatmaps over floor plans, one panel per layout, start ● and goal ★ marked."""
+def heatmap_figure(panels: Sequence[HeatmapPanel], title: str = "") -> Any:
+    """The coverage heatmap's figure: one panel per episode, one colour scale for all of them (the
+    colour bar, :data:`VISITS_LABEL`), a legend of the marks, the title above the panels' own."""
+    from matplotlib.cm import ScalarMappable
+    from matplotlib.lines import Line2D
+
     plt = _pyplot()
     n = max(1, len(panels))
     cols = min(n, 4)
     rows = math.ceil(n / cols)
-    fig, axes = plt.subplots(rows, cols, figsize=(3.2 * cols, 3.2 * rows + 0.4), squeeze=False)
+    # Constrained layout keeps the suptitle, the panels' two-line titles, the bar and the legend apart.
+    fig, axes = plt.subplots(rows, cols, figsize=(3.2 * cols + 0.9, 3.2 * rows + 1.0), squeeze=False,
+                             layout="constrained")
     for ax in axes.flat:
         ax.axis("off")
+    top = max((float(_panel_counts(p).max()) for p in panels), default=1.0)
+    norm, cmap = _visits_colouring(top)
     for ax, panel in zip(axes.flat, panels):
         ax.axis("on")
-        _draw_panel(ax, panel)
+        _draw_panel(ax, panel, norm, cmap)
+    bar = fig.colorbar(ScalarMappable(norm=norm, cmap=cmap), ax=axes, shrink=0.8, alpha=0.6)
+    bar.set_label(VISITS_LABEL, fontsize=8)
+    bar.ax.tick_params(labelsize=7)
+    handles = [Line2D([], [], color="cyan", linewidth=1.2, label="path driven"),
+               Line2D([], [], linestyle="none", marker="o", color="lime", markeredgecolor="black",
+                      markersize=6, label="start"),
+               Line2D([], [], linestyle="none", marker="*", color="red", markeredgecolor="black",
+                      markersize=10, label="goal")]
+    fig.legend(handles=handles, loc="outside lower center", ncol=3, fontsize=8, frameon=False)
     if title:
         fig.suptitle(title, fontsize=10)
-    fig.tight_layout()
-    return _save(fig, path)
+    return fig
+
+
+def coverage_heatmap(panels: Sequence[HeatmapPanel], path: str | Path, title: str = "") -> Path:
+    """Visit heatmaps over floor plans, one panel per episode, start ● and goal ★ marked
+    (:func:`heatmap_figure`), written as PNG."""
+    return _save(heatmap_figure(panels, title), path)
 
 
 SUCCESS_COLOR = "#1a9641"
@@ -219,13 +256,30 @@ def path_map(panels: Sequence[PathsPanel], path: str | Path, title: str = "") ->
     return _save(fig, path)
 
 
-def frame_strip(frames: Sequence[np.ndarray], path: str | Path, count: int = 8,
-                min_height: int = 96) -> Path:
-    """A row of ``count`` first-person frames taken evenly from one episode.
+def frame_captions(total: int, steps: Sequence[int], episode: int) -> tuple[str, list[str]]:
+    """The frame strip's heading and one caption per tile: which episode, which steps, what they are
+    (frame k is what the camera saw after k steps; frame 0 the start)."""
+    heading = f"episode {episode}: the robot's camera, {len(steps)} of its {total} frames"
+    return heading, [f"step {int(k)}" for k in steps]
 
-    Small frames are enlarged (nearest neighbour, so the pixels the policy saw
-    stay visible) to at least ``min_height`` pixels tall.
-    """
+
+def _caption_band(text: str, width: int, height: int, scale: float = 0.42) -> np.ndarray:
+    """White band of ``width`` x ``height`` with ``text`` centred in black (shrunk to fit)."""
+    band = np.full((height, width, 3), 255, dtype=np.uint8)
+    font = cv2.FONT_HERSHEY_SIMPLEX
+    (tw, th), _ = cv2.getTextSize(text, font, scale, 1)
+    if tw > width - 4:
+        scale *= (width - 4) / tw
+        (tw, th), _ = cv2.getTextSize(text, font, scale, 1)
+    cv2.putText(band, text, (max(0, (width - tw) // 2), (height + th) // 2), font, scale, (0, 0, 0), 1,
+                cv2.LINE_AA)
+    return band
+
+
+def frame_strip_image(frames: Sequence[np.ndarray], count: int = 8, min_height: int = 96,
+                      episode: int | None = None) -> np.ndarray:
+    """The RGB strip of :func:`frame_strip`; with ``episode``, a heading above and each tile's step
+    beneath (:func:`frame_captions`)."""
     if not len(frames):
         raise ValueError("frame_strip needs at least one frame")
     idx = np.unique(np.linspace(0, len(frames) - 1, num=min(count, len(frames))).round().astype(int))
@@ -233,12 +287,28 @@ def frame_strip(frames: Sequence[np.ndarray], path: str | Path, count: int = 8,
     h, w = chosen[0].shape[:2]
     scale = max(1, math.ceil(min_height / h))
     tiles = [cv2.resize(f, (w * scale, h * scale), interpolation=cv2.INTER_NEAREST) for f in chosen]
-    gap = np.full((h * scale, 2, 3), 255, dtype=np.uint8)
+    if episode is not None:
+        heading, captions = frame_captions(len(frames), idx.tolist(), episode)
+        tiles = [np.concatenate([t, _caption_band(c, t.shape[1], 18)]) for t, c in zip(tiles, captions)]
+    gap = np.full((tiles[0].shape[0], 2, 3), 255, dtype=np.uint8)
     row = [tiles[0]]
     for t in tiles[1:]:
         row.extend([gap, t])
     strip = np.concatenate(row, axis=1)
-    return write_png(strip, path)
+    if episode is not None:
+        strip = np.concatenate([_caption_band(heading, strip.shape[1], 22), strip])
+    return strip
+
+
+def frame_strip(frames: Sequence[np.ndarray], path: str | Path, count: int = 8,
+                min_height: int = 96, episode: int | None = None) -> Path:
+    """A row of ``count`` first-person frames taken evenly from one episode, written as PNG.
+
+    Small frames are enlarged (nearest neighbour, so the pixels the policy saw
+    stay visible) to at least ``min_height`` pixels tall. With ``episode`` the
+    strip says which episode it is and each frame's step.
+    """
+    return write_png(frame_strip_image(frames, count, min_height, episode), path)
 
 
 def write_png(rgb: np.ndarray, path: str | Path) -> Path:

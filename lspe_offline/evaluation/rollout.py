@@ -519,7 +519,8 @@ def write_artifacts(cfg: EvaluateConfig, evaluation: Evaluation, agent_name: str
             heatmap_panels(evaluation, cfg.heatmap_episodes, cfg.cell), out / HEATMAP_PNG, title)
         first = evaluation.episodes[0]
         if first.frames:
-            paths["frames"] = plots.frame_strip(first.frames, out / FRAMES_PNG, count=cfg.frames)
+            paths["frames"] = plots.frame_strip(first.frames, out / FRAMES_PNG, count=cfg.frames,
+                                                episode=first.index)
         panels, layouts = path_panels(evaluation)
         if panels:
             shown = f" (first {len(panels)} of {layouts} layouts)" if layouts > len(panels) else ""
