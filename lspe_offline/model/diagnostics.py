@@ -5,6 +5,13 @@ Three numbers per latent (trunk z and future-aware u): the effective rank
 constant encoder has 0), and the R² of a ridge probe from the latent to the
 robot's (x, y) odometry position on held-out episodes. The same numbers for
 the same architecture at its random initialisation say what training added.
+
+The probe's R² is reported only where it can mean something: its test set's
+variance is what R² divides by, and one episode's poses vary little (a single
+held-out episode gave −3.78 trained against −1.32 untrained), so at least
+:data:`MIN_PROBE_EPISODES` episodes are held out and as many are fitted, with
+:data:`MIN_PROBE_FRAMES` test frames. A smaller dataset, or one without
+odometry, gets ``None`` and a ``probe_note`` saying why (``n/a`` in the table).
 """
 
 from __future__ import annotations
@@ -18,6 +25,12 @@ import torch
 
 from lspe_offline.errors import LspeError
 from lspe_offline.model.lspe import LSPEModel
+
+MIN_PROBE_EPISODES = 2
+"""Held-out episodes the pose probe needs, and fitted episodes besides them."""
+MIN_PROBE_FRAMES = 50
+"""Held-out frames the pose probe needs."""
+POSE_PROBE_KEYS = ("pose_r2_{}", "pose_r2_{}_x", "pose_r2_{}_y")
 
 
 def effective_rank(x: torch.Tensor) -> float:
@@ -81,26 +94,47 @@ def encode_frames(model: LSPEModel, dataset: Any, max_frames: int = 4000, batch_
 
 def holdout_split(episode: np.ndarray, holdout: float = 0.25, seed: int = 0,
                   ) -> tuple[np.ndarray, np.ndarray]:
-    """Boolean train/test masks that keep whole episodes apart (a seeded choice of test episodes)."""
+    """Boolean train/test masks that keep whole episodes apart (a seeded choice of test episodes):
+    a ``holdout`` share of the episodes, at least :data:`MIN_PROBE_EPISODES`, leaving as many to fit."""
     episodes = np.unique(episode)
-    if len(episodes) < 2:
-        raise LspeError("the pose probe needs at least two episodes (it tests on held-out ones)")
+    if len(episodes) < 2 * MIN_PROBE_EPISODES:
+        raise LspeError(f"only {len(episodes)} episode{'s' if len(episodes) != 1 else ''}; the pose "
+                        f"probe needs {2 * MIN_PROBE_EPISODES} ({MIN_PROBE_EPISODES} held out, "
+                        f"{MIN_PROBE_EPISODES} to fit)")
     rng = np.random.default_rng(seed)
-    n_test = min(len(episodes) - 1, max(1, round(holdout * len(episodes))))
+    n_test = min(len(episodes) - MIN_PROBE_EPISODES,
+                 max(MIN_PROBE_EPISODES, round(holdout * len(episodes))))
     test_eps = rng.permutation(episodes)[:n_test]
     test = np.isin(episode, test_eps)
     return ~test, test
 
 
-def latent_report(frames: EncodedFrames, train: np.ndarray, test: np.ndarray,
-                  ridge: float = 1.0) -> dict[str, float]:
-    """Effective rank, std and held-out pose R² of both latents."""
-    report: dict[str, float] = {}
+def probe_split(frames: EncodedFrames, holdout: float = 0.25, seed: int = 0,
+                ) -> tuple[np.ndarray, np.ndarray] | str:
+    """The pose probe's (train, test) masks, or why these frames cannot give a meaningful probe."""
+    if not np.isfinite(frames.pose).all():
+        return "no odometry poses"
+    try:
+        train, test = holdout_split(frames.episode, holdout, seed)
+    except LspeError as exc:
+        return str(exc)
+    if int(test.sum()) < MIN_PROBE_FRAMES:
+        return f"only {int(test.sum())} held-out frames; the pose probe needs {MIN_PROBE_FRAMES}"
+    return train, test
+
+
+def latent_report(frames: EncodedFrames, train: np.ndarray | None, test: np.ndarray | None,
+                  ridge: float = 1.0) -> dict[str, float | None]:
+    """Effective rank, std and held-out pose R² of both latents (R² None without a split)."""
+    report: dict[str, float | None] = {}
     for name in ("u", "z"):
         x = getattr(frames, name)
-        r2 = ridge_r2(x[train].numpy(), frames.pose[train], x[test].numpy(), frames.pose[test], ridge)
         report[f"effective_rank_{name}"] = effective_rank(x)
         report[f"latent_std_{name}"] = latent_std(x)
+        if train is None or test is None:
+            report.update({key.format(name): None for key in POSE_PROBE_KEYS})
+            continue
+        r2 = ridge_r2(x[train].numpy(), frames.pose[train], x[test].numpy(), frames.pose[test], ridge)
         report[f"pose_r2_{name}"] = float(r2.mean())
         report[f"pose_r2_{name}_x"] = float(r2[0])
         report[f"pose_r2_{name}_y"] = float(r2[1])
@@ -113,17 +147,22 @@ def diagnose(model: LSPEModel, dataset: Any, seed: int = 0, holdout: float = 0.2
 
     The untrained model gets the same action statistics; its D-SPN is random,
     so its u fuses a random future estimate, as the trained one's would at step 0.
+    Without a meaningful pose probe (module docstring) its R² are None and
+    ``probe_note`` says why.
     """
     device = next(model.parameters()).device
     untrained = LSPEModel(model.config, seed=seed).to(device).eval()
     untrained.set_action_stats(model.action_mean, model.action_std)
     trained_frames = encode_frames(model, dataset, max_frames, seed=seed)
-    train, test = holdout_split(trained_frames.episode, holdout, seed)
+    split = probe_split(trained_frames, holdout, seed)
+    note = split if isinstance(split, str) else None
+    train, test = (None, None) if note else split
     untrained_frames = encode_frames(untrained, dataset, max_frames, seed=seed)
     return {
         "frames": len(trained_frames.episode),
-        "test_frames": int(test.sum()),
-        "test_episodes": len(np.unique(trained_frames.episode[test])),
+        "test_frames": 0 if test is None else int(test.sum()),
+        "test_episodes": 0 if test is None else len(np.unique(trained_frames.episode[test])),
+        **({"probe_note": note} if note else {}),
         "trained": latent_report(trained_frames, train, test, ridge),
         "untrained": latent_report(untrained_frames, train, test, ridge),
     }
@@ -178,10 +217,15 @@ def run_probe(cfg: ProbeConfig) -> tuple[dict[str, Any], Path]:
 
 
 def format_report(report: dict[str, Any]) -> str:
-    """A small table: each diagnostic, trained beside untrained."""
+    """A small table: each diagnostic, trained beside untrained (``n/a`` where the probe is not
+    meaningful, and why beneath)."""
+    cell = lambda v, width: f"{'n/a':>{width}s}" if v is None else f"{v:{width}.3f}"
     lines = [f"{'':24s}{'trained':>10s}{'untrained':>11s}"]
     for key, value in report["trained"].items():
-        lines.append(f"{key:24s}{value:10.3f}{report['untrained'][key]:11.3f}")
-    lines.append(f"({report['frames']} frames, {report['test_episodes']} held-out episodes "
-                 f"with {report['test_frames']} frames)")
+        lines.append(f"{key:24s}{cell(value, 10)}{cell(report['untrained'][key], 11)}")
+    if report.get("probe_note"):
+        lines.append(f"(pose probe n/a: {report['probe_note']}; {report['frames']} frames)")
+    else:
+        lines.append(f"({report['frames']} frames, {report['test_episodes']} held-out episodes "
+                     f"with {report['test_frames']} frames)")
     return "\n".join(lines)
