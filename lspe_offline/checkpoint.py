@@ -4,6 +4,10 @@ A checkpoint folder holds ``config.json`` (everything needed to rebuild the
 model), ``model.safetensors`` (the weights) and any further JSON files a stage
 needs (normalisation statistics, for example). Training state for ``--resume``
 (optimizers, schedulers, RNG) lives beside it in ``training_state.pt``.
+
+A training loop runs inside :func:`deferred_interrupt`, so that Ctrl-C ends
+the step under way, the loop saves its checkpoint, and ``--resume`` has that
+step to continue from.
 """
 
 from __future__ import annotations
@@ -12,8 +16,10 @@ import contextlib
 import json
 import os
 import shutil
+import signal
+import threading
 import uuid
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -52,6 +58,35 @@ def atomic_path(final: str | Path, *, overwrite: bool = True) -> Iterator[Path]:
     except BaseException:
         _remove(tmp)
         raise
+
+
+@contextlib.contextmanager
+def deferred_interrupt() -> Iterator[Callable[[], bool]]:
+    """Hold Ctrl-C (SIGINT) back inside the block; yields ``interrupted()``, True once it came.
+
+    The loop checks ``interrupted()`` between steps, saves, and raises
+    ``KeyboardInterrupt`` itself, so a checkpoint never holds half a step. A
+    second Ctrl-C interrupts at once. Outside the main thread, or where SIGINT
+    is ignored, nothing is held back and ``interrupted()`` stays False.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        yield lambda: False
+        return
+    previous = signal.getsignal(signal.SIGINT)
+    if previous in (signal.SIG_IGN, None):
+        yield lambda: False
+        return
+    caught = threading.Event()
+
+    def hold(signum: int, frame: Any) -> None:
+        caught.set()
+        signal.signal(signal.SIGINT, previous)  # the second Ctrl-C is the previous handler's
+
+    signal.signal(signal.SIGINT, hold)
+    try:
+        yield caught.is_set
+    finally:
+        signal.signal(signal.SIGINT, previous)
 
 
 def _remove(path: Path) -> None:

@@ -33,7 +33,10 @@ reward's Σ.
 
 Everything random is drawn from seeded generators (the sampler's and one
 torch generator), and a checkpoint carries all of them, so ``--resume``
-continues bit-identically on a CPU.
+continues bit-identically on a CPU. The checkpoint is written every
+``save_every`` steps, at the end, and on Ctrl-C (after the step under way, then
+the run stops with ``KeyboardInterrupt``): an interrupted run resumes to the
+same weights as an uninterrupted one.
 """
 
 from __future__ import annotations
@@ -52,6 +55,7 @@ from tqdm import tqdm
 from lspe_offline.checkpoint import (
     CONFIG_JSON,
     TRAINING_STATE,
+    deferred_interrupt,
     load_pretrained,
     load_training_state,
     read_json,
@@ -116,7 +120,7 @@ class PretrainConfig(ModelConfig):
     train_ddim_steps: int = 2
     """DDIM steps of the ddim stand-in."""
     save_every: int = 1000
-    """Write the checkpoint every this many steps (and always at the end)."""
+    """Write the checkpoint every this many steps (0: only at the end and on Ctrl-C, which always save)."""
     log_every: int = 20
     """TensorBoard and progress-bar interval in steps."""
     resume: bool = False
@@ -318,25 +322,34 @@ def pretrain(cfg: PretrainConfig) -> PretrainResult:
     batches = iter(sampler)
     bar = tqdm(total=cfg.steps, initial=step, disable=not cfg.progress, desc="pretrain",
                dynamic_ncols=True)
-    t0, start_step = time.perf_counter(), step
-    while step < cfg.steps:
-        logging_step = (step + 1) % cfg.log_every == 0 or step + 1 == cfg.steps or step == 0
-        metrics = train_step(model, optimizer, next(batches), cfg, generator, measure=logging_step)
-        step += 1
-        history.append(metrics)
-        if logging_step:
-            for k, v in metrics.items():
-                writer.add_scalar(k, v, step)
-            rate = (step - start_step) / max(time.perf_counter() - t0, 1e-9)
-            writer.add_scalar("speed/steps_per_s", rate, step)
-            bar.set_postfix(bisim=f"{metrics['loss/bisim']:.3f}", dspn=f"{metrics['loss/dspn']:.3f}",
-                            inv=f"{metrics['loss/inverse']:.3f}", it_s=f"{rate:.1f}")
-        bar.update(1)
-        if step % cfg.save_every == 0 and step < cfg.steps:
+    t0, start_step, saved_at = time.perf_counter(), step, None
+    with deferred_interrupt() as interrupted:
+        while step < cfg.steps and not interrupted():
+            logging_step = (step + 1) % cfg.log_every == 0 or step + 1 == cfg.steps or step == 0
+            metrics = train_step(model, optimizer, next(batches), cfg, generator, measure=logging_step)
+            step += 1
+            history.append(metrics)
+            if logging_step:
+                for k, v in metrics.items():
+                    writer.add_scalar(k, v, step)
+                rate = (step - start_step) / max(time.perf_counter() - t0, 1e-9)
+                writer.add_scalar("speed/steps_per_s", rate, step)
+                bar.set_postfix(bisim=f"{metrics['loss/bisim']:.3f}", dspn=f"{metrics['loss/dspn']:.3f}",
+                                inv=f"{metrics['loss/inverse']:.3f}", it_s=f"{rate:.1f}")
+            bar.update(1)
+            if cfg.save_every > 0 and step % cfg.save_every == 0 and step < cfg.steps:
+                save()
+                saved_at = step
+        bar.close()
+        elapsed = time.perf_counter() - t0
+        if saved_at != step:
             save()
-    bar.close()
-    elapsed = time.perf_counter() - t0
-    save()
+        stopped = interrupted()  # a Ctrl-C during the last save waited for it
+    if stopped:
+        writer.close()
+        log.warning("interrupted at step %d of %d: checkpoint saved in %s (--resume continues from it)",
+                    step, cfg.steps, ckpt)
+        raise KeyboardInterrupt
 
     result = PretrainResult(out=out, checkpoint=ckpt, steps=step, history=history,
                             steps_per_second=(step - start_step) / elapsed if elapsed > 0 else 0.0)
@@ -348,7 +361,8 @@ def pretrain(cfg: PretrainConfig) -> PretrainResult:
         write_json(out / DIAGNOSTICS_JSON, report)
         for side in ("trained", "untrained"):
             for k, v in report[side].items():
-                writer.add_scalar(f"diagnostics_{side}/{k}", v, step)
+                if v is not None:  # a pose probe too small to mean anything has no number
+                    writer.add_scalar(f"diagnostics_{side}/{k}", v, step)
         result.diagnostics = report
     writer.close()
     return result

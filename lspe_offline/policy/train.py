@@ -153,7 +153,7 @@ class PolicyTrainConfig:
     log_every: int = 500
     """Updates between TensorBoard / start-value logs."""
     save_every: int = 5000
-    """Updates between checkpoints."""
+    """Updates between checkpoints (0: only at the end and on Ctrl-C, which always save)."""
     state_feature: Literal["previous", "slip", "none"] = "slip"
     """Body-velocity feature: slip (last command − velocity achieved), previous (the velocity achieved
     over the last step) or none. See the module docstring for why never the frame's own."""
@@ -520,21 +520,32 @@ def train_policy(cfg: PolicyTrainConfig, dataset=None, model=None) -> dict[str, 
     started, first_step = time.perf_counter(), step
     metrics: dict[str, float] = {}
     bar = tqdm(total=cfg.steps, initial=step, desc="iql", disable=not cfg.progress)
-    while step < cfg.steps:
-        scalars = algo.step(data.sample(cfg.batch_size, generator))
-        step += 1
-        bar.update(1)
-        if step % cfg.log_every == 0 or step == cfg.steps:
-            metrics = {k: float(v) for k, v in scalars.items()}  # host sync on logging steps only
-            for k, v in metrics.items():
-                writer.add_scalar(f"iql/{k}", v, step)
-            history.append({"step": step, "start_value": start_value(), **metrics})
-            writer.add_scalar("value/start_state", history[-1]["start_value"], step)
-            bar.set_postfix(v_start=f"{history[-1]['start_value']:.3f}", q=f"{metrics['q_loss']:.3g}")
-        if step % cfg.save_every == 0 or step == cfg.steps:
+    saved_at = None
+    # Ctrl-C ends the update under way and saves it (the checkpoint's docstring), for --resume.
+    with ckpt.deferred_interrupt() as interrupted:
+        while step < cfg.steps and not interrupted():
+            scalars = algo.step(data.sample(cfg.batch_size, generator))
+            step += 1
+            bar.update(1)
+            if step % cfg.log_every == 0 or step == cfg.steps:
+                metrics = {k: float(v) for k, v in scalars.items()}  # host sync on logging steps only
+                for k, v in metrics.items():
+                    writer.add_scalar(f"iql/{k}", v, step)
+                history.append({"step": step, "start_value": start_value(), **metrics})
+                writer.add_scalar("value/start_state", history[-1]["start_value"], step)
+                bar.set_postfix(v_start=f"{history[-1]['start_value']:.3f}", q=f"{metrics['q_loss']:.3g}")
+            if (cfg.save_every > 0 and step % cfg.save_every == 0) or step == cfg.steps:
+                save_training_checkpoint(ckpt_dir, algo, step, generator, history, cfg)
+                saved_at = step
+        if interrupted() and saved_at != step:
             save_training_checkpoint(ckpt_dir, algo, step, generator, history, cfg)
+        stopped = interrupted()
     bar.close()
     writer.close()
+    if stopped:
+        log.warning("interrupted at update %d of %d: checkpoint saved in %s (--resume continues from "
+                    "it)", step, cfg.steps, ckpt_dir)
+        raise KeyboardInterrupt
     seconds = time.perf_counter() - started
 
     save_policy(out / "policy", algo, obs_mean, obs_std, noise, checkpoint_dir, model, cfg,
