@@ -10,12 +10,14 @@ import pytest
 import torch
 from test_policy import _hundred_inputs, _one_by_one, train_tiny
 
+from lspe_offline.data.images import fit_image
 from lspe_offline.errors import LspeError
+from lspe_offline.policy.camera import CameraFit
 from lspe_offline.policy.export import export_policy
 from lspe_offline.policy.hindsight import HindsightGoals
 from lspe_offline.policy.inference import Policy
 from lspe_offline.policy.iql import advantage_weights
-from lspe_offline.policy.planner import INF, WaypointPlanner, build_place_graph
+from lspe_offline.policy.planner import INF, MEMORY_DIM, WaypointPlanner, build_place_graph, to_world
 from lspe_offline.policy.train import (
     PolicyTrainConfig,
     build_transitions,
@@ -135,6 +137,63 @@ def test_planner_localises_by_the_latent_and_heads_for_the_door():
     assert cell.item() == -1 and torch.equal(waypoint, near)
 
 
+def _tracking_planner(**kw):
+    pose, episode, frame = _two_rooms()
+    graph = build_place_graph(pose, episode, frame)
+    rng = np.random.default_rng(1)
+    bank = torch.from_numpy(rng.normal(size=(len(pose), 16)).astype(np.float32))
+    bank = bank / bank.norm(dim=1, keepdim=True)
+    planner = WaypointPlanner(bank, torch.from_numpy(pose).float(), torch.zeros(16), torch.ones(16),
+                              torch.from_numpy(graph.cell_xy), torch.from_numpy(graph.dist),
+                              track=True, dt=0.1, gain=0.2, gate=1.0, patience=3, candidates=1, **kw)
+    return planner, bank, torch.from_numpy(pose).float()
+
+
+def test_tracking_starts_from_the_frame_then_dead_reckons_and_ignores_look_alikes():
+    planner, bank, pose = _tracking_planner()
+    memory = torch.zeros(1, MEMORY_DIM)
+    # The first step (a memory of zeros) is the frame's own best match.
+    est, memory = planner.track(3 * bank[[10]], torch.zeros(1, 2), memory)
+    torch.testing.assert_close(est, pose[[10]])
+    assert memory[0, 3] == 1 and memory[0, 4] == 0
+    # A look-alike across the building (room B's place 100, metres away) does not move the estimate:
+    # it is dead-reckoned instead, 1 m/s forward for 0.1 s, and the miss is counted.
+    start = est.clone()
+    est, memory = planner.track(3 * bank[[100]], torch.tensor([[1.0, 0.0]]), memory)
+    heading = start[0, 2]
+    expected = start[0, :2] + 0.1 * torch.stack([torch.cos(heading), torch.sin(heading)])
+    torch.testing.assert_close(est[0, :2], expected)
+    assert memory[0, 4] == 1
+    # A place that agrees with the prediction (within the gate) pulls the estimate a gain's share of the
+    # way toward it, and clears the misses.
+    near = int(torch.linalg.vector_norm(pose[:, :2] - est[:, :2], dim=1).argsort()[1])
+    before = est.clone()
+    est, memory = planner.track(3 * bank[[near]], torch.zeros(1, 2), memory)
+    torch.testing.assert_close(est[0, :2], before[0, :2] + 0.2 * (pose[near, :2] - before[0, :2]))
+    assert memory[0, 4] == 0
+    # `patience` steps of a place that never agrees: the estimate restarts from the frame.
+    for _ in range(3):
+        est, memory = planner.track(3 * bank[[100]], torch.zeros(1, 2), memory)
+    torch.testing.assert_close(est, pose[[100]])
+    assert memory[0, 4] == 0
+
+
+def test_an_unreachable_goal_cell_heads_for_the_reachable_cell_nearest_it():
+    pose, episode, frame = _two_rooms()
+    # Room B alone, cut off from room A (no door run): the graph cannot reach it.
+    keep = episode != 2
+    graph = build_place_graph(pose[keep], episode[keep], frame[keep])
+    bank = torch.eye(int(keep.sum()), 16)
+    planner = WaypointPlanner(bank, torch.from_numpy(pose[keep]).float(), torch.zeros(16), torch.ones(16),
+                              torch.from_numpy(graph.cell_xy), torch.from_numpy(graph.dist), lookahead=1.5)
+    start = torch.tensor([[1.0, 2.0, 0.0]])  # room A, facing +x (towards room B)
+    goal = torch.tensor([[1.7, 0.0]])  # (2.7, 2.0): room B, behind the wall ahead
+    waypoint, _cell = planner.plan(start, goal)
+    target = to_world(waypoint, start)[0]
+    assert target[0] > 1.6  # towards the wall between the rooms, not back into room A's far side
+    assert abs(float(target[1]) - 2.0) < 0.6
+
+
 # --- the learners end to end ------------------------------------------------------------------
 
 
@@ -153,8 +212,9 @@ def test_graph_policy_acts_through_its_planner(graph_policy):
     assert plan["pose"].shape == (5, 3) and plan["waypoint"].shape == (5, 2)
     # The actor's goal slot holds the planner's waypoint, not the goal.
     with torch.inference_mode():
-        obs = policy.module.features(torch.from_numpy(data.images[:5]), torch.from_numpy(data.goal[:5]),
-                                     torch.from_numpy(data.state[:5]), torch.from_numpy(data.action[:5]))
+        obs, _ = policy.module.features(torch.from_numpy(data.images[:5]), torch.from_numpy(data.goal[:5]),
+                                        torch.from_numpy(data.state[:5]), torch.from_numpy(data.action[:5]),
+                                        torch.zeros(5, MEMORY_DIM))
     d = policy.module.model.latent_dim
     slot = obs[:, d:d + 2] * policy.module.obs_std[d:d + 2] + policy.module.obs_mean[d:d + 2]
     np.testing.assert_allclose(slot.numpy(), plan["waypoint"], atol=1e-4)
@@ -171,11 +231,28 @@ def test_graph_policy_exports_as_one_file_equal_to_policy_act(graph_policy, tmp_
         import onnxruntime as ort
 
         session = ort.InferenceSession(str(tmp_path / name), providers=["CPUExecutionProvider"])
-        exported = session.run(None, dict(zip(["image", "goal", "state", "command"], inputs)))[0]
+        exported = session.run(None, dict(zip(["image", "goal", "state", "command", "memory"], inputs)))
     else:
         with torch.inference_mode():
-            exported = torch.jit.load(str(tmp_path / name))(*(torch.from_numpy(a) for a in inputs)).numpy()
-    np.testing.assert_allclose(exported, _one_by_one(cfg.out / "policy", inputs), atol=1e-5, rtol=0)
+            exported = [o.numpy() for o in
+                        torch.jit.load(str(tmp_path / name))(*(torch.from_numpy(a) for a in inputs))]
+    want = _one_by_one(cfg.out / "policy", inputs)
+    assert info["tracks"] and not np.array_equal(want[1], inputs[4])  # the planner's memory moved
+    for got, expected in zip(exported, want, strict=True):
+        np.testing.assert_allclose(got, expected, atol=1e-5, rtol=0)
+
+
+def test_act_carries_the_pose_estimate_until_reset(graph_policy):
+    _root, cfg, _, data = graph_policy
+    policy = Policy.load(cfg.out / "policy")
+    assert policy.tracks and policy.memory is None
+    first = policy.act(data.images[0], data.goal[0], data.state[0])
+    assert policy.memory is not None and policy.memory[0, 3] == 1
+    carried = policy.memory.copy()
+    policy.act(data.images[5], data.goal[5], data.state[5], command=first)
+    assert not np.array_equal(policy.memory, carried)
+    policy.reset()
+    assert policy.memory is None and policy.act(data.images[0], data.goal[0], data.state[0]) == first
 
 
 def test_privileged_policy_needs_the_pose_and_is_never_exported(tmp_path):
@@ -190,3 +267,59 @@ def test_privileged_policy_needs_the_pose_and_is_never_exported(tmp_path):
     with pytest.raises(LspeError, match="privileged"):
         export_policy(cfg.out / "policy", tmp_path / "p.pt")
     assert not (tmp_path / "p.pt").exists()
+
+
+# --- real camera frames, resized inside the policy ----------------------------------------------
+
+
+def _camera_frame(height: int, width: int, seed: int = 0) -> np.ndarray:
+    """A smooth RGB test frame (gradients and blobs, as a camera sees) with some pixel noise."""
+    rng = np.random.default_rng(seed)
+    yy, xx = np.mgrid[0:height, 0:width] / max(height, width)
+    base = np.stack([np.sin(6 * xx + 2 * c) * np.cos(4 * yy - c) for c in range(3)], -1)
+    frame = 127.5 + 110 * base + rng.normal(0, 8, (height, width, 3))
+    return np.clip(frame, 0, 255).astype(np.uint8)
+
+
+@pytest.mark.parametrize("height, width", [(480, 640), (720, 1280), (64, 48)])
+@pytest.mark.parametrize("mode", ["crop", "pad", "stretch"])
+def test_camera_fit_inside_the_policy_matches_the_converter(height, width, mode):
+    frame = _camera_frame(height, width)
+    want = fit_image(frame, 32, mode)
+    got = CameraFit(height, width, 32, mode)(torch.from_numpy(frame)[None])[0].numpy()
+    assert got.shape == want.shape == (32, 32, 3)
+    assert np.abs(got.astype(int) - want.astype(int)).max() <= 1  # OpenCV's fixed-point rounding
+
+
+@pytest.mark.parametrize("height, width", [(480, 640), (720, 1280)])
+def test_policy_acts_on_real_size_camera_frames(graph_policy, height, width):
+    _root, cfg, _, data = graph_policy
+    policy = Policy.load(cfg.out / "policy")
+    frame = _camera_frame(height, width, seed=1)
+    vx, wz = policy.act(frame, data.goal[0], data.state[0])
+    assert np.isfinite([vx, wz]).all()
+    # It is the policy on the square the converter would have made of that frame.
+    square = CameraFit(height, width, policy.image_size, "crop")(torch.from_numpy(frame)[None])[0].numpy()
+    policy.reset()
+    assert policy.act(square, data.goal[0], data.state[0]) == (vx, wz)
+
+
+@pytest.mark.parametrize("name", ["camera.onnx", "camera.pt"])
+def test_export_for_a_camera_takes_its_frames_as_they_come(graph_policy, tmp_path, name):
+    _root, cfg, _, data = graph_policy
+    info = export_policy(cfg.out / "policy", tmp_path / name, camera=(480, 640))
+    assert info["camera"] == {"height": 480, "width": 640, "fit": "crop"} and info["max_abs_diff"] <= 1e-5
+    frames = np.stack([_camera_frame(480, 640, seed=s) for s in range(3)])
+    inputs = (frames, data.goal[:3], data.state[:3], data.action[:3], np.zeros((3, MEMORY_DIM), np.float32))
+    if name.endswith(".onnx"):
+        import onnxruntime as ort
+
+        session = ort.InferenceSession(str(tmp_path / name), providers=["CPUExecutionProvider"])
+        exported = session.run(None, dict(zip(["image", "goal", "state", "command", "memory"], inputs)))
+    else:
+        with torch.inference_mode():
+            exported = [o.numpy() for o in
+                        torch.jit.load(str(tmp_path / name))(*(torch.from_numpy(a) for a in inputs))]
+    want = Policy.load(cfg.out / "policy").step_batch(*inputs)
+    for got, expected in zip(exported, want, strict=True):
+        np.testing.assert_allclose(got, expected, atol=1e-5, rtol=0)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import shutil
 from types import SimpleNamespace
 
 import numpy as np
@@ -13,6 +14,7 @@ from lspe_offline.errors import LspeError
 from lspe_offline.model.lspe import LSPEModel, ModelConfig
 from lspe_offline.policy.export import export_policy
 from lspe_offline.policy.inference import Policy, from_unit_actions, to_unit_actions
+from lspe_offline.policy.planner import MEMORY_DIM
 from lspe_offline.policy.iql import IQL, IQLConfig, TwinQ, advantage_weights, expectile_loss
 from lspe_offline.policy.train import PolicyTrainConfig, build_transitions, train_policy
 
@@ -314,26 +316,35 @@ def test_policy_features_match_the_training_features(trained):
     policy = Policy.load(trained.cfg.out / "policy")
     cached = np.load(next((trained.root / "cache").glob("u-*.npy")))
     with torch.inference_mode():
-        obs = policy.module.features(torch.from_numpy(trained.data.images[:8]),
-                                     torch.from_numpy(trained.data.goal[:8]),
-                                     torch.from_numpy(trained.data.state[:8]),
-                                     torch.from_numpy(trained.data.action[:8]))
+        obs, _ = policy.module.features(torch.from_numpy(trained.data.images[:8]),
+                                        torch.from_numpy(trained.data.goal[:8]),
+                                        torch.from_numpy(trained.data.state[:8]),
+                                        torch.from_numpy(trained.data.action[:8]),
+                                        torch.zeros(8, MEMORY_DIM))
     u = (obs[:, :cached.shape[1]] * policy.module.obs_std[:cached.shape[1]]
          + policy.module.obs_mean[:cached.shape[1]])
     np.testing.assert_allclose(u.numpy(), cached[:8], atol=1e-5)
 
 
 def _hundred_inputs() -> tuple[np.ndarray, ...]:
+    """100 steps' inputs; every other one carries a memory (a pose estimate from a last step)."""
     rng = np.random.default_rng(7)
+    memory = np.zeros((100, MEMORY_DIM), np.float32)
+    memory[::2, :3] = rng.normal(0, 1, (50, 3))
+    memory[::2, 3] = 1.0
+    memory[::2, 4] = rng.integers(0, 12, 50)
     return (rng.integers(0, 256, (100, 32, 32, 3), dtype=np.uint8),
             rng.normal(0, 2, (100, 2)).astype(np.float32),
             rng.normal(0, 0.5, (100, 2)).astype(np.float32),
-            rng.normal(0, 0.5, (100, 2)).astype(np.float32))
+            rng.normal(0, 0.5, (100, 2)).astype(np.float32),
+            memory)
 
 
-def _one_by_one(policy_dir, inputs) -> np.ndarray:
+def _one_by_one(policy_dir, inputs) -> tuple[np.ndarray, np.ndarray]:
+    """(actions, next memories) of ``Policy.step_batch`` called on one row at a time."""
     policy = Policy.load(policy_dir)
-    return np.array([policy.act(*(a[i] for a in inputs)) for i in range(len(inputs[0]))])
+    rows = [policy.step_batch(*(a[i:i + 1] for a in inputs)) for i in range(len(inputs[0]))]
+    return np.concatenate([r[0] for r in rows]), np.concatenate([r[1] for r in rows])
 
 
 @pytest.mark.parametrize("name, fmt, load", [
@@ -347,20 +358,32 @@ def test_export_matches_policy_act_on_100_inputs(trained, tmp_path, name, fmt, l
     module = load(str(tmp_path / name))
     inputs = _hundred_inputs()  # one batch of 100: the batch size is free
     with torch.inference_mode():
-        exported = module(*(torch.from_numpy(a) for a in inputs)).numpy()
-    np.testing.assert_allclose(exported, _one_by_one(policy_dir, inputs), atol=1e-5, rtol=0)
+        exported = [o.numpy() for o in module(*(torch.from_numpy(a) for a in inputs))]
+    for got, want in zip(exported, _one_by_one(policy_dir, inputs), strict=True):
+        np.testing.assert_allclose(got, want, atol=1e-5, rtol=0)
 
 
-def test_onnx_export_matches_policy_act_on_100_inputs(trained, tmp_path):
+def test_onnx_export_is_one_file_that_matches_policy_act_on_100_inputs(trained, tmp_path, monkeypatch):
     import onnxruntime as ort  # the dev extra installs it: a missing one fails, not skips
     policy_dir = trained.cfg.out / "policy"
-    info = export_policy(policy_dir, tmp_path / "policy.onnx")
+    work = tmp_path / "work"
+    work.mkdir()
+    monkeypatch.chdir(work)  # the exporter once left its weights in the working directory
+    info = export_policy(policy_dir, tmp_path / "out" / "policy.onnx")
     assert info["max_abs_diff"] <= 1e-5 and info["format"] == "onnx"
-    session = ort.InferenceSession(str(tmp_path / "policy.onnx"), providers=["CPUExecutionProvider"])
-    assert [i.name for i in session.get_inputs()] == ["image", "goal", "state", "command"]
+    assert sorted(p.name for p in (tmp_path / "out").iterdir()) == ["policy.onnx", "policy.onnx.json"]
+    assert list(work.iterdir()) == []
+    # Copied alone into another folder, the file loads and runs: its weights are inside it.
+    elsewhere = tmp_path / "robot"
+    elsewhere.mkdir()
+    shutil.copy(tmp_path / "out" / "policy.onnx", elsewhere / "go2.onnx")
+    session = ort.InferenceSession(str(elsewhere / "go2.onnx"), providers=["CPUExecutionProvider"])
+    names = ["image", "goal", "state", "command", "memory"]
+    assert [i.name for i in session.get_inputs()] == names
     inputs = _hundred_inputs()  # one batch of 100: the batch size is free
-    exported = session.run(None, dict(zip(["image", "goal", "state", "command"], inputs)))[0]
-    np.testing.assert_allclose(exported, _one_by_one(policy_dir, inputs), atol=1e-5, rtol=0)
+    exported = session.run(None, dict(zip(names, inputs)))
+    for got, want in zip(exported, _one_by_one(policy_dir, inputs), strict=True):
+        np.testing.assert_allclose(got, want, atol=1e-5, rtol=0)
 
 
 # --- the pipeline on simulated data: sim → pretrain → relabel → train-policy ----------------

@@ -144,26 +144,35 @@ class OracleAgent:
 class PolicyAgent:
     """A trained, deployable policy (``Policy.load(folder)``), acting on all running slots at once.
 
-    Each slot's last command is kept and handed back with the next step's
-    state, as a robot would (see :class:`~lspe_offline.policy.inference.Policy`).
+    Each slot's last command and the policy's memory (a tracking planner's pose
+    estimate) are kept and handed back with the next step's state, as a robot
+    would (see :class:`~lspe_offline.policy.inference.Policy`).
     """
 
     def __init__(self, policy: Any, name: str):
+        from lspe_offline.policy.planner import MEMORY_DIM
+
         self.policy = policy
         self.name = name
         self.last: dict[int, np.ndarray] = {}
+        self.memory: dict[int, np.ndarray] = {}
+        self.memory_dim = MEMORY_DIM
 
     def begin(self, slot: int, env: Any, info: dict[str, Any]) -> None:
         self.last[slot] = np.zeros(2, dtype=np.float32)
+        self.memory[slot] = np.zeros(self.memory_dim, dtype=np.float32)
 
     def act(self, slots, images, goals, states, infos) -> np.ndarray:
         commands = np.stack([self.last.get(s, np.zeros(2, np.float32)) for s in slots])
+        memory = np.stack([self.memory.get(s, np.zeros(self.memory_dim, np.float32)) for s in slots])
         # A privileged diagnostic policy is handed the true pose; a deployable one never sees it.
         poses = (np.stack([np.asarray(i["pose"], np.float32)[:3] for i in infos])
                  if getattr(self.policy, "privileged", False) else None)
-        actions = np.asarray(self.policy.act_batch(images, goals, states, commands, poses), dtype=np.float32)
-        for slot, action in zip(slots, actions):
+        actions, memory = self.policy.step_batch(images, goals, states, commands, memory, poses)
+        actions = np.asarray(actions, dtype=np.float32)
+        for slot, action, mem in zip(slots, actions, memory):
             self.last[slot] = action
+            self.memory[slot] = mem
         return actions
 
 

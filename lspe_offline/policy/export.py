@@ -2,12 +2,16 @@
 
 The file holds :class:`~lspe_offline.policy.inference.PolicyModule`: encoder,
 D-SPN DDIM chains (unrolled, starting from the policy's stored noise), fusion
-head, feature normalisation and actor. Its signature is ``actions =
-module(image, goal, state, command)`` with image uint8 [B, H, W, 3], goal
-float32 [B, 2] (robot frame), state float32 [B, 2] (vx, wz achieved over the
-last step), command float32 [B, 2] (that step's command, the module's previous
-output) and actions float32 [B, 2] (vx m/s, wz rad/s) within the robot's
-limits; the batch size B is free. It is deterministic.
+head, feature normalisation, the graph learner's planner and the actor. Its
+signature is ``actions, next_memory = module(image, goal, state, command,
+memory)`` with image uint8 [B, H, W, 3], goal float32 [B, 2] (robot frame),
+state float32 [B, 2] (vx, wz achieved over the last step), command float32
+[B, 2] (that step's command, the module's previous ``actions``), memory
+float32 [B, 5] (the module's previous ``next_memory``; zeros at the start of a
+run: a tracking planner's pose estimate, passed through unchanged by other
+policies) and actions float32 [B, 2] (vx m/s, wz rad/s) within the robot's
+limits; the batch size B is free. It is deterministic. ONNX files are one
+self-contained file (no external ``.data`` weights).
 
 - ``*.onnx``: ``torch.onnx.export`` (the dynamo exporter, opset of the
   installed onnxscript), for ONNX Runtime, TensorRT and the like; needs the
@@ -40,18 +44,27 @@ import torch
 from lspe_offline.checkpoint import atomic_path, write_json
 from lspe_offline.errors import LspeError
 from lspe_offline.policy.inference import Policy
+from lspe_offline.policy.planner import MEMORY_DIM
 
 
-def example_inputs(size: int, batch: int, seed: int, state_dim: int = 2) -> tuple[np.ndarray, ...]:
-    """Random (image uint8, goal, state, command) inputs for tracing and parity checks."""
+def example_inputs(size: int | tuple[int, int], batch: int, seed: int,
+                   state_dim: int = 2) -> tuple[np.ndarray, ...]:
+    """Random (image uint8, goal, state, command, memory) inputs for tracing and parity checks; the
+    memories mix first steps (zeros) with carried estimates, so both paths of a tracking planner run."""
     rng = np.random.default_rng(seed)
-    return (rng.integers(0, 256, (batch, size, size, 3), dtype=np.uint8),
+    memory = np.concatenate([rng.uniform(0, 8, (batch, 2)), rng.uniform(-np.pi, np.pi, (batch, 1)),
+                             (np.arange(batch) % 2)[:, None], rng.integers(0, 12, (batch, 1))], axis=1)
+    memory[memory[:, 3] == 0] = 0.0
+    height, width = (size, size) if isinstance(size, int) else size
+    return (rng.integers(0, 256, (batch, height, width, 3), dtype=np.uint8),
             rng.normal(0, 2, (batch, 2)).astype(np.float32),
             rng.normal(0, 0.5, (batch, state_dim)).astype(np.float32),
-            rng.normal(0, 0.5, (batch, 2)).astype(np.float32))
+            rng.normal(0, 0.5, (batch, 2)).astype(np.float32),
+            memory.astype(np.float32))
 
 
-INPUT_NAMES = ("image", "goal", "state", "command")
+INPUT_NAMES = ("image", "goal", "state", "command", "memory")
+OUTPUT_NAMES = ("actions", "next_memory")
 
 
 def _torchscript(module: torch.nn.Module, inputs: tuple[torch.Tensor, ...], path: Path):
@@ -68,9 +81,9 @@ def _torchscript(module: torch.nn.Module, inputs: tuple[torch.Tensor, ...], path
 def _torch_runner(loaded: Any):
     """A function of numpy inputs that runs a loaded torch module."""
 
-    def run(*arrays: np.ndarray) -> np.ndarray:
+    def run(*arrays: np.ndarray) -> tuple[np.ndarray, ...]:
         with torch.inference_mode():
-            return loaded(*(torch.from_numpy(a) for a in arrays)).numpy()
+            return tuple(o.numpy() for o in loaded(*(torch.from_numpy(a) for a in arrays)))
 
     return run
 
@@ -110,27 +123,47 @@ def _onnx(module: torch.nn.Module, inputs: tuple[torch.Tensor, ...], path: Path)
           contextlib.ExitStack() as restore):
         restore.callback(lambda: [lg.setLevel(lv) for lg, lv in zip(chatty, levels, strict=True)])
         warnings.simplefilter("ignore")  # the exporter's own deprecation and fallback chatter
+        # One self-contained file: weights inside the model, not in a .data file beside it (which
+        # would be named after the temporary file and lost when the file alone is copied).
         torch.onnx.export(module, inputs, str(path), dynamo=True, input_names=list(INPUT_NAMES),
-                          output_names=["actions"], dynamic_shapes=_free_batch(inputs),
-                          verbose=False)
+                          output_names=list(OUTPUT_NAMES), dynamic_shapes=_free_batch(inputs),
+                          external_data=False, verbose=False)
     session = onnxruntime.InferenceSession(str(path), providers=["CPUExecutionProvider"])
 
-    def run(*arrays: np.ndarray) -> np.ndarray:
-        return session.run(None, dict(zip(INPUT_NAMES, arrays, strict=True)))[0]
+    def run(*arrays: np.ndarray) -> tuple[np.ndarray, ...]:
+        return tuple(session.run(None, dict(zip(INPUT_NAMES, arrays, strict=True))))
 
     return run
 
 
-def export_policy(policy_dir: str | Path, out_file: str | Path, tolerance: float = 1e-5) -> dict:
+def parse_camera(text: str | None) -> tuple[int, int] | None:
+    """``"640x480"`` (width x height) → (480, 640); None or empty → None."""
+    if not text:
+        return None
+    try:
+        width, height = (int(v) for v in str(text).lower().split("x"))
+    except ValueError:
+        raise LspeError(f"camera: WIDTHxHEIGHT such as 640x480, got {text!r}") from None
+    if width < 1 or height < 1:
+        raise LspeError(f"camera: WIDTHxHEIGHT with both at least 1, got {text!r}")
+    return height, width
+
+
+def export_policy(policy_dir: str | Path, out_file: str | Path, tolerance: float = 1e-5,
+                  camera: tuple[int, int] | None = None) -> dict:
     """Write the policy to ``out_file`` (ONNX for ``*.onnx``, torch.export for ``*.pt2``, else
-    TorchScript); returns the parity check's numbers."""
+    TorchScript); returns the parity check's numbers. ``camera`` (height, width): the file takes that
+    camera's frames as they come and makes the encoder's square of them inside
+    (:mod:`lspe_offline.policy.camera`); None: frames of the encoder's own size."""
     policy = Policy.load(policy_dir, "cpu")
     if policy.privileged:
         raise LspeError(f"{policy_dir}: trained on privileged features (the true pose), a diagnostic that "
                         "cannot drive a robot; export a policy trained with features: latent")
+    frame = camera or (policy.image_size, policy.image_size)
+    policy.use_camera(*frame)
     module = policy.module.eval()
     state_dim = int(policy.config.get("state_dim", 2))
-    inputs = tuple(torch.from_numpy(a) for a in example_inputs(policy.image_size, 2, 0, state_dim))
+    inputs = tuple(torch.from_numpy(a) for a in example_inputs(frame, 2, 0, state_dim))
     out_file = Path(out_file)
     fmt = {".onnx": "onnx", ".pt2": "torch.export"}.get(out_file.suffix.lower(), "torchscript")
     writer = {"onnx": _onnx, "torch.export": _exported_program, "torchscript": _torchscript}[fmt]
@@ -138,15 +171,19 @@ def export_policy(policy_dir: str | Path, out_file: str | Path, tolerance: float
         run = writer(module, inputs, tmp)
         worst = 0.0
         for batch, seed in ((1, 1), (7, 2)):
-            arrays = example_inputs(policy.image_size, batch, seed, state_dim)
-            worst = max(worst, float(np.abs(run(*arrays) - policy.act_batch(*arrays)).max()))
+            arrays = example_inputs(frame, batch, seed, state_dim)
+            for got, want in zip(run(*arrays), policy.step_batch(*arrays), strict=True):
+                worst = max(worst, float(np.abs(got - want).max()))
         if not worst <= tolerance:
             raise LspeError(f"{out_file}: exported actions differ from Policy.act by {worst:.2e} "
                             f"(> {tolerance:.0e}); not written")
     info = {"format": fmt, "file": str(out_file), "policy": str(policy_dir),
             "image_size": policy.image_size, "max_abs_diff": worst,
-            "inputs": "image uint8 [B,H,W,3], goal float32 [B,2], state float32 [B,2], "
-                      "command float32 [B,2]",
-            "outputs": "actions float32 [B,2] = (vx m/s, wz rad/s)"}
+            "camera": {"height": frame[0], "width": frame[1],
+                       "fit": policy.image_fit if camera else "none"},
+            "inputs": f"image uint8 RGB [B,{frame[0]},{frame[1]},3], goal float32 [B,2], state float32 [B,2], "
+                      f"command float32 [B,2], memory float32 [B,{MEMORY_DIM}] (zeros at a run's start)",
+            "outputs": f"actions float32 [B,2] = (vx m/s, wz rad/s), next_memory float32 [B,{MEMORY_DIM}]",
+            "tracks": policy.tracks}
     write_json(out_file.with_suffix(out_file.suffix + ".json"), info)
     return info

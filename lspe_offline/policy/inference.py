@@ -18,8 +18,13 @@ self-contained and needs no dataset or training code:
     :meth:`LSPEModel.load`.
 
 The whole forward pass is one ``nn.Module``, :class:`PolicyModule`, taking
-(image uint8 [B, H, W, 3], goal [B, 2], state [B, 2], command [B, 2]) →
-actions [B, 2]; the exporter traces exactly this module.
+(image uint8 [B, H, W, 3], goal [B, 2], state [B, 2], command [B, 2], memory
+[B, 5]) → (actions [B, 2], next memory [B, 5]); the exporter traces exactly
+this module. ``memory`` is what the last step returned (zeros at the start of
+a run): the ``graph`` learner's pose estimate, carried from step to step
+(:mod:`lspe_offline.policy.planner`); other policies pass it through.
+:meth:`Policy.act` carries it itself (call :meth:`Policy.reset` when a new run
+starts); :meth:`Policy.step_batch` takes and returns it for many robots.
 
 ``state`` is the body velocity (vx, wz) achieved over the last control step
 (odometry), ``command`` the command the robot was given for that step (its
@@ -42,6 +47,8 @@ from lspe_offline.checkpoint import load_pretrained
 from lspe_offline.data.features import VX_LIMITS, WZ_LIMITS
 from lspe_offline.errors import LspeError
 from lspe_offline.model.lspe import LSPEModel
+from lspe_offline.policy.camera import CameraFit
+from lspe_offline.policy.planner import MEMORY_DIM
 
 POLICY_TYPE = "lspe-iql-policy"
 ENCODER_DIR = "encoder"
@@ -161,10 +168,14 @@ class PolicyModule(nn.Module):
         self.uses_command = bool((self.command_weight != 0).any())
         self.register_buffer("action_low", ACTION_LOW.clone())
         self.register_buffer("action_high", ACTION_HIGH.clone())
+        self.camera: CameraFit | None = None
+        """Set for camera frames of another size than the encoder's: the square fit made inside."""
 
-    def goal_slot(self, image: torch.Tensor, goal: torch.Tensor,
-                  pose: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
-        """(the vector the actor gets in its goal slot [B, 2], the place feature u or the pose's)."""
+    def goal_slot(self, image: torch.Tensor, goal: torch.Tensor, state: torch.Tensor,
+                  memory: torch.Tensor, pose: torch.Tensor | None = None,
+                  ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """(the vector the actor gets in its goal slot [B, 2], the place feature u or the pose's, the
+        next memory [B, MEMORY_DIM]: a tracking planner's, else ``memory`` unchanged)."""
         goal = goal.float()
         if self.privileged:
             if pose is None:
@@ -173,26 +184,34 @@ class PolicyModule(nn.Module):
             place = pose_features(pose.float())
             if self.planner is not None:
                 goal = self.planner.plan(pose.float(), goal)[0]
-            return goal, place
+            return goal, place, memory
         z, u = fixed_noise_latents(self.model, image.permute(0, 3, 1, 2), self.noise, self.ddim_steps)
         if self.planner is not None:
-            goal = self.planner(z, goal)
-        return goal, u
+            goal, tracked = self.planner(z, goal, state[:, :2], memory)
+            if tracked is not None:
+                memory = tracked.to(memory.dtype)
+        return goal, u, memory
 
     def features(self, image: torch.Tensor, goal: torch.Tensor, state: torch.Tensor,
-                 command: torch.Tensor, pose: torch.Tensor | None = None) -> torch.Tensor:
-        """[u ; goal (or waypoint) ; body-velocity feature], normalised as in training."""
-        goal, place = self.goal_slot(image, goal, pose)
+                 command: torch.Tensor, memory: torch.Tensor,
+                 pose: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """([u ; goal (or waypoint) ; body-velocity feature] normalised as in training, next memory)."""
+        goal, place, memory = self.goal_slot(image, goal, state, memory, pose)
         body = self.state_weight * state.to(place.dtype)
         if self.uses_command:
             body = body + self.command_weight * command.to(place.dtype)
         obs = torch.cat([place, goal.to(place.dtype), body], dim=-1)
-        return (obs - self.obs_mean) / self.obs_std
+        return (obs - self.obs_mean) / self.obs_std, memory
 
     def forward(self, image: torch.Tensor, goal: torch.Tensor, state: torch.Tensor,
-                command: torch.Tensor, pose: torch.Tensor | None = None) -> torch.Tensor:
-        unit = self.actor(self.features(image, goal, state, command, pose))
-        return self.action_low + (unit + 1.0) * 0.5 * (self.action_high - self.action_low)
+                command: torch.Tensor, memory: torch.Tensor,
+                pose: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """(actions (vx, wz) [B, 2], the memory to pass in with the next step [B, MEMORY_DIM])."""
+        if self.camera is not None:
+            image = self.camera(image)
+        obs, memory = self.features(image, goal, state, command, memory, pose)
+        unit = self.actor(obs)
+        return self.action_low + (unit + 1.0) * 0.5 * (self.action_high - self.action_low), memory
 
 
 class Policy:
@@ -206,6 +225,16 @@ class Policy:
         self.module = module.to(device).eval()
         self.config = config
         self.device = device
+        self.memory: np.ndarray | None = None
+
+    def reset(self) -> None:
+        """Start a new run: forget the pose estimate :meth:`act` carries from step to step."""
+        self.memory = None
+
+    @property
+    def tracks(self) -> bool:
+        """True when the policy carries a pose estimate from step to step (the ``graph`` learner's)."""
+        return self.module.planner is not None and self.module.planner.tracking and not self.privileged
 
     @classmethod
     def load(cls, path: str | Path, device: str = "cpu") -> Policy:
@@ -241,49 +270,89 @@ class Policy:
     def image_size(self) -> int:
         return self.module.model.config.image_size
 
-    @torch.inference_mode()
-    def act_batch(self, images: np.ndarray, goals: np.ndarray, states: np.ndarray,
-                  commands: np.ndarray | None = None, poses: np.ndarray | None = None) -> np.ndarray:
-        """uint8 [B, H, W, 3], goals [B, 2] (robot frame), states [B, S] (velocity achieved over the
-        last step; S = 2 on a Go2), commands [B, 2] (the command of that step; zeros when None) →
-        actions [B, 2]."""
-        images = np.asarray(images)
-        if images.dtype != np.uint8 or images.ndim != 4 or images.shape[-1] != 3:
-            raise LspeError(f"images must be uint8 [B, H, W, 3], got {images.dtype} {images.shape}")
-        t = lambda a, dt: torch.tensor(np.asarray(a), dtype=dt, device=self.device)
-        b = len(images)
-        states = t(states, torch.float32).reshape(b, -1)
-        commands = (torch.zeros(b, 2, device=self.device) if commands is None
-                    else t(commands, torch.float32).reshape(b, -1))
-        poses = None if poses is None else t(poses, torch.float32).reshape(b, -1)
-        out = self.module(t(images, torch.uint8), t(goals, torch.float32).reshape(b, 2), states, commands,
-                          poses)
-        return out.cpu().numpy()
+    @property
+    def image_fit(self) -> str:
+        """How a non-square camera frame is made square: the fit its training data was converted with."""
+        return str(self.config.get("image_fit", "crop"))
+
+    def use_camera(self, height: int, width: int) -> None:
+        """Take ``height x width`` camera frames from now on (the encoder's own size: no fit)."""
+        size = self.image_size
+        cam = self.module.camera
+        if (height, width) == (size, size):
+            self.module.camera = None
+        elif cam is None or (cam.height, cam.width) != (height, width):
+            self.module.camera = CameraFit(height, width, size, self.image_fit).to(self.device)
+
+    def _tensor(self, array, dtype: torch.dtype, batch: int | None = None) -> torch.Tensor:
+        out = torch.tensor(np.asarray(array), dtype=dtype, device=self.device)
+        return out if batch is None else out.reshape(batch, -1)
 
     @torch.inference_mode()
-    def waypoints(self, images: np.ndarray, goals: np.ndarray,
-                  poses: np.ndarray | None = None) -> dict[str, np.ndarray] | None:
-        """What the ``graph`` learner's high level chose for each frame: the estimated pose [B, 3] and
-        the waypoint in the robot frame [B, 2] (the goal itself once it is near); None for a flat policy."""
+    def step_batch(self, images: np.ndarray, goals: np.ndarray, states: np.ndarray,
+                   commands: np.ndarray | None = None, memory: np.ndarray | None = None,
+                   poses: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """One control step of B robots: uint8 [B, H, W, 3], goals [B, 2] (robot frame), states [B, S]
+        (velocity achieved over the last step; S = 2 on a Go2), commands [B, 2] (the command of that
+        step; zeros when None), memory [B, MEMORY_DIM] (what the last step returned; zeros, or None, at
+        the start of a run) → (actions [B, 2], the memory for the next step)."""
+        images = np.asarray(images)
+        if images.dtype != np.uint8 or images.ndim != 4 or images.shape[-1] != 3:
+            raise LspeError(f"images must be uint8 RGB [B, H, W, 3], got {images.dtype} {images.shape}")
+        self.use_camera(images.shape[1], images.shape[2])
+        b = len(images)
+        commands = np.zeros((b, 2), np.float32) if commands is None else commands
+        memory = np.zeros((b, MEMORY_DIM), np.float32) if memory is None else memory
+        actions, memory = self.module(
+            self._tensor(images, torch.uint8), self._tensor(goals, torch.float32, b),
+            self._tensor(states, torch.float32, b), self._tensor(commands, torch.float32, b),
+            self._tensor(memory, torch.float32, b), None if poses is None else self._tensor(poses, torch.float32, b))
+        return actions.cpu().numpy(), memory.cpu().numpy()
+
+    def act_batch(self, images: np.ndarray, goals: np.ndarray, states: np.ndarray,
+                  commands: np.ndarray | None = None, poses: np.ndarray | None = None) -> np.ndarray:
+        """:meth:`step_batch` of frames taken one by one (each the first of its run): actions [B, 2]."""
+        return self.step_batch(images, goals, states, commands, None, poses)[0]
+
+    @torch.inference_mode()
+    def waypoints(self, images: np.ndarray, goals: np.ndarray, poses: np.ndarray | None = None,
+                  states: np.ndarray | None = None,
+                  memory: np.ndarray | None = None) -> dict[str, np.ndarray] | None:
+        """What the ``graph`` learner's high level chose for each frame: the estimated pose [B, 3], the
+        waypoint in the robot frame [B, 2] (the goal itself once it is near) and, given ``states`` and
+        the last step's ``memory`` of a tracking policy, the next ``memory``; None for a flat policy."""
         planner = self.module.planner
         if planner is None:
             return None
-        t = lambda a, dt: torch.tensor(np.asarray(a), dtype=dt, device=self.device)
-        images, goals = t(images, torch.uint8), t(goals, torch.float32).reshape(-1, 2)
+        self.use_camera(np.shape(images)[1], np.shape(images)[2])
+        images, goals = self._tensor(images, torch.uint8), self._tensor(goals, torch.float32, len(images))
+        if self.module.camera is not None:
+            images = self.module.camera(images)
+        b = len(goals)
+        out = {}
         if poses is not None:
-            pose = t(poses, torch.float32).reshape(len(goals), -1)
+            pose = self._tensor(poses, torch.float32, b)
         else:
             z = self.module.model.encode(images.permute(0, 3, 1, 2))
-            pose = planner.localise(z)
+            if self.tracks and states is not None:
+                memory = np.zeros((b, MEMORY_DIM), np.float32) if memory is None else memory
+                pose, tracked = planner.track(z, self._tensor(states, torch.float32, b)[:, :2],
+                                              self._tensor(memory, torch.float32, b))
+                out["memory"] = tracked.cpu().numpy()
+            else:
+                pose = planner.localise(z)
         waypoint, cell = planner.plan(pose, goals)
-        return {"pose": pose.cpu().numpy(), "waypoint": waypoint.cpu().numpy(), "cell": cell.cpu().numpy()}
+        return {"pose": pose.cpu().numpy(), "waypoint": waypoint.cpu().numpy(), "cell": cell.cpu().numpy(),
+                **out}
 
     def act(self, image: np.ndarray, goal, state, command=(0.0, 0.0), pose=None) -> tuple[float, float]:
-        """One frame: uint8 [H, W, 3], goal (2,) in the robot frame, state (2,) the velocity achieved
-        over the last step, command (2,) the previous (vx, wz) command → (vx, wz). ``pose`` only for a
-        :attr:`privileged` diagnostic policy."""
-        vx, wz = self.act_batch(np.asarray(image)[None], np.asarray(goal, np.float32)[None],
-                                np.asarray(state, np.float32)[None],
-                                np.asarray(command, np.float32)[None],
-                                None if pose is None else np.asarray(pose, np.float32)[None])[0]
+        """One control step of one robot: uint8 [H, W, 3], goal (2,) in the robot frame, state (2,) the
+        velocity achieved over the last step, command (2,) the previous (vx, wz) command → (vx, wz).
+        The policy carries its pose estimate to the next call; :meth:`reset` at the start of each run.
+        ``pose`` only for a :attr:`privileged` diagnostic policy."""
+        actions, self.memory = self.step_batch(
+            np.asarray(image)[None], np.asarray(goal, np.float32)[None], np.asarray(state, np.float32)[None],
+            np.asarray(command, np.float32)[None], self.memory,
+            None if pose is None else np.asarray(pose, np.float32)[None])
+        vx, wz = actions[0]
         return float(vx), float(wz)

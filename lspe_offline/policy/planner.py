@@ -57,6 +57,21 @@ function, so it exports with the rest of the policy):
    of the low-level policy: a goal-conditioned IQL actor trained on hindsight
    goals at most a few seconds ahead, where value differences stand out.
 
+**Tracking** (``track``, the default): a robot does not forget where it was one
+control step ago. The planner keeps a memory per robot (:data:`MEMORY_DIM`
+numbers: the last estimate, a valid flag and a miss count), passed in and out
+of the deployed module like the last command. Each step the last estimate is
+moved by the body velocity achieved over the step (dead reckoning over ``dt``,
+the recording's control period); of the ``candidates`` most similar recorded
+places, those within ``gate`` m and 45° of the prediction *agree*, and the most
+similar of them pulls the estimate a ``gain`` share of the way toward itself.
+A look-alike place across the building never agrees, so it cannot throw the
+robot off; after ``patience`` steps without an agreeing place (a wrong start,
+a robot carried elsewhere) the estimate restarts from the frame alone, as it
+does on the first step (a memory of zeros). Dead reckoning drifts on a real
+robot; the pull toward recorded places is what bounds that drift, and the
+absolute odometry pose is never an input.
+
 With ``privileged`` poses (a diagnostic only, never deployed) step 1 is
 replaced by the true pose, which tells how much localisation costs.
 """
@@ -72,6 +87,9 @@ from torch import nn
 
 INF = 1e9
 """Graph distance of unconnected cells."""
+
+UNREACHED = 1e4
+"""The cost floor of a waypoint from which the goal's cell cannot be reached (longer than any way)."""
 
 
 @dataclass
@@ -134,6 +152,19 @@ def unit_rows(x: torch.Tensor, mean: torch.Tensor, std: torch.Tensor) -> torch.T
     return x / torch.linalg.vector_norm(x, dim=-1, keepdim=True).clamp_min(1e-6)
 
 
+MEMORY_DIM = 5
+"""A tracking planner's memory per robot: the last pose estimate (x, y, yaw), 1 once it holds one,
+and the steps since a recorded place last agreed with it. Zeros at the start of a run."""
+
+YAW_GATE = math.pi / 4
+"""A recorded place whose heading differs from the prediction by more than this never agrees."""
+
+
+def wrap_angle(a: torch.Tensor) -> torch.Tensor:
+    """Angles wrapped to (−π, π], by atan2 (exports to ONNX, unlike ``torch.remainder`` on floats)."""
+    return torch.atan2(torch.sin(a), torch.cos(a))
+
+
 def to_robot_frame(xy: torch.Tensor, pose: torch.Tensor) -> torch.Tensor:
     """(forward, left) of the world points ``xy`` [B, 2] as seen from ``pose`` [B, 3]: the torch twin of
     :func:`lspe_offline.data.align.goal_in_robot_frame` (hindsight goals use it too)."""
@@ -158,7 +189,8 @@ class WaypointPlanner(nn.Module):
 
     def __init__(self, bank: torch.Tensor, bank_pose: torch.Tensor, feature_mean: torch.Tensor,
                  feature_std: torch.Tensor, cell_xy: torch.Tensor, dist: torch.Tensor,
-                 k: int = 1, lookahead: float = 1.5):
+                 k: int = 1, lookahead: float = 1.5, track: bool = False, dt: float = 0.1,
+                 gain: float = 0.2, gate: float = 1.0, candidates: int = 8, patience: int = 10):
         super().__init__()
         self.register_buffer("bank", bank.float())
         self.register_buffer("bank_pose", bank_pose.float())
@@ -168,6 +200,12 @@ class WaypointPlanner(nn.Module):
         self.register_buffer("dist", dist.float())
         self.k = int(min(k, len(bank)))
         self.lookahead = float(lookahead)
+        self.tracking = bool(track)
+        self.dt = float(dt)
+        self.gain = float(gain)
+        self.gate = float(gate)
+        self.candidates = int(min(candidates, len(bank)))
+        self.patience = float(patience)
 
     def localise(self, z: torch.Tensor) -> torch.Tensor:
         """Estimated pose (x, y, yaw) [B, 3]: the median position and circular-mean heading of the k
@@ -190,6 +228,10 @@ class WaypointPlanner(nn.Module):
         there = self.nearest_cell(to_world(goal, pose))
         from_here = self.dist[here]  # [B, C]
         to_goal = self.dist[:, there].T  # [B, C]
+        # A goal cell the graph cannot reach from here (a map with a gap): head for the reachable
+        # cell nearest it in a straight line instead of an arbitrary one.
+        straight = torch.cdist(to_world(goal, pose), self.cell_xy)  # [B, C]
+        to_goal = torch.where(to_goal < INF / 2, to_goal, UNREACHED + straight)
         reachable = from_here <= self.lookahead
         cost = torch.where(reachable, to_goal, torch.full_like(to_goal, math.inf))
         best = cost.argmin(dim=1)
@@ -198,6 +240,48 @@ class WaypointPlanner(nn.Module):
         waypoint = torch.where(close[:, None], goal, waypoint)
         return waypoint, torch.where(close, torch.full_like(best, -1), best)
 
-    def forward(self, z: torch.Tensor, goal: torch.Tensor) -> torch.Tensor:
-        waypoint, _ = self.plan(self.localise(z), goal)
-        return waypoint
+    def track(self, z: torch.Tensor, velocity: torch.Tensor,
+              memory: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(estimated pose [B, 3], the next step's memory [B, MEMORY_DIM]): the last estimate moved by
+        the body velocity over one step, pulled toward the most similar recorded place that agrees
+        with it; see *Tracking* in the module docstring. A memory of zeros (the start of a run) or
+        ``patience`` steps without an agreeing place: the frame's own estimate (:meth:`localise`)."""
+        memory = memory.to(self.bank_pose.dtype)
+        velocity = velocity.to(memory.dtype)
+        prev, valid, misses = memory[:, :3], memory[:, 3] > 0.5, memory[:, 4]
+        # Predict: the unicycle step of the velocity achieved over the last control step.
+        turn = velocity[:, 1] * self.dt
+        mid = prev[:, 2] + 0.5 * turn
+        step = velocity[:, 0] * self.dt
+        pred = torch.stack([prev[:, 0] + step * torch.cos(mid), prev[:, 1] + step * torch.sin(mid),
+                            wrap_angle(prev[:, 2] + turn)], dim=1)
+        # Correct: the most similar of the closest recorded places that lie within the gate.
+        q = unit_rows(z.float(), self.feature_mean, self.feature_std)
+        sims, top = (q @ self.bank.T).topk(self.candidates, dim=1)
+        cand = self.bank_pose[top]  # [B, K, 3]
+        off = cand[..., :2] - pred[:, None, :2]
+        turn_off = wrap_angle(cand[..., 2] - pred[:, None, 2])
+        agree = (torch.linalg.vector_norm(off, dim=-1) < self.gate) & (turn_off.abs() < YAW_GATE)
+        best = torch.where(agree, sims, torch.full_like(sims, -math.inf)).argmax(dim=1, keepdim=True)
+        seen = agree.any(dim=1)
+        pull_xy = off.gather(1, best[..., None].expand(-1, 1, 2))[:, 0]
+        pull_yaw = turn_off.gather(1, best)[:, 0]
+        corrected = torch.cat([pred[:, :2] + self.gain * pull_xy,
+                               wrap_angle(pred[:, 2] + self.gain * pull_yaw)[:, None]], dim=1)
+        pose = torch.where(seen[:, None], corrected, pred)
+        misses = torch.where(seen, torch.zeros_like(misses), misses + 1.0)
+        restart = ~valid | (misses >= self.patience)
+        pose = torch.where(restart[:, None], self.localise(z), pose)
+        misses = torch.where(restart, torch.zeros_like(misses), misses)
+        return pose, torch.cat([pose, torch.ones_like(misses)[:, None], misses[:, None]], dim=1)
+
+    def forward(self, z: torch.Tensor, goal: torch.Tensor, velocity: torch.Tensor | None = None,
+                memory: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """(waypoint in the robot frame [B, 2], the next memory or None): tracking when the planner
+        tracks and a memory is given, else each frame localised on its own."""
+        if self.tracking and memory is not None and velocity is not None:
+            pose, memory = self.track(z, velocity, memory)
+        else:
+            pose = self.localise(z)
+        waypoint, _ = self.plan(pose, goal)
+        return waypoint, memory

@@ -155,13 +155,44 @@ def compute_foresight(dataset, checkpoint: Path, num_samples: int, ddim_steps: i
                      horizon=k, z_future=z_future)
 
 
+def _tracked_actions(policy, images: np.ndarray, goals: np.ndarray, states: np.ndarray,
+                     commands: np.ndarray, episode: np.ndarray, frame: np.ndarray,
+                     ) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    """:func:`policy_actions` of a policy that carries its pose estimate from step to step: every
+    episode driven through in order, from a fresh memory, with step t of all episodes in one batch."""
+    from lspe_offline.policy.planner import MEMORY_DIM, to_world
+
+    order = np.lexsort((frame, episode))
+    _, starts = np.unique(episode[order], return_index=True)
+    lengths = np.diff(np.r_[starts, len(order)])
+    memory = np.zeros((len(starts), MEMORY_DIM), np.float32)
+    actions = np.zeros((len(images), 2), np.float32)
+    localised = np.zeros((len(images), 2), np.float32)
+    waypoint = np.zeros((len(images), 2), np.float32)
+    planner = policy.module.planner
+    for t in tqdm(range(int(lengths.max(initial=0))), desc="policy", leave=False):
+        live = np.flatnonzero(lengths > t)
+        rows = order[starts[live] + t]
+        # A copy: the dataset's images are a read-only memory map.
+        act, memory[live] = policy.step_batch(np.array(images[rows]), goals[rows], states[rows],
+                                              commands[rows], memory[live])
+        actions[rows] = act
+        est = torch.from_numpy(memory[live, :3])
+        with torch.inference_mode():
+            wp, _ = planner.plan(est, torch.from_numpy(goals[rows]))
+        localised[rows] = memory[live, :2]
+        waypoint[rows] = to_world(wp, est).numpy()
+    return actions, {"localised": localised, "waypoint": waypoint}
+
+
 def policy_actions(policy_path: Path, dataset, batch_size: int, device: str,
                    ) -> tuple[np.ndarray, dict[str, np.ndarray] | None]:
     """The policy's action for every row of ``dataset``, in batches: (N, 2); and, for the ``graph``
     learner, its high level's view of each row (world coordinates): ``localised`` (N, 2), where it
     believed the robot was, and ``waypoint`` (N, 2), the subgoal it sent the actor to.
 
-    Each row gets what the robot knew then: the previous frame's velocity and command.
+    Each row gets what the robot knew then: the previous frame's velocity and command, and, for a
+    policy that tracks its pose, the memory of the episode's previous frame.
     """
     from lspe_offline.policy.inference import Policy
     from lspe_offline.policy.planner import to_world
@@ -174,6 +205,8 @@ def policy_actions(policy_path: Path, dataset, batch_size: int, device: str,
     episode, frame = np.asarray(dataset.episode_index), np.asarray(dataset.frame_index)
     states = previous_state(np.asarray(dataset.state, np.float32), episode, frame)
     commands = previous_state(np.asarray(dataset.action, np.float32), episode, frame)
+    if policy.tracks:
+        return _tracked_actions(policy, images, goals, states, commands, episode, frame)
     parts, plans = [], []
     for a in tqdm(range(0, len(images), batch_size), desc="policy", leave=False):
         # A copy per batch: the dataset's images are a read-only memory map.

@@ -1,0 +1,74 @@
+"""Tune the graph learner's localisation on policies a benchmark already trained, on tuning pairs.
+
+Loads the ``lspe`` policies of ``--bench`` (a benchmark output folder such as
+``runs/bench-target``), switches the planner's tracking settings in memory and
+evaluates each setting on target-protocol pairs drawn with ``--pair-seed``
+(another seed than the benchmark's own pairs, so the benchmark's numbers stay
+untuned). Prints one line per (level, seed, setting) and a mean per setting.
+
+    python bench/tune_planner.py --bench runs/bench-target --levels medium hard --seeds 0 1
+"""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+import json
+from pathlib import Path
+
+import numpy as np
+
+from lspe_offline.evaluation.rollout import EvaluateConfig, rollout
+from lspe_offline.evaluation.scripted import PolicyAgent
+from lspe_offline.policy.inference import Policy
+
+SETTINGS = {
+    "frame": dict(tracking=False),
+    "track": dict(tracking=True, gain=0.2, gate=1.0, candidates=8, patience=10),
+    "track_g0.1": dict(tracking=True, gain=0.1, gate=1.0, candidates=8, patience=10),
+    "track_g0.4": dict(tracking=True, gain=0.4, gate=1.0, candidates=8, patience=10),
+    "track_gate0.6": dict(tracking=True, gain=0.2, gate=0.6, candidates=8, patience=10),
+    "track_p30": dict(tracking=True, gain=0.2, gate=1.0, candidates=8, patience=30),
+}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--bench", default="runs/bench-target")
+    ap.add_argument("--method", default="lspe")
+    ap.add_argument("--levels", nargs="+", default=["medium", "hard"])
+    ap.add_argument("--seeds", nargs="+", type=int, default=[0])
+    ap.add_argument("--settings", nargs="+", default=["frame", "track"])
+    ap.add_argument("--episodes", type=int, default=50)
+    ap.add_argument("--pair-seed", type=int, default=1000)
+    ap.add_argument("--out", default=None, help="append JSON lines here")
+    args = ap.parse_args()
+    scores: dict[str, list[float]] = {s: [] for s in args.settings}
+    for level, seed in itertools.product(args.levels, args.seeds):
+        root = Path(args.bench) / level / f"seed-{seed}"
+        policy_dir = sorted((root / args.method / "train" / "policies").glob("step-*"))[-1]
+        policy = Policy.load(policy_dir)
+        for name in args.settings:
+            planner = policy.module.planner
+            for key, value in SETTINGS[name].items():
+                setattr(planner, key, value)
+            planner.dt = 0.1
+            planner.candidates = min(planner.candidates, len(planner.bank))
+            cfg = EvaluateConfig(policy=str(policy_dir), level=level, episodes=args.episodes,
+                                 seed=args.pair_seed + seed, layouts_of=str(root / "sim" / "bags"),
+                                 protocol="target", max_steps=900, num_envs=6, progress=False, threads=1)
+            ev = rollout(cfg, PolicyAgent(policy, str(policy_dir)))
+            s = ev.summary
+            scores[name].append(s["success_rate"])
+            line = {"level": level, "seed": seed, "setting": name, "success": s["success_rate"],
+                    "spl": s["spl"], "collision_rate": s["collision_rate"]}
+            print(json.dumps(line), flush=True)
+            if args.out:
+                with open(args.out, "a") as f:
+                    f.write(json.dumps(line) + "\n")
+    for name, v in scores.items():
+        print(f"RESULT {name} success={100 * np.mean(v):.1f}% over {len(v)} (level, seed)")
+
+
+if __name__ == "__main__":
+    main()
