@@ -6,21 +6,34 @@ import argparse
 import shlex
 import sys
 
-from lspe_offline_cli.common import add_verb, resolve
+from lspe_offline_cli.common import add_verb, claim_output, resolve
 
-from lspe_offline.evaluation.benchmark import BenchmarkConfig, run_benchmark
+HELP = ("Reproduce the paper's comparison (LSPE, LSPE w/o ERF, LSPE w MSD, RND, ICM, no bonus) on "
+        "simulated data: results.json, results.md (Table 1 form), bars.png, learning_curve.png. "
+        "Finished steps under --out are reused.")
 
 
 def register(subparsers) -> None:
-    p = add_verb(subparsers, "benchmark",
-                 "Reproduce the paper's comparison (LSPE, LSPE w/o ERF, LSPE w MSD, RND, ICM, no "
-                 "bonus) on simulated data: results.json, results.md (Table 1 form), bars.png, "
-                 "learning_curve.png. Finished steps under --out are reused.", BenchmarkConfig)
+    from lspe_offline.evaluation.benchmark import BenchmarkConfig
+
+    p = add_verb(subparsers, "benchmark", HELP, BenchmarkConfig, overwrite=True)
     p.set_defaults(func=run)
 
 
+def output_spec():
+    """A benchmark folder: its own config.yaml, results, pictures and one folder per level."""
+    from lspe_offline.evaluation.benchmark import LEVEL_NAMES, BenchmarkConfig
+    from lspe_offline.outputs import OutputSpec
+
+    return OutputSpec("benchmark", marker="config.yaml", config=BenchmarkConfig, resumable=True,
+                      known=("config.yaml", "results.json", "results.md", "*.png", *LEVEL_NAMES))
+
+
 def run(args: argparse.Namespace) -> int:
+    from lspe_offline.evaluation.benchmark import BenchmarkConfig, run_benchmark
+
     cfg = resolve(BenchmarkConfig, args)
+    claim_output(cfg.out, output_spec(), args)
     command = "lspe-offline " + " ".join(shlex.quote(a) for a in sys.argv[1:])
     result = run_benchmark(cfg, command=command)
     print(result["paths"]["markdown"].read_text())

@@ -6,22 +6,26 @@ import argparse
 import json
 from pathlib import Path
 
-from lspe_offline.data.convert import ConvertConfig, convert
-from lspe_offline.errors import LspeError
 from lspe_offline_cli.common import add_verb, resolve
+
+from lspe_offline.errors import LspeError
+
+HELP = ("convert MCAP bags (files, ros2 bag directories, or folders of them) into a LeRobot v3 dataset, "
+        "aligned at a fixed fps, split into episodes, with rewards")
 
 
 def register(subparsers) -> None:
-    p = add_verb(subparsers, "convert",
-                 "convert MCAP bags (files, ros2 bag directories, or folders of them) into a "
-                 "LeRobot v3 dataset, aligned at a fixed fps, split into episodes, with rewards",
-                 ConvertConfig)
+    from lspe_offline.data.convert import ConvertConfig
+
+    p = add_verb(subparsers, "convert", HELP, ConvertConfig)
     p.add_argument("bags", type=Path, nargs="+", metavar="BAG", help="an .mcap file, bag dir or folder")
     p.add_argument("--json", action="store_true", help="print the conversion report as JSON")
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
+    from lspe_offline.data.convert import ConvertConfig, convert
+
     cfg = resolve(ConvertConfig, args)
     if cfg.out is None:
         raise LspeError("convert needs an output folder (--out DIR)")

@@ -9,23 +9,39 @@ from __future__ import annotations
 
 import argparse
 
-from lspe_offline_cli.common import add_verb, resolve
+from lspe_offline_cli.common import add_verb, claim_output, resolve
 
-from lspe_offline.evaluation.rollout import EvaluateConfig, evaluate, metrics_table
+HELP = ("Drive a policy (or scripted:oracle|greedy|still|random) in closed loop on held-out layouts (or, "
+        "--layouts-of BAG, those a simulated bag was recorded in; with --protocol target, from new "
+        "start/goal pairs in that recorded building): success rate (also by doors between start and "
+        "goal), SPL, steps to goal, collisions, coverage; writes metrics.json, heatmap.png, paths.png "
+        "and frames.png.")
+POLICY_HINT = ("a trained policy folder (<train-policy out>/policy) or a scripted reference, "
+               "scripted:oracle|greedy|random|still")
 
 
 def register(subparsers) -> None:
-    p = add_verb(subparsers, "evaluate",
-                 "Drive a policy (or scripted:oracle|greedy|still|random) in closed loop on held-out "
-                 "layouts (or, --layouts-of BAG, those a simulated bag was recorded in; with "
-                 "--protocol target, from new start/goal pairs in that recorded building): success "
-                 "rate (also by doors between start and goal), SPL, steps to goal, collisions, "
-                 "coverage; writes metrics.json, heatmap.png, paths.png and frames.png.", EvaluateConfig)
+    from lspe_offline.evaluation.rollout import EvaluateConfig
+
+    p = add_verb(subparsers, "evaluate", HELP, EvaluateConfig, overwrite=True,
+                 required={"policy": POLICY_HINT})
     p.set_defaults(func=run)
 
 
+def output_spec():
+    from lspe_offline.evaluation import rollout
+    from lspe_offline.outputs import OutputSpec
+
+    return OutputSpec("evaluate", marker="config.yaml", config=rollout.EvaluateConfig,
+                      known=("config.yaml", rollout.METRICS_JSON, rollout.HEATMAP_PNG, rollout.PATHS_PNG,
+                             rollout.FRAMES_PNG, rollout.TRAJECTORIES_NPZ))
+
+
 def run(args: argparse.Namespace) -> int:
+    from lspe_offline.evaluation.rollout import EvaluateConfig, evaluate, metrics_table
+
     cfg = resolve(EvaluateConfig, args)
+    claim_output(cfg.out, output_spec(), args)
     evaluation, paths = evaluate(cfg)
     where = cfg.env or f"LspeNav-v0 {cfg.level}"
     if cfg.protocol == "target":

@@ -6,14 +6,11 @@ import argparse
 import json
 from pathlib import Path
 
-from lspe_offline.bags.info import bag_info
-from lspe_offline.data.dataset_info import dataset_info
-from lspe_offline.data.sources import is_lerobot_root
+HELP = "summarise an MCAP file, a ROS 2 bag directory or a LeRobot dataset"
 
 
 def register(subparsers) -> None:
-    p = subparsers.add_parser("info", help="summarise an MCAP file, a ROS 2 bag directory or a LeRobot "
-                                           "dataset",
+    p = subparsers.add_parser("info", help=HELP,
                               description="A bag: each topic with its type, count, mean rate and largest "
                                           "gap; the time span; the episodes the bag can see. A LeRobot "
                                           "dataset: episodes, frames, features, camera, reward, and what "
@@ -25,9 +22,15 @@ def register(subparsers) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from lspe_offline.data.sources import is_lerobot_root
+
     if is_lerobot_root(args.bag):
+        from lspe_offline.data.dataset_info import dataset_info
+
         info = dataset_info(args.bag)
     else:
+        from lspe_offline.bags.info import bag_info
+
         info = bag_info(args.bag, gap_threshold_s=args.gap)
     print(json.dumps(info.to_dict(), indent=2) if args.json else info.format())
     return 0

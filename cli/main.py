@@ -1,8 +1,14 @@
 """``lspe-offline VERB ...``: parse, call the library, print.
 
-Each verb lives in its own module of this package and exposes
-``register(subparsers)``, which adds its parser and sets ``func``. Verbs are
-found by listing the package, so adding one touches no other file.
+Each verb lives in its own module of this package and exposes ``HELP`` (its
+one line in ``lspe-offline --help``) and ``register(subparsers)``, which adds
+its parser and sets ``func``. Verbs are found by listing the package, so
+adding one touches no other file.
+
+Only the verb asked for is registered in full: its config class, and with it
+torch and LeRobot, are imported inside its ``register``. The others are listed
+by their ``HELP`` alone, so ``lspe-offline --help`` (and ``info`` on a bag)
+start in a fraction of a second.
 """
 
 from __future__ import annotations
@@ -19,8 +25,27 @@ from lspe_offline.errors import LspeError
 
 log = logging.getLogger("lspe_offline")
 
+#: Top-level options, which may come before the verb.
+GLOBAL_FLAGS = ("-h", "--help", "--version", "-v", "--verbose", "-q", "--quiet")
 
-def build_parser() -> argparse.ArgumentParser:
+
+def verb_modules() -> dict[str, str]:
+    """Verb name -> module name of this package (``train-policy`` -> ``train_policy``), sorted."""
+    package = importlib.import_module("lspe_offline_cli")
+    names = sorted(m.name for m in pkgutil.iter_modules(package.__path__))
+    return {n.replace("_", "-"): n for n in names if n not in ("main", "common") and not n.startswith("_")}
+
+
+def requested_verb(argv: list[str]) -> str | None:
+    """The first word of ``argv`` that is not a top-level option: the verb, if any."""
+    for arg in argv:
+        if arg not in GLOBAL_FLAGS:
+            return None if arg.startswith("-") else arg
+    return None
+
+
+def build_parser(verb: str | None = None) -> argparse.ArgumentParser:
+    """The parser, with ``verb`` registered in full (every verb when None) and the rest listed."""
     parser = argparse.ArgumentParser(
         prog="lspe-offline",
         description="Latent State-Predictive Exploration from recorded robot runs.",
@@ -29,19 +54,20 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
     parser.add_argument("-q", "--quiet", action="store_true", help="warnings and errors only")
     subparsers = parser.add_subparsers(dest="verb", metavar="VERB", required=True)
-    package = importlib.import_module("lspe_offline_cli")
-    for info in sorted(pkgutil.iter_modules(package.__path__), key=lambda m: m.name):
-        if info.name in ("main", "common") or info.name.startswith("_"):
-            continue
-        module = importlib.import_module(f"lspe_offline_cli.{info.name}")
-        register = getattr(module, "register", None)
-        if register is not None:
-            register(subparsers)
+    for name, module_name in verb_modules().items():
+        module = importlib.import_module(f"lspe_offline_cli.{module_name}")
+        if verb is None or name == verb:
+            module.register(subparsers)
+        else:
+            subparsers.add_parser(name, help=module.HELP)
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
+    argv = sys.argv[1:] if argv is None else list(argv)
+    verb = requested_verb(argv)
+    # No verb (plain --help, --version, a typo) lists them all without importing any stage.
+    parser = build_parser(verb if verb in verb_modules() else "")
     args = parser.parse_args(argv)
     level = logging.DEBUG if args.verbose else logging.WARNING if args.quiet else logging.INFO
     logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s")

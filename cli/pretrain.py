@@ -4,22 +4,39 @@ from __future__ import annotations
 
 import argparse
 
-from lspe_offline_cli.common import add_verb, resolve
+from lspe_offline_cli.common import add_verb, claim_output, resolve
 
-from lspe_offline.model.diagnostics import format_report
-from lspe_offline.model.pretrain import PretrainConfig, pretrain
+HELP = ("train the LSPE encoder (temporal-aware bisimulation, Eq. 7) and the D-SPN (Eq. 5) on an MCAP "
+        "file, a bag folder or a LeRobot dataset")
+DESCRIPTION = (HELP + ". Time: the default 5,000 steps take about 11 min on an idle 2-core CPU at "
+               "64x64, and much longer on a shared machine, where --threads 1 helps (5.5 against 2.8 "
+               "steps/s measured); --steps 500 is a quick look. An existing --out is never replaced silently: pass "
+               "--resume to continue it or --overwrite to start again.")
 
 
 def register(subparsers) -> None:
-    p = add_verb(subparsers, "pretrain",
-                 "train the LSPE encoder (temporal-aware bisimulation, Eq. 7) and the D-SPN "
-                 "(Eq. 5) on an MCAP file, a bag folder or a LeRobot dataset",
-                 PretrainConfig)
+    from lspe_offline.model.pretrain import PretrainConfig
+
+    p = add_verb(subparsers, "pretrain", HELP, PretrainConfig, overwrite=True, description=DESCRIPTION,
+                 required={"data": "an MCAP file, a bag folder or a LeRobot dataset to train on"})
     p.set_defaults(func=run)
 
 
+def output_spec():
+    from lspe_offline.model.pretrain import CHECKPOINT_DIR, DIAGNOSTICS_JSON, PretrainConfig
+    from lspe_offline.outputs import OutputSpec
+
+    return OutputSpec("pretrain", marker="config.yaml", config=PretrainConfig,
+                      known=("config.yaml", CHECKPOINT_DIR, "tensorboard", DIAGNOSTICS_JSON))
+
+
 def run(args: argparse.Namespace) -> int:
-    result = pretrain(resolve(PretrainConfig, args))
+    from lspe_offline.model.diagnostics import format_report
+    from lspe_offline.model.pretrain import PretrainConfig, pretrain
+
+    cfg = resolve(PretrainConfig, args)
+    claim_output(cfg.out, output_spec(), args, resume=cfg.resume, resume_flag=True)
+    result = pretrain(cfg)
     for name, (start, end) in result.loss_summary().items():
         print(f"{name:28s} {start:10.4f} -> {end:10.4f}")
     if result.diagnostics:

@@ -8,18 +8,23 @@ import json
 
 from lspe_offline_cli.common import add_verb, resolve
 
-from lspe_offline.model.diagnostics import ProbeConfig, format_report, run_probe
+HELP = ("effective rank, latent std and a held-out linear (x, y) pose probe of an LSPE checkpoint on a "
+        "dataset, beside the same architecture untrained")
 
 
 def register(subparsers) -> None:
-    p = add_verb(subparsers, "probe",
-                 "effective rank, latent std and a held-out linear (x, y) pose probe of an LSPE "
-                 "checkpoint on a dataset, beside the same architecture untrained", ProbeConfig)
+    from lspe_offline.model.diagnostics import ProbeConfig
+
+    p = add_verb(subparsers, "probe", HELP, ProbeConfig,
+                 required={"checkpoint": "an LSPE checkpoint folder (<pretrain out>/checkpoint)",
+                           "data": "an MCAP file, a bag folder or a LeRobot dataset to probe on"})
     p.add_argument("--json", action="store_true", help="print the report as JSON")
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
+    from lspe_offline.model.diagnostics import ProbeConfig, format_report, run_probe
+
     report, path = run_probe(resolve(ProbeConfig, args))
     print(json.dumps(report, indent=2) if args.json else format_report(report))
     print(f"wrote {path}")

@@ -5,20 +5,46 @@ from __future__ import annotations
 import argparse
 import json
 
-from lspe_offline_cli.common import add_verb, resolve
-from lspe_offline.rewards.relabel import RelabelConfig, relabel
+from lspe_offline_cli.common import add_verb, claim_output, resolve
+
+HELP = ("Score every transition with an exploration bonus (LSPE's ERF, RND, ICM or none) and write "
+        "rewards.parquet / rewards.npz / relabel.json")
+SUMMARY_KEYS = ("bonus", "beta", "normaliser", "direction", "rows", "bonus_normalised_mean", "seconds",
+                "diagnostics")
 
 
 def register(subparsers) -> None:
-    p = add_verb(subparsers, "relabel",
-                 "Score every transition with an exploration bonus (LSPE's ERF, RND, ICM or none) "
-                 "and write rewards.parquet / rewards.npz / relabel.json", RelabelConfig)
+    from lspe_offline.rewards.relabel import RelabelConfig
+
+    p = add_verb(subparsers, "relabel", HELP, RelabelConfig, overwrite=True,
+                 required={"data": "the MCAP bag, bag directory or LeRobot dataset to relabel"})
+    p.add_argument("--json", action="store_true", help="print the summary as JSON")
     p.set_defaults(func=run)
 
 
+def output_spec():
+    from lspe_offline.outputs import OutputSpec
+    from lspe_offline.rewards.relabel import RELABEL_JSON, REWARDS_NPZ, REWARDS_PARQUET
+
+    return OutputSpec("relabel", marker=RELABEL_JSON, atomic=True,
+                      known=(REWARDS_PARQUET, REWARDS_NPZ, RELABEL_JSON, "config.yaml"))
+
+
 def run(args: argparse.Namespace) -> int:
-    result = relabel(resolve(RelabelConfig, args))
-    summary = {k: result.meta[k] for k in ("bonus", "beta", "normaliser", "direction", "rows",
-                                           "bonus_normalised_mean", "seconds", "diagnostics")}
-    print(json.dumps(summary, indent=2))
+    from lspe_offline.rewards.relabel import RelabelConfig, relabel
+
+    cfg = resolve(RelabelConfig, args)
+    claim_output(cfg.out, output_spec(), args)
+    meta = relabel(cfg).meta
+    if args.json:
+        print(json.dumps({k: meta[k] for k in SUMMARY_KEYS}, indent=2))
+        return 0
+    how = "no bonus (the task reward alone)" if meta["bonus"] == "none" else (
+        f"the {meta['bonus']} bonus, β {meta['beta']:g} (normalised bonus mean "
+        f"{meta['bonus_normalised_mean']:.3f}, max {meta['bonus_normalised_max']:.3f})")
+    print(f"relabelled {meta['rows']} frames of {cfg.data} with {how} in {meta['seconds']:.1f} s")
+    diagnostics = meta.get("diagnostics") or {}
+    if diagnostics.get("rare_common_ratio") is not None:
+        print(f"bonus on rare against common places: {diagnostics['rare_common_ratio']:.2f}x")
+    print(f"rewards     {cfg.out}  (train-policy --rewards {cfg.out})")
     return 0

@@ -9,21 +9,38 @@ from __future__ import annotations
 
 import argparse
 
-from lspe_offline_cli.common import add_verb, resolve
+from lspe_offline_cli.common import add_verb, claim_output, resolve
 
-from lspe_offline.sim.recorder import SimConfig, simulate
+HELP = ("record runs of a simulated Go2 in a procedural indoor layout as a ROS 2 MCAP bag (--starts "
+        "anywhere: runs start in any room, each with its own goal)")
+#: How an MCAP file starts.
+MCAP_MAGIC = b"\x89MCAP"
 
 
 def register(subparsers) -> None:
-    p = add_verb(subparsers, "simulate",
-                 "record runs of a simulated Go2 in a procedural indoor layout as a ROS 2 MCAP bag "
-                 "(--starts anywhere: runs start in any room, each with its own goal)",
-                 SimConfig)
+    from lspe_offline.sim.recorder import SimConfig
+
+    p = add_verb(subparsers, "simulate", HELP, SimConfig, overwrite=True)
     p.set_defaults(func=run)
 
 
+def output_spec(cfg):
+    """A .mcap file, or a ros2 bag directory (metadata.yaml, <name>_0.mcap, config.yaml)."""
+    from lspe_offline.outputs import OutputSpec
+    from lspe_offline.sim.recorder import SimConfig
+
+    if cfg.out.suffix == ".mcap":
+        return OutputSpec("simulate", magic=MCAP_MAGIC)
+    return OutputSpec("simulate", marker="config.yaml", config=SimConfig, atomic=True,
+                      known=("metadata.yaml", "*.mcap", "config.yaml"))
+
+
 def run(args: argparse.Namespace) -> int:
-    result = simulate(resolve(SimConfig, args))
+    from lspe_offline.sim.recorder import SimConfig, simulate
+
+    cfg = resolve(SimConfig, args)
+    claim_output(cfg.out, output_spec(cfg), args)
+    result = simulate(cfg)
     cfg = result.config
     print(f"wrote {result.path}: {len(result.runs)} {cfg.level} runs, {result.successes} reached the goal, "
           f"{result.steps} control steps ({result.steps / cfg.cmd_hz:.0f} s of robot time) "

@@ -5,19 +5,44 @@ from __future__ import annotations
 import argparse
 import json
 
-from lspe_offline_cli.common import add_verb, resolve
-from lspe_offline.policy.train import PolicyTrainConfig, train_policy
+from lspe_offline_cli.common import add_verb, claim_output, resolve
+
+HELP = ("Train an IQL policy offline on [u ; goal ; state] features; writes a deployable policy to "
+        "<out>/policy")
+SUMMARY_KEYS = ("start_value_first", "start_value_last", "transitions", "updates_per_second")
 
 
 def register(subparsers) -> None:
-    p = add_verb(subparsers, "train-policy",
-                 "Train an IQL policy offline on [u ; goal ; state] features; writes a deployable "
-                 "policy to <out>/policy", PolicyTrainConfig)
+    from lspe_offline.policy.train import PolicyTrainConfig
+
+    p = add_verb(subparsers, "train-policy", HELP, PolicyTrainConfig, overwrite=True,
+                 required={"data": "the MCAP bag, bag directory or LeRobot dataset to train on"})
+    p.add_argument("--json", action="store_true", help="print the summary as JSON")
     p.set_defaults(func=run)
 
 
+def output_spec():
+    from lspe_offline.outputs import OutputSpec
+    from lspe_offline.policy.train import PolicyTrainConfig
+
+    return OutputSpec("train-policy", marker="config.yaml", config=PolicyTrainConfig,
+                      known=("config.yaml", "checkpoint", "policy", "tb", "metrics.json"))
+
+
 def run(args: argparse.Namespace) -> int:
-    result = train_policy(resolve(PolicyTrainConfig, args))
-    print(json.dumps({k: result[k] for k in ("start_value_first", "start_value_last",
-                                             "transitions", "updates_per_second")}, indent=2))
+    from lspe_offline.policy.train import PolicyTrainConfig, train_policy
+
+    cfg = resolve(PolicyTrainConfig, args)
+    claim_output(cfg.out, output_spec(), args, resume=cfg.resume, resume_flag=True)
+    result = train_policy(cfg)
+    if args.json:
+        print(json.dumps({k: result[k] for k in SUMMARY_KEYS}, indent=2))
+        return 0
+    rate = result.get("updates_per_second")
+    speed = f" ({rate:.0f} updates/s)" if rate else ""
+    print(f"trained a {cfg.learner} policy for {cfg.steps} updates on {result['transitions']} "
+          f"transitions{speed}; start-state value {result['start_value_first']:.3f} -> "
+          f"{result['start_value_last']:.3f}")
+    print(f"policy      {cfg.out / 'policy'}  (evaluate --policy {cfg.out / 'policy'})")
+    print(f"metrics     {cfg.out / 'metrics.json'}")
     return 0

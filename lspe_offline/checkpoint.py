@@ -21,12 +21,12 @@ import threading
 import uuid
 from collections.abc import Callable, Iterator
 from pathlib import Path
-from typing import Any
-
-import torch
-from safetensors.torch import load_file, save_file
+from typing import TYPE_CHECKING, Any
 
 from lspe_offline.errors import LspeError
+
+if TYPE_CHECKING:  # torch is imported where a tensor is read or written: the file helpers stay light
+    import torch
 
 CONFIG_JSON = "config.json"
 WEIGHTS = "model.safetensors"
@@ -118,6 +118,9 @@ def save_pretrained(
     training_state: dict[str, Any] | None = None,
 ) -> Path:
     """Write ``config.json`` + ``model.safetensors`` (+ extras) atomically into ``folder``."""
+    import torch
+    from safetensors.torch import save_file
+
     folder = Path(folder)
     with atomic_path(folder) as tmp:
         tmp.mkdir(parents=True)
@@ -132,6 +135,8 @@ def save_pretrained(
 
 def load_pretrained(folder: str | Path) -> tuple[dict[str, Any], dict[str, torch.Tensor]]:
     """Read back what :func:`save_pretrained` wrote: (config, tensors)."""
+    from safetensors.torch import load_file
+
     folder = Path(folder)
     if not (folder / WEIGHTS).is_file():
         raise LspeError(f"{folder}: not a checkpoint folder (no {WEIGHTS})")
@@ -140,6 +145,8 @@ def load_pretrained(folder: str | Path) -> tuple[dict[str, Any], dict[str, torch
 
 
 def load_training_state(folder: str | Path) -> dict[str, Any]:
+    import torch
+
     path = Path(folder) / TRAINING_STATE
     if not path.is_file():
         raise LspeError(f"{path}: no training state to resume from")

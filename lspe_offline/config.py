@@ -5,6 +5,11 @@ one-line docstring (a string literal right under it), which becomes its
 ``--help`` text. The precedence is: dataclass default < ``--config FILE`` <
 explicit command-line flag. The resolved config is written next to every output
 with :func:`save_config`, so any result can be traced back to what made it.
+
+Numeric fields are checked against :data:`BOUNDS` whenever a config is built
+from YAML or the command line (:func:`from_dict`): one entry per field name,
+since the verbs spell their common options (``steps``, ``batch_size``, ``lr``)
+the same way, so ``--steps -5`` fails in every verb with the same one line.
 """
 
 from __future__ import annotations
@@ -15,6 +20,7 @@ import dataclasses
 import inspect
 import json
 import logging
+import re
 import textwrap
 import types
 import typing
@@ -116,8 +122,113 @@ def coerce(value: Any, tp: Any, name: str) -> Any:
     return value
 
 
-def from_dict(cls: type[C], data: dict[str, Any], source: str = "config") -> C:
-    """Build a config from a mapping, rejecting unknown keys by name."""
+@dataclasses.dataclass(frozen=True)
+class Bound:
+    """The values a numeric field takes: ``low <= v <= high`` (strict where ``open_low`` / ``open_high``)."""
+
+    low: float | None = None
+    high: float | None = None
+    open_low: bool = False
+    open_high: bool = False
+
+    def fits(self, value: float) -> bool:
+        above = self.low is None or (value > self.low if self.open_low else value >= self.low)
+        below = self.high is None or (value < self.high if self.open_high else value <= self.high)
+        return above and below
+
+    def describe(self) -> str:
+        """``must be >= 1``, ``must be in (0, 1)``: what the error says."""
+        if self.high is None:
+            return f"must be {'>' if self.open_low else '>='} {self.low:g}"
+        if self.low is None:
+            return f"must be {'<' if self.open_high else '<='} {self.high:g}"
+        return (f"must be in {'(' if self.open_low else '['}{self.low:g}, {self.high:g}"
+                f"{')' if self.open_high else ']'}")
+
+
+COUNT = Bound(1)
+"""A count of things or steps: at least one."""
+NON_NEGATIVE = Bound(0)
+POSITIVE = Bound(0, open_low=True)
+SHARE = Bound(0, 1)
+"""A share, probability or discount in [0, 1]."""
+
+#: Bounds of numeric fields by name, across every config (a list field's items are checked one by
+#: one). ``Class.field`` entries are exceptions for one config and win over the plain name.
+#: ``beta`` is deliberately free: a negative β turns the bonus into a penalty (a benchmark row).
+BOUNDS: dict[str, Bound] = {
+    **dict.fromkeys((
+        "steps", "batch_size", "pretrain_steps", "pretrain_batch_size", "policy_steps",
+        "policy_batch_size", "bonus_steps", "runs", "layouts", "num_samples", "ddim_steps",
+        "train_ddim_steps", "diffusion_steps", "onestep_level", "curve_points", "eval_episodes",
+        "eval_max_steps", "max_steps", "num_envs", "episodes", "heatmap_episodes", "frames",
+        "probe_frames", "log_every", "workers", "fps", "min_episode_frames",
+        "conv_channels", "conv_layers", "trunk_dim", "latent_dim", "fusion_hidden", "dspn_hidden",
+        "dspn_layers", "time_embed_dim", "inverse_hidden", "horizon", "hidden_dim", "num_layers",
+        "action_dim", "places", "image_width", "image_height"), COUNT),
+    **dict.fromkeys((
+        "seed", "seeds", "extra_seeds", "feature_seed", "threads", "save_every", "augment_pad", "conv_stride2_layers",
+        "hindsight_horizon", "train_layout_episodes", "bisim_weight", "dspn_weight", "inverse_weight",
+        "distance_beta", "probe_ridge", "ridge", "temperature", "jitter_ms", "gap_seconds"),
+        NON_NEGATIVE),
+    **dict.fromkeys((
+        "lr", "rnd_lr", "icm_lr", "max_weight", "lookahead", "cell", "success_radius", "camera_hz",
+        "odom_hz", "cmd_hz", "max_run_seconds", "gap_s", "duration_s", "max_align_error_s",
+        "map_px_per_m", "data_minutes"), POSITIVE),
+    **dict.fromkeys((
+        "tau", "gamma", "discount", "hindsight", "success_share", "drop_prob", "icm_forward_weight"),
+        SHARE),
+    "image_size": Bound(16),
+    "jpeg_quality": Bound(1, 100),
+    "expectile": Bound(0, 1, open_low=True, open_high=True),
+    "probe_holdout": Bound(0, 1, open_low=True, open_high=True),
+    "holdout": Bound(0, 1, open_low=True, open_high=True),
+    "EvaluateConfig.image_size": Bound(0),  # 0: the policy's training size
+    # A dataset's video encoder (SVT-AV1) dies of a floating-point exception below 32 px.
+    "ConvertConfig.image_size": Bound(32),
+    "PretrainConfig.image_size": Bound(32),  # a bag is converted at this size
+    "ScaleConfig.image_size": Bound(32, 480),
+    "ReplayConfig.episodes": NON_NEGATIVE,  # episode ids, not a count
+    "ReplayConfig.num_samples": Bound(2),  # Eq. 9's covariance needs two samples
+    "RelabelConfig.num_samples": Bound(2),
+}
+
+
+def field_bound(cls: type, name: str) -> Bound | None:
+    """The bound of field ``name`` of config ``cls`` (its own or a base class's exception first)."""
+    for klass in cls.__mro__:
+        bound = BOUNDS.get(f"{klass.__name__}.{name}")
+        if bound is not None:
+            return bound
+    return BOUNDS.get(name)
+
+
+def check_bounds(cfg: Any, source: str = "config", flags: tuple[str, ...] | set[str] = ()) -> None:
+    """Raise :class:`ConfigError` on the first numeric field outside its :data:`BOUNDS` entry.
+
+    A field in ``flags`` came from the command line and is named as its flag
+    (``--steps must be >= 1, got -5``); any other as ``source: steps ...``.
+    """
+    for f in dataclasses.fields(cfg):
+        bound = field_bound(type(cfg), f.name)
+        value = getattr(cfg, f.name)
+        if bound is None or value is None or isinstance(value, bool):
+            continue
+        for item in value if isinstance(value, (list, tuple)) else (value,):
+            if not isinstance(item, (int, float)) or isinstance(item, bool):
+                continue
+            if not bound.fits(item):
+                name = flag_name(f.name) if f.name in flags else f"{source}: {f.name}"
+                raise ConfigError(f"{name} {bound.describe()}, got {item}")
+
+
+def flag_name(field_name: str) -> str:
+    return "--" + field_name.replace("_", "-")
+
+
+def from_dict(cls: type[C], data: dict[str, Any], source: str = "config",
+              flags: tuple[str, ...] | set[str] = ()) -> C:
+    """Build a config from a mapping, rejecting unknown keys by name and numbers outside their bounds."""
     names = {f.name for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
     unknown = sorted(set(data) - names)
     if unknown:
@@ -126,7 +237,9 @@ def from_dict(cls: type[C], data: dict[str, Any], source: str = "config") -> C:
             f"known: {', '.join(sorted(names))}"
         )
     hints = _resolved_types(cls)
-    return cls(**{k: coerce(v, hints[k], k) for k, v in data.items()})
+    cfg = cls(**{k: coerce(v, hints[k], k) for k, v in data.items()})
+    check_bounds(cfg, source, flags)
+    return cfg
 
 
 def load_yaml(path: str | Path) -> dict[str, Any]:
@@ -174,11 +287,42 @@ def save_config(cfg: Any, out_dir: str | Path, filename: str = CONFIG_FILENAME) 
 COMMON_SHORT = {"out": "-o"}
 
 
-def add_config_arguments(parser: argparse.ArgumentParser, cls: type, skip: tuple[str, ...] = ()) -> None:
+_ROLE = re.compile(r":[a-z]+:`~?([^`]+)`")
+
+
+def plain_text(doc: str) -> str:
+    """A field docstring as help text: Sphinx roles and double backticks become plain words.
+
+    ``:mod:`lspe_offline.policy.planner``` reads ``lspe_offline.policy.planner``;
+    ``:class:`~a.b.C``` reads ``C`` (the tilde's short form); ````x```` reads ``x``.
+    """
+
+    def role(match: re.Match) -> str:
+        target = match.group(1)
+        return target.rsplit(".", 1)[-1] if match.group(0).split("`", 1)[1].startswith("~") else target
+
+    return _ROLE.sub(role, doc).replace("``", "")
+
+
+def format_default(value: Any) -> str:
+    """A default as the command line spells it: lists comma-separated, None and empty as none."""
+    if isinstance(value, (list, tuple)):
+        return ",".join(str(v) for v in value) or "none"
+    if value is None or value == "":
+        return "none"
+    if isinstance(value, dict):
+        return json.dumps(value)
+    return str(value)
+
+
+def add_config_arguments(parser: argparse.ArgumentParser, cls: type, skip: tuple[str, ...] = (),
+                         required: tuple[str, ...] = ()) -> None:
     """Add ``--config FILE`` and one ``--field-name`` flag per dataclass field.
 
     Flags default to ``argparse.SUPPRESS`` so that only what the user typed
-    overrides the YAML file and the dataclass defaults.
+    overrides the YAML file and the dataclass defaults. A field in ``required``
+    has no default on the command line: :func:`config_from_args` fails without
+    it (from the flag or the YAML file).
     """
     parser.add_argument("--config", type=Path, default=None, help="YAML file of config fields")
     docs = field_docs(cls)
@@ -187,15 +331,16 @@ def add_config_arguments(parser: argparse.ArgumentParser, cls: type, skip: tuple
     for f in dataclasses.fields(cls):
         if f.name in skip:
             continue
-        flag = "--" + f.name.replace("_", "-")
+        flag = flag_name(f.name)
         names = [flag] + ([COMMON_SHORT[f.name]] if f.name in COMMON_SHORT else [])
         inner, _ = _base_type(hints[f.name])
         default = f.default if f.default is not dataclasses.MISSING else (
             f.default_factory() if f.default_factory is not dataclasses.MISSING else None  # type: ignore[misc]
         )
-        help_text = docs.get(f.name, "")
-        help_text = f"{help_text} (default: {default})".strip()
-        kwargs: dict[str, Any] = {"default": argparse.SUPPRESS, "help": help_text, "dest": f.name}
+        shown = "required" if f.name in required else f"default: {format_default(default)}"
+        help_text = f"{plain_text(docs.get(f.name, ''))} ({shown})".strip()
+        kwargs: dict[str, Any] = {"default": argparse.SUPPRESS, "help": help_text.replace("%", "%%"),
+                                  "dest": f.name}
         if typing.get_origin(inner) is typing.Literal:
             kwargs["choices"] = typing.get_args(inner)
         if inner is bool:
@@ -203,18 +348,40 @@ def add_config_arguments(parser: argparse.ArgumentParser, cls: type, skip: tuple
         group.add_argument(*names, **kwargs)
 
 
-def config_from_args(cls: type[C], args: argparse.Namespace) -> C:
-    """Resolve a config: defaults, then ``--config`` YAML, then explicit flags."""
+def config_from_args(cls: type[C], args: argparse.Namespace,
+                     required: dict[str, str] | tuple[str, ...] = ()) -> C:
+    """Resolve a config: defaults, then ``--config`` YAML, then explicit flags.
+
+    ``required`` names the fields that must come from the flag or the YAML file
+    (with a hint of what to pass, when a mapping): their dataclass default is
+    no sensible choice for a user.
+    """
     data: dict[str, Any] = {}
     source = "command line"
     if getattr(args, "config", None) is not None:
         data.update(load_yaml(args.config))
         source = str(args.config)
     names = {f.name for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
-    for name in names:
-        if name in vars(args):
-            data[name] = getattr(args, name)
-    return from_dict(cls, data, source=source)
+    flags = {name for name in names if name in vars(args)}
+    for name in flags:
+        data[name] = getattr(args, name)
+    hints = required if isinstance(required, dict) else dict.fromkeys(required, "")
+    for name, hint in hints.items():
+        if name not in data:
+            raise ConfigError(f"{flag_name(name)} is required{': ' + hint if hint else ''}")
+    return from_dict(cls, data, source=source, flags=flags)
+
+
+def apply_threads(threads: int) -> None:
+    """``torch.set_num_threads(threads)``; 0 keeps torch's default (one per core).
+
+    On a shared 2-core machine one thread ran pretraining at 5.5 steps/s against
+    2.8 with the default: oversubscribed threads spin.
+    """
+    if threads > 0:
+        import torch
+
+        torch.set_num_threads(threads)
 
 
 def resolve_device(device: str) -> str:

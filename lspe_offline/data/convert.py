@@ -55,7 +55,6 @@ from lspe_offline.data.episodes import EpisodeBuffer, SplitStats, split_episodes
 from lspe_offline.data.images import FIT_DESCRIPTIONS, IMAGE_FITS, ImageFit, fit_image
 from lspe_offline.errors import LspeError
 from lspe_offline.outputs import OutputSpec, prepare_output
-from lspe_offline.outputs import OutputSpec, prepare_output
 
 log = logging.getLogger(__name__)
 

@@ -61,7 +61,7 @@ from lspe_offline.checkpoint import (
     read_json,
     write_json,
 )
-from lspe_offline.config import resolve_device, save_config, to_dict
+from lspe_offline.config import apply_threads, resolve_device, save_config, to_dict
 from lspe_offline.errors import LspeError
 from lspe_offline.model.diagnostics import diagnose, effective_rank, latent_std
 from lspe_offline.model.encoder import random_shift
@@ -94,8 +94,12 @@ class PretrainConfig(ModelConfig):
     """Seed of the initial weights, the window sampler, augmentation, pairing and diffusion noise."""
     device: str = "auto"
     """auto, cpu or cuda."""
+    threads: int = 0
+    """CPU threads for torch; 0 keeps torch's default (one per core). On a shared machine 1 is often
+    faster: oversubscribed threads spin."""
     steps: int = 5000
-    """Optimizer steps in total (a resumed run continues up to this number)."""
+    """Optimizer steps in total (a resumed run continues up to this number); the default takes about
+    11 min on an idle 2-core CPU at 64x64."""
     batch_size: int = 64
     """Windows per minibatch."""
     lr: float = 3e-4
@@ -271,6 +275,7 @@ def pretrain(cfg: PretrainConfig) -> PretrainResult:
     if not cfg.data:
         raise LspeError("pretrain needs --data (an MCAP file, a bag folder or a LeRobot dataset)")
     device = resolve_device(cfg.device)
+    apply_threads(cfg.threads)
     out = Path(cfg.out)
     ckpt = out / CHECKPOINT_DIR
     # A bag is converted at the model's image size; a dataset's own frame size wins.

@@ -68,7 +68,7 @@ import torch
 from tqdm.auto import tqdm
 
 from lspe_offline import checkpoint as ckpt
-from lspe_offline.config import resolve_device, save_config, to_dict
+from lspe_offline.config import apply_threads, resolve_device, save_config, to_dict
 from lspe_offline.errors import LspeError
 from lspe_offline.policy.features import cached_latents, compute_trunk
 from lspe_offline.policy.hindsight import HindsightGoals
@@ -184,7 +184,7 @@ class PolicyTrainConfig:
     precision: Literal["fp32", "bf16"] = "fp32"
     """Matmul precision of the IQL updates: fp32, or bf16 autocast (faster on CPUs with bf16 units)."""
     threads: int = 1
-    """CPU threads for torch (small MLPs run fastest on one)."""
+    """CPU threads for torch (small MLPs run fastest on one); 0 keeps torch's default (one per core)."""
     progress: bool = True
     """Show progress bars."""
     resume: bool = False
@@ -424,7 +424,7 @@ def train_policy(cfg: PolicyTrainConfig, dataset=None, model=None) -> dict[str, 
     if not 0.0 <= cfg.hindsight <= 1.0:
         raise LspeError(f"config field 'hindsight': a share in [0, 1], got {cfg.hindsight}")
     device = resolve_device(cfg.device)
-    torch.set_num_threads(max(1, cfg.threads))
+    apply_threads(cfg.threads)
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
     save_config(cfg, out)

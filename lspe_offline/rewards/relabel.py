@@ -54,7 +54,7 @@ import torch
 from tqdm.auto import tqdm
 
 from lspe_offline import checkpoint as ckpt
-from lspe_offline.config import resolve_device, save_config, to_dict
+from lspe_offline.config import apply_threads, resolve_device, save_config, to_dict
 from lspe_offline.errors import LspeError
 from lspe_offline.model.dspn import fixed_start_noise
 from lspe_offline.rewards.diagnostics import bonus_diagnostics
@@ -119,6 +119,8 @@ class RelabelConfig:
     numbers); must equal train-policy's ``feature_seed`` so the ERF's u_t is the policy's feature."""
     device: str = "auto"
     """auto, cpu or cuda[:N]."""
+    threads: int = 0
+    """CPU threads for torch; 0 keeps torch's default (one per core)."""
     batch_size: int = 256
     """Frames per batched forward pass (and per baseline training step, halved)."""
     progress: bool = True
@@ -287,6 +289,7 @@ def relabel(cfg: RelabelConfig, dataset=None, model=None, write: bool = True) ->
     ``dataset`` / ``model`` may be passed in (already opened) to skip loading.
     """
     device = resolve_device(cfg.device)
+    apply_threads(cfg.threads)
     torch.manual_seed(cfg.seed)
     if cfg.bonus == "lspe" and model is None:
         model = load_lspe_model(cfg.checkpoint, device)

@@ -461,6 +461,7 @@ def simulate(cfg: SimConfig, progress: bool = True) -> SimResult:
     timings = dict(timer.totals)
     timings["simulate"] = max(0.0, seconds - sum(timings.values()))
     result = SimResult(out, truths, cfg, cfg_path, seconds, timings)
-    log.info("wrote %s: %d runs, %d reached the goal, %d control steps in %.1f s",
-             out, len(truths), result.successes, result.steps, seconds)
+    # debug: the command line prints this summary itself, with more in it.
+    log.debug("wrote %s: %d runs, %d reached the goal, %d control steps in %.1f s",
+              out, len(truths), result.successes, result.steps, seconds)
     return result
