@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from lspe_offline.evaluation.rollout import EvaluateConfig, rollout
+from lspe_offline.evaluation.rollout import EvaluateConfig, rollout, write_artifacts
 from lspe_offline.evaluation.scripted import PolicyAgent
 from lspe_offline.policy.inference import Policy
 
@@ -42,6 +42,7 @@ def main() -> None:
     ap.add_argument("--episodes", type=int, default=50)
     ap.add_argument("--pair-seed", type=int, default=1000)
     ap.add_argument("--out", default=None, help="append JSON lines here")
+    ap.add_argument("--artifacts", default=None, help="write each evaluation's metrics and pictures under here")
     args = ap.parse_args()
     scores: dict[str, list[float]] = {s: [] for s in args.settings}
     for level, seed in itertools.product(args.levels, args.seeds):
@@ -58,6 +59,9 @@ def main() -> None:
                                  seed=args.pair_seed + seed, layouts_of=str(root / "sim" / "bags"),
                                  protocol="target", max_steps=900, num_envs=6, progress=False, threads=1)
             ev = rollout(cfg, PolicyAgent(policy, str(policy_dir)))
+            if args.artifacts:
+                cfg.out = str(Path(args.artifacts) / f"{level}-{seed}-{name}")
+                write_artifacts(cfg, ev, str(policy_dir))
             s = ev.summary
             scores[name].append(s["success_rate"])
             line = {"level": level, "seed": seed, "setting": name, "success": s["success_rate"],

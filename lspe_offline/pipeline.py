@@ -249,9 +249,16 @@ def step(folder: Path, name: str, key: dict[str, Any], work: Callable[[Path], di
 NOT_RESULTS = ("progress", "device", "out", "cache_dir", "feature_cache_dir", "threads")
 
 
+ADDED_LATER = {"image_fit": "crop"}
+"""Fields added after finished steps were recorded, with the value that does what the code did before
+(``crop`` of a square simulator frame is the old resize): left out of a key while they hold it, so
+those steps stay reusable."""
+
+
 def plain_key(cfg: Any, drop: tuple[str, ...] = ()) -> dict[str, Any]:
     """A step config as a fingerprint key: what changes results, not where or how visibly it runs."""
-    return {k: v for k, v in to_dict(cfg).items() if k not in NOT_RESULTS + drop}
+    return {k: v for k, v in to_dict(cfg).items()
+            if k not in NOT_RESULTS + drop and not (k in ADDED_LATER and ADDED_LATER[k] == v)}
 
 
 # --- the shared steps -----------------------------------------------------------------------
@@ -377,9 +384,11 @@ def method_steps(cfg: PipelineConfig, root: Path, method_name: str, dataset: Pat
                 "start_value_last": result.get("start_value_last"),
                 "return_decomposition": result.get("return_decomposition")}
 
+    # track is read by the graph learner alone: left out of the flat learners' keys.
+    graph_only = () if train_cfg.learner == "graph" else ("track",)
     train = step(base / "train", f"train-policy {method_name}",
                  {"train": plain_key(train_cfg, ("data", "checkpoint", "rewards", "steps",
-                                              "save_every", "log_every", "resume")),
+                                              "save_every", "log_every", "resume") + graph_only),
                   "stages": stages, "relabel": rel["fingerprint"]}, train_work, keep_partial=True)
 
     eval_cfg = evaluate_config(cfg, root)

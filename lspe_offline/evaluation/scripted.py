@@ -195,7 +195,7 @@ def load_agent(spec: str | Path, seed: int = 0, device: str = "cpu") -> Agent:
     if not path.is_dir():
         raise LspeError(f"policy: {path} is neither a policy folder nor scripted:oracle|still|random|greedy")
 
-    return PolicyAgent(Policy.load(path, device=device), name=str(path))
+    return PolicyAgent(Policy.load(path, device=device, threads=None), name=str(path))
 
 
 def policy_image_size(agent: Agent) -> int | None:

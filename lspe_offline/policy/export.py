@@ -155,7 +155,7 @@ def export_policy(policy_dir: str | Path, out_file: str | Path, tolerance: float
     TorchScript); returns the parity check's numbers. ``camera`` (height, width): the file takes that
     camera's frames as they come and makes the encoder's square of them inside
     (:mod:`lspe_offline.policy.camera`); None: frames of the encoder's own size."""
-    policy = Policy.load(policy_dir, "cpu")
+    policy = Policy.load(policy_dir, "cpu", threads=None)
     if policy.privileged:
         raise LspeError(f"{policy_dir}: trained on privileged features (the true pose), a diagnostic that "
                         "cannot drive a robot; export a policy trained with features: latent")

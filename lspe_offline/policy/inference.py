@@ -237,8 +237,17 @@ class Policy:
         return self.module.planner is not None and self.module.planner.tracking and not self.privileged
 
     @classmethod
-    def load(cls, path: str | Path, device: str = "cpu") -> Policy:
-        """Read a policy folder (see the module docstring), or the train-policy output holding one."""
+    def load(cls, path: str | Path, device: str = "cpu", threads: int | None = 1) -> Policy:
+        """Read a policy folder (see the module docstring), or the train-policy output holding one.
+
+        ``threads``: torch's intra-op threads for this process (torch has one process-wide setting).
+        One is the default: a batch-1 step is too small to split, and beside another busy process
+        torch's default (one per core) made ``act`` 250 ms instead of 3–6 ms (``bench/latency.py``).
+        None leaves torch's setting alone."""
+        if threads is not None:
+            if threads < 1:
+                raise LspeError(f"threads: at least 1 (or None to leave torch's setting), got {threads}")
+            torch.set_num_threads(int(threads))
         path = policy_folder(path)
         config, tensors = load_pretrained(path)
         if config.get("policy_type") != POLICY_TYPE:

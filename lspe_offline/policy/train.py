@@ -181,6 +181,9 @@ class PolicyTrainConfig:
     places: int = 1
     """graph: recorded places that vote on where the robot is (1: the best match; see
     :mod:`lspe_offline.policy.planner` for what more votes measured)."""
+    track: bool = True
+    """graph: carry the pose estimate from step to step (dead reckoning on the body velocity, pulled
+    toward agreeing recorded places); false: localise every frame on its own."""
     precision: Literal["fp32", "bf16"] = "fp32"
     """Matmul precision of the IQL updates: fp32, or bf16 autocast (faster on CPUs with bf16 units)."""
     threads: int = 1
@@ -388,8 +391,21 @@ def _first_frames(hindsight: HindsightGoals) -> torch.Tensor:
     return (pos == 0) | torch.isin(pos - 1, hindsight.last)
 
 
+def conversion_fit(dataset) -> str:
+    """How ``convert`` made the dataset's camera frames square (its ``image_fit``), for the policy to do
+    the same to a camera's frames (:mod:`lspe_offline.policy.camera`); ``crop`` when unrecorded."""
+    from lspe_offline.data.convert import REPORT_FILE
+
+    source = (getattr(dataset, "meta", None) or {}).get("source")
+    report = Path(source) / REPORT_FILE if source else None
+    if report is not None and report.is_file():
+        return str(ckpt.read_json(report).get("images", {}).get("fit", "crop"))
+    return "crop"
+
+
 def build_planner(cfg: PolicyTrainConfig, model, images: np.ndarray, pose: np.ndarray,
-                  episode_index: np.ndarray, frame_index: np.ndarray, device: str) -> dict[str, Any]:
+                  episode_index: np.ndarray, frame_index: np.ndarray, device: str,
+                  fps: float = 10.0, velocity_state: bool = True) -> dict[str, Any]:
     """The graph learner's map: the place bank (unit-length trunk latents and their poses, at most
     :data:`MAX_PLACES`) and the cell graph with its all-pairs distances (:mod:`lspe_offline.policy.planner`)."""
     graph = build_place_graph(pose, episode_index, frame_index, cell=cfg.cell)
@@ -409,7 +425,12 @@ def build_planner(cfg: PolicyTrainConfig, model, images: np.ndarray, pose: np.nd
     connected = float((graph.dist < 1e8).mean())
     log.info("graph learner: %d places, %d cells of %.2f m, %.0f%% of cell pairs connected",
              len(keep), graph.num_cells, cfg.cell, 100 * connected)
-    return {"tensors": tensors, "config": {"k": cfg.places, "lookahead": cfg.lookahead},
+    track = bool(cfg.track and velocity_state and cfg.features != "pose")
+    if cfg.track and not velocity_state:
+        log.warning("%s: observation.state is not a (vx, wz) body velocity, so the graph learner "
+                    "localises every frame on its own (no tracking)", cfg.data)
+    return {"tensors": tensors,
+            "config": {"k": cfg.places, "lookahead": cfg.lookahead, "track": track, "dt": 1.0 / fps},
             "map": {"places": len(keep), "cells": graph.num_cells, "cell": cfg.cell,
                     "link": graph.link, "connected_pairs": connected}}
 
@@ -494,7 +515,9 @@ def train_policy(cfg: PolicyTrainConfig, dataset=None, model=None) -> dict[str, 
                  decomposition["start_bonus"])
     planner = None
     if cfg.learner == "graph":
-        planner = build_planner(cfg, model, images, pose, episode_index, frame_index, device)
+        planner = build_planner(cfg, model, images, pose, episode_index, frame_index, device,
+                                fps=float(getattr(dataset, "fps", 10) or 10),
+                                velocity_state=recorded_state.shape[1] == 2)
 
     torch.manual_seed(cfg.seed)
     algo = IQL(iql_config(cfg, obs.shape[1])).to(device)
@@ -551,6 +574,7 @@ def train_policy(cfg: PolicyTrainConfig, dataset=None, model=None) -> dict[str, 
     save_policy(out / "policy", algo, obs_mean, obs_std, noise, checkpoint_dir, model, cfg,
                 {"state_feature": state_feature, "state_dim": int(body.shape[1]),
                  "learner": cfg.learner, "features": cfg.features, "hindsight_horizon": horizon,
+                 "image_fit": conversion_fit(dataset),
                  **({"planner": planner["config"], "map": planner["map"]} if planner else {}),
                  "train": {"data": str(cfg.data), "rewards": reward_meta, "hindsight": hindsight,
                            "dataset_fingerprint": getattr(dataset, "fingerprint", None),

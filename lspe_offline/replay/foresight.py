@@ -198,7 +198,7 @@ def policy_actions(policy_path: Path, dataset, batch_size: int, device: str,
     from lspe_offline.policy.planner import to_world
     from lspe_offline.policy.train import previous_state
 
-    policy = Policy.load(policy_path, device=device)
+    policy = Policy.load(policy_path, device=device, threads=None)
     images = np.asarray(dataset.images)
     goals = np.asarray(dataset.goal, np.float32)
     poses = np.asarray(dataset.pose, np.float32) if policy.privileged else None
