@@ -153,8 +153,9 @@ def test_oracle_reaches_easy_goals_with_spl_near_one(tmp_path):
     heat = cv2.imread(str(paths["heatmap"]))
     assert heat is not None and heat.shape[0] > 100 and heat.shape[1] > 3 * 100
     frames = cv2.imread(str(paths["frames"]))
-    # 8 frames of 32 px enlarged 3x to reach 96 px, 2 px gaps between them.
-    assert frames.shape == (96, 8 * 96 + 7 * 2, 3)
+    # 8 frames of 32 px enlarged 3x to reach 96 px, 2 px gaps between them; a heading band above
+    # (which episode) and a caption band beneath (each frame's step).
+    assert frames.shape == (22 + 96 + 18, 8 * 96 + 7 * 2, 3)
     assert not list(tmp_path.glob(".*tmp*"))
 
 
