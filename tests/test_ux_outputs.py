@@ -72,9 +72,11 @@ def test_second_ctrl_c_interrupts_at_once_and_the_handler_comes_back():
     assert signal.getsignal(signal.SIGINT) is before
 
 
-INTERRUPTIBLE = ("import signal, sys\n"
+INTERRUPTIBLE = ("import signal, sys, torch\n"
                  # A shell may start background jobs with SIGINT ignored: the test wants Ctrl-C's default.
                  "signal.signal(signal.SIGINT, signal.default_int_handler)\n"
+                 # Bit-identical means the same float sums: as many threads as the resuming process.
+                 "torch.set_num_threads(int(sys.argv.pop(1)))\n"
                  "from lspe_offline_cli.main import main\n"
                  "sys.exit(main(sys.argv[1:]))\n")
 
@@ -84,8 +86,8 @@ def test_ctrl_c_in_pretrain_saves_a_checkpoint_that_resumes_bit_identically(bag,
     args = ["pretrain", "--data", str(bag.path), "--cache-dir", str(bag.cache), "--out", str(out),
             "--steps", "1000000", "--save-every", "5", "--no-diagnostics", "--seed", "0", *TINY_FLAGS]
     env = {**os.environ, "HF_HUB_OFFLINE": "1"}
-    proc = subprocess.Popen([sys.executable, "-c", INTERRUPTIBLE, *args], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, env=env)
+    proc = subprocess.Popen([sys.executable, "-c", INTERRUPTIBLE, str(torch.get_num_threads()), *args],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
     state_file = out / "checkpoint" / "training_state.pt"
     deadline = time.monotonic() + 240
     while not state_file.is_file() and proc.poll() is None and time.monotonic() < deadline:
