@@ -36,7 +36,7 @@ torch generator), and a checkpoint carries all of them, so ``--resume``
 continues bit-identically on a CPU. The checkpoint is written every
 ``save_every`` steps, at the end, and on Ctrl-C (after the step under way, then
 the run stops with ``KeyboardInterrupt``): an interrupted run resumes to the
-same weights as an uninterrupted one.
+same weights as an uninterrupted one (on as many CPU threads: they order the sums).
 """
 
 from __future__ import annotations
