@@ -18,9 +18,9 @@ def register(subparsers) -> None:
     p = subparsers.add_parser("export", help=HELP,
                               description="Write <train-policy out>/policy as one TorchScript file "
                                           "(torch.export for an --out ending in .pt2, ONNX for .onnx): "
-                                          "(image uint8 "
-                                          "[B,H,W,3], goal [B,2], state [B,2], command [B,2], memory [B,5]) -> "
-                                          "(actions [B,2], next memory [B,5]), checked against Policy.act.")
+                                          "(image uint8 [B,H,W,3], goal [B,2], state [B,2], "
+                                          "command [B,2], memory [B,5]) -> (actions [B,2], next memory "
+                                          "[B,5]), checked against Policy.act.")
     p.add_argument("--policy", type=Path, required=True,
                    help="policy folder (<train-policy out>/policy, or the train-policy out itself)")
     p.add_argument("--out", "-o", type=Path, required=True,

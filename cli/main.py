@@ -25,9 +25,6 @@ from lspe_offline.errors import LspeError
 
 log = logging.getLogger("lspe_offline")
 
-#: Top-level options, which may come before the verb.
-GLOBAL_FLAGS = ("-h", "--help", "--version", "-v", "--verbose", "-q", "--quiet")
-
 
 def verb_modules() -> dict[str, str]:
     """Verb name -> module name of this package (``train-policy`` -> ``train_policy``), sorted."""
@@ -37,11 +34,8 @@ def verb_modules() -> dict[str, str]:
 
 
 def requested_verb(argv: list[str]) -> str | None:
-    """The first word of ``argv`` that is not a top-level option: the verb, if any."""
-    for arg in argv:
-        if arg not in GLOBAL_FLAGS:
-            return None if arg.startswith("-") else arg
-    return None
+    """The first word of ``argv`` that is not an option: the verb (the top-level options take no value)."""
+    return next((arg for arg in argv if not arg.startswith("-")), None)
 
 
 def build_parser(verb: str | None = None) -> argparse.ArgumentParser:

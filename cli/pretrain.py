@@ -10,8 +10,8 @@ HELP = ("train the LSPE encoder (temporal-aware bisimulation, Eq. 7) and the D-S
         "file, a bag folder or a LeRobot dataset")
 DESCRIPTION = (HELP + ". Time: the default 5,000 steps take about 11 min on an idle 2-core CPU at "
                "64x64, and much longer on a shared machine, where --threads 1 helps (5.5 against 2.8 "
-               "steps/s measured); --steps 500 is a quick look. An existing --out is never replaced silently: pass "
-               "--resume to continue it or --overwrite to start again.")
+               "steps/s measured); --steps 500 is a quick look. An existing --out is never replaced "
+               "silently: pass --resume to continue it or --overwrite to start again.")
 
 
 def register(subparsers) -> None:

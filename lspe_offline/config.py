@@ -167,9 +167,9 @@ BOUNDS: dict[str, Bound] = {
         "dspn_layers", "time_embed_dim", "inverse_hidden", "horizon", "hidden_dim", "num_layers",
         "action_dim", "places", "image_width", "image_height"), COUNT),
     **dict.fromkeys((
-        "seed", "seeds", "extra_seeds", "feature_seed", "threads", "save_every", "augment_pad", "conv_stride2_layers",
-        "hindsight_horizon", "train_layout_episodes", "bisim_weight", "dspn_weight", "inverse_weight",
-        "distance_beta", "probe_ridge", "ridge", "temperature", "jitter_ms", "gap_seconds"),
+        "seed", "seeds", "extra_seeds", "feature_seed", "threads", "save_every", "augment_pad",
+        "conv_stride2_layers", "hindsight_horizon", "train_layout_episodes", "bisim_weight", "dspn_weight",
+        "inverse_weight", "distance_beta", "probe_ridge", "ridge", "temperature", "jitter_ms", "gap_seconds"),
         NON_NEGATIVE),
     **dict.fromkeys((
         "lr", "rnd_lr", "icm_lr", "max_weight", "lookahead", "cell", "success_radius", "camera_hz",

@@ -272,6 +272,8 @@ def _verb_configs() -> list[type]:
 def test_evaluate_needs_a_policy(capsys) -> None:
     err = error_of(capsys, ["evaluate", "--episodes", "1"])
     assert "--policy is required" in err and "scripted:oracle" in err
+    # The verb is found after top-level options too (only its parser is built in full).
+    assert "--policy is required" in error_of(capsys, ["-vq", "evaluate"])
 
 
 @pytest.mark.parametrize("verb", ["relabel", "train-policy", "pretrain"])

@@ -384,6 +384,7 @@ def test_existing_output_is_refused_and_failure_leaves_nothing(tmp_path: Path) -
     write_bag(bag, runs=1, steps=10)
     out = tmp_path / "ds"
     out.mkdir()
+    (out / "notes.txt").write_text("kept")  # an empty folder is free; a non-empty one is refused
     with pytest.raises(LspeError, match="already exists"):
         convert(bag, out, cfg())
     with pytest.raises(LspeError, match="goal_source 'marker'"):
