@@ -43,8 +43,5 @@ def run(args: argparse.Namespace) -> int:
         f"the {meta['bonus']} bonus, β {meta['beta']:g} (normalised bonus mean "
         f"{meta['bonus_normalised_mean']:.3f}, max {meta['bonus_normalised_max']:.3f})")
     print(f"relabelled {meta['rows']} frames of {cfg.data} with {how} in {meta['seconds']:.1f} s")
-    diagnostics = meta.get("diagnostics") or {}
-    if diagnostics.get("rare_common_ratio") is not None:
-        print(f"bonus on rare against common places: {diagnostics['rare_common_ratio']:.2f}x")
-    print(f"rewards     {cfg.out}  (train-policy --rewards {cfg.out})")
+    print(f"rewards     {cfg.out}  (train-policy --rewards {cfg.out}; diagnostics in relabel.json)")
     return 0

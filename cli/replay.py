@@ -28,7 +28,7 @@ def run(args: argparse.Namespace) -> int:
     if cfg.out is not None and cfg.out.suffix == ".rrd":  # the other mistakes are replay's to name
         claim_output(cfg.out, OutputSpec("replay", magic=RRD_MAGIC), args)
     out = replay(cfg)
-    if out is not None:
-        print(f"wrote {out}")
+    if out is not None:  # replay has logged what it wrote
+        print(out)
         print(f"open it with: rerun {shlex.quote(str(out))}")
     return 0

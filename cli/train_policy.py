@@ -40,7 +40,7 @@ def run(args: argparse.Namespace) -> int:
         return 0
     rate = result.get("updates_per_second")
     speed = f" ({rate:.0f} updates/s)" if rate else ""
-    print(f"trained a {cfg.learner} policy for {cfg.steps} updates on {result['transitions']} "
+    print(f"trained a policy ({cfg.learner} learner) for {cfg.steps} updates on {result['transitions']} "
           f"transitions{speed}; start-state value {result['start_value_first']:.3f} -> "
           f"{result['start_value_last']:.3f}")
     print(f"policy      {cfg.out / 'policy'}  (evaluate --policy {cfg.out / 'policy'})")

@@ -384,7 +384,8 @@ def test_from_a_bag_to_a_policy_each_verb_says_where_its_output_went(sim_bag, tm
              "--ddim-steps", "1", "--learner", "iql", *small]
     assert main(train) == 0
     out = capsys.readouterr().out
-    assert out.startswith("trained a iql policy for 2 updates") and f"policy      {policy / 'policy'}" in out
+    assert out.startswith("trained a policy (iql learner) for 2 updates")
+    assert f"policy      {policy / 'policy'}" in out
     assert "{" not in out, out
     assert "--overwrite" in error_of(capsys, train)
     assert main(train + ["--overwrite"]) == 0
