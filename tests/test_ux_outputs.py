@@ -27,15 +27,13 @@ from lspe_offline.errors import LspeError
 from lspe_offline.model.lspe import LSPEModel, ModelConfig
 from lspe_offline.model.pretrain import PretrainConfig, pretrain
 
-# One torch thread in and out of process: bit-identity holds for one thread count (test_policy.py sets 1
-# for the whole session when it is collected; a fresh process would take one per core).
 TINY = dict(image_size=32, conv_channels=8, conv_layers=2, trunk_dim=16, latent_dim=8, fusion_hidden=32,
             dspn_hidden=32, dspn_layers=1, inverse_hidden=16, batch_size=8, augment_pad=2,
-            progress=False, device="cpu", threads=1)
+            progress=False, device="cpu")
 TINY_FLAGS = ["--image-size", "32", "--conv-channels", "8", "--conv-layers", "2", "--trunk-dim", "16",
               "--latent-dim", "8", "--fusion-hidden", "32", "--dspn-hidden", "32", "--dspn-layers", "1",
               "--inverse-hidden", "16", "--batch-size", "8", "--augment-pad", "2", "--no-progress",
-              "--device", "cpu", "--threads", "1"]
+              "--device", "cpu"]
 
 
 def same_tensors(a_file: Path, b_file: Path) -> None:
