@@ -13,6 +13,7 @@ step to continue from.
 from __future__ import annotations
 
 import contextlib
+import errno
 import json
 import os
 import shutil
@@ -39,12 +40,13 @@ def atomic_path(final: str | Path, *, overwrite: bool = True) -> Iterator[Path]:
 
     Works for a file or a folder: the caller creates whichever it needs at the
     yielded path. On an exception the temporary is removed and ``final`` is left
-    as it was.
+    as it was; a write that fails (a full disk, a read-only folder) is said as
+    an :class:`LspeError` naming ``final``.
     """
     final = Path(final)
-    final.parent.mkdir(parents=True, exist_ok=True)
     tmp = final.parent / f".{final.name}.tmp-{uuid.uuid4().hex[:8]}"
     try:
+        final.parent.mkdir(parents=True, exist_ok=True)
         yield tmp
         if final.exists():
             if not overwrite:
@@ -55,9 +57,29 @@ def atomic_path(final: str | Path, *, overwrite: bool = True) -> Iterator[Path]:
             _remove(old)
         else:
             os.replace(tmp, final)
+    except OSError as exc:
+        _remove(tmp)
+        if not _write_error(exc, final, tmp):
+            raise
+        raise LspeError(f"{final}: cannot write it ({exc.strerror or exc})") from None
     except BaseException:
         _remove(tmp)
         raise
+
+
+#: Errors that only a write gives, whatever file they name (C writers such as Arrow's name none).
+WRITE_ERRNOS = (errno.ENOSPC, errno.EDQUOT, errno.EROFS)
+
+
+def _write_error(exc: OSError, final: Path, tmp: Path) -> bool:
+    """Did writing ``final`` fail (its temporary, a file in it, a folder above it), not reading an input?"""
+    if exc.errno in WRITE_ERRNOS:
+        return True
+    if not isinstance(exc.filename, (str, os.PathLike)):
+        return False
+    path = Path(os.path.abspath(exc.filename))
+    ours = [Path(os.path.abspath(p)) for p in (tmp, final)]
+    return any(path == p or p in path.parents for p in ours) or path in ours[1].parents
 
 
 @contextlib.contextmanager
@@ -141,7 +163,11 @@ def load_pretrained(folder: str | Path) -> tuple[dict[str, Any], dict[str, torch
     if not (folder / WEIGHTS).is_file():
         raise LspeError(f"{folder}: not a checkpoint folder (no {WEIGHTS})")
     config = read_json(folder / CONFIG_JSON)
-    return config, load_file(str(folder / WEIGHTS))
+    try:
+        tensors = load_file(str(folder / WEIGHTS))
+    except Exception as exc:  # noqa: BLE001 - safetensors' own error type: a cut or damaged file
+        raise LspeError(f"{folder / WEIGHTS}: not a readable safetensors file ({exc})") from None
+    return config, tensors
 
 
 def load_training_state(folder: str | Path) -> dict[str, Any]:

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import ast
+import contextlib
 import dataclasses
 import inspect
 import json
@@ -237,7 +238,14 @@ def from_dict(cls: type[C], data: dict[str, Any], source: str = "config",
             f"known: {', '.join(sorted(names))}"
         )
     hints = _resolved_types(cls)
-    cfg = cls(**{k: coerce(v, hints[k], k) for k, v in data.items()})
+    values = {}
+    for k, v in data.items():
+        try:
+            values[k] = coerce(v, hints[k], k)
+        except ConfigError as exc:
+            # A value from a file names the file, as check_bounds does.
+            raise (exc if k in flags or source == "config" else ConfigError(f"{source}: {exc}")) from None
+    cfg = cls(**values)
     check_bounds(cfg, source, flags)
     return cfg
 
@@ -273,11 +281,19 @@ def to_dict(cfg: Any) -> dict[str, Any]:
 
 
 def save_config(cfg: Any, out_dir: str | Path, filename: str = CONFIG_FILENAME) -> Path:
-    """Write the resolved config beside an output."""
+    """Write the resolved config beside an output (a write that fails leaves no folder it made)."""
     out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
     path = out_dir / filename
-    path.write_text(yaml.safe_dump(to_dict(cfg), sort_keys=False))
+    made = not out_dir.exists()
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+        path.write_text(yaml.safe_dump(to_dict(cfg), sort_keys=False))
+    except OSError as exc:
+        with contextlib.suppress(OSError):
+            path.unlink(missing_ok=True)
+            if made:
+                out_dir.rmdir()
+        raise LspeError(f"{out_dir}: cannot write {filename} ({exc.strerror or exc})") from None
     return path
 
 

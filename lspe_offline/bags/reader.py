@@ -5,7 +5,10 @@ decoders. Messages come out in file order, one at a time, so memory stays
 bounded by what the caller keeps. A file without its footer (a recorder that
 was killed, a copy cut short) is read up to its last complete chunk, plus
 the complete messages of the chunk it was cut in (:mod:`.salvage`), and the
-loss is reported through :class:`ReadReport` instead of raising.
+loss is reported through :class:`ReadReport` instead of raising. A chunk whose
+bytes fail their CRC (or do not decompress) is skipped, reported the same way,
+and reading goes on with the next one. Only a file with nothing readable before
+its damage raises.
 """
 
 from __future__ import annotations
@@ -18,9 +21,9 @@ from pathlib import Path
 from typing import Any
 
 import yaml
-from mcap.exceptions import McapError
-from mcap.reader import NonSeekingReader, make_reader
-from mcap.records import Channel, Message, Schema
+from mcap.reader import make_reader
+from mcap.records import Channel, Chunk, Message, Schema
+from mcap.stream_reader import CRCValidationError, StreamReader, breakup_chunk
 from mcap_ros2.decoder import DecoderFactory
 
 from lspe_offline.bags.salvage import salvage_cut_chunk
@@ -84,6 +87,8 @@ class ReadReport:
     messages: int = 0
     messages_salvaged: int = 0
     """Messages recovered from inside the chunk a truncated file was cut in (see :mod:`.salvage`)."""
+    corrupt_chunks: list[str] = field(default_factory=list)
+    """One line per chunk skipped for a bad CRC or compression (also in ``problems``)."""
     problems: list[str] = field(default_factory=list)
 
     def warn(self) -> None:
@@ -187,13 +192,39 @@ class BagReader:
         if count:
             self.report.bytes_total += size
         compressed = is_file_compressed(path)
+        wanted = set(topics) if topics is not None else None
+        # The summary's channels let messages after a skipped chunk (which may have declared them) decode.
+        summary = read_summary(path)
+        schemas: dict[int, Schema] = dict(summary.schemas) if summary is not None else {}
+        channels: dict[int, Channel] = dict(summary.channels) if summary is not None else {}
+        records = 0  # messages read whole
         with open_stream(path) as fh:
             # A record cannot be longer than its file, unless the file is compressed whole.
-            reader = NonSeekingReader(fh, record_size_limit=None if compressed else size + 1)
-            it = reader.iter_messages(topics=topics, log_time_order=False)
+            reader = StreamReader(fh, emit_chunks=True, record_size_limit=None if compressed else size + 1)
+            at = len(MCAP_MAGIC)
             try:
-                yield from it
-            except (McapError, EOFError, ValueError, OSError, Exception) as exc:  # noqa: BLE001
+                for record in reader.records:
+                    start, at = at, reader._stream.count  # the only byte counter there is
+                    inner: list[Any] = [record]
+                    if isinstance(record, Chunk):
+                        try:
+                            inner = breakup_chunk(record, validate_crc=True)
+                        except Exception as exc:  # noqa: BLE001 - a bad CRC, or bytes that do not decompress
+                            if count:
+                                self._corrupt_chunk(path, start, record, exc)
+                            continue
+                    for item in inner:
+                        if isinstance(item, Schema):
+                            schemas[item.id] = item
+                        elif isinstance(item, Channel):
+                            channels[item.id] = item
+                        elif isinstance(item, Message):
+                            records += 1
+                            channel = channels.get(item.channel_id)
+                            if channel is None or (wanted is not None and channel.topic not in wanted):
+                                continue  # a channel declared only in a skipped chunk is lost with it
+                            yield schemas.get(channel.schema_id), channel, item
+            except Exception as exc:  # noqa: BLE001
                 # Any failure mid-stream means the file ends in a broken record:
                 # keep what came before, recover what the cut chunk still holds,
                 # say what was lost.
@@ -207,10 +238,12 @@ class BagReader:
                     return
                 lost = unread_bytes(path)
                 salvaged = 0
-                for item in salvage_cut_chunk(path, size - lost, dict(getattr(reader, "_schemas", {})),
-                                              dict(getattr(reader, "_channels", {})), topics):
+                for item in salvage_cut_chunk(path, size - lost, schemas, channels, topics):
                     salvaged += 1
                     yield item
+                if records == 0 and salvaged == 0 and not channels:
+                    raise LspeError(f"{path}: cut short or corrupt at byte {size - lost} of {size}, before "
+                                    f"its first message: nothing to read") from None
                 if count:
                     self.report.truncated.append(path)
                     self.report.bytes_unread += lost
@@ -220,6 +253,26 @@ class BagReader:
                         f"({type(exc).__name__}); {salvaged} messages recovered from the cut chunk, "
                         f"the rest of its {lost} bytes is lost"
                     )
+
+    def _corrupt_chunk(self, path: Path, offset: int, chunk: Chunk, exc: Exception) -> None:
+        why = "CRC mismatch" if isinstance(exc, CRCValidationError) else f"{type(exc).__name__}: {exc}"
+        line = (f"{path}: chunk at byte {offset} is corrupt ({why}); its messages logged "
+                f"{chunk.message_start_time / 1e9:.3f} s to {chunk.message_end_time / 1e9:.3f} s are skipped")
+        self.report.corrupt_chunks.append(line)
+        self.report.problems.append(line)
+
+    def cut_note(self) -> str:
+        """``; <file> is cut short at byte N of M ...`` for a file without its end, else ``""``: what an
+        error about a missing topic adds, since the topic may lie past the cut."""
+        for f in self.files:
+            if is_file_compressed(f) or read_summary(f) is not None:
+                continue
+            size = f.stat().st_size
+            lost = unread_bytes(f)
+            if lost:
+                return (f"; {f} is cut short at byte {size - lost} of {size}, and what is missing may "
+                        f"lie past the cut")
+        return ""
 
     def messages(self, topics: Iterable[str] | None = None, decode: bool = True,
                  lazy: Iterable[str] = ()) -> Iterator[BagMessage]:

@@ -38,19 +38,50 @@ def command_phase_ns(cmd_t: np.ndarray, period_ns: int) -> int | None:
     return int(round((mean % (2.0 * np.pi)) / (2.0 * np.pi) * period_ns)) % period_ns
 
 
-def frame_grid(lo_ns: int, hi_ns: int, fps: int, phase_ns: int | None = None) -> np.ndarray:
-    """Frame times ``t0 + i/fps`` covering [lo, hi], starting at the first one with the given phase."""
+def frame_grid(lo_ns: int, hi_ns: int, fps: int, phase_ns: int | None = None,
+               spans: list[tuple[int, int]] | None = None) -> np.ndarray:
+    """Frame times ``t0 + i/fps`` covering [lo, hi], starting at the first one with the given phase.
+
+    With ``spans`` ([a, b] pairs), only the frames that fall inside one: the same times, without
+    those of the stretches between (a clock jump of hours inside an episode would otherwise be
+    hours of frames, all to be dropped). :func:`frame_count` is the number without spans.
+    """
+    t0, period, n = _grid(lo_ns, hi_ns, fps, phase_ns)
+    if n <= 0:
+        return np.zeros(0, dtype=np.int64)
+    if spans is None:
+        index = np.arange(n)
+    else:
+        parts = [np.arange(max(0, math.ceil((a - t0) / period)), min(n - 1, math.floor((b - t0) / period)) + 1)
+                 for a, b in spans]
+        index = np.unique(np.concatenate(parts)) if parts else np.zeros(0, dtype=np.int64)
+    return (t0 + np.round(index * period)).astype(np.int64)
+
+
+def frame_count(lo_ns: int, hi_ns: int, fps: int, phase_ns: int | None = None) -> int:
+    """How many frames :func:`frame_grid` puts on [lo, hi] (without spans)."""
+    return max(0, _grid(lo_ns, hi_ns, fps, phase_ns)[2])
+
+
+def _grid(lo_ns: int, hi_ns: int, fps: int, phase_ns: int | None) -> tuple[int, float, int]:
+    """(first frame time, period, frame count) of the grid on [lo, hi]."""
     period = NS // fps if NS % fps == 0 else NS / fps
     if hi_ns < lo_ns:
-        return np.zeros(0, dtype=np.int64)
+        return lo_ns, period, 0
     t0 = lo_ns
     if phase_ns is not None:
         # The first time >= lo whose offset modulo the period equals the phase.
         t0 = lo_ns + int((phase_ns - lo_ns) % period)
-    n = int(math.floor((hi_ns - t0) / period)) + 1
-    if n <= 0:
-        return np.zeros(0, dtype=np.int64)
-    return (t0 + np.round(np.arange(n) * period)).astype(np.int64)
+    return t0, period, int(math.floor((hi_ns - t0) / period)) + 1
+
+
+def spans(t: np.ndarray, max_gap_ns: float, margin_ns: float = 0) -> list[tuple[int, int]]:
+    """[first - margin, last + margin] of each run of sorted times ``t`` with no gap over ``max_gap_ns``."""
+    if len(t) == 0:
+        return []
+    cuts = np.flatnonzero(np.diff(t) > max_gap_ns)
+    starts, ends = np.r_[0, cuts + 1], np.r_[cuts, len(t) - 1]
+    return [(int(t[a] - margin_ns), int(t[b] + margin_ns)) for a, b in zip(starts, ends)]
 
 
 def nearest(src_t: np.ndarray, query_t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

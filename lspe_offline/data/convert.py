@@ -65,6 +65,9 @@ OUTPUT = OutputSpec("convert", marker=REPORT_FILE, known=("meta", "data", "video
 #: A dataset folder is convert's own when it carries the conversion report, and holds LeRobot's folders.
 OUTPUT = OutputSpec("convert", marker=REPORT_FILE, known=("meta", "data", "videos", "images"), atomic=True)
 NS = align.NS
+#: A header stamp this far behind its topic's latest is a clock set back, not delivery order (which
+#: reorders by milliseconds): the episode's stamps cannot be trusted, and it is skipped.
+CLOCK_STEP_NS = NS // 2
 
 
 @dataclass
@@ -236,12 +239,17 @@ class ImageDecoder:
         self.fast_jpeg = fast_jpeg
         self.fit = fit
         self.camera_sizes: set[tuple[int, int]] = set()
+        self.undecodable = 0
+        """Compressed images that would not decode (counted across threads, under a lock)."""
+        self._lock = threading.Lock()
         self._reduce_flag: int | None = None
 
     def __call__(self, msg: Any, topic: str) -> np.ndarray | None:
         if hasattr(msg, "format"):
             img = self._decode_compressed(msg)
             if img is None:
+                with self._lock:
+                    self.undecodable += 1
                 return None
         else:
             img = self._raw(msg, topic)
@@ -331,6 +339,10 @@ class EpisodeFrames:
     frames_dropped: int
     corrupt_images: int
     truncated_at_goal: bool
+    nonfinite_samples: int = 0
+    """Odometry and command samples dropped for being NaN or infinite."""
+    longest_silence_ns: int = 0
+    """The longest stretch of the episode without a camera image (a clock jump shows as hours)."""
 
     def __len__(self) -> int:
         return len(self.t_ns)
@@ -353,7 +365,12 @@ def align_episode(buf: EpisodeBuffer, cfg: ConvertConfig, decoder: ImageDecoder,
     period = NS / cfg.fps
     lo = max(int(cam_t[0]) - tol, int(odom_t[0]))
     hi = min(int(cam_t[-1]) + tol, int(odom_t[-1]))
-    grid = align.frame_grid(lo, hi, cfg.fps, align.command_phase_ns(cmd_t, int(period)))
+    phase = align.command_phase_ns(cmd_t, int(period))
+    # Frames only where the camera has images: a frame further than tol + a period from every image
+    # is dropped below anyway, and counted as dropped all the same.
+    near_camera = align.spans(cam_t, 2 * (tol + period), margin_ns=tol + period)
+    grid = align.frame_grid(lo, hi, cfg.fps, phase, spans=near_camera)
+    outside = align.frame_count(lo, hi, cfg.fps, phase) - len(grid)
     if len(grid) == 0:
         return None
 
@@ -363,7 +380,10 @@ def align_episode(buf: EpisodeBuffer, cfg: ConvertConfig, decoder: ImageDecoder,
 
     def decode(j: int) -> np.ndarray | None:
         msg = cam_msgs[j]
-        return decoder(msg.decode() if isinstance(msg, BagMessage) else msg, camera_topic)
+        try:
+            return decoder(msg.decode() if isinstance(msg, BagMessage) else msg, camera_topic)
+        except LspeError as exc:
+            raise LspeError(f"{buf.bag}: {exc}") from None
 
     # Decode the chosen images; a corrupt one falls back to its other neighbour in tolerance.
     first = list(dict.fromkeys(int(j) for j in cam_idx[keep]))
@@ -372,7 +392,7 @@ def align_episode(buf: EpisodeBuffer, cfg: ConvertConfig, decoder: ImageDecoder,
         # The first image alone, so the decoder settles its JPEG scale before the others run.
         decoded[first[0]] = decode(first[0])
         decoded.update({j: pool.submit(decode, j) for j in first[1:]})
-    images = np.zeros((len(grid), cfg.image_size, cfg.image_size, 3), dtype=np.uint8)
+    frames: dict[int, np.ndarray] = {}
     bad: set[int] = set()
     for i in np.flatnonzero(keep):
         img, used, err = None, None, None
@@ -392,18 +412,33 @@ def align_episode(buf: EpisodeBuffer, cfg: ConvertConfig, decoder: ImageDecoder,
         if img is None:
             keep[i] = False
             continue
-        images[i] = img
+        frames[i] = img
         cam_idx[i], cam_err[i] = used, err
     decoded.clear()
 
-    dropped = int((~keep).sum())
-    grid, images, cam_err, odom_err = grid[keep], images[keep], cam_err[keep], odom_err[keep]
+    dropped = int((~keep).sum()) + outside
+    grid, cam_err, odom_err = grid[keep], cam_err[keep], odom_err[keep]
     if len(grid) == 0:
         return None
+    images = np.stack([frames[i] for i in np.flatnonzero(keep)])
+    frames.clear()
     # np.interp reads only the two samples around each query: decode just those.
     below = np.searchsorted(odom_t, grid, side="right") - 1
     need = np.unique(np.concatenate([below, below + 1]).clip(0, len(odom_t) - 1))
     odom_pose, odom_twist = odom_at(need)
+    finite = np.isfinite(odom_pose).all(1) & np.isfinite(odom_twist).all(1)
+    cmd_finite = np.isfinite(cmd_v).all(1)
+    nonfinite = int((~finite).sum() + (~cmd_finite).sum())
+    if not finite.all():
+        # A NaN or infinite sample is dropped; a frame with no finite sample left in tolerance goes too.
+        need, odom_pose, odom_twist = need[finite], odom_pose[finite], odom_twist[finite]
+        _, odom_err = align.nearest(odom_t[need], grid)
+        near = odom_err <= tol
+        dropped += int((~near).sum())
+        grid, images, cam_err, odom_err = grid[near], images[near], cam_err[near], odom_err[near]
+        if len(grid) == 0:
+            return None
+    cmd_t, cmd_v = cmd_t[cmd_finite], cmd_v[cmd_finite]
     pose, twist = align.interpolate_odometry(odom_t[need], odom_pose, odom_twist, grid)
     # A small lookahead absorbs log-time jitter of commands issued at the frame's own step.
     action, _ = align.hold_last(cmd_t, cmd_v, grid, lookahead_ns=int(0.3 * period))
@@ -426,7 +461,8 @@ def align_episode(buf: EpisodeBuffer, cfg: ConvertConfig, decoder: ImageDecoder,
         goal_world=goal_world[:n], goal_robot=align.goal_in_robot_frame(goal_world[:n], pose[:n]),
         reward=reward, done=done, success=success, align_error_ns=cam_err[:n],
         odom_error_ns=odom_err[:n], goal_source=source, frames_dropped=dropped,
-        corrupt_images=len(bad), truncated_at_goal=truncated,
+        corrupt_images=len(bad), truncated_at_goal=truncated, nonfinite_samples=nonfinite,
+        longest_silence_ns=int(np.diff(cam_t).max(initial=0)),
     )
 
 
@@ -613,7 +649,11 @@ def convert(bags: Sequence[str | Path] | str | Path, out: str | Path | None = No
     plans = []
     for path in sources:
         reader = BagReader(path)
-        roles = topic_map.resolve(reader.topics(), str(path))
+        topics = reader.topics()
+        try:
+            roles = topic_map.resolve(topics, str(path))
+        except LspeError as exc:
+            raise LspeError(f"{exc}{reader.cut_note()}") from None
         split = cfg.split
         if split == "auto":
             split = "marker" if "episode" in roles else "gap"
@@ -646,8 +686,12 @@ def convert(bags: Sequence[str | Path] | str | Path, out: str | Path | None = No
         finally:
             ds.finalize()
         if report.episodes == 0:
+            cameras = ", ".join(sorted({roles["camera"] for _, roles, _ in plans}))
+            undecodable = (f"; {decoder.undecodable} camera images on {cameras} would not decode"
+                           if decoder.undecodable else "")
+            cut = "".join(BagReader(p).cut_note() for p in sources)
             raise LspeError(f"{', '.join(map(str, sources))}: no episode with at least "
-                            f"{cfg.min_episode_frames} aligned frames")
+                            f"{cfg.min_episode_frames} aligned frames{undecodable}{cut}")
         if errors_ms:
             all_err = np.concatenate(errors_ms)
             report.mean_align_error_ms = float(all_err.mean())
@@ -657,6 +701,11 @@ def convert(bags: Sequence[str | Path] | str | Path, out: str | Path | None = No
         write_json(tmp / REPORT_FILE, {"config": to_dict(cfg), **report.to_dict()})
     log.debug("%s", report.format())  # debug: the command line prints the report itself
     return report
+
+
+def _duration(ns: int) -> str:
+    seconds = ns / NS
+    return f"{seconds / 3600:.1f} h" if seconds >= 3600 else f"{seconds:.1f} s"
 
 
 def _ahead(items: Iterator[Any], depth: int = 1) -> Iterator[Any]:
@@ -713,6 +762,10 @@ def _convert_bag(ds: Any, path: Path, roles: dict[str, str], split: str, cfg: Co
     reader = BagReader(path)
     topics = sorted(set(roles.values()))
     stats = SplitStats()
+    warnings: list[str] = []
+    nonfinite = 0
+    undecodable = decoder.undecodable
+    sizes_before, decoder.camera_sizes = decoder.camera_sizes, set()  # this bag's sizes, merged below
     # Camera and odometry are read with their header alone decoded; the rest on demand.
     lazy = [roles[r] for r in ("camera", "odometry") if r in roles]
     bar = tqdm(reader.messages(topics, lazy=lazy), total=_message_total(reader, topics), unit="msg",
@@ -721,9 +774,21 @@ def _convert_bag(ds: Any, path: Path, roles: dict[str, str], split: str, cfg: Co
     try:
         def aligned() -> Iterator[tuple[EpisodeBuffer, EpisodeFrames | None]]:
             for buf in split_episodes(bar, roles, path, split, cfg.gap_s, cfg.duration_s, stats):
-                yield buf, align_episode(buf, cfg, decoder, roles["camera"], pool)
+                clock_set_back = max(buf.stamp_backstep_ns.values(), default=0) > CLOCK_STEP_NS
+                yield buf, None if clock_set_back else align_episode(buf, cfg, decoder, roles["camera"], pool)
 
         for buf, ep in _ahead(aligned(), depth=2):
+            back = {roles[r]: ns for r, ns in buf.stamp_backstep_ns.items() if ns > CLOCK_STEP_NS}
+            if back:
+                warnings.append(f"{path}: episode {buf.index_in_bag}: header stamps step back "
+                                + ", ".join(f"{ns / NS:.2f} s on {t}" for t, ns in sorted(back.items()))
+                                + " (a clock set back?); the episode is skipped")
+            if ep is not None:
+                nonfinite += ep.nonfinite_samples
+                if ep.longest_silence_ns > cfg.gap_s * NS:
+                    warnings.append(f"{path}: episode {buf.index_in_bag}: no camera image for "
+                                    f"{_duration(ep.longest_silence_ns)} (a clock jump?); its frames there "
+                                    f"are dropped")
             if ep is None or len(ep) < cfg.min_episode_frames:
                 report.episodes_skipped += 1
                 if ep is not None:
@@ -754,6 +819,27 @@ def _convert_bag(ds: Any, path: Path, roles: dict[str, str], split: str, cfg: Co
                                                  float(ep.odom_error_ns.max() / 1e6))
     finally:
         bar.close()
+        bag_sizes, decoder.camera_sizes = decoder.camera_sizes, sizes_before | decoder.camera_sizes
+    heights, widths = [h for h, _ in bag_sizes], [w for _, w in bag_sizes]
+    # Sizes of JPEGs decoded at a reduced DCT scale are known to within the scale (8 px).
+    if bag_sizes and (max(heights) - min(heights) > 8 or max(widths) - min(widths) > 8):
+        seen = ", ".join(f"{w}x{h}" for h, w in sorted(bag_sizes))
+        warnings.append(f"{path}: camera frame size changes within the bag ({seen}); every frame was "
+                        f"fitted to {cfg.image_size}x{cfg.image_size} by {cfg.image_fit}")
+    if decoder.undecodable > undecodable:
+        warnings.append(f"{path}: {decoder.undecodable - undecodable} camera images on {roles['camera']} "
+                        f"would not decode; their frames took the next image in tolerance, or were dropped")
+    if nonfinite:
+        warnings.append(f"{path}: dropped {nonfinite} NaN or infinite samples of {roles['odometry']} and "
+                        f"{roles['command']} (and the frames with no finite sample near them)")
+    if stats.empty_episodes:
+        report.episodes_skipped += stats.empty_episodes
+        warnings.append(f"{path}: {stats.empty_episodes} episode(s) with no messages between their "
+                        f"markers skipped")
+    warnings.extend(reader.report.corrupt_chunks)
+    for warning in warnings:
+        log.warning("%s", warning)
+    report.warnings.extend(warnings)
     report.messages_read += reader.report.messages
     report.messages_outside_episodes += stats.outside_episodes
     report.bytes_total += reader.report.bytes_total

@@ -67,6 +67,10 @@ class EpisodeBuffer:
     marker_end: dict[str, Any] | None = None
     first_log_ns: int | None = None
     last_log_ns: int | None = None
+    stamp_backstep_ns: dict[str, int] = field(default_factory=dict)
+    """Per grid role (camera, odometry, command), the largest step back of a stamp from the latest one
+    before it on its topic: a small one is delivery order, a large one a clock that was set back."""
+    _latest_stamp: dict[str, int] = field(default_factory=dict, repr=False)
 
     @property
     def empty(self) -> bool:
@@ -132,6 +136,8 @@ class SplitStats:
     outside_episodes: int = 0
     out_of_order: int = 0
     unmatched_markers: int = 0
+    empty_episodes: int = 0
+    """Episodes with no camera, odometry or command message (a start marker right before its end)."""
 
 
 def split_episodes(messages: Iterable[BagMessage], roles: dict[str, str], bag: Path, split: str,
@@ -156,6 +162,7 @@ def split_episodes(messages: Iterable[BagMessage], roles: dict[str, str], bag: P
         nonlocal current, index, last_goal
         done, current = current, None
         if done is None or done.empty:
+            stats.empty_episodes += done is not None
             return None
         index += 1
         if done.goal:
@@ -225,6 +232,11 @@ def _file(buf: EpisodeBuffer, role: str, msg: BagMessage) -> None:
     t = message_time_ns(msg)
     buf.first_log_ns = msg.log_time_ns if buf.first_log_ns is None else min(buf.first_log_ns, msg.log_time_ns)
     buf.last_log_ns = msg.log_time_ns if buf.last_log_ns is None else max(buf.last_log_ns, msg.log_time_ns)
+    if role != "goal":  # the streams put on the frame grid
+        latest = buf._latest_stamp.get(role)
+        if latest is not None and t < latest:
+            buf.stamp_backstep_ns[role] = max(buf.stamp_backstep_ns.get(role, 0), latest - t)
+        buf._latest_stamp[role] = t if latest is None else max(latest, t)
     d = msg.decoded
     if role == "camera":
         # A lazily read image stays a BagMessage until a frame picks it (convert decodes it then).

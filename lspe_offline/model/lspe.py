@@ -215,6 +215,13 @@ class LSPEModel(nn.Module):
         if config.get("model_type") != MODEL_TYPE or "model" not in config:
             raise LspeError(f"{folder}: not an LSPE model checkpoint (config.json has no LSPE model)")
         model = cls(from_dict(ModelConfig, config["model"], source=f"{folder}/config.json"))
+        own = model.state_dict()
+        wrong = [k for k, v in tensors.items() if k in own and tuple(v.shape) != tuple(own[k].shape)]
+        if wrong:
+            k = wrong[0]
+            raise LspeError(f"{folder}: weights do not match the config ({len(wrong)} tensors of another "
+                            f"shape, {k} is {list(tensors[k].shape)} in model.safetensors and "
+                            f"{list(own[k].shape)} by config.json): another encoder's weights?")
         missing, unexpected = model.load_state_dict(tensors, strict=False)
         if missing or unexpected:
             raise LspeError(f"{folder}: weights do not match the config "

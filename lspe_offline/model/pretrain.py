@@ -284,6 +284,10 @@ def pretrain(cfg: PretrainConfig) -> PretrainResult:
     _, h, w, _ = dataset.images.shape
     if h != w:
         raise LspeError(f"{cfg.data}: images are {h}x{w}; the encoder takes square frames")
+    longest = int(np.max(dataset.episode_to - dataset.episode_from, initial=0))
+    if longest <= cfg.horizon:
+        raise LspeError(f"{cfg.data}: the longest episode has {longest} frames; the D-SPN's target lies "
+                        f"--horizon {cfg.horizon} frames ahead, so pretraining needs a longer one")
     model_cfg = cfg.model_config(image_size=int(h), action_dim=int(np.asarray(dataset.action).shape[1]))
     summary = _dataset_summary(dataset, cfg.data)
 

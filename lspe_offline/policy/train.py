@@ -447,13 +447,12 @@ def train_policy(cfg: PolicyTrainConfig, dataset=None, model=None) -> dict[str, 
     device = resolve_device(cfg.device)
     apply_threads(cfg.threads)
     out = Path(cfg.out)
-    out.mkdir(parents=True, exist_ok=True)
-    save_config(cfg, out)
     checkpoint_dir = resolve_checkpoint(cfg.checkpoint) if model is None or cfg.checkpoint else None
     if model is None:
         model = load_lspe_model(cfg.checkpoint, device)
     if dataset is None:
         dataset = open_dataset(cfg.data, model.config.image_size, cfg.cache_dir)
+    save_config(cfg, out)  # once the inputs have loaded: a bad one leaves no output behind
 
     images = np.asarray(dataset.images)
     u, noise, cache = cached_latents(model, images, checkpoint_dir, getattr(dataset, "fingerprint", None),

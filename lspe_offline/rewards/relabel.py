@@ -184,7 +184,13 @@ def open_dataset(path: Path, image_size: int | None = None, cache_dir: Path | No
     from lspe_offline.data.sources import open_training_data
 
     convert_cfg = ConvertConfig(image_size=image_size) if image_size else None
-    return open_training_data(path, cache_dir=cache_dir, convert_cfg=convert_cfg)
+    data = open_training_data(path, cache_dir=cache_dir, convert_cfg=convert_cfg)
+    h, w = data.images.shape[1:3]
+    if image_size and (h, w) != (image_size, image_size):
+        raise LspeError(f"{path}: frames are {h}x{w}, and the checkpoint's encoder takes {image_size}x"
+                        f"{image_size}: use a checkpoint pretrained on this data, or convert the bags at "
+                        f"--image-size {image_size}")
+    return data
 
 
 def checkpoint_image_size(path: Path | None) -> int | None:
