@@ -9,7 +9,7 @@ come of it:
 - ``warning``: exit 0, a warning matching the pattern, and at ``--out`` what could be saved.
 
 The inputs are made once per session from tiny recordings (three 2 s runs with a 32x32 JPEG camera,
-written by :class:`~lspe_offline.bags.writer.BagWriter`), each then damaged one way (:func:`inputs`).
+written by :class:`~lspe_offline.bags.writer.BagWriter`), each then damaged one way (:func:`make_inputs`).
 ``python tests/test_bad_inputs.py`` runs every row and prints a markdown table of what each produced.
 """
 
@@ -41,12 +41,16 @@ from lspe_offline.bags.topics import CAMERA_COMPRESSED, CAMERA_RAW, CMD_VEL, EPI
 from lspe_offline.bags.writer import BagWriter
 
 NS = 1_000_000_000
-#: Tiny model and training flags, so that a verb that gets as far as training is done in a second.
-TINY_MODEL = ("--image-size 32 --conv-channels 8 --conv-layers 2 --trunk-dim 16 --latent-dim 8 "
-              "--fusion-hidden 32 --dspn-hidden 32 --dspn-layers 1 --inverse-hidden 16 --horizon 2 "
-              "--batch-size 8 --augment-pad 2 --num-samples 2 --ddim-steps 2")
-QUICK = "--no-progress --device cpu"
-CONVERT = "--image-size 32 --no-progress"
+#: Flags the rows' command lines share (``{convert}``, ``{quick}`` ... in a row): a verb that
+#: gets as far as training trains a tiny model for a step or two.
+FLAGS = {
+    "convert": "--image-size 32 --no-progress",
+    "quick": "--no-progress --device cpu",
+    "light": "--num-samples 2 --ddim-steps 2",
+    "tiny": "--image-size 32 --conv-channels 8 --conv-layers 2 --trunk-dim 16 --latent-dim 8 "
+            "--fusion-hidden 32 --dspn-hidden 32 --dspn-layers 1 --inverse-hidden 16 --horizon 2 "
+            "--batch-size 8 --augment-pad 2 --num-samples 2 --ddim-steps 2 --steps 2",
+}
 #: Fractions of the good bag's bytes it is cut at (each one a row).
 CUTS = (0.02, 0.1, 0.25, 0.4, 0.55, 0.7, 0.85, 0.97, 0.999)
 
@@ -56,14 +60,14 @@ CUTS = (0.02, 0.1, 0.25, 0.4, 0.55, 0.7, 0.85, 0.97, 0.999)
 
 @dataclass(frozen=True)
 class Case:
-    """One damaged input and the command line given it."""
+    """One damaged input, the command line given it, and what must come of it."""
 
     id: str
     damage: str
     """The input, in words (the table's first column)."""
     argv: str
-    """The command line after ``lspe-offline``: ``{name}`` is an input of :func:`inputs`, ``{out}`` a
-    path in the row's own empty folder ``{tmp}``."""
+    """The command line after ``lspe-offline``: ``{name}`` is an input of :func:`make_inputs` or a
+    :data:`FLAGS` entry; ``{out}`` a path in the row's own empty folder ``{tmp}``."""
     expect: str
     """``error`` (exit 2, one line) or ``warning`` (exit 0, a warning and what could be saved)."""
     says: str
@@ -71,7 +75,8 @@ class Case:
     names: tuple[str, ...] = ()
     """What the error line must name besides the pattern (``{name}`` placeholders allowed)."""
     fault: str = ""
-    """An environment fault while the command runs: ``disk_full`` or ``read_only`` (``{tmp}/ro``)."""
+    """An environment fault while the command runs: ``disk_full`` (under ``{tmp}``) or ``read_only``
+    (``{tmp}/ro``)."""
     out_file: bool = False
     """``{out}`` exists beforehand as a file (which must survive unchanged)."""
     subprocess: bool = False
@@ -82,162 +87,167 @@ class Case:
         return self.argv.split()[0]
 
 
-def cut_cases() -> list[Case]:
-    rows = []
-    for frac in CUTS:
-        if frac < 0.05:  # before the camera's first message
-            rows.append(Case(f"cut-{frac}", f"bag truncated at {frac:.1%} of its bytes",
-                             f"convert {{cut_{frac}}} --out {{out}} {CONVERT}", "error",
-                             r"(missing topic for camera|no episode with at least 2).* is cut short at byte \d+", (f"{{cut_{frac}}}",)))
-        else:
-            rows.append(Case(f"cut-{frac}", f"bag truncated at {frac:.1%} of its bytes",
-                             f"convert {{cut_{frac}}} --out {{out}} {CONVERT}", "warning",
-                             r"truncated; converted what its complete chunks hold"))
-    return rows
+def error(id: str, damage: str, argv: str, says: str, *names: str, **kw) -> Case:
+    return Case(id, damage, argv, "error", says, names, **kw)
 
+
+def warning(id: str, damage: str, argv: str, says: str, **kw) -> Case:
+    return Case(id, damage, argv, "warning", says, **kw)
+
+
+ODOM_TOPIC = "/odom"
+CAMERA_TOPIC = "/camera/image_raw/compressed"
+CUT = r" is cut short at byte \d+"
 
 CASES: list[Case] = [
     # --- files that are not bags
-    Case("empty-info", "empty .mcap file", "info {empty}", "error", r"empty file, not an MCAP bag",
-         ("{empty}",), subprocess=True),
-    Case("empty-convert", "empty .mcap file", f"convert {{empty}} --out {{out}} {CONVERT}", "error",
-         r"empty file, not an MCAP bag", ("{empty}",)),
-    Case("text-info", "a text file named .mcap", "info {text}", "error", r"not an MCAP file \(bad magic",
-         ("{text}",)),
-    Case("magic-convert", "bag with its first byte changed", f"convert {{magic}} --out {{out}} {CONVERT}",
-         "error", r"not an MCAP file \(bad magic", ("{magic}",)),
-    Case("cut-4-info", "bag truncated inside its magic (4 bytes)", "info {cut_4}", "error",
-         r"not an MCAP file \(bad magic", ("{cut_4}",), subprocess=True),
-    Case("cut-8-info", "bag truncated right after its magic (8 bytes)", "info {cut_8}", "error",
-         r"before its first message: nothing to read", ("{cut_8}",)),
-    Case("cut-40-convert", "bag truncated inside its header record (40 bytes)",
-         f"convert {{cut_40}} --out {{out}} {CONVERT}", "error", r"before its first message: nothing to read",
-         ("{cut_40}",)),
-    Case("cut-half-info", "bag truncated at half its bytes", "info {cut_0.55}", "warning",
-         r"truncated or corrupt after byte", subprocess=True),
-    *cut_cases(),
-    Case("crc-info", "bag whose chunk has a flipped byte (bad CRC)", "info {bad_crc}", "warning",
-         r"chunk at byte \d+ is corrupt"),
-    Case("crc-convert", "bag whose chunk has a flipped byte (bad CRC)",
-         f"convert {{bad_crc}} --out {{out}} {CONVERT}", "warning",
-         r"chunk at byte \d+ is corrupt"),
-    Case("crc-zstd-convert", "bag whose zstd chunk has a flipped byte",
-         f"convert {{bad_zstd}} --out {{out}} {CONVERT}", "warning",
-         r"chunk at byte \d+ is corrupt"),
+    error("empty-info", "empty .mcap file", "info {empty}", r"empty file, not an MCAP bag", "{empty}",
+          subprocess=True),
+    error("empty-convert", "empty .mcap file", "convert {empty} --out {out} {convert}",
+          r"empty file, not an MCAP bag", "{empty}"),
+    error("text-info", "a text file named .mcap", "info {text}", r"not an MCAP file \(bad magic", "{text}"),
+    error("magic-convert", "bag with its first byte changed", "convert {magic} --out {out} {convert}",
+          r"not an MCAP file \(bad magic", "{magic}"),
+    error("replay-empty", "empty .mcap file", "replay --data {empty} --out {tmp}/r.rrd", r"not an MCAP bag",
+          "{empty}"),
+    # --- bags cut short (a dead battery, a copy cut short)
+    error("cut-4-info", "bag cut inside its magic (4 bytes)", "info {cut_4}", r"not an MCAP file \(bad magic",
+          "{cut_4}", subprocess=True),
+    error("cut-8-info", "bag cut right after its magic (8 bytes)", "info {cut_8}",
+          r"before its first message: nothing to read", "{cut_8}"),
+    error("cut-40-convert", "bag cut inside its header record (40 bytes)",
+          "convert {cut_40} --out {out} {convert}",
+          r"before its first message: nothing to read", "{cut_40}"),
+    warning("cut-half-info", "bag cut at half its bytes", "info {cut_0.55}",
+            r"truncated or corrupt after byte", subprocess=True),
+    *[error(f"cut-{f}", f"bag cut at {f:.1%} of its bytes", f"convert {{cut_{f}}} --out {{out}} {{convert}}",
+            r"(missing topic for camera|no episode with at least 2).*" + CUT, f"{{cut_{f}}}")
+      for f in CUTS if f < 0.05],  # before the camera's first message
+    *[warning(f"cut-{f}", f"bag cut at {f:.1%} of its bytes",
+              f"convert {{cut_{f}}} --out {{out}} {{convert}}",
+              r"truncated; converted what its complete chunks hold")
+      for f in CUTS if f >= 0.05],
+    # --- damaged chunks
+    warning("crc-info", "bag with a byte flipped in a chunk (bad CRC)", "info {bad_crc}",
+            r"chunk at byte \d+ is corrupt \(CRC mismatch\)"),
+    warning("crc-convert", "bag with a byte flipped in a chunk (bad CRC)",
+            "convert {bad_crc} --out {out} {convert}",
+            r"chunk at byte \d+ is corrupt \(CRC mismatch\)"),
+    warning("crc-zstd-convert", "bag with a byte flipped in a zstd chunk",
+            "convert {bad_zstd} --out {out} {convert}",
+            r"chunk at byte \d+ is corrupt"),
     # --- bags with the wrong content
-    Case("wrong-type", "/odom carries std_msgs/String", f"convert {{wrong_type}} --out {{out}} {CONVERT}",
-         "error", r"carries std_msgs/msg/String, expected", ("{wrong_type}", "/odom")),
-    Case("encoding", "/cmd_vel in an unknown message encoding (json)",
-         f"convert {{json_encoding}} --out {{out}} {CONVERT}", "error", r"encoding 'json', not ROS 2 CDR",
-         ("{json_encoding}", "/cmd_vel")),
-    Case("no-camera", "bag without a camera topic", f"convert {{no_camera}} --out {{out}} {CONVERT}", "error",
-         r"missing topic for camera", ("{no_camera}",)),
-    Case("nan-odom", "NaN odometry positions for 0.3 s",
-         f"convert {{nan_odom}} --out {{out}} {CONVERT}", "warning",
-         r"dropped \d+ NaN or infinite samples of /odom"),
-    Case("inf-odom", "an infinite odometry velocity",
-         f"convert {{inf_odom}} --out {{out}} {CONVERT}", "warning", r"dropped \d+ NaN or infinite samples of /odom"),
-    Case("stamps-back", "header stamps stepping back 1.5 s mid-run",
-         f"convert {{stamps_back}} --out {{out}} {CONVERT}", "warning",
-         r"episode 1: header stamps step back 1.\d+ s on /camera/image_raw/compressed"),
-    Case("clock-jump", "a clock jump of 3 hours mid-run",
-         f"convert {{clock_jump}} --out {{out}} {CONVERT}", "warning",
-         r"episode 1: no camera image for 3.0 h \(a clock jump\?\)"),
-    Case("zero-length", "an episode with no messages between its markers",
-         f"convert {{zero_length}} --out {{out}} {CONVERT}", "warning",
-         r"1 episode\(s\) with no messages between their markers skipped"),
-    Case("only-empty", "every episode without messages", f"convert {{only_empty}} --out {{out}} {CONVERT}",
-         "error", r"no episode with at least 2 aligned frames", ("{only_empty}",)),
-    Case("one-frame", "episodes of one frame each", f"convert {{one_frame}} --out {{out}} {CONVERT}", "error",
-         r"no episode with at least 2 aligned frames", ("{one_frame}",)),
-    Case("one-frame-pretrain", "a dataset of one-frame episodes",
-         f"pretrain --data {{ds_one_frame}} --cache-dir {{cache}} --out {{out}} --steps 2 "
-         f"--no-diagnostics {TINY_MODEL} {QUICK}", "error", r"the longest episode has 1 frames",
-         ("{ds_one_frame}",)),
-    Case("size-change", "camera frames 32x32, then 48x36 from the second run",
-         f"convert {{size_change}} --out {{out}} {CONVERT}", "warning",
-         r"camera frame size changes within the bag \(32x32, 48x36\)"),
-    Case("jpeg-some", "three corrupt JPEGs", f"convert {{jpeg_some}} --out {{out}} {CONVERT}",
-         "warning", r"3 camera images on /camera/image_raw/compressed would not decode"),
-    Case("jpeg-all", "every JPEG corrupt", f"convert {{jpeg_all}} --out {{out}} {CONVERT}", "error",
-         r"90 camera images on /camera/image_raw/compressed would not decode", ("{jpeg_all}",)),
-    Case("raw-short", "a raw image shorter than height x step", f"convert {{raw_short}} --out {{out}} {CONVERT}",
-         "error", r"sensor_msgs/Image data has \d+ bytes", ("{raw_short}", "/camera/image_raw")),
-    Case("dir-missing-file", "a ros2 bag folder whose metadata.yaml lists a missing file",
-         f"convert {{dir_missing}} --out {{out}} {CONVERT}", "error", r"lists files that are missing",
-         ("metadata.yaml",)),
+    error("wrong-type", "/odom carries std_msgs/String", "convert {wrong_type} --out {out} {convert}",
+          r"carries std_msgs/msg/String, expected", "{wrong_type}", ODOM_TOPIC),
+    error("encoding", "/cmd_vel in an unknown message encoding (json)",
+          "convert {json_encoding} --out {out} {convert}",
+          r"has encoding 'json' with a 'ros2msg' schema, not ROS 2 CDR", "{json_encoding}", "/cmd_vel"),
+    error("no-camera", "bag without a camera topic", "convert {no_camera} --out {out} {convert}",
+          r"missing topic for camera", "{no_camera}"),
+    warning("nan-odom", "NaN odometry positions for 0.3 s", "convert {nan_odom} --out {out} {convert}",
+            r"dropped \d+ NaN or infinite samples of /odom"),
+    warning("inf-odom", "an infinite odometry velocity", "convert {inf_odom} --out {out} {convert}",
+            r"dropped \d+ NaN or infinite samples of /odom"),
+    warning("stamps-back", "header stamps stepping back 1.5 s mid-run",
+            "convert {stamps_back} --out {out} {convert}",
+            r"episode 1: header stamps step back 1.\d+ s on " + CAMERA_TOPIC),
+    warning("clock-jump", "a clock jump of 3 hours mid-run", "convert {clock_jump} --out {out} {convert}",
+            r"episode 1: no camera image for 3.0 h \(a clock jump\?\)"),
+    warning("zero-length", "an episode with no messages between its markers",
+            "convert {zero_length} --out {out} {convert}",
+            r"1 episode\(s\) with no messages between their markers skipped"),
+    error("only-empty", "every episode without messages", "convert {only_empty} --out {out} {convert}",
+          r"no episode with at least 2 aligned frames", "{only_empty}"),
+    error("one-frame", "episodes of one frame each", "convert {one_frame} --out {out} {convert}",
+          r"no episode with at least 2 aligned frames", "{one_frame}"),
+    error("one-frame-pretrain", "a dataset of one-frame episodes",
+          "pretrain --data {ds_one_frame} --cache-dir {cache} --out {out} --no-diagnostics {tiny} {quick}",
+          r"the longest episode has 1 frames", "{ds_one_frame}"),
+    warning("size-change", "camera frames 32x32, then 48x36 from the second run",
+            "convert {size_change} --out {out} {convert}",
+            r"camera frame size changes within the bag \(32x32, 48x36\)"),
+    warning("jpeg-some", "three corrupt JPEGs", "convert {jpeg_some} --out {out} {convert}",
+            r"3 camera images on " + CAMERA_TOPIC + " would not decode"),
+    error("jpeg-all", "every JPEG corrupt", "convert {jpeg_all} --out {out} {convert}",
+          r"90 camera images on " + CAMERA_TOPIC + " would not decode", "{jpeg_all}"),
+    error("raw-short", "a raw image shorter than height x step", "convert {raw_short} --out {out} {convert}",
+          r"sensor_msgs/Image data has \d+ bytes", "{raw_short}", "/camera/image_raw"),
+    error("dir-missing-file", "a ros2 bag folder whose metadata.yaml lists a missing file",
+          "convert {dir_missing} --out {out} {convert}", r"lists files that are missing", "metadata.yaml"),
     # --- configs
-    Case("yaml-types", "YAML config with steps: many", f"pretrain --data {{ds}} --config {{yaml_types}} "
-         f"--out {{out}} {QUICK}", "error", r"config field 'steps'", ("{yaml_types}",)),
-    Case("yaml-unknown", "YAML config with an unknown key", f"pretrain --data {{ds}} --config "
-         f"{{yaml_unknown}} --out {{out}} {QUICK}", "error", r"unknown field\(s\) stpes", ("{yaml_unknown}",)),
-    Case("yaml-list", "YAML config that is a list", "convert {good} --config {yaml_list} --out {out}",
-         "error", r"expected a mapping", ("{yaml_list}",)),
-    Case("yaml-syntax", "YAML config that does not parse", "relabel --data {ds} --config {yaml_syntax} "
-         "--out {out}", "error", r"not valid YAML", ("{yaml_syntax}",)),
-    Case("yaml-choice", "YAML config with split: sideways", "convert {good} --config {yaml_choice} "
-         "--out {out}", "error", r"config field 'split': must be one of", ("{yaml_choice}",)),
+    error("yaml-types", "YAML config with steps: many",
+          "pretrain --data {ds} --config {yaml_types} --out {out}",
+          r"config field 'steps'", "{yaml_types}"),
+    error("yaml-unknown", "YAML config with an unknown key",
+          "pretrain --data {ds} --config {yaml_unknown} --out {out}",
+          r"unknown field\(s\) stpes", "{yaml_unknown}"),
+    error("yaml-list", "YAML config that is a list", "convert {good} --config {yaml_list} --out {out}",
+          r"expected a mapping", "{yaml_list}"),
+    error("yaml-syntax", "YAML config that does not parse",
+          "relabel --data {ds} --config {yaml_syntax} --out {out}",
+          r"not valid YAML", "{yaml_syntax}"),
+    error("yaml-choice", "YAML config with split: sideways",
+          "convert {good} --config {yaml_choice} --out {out}",
+          r"config field 'split': must be one of", "{yaml_choice}"),
     # --- checkpoints
-    Case("ckpt-size", "checkpoint for 48x48 images on a 32x32 dataset",
-         f"relabel --data {{ds}} --checkpoint {{ckpt48}} --cache-dir {{cache}} --out {{out}} --steps 2 "
-         f"--num-samples 2 --ddim-steps 2 {QUICK}", "error", r"frames are 32x32, and the checkpoint's encoder takes 48x48", ("{ds}",)),
-    Case("ckpt-encoder", "checkpoint whose weights are another encoder's",
-         f"train-policy --data {{ds}} --checkpoint {{ckpt_other}} --cache-dir {{cache}} --out {{out}} "
-         f"--steps 2 {QUICK}", "error", r"weights do not match", ("{ckpt_other}",)),
-    Case("ckpt-policy", "a policy folder given as the encoder checkpoint",
-         f"relabel --data {{ds}} --checkpoint {{policy}} --cache-dir {{cache}} --out {{out}} {QUICK}",
-         "error", r"not an LSPE model checkpoint", ("{policy}",)),
-    Case("ckpt-cut", "checkpoint with a truncated model.safetensors",
-         f"train-policy --data {{ds}} --checkpoint {{ckpt_cut}} --cache-dir {{cache}} --out {{out}} "
-         f"--steps 2 {QUICK}", "error", r"model.safetensors", ("{ckpt_cut}",)),
-    Case("ckpt-json", "checkpoint whose config.json is not JSON",
-         "replay --data {ds} --checkpoint {ckpt_json} --cache-dir {cache} --out {tmp}/r.rrd",
-         "error", r"not valid JSON", ("{ckpt_json}",)),
+    error("ckpt-size", "checkpoint for 48x48 images on a 32x32 dataset",
+          "relabel --data {ds} --checkpoint {ckpt48} --cache-dir {cache} --out {out} {quick}",
+          r"frames are 32x32, and the checkpoint's encoder takes 48x48", "{ds}"),
+    error("ckpt-encoder", "checkpoint whose weights are another encoder's",
+          "train-policy --data {ds} --checkpoint {ckpt_other} --cache-dir {cache} --out {out} {quick}",
+          r"weights do not match the config", "{ckpt_other}"),
+    error("ckpt-policy", "a policy folder given as the encoder checkpoint",
+          "relabel --data {ds} --checkpoint {policy} --cache-dir {cache} --out {out} {quick}",
+          r"not an LSPE model checkpoint", "{policy}"),
+    error("ckpt-cut", "checkpoint with a truncated model.safetensors",
+          "train-policy --data {ds} --checkpoint {ckpt_cut} --cache-dir {cache} --out {out} {quick}",
+          r"model.safetensors: not a readable safetensors file", "{ckpt_cut}"),
+    error("ckpt-json", "checkpoint whose config.json is not JSON",
+          "replay --data {ds} --checkpoint {ckpt_json} --cache-dir {cache} --out {tmp}/r.rrd",
+          r"not valid JSON", "{ckpt_json}"),
     # --- datasets
-    Case("ds-no-reward", "dataset without a reward column",
-         f"train-policy --data {{ds_no_reward}} --checkpoint {{ckpt}} --cache-dir {{cache}} --out {{out}} "
-         f"--steps 2 {QUICK}", "error", r"reward", ("{ds_no_reward}",)),
-    Case("ds-no-image", "dataset without an image feature",
-         f"pretrain --data {{ds_no_image}} --cache-dir {{cache}} --out {{out}} --steps 2 {TINY_MODEL} {QUICK}",
-         "error", r"no image or video feature", ("{ds_no_image}",)),
-    Case("ds-no-data", "dataset without its data/*.parquet",
-         f"relabel --data {{ds_no_data}} --checkpoint {{ckpt}} --cache-dir {{cache}} --out {{out}} {QUICK}",
-         "error", r"no data/\*.parquet files", ("{ds_no_data}",)),
+    error("ds-no-reward", "dataset without a reward column",
+          "train-policy --data {ds_no_reward} --checkpoint {ckpt} --cache-dir {cache} --out {out} {quick}",
+          r"no reward feature", "{ds_no_reward}"),
+    error("ds-no-image", "dataset without an image feature",
+          "pretrain --data {ds_no_image} --cache-dir {cache} --out {out} {tiny} {quick}",
+          r"no image or video feature", "{ds_no_image}"),
+    error("ds-no-data", "dataset without its data/*.parquet",
+          "relabel --data {ds_no_data} --checkpoint {ckpt} --cache-dir {cache} --out {out} {quick}",
+          r"no data/\*.parquet files", "{ds_no_data}"),
     # --- policies
-    Case("policy-no-weights", "policy folder without model.safetensors",
-         f"evaluate --policy {{policy_no_weights}} --episodes 1 --out {{out}} {QUICK}", "error",
-         r"no model.safetensors", ("{policy_no_weights}",)),
-    Case("policy-no-encoder", "policy folder without encoder/", "export --policy {policy_no_encoder} "
-         "--out {tmp}/p.pt", "error", r"not a checkpoint folder", ("{policy_no_encoder}",)),
-    Case("policy-no-config", "policy folder without config.json",
-         f"evaluate --policy {{policy_no_config}} --episodes 1 --out {{out}} {QUICK}", "error",
-         r"config.json: not found", ("{policy_no_config}",)),
-    Case("policy-no-encoder-weights", "policy whose encoder/ lacks model.safetensors",
-         "replay --data {ds} --policy {policy_no_encoder_weights} --cache-dir {cache} --out {tmp}/r.rrd",
-         "error", r"no model.safetensors", ("{policy_no_encoder_weights}/encoder",)),
+    error("policy-no-weights", "policy folder without model.safetensors",
+          "evaluate --policy {policy_no_weights} --episodes 1 --out {out} {quick}", r"no model.safetensors",
+          "{policy_no_weights}"),
+    error("policy-no-encoder", "policy folder without encoder/",
+          "export --policy {policy_no_encoder} --out {tmp}/p.pt",
+          r"not a checkpoint folder", "{policy_no_encoder}"),
+    error("policy-no-config", "policy folder without config.json",
+          "evaluate --policy {policy_no_config} --episodes 1 --out {out} {quick}", r"config.json: not found",
+          "{policy_no_config}"),
+    error("policy-no-encoder-weights", "policy whose encoder/ lacks model.safetensors",
+          "replay --data {ds} --policy {policy_no_encoder_weights} --cache-dir {cache} --out {tmp}/r.rrd",
+          r"no model.safetensors", "{policy_no_encoder_weights}/encoder"),
     # --- outputs
-    Case("out-file-convert", "--out is an existing file", f"convert {{good}} --out {{out}} {CONVERT}", "error",
-         r"is a file; convert --out names a folder", ("{out}",), out_file=True),
-    Case("out-file-pretrain", "--out is an existing file", f"pretrain --data {{ds}} --out {{out}} {QUICK}",
-         "error", r"is a file; pretrain --out names a folder", ("{out}",), out_file=True),
-    Case("out-folder-export", "--out is an existing folder", "export --policy {policy} --out {tmp}",
-         "error", r"is a folder; export --out names a file", ("{tmp}",)),
-    Case("read-only-convert", "--out in a read-only folder", f"convert {{good}} --out {{tmp}}/ro/ds "
-         f"{CONVERT}", "error", r"cannot write it \(Permission denied\)", ("{tmp}/ro/ds",),
-         fault="read_only"),
-    Case("read-only-relabel", "--out in a read-only folder", f"relabel --data {{ds}} --checkpoint {{ckpt}} "
-         f"--cache-dir {{cache}} --out {{tmp}}/ro/rw --steps 2 --num-samples 2 --ddim-steps 2 {QUICK}",
-         "error", r"cannot write it \(Permission denied\)", ("{tmp}/ro/rw",), fault="read_only"),
-    Case("disk-full-convert", "disk full while writing the dataset", f"convert {{good}} --out {{out}} "
-         f"{CONVERT}", "error", r"No space left on device", ("{out}",), fault="disk_full"),
-    Case("disk-full-relabel", "disk full while writing the rewards", f"relabel --data {{ds}} --checkpoint "
-         f"{{ckpt}} --cache-dir {{cache}} --out {{out}} --steps 2 --num-samples 2 --ddim-steps 2 {QUICK}",
-         "error", r"No space left on device", ("{out}",), fault="disk_full"),
-    Case("disk-full-pretrain", "disk full while saving the checkpoint", f"pretrain --data {{ds}} "
-         f"--cache-dir {{cache}} --out {{out}} --steps 2 --no-diagnostics {TINY_MODEL} {QUICK}", "error",
-         r"No space left on device", ("{out}",), fault="disk_full"),
-    Case("replay-empty", "empty .mcap file", "replay --data {empty} --out {tmp}/r.rrd", "error",
-         r"not an MCAP bag", ("{empty}",)),
+    error("out-file-convert", "--out is an existing file", "convert {good} --out {out} {convert}",
+          r"is a file; convert --out names a folder", "{out}", out_file=True),
+    error("out-file-pretrain", "--out is an existing file", "pretrain --data {ds} --out {out} {quick}",
+          r"is a file; pretrain --out names a folder", "{out}", out_file=True),
+    error("out-folder-export", "--out is an existing folder", "export --policy {policy} --out {tmp}",
+          r"is a folder; export --out names a file", "{tmp}"),
+    error("read-only-convert", "--out in a read-only folder", "convert {good} --out {tmp}/ro/ds {convert}",
+          r"cannot write it \(Permission denied\)", "{tmp}/ro/ds", fault="read_only"),
+    error("read-only-relabel", "--out in a read-only folder",
+          "relabel --data {ds} --checkpoint {ckpt} --cache-dir {cache} --out {tmp}/ro/rw {light} {quick}",
+          r"cannot write it \(Permission denied\)", "{tmp}/ro/rw", fault="read_only"),
+    error("disk-full-convert", "disk full while writing the dataset", "convert {good} --out {out} {convert}",
+          r"cannot write it \(No space left on device\)", "{out}", fault="disk_full"),
+    error("disk-full-relabel", "disk full while writing the rewards",
+          "relabel --data {ds} --checkpoint {ckpt} --cache-dir {cache} --out {out} {light} {quick}",
+          r"cannot write it \(No space left on device\)", "{out}", fault="disk_full"),
+    error("disk-full-pretrain", "disk full while writing the run folder",
+          "pretrain --data {ds} --cache-dir {cache} --out {out} --no-diagnostics {tiny} {quick}",
+          r"cannot write config.yaml \(No space left on device\)", "{out}", fault="disk_full"),
 ]
 
 
@@ -276,10 +286,12 @@ def recording(runs: int = 3, steps: int = 20, gap_s: float = 3.0, markers: bool 
                          {"data": json.dumps({"event": "end", "episode": r})}))
         for k in range(steps):
             rows.append((t0 + k * NS // 10 + 1_000_000, CMD_VEL, "geometry_msgs/msg/Twist",
-                         {"linear": {"x": 0.4, "y": 0.0, "z": 0.0}, "angular": {"x": 0.0, "y": 0.0, "z": 0.2}}))
+                         {"linear": {"x": 0.4, "y": 0.0, "z": 0.0},
+                          "angular": {"x": 0.0, "y": 0.0, "z": 0.2}}))
         for t in range(t0, end + 1, NS // 50):
             s = (t - t0) / NS
-            rows.append((t + 2_000_000, ODOM, "nav_msgs/msg/Odometry", odometry(t, 0.4 * s, 0.2 * s, 0.4, 0.2)))
+            rows.append((t + 2_000_000, ODOM, "nav_msgs/msg/Odometry",
+                         odometry(t, 0.4 * s, 0.2 * s, 0.4, 0.2)))
         for i, t in enumerate(range(t0 + 5_000_000, end + 1, NS // 15)):
             rows.append((t + 3_000_000, CAMERA_COMPRESSED, "sensor_msgs/msg/CompressedImage",
                          {"header": header(t, "camera"), "format": "jpeg", "data": jpeg(20 + 7 * i)}))
@@ -333,8 +345,8 @@ def damaged_recordings() -> dict[str, list[Row]]:
     out["nan_odom"] = edit_odom(good, lambda t: in_run(t, 1, 0.6, 0.9), lambda m: position(m, float("nan")))
     out["inf_odom"] = edit_odom(good, lambda t: in_run(t, 1, 1.0, 1.01), lambda m: velocity(m, float("inf")))
     # The robot's clock steps back 1.5 s one second into the second run (header stamps; log times go on).
-    out["stamps_back"] = [(t, topic, mt, restamp(m, -3 * NS // 2) if "header" in m and in_run(t, 1, 1.0) else m)
-                          for t, topic, mt, m in good]
+    out["stamps_back"] = [(t, topic, mt, restamp(m, -3 * NS // 2) if "header" in m and in_run(t, 1, 1.0)
+                           else m) for t, topic, mt, m in good]
     # Every clock jumps 3 h forward one second into the second run (log times and stamps alike).
     jump = 3 * 3600 * NS
     out["clock_jump"] = [(t + jump, topic, mt, restamp(m, jump) if "header" in m else m)
@@ -418,7 +430,7 @@ def make_inputs(root: Path) -> dict[str, str]:
 
     paths: dict[str, Path] = {"cache": root / "cache"}
     bags = root / "bags"
-    bags.mkdir()
+    bags.mkdir(parents=True)
     good = paths["good"] = write(bags / "good.mcap", recording())
     data = good.read_bytes()
     paths["empty"] = bags / "empty.mcap"
@@ -483,7 +495,7 @@ def make_inputs(root: Path) -> dict[str, str]:
     trained = root / "trained"
     assert main(shlex.split(f"-q train-policy --data {ds} --checkpoint {ckpt} --cache-dir {paths['cache']} "
                             f"--out {trained} --steps 2 --batch-size 8 --hidden-dim 16 --num-samples 2 "
-                            f"--ddim-steps 2 --feature-cache-dir {root / 'features'} {QUICK}")) == 0
+                            f"--ddim-steps 2 --feature-cache-dir {root / 'features'} {FLAGS['quick']}")) == 0
     policy = paths["policy"] = trained / "policy"
     for name, missing in (("policy_no_weights", "model.safetensors"), ("policy_no_encoder", "encoder"),
                           ("policy_no_config", "config.json"),
@@ -594,7 +606,7 @@ def fill(text: str, values: dict[str, str]) -> str:
 
 def prepare(case: Case, tmp: Path, inputs: dict[str, str]) -> dict[str, str]:
     """The row's placeholders, and what its folder ``tmp`` holds before the command runs."""
-    values = {**inputs, "tmp": str(tmp), "out": str(tmp / "out")}
+    values = {**FLAGS, **inputs, "tmp": str(tmp), "out": str(tmp / "out")}
     if case.out_file:
         (tmp / "out").write_text("a file the user keeps\n")
     if case.fault == "read_only":
@@ -670,23 +682,25 @@ def test_the_table_has_enough_rows() -> None:
 
 def markdown_table(root: Path) -> str:
     """Run every row (outside pytest) and return a markdown table of what each produced."""
-    values_in = make_inputs(root / "inputs")
-    rows = ["| input | command | exit | what it said |", "|---|---|---|---|"]
+    inputs = make_inputs(root / "inputs")
+    lines = ["| input | command | exit | what it said |", "|---|---|---|---|"]
     for case in CASES:
         tmp = root / "rows" / case.id
         tmp.mkdir(parents=True)
         try:
-            got = run_case(case, prepare(case, tmp, values_in))
+            got = run_case(case, prepare(case, tmp, inputs))
         except Exception as exc:  # noqa: BLE001 - a row that fails is a row of the table
             got = Outcome(-1, "", f"TRACEBACK {type(exc).__name__}: {exc}")
-        def short(text: str) -> str:
-            return text.replace(str(root) + "/", "").replace("|", "\\|")
 
-        command = fill(case.argv, {**values_in, "tmp": str(tmp), "out": str(tmp / "out")})
-        command = re.sub(r" --(no-progress|device cpu|image-size 32|cache-dir \S+)", "", command)
-        command = command.replace(TINY_MODEL, "").replace(str(tmp) + "/", "").strip()
-        rows.append(f"| {case.damage} | `lspe-offline {short(command)}` | {got.code} | {short(got.line(case))} |")
-    return "\n".join(rows)
+        def short(text: str, tmp: Path = tmp) -> str:
+            text = text.replace(f"{tmp}/", "").replace(f"{root}/inputs/", "").replace(f"{root}/", "")
+            return text.replace("|", "\\|")
+
+        shown = {**inputs, **dict.fromkeys(FLAGS, ""), "cache": "", "tmp": str(tmp), "out": str(tmp / "out")}
+        command = " ".join(fill(case.argv, shown).replace("--cache-dir ", "").split())
+        said = short(got.line(case))
+        lines.append(f"| {case.damage} | `lspe-offline {short(command)}` | {got.code} | {said} |")
+    return "\n".join(lines)
 
 
 if __name__ == "__main__":

@@ -223,6 +223,8 @@ class BagReader:
                             channel = channels.get(item.channel_id)
                             if channel is None or (wanted is not None and channel.topic not in wanted):
                                 continue  # a channel declared only in a skipped chunk is lost with it
+                            if channel.schema_id and channel.schema_id not in schemas:
+                                continue  # as is one whose schema was
                             yield schemas.get(channel.schema_id), channel, item
             except Exception as exc:  # noqa: BLE001
                 # Any failure mid-stream means the file ends in a broken record:
@@ -296,23 +298,15 @@ class BagReader:
                 if decode and channel.topic in lazy:
                     full = self._decoder(factory, decoders, path, schema, channel)
                     if channel.id not in header_decoders:
-                        header_decoders[channel.id] = header_decoder(schema)
+                        hdec = header_decoder(schema)
+                        header_decoders[channel.id] = hdec and _checked(hdec, path, channel, schema)
                     hdec = header_decoders[channel.id]
                     if hdec is None:
                         decoded, full = full(message.data), None
                     else:
                         header = hdec(message.data).header
                 elif decode:
-                    dec = decoders.get(channel.id)
-                    if dec is None:
-                        dec = factory.decoder_for(channel.message_encoding, schema)
-                        if dec is None:
-                            raise LspeError(
-                                f"{path}: topic {channel.topic} has encoding "
-                                f"{channel.message_encoding!r}, not ROS 2 CDR"
-                            )
-                        decoders[channel.id] = dec
-                    decoded = dec(message.data)
+                    decoded = self._decoder(factory, decoders, path, schema, channel)(message.data)
                 self.report.messages += 1
                 yield BagMessage(
                     topic=channel.topic,
@@ -328,14 +322,35 @@ class BagReader:
     @staticmethod
     def _decoder(factory: DecoderFactory, decoders: dict[int, Any], path: Path,
                  schema: Schema | None, channel: Channel) -> Any:
+        """The channel's decoder, made once; it raises :class:`LspeError` on bytes that do not decode."""
         dec = decoders.get(channel.id)
         if dec is None:
-            dec = factory.decoder_for(channel.message_encoding, schema)
+            try:
+                dec = factory.decoder_for(channel.message_encoding, schema)
+            except Exception as exc:  # noqa: BLE001 - a damaged schema text fails to parse in many ways
+                raise LspeError(f"{path}: topic {channel.topic}: its schema "
+                                f"{schema.name if schema else ''!r} does not parse ({type(exc).__name__})") from None
             if dec is None:
-                raise LspeError(f"{path}: topic {channel.topic} has encoding "
-                                f"{channel.message_encoding!r}, not ROS 2 CDR")
-            decoders[channel.id] = dec
+                schema_encoding = schema.encoding if schema is not None else "none"
+                raise LspeError(f"{path}: topic {channel.topic} has encoding {channel.message_encoding!r} "
+                                f"with a {schema_encoding!r} schema, not ROS 2 CDR with a ros2msg one")
+            dec = decoders[channel.id] = _checked(dec, path, channel, schema)
         return dec
+
+
+def _checked(decode: Callable[[bytes], Any], path: Path, channel: Channel,
+             schema: Schema | None) -> Callable[[bytes], Any]:
+    """``decode``, raising :class:`LspeError` naming the file and topic where the bytes are damaged."""
+
+    def checked(data: bytes) -> Any:
+        try:
+            return decode(data)
+        except Exception as exc:  # noqa: BLE001 - CDR of damaged bytes fails in many ways
+            name = schema.name if schema is not None else "its type"
+            raise LspeError(f"{path}: a message on {channel.topic} does not decode as {name} "
+                            f"({type(exc).__name__}); the bag is damaged there") from None
+
+    return checked
 
 
 def read_summary(path: Path) -> Any:
@@ -366,7 +381,7 @@ def header_decoder(schema: Schema | None) -> Callable[[bytes], Any] | None:
 
     if schema is None or schema.encoding != SchemaEncoding.ROS2:
         return None
-    text = schema.data.decode()
+    text = schema.data.decode(errors="replace")  # a damaged schema then fails to parse, below
     top, sep, rest = text.partition("\n=")
     fields = [ln.split("#", 1)[0].split() for ln in top.splitlines()]
     fields = [f for f in fields if f]
@@ -391,10 +406,10 @@ def unread_bytes(path: Path) -> int:
     size = path.stat().st_size
     with open(path, "rb") as fh:
         reader = StreamReader(fh, emit_chunks=True, record_size_limit=size + 1)
-        good = 0
+        good = len(MCAP_MAGIC)  # bag_files checked it
         try:
             for _ in reader.records:
-                good = reader._stream.count  # noqa: SLF001 - the only public-enough byte counter
+                good = reader._stream.count  # the only public-enough byte counter
         except Exception:  # noqa: BLE001 - the broken record is where the loss starts
             pass
     return max(0, size - good)

@@ -111,4 +111,6 @@ def salvage_cut_chunk(path: Any, offset: int, schemas: dict[int, Schema], channe
             channel = channels.get(record.channel_id)
             if channel is None or (wanted is not None and channel.topic not in wanted):
                 continue
+            if channel.schema_id and channel.schema_id not in schemas:
+                continue  # its schema was in a record lost to the damage
             yield schemas.get(channel.schema_id), channel, record
