@@ -152,7 +152,7 @@ CASES: list[Case] = [
             "convert {stamps_back} --out {out} {convert}",
             r"episode 1: header stamps step back 1.\d+ s on " + CAMERA_TOPIC),
     warning("clock-jump", "a clock jump of 3 hours mid-run", "convert {clock_jump} --out {out} {convert}",
-            r"episode 1: no camera image for 3.0 h \(a clock jump\?\)"),
+            r"episode 1: no camera image for 3.0 h \(a camera dropout, or a clock jump\)"),
     warning("zero-length", "an episode with no messages between its markers",
             "convert {zero_length} --out {out} {convert}",
             r"1 episode\(s\) with no messages between their markers skipped"),
@@ -294,7 +294,7 @@ def recording(runs: int = 3, steps: int = 20, gap_s: float = 3.0, markers: bool 
                          odometry(t, 0.4 * s, 0.2 * s, 0.4, 0.2)))
         for i, t in enumerate(range(t0 + 5_000_000, end + 1, NS // 15)):
             rows.append((t + 3_000_000, CAMERA_COMPRESSED, "sensor_msgs/msg/CompressedImage",
-                         {"header": header(t, "camera"), "format": "jpeg", "data": jpeg(20 + 7 * i)}))
+                         {"header": header(t, "camera"), "format": "jpeg", "data": jpeg(20 + 7 * i % 230)}))
         t0 = end + int(gap_s * NS)
     return rows
 

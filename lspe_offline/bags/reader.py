@@ -328,8 +328,9 @@ class BagReader:
             try:
                 dec = factory.decoder_for(channel.message_encoding, schema)
             except Exception as exc:  # noqa: BLE001 - a damaged schema text fails to parse in many ways
-                raise LspeError(f"{path}: topic {channel.topic}: its schema "
-                                f"{schema.name if schema else ''!r} does not parse ({type(exc).__name__})") from None
+                name = schema.name if schema is not None else ""
+                raise LspeError(f"{path}: topic {channel.topic}: its schema {name!r} does not parse "
+                                f"({type(exc).__name__})") from None
             if dec is None:
                 schema_encoding = schema.encoding if schema is not None else "none"
                 raise LspeError(f"{path}: topic {channel.topic} has encoding {channel.message_encoding!r} "

@@ -52,8 +52,8 @@ def frame_grid(lo_ns: int, hi_ns: int, fps: int, phase_ns: int | None = None,
     if spans is None:
         index = np.arange(n)
     else:
-        parts = [np.arange(max(0, math.ceil((a - t0) / period)), min(n - 1, math.floor((b - t0) / period)) + 1)
-                 for a, b in spans]
+        parts = [np.arange(max(0, math.ceil((a - t0) / period)),
+                           min(n - 1, math.floor((b - t0) / period)) + 1) for a, b in spans]
         index = np.unique(np.concatenate(parts)) if parts else np.zeros(0, dtype=np.int64)
     return (t0 + np.round(index * period)).astype(np.int64)
 

@@ -786,9 +786,9 @@ def _convert_bag(ds: Any, path: Path, roles: dict[str, str], split: str, cfg: Co
             if ep is not None:
                 nonfinite += ep.nonfinite_samples
                 if ep.longest_silence_ns > cfg.gap_s * NS:
-                    warnings.append(f"{path}: episode {buf.index_in_bag}: no camera image for "
-                                    f"{_duration(ep.longest_silence_ns)} (a clock jump?); its frames there "
-                                    f"are dropped")
+                    silence = _duration(ep.longest_silence_ns)
+                    warnings.append(f"{path}: episode {buf.index_in_bag}: no camera image for {silence} "
+                                    f"(a camera dropout, or a clock jump); its frames there are dropped")
             if ep is None or len(ep) < cfg.min_episode_frames:
                 report.episodes_skipped += 1
                 if ep is not None:
