@@ -221,21 +221,24 @@ def test_graph_policy_acts_through_its_planner(graph_policy):
     assert result["return_decomposition"]["goal_share"] > 0
 
 
+def _run_exported(path, inputs) -> list[np.ndarray]:
+    """(actions, next memory) of an exported file: ONNX Runtime for .onnx, else TorchScript."""
+    if path.suffix == ".onnx":
+        import onnxruntime as ort
+
+        session = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+        return session.run(None, dict(zip(["image", "goal", "state", "command", "memory"], inputs)))
+    with torch.inference_mode():
+        return [o.numpy() for o in torch.jit.load(str(path))(*(torch.from_numpy(a) for a in inputs))]
+
+
 @pytest.mark.parametrize("name", ["graph.pt", "graph.onnx"])
 def test_graph_policy_exports_as_one_file_equal_to_policy_act(graph_policy, tmp_path, name):
     _root, cfg, _, _ = graph_policy
     info = export_policy(cfg.out / "policy", tmp_path / name)
     assert info["max_abs_diff"] <= 1e-5
     inputs = _hundred_inputs()
-    if name.endswith(".onnx"):
-        import onnxruntime as ort
-
-        session = ort.InferenceSession(str(tmp_path / name), providers=["CPUExecutionProvider"])
-        exported = session.run(None, dict(zip(["image", "goal", "state", "command", "memory"], inputs)))
-    else:
-        with torch.inference_mode():
-            exported = [o.numpy() for o in
-                        torch.jit.load(str(tmp_path / name))(*(torch.from_numpy(a) for a in inputs))]
+    exported = _run_exported(tmp_path / name, inputs)
     want = _one_by_one(cfg.out / "policy", inputs)
     assert info["tracks"] and not np.array_equal(want[1], inputs[4])  # the planner's memory moved
     for got, expected in zip(exported, want, strict=True):
@@ -311,15 +314,7 @@ def test_export_for_a_camera_takes_its_frames_as_they_come(graph_policy, tmp_pat
     assert info["camera"] == {"height": 480, "width": 640, "fit": "crop"} and info["max_abs_diff"] <= 1e-5
     frames = np.stack([_camera_frame(480, 640, seed=s) for s in range(3)])
     inputs = (frames, data.goal[:3], data.state[:3], data.action[:3], np.zeros((3, MEMORY_DIM), np.float32))
-    if name.endswith(".onnx"):
-        import onnxruntime as ort
-
-        session = ort.InferenceSession(str(tmp_path / name), providers=["CPUExecutionProvider"])
-        exported = session.run(None, dict(zip(["image", "goal", "state", "command", "memory"], inputs)))
-    else:
-        with torch.inference_mode():
-            exported = [o.numpy() for o in
-                        torch.jit.load(str(tmp_path / name))(*(torch.from_numpy(a) for a in inputs))]
+    exported = _run_exported(tmp_path / name, inputs)
     want = Policy.load(cfg.out / "policy").step_batch(*inputs)
     for got, expected in zip(exported, want, strict=True):
         np.testing.assert_allclose(got, expected, atol=1e-5, rtol=0)
