@@ -493,9 +493,12 @@ def make_inputs(root: Path) -> dict[str, str]:
     from lspe_offline_cli.main import main
 
     trained = root / "trained"
-    assert main(shlex.split(f"-q train-policy --data {ds} --checkpoint {ckpt} --cache-dir {paths['cache']} "
-                            f"--out {trained} --steps 2 --batch-size 8 --hidden-dim 16 --num-samples 2 "
-                            f"--ddim-steps 2 --feature-cache-dir {root / 'features'} {FLAGS['quick']}")) == 0
+    with contextlib.redirect_stdout(io.StringIO()):
+        code = main(shlex.split(f"-q train-policy --data {ds} --checkpoint {ckpt} "
+                                f"--cache-dir {paths['cache']} --out {trained} --steps 2 --batch-size 8 "
+                                f"--hidden-dim 16 --num-samples 2 "
+                                f"--ddim-steps 2 --feature-cache-dir {root / 'features'} {FLAGS['quick']}"))
+    assert code == 0
     policy = paths["policy"] = trained / "policy"
     for name, missing in (("policy_no_weights", "model.safetensors"), ("policy_no_encoder", "encoder"),
                           ("policy_no_config", "config.json"),
