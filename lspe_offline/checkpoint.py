@@ -13,11 +13,16 @@ step to continue from.
 from __future__ import annotations
 
 import contextlib
+import ctypes
 import errno
+import hashlib
 import json
 import os
+import re
 import shutil
 import signal
+import socket
+import sys
 import threading
 import uuid
 from collections.abc import Callable, Iterator
@@ -42,19 +47,23 @@ def atomic_path(final: str | Path, *, overwrite: bool = True) -> Iterator[Path]:
     yielded path. On an exception the temporary is removed and ``final`` is left
     as it was; a write that fails (a full disk, a read-only folder) is said as
     an :class:`LspeError` naming ``final``.
+
+    ``kill -9`` at any moment leaves ``final`` whole, old or new: a file is
+    replaced by one rename, a folder swapped with its replacement in one step
+    (:func:`_exchange`). What a killed writer left beside ``final`` (its
+    temporary, named with its process) is cleared by the next write of
+    ``final`` (:func:`recover`).
     """
     final = Path(final)
-    tmp = final.parent / f".{final.name}.tmp-{uuid.uuid4().hex[:8]}"
+    tmp = temporary_path(final, "tmp")
     try:
         final.parent.mkdir(parents=True, exist_ok=True)
+        recover(final)
         yield tmp
-        if final.exists():
+        if final.exists() or final.is_symlink():
             if not overwrite:
                 raise LspeError(f"{final}: already exists")
-            old = final.parent / f".{final.name}.old-{uuid.uuid4().hex[:8]}"
-            os.replace(final, old)
-            os.replace(tmp, final)
-            _remove(old)
+            _replace(tmp, final)
         else:
             os.replace(tmp, final)
     except OSError as exc:
@@ -65,6 +74,93 @@ def atomic_path(final: str | Path, *, overwrite: bool = True) -> Iterator[Path]:
     except BaseException:
         _remove(tmp)
         raise
+
+
+#: A temporary beside ``final``: ``.<final>.tmp-<random>-<pid>-<host>`` (``old``: the previous
+#: ``final``, set aside where folders cannot be swapped in one step). The writer's process and host
+#: say whether a leftover's writer is gone.
+_TEMPORARY = re.compile(r"\.(?P<name>.+)\.(?P<kind>tmp|old)-[0-9a-f]{8}-(?P<pid>\d+)-(?P<host>[0-9a-f]{8})")
+
+
+def _host() -> str:
+    return hashlib.sha1(socket.gethostname().encode()).hexdigest()[:8]
+
+
+def temporary_path(final: str | Path, kind: str = "tmp") -> Path:
+    """A new temporary name beside ``final`` that :func:`recover` clears once its writer is gone."""
+    final = Path(final)
+    return final.parent / f".{final.name}.{kind}-{uuid.uuid4().hex[:8]}-{os.getpid()}-{_host()}"
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except OSError:  # another user's process: alive
+        return True
+    return True
+
+
+def recover(final: str | Path) -> None:
+    """Clear what writers of ``final`` killed mid-write left beside it (their temporaries).
+
+    Where a folder swap took two renames (no one-step exchange) and the writer
+    died between them, ``final`` is missing and its previous version lies
+    aside: that, the last whole one, is put back. Leftovers of a live writer,
+    or of another host's, are left alone.
+    """
+    final = Path(final)
+    host, leftovers = _host(), []
+    try:
+        with os.scandir(final.parent) as entries:
+            for entry in entries:
+                match = _TEMPORARY.fullmatch(entry.name)
+                if (match and match["name"] == final.name and match["host"] == host
+                        and not _alive(int(match["pid"]))):
+                    leftovers.append((match["kind"] != "old", final.parent / entry.name))
+    except FileNotFoundError:
+        return
+    for is_tmp, path in sorted(leftovers):  # the set-aside final first
+        if not is_tmp and not (final.exists() or final.is_symlink()):
+            os.replace(path, final)
+        else:
+            _remove(path)
+
+
+def _replace(tmp: Path, final: Path) -> None:
+    """Put ``tmp`` where ``final`` is, so that ``final`` is whole at every moment where the system allows."""
+    if not tmp.is_dir() and not final.is_dir():
+        os.replace(tmp, final)  # one rename replaces a file
+    elif _exchange(tmp, final):
+        _remove(tmp)  # now the previous final
+    else:
+        old = temporary_path(final, "old")
+        os.replace(final, old)  # a kill here leaves ``old`` for recover() to put back
+        os.replace(tmp, final)
+        _remove(old)
+
+
+#: renameat2(2)'s flag that swaps two existing paths in one step (Linux 3.15).
+_RENAME_EXCHANGE = 2
+_AT_FDCWD = -100
+
+
+def _exchange(a: Path, b: Path) -> bool:
+    """Swap ``a`` and ``b`` atomically (Linux ``renameat2``); False where the system or file system
+    cannot, so that the caller falls back to two renames."""
+    if not sys.platform.startswith("linux"):
+        return False
+    renameat2 = getattr(ctypes.CDLL(None, use_errno=True), "renameat2", None)
+    if renameat2 is None:
+        return False
+    renameat2.argtypes = [ctypes.c_int, ctypes.c_char_p, ctypes.c_int, ctypes.c_char_p, ctypes.c_uint]
+    if renameat2(_AT_FDCWD, os.fsencode(a), _AT_FDCWD, os.fsencode(b), _RENAME_EXCHANGE) == 0:
+        return True
+    code = ctypes.get_errno()
+    if code in (errno.ENOSYS, errno.EINVAL, errno.ENOTSUP, errno.EOPNOTSUPP):
+        return False
+    raise OSError(code, os.strerror(code), os.fspath(b))
 
 
 #: Errors that only a write gives, whatever file they name (C writers such as Arrow's name none).

@@ -21,6 +21,7 @@ import dataclasses
 import inspect
 import json
 import logging
+import os
 import re
 import textwrap
 import types
@@ -30,6 +31,7 @@ from typing import Any, TypeVar
 
 import yaml
 
+from lspe_offline.checkpoint import recover, temporary_path
 from lspe_offline.errors import LspeError
 
 log = logging.getLogger(__name__)
@@ -285,12 +287,15 @@ def save_config(cfg: Any, out_dir: str | Path, filename: str = CONFIG_FILENAME) 
     out_dir = Path(out_dir)
     path = out_dir / filename
     made = not out_dir.exists()
+    tmp = temporary_path(path)
     try:
         out_dir.mkdir(parents=True, exist_ok=True)
-        path.write_text(yaml.safe_dump(to_dict(cfg), sort_keys=False))
+        recover(path)
+        tmp.write_text(yaml.safe_dump(to_dict(cfg), sort_keys=False))
+        os.replace(tmp, path)  # kill -9 mid-write leaves the previous file whole, never half of one
     except OSError as exc:
         with contextlib.suppress(OSError):
-            path.unlink(missing_ok=True)
+            tmp.unlink(missing_ok=True)
             if made:
                 out_dir.rmdir()
         raise LspeError(f"{out_dir}: cannot write {filename} ({exc.strerror or exc})") from None

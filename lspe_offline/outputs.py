@@ -76,8 +76,8 @@ def prepare_output(path: str | Path, spec: OutputSpec, *, overwrite: bool = Fals
     if not path.is_dir():
         raise LspeError(f"{path}: is a file; {spec.verb} --out names a folder")
     entries = sorted(p.name for p in path.iterdir())
-    if not entries:
-        return path
+    if all(_temporary(name) for name in entries):
+        return path  # empty, or only what a killed write left (the verb's next write clears it)
     ours = written_by(path, spec)
     if (resume or spec.resumable) and ours and not overwrite:
         return path
@@ -133,7 +133,11 @@ def _prepare_file(path: Path, spec: OutputSpec, overwrite: bool) -> Path:
 
 
 def _known(name: str, spec: OutputSpec) -> bool:
-    return any(fnmatch.fnmatchcase(name, pattern) for pattern in spec.known + TEMPORARIES)
+    return _temporary(name) or any(fnmatch.fnmatchcase(name, pattern) for pattern in spec.known)
+
+
+def _temporary(name: str) -> bool:
+    return any(fnmatch.fnmatchcase(name, pattern) for pattern in TEMPORARIES)
 
 
 def _delete(path: Path) -> None:

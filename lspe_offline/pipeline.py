@@ -380,6 +380,10 @@ def method_steps(cfg: PipelineConfig, root: Path, method_name: str, dataset: Pat
                 train_cfg, steps=n, save_every=n, log_every=max(1, min(500, n)), resume=resumable))
             with atomic_path(kept) as tmp:
                 shutil.copytree(folder / "policy", tmp)
+        if not result and (folder / "metrics.json").is_file():
+            # Every stage was kept before a kill stopped the run short of done.json: the last
+            # stage's metrics are on disk.
+            result = read_json(folder / "metrics.json")
         return {"stages": stages, "updates_per_second": result.get("updates_per_second"),
                 "start_value_last": result.get("start_value_last"),
                 "return_decomposition": result.get("return_decomposition")}

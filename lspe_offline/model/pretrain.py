@@ -59,6 +59,7 @@ from lspe_offline.checkpoint import (
     load_pretrained,
     load_training_state,
     read_json,
+    recover,
     write_json,
 )
 from lspe_offline.config import apply_threads, resolve_device, save_config, to_dict
@@ -301,6 +302,8 @@ def pretrain(cfg: PretrainConfig) -> PretrainResult:
     generator = torch.Generator().manual_seed(cfg.seed + 1)
     step, history = 0, []
 
+    if cfg.resume:
+        recover(ckpt)  # what a kill -9 mid-save left beside the checkpoint
     if cfg.resume and (ckpt / TRAINING_STATE).is_file():
         _check_resume(ckpt, model_cfg, summary)
         _, tensors = load_pretrained(ckpt)

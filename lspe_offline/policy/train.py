@@ -524,6 +524,8 @@ def train_policy(cfg: PolicyTrainConfig, dataset=None, model=None) -> dict[str, 
     step, history = 0, []
     ckpt_dir = out / "checkpoint"
     if cfg.resume:
+        ckpt.recover(ckpt_dir)  # what a kill -9 mid-save left beside the checkpoint
+    if cfg.resume and (ckpt_dir / ckpt.TRAINING_STATE).is_file():
         _, tensors = ckpt.load_pretrained(ckpt_dir)
         state = ckpt.load_training_state(ckpt_dir)
         algo.load_state_dict(tensors)
@@ -531,6 +533,8 @@ def train_policy(cfg: PolicyTrainConfig, dataset=None, model=None) -> dict[str, 
         generator.set_state(state["generator"])
         torch.set_rng_state(state["torch_rng"])
         step, history = state["step"], state["history"]
+    elif cfg.resume:  # killed before its first checkpoint: nothing to continue, as pretrain says
+        log.warning("--resume: no checkpoint in %s yet, starting from update 0", ckpt_dir)
 
     def start_value() -> float:
         return float(algo.value(data.start_observations).mean())
