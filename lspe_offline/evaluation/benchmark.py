@@ -22,11 +22,15 @@ seed's number is itself a mean over ``eval_episodes`` held-out layouts.
 
 from __future__ import annotations
 
+import ctypes
 import dataclasses
 import datetime as _dt
 import logging
+import os
 import platform
 import shutil
+import signal
+import sys
 import time
 from pathlib import Path
 from typing import Any
@@ -349,6 +353,18 @@ def _job_rows(cfg: BenchmarkConfig, job: tuple[str, str, int, float | None]) -> 
     return rows
 
 
+_PR_SET_PDEATHSIG = 1
+
+
+def _follow_parent(parent: int) -> None:
+    """A worker's start: die with the benchmark process. After a kill -9 of the benchmark an orphan
+    would go on writing the steps of its job while a rerun redoes them (Linux: ``PR_SET_PDEATHSIG``)."""
+    if sys.platform.startswith("linux"):
+        ctypes.CDLL(None, use_errno=True).prctl(_PR_SET_PDEATHSIG, signal.SIGKILL)
+    if os.getppid() != parent:  # the benchmark died before the line above
+        os._exit(1)
+
+
 def _runs_for(cfg: BenchmarkConfig, minutes: float) -> int:
     """Recording runs of a data-curve point: ``minutes`` of runs of ``max_run_seconds`` (goal runs end
     early, so the driving actually recorded is less; results record it)."""
@@ -387,7 +403,8 @@ def run_benchmark(cfg: BenchmarkConfig, command: str = "lspe-offline benchmark")
         from concurrent.futures import ProcessPoolExecutor, as_completed
 
         # spawn: each worker opens its own GL context and sets its own torch threads.
-        with ProcessPoolExecutor(cfg.workers, mp_context=multiprocessing.get_context("spawn")) as pool:
+        with ProcessPoolExecutor(cfg.workers, mp_context=multiprocessing.get_context("spawn"),
+                                 initializer=_follow_parent, initargs=(os.getpid(),)) as pool:
             futures = {pool.submit(_job_rows, cfg, job): job for job in jobs}
             for k, future in enumerate(as_completed(futures)):
                 job = futures[future]
