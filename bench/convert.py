@@ -9,9 +9,13 @@ Prints, in one run on the same bag:
   to it;
 - seconds per GB of bag (target < 60);
 - peak RSS of converting a bag and one twice as long, each in its own process
-  (target: flat, ratio <= 1.3), since memory is bounded by one episode.
+  (target: flat, ratio <= 1.3), since memory is bounded by one episode;
+- the speed-up of ``--workers 2`` over one process on 4 bags of ``--seconds``
+  each (target >= 1.5 on 2 cores), in one process after a warm-up that also
+  starts datatrove's forkserver: the forkserver's start (its imports of torch
+  and LeRobot, once per process) is reported apart, as the imports are.
 
-Usage: ``python bench/convert.py [--seconds 60] [--episode-s 30]``.
+Usage: ``python bench/convert.py [--seconds 60] [--episode-s 30] [--workers-only]``.
 """
 
 from __future__ import annotations
@@ -101,6 +105,32 @@ def child_convert(bag: Path, out: Path) -> dict:
             "import_rss_mb": base_rss / 1024}
 
 
+def child_workers(bags: Path, out: Path) -> dict:
+    """Seconds of converting the bags in ``bags`` in one process, then with 2 workers (each after a
+    warm-up of its own kind: LeRobot's first-use costs, datatrove's forkserver)."""
+    from lspe_offline.data.convert import ConvertConfig, convert
+
+    paths = sorted(bags.glob("*.mcap"))
+    warm = out.parent / "warmup_bags"
+    warm.mkdir(parents=True, exist_ok=True)
+    for i in range(2):
+        write_go2_bag(warm / f"w{i}.mcap", 3.0, 3.0, seed=10 + i)
+    convert(warm, out.parent / "warmup_w1", ConvertConfig(progress=False))
+    t = time.perf_counter()
+    convert(warm, out.parent / "warmup_w2", ConvertConfig(progress=False, workers=2))
+    startup_s = time.perf_counter() - t
+    t = time.perf_counter()
+    one = convert(paths, out / "workers1", ConvertConfig(progress=False))
+    t1 = time.perf_counter() - t
+    t = time.perf_counter()
+    two = convert(paths, out / "workers2", ConvertConfig(progress=False, workers=2))
+    t2 = time.perf_counter() - t
+    if (one.episodes, one.frames) != (two.episodes, two.frames):
+        raise SystemExit(f"2 workers made {two.episodes} episodes, {two.frames} frames; one process "
+                         f"{one.episodes}, {one.frames}")
+    return {"frames": one.frames, "workers1_s": t1, "workers2_s": t2, "first_workers2_s": startup_s}
+
+
 def child_raw(bag: Path, out: Path, threads: int = 1) -> dict:
     """The same work with nothing else: read, decode + resize the frames convert uses, encode.
 
@@ -180,15 +210,34 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seconds", type=float, default=60.0, help="length of the smaller bag")
     parser.add_argument("--episode-s", type=float, default=30.0)
+    parser.add_argument("--workers-only", action="store_true", help="only the --workers 2 speed-up")
     parser.add_argument("--child", nargs=3, metavar=("KIND", "BAG", "OUT"), help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.child:
         kind, bag, out = args.child
         if kind == "convert":
             result = child_convert(Path(bag), Path(out))
+        elif kind == "workers":
+            result = child_workers(Path(bag), Path(out))
         else:  # raw or raw-parallel: the JPEG pool convert itself uses
             result = child_raw(Path(bag), Path(out), JPEG_THREADS if kind == "raw-parallel" else 1)
         print(json.dumps(result))
+        return
+    def line(name: str, value: float, target: str, ok: bool) -> None:
+        print(f"RESULT {name} value={value:.3g} target={target} {'ok' if ok else 'short'}")
+
+    with tempfile.TemporaryDirectory(prefix="bench_convert_") as tmp:
+        tmp = Path(tmp)
+        fleet = tmp / "fleet"
+        fleet.mkdir()
+        for i in range(4):
+            write_go2_bag(fleet / f"go2_{i}.mcap", args.seconds, args.episode_s, seed=20 + i)
+        workers = run_child("workers", fleet, tmp / "workers")
+        print(f"workers: {workers}")
+    speedup = workers["workers1_s"] / workers["workers2_s"]
+    line("convert_workers2_speedup", speedup, ">=1.5", speedup >= 1.5)
+    line("convert_workers2_first_call_s", workers["first_workers2_s"], "-", True)
+    if args.workers_only:
         return
     with tempfile.TemporaryDirectory(prefix="bench_convert_") as tmp:
         tmp = Path(tmp)
@@ -212,9 +261,6 @@ def main() -> None:
     ratio_par = fps / raw_par_fps
     s_per_gb = conv_large["seconds"] / (size_large / 1e9)
     rss_ratio = conv_large["peak_rss_mb"] / conv_small["peak_rss_mb"]
-
-    def line(name: str, value: float, target: str, ok: bool) -> None:
-        print(f"RESULT {name} value={value:.3g} target={target} {'ok' if ok else 'short'}")
 
     line("convert_fps", fps, "-", True)
     line("raw_limit_fps", raw_fps, "-", True)

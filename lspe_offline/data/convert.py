@@ -23,6 +23,10 @@ Everything is written into a temporary sibling of ``out`` and moved into place
 at the end, so a failure leaves nothing half-written. The resolved config and a
 conversion report (frames, drops, worst alignment error, per-episode lengths,
 source fingerprints) are saved in ``meta/`` beside LeRobot's own metadata.
+
+Many bags at once: ``--workers N`` (or a cluster ``--executor``) cuts the bags
+into contiguous shards that this same path converts side by side, each into a
+dataset of its own, merged in order at the end (:mod:`lspe_offline.data.shards`).
 """
 
 from __future__ import annotations
@@ -35,11 +39,11 @@ import os
 import queue
 import threading
 import time
-from concurrent.futures import Executor, Future, ThreadPoolExecutor
 from collections.abc import Iterator, Sequence
+from concurrent.futures import Executor, Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, Literal, NamedTuple
 
 import cv2
 import numpy as np
@@ -60,8 +64,6 @@ log = logging.getLogger(__name__)
 
 REPORT_FILE = "meta/lspe_conversion.json"
 CONFIG_FILE = "meta/lspe_convert_config.yaml"
-#: A dataset folder is convert's own when it carries the conversion report, and holds LeRobot's folders.
-OUTPUT = OutputSpec("convert", marker=REPORT_FILE, known=("meta", "data", "videos", "images"), atomic=True)
 #: A dataset folder is convert's own when it carries the conversion report, and holds LeRobot's folders.
 OUTPUT = OutputSpec("convert", marker=REPORT_FILE, known=("meta", "data", "videos", "images"), atomic=True)
 NS = align.NS
@@ -113,6 +115,27 @@ class ConvertConfig:
     """Replace an existing output folder that convert wrote (any other folder is refused)."""
     progress: bool = True
     """Show a tqdm progress bar."""
+    workers: int = 1
+    """Processes converting shards of the bags at once; 1 converts in this process. More cut the bags
+    into contiguous shards that datatrove converts side by side and LeRobot's aggregate_datasets merges
+    (lspe_offline.data.shards): the same dataset as one process. With slurm or ray: the most shard jobs
+    running at once, when more than 1."""
+    shards: int = 0
+    """Shard jobs the bags are cut into, in order (at most one per bag); 0: one per worker with the
+    local executor, one per bag with slurm or ray."""
+    executor: Literal["local", "slurm", "ray"] = "local"
+    """Who runs the shard jobs: local (this machine, --workers processes), slurm (sbatch from a login
+    node: the shards as an array job, the merge as a job after them) or ray (a running Ray cluster)."""
+    staging: Path | None = None
+    """Folder of the shard datasets and datatrove's logs and completions (default: .NAME.staging beside
+    --out; on a cluster, a shared filesystem). Kept after a failure: a rerun converts only the shards
+    that did not finish."""
+    keep_staging: bool = False
+    """Keep the shard datasets in the staging folder after a successful merge."""
+    slurm_partition: str = ""
+    """Slurm partition of the shard and merge jobs (executor slurm)."""
+    slurm_time: str = "04:00:00"
+    """Slurm time limit of one shard job (executor slurm)."""
 
 
 @dataclass
@@ -243,6 +266,11 @@ class ImageDecoder:
         """Compressed images that would not decode (counted across threads, under a lock)."""
         self._lock = threading.Lock()
         self._reduce_flag: int | None = None
+
+    def start_bag(self) -> None:
+        """Forget the JPEG scale: each bag's camera settles its own (a fleet's bags come from several
+        cameras), so a bag converts the same whichever bags come before it, in one process or a shard."""
+        self._reduce_flag = None
 
     def __call__(self, msg: Any, topic: str) -> np.ndarray | None:
         if hasattr(msg, "format"):
@@ -629,23 +657,26 @@ def _message_total(reader: BagReader, topics: list[str]) -> int | None:
     return total
 
 
-def convert(bags: Sequence[str | Path] | str | Path, out: str | Path | None = None,
-            cfg: ConvertConfig | None = None) -> ConvertReport:
-    """Convert bags into one LeRobot v3 dataset at ``out``; returns what was made and lost."""
-    cfg = cfg or ConvertConfig()
-    out = Path(out if out is not None else (cfg.out or ""))
-    if not str(out) or out == Path("."):
-        raise LspeError("convert needs an output folder (--out DIR)")
-    cfg = dataclasses.replace(cfg, out=out)
-    prepare_output(out, OUTPUT, overwrite=cfg.overwrite)
+class BagPlan(NamedTuple):
+    """One input bag with its topics resolved: what a conversion (or one shard of it) reads."""
+
+    path: Path
+    roles: dict[str, str]
+    split: str
+
+
+def check_config(cfg: ConvertConfig) -> None:
+    """Raise :class:`LspeError` naming the first field that cannot work."""
     if cfg.fps <= 0 or cfg.image_size <= 0:
         raise LspeError(f"fps and image_size must be positive (got {cfg.fps}, {cfg.image_size})")
     if cfg.image_fit not in IMAGE_FITS:
         raise LspeError(f"config field 'image_fit': one of {', '.join(IMAGE_FITS)}, got {cfg.image_fit!r}")
-    sources = expand_inputs(bags if not isinstance(bags, (str, Path)) else [bags])
-    topic_map = TopicMap.load(cfg.topic_map)
+    if cfg.workers < 1 or cfg.shards < 0:
+        raise LspeError(f"workers must be >= 1 and shards >= 0 (got {cfg.workers}, {cfg.shards})")
 
-    # Resolve every bag's topics before writing anything: a missing topic fails fast.
+
+def plan_bags(sources: Sequence[Path], topic_map: TopicMap, cfg: ConvertConfig) -> list[BagPlan]:
+    """Resolve every bag's topics before writing anything: a missing topic fails fast."""
     plans = []
     for path in sources:
         reader = BagReader(path)
@@ -657,20 +688,63 @@ def convert(bags: Sequence[str | Path] | str | Path, out: str | Path | None = No
         split = cfg.split
         if split == "auto":
             split = "marker" if "episode" in roles else "gap"
-        plans.append((path, roles, split))
+        plans.append(BagPlan(path, roles, split))
+    return plans
+
+
+def convert(bags: Sequence[str | Path] | str | Path, out: str | Path | None = None,
+            cfg: ConvertConfig | None = None) -> ConvertReport:
+    """Convert bags into one LeRobot v3 dataset at ``out``; returns what was made and lost.
+
+    With ``cfg.workers`` > 1 or a cluster ``cfg.executor``, shards of the bags
+    are converted by datatrove and merged (:mod:`lspe_offline.data.shards`).
+    """
+    cfg = cfg or ConvertConfig()
+    out = Path(out if out is not None else (cfg.out or ""))
+    if not str(out) or out == Path("."):
+        raise LspeError("convert needs an output folder (--out DIR)")
+    cfg = dataclasses.replace(cfg, out=out)
+    prepare_output(out, OUTPUT, overwrite=cfg.overwrite)
+    check_config(cfg)
+    sources = expand_inputs(bags if not isinstance(bags, (str, Path)) else [bags])
+    topic_map = TopicMap.load(cfg.topic_map)
+    plans = plan_bags(sources, topic_map, cfg)
+    if cfg.workers > 1 or cfg.executor != "local":
+        from lspe_offline.data.shards import convert_in_shards
+
+        return convert_in_shards(plans, out, cfg, topic_map.robot_type)
 
     started = time.perf_counter()
-    report = ConvertReport(out=str(out), sources=[bag_fingerprint(p) for p in sources])
-    decoder = ImageDecoder(cfg.image_size, cfg.fast_jpeg, cfg.image_fit)
-    errors_ms: list[np.ndarray] = []
+    with atomic_path(out) as tmp:  # prepare_output allowed it
+        report, decoder = write_dataset(plans, tmp, cfg, topic_map.robot_type)
+        if report.episodes == 0:
+            raise no_episode_error(plans, cfg, decoder.undecodable)
+        report.out = str(out)
+        report.seconds = time.perf_counter() - started
+        save_report(tmp, cfg, report)
+    log.debug("%s", report.format())  # debug: the command line prints the report itself
+    return report
+
+
+def write_dataset(plans: Sequence[BagPlan], root: Path, cfg: ConvertConfig, robot_type: str | None,
+                  ) -> tuple[ConvertReport, ImageDecoder]:
+    """Convert ``plans``' bags, in order, into a new LeRobot dataset at ``root`` (which must not exist).
+
+    Returns the report (``out`` and ``seconds`` left to the caller) and the
+    image decoder, which counted the camera images that would not decode. A
+    dataset of no episode is left for the caller to refuse.
+    """
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
+    report = ConvertReport(out=str(root), sources=[bag_fingerprint(plan.path) for plan in plans])
+    decoder = ImageDecoder(cfg.image_size, cfg.fast_jpeg, cfg.image_fit)
+    errors_ms: list[np.ndarray] = []
     pool = ThreadPoolExecutor(max_workers=max(1, min(4, os.cpu_count() or 1)),
                               thread_name_prefix="lspe-jpeg")
-    with pool, _lerobot_writer_settings(), atomic_path(out) as tmp:  # prepare_output allowed it
+    with pool, _lerobot_writer_settings():
         ds = LeRobotDataset.create(
             repo_id=cfg.repo_id, fps=cfg.fps, features=dataset_features(cfg.image_size),
-            root=tmp, robot_type=topic_map.robot_type, use_videos=True,
+            root=root, robot_type=robot_type, use_videos=True,
             video_backend="pyav", streaming_encoding=True,
             # LeRobot drops a frame whose put waits 0.1 s on a full queue: on a busy machine
             # the encoder may lag, so the queue holds a whole episode (already in memory).
@@ -685,22 +759,26 @@ def convert(bags: Sequence[str | Path] | str | Path, out: str | Path | None = No
             raise
         finally:
             ds.finalize()
-        if report.episodes == 0:
-            cameras = ", ".join(sorted({roles["camera"] for _, roles, _ in plans}))
-            undecodable = (f"; {decoder.undecodable} camera images on {cameras} would not decode"
-                           if decoder.undecodable else "")
-            cut = "".join(BagReader(p).cut_note() for p in sources)
-            raise LspeError(f"{', '.join(map(str, sources))}: no episode with at least "
-                            f"{cfg.min_episode_frames} aligned frames{undecodable}{cut}")
-        if errors_ms:
-            all_err = np.concatenate(errors_ms)
-            report.mean_align_error_ms = float(all_err.mean())
-        report.images = image_summary(cfg, decoder.camera_sizes)
-        report.seconds = time.perf_counter() - started
-        save_config(cfg, tmp / Path(CONFIG_FILE).parent, Path(CONFIG_FILE).name)
-        write_json(tmp / REPORT_FILE, {"config": to_dict(cfg), **report.to_dict()})
-    log.debug("%s", report.format())  # debug: the command line prints the report itself
-    return report
+    if errors_ms:
+        all_err = np.concatenate(errors_ms)
+        report.mean_align_error_ms = float(all_err.mean())
+    report.images = image_summary(cfg, decoder.camera_sizes)
+    return report, decoder
+
+
+def no_episode_error(plans: Sequence[BagPlan], cfg: ConvertConfig, undecodable: int) -> LspeError:
+    """The error of a conversion that aligned no episode long enough, with what may explain it."""
+    cameras = ", ".join(sorted({plan.roles["camera"] for plan in plans}))
+    why = f"; {undecodable} camera images on {cameras} would not decode" if undecodable else ""
+    cut = "".join(BagReader(plan.path).cut_note() for plan in plans)
+    return LspeError(f"{', '.join(str(plan.path) for plan in plans)}: no episode with at least "
+                     f"{cfg.min_episode_frames} aligned frames{why}{cut}")
+
+
+def save_report(root: Path, cfg: ConvertConfig, report: ConvertReport) -> None:
+    """The resolved config and the conversion report, in the dataset's ``meta/``."""
+    save_config(cfg, root / Path(CONFIG_FILE).parent, Path(CONFIG_FILE).name)
+    write_json(root / REPORT_FILE, {"config": to_dict(cfg), **report.to_dict()})
 
 
 def _duration(ns: int) -> str:
@@ -765,6 +843,7 @@ def _convert_bag(ds: Any, path: Path, roles: dict[str, str], split: str, cfg: Co
     warnings: list[str] = []
     nonfinite = 0
     undecodable = decoder.undecodable
+    decoder.start_bag()
     sizes_before, decoder.camera_sizes = decoder.camera_sizes, set()  # this bag's sizes, merged below
     # Camera and odometry are read with their header alone decoded; the rest on demand.
     lazy = [roles[r] for r in ("camera", "odometry") if r in roles]
