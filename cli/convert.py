@@ -12,12 +12,18 @@ from lspe_offline.errors import LspeError
 
 HELP = ("convert MCAP bags (files, ros2 bag directories, or folders of them) into a LeRobot v3 dataset, "
         "aligned at a fixed fps, split into episodes, with rewards")
+DESCRIPTION = (HELP + ". Many bags: --workers N converts contiguous shards of them in N processes "
+               "(datatrove) and merges them into the dataset one process would make; --executor slurm "
+               "--slurm-partition P (from a login node) submits the shards as an array job and the merge "
+               "as a job after it, --executor ray runs them on a Ray cluster. A failed or killed run keeps "
+               "its finished shards in --staging (default .OUT.staging beside --out): the same command "
+               "again converts only the rest.")
 
 
 def register(subparsers) -> None:
     from lspe_offline.data.convert import ConvertConfig
 
-    p = add_verb(subparsers, "convert", HELP, ConvertConfig)
+    p = add_verb(subparsers, "convert", HELP, ConvertConfig, description=DESCRIPTION)
     p.add_argument("bags", type=Path, nargs="+", metavar="BAG", help="an .mcap file, bag dir or folder")
     p.add_argument("--json", action="store_true", help="print the conversion report as JSON")
     p.set_defaults(func=run)

@@ -246,8 +246,8 @@ def step(folder: Path, name: str, key: dict[str, Any], work: Callable[[Path], di
 
 
 #: Fields that say where or how visibly a step runs, not what it makes.
-NOT_RESULTS = ("progress", "device", "out", "cache_dir", "feature_cache_dir", "threads", "workers", "shards",
-               "executor", "staging", "keep_staging", "slurm_partition", "slurm_time")
+NOT_RESULTS = ("progress", "device", "out", "cache_dir", "feature_cache_dir", "threads", "workers", "executor",
+               "staging", "keep_staging", "slurm_partition", "slurm_time")
 
 
 ADDED_LATER = {"image_fit": "crop"}

@@ -117,12 +117,9 @@ class ConvertConfig:
     """Show a tqdm progress bar."""
     workers: int = 1
     """Processes converting shards of the bags at once; 1 converts in this process. More cut the bags
-    into contiguous shards that datatrove converts side by side and LeRobot's aggregate_datasets merges
-    (lspe_offline.data.shards): the same dataset as one process. With slurm or ray: the most shard jobs
-    running at once, when more than 1."""
-    shards: int = 0
-    """Shard jobs the bags are cut into, in order (at most one per bag); 0: one per worker with the
-    local executor, one per bag with slurm or ray."""
+    into as many contiguous shards (at most one per bag) that datatrove converts side by side and
+    LeRobot's aggregate_datasets merges (lspe_offline.data.shards): the same dataset as one process.
+    With slurm or ray: the number of shard jobs, 1 meaning one per bag."""
     executor: Literal["local", "slurm", "ray"] = "local"
     """Who runs the shard jobs: local (this machine, --workers processes), slurm (sbatch from a login
     node: the shards as an array job, the merge as a job after them) or ray (a running Ray cluster)."""
@@ -671,8 +668,8 @@ def check_config(cfg: ConvertConfig) -> None:
         raise LspeError(f"fps and image_size must be positive (got {cfg.fps}, {cfg.image_size})")
     if cfg.image_fit not in IMAGE_FITS:
         raise LspeError(f"config field 'image_fit': one of {', '.join(IMAGE_FITS)}, got {cfg.image_fit!r}")
-    if cfg.workers < 1 or cfg.shards < 0:
-        raise LspeError(f"workers must be >= 1 and shards >= 0 (got {cfg.workers}, {cfg.shards})")
+    if cfg.workers < 1:
+        raise LspeError(f"workers must be >= 1 (got {cfg.workers})")
 
 
 def plan_bags(sources: Sequence[Path], topic_map: TopicMap, cfg: ConvertConfig) -> list[BagPlan]:

@@ -96,8 +96,8 @@ SHARD_FILE = "meta/lspe_shard.json"
 #: Marks a staging folder as convert's, so that a mistyped --staging is never written into or emptied.
 STAGING_MARKER = "lspe_convert_staging.json"
 #: Fields of ConvertConfig that say where and how shards run, not what they hold.
-EXECUTION_FIELDS = ("out", "overwrite", "progress", "workers", "shards", "executor", "staging",
-                    "keep_staging", "slurm_partition", "slurm_time")
+EXECUTION_FIELDS = ("out", "overwrite", "progress", "workers", "executor", "staging", "keep_staging",
+                    "slurm_partition", "slurm_time")
 
 
 def shard_name(rank: int) -> str:
@@ -105,8 +105,9 @@ def shard_name(rank: int) -> str:
 
 
 def shard_count(cfg: ConvertConfig, bags: int) -> int:
-    """Shards of ``bags`` bags: ``cfg.shards``, else one per worker (local) or per bag (a cluster)."""
-    wanted = cfg.shards or (cfg.workers if cfg.executor == "local" else bags)
+    """Shards of ``bags`` bags: one per worker, at most one per bag; on a cluster with ``workers`` 1,
+    one per bag."""
+    wanted = bags if cfg.executor != "local" and cfg.workers == 1 else cfg.workers
     return max(1, min(wanted, bags))
 
 
@@ -362,7 +363,6 @@ def executors(cfg: ConvertConfig, convert_step: ConvertShard, merge_step: MergeS
     """datatrove executors of the shards (``shards`` tasks) and, on Slurm, of the merge after them
     (None elsewhere: the merge runs here once the executor returns). Cluster executors are imported
     only when asked for, and say in one line what they need."""
-    cap = cfg.workers if cfg.workers > 1 else -1  # on a cluster: the most jobs at once; -1 none
     if cfg.executor == "local":
         from datatrove.executor import LocalPipelineExecutor
 
@@ -374,7 +374,7 @@ def executors(cfg: ConvertConfig, convert_step: ConvertShard, merge_step: MergeS
                             "(pip install 'ray[default]'), and a running cluster (ray start)")
         from datatrove.executor.ray import RayPipelineExecutor
 
-        return RayPipelineExecutor(pipeline=[convert_step], tasks=shards, workers=cap,
+        return RayPipelineExecutor(pipeline=[convert_step], tasks=shards, workers=-1,
                                    logging_dir=str(logs / "shards"), cpus_per_task=2), None
     if cfg.executor == "slurm":
         if not cfg.slurm_partition:
@@ -386,7 +386,7 @@ def executors(cfg: ConvertConfig, convert_step: ConvertShard, merge_step: MergeS
                   # a shard decodes JPEGs on a thread pool beside the reader and the AV1 encoder
                   "cpus_per_task": 2, "mem_per_cpu_gb": 4,
                   "venv_path": str(venv) if sys.prefix != sys.base_prefix and venv.is_file() else None}
-        convert_jobs = SlurmPipelineExecutor(pipeline=[convert_step], tasks=shards, workers=cap,
+        convert_jobs = SlurmPipelineExecutor(pipeline=[convert_step], tasks=shards, workers=-1,
                                              job_name="lspe_convert", logging_dir=str(logs / "shards"),
                                              **common)
         merge_job = SlurmPipelineExecutor(pipeline=[merge_step], tasks=1, depends=convert_jobs,
