@@ -13,7 +13,7 @@ from test_policy import _hundred_inputs, _one_by_one, train_tiny
 from lspe_offline.data.images import fit_image
 from lspe_offline.errors import LspeError
 from lspe_offline.policy.camera import CameraFit
-from lspe_offline.policy.export import export_policy
+from lspe_offline.policy.export import CAMERA_TOLERANCE, export_policy
 from lspe_offline.policy.hindsight import HindsightGoals
 from lspe_offline.policy.inference import Policy
 from lspe_offline.policy.iql import advantage_weights
@@ -222,17 +222,19 @@ def test_graph_policy_acts_through_its_planner(graph_policy):
 
 
 def _run_exported(path, inputs) -> list[np.ndarray]:
-    """(actions, next memory) of an exported file: ONNX Runtime for .onnx, else TorchScript."""
+    """(actions, next memory) of an exported file: ONNX Runtime for .onnx, torch.export for .pt2, else
+    TorchScript."""
     if path.suffix == ".onnx":
         import onnxruntime as ort
 
         session = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
         return session.run(None, dict(zip(["image", "goal", "state", "command", "memory"], inputs)))
+    module = torch.export.load(str(path)).module() if path.suffix == ".pt2" else torch.jit.load(str(path))
     with torch.inference_mode():
-        return [o.numpy() for o in torch.jit.load(str(path))(*(torch.from_numpy(a) for a in inputs))]
+        return [o.numpy() for o in module(*(torch.from_numpy(a) for a in inputs))]
 
 
-@pytest.mark.parametrize("name", ["graph.pt", "graph.onnx"])
+@pytest.mark.parametrize("name", ["graph.pt", "graph.pt2", "graph.onnx"])
 def test_graph_policy_exports_as_one_file_equal_to_policy_act(graph_policy, tmp_path, name):
     _root, cfg, _, _ = graph_policy
     info = export_policy(cfg.out / "policy", tmp_path / name)
@@ -289,9 +291,9 @@ def _camera_frame(height: int, width: int, seed: int = 0) -> np.ndarray:
 def test_camera_fit_inside_the_policy_matches_the_converter(height, width, mode):
     frame = _camera_frame(height, width)
     want = fit_image(frame, 32, mode)
-    got = CameraFit(height, width, 32, mode)(torch.from_numpy(frame)[None])[0].numpy()
+    got = (CameraFit(height, width, 32, mode)(torch.from_numpy(frame)[None])[0].numpy() + 0.5) * 255
     assert got.shape == want.shape == (32, 32, 3)
-    assert np.abs(got.astype(int) - want.astype(int)).max() <= 1  # OpenCV's fixed-point rounding
+    assert np.abs(got - want).max() < 1.0  # OpenCV rounds to uint8, in fixed point
 
 
 @pytest.mark.parametrize("height, width", [(480, 640), (720, 1280)])
@@ -301,20 +303,25 @@ def test_policy_acts_on_real_size_camera_frames(graph_policy, height, width):
     frame = _camera_frame(height, width, seed=1)
     vx, wz = policy.act(frame, data.goal[0], data.state[0])
     assert np.isfinite([vx, wz]).all()
-    # It is the policy on the square the converter would have made of that frame.
-    square = CameraFit(height, width, policy.image_size, "crop")(torch.from_numpy(frame)[None])[0].numpy()
-    policy.reset()
-    assert policy.act(square, data.goal[0], data.state[0]) == (vx, wz)
+    # It is the policy on the square the converter's fit makes of that frame (the encoder's float input).
+    square = CameraFit(height, width, policy.image_size, "crop")(torch.from_numpy(frame)[None])
+    with torch.inference_mode():
+        actions, _ = policy.module.features(square, torch.from_numpy(data.goal[:1]),
+                                            torch.from_numpy(data.state[:1]), torch.zeros(1, 2),
+                                            torch.zeros(1, MEMORY_DIM))
+        unit = policy.module.actor(actions)
+    expected = policy.module.action_low + (unit + 1.0) * 0.5 * (policy.module.action_high - policy.module.action_low)
+    np.testing.assert_allclose([vx, wz], expected[0].numpy(), atol=1e-6)
 
 
-@pytest.mark.parametrize("name", ["camera.onnx", "camera.pt"])
+@pytest.mark.parametrize("name", ["camera.onnx", "camera.pt", "camera.pt2"])
 def test_export_for_a_camera_takes_its_frames_as_they_come(graph_policy, tmp_path, name):
     _root, cfg, _, data = graph_policy
     info = export_policy(cfg.out / "policy", tmp_path / name, camera=(480, 640))
-    assert info["camera"] == {"height": 480, "width": 640, "fit": "crop"} and info["max_abs_diff"] <= 1e-5
+    assert info["camera"] == {"height": 480, "width": 640, "fit": "crop"} and info["max_abs_diff"] <= 1e-4
     frames = np.stack([_camera_frame(480, 640, seed=s) for s in range(3)])
     inputs = (frames, data.goal[:3], data.state[:3], data.action[:3], np.zeros((3, MEMORY_DIM), np.float32))
     exported = _run_exported(tmp_path / name, inputs)
     want = Policy.load(cfg.out / "policy").step_batch(*inputs)
     for got, expected in zip(exported, want, strict=True):
-        np.testing.assert_allclose(got, expected, atol=1e-5, rtol=0)
+        np.testing.assert_allclose(got, expected, atol=CAMERA_TOLERANCE, rtol=0)

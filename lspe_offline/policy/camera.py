@@ -12,10 +12,14 @@ weighted sum of input rows, the weights being how much of each input pixel
 falls under the output pixel (the box overlap ``cv2.INTER_AREA`` uses when it
 shrinks). Cropping is weights of zero outside the crop, padding is output rows
 of zero weight. So a fit is two constant matrices, ``out = Wy · image · Wxᵀ``
-per channel, then rounded to uint8 as OpenCV rounds: two matrix multiplies that
-any exporter (TorchScript, torch.export, ONNX) carries as they are. Against
-``fit_image`` it differs by at most one intensity level (OpenCV's fixed-point
-arithmetic), measured in the tests on 640x480 and 1280x720 frames.
+per channel: two matrix multiplies that any exporter (TorchScript,
+torch.export, ONNX) carries as they are. The result is handed to the encoder
+as the float it expects (``pixel / 255 − 0.5``), not rounded to uint8 first:
+rounding at a .5 boundary would let ONNX Runtime and torch, whose matrix
+products differ in the last float bit, see frames one level apart. Against
+``fit_image`` it differs by less than one intensity level (OpenCV rounds, and
+computes in fixed point), measured in the tests on 640x480 and 1280x720
+frames.
 """
 
 from __future__ import annotations
@@ -64,7 +68,8 @@ def fit_matrices(height: int, width: int, size: int, mode: str = "crop") -> tupl
 
 
 class CameraFit(nn.Module):
-    """uint8 frames [B, height, width, 3] → uint8 [B, size, size, 3], by :func:`fit_matrices`."""
+    """uint8 frames [B, height, width, 3] → the encoder's float input [B, size, size, 3] (pixel / 255 −
+    0.5, what :func:`lspe_offline.model.encoder` makes of uint8), by :func:`fit_matrices`."""
 
     def __init__(self, height: int, width: int, size: int, mode: str = "crop"):
         super().__init__()
@@ -76,4 +81,4 @@ class CameraFit(nn.Module):
     def forward(self, image: torch.Tensor) -> torch.Tensor:
         x = image.permute(0, 3, 1, 2).float()  # [B, 3, H, W]
         y = torch.matmul(torch.matmul(self.wy, x), self.wx_t)  # [B, 3, size, size]
-        return (y + 0.5).floor().clamp(0, 255).to(torch.uint8).permute(0, 2, 3, 1)
+        return (y / 255.0 - 0.5).permute(0, 2, 3, 1)

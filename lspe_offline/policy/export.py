@@ -149,12 +149,23 @@ def parse_camera(text: str | None) -> tuple[int, int] | None:
     return height, width
 
 
-def export_policy(policy_dir: str | Path, out_file: str | Path, tolerance: float = 1e-5,
+TOLERANCE = 1e-5
+"""Largest |exported − Policy.act| action (m/s, rad/s) a file may show on frames of the encoder's size."""
+CAMERA_TOLERANCE = 1e-4
+"""The same for a ``camera`` file: its two matrix products sum hundreds of pixels per output, in another
+order in ONNX Runtime than in torch, and the float differences that leaves (1.2e-5 measured on a
+640x480 export) pass through the whole network."""
+
+
+def export_policy(policy_dir: str | Path, out_file: str | Path, tolerance: float | None = None,
                   camera: tuple[int, int] | None = None) -> dict:
     """Write the policy to ``out_file`` (ONNX for ``*.onnx``, torch.export for ``*.pt2``, else
     TorchScript); returns the parity check's numbers. ``camera`` (height, width): the file takes that
     camera's frames as they come and makes the encoder's square of them inside
-    (:mod:`lspe_offline.policy.camera`); None: frames of the encoder's own size."""
+    (:mod:`lspe_offline.policy.camera`); None: frames of the encoder's own size. ``tolerance``:
+    :data:`TOLERANCE`, or :data:`CAMERA_TOLERANCE` for a camera file."""
+    if tolerance is None:
+        tolerance = CAMERA_TOLERANCE if camera else TOLERANCE
     policy = Policy.load(policy_dir, "cpu", threads=None)
     if policy.privileged:
         raise LspeError(f"{policy_dir}: trained on privileged features (the true pose), a diagnostic that "
@@ -178,7 +189,7 @@ def export_policy(policy_dir: str | Path, out_file: str | Path, tolerance: float
             raise LspeError(f"{out_file}: exported actions differ from Policy.act by {worst:.2e} "
                             f"(> {tolerance:.0e}); not written")
     info = {"format": fmt, "file": str(out_file), "policy": str(policy_dir),
-            "image_size": policy.image_size, "max_abs_diff": worst,
+            "image_size": policy.image_size, "max_abs_diff": worst, "tolerance": tolerance,
             "camera": {"height": frame[0], "width": frame[1],
                        "fit": policy.image_fit if camera else "none"},
             "inputs": f"image uint8 RGB [B,{frame[0]},{frame[1]},3], goal float32 [B,2], state float32 [B,2], "

@@ -218,8 +218,13 @@ class WaypointPlanner(nn.Module):
         yaw = torch.atan2(torch.sin(votes[..., 2]).mean(1), torch.cos(votes[..., 2]).mean(1))
         return torch.cat([xy, yaw[:, None]], dim=1)
 
+    def cell_distances(self, xy: torch.Tensor) -> torch.Tensor:
+        """[B, C] straight-line distance from each point to each cell mean. Written out rather than
+        ``torch.cdist``, whose algorithm switches at 25 rows and so pins torch.export's batch size."""
+        return torch.linalg.vector_norm(xy[:, None, :] - self.cell_xy[None, :, :], dim=-1)
+
     def nearest_cell(self, xy: torch.Tensor) -> torch.Tensor:
-        return torch.cdist(xy, self.cell_xy).argmin(dim=1)
+        return self.cell_distances(xy).argmin(dim=1)
 
     def plan(self, pose: torch.Tensor, goal: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """(waypoint in the robot frame [B, 2], waypoint cell [B], −1 where it is the goal itself)."""
@@ -230,7 +235,7 @@ class WaypointPlanner(nn.Module):
         to_goal = self.dist[:, there].T  # [B, C]
         # A goal cell the graph cannot reach from here (a map with a gap): head for the reachable
         # cell nearest it in a straight line instead of an arbitrary one.
-        straight = torch.cdist(to_world(goal, pose), self.cell_xy)  # [B, C]
+        straight = self.cell_distances(to_world(goal, pose))  # [B, C]
         to_goal = torch.where(to_goal < INF / 2, to_goal, UNREACHED + straight)
         reachable = from_here <= self.lookahead
         cost = torch.where(reachable, to_goal, torch.full_like(to_goal, math.inf))
