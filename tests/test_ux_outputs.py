@@ -46,6 +46,22 @@ def same_tensors(a_file: Path, b_file: Path) -> None:
 # --- 1. Ctrl-C and periodic checkpoints -------------------------------------------------------
 
 
+@pytest.fixture(autouse=True)
+def _sigint_handled():
+    """Ctrl-C needs SIGINT handled: a test run started in the background (``nohup``, ``&`` in a script)
+    inherits it ignored, and then there is nothing to hold back."""
+    previous = signal.getsignal(signal.SIGINT)
+    if previous in (signal.SIG_IGN, None):
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+    yield
+    signal.signal(signal.SIGINT, previous)
+
+
+def _sigint_default() -> None:
+    """``preexec_fn`` of an interrupted child: SIGINT back to its default, so Python handles it."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 @pytest.fixture(scope="module")
 def bag(tmp_path_factory):
     """Three short runs through one easy layout at 32x32, converted once into ``cache``."""
@@ -87,7 +103,8 @@ def test_ctrl_c_in_pretrain_saves_a_checkpoint_that_resumes_bit_identically(bag,
             "--steps", "1000000", "--save-every", "5", "--no-diagnostics", "--seed", "0", *TINY_FLAGS]
     env = {**os.environ, "HF_HUB_OFFLINE": "1"}
     proc = subprocess.Popen([sys.executable, "-c", INTERRUPTIBLE, str(torch.get_num_threads()), *args],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
+                            preexec_fn=_sigint_default)
     state_file = out / "checkpoint" / "training_state.pt"
     deadline = time.monotonic() + 240
     while not state_file.is_file() and proc.poll() is None and time.monotonic() < deadline:
