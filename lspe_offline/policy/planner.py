@@ -210,9 +210,15 @@ class WaypointPlanner(nn.Module):
     def localise(self, z: torch.Tensor) -> torch.Tensor:
         """Estimated pose (x, y, yaw) [B, 3]: the median position and circular-mean heading of the k
         most similar recorded places (k = 1: the best match's own pose)."""
-        q = unit_rows(z.float(), self.feature_mean, self.feature_std)
-        top = (q @ self.bank.T).topk(self.k, dim=1).indices
-        votes = self.bank_pose[top]  # [B, k, 3]
+        return self.vote(self.similarity(z).topk(self.k, dim=1).indices)
+
+    def similarity(self, z: torch.Tensor) -> torch.Tensor:
+        """[B, N] cosine similarity of each frame's trunk latent to every recorded place."""
+        return unit_rows(z.float(), self.feature_mean, self.feature_std) @ self.bank.T
+
+    def vote(self, top: torch.Tensor) -> torch.Tensor:
+        """The pose of :meth:`localise` from the indices of the k most similar places [B, ≥k], best first."""
+        votes = self.bank_pose[top[:, :self.k]]  # [B, k, 3]
         # The (lower) median per axis, by sorting: ONNX has no median operator.
         xy = votes[..., :2].sort(dim=1).values[:, (self.k - 1) // 2]
         yaw = torch.atan2(torch.sin(votes[..., 2]).mean(1), torch.cos(votes[..., 2]).mean(1))
@@ -261,9 +267,9 @@ class WaypointPlanner(nn.Module):
         pred = torch.stack([prev[:, 0] + step * torch.cos(mid), prev[:, 1] + step * torch.sin(mid),
                             wrap_angle(prev[:, 2] + turn)], dim=1)
         # Correct: the most similar of the closest recorded places that lie within the gate.
-        q = unit_rows(z.float(), self.feature_mean, self.feature_std)
-        sims, top = (q @ self.bank.T).topk(self.candidates, dim=1)
-        cand = self.bank_pose[top]  # [B, K, 3]
+        # One similarity pass serves both the candidates and a restart's own estimate.
+        sims, top = self.similarity(z).topk(max(self.candidates, self.k), dim=1)
+        sims, cand = sims[:, :self.candidates], self.bank_pose[top[:, :self.candidates]]  # [B, K(, 3)]
         off = cand[..., :2] - pred[:, None, :2]
         turn_off = wrap_angle(cand[..., 2] - pred[:, None, 2])
         agree = (torch.linalg.vector_norm(off, dim=-1) < self.gate) & (turn_off.abs() < YAW_GATE)
@@ -276,7 +282,7 @@ class WaypointPlanner(nn.Module):
         pose = torch.where(seen[:, None], corrected, pred)
         misses = torch.where(seen, torch.zeros_like(misses), misses + 1.0)
         restart = ~valid | (misses >= self.patience)
-        pose = torch.where(restart[:, None], self.localise(z), pose)
+        pose = torch.where(restart[:, None], self.vote(top), pose)
         misses = torch.where(restart, torch.zeros_like(misses), misses)
         return pose, torch.cat([pose, torch.ones_like(misses)[:, None], misses[:, None]], dim=1)
 
