@@ -324,12 +324,11 @@ class Policy:
         return self.step_batch(images, goals, states, commands, None, poses)[0]
 
     @torch.inference_mode()
-    def waypoints(self, images: np.ndarray, goals: np.ndarray, poses: np.ndarray | None = None,
-                  states: np.ndarray | None = None,
-                  memory: np.ndarray | None = None) -> dict[str, np.ndarray] | None:
-        """What the ``graph`` learner's high level chose for each frame: the estimated pose [B, 3], the
-        waypoint in the robot frame [B, 2] (the goal itself once it is near) and, given ``states`` and
-        the last step's ``memory`` of a tracking policy, the next ``memory``; None for a flat policy."""
+    def waypoints(self, images: np.ndarray, goals: np.ndarray,
+                  poses: np.ndarray | None = None) -> dict[str, np.ndarray] | None:
+        """What the ``graph`` learner's high level chose for each frame, taken on its own (a run's first
+        step; :meth:`step_batch` carries a tracked estimate in its memory): the estimated pose [B, 3] and
+        the waypoint in the robot frame [B, 2] (the goal itself once it is near); None for a flat policy."""
         planner = self.module.planner
         if planner is None:
             return None
@@ -337,22 +336,12 @@ class Policy:
         images, goals = self._tensor(images, torch.uint8), self._tensor(goals, torch.float32, len(images))
         if self.module.camera is not None:
             images = self.module.camera(images)
-        b = len(goals)
-        out = {}
         if poses is not None:
-            pose = self._tensor(poses, torch.float32, b)
+            pose = self._tensor(poses, torch.float32, len(goals))
         else:
-            z = self.module.model.encode(images.permute(0, 3, 1, 2))
-            if self.tracks and states is not None:
-                memory = np.zeros((b, MEMORY_DIM), np.float32) if memory is None else memory
-                pose, tracked = planner.track(z, self._tensor(states, torch.float32, b)[:, :2],
-                                              self._tensor(memory, torch.float32, b))
-                out["memory"] = tracked.cpu().numpy()
-            else:
-                pose = planner.localise(z)
+            pose = planner.localise(self.module.model.encode(images.permute(0, 3, 1, 2)))
         waypoint, cell = planner.plan(pose, goals)
-        return {"pose": pose.cpu().numpy(), "waypoint": waypoint.cpu().numpy(), "cell": cell.cpu().numpy(),
-                **out}
+        return {"pose": pose.cpu().numpy(), "waypoint": waypoint.cpu().numpy(), "cell": cell.cpu().numpy()}
 
     def act(self, image: np.ndarray, goal, state, command=(0.0, 0.0), pose=None) -> tuple[float, float]:
         """One control step of one robot: uint8 [H, W, 3], goal (2,) in the robot frame, state (2,) the
