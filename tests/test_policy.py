@@ -9,14 +9,14 @@ import numpy as np
 import pytest
 import torch
 
-from lspe_offline.data.features import VX_LIMITS, WZ_LIMITS
 from lspe_offline.errors import LspeError
 from lspe_offline.model.lspe import LSPEModel, ModelConfig
 from lspe_offline.policy.export import export_policy
 from lspe_offline.policy.inference import Policy, from_unit_actions, to_unit_actions
-from lspe_offline.policy.planner import MEMORY_DIM
 from lspe_offline.policy.iql import IQL, IQLConfig, TwinQ, advantage_weights, expectile_loss
+from lspe_offline.policy.planner import MEMORY_DIM
 from lspe_offline.policy.train import PolicyTrainConfig, build_transitions, train_policy
+from lspe_offline.robot import VX_LIMITS, WZ_LIMITS
 
 torch.set_num_threads(1)
 

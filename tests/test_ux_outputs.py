@@ -153,9 +153,9 @@ def test_pretrain_ctrl_c_mid_step_finishes_the_step_and_periodic_saves_can_be_of
 
 
 def test_ctrl_c_in_train_policy_saves_a_checkpoint_that_resumes_bit_identically(tmp_path, monkeypatch):
-    from lspe_offline.data.features import VX_LIMITS, WZ_LIMITS
     from lspe_offline.policy.iql import IQL
     from lspe_offline.policy.train import PolicyTrainConfig, train_policy
+    from lspe_offline.robot import VX_LIMITS, WZ_LIMITS
 
     model = LSPEModel(ModelConfig(image_size=32, conv_channels=8, conv_layers=2, trunk_dim=8, latent_dim=6,
                                   fusion_hidden=16, dspn_hidden=32, dspn_layers=2, time_embed_dim=16,

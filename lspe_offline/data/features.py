@@ -27,7 +27,3 @@ STATE_NAMES = ["vx", "wz"]
 GOAL_NAMES = ["goal_forward", "goal_left"]
 POSE_NAMES = ["x", "y", "yaw"]
 ACTION_NAMES = ["vx", "wz"]
-
-#: The robot's command limits (Go2-like), shared by the simulator and the policy's squashing.
-VX_LIMITS = (-0.5, 1.0)
-WZ_LIMITS = (-1.5, 1.5)

@@ -25,8 +25,8 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from lspe_offline.data.features import VX_LIMITS, WZ_LIMITS
 from lspe_offline.errors import LspeError
+from lspe_offline.robot import VX_LIMITS, WZ_LIMITS
 
 SCRIPTED_PREFIX = "scripted:"
 

@@ -44,11 +44,11 @@ import torch
 from torch import nn
 
 from lspe_offline.checkpoint import load_pretrained
-from lspe_offline.data.features import VX_LIMITS, WZ_LIMITS
 from lspe_offline.errors import LspeError
 from lspe_offline.model.lspe import LSPEModel
 from lspe_offline.policy.camera import CameraFit
 from lspe_offline.policy.planner import MEMORY_DIM
+from lspe_offline.robot import VX_LIMITS, WZ_LIMITS
 
 POLICY_TYPE = "lspe-iql-policy"
 ENCODER_DIR = "encoder"

@@ -20,8 +20,8 @@ import torch
 from torch import nn
 from tqdm.auto import tqdm
 
-from lspe_offline.data.features import VX_LIMITS, WZ_LIMITS
 from lspe_offline.rewards.conv import ConvFeatures, image_batch
+from lspe_offline.robot import VX_LIMITS, WZ_LIMITS
 
 
 @dataclass

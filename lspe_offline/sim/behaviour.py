@@ -24,7 +24,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from lspe_offline.data.features import VX_LIMITS, WZ_LIMITS
+from lspe_offline.robot import VX_LIMITS, WZ_LIMITS
 from lspe_offline.sim.layout import Layout
 
 WAYPOINT_RADIUS = 0.3

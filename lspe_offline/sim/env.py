@@ -18,8 +18,8 @@ from typing import Any, ClassVar
 import gymnasium as gym
 import numpy as np
 
-from lspe_offline.data.features import VX_LIMITS, WZ_LIMITS
 from lspe_offline.errors import LspeError
+from lspe_offline.robot import VX_LIMITS, WZ_LIMITS
 from lspe_offline.sim.layout import Layout, check_level, generate_layout
 
 ENV_ID = "LspeNav-v0"

@@ -106,7 +106,7 @@ from pyglet.gl import (
     glViewport,
 )
 
-from lspe_offline.data.features import VX_LIMITS, WZ_LIMITS
+from lspe_offline.robot import VX_LIMITS, WZ_LIMITS
 from lspe_offline.sim.layout import AGENT_RADIUS, Layout
 
 CAMERA_HEIGHT = 0.45
