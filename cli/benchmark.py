@@ -14,7 +14,7 @@ HELP = ("Reproduce the paper's comparison (LSPE, LSPE w/o ERF, LSPE w MSD, RND, 
 
 
 def register(subparsers) -> None:
-    from lspe_offline.evaluation.benchmark import BenchmarkConfig
+    from lspe_offline.benchmark import BenchmarkConfig
 
     p = add_verb(subparsers, "benchmark", HELP, BenchmarkConfig, overwrite=True)
     p.set_defaults(func=run)
@@ -22,7 +22,7 @@ def register(subparsers) -> None:
 
 def output_spec():
     """A benchmark folder: its own config.yaml, results, pictures and one folder per level."""
-    from lspe_offline.evaluation.benchmark import LEVEL_NAMES, BenchmarkConfig
+    from lspe_offline.benchmark import LEVEL_NAMES, BenchmarkConfig
     from lspe_offline.outputs import OutputSpec
 
     return OutputSpec("benchmark", marker="config.yaml", config=BenchmarkConfig, resumable=True,
@@ -30,7 +30,7 @@ def output_spec():
 
 
 def run(args: argparse.Namespace) -> int:
-    from lspe_offline.evaluation.benchmark import BenchmarkConfig, run_benchmark
+    from lspe_offline.benchmark import BenchmarkConfig, run_benchmark
 
     cfg = resolve(BenchmarkConfig, args)
     claim_output(cfg.out, output_spec(), args)

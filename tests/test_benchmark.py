@@ -9,15 +9,15 @@ from pathlib import Path
 import cv2
 import pytest
 
-from lspe_offline.config import from_dict, load_yaml
-from lspe_offline.errors import LspeError
-from lspe_offline.evaluation.benchmark import (
+from lspe_offline.benchmark import (
     BenchmarkConfig,
     aggregate,
     check,
     markdown,
     run_benchmark,
 )
+from lspe_offline.config import from_dict, load_yaml
+from lspe_offline.errors import LspeError
 from lspe_offline.pipeline import DONE_JSON, METHODS, curve_steps, step
 
 REPO = Path(__file__).resolve().parents[1]

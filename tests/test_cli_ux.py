@@ -251,8 +251,8 @@ def test_every_numeric_field_of_every_verb_has_a_bound() -> None:
 
 
 def _verb_configs() -> list[type]:
+    from lspe_offline.benchmark import BenchmarkConfig
     from lspe_offline.data.convert import ConvertConfig
-    from lspe_offline.evaluation.benchmark import BenchmarkConfig
     from lspe_offline.evaluation.rollout import EvaluateConfig
     from lspe_offline.model.diagnostics import ProbeConfig
     from lspe_offline.model.pretrain import PretrainConfig

@@ -382,7 +382,7 @@ def test_killed_benchmark_resumes_and_ends_with_the_same_table(tmp_path):
 WORKERS = """
 import multiprocessing, os, sys, time
 from concurrent.futures import ProcessPoolExecutor
-from lspe_offline.evaluation.benchmark import _follow_parent
+from lspe_offline.benchmark import _follow_parent
 
 pool = ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn"), initializer=_follow_parent,
                            initargs=(os.getpid(),))

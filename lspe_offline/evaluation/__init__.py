@@ -8,10 +8,9 @@
   coverage.
 - :mod:`~lspe_offline.evaluation.scripted`: the oracle, greedy, still and random reference policies.
 - :mod:`~lspe_offline.evaluation.plots`: coverage heatmaps (Fig. 2), frame strips, bars, curves.
-- :mod:`~lspe_offline.evaluation.benchmark`: ``run_benchmark(BenchmarkConfig)``, the paper's
-  comparison (Table 1 form) over methods × levels × seeds.
 
-Importing this package loads no simulator and opens no GL context.
+The paper's comparison over methods × levels × seeds, which runs whole pipelines, lives above them
+in :mod:`lspe_offline.benchmark`. Importing this package loads no simulator and opens no GL context.
 """
 
 from lspe_offline.evaluation.metrics import EpisodeResult, spl, summarize
