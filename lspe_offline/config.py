@@ -266,7 +266,8 @@ def load_yaml(path: str | Path) -> dict[str, Any]:
 
 
 def to_dict(cfg: Any) -> dict[str, Any]:
-    """A plain, YAML/JSON-safe mapping of a config."""
+    """A plain, YAML/JSON-safe mapping of a config: its own fields, then the run fields (as ``--help``
+    lists them)."""
 
     def plain(v: Any) -> Any:
         if isinstance(v, Path):
@@ -279,7 +280,9 @@ def to_dict(cfg: Any) -> dict[str, Any]:
             return {k: plain(x) for k, x in v.items()}
         return v
 
-    return {f.name: plain(getattr(cfg, f.name)) for f in dataclasses.fields(cfg)}
+    run = {f.name for f in dataclasses.fields(RunConfig)} if isinstance(cfg, RunConfig) else set()
+    fields = sorted(dataclasses.fields(cfg), key=lambda f: f.name in run)  # stable: field order kept
+    return {f.name: plain(getattr(cfg, f.name)) for f in fields}
 
 
 def save_config(cfg: Any, out_dir: str | Path, filename: str = CONFIG_FILENAME) -> Path:
@@ -349,6 +352,9 @@ def add_config_arguments(parser: argparse.ArgumentParser, cls: type, skip: tuple
     docs = field_docs(cls)
     hints = _resolved_types(cls)
     group = parser.add_argument_group(f"{cls.__name__} fields (YAML keys of the same name)")
+    run_group = parser.add_argument_group("how it runs (the same in every verb)") \
+        if issubclass(cls, RunConfig) else group
+    run_names = {f.name for f in dataclasses.fields(RunConfig)}
     for f in dataclasses.fields(cls):
         if f.name in skip:
             continue
@@ -366,7 +372,7 @@ def add_config_arguments(parser: argparse.ArgumentParser, cls: type, skip: tuple
             kwargs["choices"] = typing.get_args(inner)
         if inner is bool:
             kwargs["action"] = argparse.BooleanOptionalAction
-        group.add_argument(*names, **kwargs)
+        (run_group if f.name in run_names else group).add_argument(*names, **kwargs)
 
 
 def config_from_args(cls: type[C], args: argparse.Namespace,
@@ -391,6 +397,24 @@ def config_from_args(cls: type[C], args: argparse.Namespace,
         if name not in data:
             raise ConfigError(f"{flag_name(name)} is required{': ' + hint if hint else ''}")
     return from_dict(cls, data, source=source, flags=flags)
+
+
+@dataclasses.dataclass
+class RunConfig:
+    """Where and how visibly a stage runs, not what it makes: the fields every torch stage spells the same
+    way (its config inherits them; a pipeline passes them on to each step, and step keys leave them out)."""
+
+    device: str = "auto"
+    """auto, cpu or cuda[:N]."""
+    threads: int = 0
+    """CPU threads for torch; 0 keeps torch's default (one per core). On a shared machine 1 is often
+    faster: oversubscribed threads spin."""
+    progress: bool = True
+    """Show progress bars."""
+
+    def run_fields(self) -> dict[str, Any]:
+        """This config's run fields, to pass on to the config of a step it runs."""
+        return {f.name: getattr(self, f.name) for f in dataclasses.fields(RunConfig)}
 
 
 def apply_threads(threads: int) -> None:

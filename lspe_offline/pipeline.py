@@ -60,7 +60,7 @@ from typing import Any, Literal
 import torch
 
 from lspe_offline.checkpoint import atomic_path, read_json, write_json
-from lspe_offline.config import save_config, to_dict
+from lspe_offline.config import RunConfig, check_bounds, save_config, to_dict
 from lspe_offline.errors import LspeError
 
 log = logging.getLogger(__name__)
@@ -111,7 +111,7 @@ METHODS: dict[str, Method] = {
 
 
 @dataclasses.dataclass
-class ScaleConfig:
+class ScaleConfig(RunConfig):
     """How big each step is: shared by ``run`` (one method) and ``benchmark`` (all of them)."""
 
     runs: int = 12
@@ -160,12 +160,8 @@ class ScaleConfig:
     """Control steps before an evaluation episode fails."""
     num_envs: int = 4
     """Simulators stepped together during evaluation (batched policy inference)."""
-    device: str = "auto"
-    """auto, cpu or cuda[:N]."""
     threads: int = 1
     """CPU threads for torch in every step; 0 keeps torch's default (one per core)."""
-    progress: bool = True
-    """Show progress bars."""
 
 
 @dataclasses.dataclass
@@ -190,19 +186,9 @@ class PipelineConfig(ScaleConfig):
 
 
 def check_scale(cfg: ScaleConfig) -> None:
-    """Raise :class:`LspeError` naming the first size that cannot work, before any step runs."""
-    for name in ("runs", "layouts", "pretrain_steps", "pretrain_batch_size", "num_samples", "ddim_steps",
-                 "policy_steps", "policy_batch_size", "curve_points", "eval_episodes", "eval_max_steps",
-                 "num_envs"):
-        if getattr(cfg, name) < 1:
-            raise LspeError(f"config field '{name}': must be at least 1, got {getattr(cfg, name)}")
-    if not 16 <= cfg.image_size <= 480:
-        raise LspeError(f"config field 'image_size': must be in 16..480, got {cfg.image_size}")
-    if cfg.threads < 0:
-        raise LspeError(f"config field 'threads': must not be negative, got {cfg.threads}")
-    if cfg.train_layout_episodes < 0:
-        raise LspeError(f"config field 'train_layout_episodes': must not be negative, "
-                        f"got {cfg.train_layout_episodes}")
+    """Raise :class:`~lspe_offline.config.ConfigError` naming the first size outside its
+    :data:`~lspe_offline.config.BOUNDS` entry (as the command line does), before any step runs."""
+    check_bounds(cfg)
 
 
 def fingerprint(key: Any) -> str:
@@ -245,9 +231,9 @@ def step(folder: Path, name: str, key: dict[str, Any], work: Callable[[Path], di
     return record
 
 
-#: Fields that say where or how visibly a step runs, not what it makes.
-NOT_RESULTS = ("progress", "device", "out", "cache_dir", "feature_cache_dir", "threads", "workers", "executor",
-               "staging", "keep_staging", "slurm_partition", "slurm_time")
+#: Fields that say where or how visibly a step runs, not what it makes: the run fields and the places.
+NOT_RESULTS = (*(f.name for f in dataclasses.fields(RunConfig)), "out", "cache_dir", "feature_cache_dir",
+               "workers", "executor", "staging", "keep_staging", "slurm_partition", "slurm_time")
 
 
 ADDED_LATER = {"image_fit": "crop"}
@@ -304,11 +290,10 @@ def pretrain_step(cfg: PipelineConfig, root: Path, encoder: str, dataset: Path,
     from lspe_offline.model.pretrain import PretrainConfig, pretrain
 
     folder = root / f"pretrain-{encoder}"
-    pre_cfg = PretrainConfig(data=str(dataset), out=str(folder), seed=cfg.seed, device=cfg.device,
+    pre_cfg = PretrainConfig(**cfg.run_fields(), data=str(dataset), out=str(folder), seed=cfg.seed,
                              steps=cfg.pretrain_steps, batch_size=cfg.pretrain_batch_size,
                              encoder=encoder, num_samples=cfg.num_samples, ddim_steps=cfg.ddim_steps,
-                             save_every=max(50, cfg.pretrain_steps // 4), cache_dir=str(root / "cache"),
-                             progress=cfg.progress)
+                             save_every=max(50, cfg.pretrain_steps // 4), cache_dir=str(root / "cache"))
 
     def work(out: Path) -> dict[str, Any]:
         resumable = (out / "checkpoint" / "training_state.pt").is_file()
@@ -343,11 +328,12 @@ def method_steps(cfg: PipelineConfig, root: Path, method_name: str, dataset: Pat
     method = METHODS[method_name]
     base = root / method_name
     learner = method.learner or cfg.learner
-    rel_cfg = RelabelConfig(data=dataset, checkpoint=pretrained, bonus=method.bonus,
-                            beta=method.beta_scale * cfg.beta, feature_seed=cfg.seed,
-                            num_samples=cfg.num_samples, ddim_steps=cfg.ddim_steps,
-                            steps=cfg.bonus_steps, out=base / "relabel" / "rewards", seed=cfg.seed,
-                            device=cfg.device, cache_dir=root / "cache", progress=cfg.progress)
+    # What relabel and train-policy read alike: the ERF's u_t must be the policy's feature.
+    inputs = {**cfg.run_fields(), "data": dataset, "checkpoint": pretrained, "seed": cfg.seed,
+              "feature_seed": cfg.seed, "num_samples": cfg.num_samples, "ddim_steps": cfg.ddim_steps,
+              "cache_dir": root / "cache"}
+    rel_cfg = RelabelConfig(**inputs, bonus=method.bonus, beta=method.beta_scale * cfg.beta,
+                            steps=cfg.bonus_steps, out=base / "relabel" / "rewards")
 
     def relabel_work(folder: Path) -> dict[str, Any]:
         meta = relabel(rel_cfg).meta
@@ -359,15 +345,11 @@ def method_steps(cfg: PipelineConfig, root: Path, method_name: str, dataset: Pat
                 "pretrain": pretrain_done["fingerprint"]}, relabel_work)
 
     stages = curve_steps(cfg.policy_steps, cfg.curve_points)
-    train_cfg = PolicyTrainConfig(data=dataset, checkpoint=pretrained, rewards=rel_cfg.out,
-                                  out=base / "train", seed=cfg.seed, device=cfg.device,
+    train_cfg = PolicyTrainConfig(**{**inputs, "threads": cfg.threads or torch.get_num_threads()},
+                                  rewards=rel_cfg.out, out=base / "train",
                                   batch_size=cfg.policy_batch_size, hindsight=cfg.hindsight,
                                   state_feature=cfg.state_feature, learner=learner,
-                                  features=method.features,
-                                  num_samples=cfg.num_samples,
-                                  ddim_steps=cfg.ddim_steps, feature_seed=cfg.seed,
-                                  cache_dir=root / "cache", feature_cache_dir=root / "cache" / "features",
-                                  threads=cfg.threads or torch.get_num_threads(), progress=cfg.progress)
+                                  features=method.features, feature_cache_dir=root / "cache" / "features")
 
     def train_work(folder: Path) -> dict[str, Any]:
         policies = folder / "policies"
@@ -450,10 +432,9 @@ def evaluate_config(cfg: ScaleConfig, root: Path, level: str | None = None, seed
     from lspe_offline.evaluation.rollout import EvaluateConfig
 
     target = cfg.protocol == "target"
-    return EvaluateConfig(level=level or cfg.level, episodes=cfg.eval_episodes,
+    return EvaluateConfig(**cfg.run_fields(), level=level or cfg.level, episodes=cfg.eval_episodes,
                           seed=cfg.seed if seed is None else seed, max_steps=cfg.eval_max_steps,
-                          num_envs=cfg.num_envs, device=cfg.device, threads=cfg.threads,
-                          progress=cfg.progress, protocol=cfg.protocol,
+                          num_envs=cfg.num_envs, protocol=cfg.protocol,
                           layouts_of=str(root / "sim" / "bags") if target else "")
 
 

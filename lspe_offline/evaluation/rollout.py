@@ -53,7 +53,7 @@ import torch
 from tqdm import tqdm
 
 from lspe_offline.checkpoint import atomic_path, write_json
-from lspe_offline.config import resolve_device, save_config, to_dict
+from lspe_offline.config import RunConfig, resolve_device, save_config, to_dict
 from lspe_offline.data import align
 from lspe_offline.errors import LspeError
 from lspe_offline.evaluation import plots
@@ -84,7 +84,7 @@ IMAGE_KEYS = ("image", "rgb", "pixels", "observation.image")
 
 
 @dataclasses.dataclass
-class EvaluateConfig:
+class EvaluateConfig(RunConfig):
     """What ``lspe-offline evaluate`` runs."""
 
     policy: str = "scripted:oracle"
@@ -126,9 +126,6 @@ class EvaluateConfig:
     device: str = "cpu"
     """Torch device of the policy (cpu, cuda or auto)."""
     threads: int = 1
-    """CPU threads for torch; 0 keeps torch's default (one per core)."""
-    progress: bool = True
-    """Show a progress bar over episodes."""
 
 
 def heldout_layout_seeds(seed: int, episodes: int) -> list[int]:

@@ -62,7 +62,7 @@ from lspe_offline.checkpoint import (
     recover,
     write_json,
 )
-from lspe_offline.config import apply_threads, resolve_device, save_config, to_dict
+from lspe_offline.config import RunConfig, apply_threads, resolve_device, save_config, to_dict
 from lspe_offline.errors import LspeError
 from lspe_offline.model.diagnostics import diagnose, effective_rank, latent_std
 from lspe_offline.model.encoder import random_shift
@@ -82,8 +82,9 @@ NORMALIZATION_JSON = "normalization.json"
 
 
 @dataclass
-class PretrainConfig(ModelConfig):
-    """Pretraining of the LSPE representation; the model's architecture fields are inherited."""
+class PretrainConfig(RunConfig, ModelConfig):
+    """Pretraining of the LSPE representation; the model's architecture fields and the run fields are
+    inherited."""
 
     data: str = ""
     """Training data: an MCAP file, a ROS 2 bag folder, or a LeRobot dataset root."""
@@ -93,11 +94,6 @@ class PretrainConfig(ModelConfig):
     """Output folder: checkpoint/, tensorboard/, config.yaml, diagnostics.json."""
     seed: int = 0
     """Seed of the initial weights, the window sampler, augmentation, pairing and diffusion noise."""
-    device: str = "auto"
-    """auto, cpu or cuda."""
-    threads: int = 0
-    """CPU threads for torch; 0 keeps torch's default (one per core). On a shared machine 1 is often
-    faster: oversubscribed threads spin."""
     steps: int = 5000
     """Optimizer steps in total (a resumed run continues up to this number); the default takes about
     11 min on an idle 2-core CPU at 64x64."""
@@ -138,8 +134,6 @@ class PretrainConfig(ModelConfig):
     """L2 penalty of the ridge pose probe."""
     probe_frames: int = 4000
     """At most this many evenly spaced frames go into the diagnostics."""
-    progress: bool = True
-    """Show a progress bar."""
 
     def model_config(self, **overrides: Any) -> ModelConfig:
         """The architecture part of this config (data-given fields passed as overrides)."""

@@ -68,7 +68,7 @@ import torch
 from tqdm.auto import tqdm
 
 from lspe_offline import checkpoint as ckpt
-from lspe_offline.config import apply_threads, resolve_device, save_config, to_dict
+from lspe_offline.config import RunConfig, apply_threads, resolve_device, save_config, to_dict
 from lspe_offline.errors import LspeError
 from lspe_offline.policy.features import cached_latents, compute_trunk
 from lspe_offline.policy.hindsight import HindsightGoals
@@ -103,7 +103,7 @@ def body_feature_for(requested: str, state_width: int, action_width: int) -> str
 
 
 @dataclass
-class PolicyTrainConfig:
+class PolicyTrainConfig(RunConfig):
     """Offline policy training: IQL on frozen LSPE features."""
 
     data: Path = Path("datasets/sim")
@@ -116,8 +116,6 @@ class PolicyTrainConfig:
     """Output folder (checkpoint/, policy/, tb/, metrics.json, config.yaml)."""
     seed: int = 0
     """Seed of the network initialisation and the batch sampling."""
-    device: str = "auto"
-    """auto, cpu or cuda[:N]."""
     steps: int = 20000
     """IQL updates."""
     batch_size: int = 256
@@ -188,8 +186,6 @@ class PolicyTrainConfig:
     """Matmul precision of the IQL updates: fp32, or bf16 autocast (faster on CPUs with bf16 units)."""
     threads: int = 1
     """CPU threads for torch (small MLPs run fastest on one); 0 keeps torch's default (one per core)."""
-    progress: bool = True
-    """Show progress bars."""
     resume: bool = False
     """Continue from <out>/checkpoint."""
 

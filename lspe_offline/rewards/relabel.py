@@ -54,7 +54,7 @@ import torch
 from tqdm.auto import tqdm
 
 from lspe_offline import checkpoint as ckpt
-from lspe_offline.config import apply_threads, resolve_device, save_config, to_dict
+from lspe_offline.config import RunConfig, apply_threads, resolve_device, save_config, to_dict
 from lspe_offline.errors import LspeError
 from lspe_offline.model.dspn import fixed_start_noise
 from lspe_offline.rewards.diagnostics import bonus_diagnostics
@@ -80,7 +80,7 @@ COLUMNS = ("index", "episode_index", "frame_index", "task_reward", "bonus", "bon
 
 
 @dataclass
-class RelabelConfig:
+class RelabelConfig(RunConfig):
     """Which bonus to add to the dataset's rewards, and how."""
 
     data: Path = Path("datasets/sim")
@@ -117,14 +117,8 @@ class RelabelConfig:
     feature_seed: int = 0
     """Seed of the M fixed D-SPN starting noises every frame shares in the ERF (common random
     numbers); must equal train-policy's ``feature_seed`` so the ERF's u_t is the policy's feature."""
-    device: str = "auto"
-    """auto, cpu or cuda[:N]."""
-    threads: int = 0
-    """CPU threads for torch; 0 keeps torch's default (one per core)."""
     batch_size: int = 256
     """Frames per batched forward pass (and per baseline training step, halved)."""
-    progress: bool = True
-    """Show progress bars."""
 
 
 @dataclass
