@@ -145,7 +145,7 @@ def child_raw(bag: Path, out: Path, threads: int = 1) -> dict:
     from lspe_offline.bags.reader import BagReader
     from lspe_offline.bags.topics import CAMERA_COMPRESSED, CMD_VEL, EPISODE, ODOM
     from lspe_offline.data import align
-    from lspe_offline.data.convert import ImageDecoder
+    from lspe_offline.data.image_decoder import ImageDecoder
 
     os.environ.setdefault("SVT_LOG", "1")
     enc = RGBEncoderConfig()

@@ -24,7 +24,7 @@ def make_dataset(root: Path, frames: int, episode_len: int = 200, seed: int = 0)
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
     from lspe_offline.data import features as F
-    from lspe_offline.data.convert import dataset_features
+    from lspe_offline.data.lerobot_writer import dataset_features
 
     rng = np.random.default_rng(seed)
     ds = LeRobotDataset.create("bench/loader", fps=10, features=dataset_features(64), root=root,

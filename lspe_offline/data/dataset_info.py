@@ -28,7 +28,7 @@ import numpy as np
 from lspe_offline.checkpoint import read_json
 from lspe_offline.data import features as F
 from lspe_offline.data.cache import find_image_key, find_reward_key
-from lspe_offline.data.convert import REPORT_FILE
+from lspe_offline.data.conversion_report import REPORT_FILE
 from lspe_offline.errors import LspeError
 
 

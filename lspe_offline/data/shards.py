@@ -73,19 +73,17 @@ from tqdm import tqdm
 from lspe_offline.bags.reader import bag_files
 from lspe_offline.checkpoint import atomic_path, read_json, write_json
 from lspe_offline.config import to_dict
-from lspe_offline.data.convert import (
-    OUTPUT,
+from lspe_offline.data.bag_inputs import BagPlan, bag_fingerprint
+from lspe_offline.data.conversion_report import (
     REPORT_FILE,
-    BagPlan,
-    ConvertConfig,
     ConvertReport,
     EpisodeSummary,
-    bag_fingerprint,
     image_summary,
     no_episode_error,
     save_report,
-    write_dataset,
 )
+from lspe_offline.data.convert import OUTPUT, ConvertConfig, write_dataset
+from lspe_offline.data.lerobot_writer import quiet_unless_verbose
 from lspe_offline.errors import LspeError
 from lspe_offline.outputs import prepare_output
 
@@ -279,18 +277,6 @@ def mend_index_stats(root: Path) -> None:
         write_stats({**stats, **folded}, root)
 
 
-@contextlib.contextmanager
-def _logger_level(name: str, level: int) -> Iterator[None]:
-    logger = logging.getLogger(name)
-    previous = logger.level
-    if not log.isEnabledFor(logging.DEBUG):
-        logger.setLevel(level)
-    try:
-        yield
-    finally:
-        logger.setLevel(previous)
-
-
 def merge_shards(plans: Sequence[BagPlan], shards: int, staging: Path, out: Path, cfg: ConvertConfig,
                  started: float | None = None) -> ConvertReport:
     """Aggregate the shards, in order, into ``out`` (swapped into place at the end), with the combined
@@ -311,7 +297,7 @@ def merge_shards(plans: Sequence[BagPlan], shards: int, staging: Path, out: Path
         # each of its stages at INFO (below WARNING unless -v: the report says what it made).
         bars = contextlib.redirect_stderr(io.StringIO()) if not cfg.progress else contextlib.nullcontext()
         try:
-            with bars, _logger_level("lerobot.datasets.aggregate", logging.WARNING):
+            with bars, quiet_unless_verbose("lerobot.datasets.aggregate"):
                 aggregate_datasets([cfg.repo_id] * len(full), cfg.repo_id, roots=full, aggr_root=tmp)
         except ValueError as exc:
             raise LspeError(f"{out}: merging the shards in {staging} failed: {exc}") from None

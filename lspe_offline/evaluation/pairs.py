@@ -160,7 +160,7 @@ def recorded_runs(bags: str | Path, level: str) -> list[dict[str, Any]]:
     """
     from lspe_offline.bags.reader import BagReader
     from lspe_offline.bags.topics import EPISODE
-    from lspe_offline.data.convert import expand_inputs
+    from lspe_offline.data.bag_inputs import expand_inputs
     from lspe_offline.data.episodes import parse_marker
 
     runs: list[dict[str, Any]] = []
