@@ -1,14 +1,30 @@
-"""Pieces every verb shares: the common options, config resolution and the ``--out`` rule.
+"""What every verb shares: its parser from its module's declarations, config resolution, the ``--out`` rule.
+
+A verb module declares, and this module does the rest:
+
+``HELP``         its line in ``lspe-offline --help`` (and ``DESCRIPTION``, its ``--help``, when longer);
+``CONFIG``       ``"package.module:Class"``, its config dataclass: one flag per field and ``--config FILE``;
+``REQUIRED``     the fields a user must give (flag or YAML), each with a hint of what to pass;
+``JSON``         the help of its ``--json`` flag, when it has one;
+``add_arguments(parser)``  anything else (a positional argument);
+``output_spec(cfg)``       what it writes at ``cfg.out`` (None: nothing to claim): the verb gets
+                 ``--overwrite``, and its ``--out`` is claimed before it runs;
+``run(cfg, args)``         the work, on the resolved config.
 
 Kept free of torch and of the library's stages, so that listing the verbs
-(``lspe-offline --help``) imports nothing heavy: a verb module imports its
-stage inside ``register`` and ``run``.
+(``lspe-offline --help``) imports nothing heavy: ``CONFIG`` is imported when
+the verb is registered in full, a stage inside ``run`` and ``output_spec``.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
+import functools
+import importlib
+import os
 from pathlib import Path
+from types import ModuleType
 from typing import Any
 
 from lspe_offline.config import add_config_arguments, config_from_args
@@ -19,36 +35,44 @@ OVERWRITE_HELP = ("replace an existing --out written by this verb (never a folde
                   "without it, an existing non-empty --out is an error")
 
 
-def add_verb(subparsers: Any, name: str, help_text: str, config_cls: type | None = None,
-             skip: tuple[str, ...] = (), required: dict[str, str] | None = None,
-             overwrite: bool = False, description: str | None = None) -> argparse.ArgumentParser:
-    """A verb's parser; with a config class, one flag per field plus ``--config``.
+def config_class(verb: ModuleType) -> type:
+    """The verb's config dataclass, imported from its ``CONFIG`` (``"package.module:Class"``)."""
+    module, name = verb.CONFIG.split(":")
+    return getattr(importlib.import_module(module), name)
+
+
+def register(subparsers: Any, name: str, verb: ModuleType) -> argparse.ArgumentParser:
+    """Verb ``name``'s parser, from what its module declares (this module's docstring).
 
     The common options (``--out``, ``--seed``, ``--device``, ``--steps``,
     ``--batch-size``) are fields of the verbs' configs, named the same in all.
-    ``required`` maps the fields a user must give (flag or YAML) to a hint of
-    what to pass; ``overwrite`` adds the ``--overwrite`` flag of a verb whose
-    config has no such field.
     """
-    parser = subparsers.add_parser(name, help=help_text, description=description or help_text)
-    if config_cls is not None:
-        add_config_arguments(parser, config_cls, skip=skip, required=tuple(required or ()))
-    if overwrite:
-        add_overwrite_flag(parser)
-    parser.set_defaults(required_fields=dict(required or {}))
+    parser = subparsers.add_parser(name, help=verb.HELP, description=getattr(verb, "DESCRIPTION", verb.HELP))
+    add_config_arguments(parser, config_class(verb), required=tuple(getattr(verb, "REQUIRED", ())))
+    if hasattr(verb, "output_spec"):
+        parser.add_argument("--overwrite", action="store_true", help=OVERWRITE_HELP)
+    if hasattr(verb, "JSON"):
+        parser.add_argument("--json", action="store_true", help=verb.JSON)
+    if hasattr(verb, "add_arguments"):
+        verb.add_arguments(parser)
+    parser.set_defaults(func=functools.partial(run_verb, verb))
     return parser
 
 
-def add_overwrite_flag(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--overwrite", action="store_true", help=OVERWRITE_HELP)
-
-
-def resolve(config_cls: type, args: argparse.Namespace) -> Any:
-    return config_from_args(config_cls, args, required=getattr(args, "required_fields", {}))
+def run_verb(verb: ModuleType, args: argparse.Namespace) -> int:
+    """Resolve the verb's config (default < ``--config`` < flags), claim its ``--out``, run it."""
+    cfg = config_from_args(config_class(verb), args, required=getattr(verb, "REQUIRED", {}))
+    spec = verb.output_spec(cfg) if hasattr(verb, "output_spec") else None
+    if spec is not None:
+        resumable = any(f.name == "resume" for f in dataclasses.fields(cfg))
+        claim_output(cfg.out, spec, args, resume=resumable and cfg.resume, resume_flag=resumable)
+    return verb.run(cfg, args)
 
 
 def claim_output(path: str | Path, spec: OutputSpec, args: argparse.Namespace, resume: bool = False,
                  resume_flag: bool = False) -> Path:
     """:func:`~lspe_offline.outputs.prepare_output` with the verb's ``--overwrite``."""
+    if os.environ.get("RANK", "0") != "0":
+        return Path(path)  # under torchrun rank 0 checks and clears --out (lspe_offline.distributed)
     return prepare_output(path, spec, overwrite=bool(getattr(args, "overwrite", False)), resume=resume,
                           resume_flag=resume_flag)

@@ -70,20 +70,31 @@ class WindowSampler:
     Draws come from a numpy ``Generator`` seeded with ``seed``; ``state_dict()``
     / ``load_state_dict()`` save and restore it so a resumed run draws the same
     batches it would have drawn.
+
+    Sharded (``world_size`` > 1, one sampler per data-parallel process): every
+    process draws the same global batch of ``batch_size`` transitions and
+    gathers only the ``rank``-th of ``world_size`` equal parts, so the processes
+    together see what one process sees, and the saved state is the same on all.
     """
 
     def __init__(self, dataset: DecodedDataset, horizon: int = 5, batch_size: int = 64,
-                 seed: int = 0, device: str | torch.device = "cpu", pin_memory: bool = False):
+                 seed: int = 0, device: str | torch.device = "cpu", pin_memory: bool = False,
+                 rank: int = 0, world_size: int = 1):
         if len(dataset) == 0:
             raise ValueError("WindowSampler needs a non-empty dataset")
         if horizon < 1 or batch_size < 1:
             raise ValueError(f"horizon and batch_size must be >= 1 (got {horizon}, {batch_size})")
+        if batch_size % world_size or not 0 <= rank < world_size:
+            raise ValueError(f"a global batch of {batch_size} does not split into {world_size} equal "
+                             f"shards (or rank {rank} is not one of them)")
         self.dataset = dataset
         self.horizon = horizon
         self.batch_size = batch_size
         self.seed = seed
         self.device = device
         self.pin_memory = pin_memory
+        per_rank = batch_size // world_size
+        self.shard = slice(rank * per_rank, (rank + 1) * per_rank)
         self.rng = np.random.default_rng(seed)
         self.batches_drawn = 0
 
@@ -94,7 +105,7 @@ class WindowSampler:
         return self.sample()
 
     def sample(self) -> dict[str, torch.Tensor]:
-        t = self.rng.integers(0, len(self.dataset), size=self.batch_size)
+        t = self.rng.integers(0, len(self.dataset), size=self.batch_size)[self.shard]
         self.batches_drawn += 1
         return gather(self.dataset, t, self.horizon, self.device, self.pin_memory)
 

@@ -37,6 +37,18 @@ continues bit-identically on a CPU. The checkpoint is written every
 ``save_every`` steps, at the end, and on Ctrl-C (after the step under way, then
 the run stops with ``KeyboardInterrupt``): an interrupted run resumes to the
 same weights as an uninterrupted one (on as many CPU threads: they order the sums).
+
+Many GPUs (``torchrun --nproc-per-node N``, :mod:`lspe_offline.distributed`).
+``batch_size`` is the global batch; each process gathers its share of the
+windows and runs the conv trunk, where the compute is, on them alone. The
+latents are then gathered, and the rest (Eq. 5, the fusion head, Eq. 7's
+pairs, the inverse head) runs on the whole global batch in every process
+alike: Eq. 7's partners come from the global batch as in one process, and so
+does every random draw, so N processes take the steps one process takes at
+that batch (to rounding; ``tests/test_distributed.py``). The gathered
+gradient reaches each shard's trunk, DistributedDataParallel averages it, the
+weights stay the same everywhere and so do the EMA targets moved from them.
+Rank 0 logs and writes the checkpoint while the others wait.
 """
 
 from __future__ import annotations
@@ -50,8 +62,10 @@ from typing import Any, Literal
 
 import numpy as np
 import torch
+from torch import nn
 from tqdm import tqdm
 
+from lspe_offline import distributed
 from lspe_offline.checkpoint import (
     CONFIG_JSON,
     TRAINING_STATE,
@@ -98,7 +112,8 @@ class PretrainConfig(RunConfig, ModelConfig):
     """Optimizer steps in total (a resumed run continues up to this number); the default takes about
     11 min on an idle 2-core CPU at 64x64."""
     batch_size: int = 64
-    """Windows per minibatch."""
+    """Windows per minibatch, global: under torchrun each of N processes takes batch_size / N (a multiple
+    of N is required)."""
     lr: float = 3e-4
     """Adam learning rate (constant, so a resumed run matches an uninterrupted one)."""
     tau: float = 0.99
@@ -172,17 +187,21 @@ def compute_losses(model: LSPEModel, batch: dict[str, torch.Tensor], cfg: Pretra
     """The weighted objective on one batch of windows, and its parts for logging.
 
     Every path (onestep or ddim stand-in, lspe or mico encoder) uses the batch's
-    episode-end masks the same way (see the module docstring).
+    episode-end masks the same way (see the module docstring). Under torchrun ``batch`` is this
+    process's shard, and the losses are those of the global batch (the module docstring).
     """
-    pad = cfg.augment_pad
-    obs_t = random_shift(batch["obs_t"], pad, generator)
-    obs_t1 = random_shift(batch["obs_t1"], pad, generator)
-    obs_tk = random_shift(batch["obs_tk"], pad, generator)
+    rows = len(batch["obs_t"]) * distributed.world_size()
+    obs_t, obs_t1, obs_tk = (_augment(batch[k], cfg.augment_pad, generator, rows)
+                             for k in ("obs_t", "obs_t1", "obs_tk"))
     b = obs_t.shape[0]
 
     z_t, z_t1 = model.encode(torch.cat([obs_t, obs_t1])).split(b)
     with torch.no_grad():
         zbar_t1, zbar_tk = model.encode_target(torch.cat([obs_t1, obs_tk])).split(b)
+    # From here on the global batch, on every process alike (a single process has it already).
+    z_t, z_t1, zbar_t1, zbar_tk = map(distributed.gather_shards, (z_t, z_t1, zbar_t1, zbar_tk))
+    batch = {k: distributed.gather_shards(batch[k]) for k in ("mask_t1", "mask_tk", "reward", "action")}
+    b = rows
 
     # Episode ends (module docstring): the sampler clamped offsets past an episode's last frame.
     # Eq. 5 trains only on items whose t+k exists; the inverse-dynamics head skips items without
@@ -218,11 +237,40 @@ def compute_losses(model: LSPEModel, batch: dict[str, torch.Tensor], cfg: Pretra
     return total, {**parts, "_u": u_t.detach(), "_z": z_t.detach()}
 
 
+def _augment(obs: torch.Tensor, pad: int, generator: torch.Generator, rows: int) -> torch.Tensor:
+    """DrQ's random shift of a shard of a global batch of ``rows``, with the offsets one process draws
+    for those rows: the draw is one offset per row of a global-shaped batch (the other rows blank)."""
+    if rows == len(obs):
+        return random_shift(obs, pad, generator)
+    full = obs.new_zeros((rows, *obs.shape[1:]))
+    mine = distributed.shard(rows)
+    full[mine] = obs
+    return random_shift(full, pad, generator)[mine]
+
+
+class Objective(nn.Module):
+    """:func:`compute_losses` as a module's forward: what DistributedDataParallel wraps under torchrun."""
+
+    def __init__(self, model: LSPEModel, cfg: PretrainConfig):
+        super().__init__()
+        self.model, self.cfg = model, cfg
+
+    def forward(self, batch: dict[str, torch.Tensor], generator: torch.Generator,
+                ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+        return compute_losses(self.model, batch, self.cfg, generator)
+
+
 def train_step(model: LSPEModel, optimizer: torch.optim.Optimizer, batch: dict[str, torch.Tensor],
                cfg: PretrainConfig, generator: torch.Generator, measure: bool = True,
-               ) -> dict[str, float]:
-    """One Adam step and the EMA update; returns the losses (and latent health when ``measure``)."""
-    total, parts = compute_losses(model, batch, cfg, generator)
+               objective: nn.Module | None = None) -> dict[str, float]:
+    """One Adam step and the EMA update; returns the losses (and latent health when ``measure``).
+
+    ``objective``: the :class:`Objective` under DistributedDataParallel (torchrun); None computes the
+    losses directly."""
+    if objective is None:
+        total, parts = compute_losses(model, batch, cfg, generator)
+    else:
+        total, parts = objective(batch, generator)
     optimizer.zero_grad(set_to_none=True)
     total.backward()
     optimizer.step()
@@ -269,13 +317,17 @@ def pretrain(cfg: PretrainConfig) -> PretrainResult:
 
     if not cfg.data:
         raise LspeError("pretrain needs --data (an MCAP file, a bag folder or a LeRobot dataset)")
-    device = resolve_device(cfg.device)
+    device = distributed.setup(resolve_device(cfg.device))
+    distributed.per_process(cfg.batch_size)  # a global batch that does not split fails before any work
+    main = distributed.is_main()
     apply_threads(cfg.threads)
     out = Path(cfg.out)
     ckpt = out / CHECKPOINT_DIR
-    # A bag is converted at the model's image size; a dataset's own frame size wins.
-    dataset = open_training_data(cfg.data, cache_dir=cfg.cache_dir,
-                                 convert_cfg=ConvertConfig(image_size=cfg.image_size))
+    # A bag is converted at the model's image size; a dataset's own frame size wins. Rank 0 converts
+    # it into the cache first, the others then read the cache.
+    with distributed.main_first():
+        dataset = open_training_data(cfg.data, cache_dir=cfg.cache_dir,
+                                     convert_cfg=ConvertConfig(image_size=cfg.image_size))
     _, h, w, _ = dataset.images.shape
     if h != w:
         raise LspeError(f"{cfg.data}: images are {h}x{w}; the encoder takes square frames")
@@ -291,13 +343,14 @@ def pretrain(cfg: PretrainConfig) -> PretrainResult:
     model.set_action_stats(actions.mean(0), actions.std(0))
     optimizer = torch.optim.Adam(model.online_parameters(), lr=cfg.lr)
     sampler = WindowSampler(dataset, horizon=cfg.horizon, batch_size=cfg.batch_size, seed=cfg.seed,
-                            device=device)
+                            device=device, rank=distributed.rank(), world_size=distributed.world_size())
     # A stream of its own (seed + 1) so that augmentation and noise do not echo the sampler's draws.
     generator = torch.Generator().manual_seed(cfg.seed + 1)
     step, history = 0, []
 
-    if cfg.resume:
+    if cfg.resume and main:
         recover(ckpt)  # what a kill -9 mid-save left beside the checkpoint
+    distributed.barrier()  # the others read the checkpoint once rank 0 has put it back whole
     if cfg.resume and (ckpt / TRAINING_STATE).is_file():
         _check_resume(ckpt, model_cfg, summary)
         _, tensors = load_pretrained(ckpt)
@@ -312,30 +365,35 @@ def pretrain(cfg: PretrainConfig) -> PretrainResult:
     elif cfg.resume:
         log.warning("--resume: no checkpoint in %s yet, starting from step 0", ckpt)
 
-    save_config(cfg, out)
-    writer = SummaryWriter(str(out / "tensorboard"), purge_step=step or None)
+    if main:
+        save_config(cfg, out)
+    writer = SummaryWriter(str(out / "tensorboard"), purge_step=step or None) if main else None
 
     def save() -> None:
-        extra_config = {"pretrain": to_dict(cfg), "dataset": summary, "step": step}
-        norm = {"action": {"mean": model.action_mean.tolist(), "std": model.action_std.tolist()}}
-        state = {"step": step, "optimizer": optimizer.state_dict(), "sampler": sampler.state_dict(),
-                 "generator": generator.get_state(), "torch_rng": torch.get_rng_state(),
-                 "history": history}
-        model.save(ckpt, extra_json={NORMALIZATION_JSON: norm}, extra_config=extra_config,
-                   training_state=state)
+        if main:  # the state is the same on every process (the module docstring)
+            extra_config = {"pretrain": to_dict(cfg), "dataset": summary, "step": step}
+            norm = {"action": {"mean": model.action_mean.tolist(), "std": model.action_std.tolist()}}
+            state = {"step": step, "optimizer": optimizer.state_dict(), "sampler": sampler.state_dict(),
+                     "generator": generator.get_state(), "torch_rng": torch.get_rng_state(),
+                     "history": history}
+            model.save(ckpt, extra_json={NORMALIZATION_JSON: norm}, extra_config=extra_config,
+                       training_state=state)
+        distributed.barrier()
 
     model.train()
+    objective = distributed.data_parallel(Objective(model, cfg), device) if distributed.world_size() > 1 else None
     batches = iter(sampler)
-    bar = tqdm(total=cfg.steps, initial=step, disable=not cfg.progress, desc="pretrain",
+    bar = tqdm(total=cfg.steps, initial=step, disable=not cfg.progress or not main, desc="pretrain",
                dynamic_ncols=True)
     t0, start_step, saved_at = time.perf_counter(), step, None
     with deferred_interrupt() as interrupted:
-        while step < cfg.steps and not interrupted():
+        while step < cfg.steps and not distributed.any_process(interrupted()):
             logging_step = (step + 1) % cfg.log_every == 0 or step + 1 == cfg.steps or step == 0
-            metrics = train_step(model, optimizer, next(batches), cfg, generator, measure=logging_step)
+            metrics = train_step(model, optimizer, next(batches), cfg, generator, measure=logging_step,
+                                 objective=objective)
             step += 1
             history.append(metrics)
-            if logging_step:
+            if logging_step and main:
                 for k, v in metrics.items():
                     writer.add_scalar(k, v, step)
                 rate = (step - start_step) / max(time.perf_counter() - t0, 1e-9)
@@ -350,15 +408,18 @@ def pretrain(cfg: PretrainConfig) -> PretrainResult:
         elapsed = time.perf_counter() - t0
         if saved_at != step:
             save()
-        stopped = interrupted()  # a Ctrl-C during the last save waited for it
+        stopped = distributed.any_process(interrupted())  # a Ctrl-C during the last save waited for it
     if stopped:
-        writer.close()
+        if writer is not None:
+            writer.close()
         log.warning("interrupted at step %d of %d: checkpoint saved in %s (--resume continues from it)",
                     step, cfg.steps, ckpt)
         raise KeyboardInterrupt
 
     result = PretrainResult(out=out, checkpoint=ckpt, steps=step, history=history,
                             steps_per_second=(step - start_step) / elapsed if elapsed > 0 else 0.0)
+    if writer is None:  # not rank 0: the outputs are its to write
+        return result
     if cfg.diagnostics:
         model.eval()
         report = diagnose(model, dataset, seed=cfg.seed, holdout=cfg.probe_holdout,

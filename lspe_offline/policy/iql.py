@@ -191,16 +191,27 @@ class IQL(nn.Module):
                 "v_mean": v.detach().mean(), "q_mean": qs.detach().mean(),
                 "weight_mean": weights.mean()}
 
-    def step(self, batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+    def forward(self, batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+        """:meth:`losses` as the module's call, which DistributedDataParallel wraps."""
+        return self.losses(batch)
+
+    def step(self, batch: dict[str, torch.Tensor], parallel: nn.Module | None = None,
+             ) -> dict[str, torch.Tensor]:
         """One gradient step on all three losses and a Polyak step of Q̄; returns the scalars as
-        detached 0-d tensors (no host sync: ``train-policy`` converts them on logging steps only)."""
+        detached 0-d tensors (no host sync: ``train-policy`` converts them on logging steps only).
+
+        ``parallel``: this IQL under DistributedDataParallel (torchrun; ``batch`` is then this
+        process's shard), whose call averages the gradients over the processes: with equal shards,
+        the mean over the global batch. The target Q̄ moves from weights that stay the same
+        everywhere, so it does too."""
+        losses = self.losses if parallel is None else parallel
         if self.cfg.precision == "bf16":
             device = batch["observations"].device.type
             with torch.autocast(device, dtype=torch.bfloat16):
-                out = self.losses(batch)
+                out = losses(batch)
             out = {k: v.float() for k, v in out.items()}
         else:
-            out = self.losses(batch)
+            out = losses(batch)
         self.optimizer.zero_grad(set_to_none=True)
         (out["value_loss"] + out["q_loss"] + out["actor_loss"]).backward()
         self.optimizer.step()
