@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 import torch
-from test_policy import _hundred_inputs, _one_by_one, train_tiny
+from test_policy import _hundred_inputs, _one_by_one
 
 from lspe_offline.data.images import fit_image
 from lspe_offline.errors import LspeError
@@ -198,7 +198,7 @@ def test_an_unreachable_goal_cell_heads_for_the_reachable_cell_nearest_it():
 
 
 @pytest.fixture(scope="module")
-def graph_policy(tmp_path_factory):
+def graph_policy(tmp_path_factory, train_tiny):
     t = train_tiny(tmp_path_factory.mktemp("graph"), steps=30, save_every=30, learner="graph")
     return t.root, t.cfg, t.result, t.data
 
@@ -260,7 +260,7 @@ def test_act_carries_the_pose_estimate_until_reset(graph_policy):
     assert policy.memory is None and policy.act(data.images[0], data.goal[0], data.state[0]) == first
 
 
-def test_privileged_policy_needs_the_pose_and_is_never_exported(tmp_path):
+def test_privileged_policy_needs_the_pose_and_is_never_exported(tmp_path, train_tiny):
     t = train_tiny(tmp_path, steps=5, save_every=5, learner="graph", features="pose")
     cfg, data = t.cfg, t.data
     policy = Policy.load(cfg.out / "policy")

@@ -30,10 +30,8 @@ from pathlib import Path
 from types import SimpleNamespace
 
 import pytest
-import torch
 import yaml
 from safetensors.torch import load_file
-from test_policy import tiny_model
 from test_ux_outputs import TINY_FLAGS
 
 from lspe_offline.checkpoint import load_pretrained, load_training_state, recover, temporary_path
@@ -89,13 +87,6 @@ def moment(name: str, verb: str, out: Path, seconds: float) -> Callable[[float],
 def leftovers(folder: Path) -> list[str]:
     return sorted(p.name for p in folder.iterdir()
                   if any(fnmatch.fnmatchcase(p.name, pattern) for pattern in TEMPORARIES))
-
-
-def same_tensors(a_file: Path, b_file: Path) -> None:
-    a, b = load_file(str(a_file)), load_file(str(b_file))
-    assert a.keys() == b.keys()
-    for key in a:
-        assert torch.equal(a[key], b[key]), key
 
 
 def killed_checkpoint(folder: Path) -> tuple[dict, dict] | None:
@@ -177,20 +168,11 @@ def test_recover_puts_back_a_folder_set_aside_by_a_two_rename_swap_and_spares_li
 
 
 @pytest.fixture(scope="module")
-def bag(tmp_path_factory):
-    """Three short runs through one easy layout at 32x32, converted once into ``cache``."""
-    from lspe_offline.data.convert import ConvertConfig
-    from lspe_offline.data.sources import open_training_data
-    from lspe_offline.sim import SimConfig, simulate
-
-    root = tmp_path_factory.mktemp("kill_bag")
-    path = root / "runs.mcap"
-    simulate(SimConfig(level="easy", runs=3, seed=2, out=path, max_run_seconds=6.0, layouts=1,
-                       image_width=32, image_height=32), progress=False)
-    open_training_data(path, cache_dir=root / "cache", convert_cfg=ConvertConfig(image_size=32))
-    lspe = tiny_model()
-    lspe.save(root / "lspe")
-    return SimpleNamespace(path=path, cache=root / "cache", lspe=root / "lspe")
+def bag(tiny_sim_bag, tiny_model, tmp_path_factory):
+    """The shared tiny bag (three short runs at 32x32, converted into ``cache``) and a tiny LSPE checkpoint."""
+    lspe = tmp_path_factory.mktemp("kill_lspe") / "lspe"
+    tiny_model().save(lspe)
+    return SimpleNamespace(path=tiny_sim_bag.path, cache=tiny_sim_bag.cache, lspe=lspe)
 
 
 def pretrain_args(bag, out: Path) -> list:
@@ -206,7 +188,8 @@ def straight_pretrain(bag, tmp_path_factory):
 
 
 @pytest.mark.parametrize("when", MOMENTS)
-def test_killed_pretrain_resumes_to_the_uninterrupted_weights(bag, straight_pretrain, tmp_path, when):
+def test_killed_pretrain_resumes_to_the_uninterrupted_weights(bag, straight_pretrain, tmp_path, when,
+                                                              same_tensors):
     from lspe_offline.model.lspe import LSPEModel
 
     out = tmp_path / "killed"
@@ -246,7 +229,8 @@ def straight_policy(bag, tmp_path_factory):
 
 
 @pytest.mark.parametrize("when", MOMENTS)
-def test_killed_train_policy_resumes_to_the_uninterrupted_weights(bag, straight_policy, tmp_path, when):
+def test_killed_train_policy_resumes_to_the_uninterrupted_weights(bag, straight_policy, tmp_path, when,
+                                                                  same_tensors):
     from lspe_offline.policy.iql import IQL, IQLConfig
 
     out = tmp_path / "killed"

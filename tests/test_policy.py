@@ -10,7 +10,6 @@ import pytest
 import torch
 
 from lspe_offline.errors import LspeError
-from lspe_offline.model.lspe import LSPEModel, ModelConfig
 from lspe_offline.policy.export import export_policy
 from lspe_offline.policy.inference import Policy, from_unit_actions, to_unit_actions
 from lspe_offline.policy.iql import IQL, IQLConfig, TwinQ, advantage_weights, expectile_loss
@@ -18,7 +17,14 @@ from lspe_offline.policy.planner import MEMORY_DIM
 from lspe_offline.policy.train import PolicyTrainConfig, build_transitions, train_policy
 from lspe_offline.robot import VX_LIMITS, WZ_LIMITS
 
-torch.set_num_threads(1)
+
+@pytest.fixture(autouse=True, scope="module")
+def _one_torch_thread():
+    """This module's tiny networks run on one torch thread (quicker beside other work); restored after."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
 
 
 # --- IQL maths ------------------------------------------------------------------------------
@@ -192,42 +198,8 @@ def test_hindsight_share_replaces_that_share_of_goals():
 # --- training, the deployable policy and export ---------------------------------------------
 
 
-def tiny_model() -> LSPEModel:
-    cfg = ModelConfig(image_size=32, conv_channels=8, conv_layers=2, trunk_dim=8, latent_dim=6,
-                      fusion_hidden=16, dspn_hidden=32, dspn_layers=2, time_embed_dim=16,
-                      num_samples=4, ddim_steps=3, inverse_hidden=16)
-    return LSPEModel(cfg, seed=0).eval()
-
-
-def tiny_dataset(episodes: int = 4, length: int = 10, hw: int = 32, seed: int = 0):
-    rng = np.random.default_rng(seed)
-    n = episodes * length
-    frame = np.tile(np.arange(length), episodes)
-    reward = np.zeros(n, np.float32)
-    reward[length - 1::2 * length] = 1.0
-    return SimpleNamespace(
-        images=rng.integers(0, 256, (n, hw, hw, 3), dtype=np.uint8),
-        action=np.stack([rng.uniform(*VX_LIMITS, n), rng.uniform(*WZ_LIMITS, n)], 1).astype(np.float32),
-        reward=reward, done=frame == length - 1, goal=rng.normal(size=(n, 2)).astype(np.float32),
-        state=rng.normal(size=(n, 2)).astype(np.float32), pose=rng.normal(size=(n, 3)).astype(np.float32),
-        episode_index=np.repeat(np.arange(episodes), length), frame_index=frame, fps=10.0,
-        fingerprint=f"tiny-{seed}", root=None)
-
-
-def train_tiny(root, steps: int = 40, save_every: int = 20, **fields) -> SimpleNamespace:
-    """A tiny policy trained under ``root`` on :func:`tiny_dataset` with :func:`tiny_model` (any config
-    field can be overridden: the learner, the features, ...)."""
-    model, data = tiny_model(), tiny_dataset()
-    model.save(root / "lspe")
-    cfg = PolicyTrainConfig(out=root / "run", checkpoint=root / "lspe", steps=steps, batch_size=16,
-                            hidden_dim=32, num_samples=4, ddim_steps=3, log_every=10, save_every=save_every,
-                            feature_cache_dir=root / "cache", progress=False, device="cpu", **fields)
-    result = train_policy(cfg, dataset=data, model=model)
-    return SimpleNamespace(root=root, cfg=cfg, result=result, data=data, model=model)
-
-
 @pytest.fixture(scope="module")
-def trained(tmp_path_factory):
+def trained(tmp_path_factory, train_tiny):
     return train_tiny(tmp_path_factory.mktemp("policy"))
 
 
@@ -244,15 +216,16 @@ def test_train_policy_writes_its_outputs(trained):
     assert len(list((trained.root / "cache").glob("u-*.npy"))) == 1
 
 
-def test_resume_continues_exactly(trained, tmp_path):
+def test_resume_continues_exactly(trained, tmp_path, same_tensors):
     base = dict(checkpoint=trained.root / "lspe", batch_size=16, hidden_dim=32, num_samples=4,
                 ddim_steps=3, log_every=10, save_every=10, feature_cache_dir=trained.root / "cache",
                 progress=False, device="cpu")
     train_policy(PolicyTrainConfig(out=tmp_path / "r", steps=20, **base), trained.data, trained.model)
     resumed = train_policy(PolicyTrainConfig(out=tmp_path / "r", steps=40, resume=True, **base),
                            trained.data, trained.model)
-    straight = trained.result
-    assert resumed["start_value_last"] == pytest.approx(straight["start_value_last"], rel=1e-5)
+    for name in ("checkpoint/model.safetensors", "policy/model.safetensors"):
+        same_tensors(trained.cfg.out / name, tmp_path / "r" / name)
+    assert resumed["history"] == trained.result["history"]
 
 
 def test_policy_acts_within_limits_and_deterministically(trained):
@@ -278,7 +251,8 @@ def test_slip_policy_feels_a_blocked_step_and_ignores_free_driving(trained):
     assert blocked != pytest.approx(free[0], abs=1e-4)
 
 
-def test_a_foreign_dataset_without_poses_or_velocity_state_still_trains(tmp_path, trained, caplog):
+def test_a_foreign_dataset_without_poses_or_velocity_state_still_trains(tmp_path, trained, caplog,
+                                                                         tiny_dataset):
     """Another robot's LeRobot data: a 3-value state (no slip against 2-value actions), no poses."""
     data = tiny_dataset(seed=3)
     data.state = np.random.default_rng(3).normal(size=(len(data.action), 3)).astype(np.float32)
@@ -300,7 +274,7 @@ def test_a_foreign_dataset_without_poses_or_velocity_state_still_trains(tmp_path
 
 def test_body_feature_is_what_the_robot_knew_before_acting(tmp_path, trained):
     """Training features take the previous frame's velocity and command, never the frame's own."""
-    from lspe_offline.policy.train import previous_state
+    from lspe_offline.policy.body_feature import previous_state
 
     episode, frame = np.array([0, 0, 0, 1, 1]), np.array([0, 1, 2, 0, 1])
     state = np.arange(10, dtype=np.float32).reshape(5, 2)
@@ -456,7 +430,7 @@ def test_simulated_iql_on_the_sparse_reward_raises_start_value_and_heads_for_the
     values = [h["start_value"] for h in result["history"]]
     policy = Policy.load(cfg.out / "policy")
     data = simulated.dataset
-    from lspe_offline.policy.train import previous_state
+    from lspe_offline.policy.body_feature import previous_state
 
     before = lambda a: previous_state(np.asarray(a, np.float32), data.episode_index, data.frame_index)  # noqa: E731
     actions = policy.act_batch(data.images, data.goal, before(data.state), before(data.action))

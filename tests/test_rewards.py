@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 import torch
 
+from lspe_offline.data.episodes import successor_rows
 from lspe_offline.rewards.erf import (
     directional_variance_reward,
     expected_directional_variance_reward,
@@ -18,7 +19,7 @@ from lspe_offline.rewards.erf import (
     sample_unit_directions,
     shaped_reward,
 )
-from lspe_offline.rewards.relabel import RelabelConfig, load_rewards, relabel, successor_rows
+from lspe_offline.rewards.relabel import RelabelConfig, load_rewards, relabel
 
 
 # --- stand-ins for the model and data stages -------------------------------------------
@@ -34,13 +35,13 @@ class TinyLSPE(torch.nn.Module):
     def __init__(self, hw: int = 40, dz: int = 6, d: int = 5, seed: int = 0):
         super().__init__()
         g = torch.Generator().manual_seed(seed)
-        self.proj = torch.randn(3 * hw * hw, dz, generator=g) / math.sqrt(3 * hw * hw)
-        self.g = torch.randn(2 * dz, d, generator=g) / math.sqrt(2 * dz)
+        self._proj = torch.randn(3 * hw * hw, dz, generator=g) / math.sqrt(3 * hw * hw)
+        self._g = torch.randn(2 * dz, d, generator=g) / math.sqrt(2 * dz)
         self.latent_dim, self.trunk_dim = d, dz
         self.config = SimpleNamespace(encoder="lspe", horizon=5)
 
     def encode(self, obs: torch.Tensor) -> torch.Tensor:
-        return (obs.float().flatten(1) / 255.0) @ self.proj * 10.0
+        return (obs.float().flatten(1) / 255.0) @ self._proj * 10.0
 
     def sample_future(self, z, num_samples=8, ddim_steps=10, generator=None, noise=None):
         if noise is None:
@@ -51,32 +52,13 @@ class TinyLSPE(torch.nn.Module):
     def fuse(self, z, z_future):
         if z_future.dim() == 3:
             z = z.unsqueeze(1).expand_as(z_future)
-        return torch.tanh(torch.cat([z, z_future], -1) @ self.g)
+        return torch.tanh(torch.cat([z, z_future], -1) @ self._g)
 
     def future_aware(self, obs, num_samples=8, ddim_steps=10, generator=None, noise=None):
         z = self.encode(obs)
         samples = self.sample_future(z, num_samples, ddim_steps, generator, noise)
         return {"z": z, "samples": samples, "u": self.fuse(z, samples.mean(1)),
                 "u_samples": self.fuse(z, samples)}
-
-
-def tiny_dataset(episodes: int = 4, length: int = 12, hw: int = 40, seed: int = 0):
-    rng = np.random.default_rng(seed)
-    n = episodes * length
-    episode_index = np.repeat(np.arange(episodes), length)
-    frame_index = np.tile(np.arange(length), episodes)
-    reward = np.zeros(n, dtype=np.float32)
-    reward[length - 1::length] = 1.0
-    done = frame_index == length - 1
-    return SimpleNamespace(
-        images=rng.integers(0, 256, (n, hw, hw, 3), dtype=np.uint8),
-        action=rng.uniform(-0.5, 1.0, (n, 2)).astype(np.float32),
-        reward=reward, done=done, goal=rng.normal(size=(n, 2)).astype(np.float32),
-        state=rng.normal(size=(n, 2)).astype(np.float32),
-        pose=rng.normal(size=(n, 3)).astype(np.float32),
-        episode_index=episode_index, frame_index=frame_index, fps=10.0,
-        fingerprint="tiny", root=None,
-    )
 
 
 # --- Eqs. 8-11 ---------------------------------------------------------------------------
@@ -188,8 +170,8 @@ def test_successor_rows_respects_episodes_and_order():
 
 
 @pytest.fixture(scope="module")
-def data_and_model():
-    return tiny_dataset(), TinyLSPE()
+def data_and_model(tiny_dataset):
+    return tiny_dataset(length=12, hw=40), TinyLSPE()
 
 
 def run_relabel(tmp_path, data_and_model, **kw):
@@ -258,7 +240,7 @@ def test_baseline_bonuses_are_finite_and_normalised(tmp_path, data_and_model, bo
         np.testing.assert_allclose(result.reward, data.reward + 0.2 * bn, rtol=1e-6)
 
 
-def test_erf_uses_the_policy_features_u_and_their_fixed_noise():
+def test_erf_uses_the_policy_features_u_and_their_fixed_noise(tiny_dataset):
     """Δ_t and Σ_t of the ERF are built on the u the policy sees: u = g([z; mean of M samples from
     the policy's fixed noise]), the same for every frame (common random numbers), whatever the batch."""
     from lspe_offline.model.dspn import fixed_start_noise
@@ -275,8 +257,10 @@ def test_erf_uses_the_policy_features_u_and_their_fixed_noise():
     successor = successor_rows(episode, frame)
     m, steps, seed = 4, 3, 11
     assert torch.equal(fixed_start_noise(model.trunk_dim, m, seed), fixed_noise(model.trunk_dim, m, seed))
-    bonus, u = erf_bonus(model, images, episode, frame, successor, "expected", 0, m, steps, batch_size=5,
-                         device="cpu", progress=False, feature_seed=seed, return_latents=True)
+    bonus, latents = erf_bonus(model, images, episode, frame, successor, "expected", 0, m, steps,
+                               batch_size=5, device="cpu", progress=False, feature_seed=seed,
+                               return_latents=True)
+    u = latents["u"]
     policy_u = compute_latents(model, images, fixed_noise(model.trunk_dim, m, seed), steps, progress=False)
     np.testing.assert_allclose(u, policy_u, atol=1e-5, rtol=0)
     # Σ_t: the covariance over those very M samples, fused (Eq. 9); Δ_t from the policy's u (Eq. 8).
@@ -290,8 +274,8 @@ def test_erf_uses_the_policy_features_u_and_their_fixed_noise():
     np.testing.assert_allclose(bonus[has_next], expected.numpy(), rtol=1e-4, atol=1e-9)
     assert np.all(bonus[~has_next] == 0) and np.all(bonus[has_next] > 0)
     # Another feature seed is other noise, so another u: the comparison above can fail.
-    _, other = erf_bonus(model, images, episode, frame, successor, "expected", 0, m, steps, batch_size=5,
-                         device="cpu", progress=False, feature_seed=seed + 1, return_latents=True)
+    other = erf_bonus(model, images, episode, frame, successor, "expected", 0, m, steps, batch_size=5,
+                      device="cpu", progress=False, feature_seed=seed + 1, return_latents=True)[1]["u"]
     assert np.abs(other - policy_u).max() > 1e-3
 
 

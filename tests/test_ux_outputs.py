@@ -19,7 +19,6 @@ import cv2
 import numpy as np
 import pytest
 import torch
-from safetensors.torch import load_file
 
 from lspe_offline.checkpoint import deferred_interrupt, load_training_state
 from lspe_offline.data.images import IMAGE_FITS, fit_image
@@ -34,13 +33,6 @@ TINY_FLAGS = ["--image-size", "32", "--conv-channels", "8", "--conv-layers", "2"
               "--latent-dim", "8", "--fusion-hidden", "32", "--dspn-hidden", "32", "--dspn-layers", "1",
               "--inverse-hidden", "16", "--batch-size", "8", "--augment-pad", "2", "--no-progress",
               "--device", "cpu"]
-
-
-def same_tensors(a_file: Path, b_file: Path) -> None:
-    a, b = load_file(str(a_file)), load_file(str(b_file))
-    assert a.keys() == b.keys()
-    for key in a:
-        assert torch.equal(a[key], b[key]), key
 
 
 # --- 1. Ctrl-C and periodic checkpoints -------------------------------------------------------
@@ -60,21 +52,6 @@ def _sigint_handled():
 def _sigint_default() -> None:
     """``preexec_fn`` of an interrupted child: SIGINT back to its default, so Python handles it."""
     signal.signal(signal.SIGINT, signal.SIG_DFL)
-
-
-@pytest.fixture(scope="module")
-def bag(tmp_path_factory):
-    """Three short runs through one easy layout at 32x32, converted once into ``cache``."""
-    from lspe_offline.data.convert import ConvertConfig
-    from lspe_offline.data.sources import open_training_data
-    from lspe_offline.sim import SimConfig, simulate
-
-    root = tmp_path_factory.mktemp("ux_bag")
-    path = root / "runs.mcap"
-    simulate(SimConfig(level="easy", runs=3, seed=2, out=path, max_run_seconds=6.0, layouts=1,
-                     image_width=32, image_height=32), progress=False)
-    open_training_data(path, cache_dir=root / "cache", convert_cfg=ConvertConfig(image_size=32))
-    return SimpleNamespace(path=path, cache=root / "cache")
 
 
 def test_second_ctrl_c_interrupts_at_once_and_the_handler_comes_back():
@@ -97,9 +74,10 @@ INTERRUPTIBLE = ("import signal, sys, torch\n"
                  "sys.exit(main(sys.argv[1:]))\n")
 
 
-def test_ctrl_c_in_pretrain_saves_a_checkpoint_that_resumes_bit_identically(bag, tmp_path):
+def test_ctrl_c_in_pretrain_saves_a_checkpoint_that_resumes_bit_identically(tiny_sim_bag, tmp_path,
+                                                                            same_tensors):
     out = tmp_path / "interrupted"
-    args = ["pretrain", "--data", str(bag.path), "--cache-dir", str(bag.cache), "--out", str(out),
+    args = ["pretrain", "--data", str(tiny_sim_bag.path), "--cache-dir", str(tiny_sim_bag.cache), "--out", str(out),
             "--steps", "1000000", "--save-every", "5", "--no-diagnostics", "--seed", "0", *TINY_FLAGS]
     env = {**os.environ, "HF_HUB_OFFLINE": "1"}
     proc = subprocess.Popen([sys.executable, "-c", INTERRUPTIBLE, str(torch.get_num_threads()), *args],
@@ -119,7 +97,7 @@ def test_ctrl_c_in_pretrain_saves_a_checkpoint_that_resumes_bit_identically(bag,
     assert 5 <= saved < 1_000_000 and load_training_state(out / "checkpoint")["step"] == saved
     LSPEModel.load(out / "checkpoint")  # loadable as it is
 
-    base = PretrainConfig(data=str(bag.path), cache_dir=str(bag.cache), save_every=5, diagnostics=False,
+    base = PretrainConfig(data=str(tiny_sim_bag.path), cache_dir=str(tiny_sim_bag.cache), save_every=5, diagnostics=False,
                           seed=0, steps=saved + 7, **TINY)
     resumed = pretrain(dataclasses.replace(base, out=str(out), resume=True))
     straight = pretrain(dataclasses.replace(base, out=str(tmp_path / "straight")))
@@ -128,11 +106,11 @@ def test_ctrl_c_in_pretrain_saves_a_checkpoint_that_resumes_bit_identically(bag,
     assert [h["loss/total"] for h in resumed.history] == [h["loss/total"] for h in straight.history]
 
 
-def test_pretrain_ctrl_c_mid_step_finishes_the_step_and_periodic_saves_can_be_off(bag, tmp_path,
-                                                                                    monkeypatch):
+def test_pretrain_ctrl_c_mid_step_finishes_the_step_and_periodic_saves_can_be_off(tiny_sim_bag, tmp_path,
+                                                                                    monkeypatch, same_tensors):
     from lspe_offline.model import pretrain as module
 
-    base = PretrainConfig(data=str(bag.path), cache_dir=str(bag.cache), save_every=0, diagnostics=False,
+    base = PretrainConfig(data=str(tiny_sim_bag.path), cache_dir=str(tiny_sim_bag.cache), save_every=0, diagnostics=False,
                           steps=9, **TINY)
     real, calls = module.train_step, []
 
@@ -152,28 +130,14 @@ def test_pretrain_ctrl_c_mid_step_finishes_the_step_and_periodic_saves_can_be_of
     same_tensors(straight.checkpoint / "model.safetensors", resumed.checkpoint / "model.safetensors")
 
 
-def test_ctrl_c_in_train_policy_saves_a_checkpoint_that_resumes_bit_identically(tmp_path, monkeypatch):
+def test_ctrl_c_in_train_policy_saves_a_checkpoint_that_resumes_bit_identically(tmp_path, monkeypatch,
+                                                                                 tiny_model, tiny_dataset,
+                                                                                 same_tensors):
     from lspe_offline.policy.iql import IQL
     from lspe_offline.policy.train import PolicyTrainConfig, train_policy
-    from lspe_offline.robot import VX_LIMITS, WZ_LIMITS
 
-    model = LSPEModel(ModelConfig(image_size=32, conv_channels=8, conv_layers=2, trunk_dim=8, latent_dim=6,
-                                  fusion_hidden=16, dspn_hidden=32, dspn_layers=2, time_embed_dim=16,
-                                  num_samples=4, ddim_steps=3, inverse_hidden=16), seed=0).eval()
+    model, data = tiny_model(), tiny_dataset()
     model.save(tmp_path / "lspe")
-    rng = np.random.default_rng(0)
-    episodes, length = 4, 10
-    n = episodes * length
-    frame = np.tile(np.arange(length), episodes)
-    reward = np.zeros(n, np.float32)
-    reward[length - 1::2 * length] = 1.0
-    data = SimpleNamespace(
-        images=rng.integers(0, 256, (n, 32, 32, 3), dtype=np.uint8),
-        action=np.stack([rng.uniform(*VX_LIMITS, n), rng.uniform(*WZ_LIMITS, n)], 1).astype(np.float32),
-        reward=reward, done=frame == length - 1, goal=rng.normal(size=(n, 2)).astype(np.float32),
-        state=rng.normal(size=(n, 2)).astype(np.float32), pose=rng.normal(size=(n, 3)).astype(np.float32),
-        episode_index=np.repeat(np.arange(episodes), length), frame_index=frame, fps=10.0,
-        fingerprint="ux-tiny", root=None)
     base = PolicyTrainConfig(checkpoint=tmp_path / "lspe", steps=30, batch_size=16, hidden_dim=32,
                              num_samples=4, ddim_steps=3, log_every=10, save_every=0,
                              feature_cache_dir=tmp_path / "cache", progress=False, device="cpu")

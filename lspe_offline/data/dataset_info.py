@@ -11,7 +11,7 @@ the stages need, in their own words:
 - ``train-policy`` uses ``observation.pose`` for hindsight goals and an
   ``observation.state`` the size of ``action`` (a velocity) for the slip
   feature, and falls back (with a warning) without them, by the same rule
-  (:func:`~lspe_offline.policy.train.body_feature_for`), as this report says
+  (:func:`~lspe_offline.data.features.state_matches_action`), as this report says
   ahead of time;
 - a dataset made by ``convert`` also carries ``meta/lspe_conversion.json``:
   its frames dropped, worst alignment error and truncated sources are shown.
@@ -99,8 +99,6 @@ def dataset_info(root: str | Path) -> DatasetInfo:
     """Summarise the LeRobot dataset at ``root`` (its ``meta/`` only)."""
     from lerobot.datasets.dataset_metadata import LeRobotDatasetMetadata
 
-    from lspe_offline.policy.train import body_feature_for  # torch and the model: only when used
-
     root = Path(root)
     if not (root / "meta" / "info.json").is_file():
         raise LspeError(f"{root}: not a LeRobot dataset (no meta/info.json)")
@@ -137,7 +135,7 @@ def dataset_info(root: str | Path) -> DatasetInfo:
             falls.append("no observation.pose: trains without hindsight goals")
         # Without observation.state the decoded cache holds a 2-value zero state.
         state_width = feats[F.STATE]["shape"][0] if F.STATE in feats else 2
-        if body_feature_for("slip", state_width, feats["action"]["shape"][0]) != "slip":
+        if not F.state_matches_action(state_width, feats["action"]["shape"][0]):
             falls.append("observation.state is not the size of action: uses the previous frame's "
                          "state, not the slip")
         usable["train-policy"] = "yes" if not falls else "yes, " + "; ".join(falls)

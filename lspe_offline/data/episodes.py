@@ -1,4 +1,5 @@
-"""Splitting a bag's message stream into episodes, holding one episode in memory at a time.
+"""Splitting a bag's message stream into episodes, holding one episode in memory at a time; and
+:func:`successor_rows`, the order of a dataset's rows within their episodes.
 
 Messages arrive in file order from :class:`~lspe_offline.bags.reader.BagReader`.
 Each one is filed into the open episode's buffer; when the episode closes (end
@@ -276,3 +277,16 @@ def parse_marker(msg: BagMessage, bag: Path) -> dict[str, Any] | None:
         log.warning("%s: %s message at %d ns is not JSON; ignored", bag, msg.topic, msg.log_time_ns)
         return None
     return event if isinstance(event, dict) else None
+
+
+def successor_rows(episode_index: np.ndarray, frame_index: np.ndarray) -> np.ndarray:
+    """Row of s_{t+1} for every row t, or −1 on an episode's last frame (no t+1).
+
+    Rows may come in any order; the successor is the next frame of the same episode.
+    """
+    n = len(episode_index)
+    order = np.lexsort((frame_index, episode_index))
+    successor = np.full(n, -1, dtype=np.int64)
+    same = episode_index[order[1:]] == episode_index[order[:-1]]
+    successor[order[:-1][same]] = order[1:][same]
+    return successor

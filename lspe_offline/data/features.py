@@ -27,3 +27,9 @@ STATE_NAMES = ["vx", "wz"]
 GOAL_NAMES = ["goal_forward", "goal_left"]
 POSE_NAMES = ["x", "y", "yaw"]
 ACTION_NAMES = ["vx", "wz"]
+
+
+def state_matches_action(state_width: int, action_width: int) -> bool:
+    """Whether a dataset's state can be set against its actions: the same size, a body velocity as
+    :data:`STATE` is here (another robot's state may hold anything)."""
+    return state_width == action_width

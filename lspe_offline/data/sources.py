@@ -59,3 +59,16 @@ def open_training_data(path: str | Path, cache_dir: str | Path | None = None,
         convert([path], dest, dataclasses.replace(cfg, out=dest, overwrite=True))
     image_size = (convert_cfg or ConvertConfig()).image_size
     return DecodedDataset.open(dest, cache_dir=cache_dir, image_size=image_size)
+
+
+def open_dataset(path: Path, image_size: int | None = None, cache_dir: Path | None = None) -> DecodedDataset:
+    """The decoded training data at a model's ``image_size``: a bag is converted at that size, as
+    pretrain does, and a dataset of another frame size is refused."""
+    convert_cfg = ConvertConfig(image_size=image_size) if image_size else None
+    data = open_training_data(path, cache_dir=cache_dir, convert_cfg=convert_cfg)
+    h, w = data.images.shape[1:3]
+    if image_size and (h, w) != (image_size, image_size):
+        raise LspeError(f"{path}: frames are {h}x{w}, and the checkpoint's encoder takes {image_size}x"
+                        f"{image_size}: use a checkpoint pretrained on this data, or convert the bags at "
+                        f"--image-size {image_size}")
+    return data

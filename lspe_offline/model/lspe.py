@@ -20,7 +20,7 @@ from typing import Any, Literal
 import torch
 from torch import nn
 
-from lspe_offline.checkpoint import load_pretrained, save_pretrained
+from lspe_offline.checkpoint import CONFIG_JSON, load_pretrained, read_json, save_pretrained
 from lspe_offline.config import from_dict
 from lspe_offline.errors import LspeError
 from lspe_offline.model.dspn import DSPN
@@ -227,3 +227,31 @@ class LSPEModel(nn.Module):
             raise LspeError(f"{folder}: weights do not match the config "
                             f"(missing {sorted(missing)[:3]}, unexpected {sorted(unexpected)[:3]})")
         return model.to(device).eval()
+
+
+def resolve_checkpoint(path: Path | None) -> Path:
+    """Accept a pretrain output folder or its ``checkpoint`` subfolder."""
+    if path is None:
+        raise LspeError("--checkpoint is needed for this step (an LSPE pretrain output)")
+    path = Path(path)
+    if (path / "checkpoint" / CONFIG_JSON).is_file():
+        return path / "checkpoint"
+    if not (path / CONFIG_JSON).is_file():
+        raise LspeError(f"{path}: not an LSPE checkpoint (no {CONFIG_JSON})")
+    return path
+
+
+def load_lspe_model(path: Path | None, device: str):
+    """The pretrained LSPE model (encoder, D-SPN, g) in eval mode."""
+    model = LSPEModel.load(resolve_checkpoint(path), device)
+    if hasattr(model, "eval"):
+        model.eval()
+    return model
+
+
+def checkpoint_image_size(path: Path | None) -> int | None:
+    """The image size an LSPE checkpoint was trained at (None without a checkpoint)."""
+    if path is None:
+        return None
+    config = read_json(resolve_checkpoint(path) / CONFIG_JSON)
+    return int(config.get("model", {}).get("image_size", 0)) or None

@@ -32,7 +32,7 @@ previous action; zeros at the start). The policy's body-velocity feature is
 ``command_weight · command + state_weight · state``: the slip ``command −
 state`` (``state_feature: slip``, what a robot pushing against a wall feels),
 the velocity itself (``previous``), or nothing (``none``); see
-:mod:`lspe_offline.policy.train` for why never the frame's own velocity.
+:mod:`lspe_offline.policy.body_feature` for why never the frame's own velocity.
 """
 
 from __future__ import annotations
@@ -46,6 +46,7 @@ from torch import nn
 from lspe_offline.checkpoint import load_pretrained
 from lspe_offline.errors import LspeError
 from lspe_offline.model.lspe import LSPEModel
+from lspe_offline.policy.body_feature import body_weights
 from lspe_offline.policy.camera import CameraFit
 from lspe_offline.policy.planner import MEMORY_DIM
 from lspe_offline.robot import VX_LIMITS, WZ_LIMITS
@@ -161,9 +162,10 @@ class PolicyModule(nn.Module):
         self.register_buffer("obs_mean", obs_mean.float())
         self.register_buffer("obs_std", obs_std.float())
         self.register_buffer("noise", noise.float())
-        self.register_buffer("state_weight", torch.ones(2) if state_weight is None else state_weight.float())
-        self.register_buffer("command_weight",
-                             torch.zeros(2) if command_weight is None else command_weight.float())
+        # A folder without weights predates the slip: it was trained on the previous velocity.
+        previous = body_weights("previous", 2, 2)
+        self.register_buffer("state_weight", previous[0] if state_weight is None else state_weight.float())
+        self.register_buffer("command_weight", previous[1] if command_weight is None else command_weight.float())
         # Only a slip feature reads the command (state and command then have the same size).
         self.uses_command = bool((self.command_weight != 0).any())
         self.register_buffer("action_low", ACTION_LOW.clone())

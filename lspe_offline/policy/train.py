@@ -37,21 +37,9 @@ return of the learner's own hindsight goals into the discounted goal reward
 and the discounted bonus on the way (``return_decomposition`` in
 metrics.json), so that a bonus that outweighs the goal is seen, not guessed.
 
-The body-velocity feature. A recorded frame's odometry twist is the velocity
-the robot is executing *at* that frame, i.e. the very command a_t the policy is
-asked to choose (correlation 0.998 on simulated bags). Fed as is, IQL learns
-to copy it, and in closed loop the copying policy stands still. The previous
-frame's velocity (what the robot knows when it decides; ``state_feature:
-previous``) still predicts a_t with correlation 0.91, and a policy given it
-ignores the goal: on a 24-run easy dataset, moving the goal from the robot's
-left to its right changed the mean yaw command by 0.08 rad/s with it, and by
-0.78 rad/s without it (behaviour cloning on hindsight goals). What the
-velocity does carry that the image does not is whether the robot is blocked,
-so the default feature is the *slip* of the last step: its command minus the
-velocity achieved (``slip``; zero while driving freely, the missing speed
-against a wall). Against ``none`` ([u ; goal] only) it kept held-out success
-equal (17 of 108 easy episodes each) and cut collisions from 57% to 23% of
-steps.
+The body-velocity feature (``state_feature``, default the slip of the last
+step) is the deployed policy's contract, defined in
+:mod:`lspe_offline.policy.body_feature` with why never the frame's own velocity.
 """
 
 from __future__ import annotations
@@ -69,19 +57,22 @@ from tqdm.auto import tqdm
 
 from lspe_offline import checkpoint as ckpt
 from lspe_offline.config import RunConfig, apply_threads, resolve_device, save_config, to_dict
+from lspe_offline.data.episodes import successor_rows
+from lspe_offline.data.sources import open_dataset
 from lspe_offline.errors import LspeError
+from lspe_offline.model.lspe import load_lspe_model, resolve_checkpoint
+from lspe_offline.policy.body_feature import (
+    BODY_FEATURE_WEIGHTS,
+    body_feature_for,
+    body_weights,
+    previous_state,
+)
 from lspe_offline.policy.features import cached_latents, compute_trunk
 from lspe_offline.policy.hindsight import HindsightGoals
 from lspe_offline.policy.inference import ENCODER_DIR, POLICY_TYPE, pose_features, to_unit_actions
 from lspe_offline.policy.iql import IQL, IQL_PRESETS, IQLConfig
 from lspe_offline.policy.planner import build_place_graph
-from lspe_offline.rewards.relabel import (
-    load_lspe_model,
-    load_rewards,
-    open_dataset,
-    resolve_checkpoint,
-    successor_rows,
-)
+from lspe_offline.rewards.relabel import load_rewards
 
 log = logging.getLogger(__name__)
 
@@ -91,15 +82,6 @@ GRAPH_HORIZON = 30
 """Frames (3 s at 10 Hz) within which the graph learner's actor is trained to reach its hindsight goals."""
 MAX_PLACES = 20_000
 """Recorded frames kept in the graph learner's place bank (evenly subsampled beyond that)."""
-
-BODY_FEATURE_WEIGHTS = {"slip": (-1.0, 1.0), "previous": (1.0, 0.0), "none": (0.0, 0.0)}
-"""(state, command) weights of the body-velocity feature: slip = command − achieved velocity."""
-
-
-def body_feature_for(requested: str, state_width: int, action_width: int) -> str:
-    """The body feature a dataset supports: the slip needs a state the size of the action (a velocity
-    to compare the command with); without one, the previous frame's state."""
-    return "previous" if requested == "slip" and state_width != action_width else requested
 
 
 @dataclass
@@ -154,7 +136,7 @@ class PolicyTrainConfig(RunConfig):
     """Updates between checkpoints (0: only at the end and on Ctrl-C, which always save)."""
     state_feature: Literal["previous", "slip", "none"] = "slip"
     """Body-velocity feature: slip (last command − velocity achieved), previous (the velocity achieved
-    over the last step) or none. See the module docstring for why never the frame's own."""
+    over the last step) or none. See :mod:`lspe_offline.policy.body_feature` for why never the frame's own."""
     hindsight: float = 1.0
     """Share of each batch whose goal is a position the episode reaches later (0 = recorded goals only;
     see :mod:`lspe_offline.policy.hindsight`)."""
@@ -265,15 +247,6 @@ def policy_rewards(dataset, rewards_dir: Path | None) -> tuple[np.ndarray, dict[
     return result.columns["reward"][rows].astype(np.float32), {**result.meta, "source": str(rewards_dir)}
 
 
-def previous_state(state: np.ndarray, episode_index: np.ndarray, frame_index: np.ndarray) -> np.ndarray:
-    """Each row's predecessor's state in its episode (zeros on first frames): what was known at t."""
-    successor = successor_rows(episode_index, frame_index)
-    out = np.zeros_like(state)
-    rows = np.flatnonzero(successor >= 0)
-    out[successor[rows]] = state[rows]
-    return out
-
-
 def build_transitions(obs: np.ndarray, actions: np.ndarray, rewards: np.ndarray,
                       task_reward: np.ndarray, episode_index: np.ndarray, frame_index: np.ndarray,
                       device: str) -> tuple[TransitionSet, dict[str, int], tuple[np.ndarray, np.ndarray]]:
@@ -315,11 +288,10 @@ def save_policy(folder: Path, algo: IQL, obs_mean: np.ndarray, obs_std: np.ndarr
         **extra,
     }
     tensors = {f"actor.{k}": v for k, v in algo.actor.state_dict().items()}
-    state_w, command_w = BODY_FEATURE_WEIGHTS[extra["state_feature"]]
-    state_dim = int(extra["state_dim"])
+    state_weight, command_weight = body_weights(extra["state_feature"], int(extra["state_dim"]),
+                                                algo.cfg.action_dim)
     tensors.update(obs_mean=torch.as_tensor(obs_mean), obs_std=torch.as_tensor(obs_std), noise=noise,
-                   state_weight=torch.full((state_dim,), state_w),
-                   command_weight=torch.full((algo.cfg.action_dim,), command_w))
+                   state_weight=state_weight, command_weight=command_weight)
     tensors.update({f"planner.{k}": v for k, v in (planner_tensors or {}).items()})
     with ckpt.atomic_path(folder) as tmp:
         tmp.mkdir(parents=True)

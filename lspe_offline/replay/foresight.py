@@ -2,11 +2,9 @@
 
 F_t is not recomputed here. :func:`lspe_offline.rewards.relabel.erf_bonus` —
 the very function ``relabel`` scores a dataset with — runs over the whole
-dataset with relabel's seed, direction, batch size and M; replay only listens
-in on the forward passes it makes (a thin wrapper around the model that keeps
-each batch's outputs, and a view of the images that notes which rows each
-batch was), so the latents and samples shown are the ones F_t was computed
-from, at the cost of a single pass.
+dataset with relabel's seed, direction, batch size and M, and returns the
+latents and samples of every row with the bonus (``return_latents``), so the
+ones shown are the ones F_t was computed from, at the cost of a single pass.
 
 It always runs over every frame of the dataset, even when replay shows only
 some episodes, as relabel does (the ERF's D-SPN samples start from the policy
@@ -15,7 +13,6 @@ features' fixed noise, ``feature_seed`` 0 as in relabel's default).
 
 from __future__ import annotations
 
-import logging
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -24,8 +21,6 @@ import torch
 from tqdm.auto import tqdm
 
 from lspe_offline.errors import LspeError
-
-log = logging.getLogger(__name__)
 
 
 @dataclass
@@ -56,55 +51,6 @@ class Foresight:
                          bonus=self.bonus[rows], horizon=self.horizon, z_future=self.z_future[rows])
 
 
-class _RowsSeen:
-    """A view of the dataset's images that records which rows each forward pass asked for."""
-
-    def __init__(self, images: np.ndarray):
-        self.images = images
-        self.calls: list[np.ndarray] = []
-
-    def __len__(self) -> int:
-        return len(self.images)
-
-    def __getitem__(self, rows):
-        self.calls.append(np.asarray(rows))
-        return self.images[rows]
-
-
-class _KeepOutputs:
-    """Delegates ``future_aware`` to the model and keeps each batch's outputs on the CPU."""
-
-    def __init__(self, model):
-        self.model = model
-        self.outputs: list[dict[str, np.ndarray]] = []
-
-    def future_aware(self, obs, **kwargs):
-        out = self.model.future_aware(obs, **kwargs)
-        self.outputs.append({k: v.detach().float().cpu().numpy() for k, v in out.items()})
-        return out
-
-    def __getattr__(self, name):
-        return getattr(self.model, name)
-
-
-def _own_pass(model, images: np.ndarray, num_samples: int, ddim_steps: int, batch_size: int,
-              seed: int, device: str) -> dict[str, np.ndarray]:
-    """The latents from replay's own batched pass (used only if listening in failed)."""
-    from lspe_offline.rewards.relabel import channels_first
-
-    from lspe_offline.model.dspn import fixed_start_noise
-
-    noise = fixed_start_noise(model.trunk_dim, num_samples, 0).to(device)
-    parts: list[dict[str, np.ndarray]] = []
-    with torch.inference_mode():
-        for start in range(0, len(images), batch_size):
-            rows = np.arange(start, min(start + batch_size, len(images)))
-            out = model.future_aware(channels_first(images, rows, device), num_samples=num_samples,
-                                     ddim_steps=ddim_steps, noise=noise)
-            parts.append({k: v.float().cpu().numpy() for k, v in out.items()})
-    return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
-
-
 def future_rows(episode: np.ndarray, frame_index: np.ndarray, k: int) -> np.ndarray:
     """Row of the frame k steps later in the same episode, or −1."""
     key = {(int(e), int(f)): i for i, (e, f) in enumerate(zip(episode, frame_index))}
@@ -115,8 +61,10 @@ def future_rows(episode: np.ndarray, frame_index: np.ndarray, k: int) -> np.ndar
 def compute_foresight(dataset, checkpoint: Path, num_samples: int, ddim_steps: int, batch_size: int,
                       seed: int, device: str, direction: str = "random") -> Foresight:
     """Run the checkpoint over every row of ``dataset`` and score F_t exactly as relabel does."""
+    from lspe_offline.data.episodes import successor_rows
+    from lspe_offline.model.lspe import load_lspe_model
     from lspe_offline.rewards.erf import predictive_covariance
-    from lspe_offline.rewards.relabel import erf_bonus, load_lspe_model, successor_rows
+    from lspe_offline.rewards.relabel import erf_bonus
 
     model = load_lspe_model(checkpoint, device)
     images = np.asarray(dataset.images)
@@ -126,21 +74,9 @@ def compute_foresight(dataset, checkpoint: Path, num_samples: int, ddim_steps: i
     episode = np.asarray(dataset.episode_index).astype(np.int64)
     frame_index = np.asarray(dataset.frame_index).astype(np.int64)
     successor = successor_rows(episode, frame_index)
-    seen, keeper = _RowsSeen(images), _KeepOutputs(model)
-    bonus = erf_bonus(keeper, seen, episode, frame_index, successor, direction, seed, num_samples,
-                      ddim_steps, batch_size, device, progress=True)
+    bonus, outs = erf_bonus(model, images, episode, frame_index, successor, direction, seed, num_samples,
+                            ddim_steps, batch_size, device, progress=True, return_latents=True)
     n = len(images)
-    if len(seen.calls) == len(keeper.outputs) and sum(len(r) for r in seen.calls) == n:
-        outs: dict[str, np.ndarray] = {}
-        for rows, out in zip(seen.calls, keeper.outputs):
-            for key, value in out.items():
-                if key not in outs:
-                    outs[key] = np.zeros((n, *value.shape[1:]), np.float32)
-                outs[key][rows] = value
-    else:
-        log.warning("could not pair relabel's forward passes with rows; the latent views come from "
-                    "a separate pass (F_t is still relabel's)")
-        outs = _own_pass(model, images, num_samples, ddim_steps, batch_size, seed, device)
     with torch.inference_mode():
         trace = np.concatenate([
             torch.diagonal(predictive_covariance(torch.from_numpy(outs["u_samples"][a:a + 4096])),
@@ -194,9 +130,9 @@ def policy_actions(policy_path: Path, dataset, batch_size: int, device: str,
     Each row gets what the robot knew then: the previous frame's velocity and command, and, for a
     policy that tracks its pose, the memory of the episode's previous frame.
     """
+    from lspe_offline.policy.body_feature import previous_state
     from lspe_offline.policy.inference import Policy
     from lspe_offline.policy.planner import to_world
-    from lspe_offline.policy.train import previous_state
 
     policy = Policy.load(policy_path, device=device, threads=None)
     images = np.asarray(dataset.images)

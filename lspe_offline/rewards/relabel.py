@@ -55,8 +55,10 @@ from tqdm.auto import tqdm
 
 from lspe_offline import checkpoint as ckpt
 from lspe_offline.config import RunConfig, apply_threads, resolve_device, save_config, to_dict
+from lspe_offline.data.episodes import successor_rows
 from lspe_offline.errors import LspeError
 from lspe_offline.model.dspn import fixed_start_noise
+from lspe_offline.model.lspe import checkpoint_image_size, load_lspe_model
 from lspe_offline.rewards.diagnostics import bonus_diagnostics
 from lspe_offline.rewards.erf import (
     directional_variance_reward,
@@ -136,65 +138,6 @@ class RelabelResult:
 # --- helpers ------------------------------------------------------------------------
 
 
-def successor_rows(episode_index: np.ndarray, frame_index: np.ndarray) -> np.ndarray:
-    """Row of s_{t+1} for every row t, or −1 on an episode's last frame (no t+1).
-
-    Rows may come in any order; the successor is the next frame of the same episode.
-    """
-    n = len(episode_index)
-    order = np.lexsort((frame_index, episode_index))
-    successor = np.full(n, -1, dtype=np.int64)
-    same = episode_index[order[1:]] == episode_index[order[:-1]]
-    successor[order[:-1][same]] = order[1:][same]
-    return successor
-
-
-def resolve_checkpoint(path: Path | None) -> Path:
-    """Accept a pretrain output folder or its ``checkpoint`` subfolder."""
-    if path is None:
-        raise LspeError("--checkpoint is needed for this step (an LSPE pretrain output)")
-    path = Path(path)
-    if (path / "checkpoint" / ckpt.CONFIG_JSON).is_file():
-        return path / "checkpoint"
-    if not (path / ckpt.CONFIG_JSON).is_file():
-        raise LspeError(f"{path}: not an LSPE checkpoint (no {ckpt.CONFIG_JSON})")
-    return path
-
-
-def load_lspe_model(path: Path | None, device: str):
-    """The pretrained LSPE model (encoder, D-SPN, g) in eval mode."""
-    from lspe_offline.model.lspe import LSPEModel
-
-    model = LSPEModel.load(resolve_checkpoint(path), device)
-    if hasattr(model, "eval"):
-        model.eval()
-    return model
-
-
-def open_dataset(path: Path, image_size: int | None = None, cache_dir: Path | None = None):
-    """The decoded training data; a bag is converted at ``image_size`` (the checkpoint's), as pretrain
-    does."""
-    from lspe_offline.data.convert import ConvertConfig
-    from lspe_offline.data.sources import open_training_data
-
-    convert_cfg = ConvertConfig(image_size=image_size) if image_size else None
-    data = open_training_data(path, cache_dir=cache_dir, convert_cfg=convert_cfg)
-    h, w = data.images.shape[1:3]
-    if image_size and (h, w) != (image_size, image_size):
-        raise LspeError(f"{path}: frames are {h}x{w}, and the checkpoint's encoder takes {image_size}x"
-                        f"{image_size}: use a checkpoint pretrained on this data, or convert the bags at "
-                        f"--image-size {image_size}")
-    return data
-
-
-def checkpoint_image_size(path: Path | None) -> int | None:
-    """The image size an LSPE checkpoint was trained at (None without a checkpoint)."""
-    if path is None:
-        return None
-    config = ckpt.read_json(resolve_checkpoint(path) / ckpt.CONFIG_JSON)
-    return int(config.get("model", {}).get("image_size", 0)) or None
-
-
 def dataset_rows(dataset) -> np.ndarray:
     """LeRobot's global ``index`` of every row (0..N−1 when the source has none)."""
     index = getattr(dataset, "index", None)
@@ -215,7 +158,7 @@ def erf_bonus(model, images: np.ndarray, episode_index: np.ndarray, frame_index:
               successor: np.ndarray,
               direction: str, seed: int, num_samples: int, ddim_steps: int, batch_size: int,
               device: str, progress: bool = True, feature_seed: int = 0,
-              return_latents: bool = False) -> np.ndarray | tuple[np.ndarray, np.ndarray]:
+              return_latents: bool = False) -> np.ndarray | tuple[np.ndarray, dict[str, np.ndarray]]:
     """F for every transition of a dataset (Eqs. 8–11), 0 on episode ends.
 
     Every frame is encoded once: ``future_aware`` gives its u (fused with the
@@ -229,8 +172,9 @@ def erf_bonus(model, images: np.ndarray, episode_index: np.ndarray, frame_index:
     (Eq. 10) come from ``seed``. Frames are visited in episode/frame order and a
     frame whose successor is in the next batch waits for it with its Σ.
 
-    ``return_latents`` also returns the u_t of every row ([N, d], float32): the
-    u the bonus was computed from.
+    ``return_latents`` also returns, per row, every latent the bonus was computed
+    from (float32, the keys of ``LSPEModel.future_aware``): ``z`` [N, dz],
+    ``samples`` [N, M, dz], ``u`` [N, d] and ``u_samples`` [N, M, d].
     """
     n = len(images)
     order = np.lexsort((frame_index, episode_index))
@@ -241,6 +185,7 @@ def erf_bonus(model, images: np.ndarray, episode_index: np.ndarray, frame_index:
     have_u = np.zeros(n, dtype=bool)
     bonus = np.zeros(n, dtype=np.float32)
     pending: dict[int, torch.Tensor] = {}
+    latents: dict[str, np.ndarray] = {}
 
     def score(rows: np.ndarray, sigma: torch.Tensor) -> None:
         delta = latent_displacement(u_all[rows], u_all[successor[rows]])
@@ -262,6 +207,11 @@ def erf_bonus(model, images: np.ndarray, episode_index: np.ndarray, frame_index:
                                                     torch.Generator().manual_seed(seed)).to(u.device)
             u_all[rows] = u
             have_u[rows] = True
+            if return_latents:
+                for key, value in out.items():
+                    if key not in latents:
+                        latents[key] = np.zeros((n, *value.shape[1:]), np.float32)
+                    latents[key][rows] = value.float().cpu().numpy()
             sigma = predictive_covariance(u_samples)
             has_next = successor[rows] >= 0
             ready = has_next & have_u[np.maximum(successor[rows], 0)]
@@ -275,7 +225,6 @@ def erf_bonus(model, images: np.ndarray, episode_index: np.ndarray, frame_index:
     if pending:
         raise LspeError("internal: ERF frames left without a successor latent")
     if return_latents:
-        latents = u_all.cpu().numpy() if u_all is not None else np.zeros((0, 0), np.float32)
         return bonus, latents
     return bonus
 
@@ -294,6 +243,8 @@ def relabel(cfg: RelabelConfig, dataset=None, model=None, write: bool = True) ->
     if cfg.bonus == "lspe" and model is None:
         model = load_lspe_model(cfg.checkpoint, device)
     if dataset is None:
+        from lspe_offline.data.sources import open_dataset  # converts a bag: LeRobot's import only then
+
         size = model.config.image_size if model is not None else checkpoint_image_size(cfg.checkpoint)
         dataset = open_dataset(cfg.data, size, cfg.cache_dir)
     images = np.asarray(dataset.images)
