@@ -6,21 +6,13 @@ import argparse
 import shlex
 import sys
 
-from lspe_offline_cli.common import add_verb, claim_output, resolve
-
 HELP = ("Reproduce the paper's comparison (LSPE, LSPE w/o ERF, LSPE w MSD, RND, ICM, no bonus) on "
         "simulated data: results.json, results.md (Table 1 form), bars.png, learning_curve.png. "
         "Finished steps under --out are reused.")
+CONFIG = "lspe_offline.benchmark:BenchmarkConfig"
 
 
-def register(subparsers) -> None:
-    from lspe_offline.benchmark import BenchmarkConfig
-
-    p = add_verb(subparsers, "benchmark", HELP, BenchmarkConfig, overwrite=True)
-    p.set_defaults(func=run)
-
-
-def output_spec():
+def output_spec(cfg=None):
     """A benchmark folder: its own config.yaml, results, pictures and one folder per level."""
     from lspe_offline.benchmark import LEVEL_NAMES, BenchmarkConfig
     from lspe_offline.outputs import OutputSpec
@@ -29,11 +21,9 @@ def output_spec():
                       known=("config.yaml", "results.json", "results.md", "*.png", *LEVEL_NAMES))
 
 
-def run(args: argparse.Namespace) -> int:
-    from lspe_offline.benchmark import BenchmarkConfig, run_benchmark
+def run(cfg, args: argparse.Namespace) -> int:
+    from lspe_offline.benchmark import run_benchmark
 
-    cfg = resolve(BenchmarkConfig, args)
-    claim_output(cfg.out, output_spec(), args)
     command = "lspe-offline " + " ".join(shlex.quote(a) for a in sys.argv[1:])
     result = run_benchmark(cfg, command=command)
     print(result["paths"]["markdown"].read_text())

@@ -6,8 +6,6 @@ import argparse
 import json
 from pathlib import Path
 
-from lspe_offline_cli.common import add_verb, resolve
-
 from lspe_offline.errors import LspeError
 
 HELP = ("convert MCAP bags (files, ros2 bag directories, or folders of them) into a LeRobot v3 dataset, "
@@ -18,21 +16,17 @@ DESCRIPTION = (HELP + ". Many bags: --workers N converts contiguous shards of th
                "as a job after it, --executor ray runs them on a Ray cluster. A failed or killed run keeps "
                "its finished shards in --staging (default .OUT.staging beside --out): the same command "
                "again converts only the rest.")
+CONFIG = "lspe_offline.data.convert:ConvertConfig"
+JSON = "print the conversion report as JSON"
 
 
-def register(subparsers) -> None:
-    from lspe_offline.data.convert import ConvertConfig
-
-    p = add_verb(subparsers, "convert", HELP, ConvertConfig, description=DESCRIPTION)
-    p.add_argument("bags", type=Path, nargs="+", metavar="BAG", help="an .mcap file, bag dir or folder")
-    p.add_argument("--json", action="store_true", help="print the conversion report as JSON")
-    p.set_defaults(func=run)
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("bags", type=Path, nargs="+", metavar="BAG", help="an .mcap file, bag dir or folder")
 
 
-def run(args: argparse.Namespace) -> int:
-    from lspe_offline.data.convert import ConvertConfig, convert
+def run(cfg, args: argparse.Namespace) -> int:
+    from lspe_offline.data.convert import convert
 
-    cfg = resolve(ConvertConfig, args)
     if cfg.out is None:
         raise LspeError("convert needs an output folder (--out DIR)")
     report = convert(args.bags, cfg.out, cfg)

@@ -9,26 +9,17 @@ from __future__ import annotations
 
 import argparse
 
-from lspe_offline_cli.common import add_verb, claim_output, resolve
-
 HELP = ("Drive a policy (or scripted:oracle|greedy|still|random) in closed loop on held-out layouts (or, "
         "--layouts-of BAG, those a simulated bag was recorded in; with --protocol target, from new "
         "start/goal pairs in that recorded building): success rate (also by doors between start and "
         "goal), SPL, steps to goal, collisions, coverage; writes metrics.json, heatmap.png, paths.png "
         "and frames.png.")
-POLICY_HINT = ("a trained policy folder (<train-policy out>/policy) or a scripted reference, "
-               "scripted:oracle|greedy|random|still")
+CONFIG = "lspe_offline.evaluation.rollout:EvaluateConfig"
+REQUIRED = {"policy": "a trained policy folder (<train-policy out>/policy) or a scripted reference, "
+                      "scripted:oracle|greedy|random|still"}
 
 
-def register(subparsers) -> None:
-    from lspe_offline.evaluation.rollout import EvaluateConfig
-
-    p = add_verb(subparsers, "evaluate", HELP, EvaluateConfig, overwrite=True,
-                 required={"policy": POLICY_HINT})
-    p.set_defaults(func=run)
-
-
-def output_spec():
+def output_spec(cfg=None):
     from lspe_offline.evaluation import rollout
     from lspe_offline.outputs import OutputSpec
 
@@ -37,11 +28,9 @@ def output_spec():
                              rollout.FRAMES_PNG, rollout.TRAJECTORIES_NPZ))
 
 
-def run(args: argparse.Namespace) -> int:
-    from lspe_offline.evaluation.rollout import EvaluateConfig, evaluate, metrics_table
+def run(cfg, args: argparse.Namespace) -> int:
+    from lspe_offline.evaluation.rollout import evaluate, metrics_table
 
-    cfg = resolve(EvaluateConfig, args)
-    claim_output(cfg.out, output_spec(), args)
     evaluation, paths = evaluate(cfg)
     where = cfg.env or f"LspeNav-v0 {cfg.level}"
     if cfg.protocol == "target":

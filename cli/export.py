@@ -4,39 +4,30 @@ from __future__ import annotations
 
 import argparse
 import json
-from pathlib import Path
-
-from lspe_offline_cli.common import add_overwrite_flag, claim_output
 
 HELP = "export a policy folder to TorchScript, torch.export or ONNX"
+DESCRIPTION = ("Write <train-policy out>/policy as one TorchScript file (torch.export for an --out ending "
+               "in .pt2, ONNX for .onnx): (image uint8 [B,H,W,3], goal [B,2], state [B,2], command [B,2], "
+               "memory [B,5]) -> (actions [B,2], next memory [B,5]), checked against Policy.act; the "
+               "resolved config goes beside it (<out>.config.yaml).")
+CONFIG = "lspe_offline.policy.export:ExportConfig"
+REQUIRED = {"policy": "a policy folder (<train-policy out>/policy)",
+            "out": "the file to write: policy.pt, policy.pt2 or policy.onnx"}
 #: How each format's file starts (TorchScript and torch.export write zip archives; ONNX a protobuf
 #: whose first field is ir_version).
 MAGIC = {".onnx": b"\x08", ".pt2": b"PK"}
 
 
-def register(subparsers) -> None:
-    p = subparsers.add_parser("export", help=HELP,
-                              description="Write <train-policy out>/policy as one TorchScript file "
-                                          "(torch.export for an --out ending in .pt2, ONNX for .onnx): "
-                                          "(image uint8 [B,H,W,3], goal [B,2], state [B,2], "
-                                          "command [B,2], memory [B,5]) -> (actions [B,2], next memory "
-                                          "[B,5]), checked against Policy.act.")
-    p.add_argument("--policy", type=Path, required=True,
-                   help="policy folder (<train-policy out>/policy, or the train-policy out itself)")
-    p.add_argument("--out", "-o", type=Path, required=True,
-                   help="output file: policy.pt (TorchScript), policy.pt2 (torch.export) or policy.onnx")
-    p.add_argument("--camera", default="",
-                   help="WIDTHxHEIGHT (e.g. 640x480): the file takes this camera's RGB frames as they come "
-                        "and crops (or pads) and resizes them inside as convert did; default: frames of "
-                        "the policy's own square size")
-    add_overwrite_flag(p)
-    p.set_defaults(func=run)
-
-
-def run(args: argparse.Namespace) -> int:
+def output_spec(cfg):
     from lspe_offline.outputs import OutputSpec
+
+    return OutputSpec("export", magic=MAGIC.get(cfg.out.suffix.lower(), b"PK"))
+
+
+def run(cfg, args: argparse.Namespace) -> int:
+    from lspe_offline.config import save_config_beside
     from lspe_offline.policy.export import export_policy, parse_camera
 
-    claim_output(args.out, OutputSpec("export", magic=MAGIC.get(args.out.suffix.lower(), b"PK")), args)
-    print(json.dumps(export_policy(args.policy, args.out, camera=parse_camera(args.camera)), indent=2))
+    print(json.dumps(export_policy(cfg.policy, cfg.out, camera=parse_camera(cfg.camera)), indent=2))
+    save_config_beside(cfg, cfg.out)
     return 0

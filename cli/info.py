@@ -7,21 +7,18 @@ import json
 from pathlib import Path
 
 HELP = "summarise an MCAP file, a ROS 2 bag directory or a LeRobot dataset"
+DESCRIPTION = ("A bag: each topic with its type, count, mean rate and largest gap; the time span; the "
+               "episodes the bag can see. A LeRobot dataset: episodes, frames, features, camera, reward, "
+               "and what pretrain / relabel / train-policy can do with it.")
+CONFIG = "lspe_offline.bags.info:InfoConfig"
+JSON = "print JSON instead of a table"
 
 
-def register(subparsers) -> None:
-    p = subparsers.add_parser("info", help=HELP,
-                              description="A bag: each topic with its type, count, mean rate and largest "
-                                          "gap; the time span; the episodes the bag can see. A LeRobot "
-                                          "dataset: episodes, frames, features, camera, reward, and what "
-                                          "pretrain / relabel / train-policy can do with it.")
-    p.add_argument("bag", type=Path, help="an .mcap file, a ROS 2 bag directory or a LeRobot dataset root")
-    p.add_argument("--json", action="store_true", help="print JSON instead of a table")
-    p.add_argument("--gap", type=float, default=2.0, help="seconds of silence that split episodes")
-    p.set_defaults(func=run)
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("bag", type=Path, help="an .mcap file, a ROS 2 bag directory or a LeRobot dataset root")
 
 
-def run(args: argparse.Namespace) -> int:
+def run(cfg, args: argparse.Namespace) -> int:
     from lspe_offline.data.sources import is_lerobot_root
 
     if is_lerobot_root(args.bag):
@@ -31,6 +28,6 @@ def run(args: argparse.Namespace) -> int:
     else:
         from lspe_offline.bags.info import bag_info
 
-        info = bag_info(args.bag, gap_threshold_s=args.gap)
+        info = bag_info(args.bag, gap_threshold_s=cfg.gap)
     print(json.dumps(info.to_dict(), indent=2) if args.json else info.format())
     return 0

@@ -1,12 +1,13 @@
 """``lspe-offline VERB ...``: parse, call the library, print.
 
-Each verb lives in its own module of this package and exposes ``HELP`` (its
-one line in ``lspe-offline --help``) and ``register(subparsers)``, which adds
-its parser and sets ``func``. Verbs are found by listing the package, so
-adding one touches no other file.
+Each verb lives in its own module of this package and declares ``HELP`` (its
+one line in ``lspe-offline --help``), ``CONFIG`` (its config dataclass) and
+``run(cfg, args)``; :func:`lspe_offline_cli.common.register` builds its parser
+from them. Verbs are found by listing the package, so adding one touches no
+other file.
 
 Only the verb asked for is registered in full: its config class, and with it
-torch and LeRobot, are imported inside its ``register``. The others are listed
+torch and LeRobot, are imported as it is registered. The others are listed
 by their ``HELP`` alone, so ``lspe-offline --help`` (and ``info`` on a bag)
 start in a fraction of a second.
 """
@@ -19,6 +20,8 @@ import logging
 import os
 import pkgutil
 import sys
+
+from lspe_offline_cli.common import register
 
 from lspe_offline import __version__
 from lspe_offline.errors import LspeError
@@ -51,7 +54,7 @@ def build_parser(verb: str | None = None) -> argparse.ArgumentParser:
     for name, module_name in verb_modules().items():
         module = importlib.import_module(f"lspe_offline_cli.{module_name}")
         if verb is None or name == verb:
-            module.register(subparsers)
+            register(subparsers, name, module)
         else:
             subparsers.add_parser(name, help=module.HELP)
     return parser

@@ -4,8 +4,6 @@ from __future__ import annotations
 
 import argparse
 
-from lspe_offline_cli.common import add_verb, claim_output, resolve
-
 HELP = ("train the LSPE encoder (temporal-aware bisimulation, Eq. 7) and the D-SPN (Eq. 5) on an MCAP "
         "file, a bag folder or a LeRobot dataset")
 DESCRIPTION = (HELP + ". Time: the default 5,000 steps take about 11 min on an idle 2-core CPU at "
@@ -14,15 +12,11 @@ DESCRIPTION = (HELP + ". Time: the default 5,000 steps take about 11 min on an i
                "silently: pass --resume to continue it or --overwrite to start again.")
 
 
-def register(subparsers) -> None:
-    from lspe_offline.model.pretrain import PretrainConfig
-
-    p = add_verb(subparsers, "pretrain", HELP, PretrainConfig, overwrite=True, description=DESCRIPTION,
-                 required={"data": "an MCAP file, a bag folder or a LeRobot dataset to train on"})
-    p.set_defaults(func=run)
+CONFIG = "lspe_offline.model.pretrain:PretrainConfig"
+REQUIRED = {"data": "an MCAP file, a bag folder or a LeRobot dataset to train on"}
 
 
-def output_spec():
+def output_spec(cfg=None):
     from lspe_offline.model.pretrain import CHECKPOINT_DIR, DIAGNOSTICS_JSON, PretrainConfig
     from lspe_offline.outputs import OutputSpec
 
@@ -30,12 +24,10 @@ def output_spec():
                       known=("config.yaml", CHECKPOINT_DIR, "tensorboard", DIAGNOSTICS_JSON))
 
 
-def run(args: argparse.Namespace) -> int:
+def run(cfg, args: argparse.Namespace) -> int:
     from lspe_offline.model.diagnostics import format_report
-    from lspe_offline.model.pretrain import PretrainConfig, pretrain
+    from lspe_offline.model.pretrain import pretrain
 
-    cfg = resolve(PretrainConfig, args)
-    claim_output(cfg.out, output_spec(), args, resume=cfg.resume, resume_flag=True)
     result = pretrain(cfg)
     for name, (start, end) in result.loss_summary().items():
         print(f"{name:28s} {start:10.4f} -> {end:10.4f}")

@@ -5,24 +5,16 @@ from __future__ import annotations
 import argparse
 import json
 
-from lspe_offline_cli.common import add_verb, claim_output, resolve
-
 HELP = ("Score every transition with an exploration bonus (LSPE's ERF, RND, ICM or none) and write "
         "rewards.parquet / rewards.npz / relabel.json")
+CONFIG = "lspe_offline.rewards.relabel:RelabelConfig"
+REQUIRED = {"data": "the MCAP bag, bag directory or LeRobot dataset to relabel"}
+JSON = "print the summary as JSON"
 SUMMARY_KEYS = ("bonus", "beta", "normaliser", "direction", "rows", "bonus_normalised_mean", "seconds",
                 "diagnostics")
 
 
-def register(subparsers) -> None:
-    from lspe_offline.rewards.relabel import RelabelConfig
-
-    p = add_verb(subparsers, "relabel", HELP, RelabelConfig, overwrite=True,
-                 required={"data": "the MCAP bag, bag directory or LeRobot dataset to relabel"})
-    p.add_argument("--json", action="store_true", help="print the summary as JSON")
-    p.set_defaults(func=run)
-
-
-def output_spec():
+def output_spec(cfg=None):
     from lspe_offline.outputs import OutputSpec
     from lspe_offline.rewards.relabel import RELABEL_JSON, REWARDS_NPZ, REWARDS_PARQUET
 
@@ -30,11 +22,9 @@ def output_spec():
                       known=(REWARDS_PARQUET, REWARDS_NPZ, RELABEL_JSON, "config.yaml"))
 
 
-def run(args: argparse.Namespace) -> int:
-    from lspe_offline.rewards.relabel import RelabelConfig, relabel
+def run(cfg, args: argparse.Namespace) -> int:
+    from lspe_offline.rewards.relabel import relabel
 
-    cfg = resolve(RelabelConfig, args)
-    claim_output(cfg.out, output_spec(), args)
     meta = relabel(cfg).meta
     if args.json:
         print(json.dumps({k: meta[k] for k in SUMMARY_KEYS}, indent=2))

@@ -4,20 +4,14 @@ from __future__ import annotations
 
 import argparse
 
-from lspe_offline_cli.common import add_verb, claim_output, resolve
-
 HELP = ("Simulate bags, convert, pretrain, relabel, train the policy and evaluate it in closed loop, for "
         "one method; finished steps under --out are reused.")
 
 
-def register(subparsers) -> None:
-    from lspe_offline.pipeline import PipelineConfig
-
-    p = add_verb(subparsers, "run", HELP, PipelineConfig, overwrite=True)
-    p.set_defaults(func=run)
+CONFIG = "lspe_offline.pipeline:PipelineConfig"
 
 
-def output_spec():
+def output_spec(cfg=None):
     """A run folder: its own config.yaml and run.json, the shared steps and one folder per method."""
     from lspe_offline.outputs import OutputSpec
     from lspe_offline.pipeline import METHODS, PipelineConfig
@@ -26,12 +20,10 @@ def output_spec():
                       known=("config.yaml", "run.json", "sim", "convert", "cache", "pretrain-*", *METHODS))
 
 
-def run(args: argparse.Namespace) -> int:
+def run(cfg, args: argparse.Namespace) -> int:
     from lspe_offline.evaluation.metrics import format_table
-    from lspe_offline.pipeline import PipelineConfig, run_pipeline
+    from lspe_offline.pipeline import run_pipeline
 
-    cfg = resolve(PipelineConfig, args)
-    claim_output(cfg.out, output_spec(), args)
     result = run_pipeline(cfg)
     row = result["methods"][cfg.method]
     where = ("new start/goal pairs in the recorded building" if cfg.protocol == "target"

@@ -9,19 +9,11 @@ from __future__ import annotations
 
 import argparse
 
-from lspe_offline_cli.common import add_verb, claim_output, resolve
-
 HELP = ("record runs of a simulated Go2 in a procedural indoor layout as a ROS 2 MCAP bag (--starts "
         "anywhere: runs start in any room, each with its own goal)")
+CONFIG = "lspe_offline.sim.recorder:SimConfig"
 #: How an MCAP file starts.
 MCAP_MAGIC = b"\x89MCAP"
-
-
-def register(subparsers) -> None:
-    from lspe_offline.sim.recorder import SimConfig
-
-    p = add_verb(subparsers, "simulate", HELP, SimConfig, overwrite=True)
-    p.set_defaults(func=run)
 
 
 def output_spec(cfg):
@@ -35,11 +27,9 @@ def output_spec(cfg):
                       known=("metadata.yaml", "*.mcap", "config.yaml"))
 
 
-def run(args: argparse.Namespace) -> int:
-    from lspe_offline.sim.recorder import SimConfig, simulate
+def run(cfg, args: argparse.Namespace) -> int:
+    from lspe_offline.sim.recorder import simulate
 
-    cfg = resolve(SimConfig, args)
-    claim_output(cfg.out, output_spec(cfg), args)
     result = simulate(cfg)
     cfg = result.config
     print(f"wrote {result.path}: {len(result.runs)} {cfg.level} runs, {result.successes} reached the goal, "

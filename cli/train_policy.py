@@ -5,23 +5,15 @@ from __future__ import annotations
 import argparse
 import json
 
-from lspe_offline_cli.common import add_verb, claim_output, resolve
-
 HELP = ("Train an IQL policy offline on [u ; goal ; state] features; writes a deployable policy to "
         "<out>/policy")
+CONFIG = "lspe_offline.policy.train:PolicyTrainConfig"
+REQUIRED = {"data": "the MCAP bag, bag directory or LeRobot dataset to train on"}
+JSON = "print the summary as JSON"
 SUMMARY_KEYS = ("start_value_first", "start_value_last", "transitions", "updates_per_second")
 
 
-def register(subparsers) -> None:
-    from lspe_offline.policy.train import PolicyTrainConfig
-
-    p = add_verb(subparsers, "train-policy", HELP, PolicyTrainConfig, overwrite=True,
-                 required={"data": "the MCAP bag, bag directory or LeRobot dataset to train on"})
-    p.add_argument("--json", action="store_true", help="print the summary as JSON")
-    p.set_defaults(func=run)
-
-
-def output_spec():
+def output_spec(cfg=None):
     from lspe_offline.outputs import OutputSpec
     from lspe_offline.policy.train import PolicyTrainConfig
 
@@ -29,11 +21,9 @@ def output_spec():
                       known=("config.yaml", "checkpoint", "policy", "tb", "metrics.json"))
 
 
-def run(args: argparse.Namespace) -> int:
-    from lspe_offline.policy.train import PolicyTrainConfig, train_policy
+def run(cfg, args: argparse.Namespace) -> int:
+    from lspe_offline.policy.train import train_policy
 
-    cfg = resolve(PolicyTrainConfig, args)
-    claim_output(cfg.out, output_spec(), args, resume=cfg.resume, resume_flag=True)
     result = train_policy(cfg)
     if args.json:
         print(json.dumps({k: result[k] for k in SUMMARY_KEYS}, indent=2))

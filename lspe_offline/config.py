@@ -176,7 +176,7 @@ BOUNDS: dict[str, Bound] = {
         NON_NEGATIVE),
     **dict.fromkeys((
         "lr", "rnd_lr", "icm_lr", "max_weight", "lookahead", "cell", "success_radius", "camera_hz",
-        "odom_hz", "cmd_hz", "max_run_seconds", "gap_s", "duration_s", "max_align_error_s",
+        "odom_hz", "cmd_hz", "max_run_seconds", "gap", "gap_s", "duration_s", "max_align_error_s",
         "map_px_per_m", "data_minutes"), POSITIVE),
     **dict.fromkeys((
         "tau", "gamma", "discount", "hindsight", "success_share", "drop_prob", "icm_forward_weight"),
@@ -305,6 +305,12 @@ def save_config(cfg: Any, out_dir: str | Path, filename: str = CONFIG_FILENAME) 
     return path
 
 
+def save_config_beside(cfg: Any, out_file: str | Path) -> Path:
+    """Write the resolved config beside a one-file output, as ``<out>.config.yaml``."""
+    out_file = Path(out_file)
+    return save_config(cfg, out_file.parent, f"{out_file.name}.{CONFIG_FILENAME}")
+
+
 # --- command line -----------------------------------------------------------------
 
 #: Options every verb spells the same way; the verbs' configs use these field names.
@@ -339,8 +345,7 @@ def format_default(value: Any) -> str:
     return str(value)
 
 
-def add_config_arguments(parser: argparse.ArgumentParser, cls: type, skip: tuple[str, ...] = (),
-                         required: tuple[str, ...] = ()) -> None:
+def add_config_arguments(parser: argparse.ArgumentParser, cls: type, required: tuple[str, ...] = ()) -> None:
     """Add ``--config FILE`` and one ``--field-name`` flag per dataclass field.
 
     Flags default to ``argparse.SUPPRESS`` so that only what the user typed
@@ -352,12 +357,9 @@ def add_config_arguments(parser: argparse.ArgumentParser, cls: type, skip: tuple
     docs = field_docs(cls)
     hints = _resolved_types(cls)
     group = parser.add_argument_group(f"{cls.__name__} fields (YAML keys of the same name)")
-    run_group = parser.add_argument_group("how it runs (the same in every verb)") \
-        if issubclass(cls, RunConfig) else group
-    run_names = {f.name for f in dataclasses.fields(RunConfig)}
-    for f in dataclasses.fields(cls):
-        if f.name in skip:
-            continue
+    run_names = {f.name for f in dataclasses.fields(RunConfig)} if issubclass(cls, RunConfig) else set()
+    run_group = parser.add_argument_group("how it runs (the same in every verb)") if run_names else group
+    for f in sorted(dataclasses.fields(cls), key=lambda f: f.name in run_names):  # the run fields last
         flag = flag_name(f.name)
         names = [flag] + ([COMMON_SHORT[f.name]] if f.name in COMMON_SHORT else [])
         inner, _ = _base_type(hints[f.name])

@@ -251,19 +251,21 @@ def test_every_numeric_field_of_every_verb_has_a_bound() -> None:
 
 
 def _verb_configs() -> list[type]:
+    from lspe_offline.bags.info import InfoConfig
     from lspe_offline.benchmark import BenchmarkConfig
     from lspe_offline.data.convert import ConvertConfig
     from lspe_offline.evaluation.rollout import EvaluateConfig
     from lspe_offline.model.diagnostics import ProbeConfig
     from lspe_offline.model.pretrain import PretrainConfig
     from lspe_offline.pipeline import PipelineConfig
+    from lspe_offline.policy.export import ExportConfig
     from lspe_offline.policy.train import PolicyTrainConfig
     from lspe_offline.replay.replay import ReplayConfig
     from lspe_offline.rewards.relabel import RelabelConfig
     from lspe_offline.sim.recorder import SimConfig
 
     return [ConvertConfig, BenchmarkConfig, EvaluateConfig, ProbeConfig, PretrainConfig, PipelineConfig,
-            PolicyTrainConfig, ReplayConfig, RelabelConfig, SimConfig]
+            PolicyTrainConfig, ReplayConfig, RelabelConfig, SimConfig, ExportConfig, InfoConfig]
 
 
 # --- 3, 4. required inputs --------------------------------------------------------------------
@@ -287,6 +289,20 @@ def test_a_required_field_may_come_from_yaml(tmp_path, capsys) -> None:
     # Past the required check: the next error is the episodes bound, from the same file.
     assert error_of(capsys, ["evaluate", "--config", str(path)]).endswith(
         f"{path}: episodes must be >= 1, got 0")
+
+
+def test_export_and_info_take_a_config_file_as_every_verb_does(tmp_path, capsys, train_tiny) -> None:
+    info_yaml = tmp_path / "info.yaml"
+    info_yaml.write_text("gap: -1\n")
+    assert error_of(capsys, ["info", "--config", str(info_yaml), str(tmp_path)]).endswith(
+        f"{info_yaml}: gap must be > 0, got -1.0")
+    export_yaml = tmp_path / "export.yaml"
+    out = tmp_path / "p.pt"
+    export_yaml.write_text(f"policy: {train_tiny(tmp_path / 'train').cfg.out / 'policy'}\nout: {out}\n")
+    assert main(["export", "--config", str(export_yaml)]) == 0
+    # The resolved config goes beside the file, as simulate's beside a .mcap.
+    assert yaml.safe_load((tmp_path / "p.pt.config.yaml").read_text()) == {
+        "policy": str(tmp_path / "train" / "run" / "policy"), "out": str(out), "camera": ""}
 
 
 # --- 5. fast --help: no torch ----------------------------------------------------------------

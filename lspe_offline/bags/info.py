@@ -10,6 +10,14 @@ from lspe_offline.bags.topics import EPISODE
 
 
 @dataclass
+class InfoConfig:
+    """What ``lspe-offline info`` looks for."""
+
+    gap: float = 2.0
+    """Seconds of silence that split a bag's episodes."""
+
+
+@dataclass
 class TopicStats:
     topic: str
     msgtype: str

@@ -35,6 +35,7 @@ import contextlib
 import io
 import logging
 import warnings
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -45,6 +46,19 @@ from lspe_offline.checkpoint import atomic_path, write_json
 from lspe_offline.errors import LspeError
 from lspe_offline.policy.inference import Policy
 from lspe_offline.policy.planner import MEMORY_DIM
+
+
+@dataclass
+class ExportConfig:
+    """What ``lspe-offline export`` writes."""
+
+    policy: Path | None = None
+    """Policy folder (<train-policy out>/policy, or the train-policy out itself)."""
+    out: Path | None = None
+    """Output file: policy.pt (TorchScript), policy.pt2 (torch.export) or policy.onnx."""
+    camera: str = ""
+    """WIDTHxHEIGHT (e.g. 640x480): the file takes this camera's RGB frames as they come and crops (or
+    pads) and resizes them inside as convert did; default: frames of the policy's own square size."""
 
 
 def example_inputs(size: int | tuple[int, int], batch: int, seed: int,
