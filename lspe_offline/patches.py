@@ -27,6 +27,7 @@ Each entry's ``upstream`` says which function of which project should carry the 
 from __future__ import annotations
 
 import logging
+from collections.abc import Mapping
 from dataclasses import dataclass
 from importlib import metadata
 from typing import Any
@@ -93,8 +94,8 @@ def installed_version(distribution: str) -> str | None:
 
 def patch_applies(name: str, *needs: tuple[Any, str]) -> bool:
     """Whether patch ``name`` may run: its library's version is in range and every ``(owner, attribute)``
-    of ``needs`` exists. When not, warn once (per patch and process) and return False: the caller then
-    leaves the library's own path alone."""
+    of ``needs`` exists (for a mapping owner: the key). When not, warn once (per patch and process) and
+    return False: the caller then leaves the library's own path alone."""
     patch = PATCHES[name]
     version = installed_version(patch.distribution)
     why = None
@@ -103,8 +104,8 @@ def patch_applies(name: str, *needs: tuple[Any, str]) -> bool:
     elif Version(version) not in SpecifierSet(patch.versions):
         why = f"{patch.distribution} {version} is not {patch.versions}"
     else:
-        gone = [f"{getattr(owner, '__name__', type(owner).__name__)}.{attr}"
-                for owner, attr in needs if not hasattr(owner, attr)]
+        gone = [f"{getattr(owner, '__name__', type(owner).__name__)}.{attr}" for owner, attr in needs
+                if not (attr in owner if isinstance(owner, Mapping) else hasattr(owner, attr))]
         if gone:
             why = f"{patch.distribution} {version} has no {', '.join(gone)}"
     if why is None:

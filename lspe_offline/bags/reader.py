@@ -378,8 +378,11 @@ def header_decoder(schema: Schema | None) -> Callable[[bytes], Any] | None:
     that schema; None when the message does not start with a header.
     """
     from mcap.well_known import SchemaEncoding
-    from mcap_ros2._dynamic import generate_dynamic
 
+    try:  # private in mcap-ros2-support (constraints.txt pins it); without it, whole messages decode
+        from mcap_ros2._dynamic import generate_dynamic
+    except ImportError:
+        return None
     if schema is None or schema.encoding != SchemaEncoding.ROS2:
         return None
     text = schema.data.decode(errors="replace")  # a damaged schema then fails to parse, below

@@ -62,6 +62,7 @@ from lspe_offline.bags.messages import header, yaw_quaternion
 from lspe_offline.bags.writer import BagWriter
 from lspe_offline.config import save_config
 from lspe_offline.errors import LspeError
+from lspe_offline.patches import patch_applies
 from lspe_offline.sim.behaviour import Operator
 from lspe_offline.sim.layout import Layout, check_level, generate_layout
 
@@ -263,10 +264,17 @@ def bulk_float64_arrays() -> Iterator[None]:
     mcap-ros2-support coerces and packs each array element with its own calls;
     an Odometry's two 36-value covariances are then most of its encoding time,
     and odometry is 5 of the 7.5 messages of a control step. The bytes are the
-    same (``tests/test_sim.py`` compares them); the originals are restored after.
+    same (``tests/test_sim.py`` compares them); the originals are restored after. Guarded by
+    :func:`~lspe_offline.patches.patch_applies` (``mcap-ros2-float64``).
     """
     from mcap_ros2 import _dynamic
 
+    if not patch_applies("mcap-ros2-float64", (_dynamic, "_coerce_values"), (_dynamic, "ARRAY_WRITERS"),
+                         (getattr(_dynamic, "ARRAY_WRITERS", {}), "float64"),
+                         *((getattr(_dynamic, "CdrWriter", None), a)
+                           for a in ("_align", "output", "little_endian", "offset"))):
+        yield
+        return
     writers, coerce = _dynamic.ARRAY_WRITERS, _dynamic._coerce_values
     original_writer = writers["float64"]
 

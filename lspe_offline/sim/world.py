@@ -43,7 +43,7 @@ pyglet.options["headless"] = True
 pyglet.options["debug_gl"] = False
 
 from miniworld.entity import Box
-from miniworld.miniworld import MiniWorldEnv
+from miniworld.miniworld import MiniWorldEnv, Room
 from miniworld.opengl import FrameBuffer, Texture
 from miniworld.params import DEFAULT_PARAMS
 from miniworld.utils import get_file_path
@@ -106,6 +106,7 @@ from pyglet.gl import (
     glViewport,
 )
 
+from lspe_offline.patches import patch_applies
 from lspe_offline.robot import VX_LIMITS, WZ_LIMITS
 from lspe_offline.sim.layout import AGENT_RADIUS, Layout
 
@@ -210,6 +211,13 @@ def _preload_texture(name: str) -> None:
     Texture.tex_cache[path] = Texture(_GLTexture(GL_TEXTURE_2D, tex_id.value, w, h), name)
 
 
+def render_patch_applies() -> bool:
+    """Whether MiniWorld still has the render hooks :class:`LayoutWorld` overrides (``miniworld-render``
+    in :mod:`lspe_offline.patches`); when not, MiniWorld renders as it ships."""
+    return patch_applies("miniworld-render", (MiniWorldEnv, "_render_static"), (MiniWorldEnv, "_render_world"),
+                         (MiniWorldEnv, "render_obs"), (Texture, "tex_cache"), (Room, "_render"))
+
+
 def unicycle(pose: np.ndarray, cmd: np.ndarray, dt: float) -> np.ndarray:
     """Exact pose after holding body velocity ``cmd = (vx, wz)`` for ``dt`` s from ``pose = (x, y, yaw)``."""
     x, y, yaw = float(pose[0]), float(pose[1]), float(pose[2])
@@ -276,11 +284,13 @@ class LayoutWorld(MiniWorldEnv):
         params.set("cam_fwd_disp", 0.0)
         self._list_id = 0
         self._segs = None
+        self.patched = render_patch_applies()
+        """Whether the render hooks below replace MiniWorld's (its version and hooks as written for)."""
         # MiniWorld prints its multisampling fallbacks; they are not the user's business.
         with contextlib.redirect_stdout(io.StringIO()):
             super().__init__(max_episode_steps=10**9, obs_width=width, obs_height=height,
                              window_width=64, window_height=64, params=params)
-            if samples == 1:
+            if samples == 1 and self.patched:
                 self.obs_fb = ByteFrameBuffer(width, height)
             elif samples != 8:
                 self.obs_fb = FrameBuffer(width, height, samples)
@@ -291,7 +301,7 @@ class LayoutWorld(MiniWorldEnv):
     def _gen_world(self) -> None:
         lay = self.layout
         for name in ({r.wall_texture for r in lay.rooms} | {r.floor_texture for r in lay.rooms}
-                     | {"ceiling_tiles"}):
+                     | {"ceiling_tiles"}) if self.patched else ():
             _preload_texture(name)
         rooms = []
         for r in lay.rooms:
@@ -316,6 +326,8 @@ class LayoutWorld(MiniWorldEnv):
         # MiniWorld compiles every env into display list 1; GL contexts share lists, so two
         # worlds in one process (a recorder and an evaluator) would draw each other's rooms.
         # Same commands as MiniWorld's, under a list id of this world's own.
+        if not self.patched:
+            return super()._render_static()
         if self._list_id:
             glDeleteLists(self._list_id, 1)
         self._list_id = glGenLists(1)
@@ -337,6 +349,8 @@ class LayoutWorld(MiniWorldEnv):
         glEndList()
 
     def _render_world(self, frame_buffer, render_agent):
+        if not self.patched:
+            return super()._render_world(frame_buffer, render_agent)
         glCallList(self._list_id)
         for ent in self.entities:
             if not ent.is_static and ent is not self.agent:
