@@ -250,14 +250,22 @@ def test_forward_process_statistics_match_eq4():
         assert torch.allclose(predict_x0(ab, x, n, noise), x0.expand(draws, 3), atol=1e-3)
 
 
-def test_dspn_loss_is_eq5_on_a_perfect_network():
+def test_dspn_loss_is_eq5_by_hand():
+    """Eq. 5 written out: n uniform on 1..N and ε ~ N(0, I) from the loss's generator, x_n from Eq. 4,
+    and the mean squared gap between ε and the untrained network's own ε_ψ(x_n, z_t, n)."""
     dspn = DSPN(dim=3, hidden=8, layers=1, num_steps=100)
     g = torch.Generator().manual_seed(0)
-    target, cond = torch.randn(16, 3), torch.randn(16, 3)
-    # With the same generator state, the drawn noise is known: a network that outputs it scores 0.
-    _, noise = dspn.draw_noise(16, torch.Generator().manual_seed(0), "cpu")
-    dspn.epsilon = lambda x_n, c, lv: noise  # type: ignore[method-assign]
-    assert float(dspn_loss(dspn, target, cond, g)) == 0.0
+    target, cond = torch.randn(16, 3, generator=g), torch.randn(16, 3, generator=g)
+    levels, _ = dspn.draw_noise(20_000, torch.Generator().manual_seed(1), "cpu")
+    assert int(levels.min()) == 1 and int(levels.max()) == 100 and len(levels.unique()) == 100
+    n, noise = dspn.draw_noise(16, torch.Generator().manual_seed(5), "cpu")
+    a = dspn.alpha_bar[n].unsqueeze(-1)
+    x_n = a.sqrt() * target + (1 - a).sqrt() * noise
+    with torch.no_grad():
+        by_hand = (dspn.epsilon(x_n, cond, n) - noise).pow(2).mean()
+        loss = dspn_loss(dspn, target, cond, torch.Generator().manual_seed(5))
+    assert float(by_hand) > 0.1  # an untrained network: far from the answer, so the match says something
+    torch.testing.assert_close(loss, by_hand, rtol=1e-6, atol=0)
 
 
 def test_ddim_returns_m_samples_of_the_right_shape():
@@ -391,6 +399,39 @@ def test_train_step_runs_and_lowers_the_loss_on_a_fixed_batch(encoder, future):
     assert last["loss/total"] < first["loss/total"]
     if encoder == "mico":
         assert last["loss/inverse"] < 0.7 * first["loss/inverse"]
+
+
+@pytest.mark.parametrize("future", ["onestep", "ddim"])
+def test_eq7_target_keeps_the_future_predicted_at_step_t(future, monkeypatch):
+    """ū_{t+1} = g_target([e_target(s_{t+1}); ẑ_{t+k}]) with ẑ_{t+k} the prediction made from s_t, as
+    Eq. 7 writes it: the very ẑ that u_t is fused with, not one predicted from s_{t+1}."""
+    cfg = PretrainConfig(encoder="lspe", train_future=future, augment_pad=0, **SMALL)
+    model = LSPEModel(cfg.model_config(), seed=0)
+    calls: dict[str, list] = {"fuse": [], "fuse_target": []}
+    def spy(real, log):
+        def recorded(z, z_future):
+            log.append((z.detach().clone(), z_future.detach().clone()))
+            return real(z, z_future)
+        return recorded
+
+    for name, log in calls.items():
+        monkeypatch.setattr(model, name, spy(getattr(model, name), log))
+    batch = synthetic_batch()
+    compute_losses(model, batch, cfg, torch.Generator().manual_seed(0))
+    with torch.no_grad():
+        z_t, z_t1 = model.encode(batch["obs_t"]), model.encode(batch["obs_t1"])
+        zbar_t1 = model.encode_target(batch["obs_t1"])
+    [(z_next, target_future)] = calls["fuse_target"]
+    torch.testing.assert_close(z_next, zbar_t1)
+    online = {("t" if torch.allclose(z, z_t, atol=1e-5) else "t1" if torch.allclose(z, z_t1, atol=1e-5)
+               else "?"): f for z, f in calls["fuse"]}
+    assert set(online) == {"t", "t1"}
+    assert torch.equal(target_future, online["t"]) and torch.equal(online["t1"], online["t"])
+    # A prediction made from s_{t+1} is another one: the equality above can fail.
+    with torch.no_grad():
+        from_next = model.dspn.sample(z_t1, 1, cfg.train_ddim_steps, torch.Generator().manual_seed(0))[:, 0]
+        from_now = model.dspn.sample(z_t, 1, cfg.train_ddim_steps, torch.Generator().manual_seed(0))[:, 0]
+    assert (from_next - from_now).abs().max() > 1e-3
 
 
 def test_mico_mode_keeps_dspn_gradients_off_the_encoder():

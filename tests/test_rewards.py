@@ -13,7 +13,6 @@ from lspe_offline.data.episodes import successor_rows
 from lspe_offline.rewards.erf import (
     directional_variance_reward,
     expected_directional_variance_reward,
-    latent_displacement,
     normalise_bonus,
     predictive_covariance,
     sample_unit_directions,
@@ -83,14 +82,19 @@ def test_eq11_closed_form_equals_monte_carlo_mean_of_eq10():
 
 
 def test_eq11_is_not_a_trivial_match():
-    """The Monte Carlo check above would catch a wrong constant (d² instead of d(d+2))."""
+    """The Monte Carlo check above tells Eq. 11's d(d+2) from a wrong d²: the closed form sits within
+    4 standard errors of the draws' mean, the same form with d² instead lies many of them away."""
     g = torch.Generator().manual_seed(3)
-    delta = torch.randn(1, 4, generator=g, dtype=torch.float64)
-    sigma = random_psd(1, 4, g)
-    z = sample_unit_directions(100_000, 4, torch.Generator().manual_seed(4)).double()
-    mc = directional_variance_reward(delta.expand(len(z), 4), sigma.expand(len(z), 4, 4), z).mean()
-    wrong = (delta.square().sum() * torch.diagonal(sigma[0]).sum() + 2 * delta[0] @ sigma[0] @ delta[0]) / 16
-    assert abs(float(mc - wrong)) > 0.05 * float(mc)
+    d, draws = 4, 100_000
+    delta = torch.randn(1, d, generator=g, dtype=torch.float64)
+    sigma = random_psd(1, d, g)
+    z = sample_unit_directions(draws, d, torch.Generator().manual_seed(4)).double()
+    f = directional_variance_reward(delta.expand(draws, d), sigma.expand(draws, d, d), z)
+    standard_error = float(f.std()) / math.sqrt(draws)
+    closed = float(expected_directional_variance_reward(delta, sigma)[0])
+    assert abs(float(f.mean()) - closed) < 4 * standard_error
+    wrong = closed * d * (d + 2) / d**2
+    assert abs(float(f.mean()) - wrong) > 20 * standard_error
 
 
 def test_bonus_vanishes_without_displacement_or_uncertainty():
@@ -129,10 +133,10 @@ def test_bonus_grows_with_uncertainty_along_the_displacement():
     assert across < expected[-1] / 2
 
 
-def test_eq8_and_eq9_shapes_and_maths():
+def test_eq9_shapes_and_maths():
+    """Σ_t is each row's sample covariance over its M samples. (Eq. 8 is a difference; what can go
+    wrong there is which u_{t+1} it takes: ``test_eq8_takes_u_next_with_its_own_samples``.)"""
     g = torch.Generator().manual_seed(0)
-    u = torch.randn(4, 3, generator=g)
-    assert torch.equal(latent_displacement(u[:2], u[2:]), u[:2] - u[2:])
     samples = torch.randn(4, 8, 3, generator=g)
     sigma = predictive_covariance(samples)
     assert sigma.shape == (4, 3, 3)
@@ -240,17 +244,47 @@ def test_baseline_bonuses_are_finite_and_normalised(tmp_path, data_and_model, bo
         np.testing.assert_allclose(result.reward, data.reward + 0.2 * bn, rtol=1e-6)
 
 
+def erf_model():
+    """A real LSPEModel for 16x16 frames, untrained: what relabel's ERF runs on, small."""
+    from lspe_offline.model.lspe import LSPEModel, ModelConfig
+
+    return LSPEModel(ModelConfig(image_size=16, conv_channels=4, conv_layers=2, trunk_dim=6, latent_dim=5,
+                                 fusion_hidden=16, dspn_hidden=16, dspn_layers=1, time_embed_dim=8,
+                                 inverse_hidden=8), seed=0).eval()
+
+
+def test_eq8_takes_u_next_with_its_own_samples(tiny_dataset):
+    """Δ_t = u_t − u_{t+1} (Eq. 8) where u_{t+1} = g([z_{t+1}; mean of M samples drawn from z_{t+1}]),
+    not Eq. 7's ū_{t+1}, which keeps step t's prediction; on this model the two bonuses differ."""
+    from lspe_offline.model.dspn import fixed_start_noise
+    from lspe_offline.rewards.relabel import erf_bonus
+
+    model, data, m, steps = erf_model(), tiny_dataset(episodes=2, length=6, hw=16, seed=2), 4, 3
+    successor = successor_rows(data.episode_index, data.frame_index)
+    bonus = erf_bonus(model, data.images, data.episode_index, data.frame_index, successor, "expected", 0,
+                      m, steps, batch_size=4, device="cpu", progress=False, feature_seed=0)
+    with torch.no_grad():
+        out = model.future_aware(torch.from_numpy(data.images).permute(0, 3, 1, 2), ddim_steps=steps,
+                                 noise=fixed_start_noise(model.trunk_dim, m, 0))
+        t = np.flatnonzero(successor >= 0)
+        nxt = successor[t]
+        sigma = predictive_covariance(out["u_samples"][t])
+        own = expected_directional_variance_reward(out["u"][t] - out["u"][nxt], sigma).numpy()
+        kept = model.fuse(out["z"][nxt], out["samples"][t].mean(1))
+        eq7 = expected_directional_variance_reward(out["u"][t] - kept, sigma).numpy()
+    np.testing.assert_allclose(bonus[t], own, rtol=1e-4, atol=1e-9)
+    # Every transition's Eq. 7-style bonus misses that tolerance tenfold or more (0.8 % to 330 % here).
+    assert np.abs(eq7 / own - 1).min() > 1e-3
+
+
 def test_erf_uses_the_policy_features_u_and_their_fixed_noise(tiny_dataset):
     """Δ_t and Σ_t of the ERF are built on the u the policy sees: u = g([z; mean of M samples from
     the policy's fixed noise]), the same for every frame (common random numbers), whatever the batch."""
     from lspe_offline.model.dspn import fixed_start_noise
-    from lspe_offline.model.lspe import LSPEModel, ModelConfig
     from lspe_offline.policy.features import compute_latents, fixed_noise
     from lspe_offline.rewards.relabel import erf_bonus
 
-    model = LSPEModel(ModelConfig(image_size=16, conv_channels=4, conv_layers=2, trunk_dim=6, latent_dim=5,
-                                  fusion_hidden=16, dspn_hidden=16, dspn_layers=1, time_embed_dim=8,
-                                  inverse_hidden=8), seed=0).eval()
+    model = erf_model()
     data = tiny_dataset(episodes=3, length=7, hw=16, seed=1)
     shuffle = np.random.default_rng(0).permutation(len(data.images))  # rows not in episode order
     images, episode, frame = data.images[shuffle], data.episode_index[shuffle], data.frame_index[shuffle]
