@@ -56,6 +56,7 @@ import torch
 from tqdm.auto import tqdm
 
 from lspe_offline import checkpoint as ckpt
+from lspe_offline import distributed
 from lspe_offline.config import RunConfig, apply_threads, resolve_device, save_config, to_dict
 from lspe_offline.data.episodes import successor_rows
 from lspe_offline.data.sources import open_dataset
@@ -101,7 +102,8 @@ class PolicyTrainConfig(RunConfig):
     steps: int = 20000
     """IQL updates."""
     batch_size: int = 256
-    """Transitions per update."""
+    """Transitions per update, global: under torchrun each of N processes takes batch_size / N (a multiple
+    of N is required)."""
     preset: Literal["dense", "sparse"] = "sparse"
     """Hyper-parameter preset: dense (CORL locomotion, 0.7 / 3.0) or sparse goals (AntMaze, 0.9 / 10.0)."""
     expectile: float | None = None
@@ -129,7 +131,7 @@ class PolicyTrainConfig(RunConfig):
     cache_dir: Path | None = None
     """Cache folder of the data stage (bag conversions, decoded frames); default: its own."""
     feature_cache_dir: Path | None = None
-    """Feature cache folder (default $LSPE_CACHE/features or ~/.cache/lspe-offline/features)."""
+    """Feature cache folder (default features/ under $LSPE_CACHE_DIR or ~/.cache/lspe_offline)."""
     log_every: int = 500
     """Updates between TensorBoard / start-value logs."""
     save_every: int = 5000
@@ -362,7 +364,7 @@ def _first_frames(hindsight: HindsightGoals) -> torch.Tensor:
 def conversion_fit(dataset) -> str:
     """How ``convert`` made the dataset's camera frames square (its ``image_fit``), for the policy to do
     the same to a camera's frames (:mod:`lspe_offline.policy.camera`); ``crop`` when unrecorded."""
-    from lspe_offline.data.convert import REPORT_FILE
+    from lspe_offline.data.conversion_report import REPORT_FILE
 
     source = (getattr(dataset, "meta", None) or {}).get("source")
     report = Path(source) / REPORT_FILE if source else None
@@ -407,25 +409,29 @@ def build_planner(cfg: PolicyTrainConfig, model, images: np.ndarray, pose: np.nd
 
 
 def train_policy(cfg: PolicyTrainConfig, dataset=None, model=None) -> dict[str, Any]:
-    """Train IQL per ``cfg`` and write ``cfg.out``; returns the metrics that went to metrics.json."""
-    from torch.utils.tensorboard import SummaryWriter
+    """Train IQL per ``cfg`` and write ``cfg.out``; returns the metrics that went to metrics.json.
 
+    Under torchrun (:mod:`lspe_offline.distributed`) every process builds the same transitions, draws the
+    same global batch and updates on its shard of it; rank 0 writes the outputs."""
     if not 0.0 <= cfg.hindsight <= 1.0:
         raise LspeError(f"config field 'hindsight': a share in [0, 1], got {cfg.hindsight}")
-    device = resolve_device(cfg.device)
+    device = distributed.setup(resolve_device(cfg.device))
+    distributed.per_process(cfg.batch_size)  # a global batch that does not split fails before any work
     apply_threads(cfg.threads)
     out = Path(cfg.out)
     checkpoint_dir = resolve_checkpoint(cfg.checkpoint) if model is None or cfg.checkpoint else None
     if model is None:
         model = load_lspe_model(cfg.checkpoint, device)
-    if dataset is None:
-        dataset = open_dataset(cfg.data, model.config.image_size, cfg.cache_dir)
-    save_config(cfg, out)  # once the inputs have loaded: a bad one leaves no output behind
-
-    images = np.asarray(dataset.images)
-    u, noise, cache = cached_latents(model, images, checkpoint_dir, getattr(dataset, "fingerprint", None),
-                                     cfg.num_samples, cfg.ddim_steps, cfg.feature_seed, cfg.feature_cache_dir,
-                                     device=device, progress=cfg.progress)
+    with distributed.main_first():  # rank 0 converts a bag and caches the features; the others read them
+        if dataset is None:
+            dataset = open_dataset(cfg.data, model.config.image_size, cfg.cache_dir)
+        if distributed.is_main():
+            save_config(cfg, out)  # once the inputs have loaded: a bad one leaves no output behind
+        images = np.asarray(dataset.images)
+        u, noise, cache = cached_latents(model, images, checkpoint_dir, getattr(dataset, "fingerprint", None),
+                                         cfg.num_samples, cfg.ddim_steps, cfg.feature_seed,
+                                         cfg.feature_cache_dir, device=device,
+                                         progress=cfg.progress and distributed.is_main())
     episode_index, frame_index = np.asarray(dataset.episode_index), np.asarray(dataset.frame_index)
     # What the robot knows when it picks a_t: the velocity achieved over the last step and that
     # step's command (both zeros on a first frame), weighted as the deployed policy weights them.
@@ -486,72 +492,8 @@ def train_policy(cfg: PolicyTrainConfig, dataset=None, model=None) -> dict[str, 
                                 fps=float(getattr(dataset, "fps", 10) or 10),
                                 velocity_state=recorded_state.shape[1] == 2)
 
-    torch.manual_seed(cfg.seed)
-    algo = IQL(iql_config(cfg, obs.shape[1])).to(device)
-    generator = torch.Generator().manual_seed(cfg.seed)
-    step, history = 0, []
-    ckpt_dir = out / "checkpoint"
-    if cfg.resume:
-        ckpt.recover(ckpt_dir)  # what a kill -9 mid-save left beside the checkpoint
-    if cfg.resume and (ckpt_dir / ckpt.TRAINING_STATE).is_file():
-        _, tensors = ckpt.load_pretrained(ckpt_dir)
-        state = ckpt.load_training_state(ckpt_dir)
-        algo.load_state_dict(tensors)
-        algo.optimizer.load_state_dict(state["optimizer"])
-        generator.set_state(state["generator"])
-        torch.set_rng_state(state["torch_rng"])
-        step, history = state["step"], state["history"]
-    elif cfg.resume:  # killed before its first checkpoint: nothing to continue, as pretrain says
-        log.warning("--resume: no checkpoint in %s yet, starting from update 0", ckpt_dir)
-
-    def start_value() -> float:
-        return float(algo.value(data.start_observations).mean())
-
-    writer = SummaryWriter(str(out / "tb"))
-    if not history:
-        history.append({"step": 0, "start_value": start_value()})
-        writer.add_scalar("value/start_state", history[-1]["start_value"], 0)
-    started, first_step = time.perf_counter(), step
-    metrics: dict[str, float] = {}
-    bar = tqdm(total=cfg.steps, initial=step, desc="iql", disable=not cfg.progress)
-    saved_at = None
-    # Ctrl-C ends the update under way and saves it (the checkpoint's docstring), for --resume.
-    with ckpt.deferred_interrupt() as interrupted:
-        while step < cfg.steps and not interrupted():
-            scalars = algo.step(data.sample(cfg.batch_size, generator))
-            step += 1
-            bar.update(1)
-            if step % cfg.log_every == 0 or step == cfg.steps:
-                metrics = {k: float(v) for k, v in scalars.items()}  # host sync on logging steps only
-                for k, v in metrics.items():
-                    writer.add_scalar(f"iql/{k}", v, step)
-                history.append({"step": step, "start_value": start_value(), **metrics})
-                writer.add_scalar("value/start_state", history[-1]["start_value"], step)
-                bar.set_postfix(v_start=f"{history[-1]['start_value']:.3f}", q=f"{metrics['q_loss']:.3g}")
-            if (cfg.save_every > 0 and step % cfg.save_every == 0) or step == cfg.steps:
-                save_training_checkpoint(ckpt_dir, algo, step, generator, history, cfg)
-                saved_at = step
-        if interrupted() and saved_at != step:
-            save_training_checkpoint(ckpt_dir, algo, step, generator, history, cfg)
-        stopped = interrupted()
-    bar.close()
-    writer.close()
-    if stopped:
-        log.warning("interrupted at update %d of %d: checkpoint saved in %s (--resume continues from "
-                    "it)", step, cfg.steps, ckpt_dir)
-        raise KeyboardInterrupt
-    seconds = time.perf_counter() - started
-
-    save_policy(out / "policy", algo, obs_mean, obs_std, noise, checkpoint_dir, model, cfg,
-                {"state_feature": state_feature, "state_dim": int(body.shape[1]),
-                 "learner": cfg.learner, "features": cfg.features, "hindsight_horizon": horizon,
-                 "image_fit": conversion_fit(dataset),
-                 **({"planner": planner["config"], "map": planner["map"]} if planner else {}),
-                 "train": {"data": str(cfg.data), "rewards": reward_meta, "hindsight": hindsight,
-                           "dataset_fingerprint": getattr(dataset, "fingerprint", None),
-                           "checkpoint": str(checkpoint_dir) if checkpoint_dir else None,
-                           "iql": asdict(algo.cfg), "steps": step}},
-                planner["tensors"] if planner else None)
+    algo, generator, step, history = _start(cfg, obs.shape[1], device, out / "checkpoint")
+    step, seconds, first_step = _run_updates(cfg, algo, data, generator, step, history, out, device)
     result = {
         "start_value_first": history[0]["start_value"],
         "start_value_last": history[-1]["start_value"],
@@ -562,5 +504,97 @@ def train_policy(cfg: PolicyTrainConfig, dataset=None, model=None) -> dict[str, 
         "return_decomposition": decomposition,
         **counts,
     }
-    ckpt.write_json(out / "metrics.json", result)
+    if distributed.is_main():  # the other processes hold the same weights
+        save_policy(out / "policy", algo, obs_mean, obs_std, noise, checkpoint_dir, model, cfg,
+                    {"state_feature": state_feature, "state_dim": int(body.shape[1]),
+                     "learner": cfg.learner, "features": cfg.features, "hindsight_horizon": horizon,
+                     "image_fit": conversion_fit(dataset),
+                     **({"planner": planner["config"], "map": planner["map"]} if planner else {}),
+                     "train": {"data": str(cfg.data), "rewards": reward_meta, "hindsight": hindsight,
+                               "dataset_fingerprint": getattr(dataset, "fingerprint", None),
+                               "checkpoint": str(checkpoint_dir) if checkpoint_dir else None,
+                               "iql": asdict(algo.cfg), "steps": step}},
+                    planner["tensors"] if planner else None)
+        ckpt.write_json(out / "metrics.json", result)
     return result
+
+
+def _start(cfg: PolicyTrainConfig, obs_dim: int, device: str, ckpt_dir: Path,
+           ) -> tuple[IQL, torch.Generator, int, list[dict[str, float]]]:
+    """A fresh IQL and its batch generator at update 0, or with ``--resume`` those of the checkpoint."""
+    torch.manual_seed(cfg.seed)
+    algo = IQL(iql_config(cfg, obs_dim)).to(device)
+    generator = torch.Generator().manual_seed(cfg.seed)
+    step, history = 0, []
+    if cfg.resume and distributed.is_main():
+        ckpt.recover(ckpt_dir)  # what a kill -9 mid-save left beside the checkpoint
+    distributed.barrier()  # the others read the checkpoint once rank 0 has put it back whole
+    if cfg.resume and (ckpt_dir / ckpt.TRAINING_STATE).is_file():
+        _, tensors = ckpt.load_pretrained(ckpt_dir)
+        state = ckpt.load_training_state(ckpt_dir)
+        algo.load_state_dict(tensors)
+        algo.optimizer.load_state_dict(state["optimizer"])
+        generator.set_state(state["generator"])
+        torch.set_rng_state(state["torch_rng"])
+        step, history = state["step"], state["history"]
+    elif cfg.resume:  # killed before its first checkpoint: nothing to continue, as pretrain says
+        log.warning("--resume: no checkpoint in %s yet, starting from update 0", ckpt_dir)
+    return algo, generator, step, history
+
+
+def _run_updates(cfg: PolicyTrainConfig, algo: IQL, data: TransitionSet, generator: torch.Generator,
+                 step: int, history: list[dict[str, float]], out: Path, device: str,
+                 ) -> tuple[int, float, int]:
+    """IQL updates from ``step`` to ``cfg.steps``, logging the start-state value into ``history`` and
+    TensorBoard and saving checkpoints on the way (rank 0 does, under torchrun; every process draws
+    the global batch and updates on its shard). Returns the last update, the seconds taken and the
+    first update."""
+    from torch.utils.tensorboard import SummaryWriter
+
+    main, ckpt_dir = distributed.is_main(), out / "checkpoint"
+    parallel = distributed.data_parallel(algo, device) if distributed.world_size() > 1 else None
+
+    def start_value() -> float:
+        return float(algo.value(data.start_observations).mean())
+
+    def save() -> None:
+        if main:
+            save_training_checkpoint(ckpt_dir, algo, step, generator, history, cfg)
+        distributed.barrier()
+
+    writer = SummaryWriter(str(out / "tb")) if main else None
+    if not history:
+        history.append({"step": 0, "start_value": start_value()})
+        if writer is not None:
+            writer.add_scalar("value/start_state", history[-1]["start_value"], 0)
+    started, first_step = time.perf_counter(), step
+    bar = tqdm(total=cfg.steps, initial=step, desc="iql", disable=not cfg.progress or not main)
+    saved_at = None
+    # Ctrl-C ends the update under way and saves it (the checkpoint's docstring), for --resume.
+    with ckpt.deferred_interrupt() as interrupted:
+        while step < cfg.steps and not distributed.any_process(interrupted()):
+            scalars = algo.step(distributed.shard_batch(data.sample(cfg.batch_size, generator)), parallel)
+            step += 1
+            bar.update(1)
+            if step % cfg.log_every == 0 or step == cfg.steps:
+                metrics = distributed.mean_over_processes(scalars)  # host sync on logging steps only
+                history.append({"step": step, "start_value": start_value(), **metrics})
+                if writer is not None:
+                    for k, v in metrics.items():
+                        writer.add_scalar(f"iql/{k}", v, step)
+                    writer.add_scalar("value/start_state", history[-1]["start_value"], step)
+                bar.set_postfix(v_start=f"{history[-1]['start_value']:.3f}", q=f"{metrics['q_loss']:.3g}")
+            if (cfg.save_every > 0 and step % cfg.save_every == 0) or step == cfg.steps:
+                save()
+                saved_at = step
+        if distributed.any_process(interrupted()) and saved_at != step:
+            save()
+        stopped = distributed.any_process(interrupted())
+    bar.close()
+    if writer is not None:
+        writer.close()
+    if stopped:
+        log.warning("interrupted at update %d of %d: checkpoint saved in %s (--resume continues from "
+                    "it)", step, cfg.steps, ckpt_dir)
+        raise KeyboardInterrupt
+    return step, time.perf_counter() - started, first_step
