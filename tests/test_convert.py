@@ -415,7 +415,8 @@ def test_hold_last_and_grid_phase() -> None:
 
 
 def test_simulator_round_trip(tmp_path: Path) -> None:
-    sim = pytest.importorskip("lspe_offline.sim")
+    from lspe_offline import sim  # the project's own: a missing module fails, it is not skipped
+
     result = sim.simulate(sim.SimConfig(level="easy", runs=2, seed=0, out=tmp_path / "sim.mcap",
                                         max_run_seconds=6.0, image_width=64, image_height=64))
     report = convert(result.path, tmp_path / "ds", cfg())
