@@ -191,7 +191,9 @@ def d3rlpy_updates_per_second(features: dict[str, np.ndarray], steps: int, seed:
 
 
 def main() -> None:
-    cache = Path(os.environ.get("LSPE_CACHE", Path.home() / ".cache" / "lspe-offline"))
+    from lspe_offline.data.cache import default_cache_dir
+
+    cache = default_cache_dir()
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--steps", type=int, default=2000, help="timed updates for each")
     parser.add_argument("--transitions", type=int, default=20000)

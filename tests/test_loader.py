@@ -195,3 +195,21 @@ def test_info_says_what_a_dataset_lacks(tmp_path: Path, capsys: pytest.CaptureFi
     out = capsys.readouterr().out
     needs = "no: needs an image or video feature, 'action', a reward ('next.reward' or 'reward')"
     assert f"pretrain:      {needs}" in out and f"train-policy:  {needs}" in out
+
+
+def test_one_cache_root_for_decoded_data_bags_and_features(monkeypatch: pytest.MonkeyPatch, tmp_path: Path,
+                                                           caplog: pytest.LogCaptureFixture) -> None:
+    from lspe_offline.data import cache
+    from lspe_offline.policy import features
+
+    monkeypatch.delenv("LSPE_CACHE", raising=False)
+    monkeypatch.setenv("LSPE_CACHE_DIR", str(tmp_path / "root"))
+    assert cache.default_cache_dir() == tmp_path / "root"
+    assert features.default_cache_dir is cache.default_cache_dir  # features/ under the same root
+    # The features' old variable still works, once warned, when the new one is unset.
+    monkeypatch.delenv("LSPE_CACHE_DIR")
+    monkeypatch.setenv("LSPE_CACHE", str(tmp_path / "old"))
+    monkeypatch.setattr(cache, "_deprecation_said", False)
+    with caplog.at_level("WARNING", logger="lspe_offline.data.cache"):
+        assert cache.default_cache_dir() == cache.default_cache_dir() == tmp_path / "old"
+    assert caplog.text.count("$LSPE_CACHE is deprecated") == 1

@@ -49,9 +49,23 @@ ARRAYS = ("action", "reward", "done", "success", "goal", "state", "pose", "episo
           "frame_index", "episode_from", "episode_to")
 
 
+CACHE_ENV = "LSPE_CACHE_DIR"
+#: The features' own root before there was one; still read, with a warning.
+DEPRECATED_CACHE_ENV = "LSPE_CACHE"
+_deprecation_said = False
+
+
 def default_cache_dir() -> Path:
-    """``$LSPE_CACHE_DIR``, else ``~/.cache/lspe_offline``."""
-    env = os.environ.get("LSPE_CACHE_DIR")
+    """The one cache root: ``$LSPE_CACHE_DIR``, else ``~/.cache/lspe_offline``. Under it: ``decoded/``
+    datasets, ``converted/`` bags and the policy's ``features/``."""
+    global _deprecation_said
+    env = os.environ.get(CACHE_ENV)
+    if not env and os.environ.get(DEPRECATED_CACHE_ENV):
+        env = os.environ[DEPRECATED_CACHE_ENV]
+        if not _deprecation_said:
+            _deprecation_said = True
+            log.warning("$%s is deprecated: the cache root is $%s (%s is used this time)",
+                        DEPRECATED_CACHE_ENV, CACHE_ENV, env)
     return Path(env) if env else Path.home() / ".cache" / "lspe_offline"
 
 

@@ -11,15 +11,14 @@ per frame).
 
 Cache key: sha256 of the checkpoint's weights file, the dataset fingerprint,
 M, DDIM steps, the noise seed and :data:`FEATURE_VERSION`. The cache lives in
-``$LSPE_CACHE/features`` (default ``~/.cache/lspe-offline/features``) unless
-a folder is given.
+``features/`` under the one cache root (:func:`~lspe_offline.data.cache.default_cache_dir`:
+``$LSPE_CACHE_DIR``, default ``~/.cache/lspe_offline``) unless a folder is given.
 """
 
 from __future__ import annotations
 
 import hashlib
 import logging
-import os
 from pathlib import Path
 
 import numpy as np
@@ -27,6 +26,7 @@ import torch
 from tqdm.auto import tqdm
 
 from lspe_offline.checkpoint import WEIGHTS, atomic_path
+from lspe_offline.data.cache import default_cache_dir
 from lspe_offline.model.dspn import fixed_start_noise
 from lspe_offline.policy.inference import fixed_noise_latent
 
@@ -34,11 +34,6 @@ log = logging.getLogger(__name__)
 
 FEATURE_VERSION = 1
 """Bump when the feature computation changes, so old caches are not reused."""
-
-
-def default_cache_dir() -> Path:
-    root = os.environ.get("LSPE_CACHE")
-    return (Path(root) if root else Path.home() / ".cache" / "lspe-offline") / "features"
 
 
 def file_digest(path: Path) -> str:
@@ -104,7 +99,7 @@ def cached_latents(model, images: np.ndarray, checkpoint_dir: Path | None,
     """(u [N, d], the fixed noise, the cache file): read from the cache or computed and stored."""
     noise = fixed_noise(model.trunk_dim, num_samples, seed)
     key = feature_cache_key(checkpoint_dir, dataset_fingerprint, num_samples, ddim_steps, seed, model)
-    path = Path(cache_dir or default_cache_dir()) / f"u-{key}.npy"
+    path = Path(cache_dir or default_cache_dir() / "features") / f"u-{key}.npy"
     if path.is_file():
         u = np.load(path)
         if len(u) == len(images):
