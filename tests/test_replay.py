@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import logging
 import math
 import os
 import subprocess
@@ -56,8 +57,10 @@ def verify(path: Path) -> None:
 # --- a small bag written by hand -------------------------------------------------------
 
 
-def write_bag(path: Path, episodes: int = 2, frames: int = 12, level: str | None = None) -> Path:
-    """Camera at 10 Hz (JPEG), odometry at 20 Hz, commands at 10 Hz, with episode markers."""
+def write_bag(path: Path, episodes: int = 2, frames: int = 12, level: str | None = None,
+              junk_marker: bool = False) -> Path:
+    """Camera at 10 Hz (JPEG), odometry at 20 Hz, commands at 10 Hz, with episode markers (and, with
+    ``junk_marker``, a marker message that is not JSON after each start)."""
     with BagWriter(path, chunk_size=16384) as w:
         t = 1_700_000_000_000_000_000
         for e in range(episodes):
@@ -65,6 +68,8 @@ def write_bag(path: Path, episodes: int = 2, frames: int = 12, level: str | None
             if level is not None:
                 marker.update(level=level, layout_seed=e)
             w.write("/lspe/episode", "std_msgs/msg/String", {"data": json.dumps(marker)}, t)
+            if junk_marker:
+                w.write("/lspe/episode", "std_msgs/msg/String", {"data": "start?"}, t + 3)
             for i in range(frames * 2):
                 x, y, yaw = 0.05 * i, 0.01 * i * e, 0.02 * i
                 w.write("/odom", "nav_msgs/msg/Odometry", {
@@ -130,6 +135,20 @@ def test_bag_replay_frames_poses_and_jpeg(tmp_path: Path) -> None:
     assert lengths[11] == 12 and lengths[12] == 2
 
 
+def test_a_marker_the_converter_skips_replay_skips_too(tmp_path: Path, caplog) -> None:
+    """A marker that is not JSON: the converter's reading warns and skips it, and replay reads markers
+    with it, so a bag that converts replays (the same frames and episodes as without the marker)."""
+    from lspe_offline.replay.run import frames_from_bag
+
+    clean = frames_from_bag(write_bag(tmp_path / "clean.mcap"))
+    with caplog.at_level(logging.WARNING, logger="lspe_offline"):
+        junk = frames_from_bag(write_bag(tmp_path / "junk.mcap", junk_marker=True))
+    assert caplog.text.count("is not JSON; ignored") == 2
+    for name in ("index", "episode", "pose", "command", "time_ns", "goal_world"):
+        np.testing.assert_array_equal(getattr(junk, name), getattr(clean, name), err_msg=name)
+    assert junk.episodes_meta == clean.episodes_meta and set(junk.episodes_meta) == {0, 1}
+
+
 def test_episode_filter_and_bad_input(tmp_path: Path) -> None:
     bag = write_bag(tmp_path / "run.mcap")
     out = replay(ReplayConfig(data=bag, out=tmp_path / "one.rrd", episodes=[1]))
@@ -148,7 +167,6 @@ def test_episode_filter_and_bad_input(tmp_path: Path) -> None:
 
 
 def test_floor_plan_from_simulator_layout(tmp_path: Path) -> None:
-    pytest.importorskip("lspe_offline.sim.layout")
     bag = write_bag(tmp_path / "sim.mcap", level="easy")
     out = replay(ReplayConfig(data=bag, out=tmp_path / "sim.rrd"))
     plans = read_entities(out)[ent.MAP_FLOOR]

@@ -35,6 +35,7 @@ from lspe_offline.bags.reader import is_bag
 from lspe_offline.checkpoint import atomic_path
 from lspe_offline.config import resolve_device
 from lspe_offline.errors import LspeError
+from lspe_offline.model.lspe import SamplingConfig
 from lspe_offline.replay import rerun_log as ent
 from lspe_offline.replay.blueprint import replay_blueprint
 from lspe_offline.replay.foresight import Foresight, compute_foresight, policy_actions
@@ -54,7 +55,7 @@ APPLICATION_ID = "lspe_offline_replay"
 
 
 @dataclass
-class ReplayConfig:
+class ReplayConfig(SamplingConfig):
     """What to replay, with which model, and where the recording goes."""
 
     data: Path | None = None
@@ -73,10 +74,6 @@ class ReplayConfig:
     """Topic map YAML for a bag (default datasets/go2.yaml)."""
     cache_dir: Path | None = None
     """Where a bag's conversion is cached (default: the data stage's cache, as pretrain and relabel use)."""
-    num_samples: int = 8
-    """M: D-SPN samples per frame (Eq. 9)."""
-    ddim_steps: int = 10
-    """DDIM steps per D-SPN sample."""
     batch_size: int = 256
     """Frames per batched forward pass of the model and the policy."""
     seed: int = 0
@@ -199,15 +196,6 @@ class ReplayView:
                              episode_time_s=None if f.episode_time_s is None else f.episode_time_s[p])
 
 
-def open_dataset(path: Path, cache_dir: Path | None = None):
-    """The decoded training dataset of ``path`` (a bag is converted once, into the data stage's cache)."""
-    from lspe_offline.data.sources import open_training_data
-
-    if cache_dir is not None:
-        return open_training_data(path, cache_dir=cache_dir)
-    return open_training_data(path)
-
-
 def dataset_markers(dataset, data: Path) -> dict[int, dict]:
     """Episode -> start marker, from the conversion report a converted dataset carries."""
     from lspe_offline.checkpoint import read_json
@@ -246,7 +234,9 @@ def prepare(cfg: ReplayConfig, dataset=None) -> ReplayView:
         if not bag and not (data / "meta").is_dir():
             raise LspeError(f"{data}: not an MCAP bag, a ros2 bag directory or a LeRobot dataset "
                             "(no meta/ folder)")
-        dataset = open_dataset(data, cfg.cache_dir)
+        from lspe_offline.data.sources import open_dataset  # converts a bag: LeRobot's import only then
+
+        dataset = open_dataset(data, cache_dir=cfg.cache_dir)
     if bag:
         frames, row_times = read_bag(data, cfg.topic_map, dataset if wants_model else None)
     if bag and wants_model:

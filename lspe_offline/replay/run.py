@@ -10,7 +10,6 @@ training stage reads.
 
 from __future__ import annotations
 
-import json
 import logging
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -21,7 +20,8 @@ from tqdm.auto import tqdm
 from lspe_offline.bags.messages import quaternion_yaw
 from lspe_offline.bags.reader import BagReader
 from lspe_offline.bags.topics import TopicMap
-from lspe_offline.data.episodes import message_time_ns
+from lspe_offline.data import align
+from lspe_offline.data.episodes import message_time_ns, parse_marker
 from lspe_offline.errors import LspeError
 
 log = logging.getLogger(__name__)
@@ -117,15 +117,12 @@ def _raw_image(msg, topic: str) -> np.ndarray:
 
 def _sample_and_hold(times: np.ndarray, values: np.ndarray, at: np.ndarray, default: np.ndarray
                      ) -> np.ndarray:
-    """The last value at or before each time in ``at`` (``default`` before the first)."""
-    if times.size == 0:
-        return np.broadcast_to(default, (at.size, *default.shape)).copy()
+    """The last value at or before each time in ``at`` (``default`` before the first): the converter's
+    :func:`~lspe_offline.data.align.hold_last` over the messages in time order."""
     order = np.argsort(times, kind="stable")
-    times, values = times[order], values[order]
-    pos = np.searchsorted(times, at, side="right") - 1
-    out = values[np.clip(pos, 0, None)].copy()
-    out[pos < 0] = default
-    return out
+    out, had = align.hold_last(times[order], values[order], at)
+    out[~had] = default
+    return out.astype(values.dtype)
 
 
 def frames_from_bag(path: str | Path, topic_map: str | Path | None = None) -> RunFrames:
@@ -147,53 +144,11 @@ def read_bag(path: str | Path, topic_map: str | Path | None = None, dataset=None
     topic_map = TopicMap.load(topic_map)
     roles = topic_map.resolve(reader.topics(), bag_name=str(path))
     wanted = {roles[r]: r for r in ("camera", "odometry", "command", "goal", "episode") if r in roles}
-    cam_t: list[int] = []
-    jpeg: list[bytes] = []
-    raw: list[np.ndarray] = []
-    odom_t: list[int] = []
-    odom: list[tuple[float, float, float]] = []
-    cmd_t: list[int] = []
-    cmd: list[tuple[float, float]] = []
-    goal_t: list[int] = []
-    goal: list[tuple[float, float]] = []
-    starts: list[tuple[int, int, dict]] = []
-    def file(msg) -> None:
-        role = wanted[msg.topic]
-        d = msg.decoded
-        # The converter's clock (header stamp, else log time), so a bag's frames and its
-        # dataset's rows can be matched in time.
-        t = message_time_ns(msg)
-        if role == "camera":
-            cam_t.append(t)
-            if msg.msgtype.endswith("CompressedImage"):
-                data = bytes(d.data)
-                if not _is_jpeg(str(d.format), data):
-                    raise LspeError(f"{path}: {msg.topic} carries {d.format!r} frames; "
-                                    "replay reads JPEG compressed images")
-                jpeg.append(data)
-            else:
-                raw.append(_raw_image(d, msg.topic))
-        elif role == "odometry":
-            p = d.pose.pose
-            odom_t.append(t)
-            odom.append((float(p.position.x), float(p.position.y), quaternion_yaw(p.orientation)))
-        elif role == "command":
-            cmd_t.append(t)
-            cmd.append((float(d.linear.x), float(d.angular.z)))
-        elif role == "goal":
-            goal_t.append(t)
-            goal.append((float(d.pose.position.x), float(d.pose.position.y)))
-        elif role == "episode":
-            try:
-                event = json.loads(str(d.data))
-            except json.JSONDecodeError:
-                raise LspeError(f"{path}: {msg.topic} message at {t} ns is not JSON") from None
-            if event.get("event") == "start":
-                starts.append((t, int(event.get("episode", len(starts))), event))
+    seen = _BagStreams(path)
 
     def tap(messages):
         for msg in messages:
-            file(msg)
+            seen.file(msg, wanted[msg.topic])
             yield msg
 
     stream = tap(tqdm(reader.messages(sorted(wanted)), desc=f"reading {path.name}", unit="msg",
@@ -205,41 +160,94 @@ def read_bag(path: str | Path, topic_map: str | Path | None = None, dataset=None
     for _ in stream:
         pass
     reader.report.warn()
-    if not cam_t:
+    if not seen.cam_t:
         raise LspeError(f"{path}: no frames on camera topic {roles['camera']}")
-    times = np.asarray(cam_t, dtype=np.int64)
-    pose = _sample_and_hold(np.asarray(odom_t, np.int64), np.asarray(odom, np.float64).reshape(-1, 3),
-                            times, np.zeros(3))
-    command = _sample_and_hold(np.asarray(cmd_t, np.int64), np.asarray(cmd, np.float32).reshape(-1, 2),
-                               times, np.zeros(2, np.float32))
-    if starts:
-        start_t = np.asarray([s[0] for s in starts], np.int64)
-        ep_ids = np.asarray([s[1] for s in starts], np.int64)
-        # Frames before the first marker belong to the first episode: recorders start the camera first.
-        episode = _sample_and_hold(start_t, ep_ids, times, ep_ids[:1].reshape(()))
-        meta = {s[1]: s[2] for s in starts}
-    else:
-        episode = np.zeros(times.size, np.int64)
-        meta = {}
-    goal_world = None
-    if goal_t:
-        goal_world = _sample_and_hold(np.asarray(goal_t, np.int64), np.asarray(goal, np.float64),
-                                      times, np.full(2, np.nan))
-    elif any("goal" in m for m in meta.values()):
-        goal_world = np.stack([np.asarray(meta.get(int(e), {}).get("goal", (np.nan, np.nan)), np.float64)
-                               for e in episode])
-    return RunFrames(
-        source=path,
-        index=np.arange(times.size, dtype=np.int64),
-        episode=episode.astype(np.int64),
-        pose=pose,
-        command=command.astype(np.float32),
-        time_ns=times,
-        jpeg=jpeg if jpeg else None,
-        images=np.stack(raw) if raw else None,
-        goal_world=goal_world,
-        episodes_meta=meta,
-    ), row_times
+    return seen.frames(), row_times
+
+
+@dataclass
+class _BagStreams:
+    """What :func:`read_bag` keeps of each role's messages, in arrival order, stamped on the
+    converter's clock (header stamp, else log time) so a bag's frames and its dataset's rows match."""
+
+    path: Path
+    cam_t: list[int] = field(default_factory=list)
+    jpeg: list[bytes] = field(default_factory=list)
+    raw: list[np.ndarray] = field(default_factory=list)
+    odom_t: list[int] = field(default_factory=list)
+    odom: list[tuple[float, float, float]] = field(default_factory=list)
+    cmd_t: list[int] = field(default_factory=list)
+    cmd: list[tuple[float, float]] = field(default_factory=list)
+    goal_t: list[int] = field(default_factory=list)
+    goal: list[tuple[float, float]] = field(default_factory=list)
+    starts: list[tuple[int, int, dict]] = field(default_factory=list)
+    """(time, episode, marker) of every episode start marker."""
+
+    def file(self, msg, role: str) -> None:
+        d = msg.decoded
+        t = message_time_ns(msg)
+        if role == "camera":
+            self.cam_t.append(t)
+            if msg.msgtype.endswith("CompressedImage"):
+                data = bytes(d.data)
+                if not _is_jpeg(str(d.format), data):
+                    raise LspeError(f"{self.path}: {msg.topic} carries {d.format!r} frames; "
+                                    "replay reads JPEG compressed images")
+                self.jpeg.append(data)
+            else:
+                self.raw.append(_raw_image(d, msg.topic))
+        elif role == "odometry":
+            p = d.pose.pose
+            self.odom_t.append(t)
+            self.odom.append((float(p.position.x), float(p.position.y), quaternion_yaw(p.orientation)))
+        elif role == "command":
+            self.cmd_t.append(t)
+            self.cmd.append((float(d.linear.x), float(d.angular.z)))
+        elif role == "goal":
+            self.goal_t.append(t)
+            self.goal.append((float(d.pose.position.x), float(d.pose.position.y)))
+        elif role == "episode":
+            # The converter's reading: a marker that is not a JSON object is warned about and skipped.
+            event = parse_marker(msg, self.path)
+            if event is not None and event.get("event") == "start":
+                self.starts.append((t, int(event.get("episode", len(self.starts))), event))
+
+    def frames(self) -> RunFrames:
+        """One row per camera frame, holding the pose, command, episode and goal current then."""
+        times = np.asarray(self.cam_t, dtype=np.int64)
+        pose = _sample_and_hold(np.asarray(self.odom_t, np.int64),
+                                np.asarray(self.odom, np.float64).reshape(-1, 3), times, np.zeros(3))
+        command = _sample_and_hold(np.asarray(self.cmd_t, np.int64),
+                                   np.asarray(self.cmd, np.float32).reshape(-1, 2), times,
+                                   np.zeros(2, np.float32))
+        if self.starts:
+            start_t = np.asarray([s[0] for s in self.starts], np.int64)
+            ep_ids = np.asarray([s[1] for s in self.starts], np.int64)
+            # Frames before the first marker belong to the first episode: recorders start the camera first.
+            episode = _sample_and_hold(start_t, ep_ids, times, ep_ids[:1].reshape(()))
+            meta = {s[1]: s[2] for s in self.starts}
+        else:
+            episode = np.zeros(times.size, np.int64)
+            meta = {}
+        goal_world = None
+        if self.goal_t:
+            goal_world = _sample_and_hold(np.asarray(self.goal_t, np.int64),
+                                          np.asarray(self.goal, np.float64), times, np.full(2, np.nan))
+        elif any("goal" in m for m in meta.values()):
+            goal_world = np.stack([np.asarray(meta.get(int(e), {}).get("goal", (np.nan, np.nan)),
+                                              np.float64) for e in episode])
+        return RunFrames(
+            source=self.path,
+            index=np.arange(times.size, dtype=np.int64),
+            episode=episode.astype(np.int64),
+            pose=pose,
+            command=command.astype(np.float32),
+            time_ns=times,
+            jpeg=self.jpeg if self.jpeg else None,
+            images=np.stack(self.raw) if self.raw else None,
+            goal_world=goal_world,
+            episodes_meta=meta,
+        )
 
 
 def goal_in_world(pose: np.ndarray, goal_robot: np.ndarray) -> np.ndarray:
