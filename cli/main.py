@@ -48,7 +48,8 @@ def build_parser(verb: str | None = None) -> argparse.ArgumentParser:
         description="Latent State-Predictive Exploration from recorded robot runs.",
     )
     parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
-    parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
+    parser.add_argument("-v", "--verbose", action="store_true",
+                        help="debug logging, and the encoders' own lines (LeRobot's codec, libav's mp4 notes)")
     parser.add_argument("-q", "--quiet", action="store_true", help="warnings and errors only")
     subparsers = parser.add_subparsers(dest="verb", metavar="VERB", required=True)
     for name, module_name in verb_modules().items():
@@ -57,6 +58,9 @@ def build_parser(verb: str | None = None) -> argparse.ArgumentParser:
             register(subparsers, name, module)
         else:
             subparsers.add_parser(name, help=module.HELP)
+    for sub in subparsers.choices.values():  # after the verb too: ``lspe-offline convert BAG --verbose``
+        sub.add_argument("-v", "--verbose", action="store_true", default=argparse.SUPPRESS,
+                         help="debug logging, and the encoders' own lines")
     return parser
 
 
