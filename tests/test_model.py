@@ -190,6 +190,12 @@ class _Frames:
         return len(self.images)
 
 
+def test_frames_double_offers_only_what_a_decoded_dataset_has(duck_typed):
+    from lspe_offline.data.cache import DecodedDataset
+
+    duck_typed(_Frames(), DecodedDataset)
+
+
 @pytest.mark.parametrize("encoder,future", [("lspe", "onestep"), ("lspe", "ddim"), ("mico", "onestep")])
 def test_pretraining_losses_honour_episode_ends(encoder, future):
     """A window batch across an episode end: on every path its masks keep Eq. 5 off the clamped

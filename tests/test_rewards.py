@@ -253,6 +253,10 @@ def erf_model():
                                  inverse_hidden=8), seed=0).eval()
 
 
+def test_tiny_lspe_offers_only_what_lspe_model_has(duck_typed):
+    duck_typed(TinyLSPE(), erf_model())
+
+
 def test_eq8_takes_u_next_with_its_own_samples(tiny_dataset):
     """Δ_t = u_t − u_{t+1} (Eq. 8) where u_{t+1} = g([z_{t+1}; mean of M samples drawn from z_{t+1}]),
     not Eq. 7's ū_{t+1}, which keeps step t's prediction; on this model the two bonuses differ."""

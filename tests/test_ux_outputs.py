@@ -174,6 +174,12 @@ def probe_dataset(episodes: int, length: int = 40, pose: bool = True):
                            episode_index=np.repeat(np.arange(episodes), length))
 
 
+def test_probe_dataset_offers_only_what_a_decoded_dataset_has(duck_typed):
+    from lspe_offline.data.cache import DecodedDataset
+
+    duck_typed(probe_dataset(2), DecodedDataset)
+
+
 def probe_model() -> LSPEModel:
     return LSPEModel(ModelConfig(image_size=16, conv_channels=4, conv_layers=2, trunk_dim=6, latent_dim=5,
                                  fusion_hidden=16, dspn_hidden=16, dspn_layers=1, time_embed_dim=8,
