@@ -9,6 +9,7 @@ the test can tell which image a frame got).
 from __future__ import annotations
 
 import json
+import logging
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -581,3 +582,19 @@ def test_file_compressed_ros2_bag_converts_like_the_plain_one(tmp_path: Path) ->
     early.write_bytes(packed[:100])
     with pytest.raises(LspeError, match="early.mcap.zstd: zstd-compressed file cut before its first"):
         convert(early, tmp_path / "ds_early", cfg())
+
+
+def test_the_encoders_lines_show_only_when_verbose(tmp_path: Path, capfd: pytest.CaptureFixture[str],
+                                                   caplog: pytest.LogCaptureFixture) -> None:
+    """LeRobot's codec INFO lines and libav's per-file ``[mp4 @ 0x…] Starting second pass`` (printed by
+    FFmpeg itself, on the process's stderr) appear with ``--verbose`` (lspe_offline at DEBUG) alone."""
+    bag = tmp_path / "b.mcap"
+    write_bag(bag, runs=3, steps=20)
+    for verbose in (False, True):
+        caplog.clear()
+        with caplog.at_level(logging.DEBUG if verbose else logging.INFO):
+            convert(bag, tmp_path / f"ds-{verbose}", cfg())
+        err = capfd.readouterr().err
+        codec = [r for r in caplog.records if r.name == "lerobot.configs.video"]
+        assert ("Starting second pass" in err) == verbose, err
+        assert bool(codec) == verbose
