@@ -197,7 +197,13 @@ def dataset_from_bag(bag: Path, size: int = 16):
                            goal=np.tile([1.0, 0.5], (n, 1)).astype(np.float32),
                            state=np.tile([0.5, 0.2], (n, 1)).astype(np.float32),
                            pose=fr.pose.astype(np.float32), episode_index=fr.episode,
-                           frame_index=frame_index, index=np.arange(n), fps=10)
+                           frame_index=frame_index, fps=10)
+
+
+def test_dataset_from_bag_offers_only_what_a_decoded_dataset_has(tmp_path: Path, duck_typed) -> None:
+    from lspe_offline.data.cache import DecodedDataset
+
+    duck_typed(dataset_from_bag(write_bag(tmp_path / "b.mcap")), DecodedDataset)
 
 
 def tiny_checkpoint(folder: Path, size: int = 16) -> Path:
