@@ -18,8 +18,8 @@ from pathlib import Path
 
 import numpy as np
 
+from lspe_offline.evaluation.agents import PolicyAgent
 from lspe_offline.evaluation.rollout import EvaluateConfig, rollout, write_artifacts
-from lspe_offline.evaluation.scripted import PolicyAgent
 from lspe_offline.policy.inference import Policy
 
 SETTINGS = {

@@ -6,7 +6,8 @@
 - :mod:`~lspe_offline.evaluation.pairs`: the target protocol's start/goal pairs and step limits.
 - :mod:`~lspe_offline.evaluation.metrics`: success (also by doors), SPL, steps to goal, collisions,
   coverage.
-- :mod:`~lspe_offline.evaluation.scripted`: the oracle, greedy, still and random reference policies.
+- :mod:`~lspe_offline.evaluation.agents`: what a rollout drives: a trained policy (``PolicyAgent``), or
+  one of :mod:`~lspe_offline.evaluation.scripted`, the oracle, greedy, still and random references.
 - :mod:`~lspe_offline.evaluation.plots`: coverage heatmaps (Fig. 2), frame strips, bars, curves.
 
 The paper's comparison over methods × levels × seeds, which runs whole pipelines, lives above them

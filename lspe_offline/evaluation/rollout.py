@@ -57,6 +57,7 @@ from lspe_offline.config import RunConfig, resolve_device, save_config, to_dict
 from lspe_offline.data import align
 from lspe_offline.errors import LspeError
 from lspe_offline.evaluation import plots
+from lspe_offline.evaluation.agents import Agent, load_agent, policy_image_size
 from lspe_offline.evaluation.metrics import (
     CoverageGrid,
     EpisodeResult,
@@ -65,7 +66,6 @@ from lspe_offline.evaluation.metrics import (
     summarize,
 )
 from lspe_offline.evaluation.pairs import Pair, recorded_runs, target_pairs
-from lspe_offline.evaluation.scripted import Agent, load_agent, policy_image_size
 
 log = logging.getLogger(__name__)
 
@@ -314,6 +314,47 @@ class Evaluation:
         return [e.result for e in self.episodes if e.result is not None]
 
 
+def episode_plan(cfg: EvaluateConfig) -> tuple[list[Pair | None], list[int]]:
+    """Each episode's start/goal pair (the target protocol's; None for a held-out layout's own) and
+    layout seed."""
+    if cfg.protocol not in ("heldout", "target"):
+        raise LspeError(f"protocol: must be heldout or target, got {cfg.protocol!r}")
+    if cfg.protocol == "target" and not cfg.layouts_of:
+        raise LspeError("protocol: target evaluates in a recorded building; pass --layouts-of BAG "
+                        "(a simulated bag or folder of bags)")
+    if cfg.layouts_of and cfg.env:
+        raise LspeError("layouts_of: the recorded layouts are the bundled simulator's; drop --env")
+    if cfg.protocol == "target":
+        from lspe_offline.sim.env import CONTROL_DT
+
+        pairs = recorded_target_pairs(cfg.layouts_of, cfg.level, cfg.seed, cfg.episodes, CONTROL_DT)
+        return pairs, [p.layout_seed for p in pairs]
+    seeds = (recorded_layout_seeds(cfg.layouts_of, cfg.level, cfg.episodes) if cfg.layouts_of
+             else heldout_layout_seeds(cfg.seed, cfg.episodes))
+    return [None] * cfg.episodes, seeds
+
+
+def measure(finished: list[Episode], cell: float, nav: bool) -> None:
+    """Each finished episode's :class:`EpisodeResult`: SPL against its layout's shortest path (or the
+    straight line where the environment has no layout), coverage of its floor (or of the cells all
+    episodes visited)."""
+    pooled = None if nav else CoverageGrid.around([e.xy for e in finished], cell)
+    for ep in finished:
+        doors = None
+        if ep.pair is not None:
+            grid, shortest, doors = layout_grid(ep.layout, cell), ep.pair.shortest, ep.pair.doors
+        elif ep.layout is not None:
+            grid = layout_grid(ep.layout, cell)
+            shortest = ep.layout.shortest_path_length(ep.poses[0][:2], ep.goal)
+            doors = doors_between(ep.layout, ep.poses[0], ep.goal)
+        else:
+            grid = pooled
+            shortest = float(np.linalg.norm(ep.goal - ep.poses[0][:2]))
+        ep.result = episode_result(ep.index, ep.layout_seed, ep.success, ep.xy, shortest,
+                                   ep.collisions, grid, ep.steps, ep.reward, doors=doors,
+                                   max_steps=ep.max_steps)
+
+
 def rollout(cfg: EvaluateConfig, agent: Agent | None = None) -> Evaluation:
     """Run ``cfg.episodes`` closed-loop episodes and measure each; writes nothing."""
     if cfg.episodes < 1:
@@ -331,22 +372,7 @@ def rollout(cfg: EvaluateConfig, agent: Agent | None = None) -> Evaluation:
     agent = agent if agent is not None else load_agent(cfg.policy, cfg.seed, resolve_device(cfg.device))
     image_size = cfg.image_size or policy_image_size(agent) or 64
     env_name = cfg.env or "LspeNav-v0"
-    if cfg.protocol not in ("heldout", "target"):
-        raise LspeError(f"protocol: must be heldout or target, got {cfg.protocol!r}")
-    if cfg.protocol == "target" and not cfg.layouts_of:
-        raise LspeError("protocol: target evaluates in a recorded building; pass --layouts-of BAG "
-                        "(a simulated bag or folder of bags)")
-    if cfg.layouts_of and cfg.env:
-        raise LspeError("layouts_of: the recorded layouts are the bundled simulator's; drop --env")
-    pairs: list[Pair | None] = [None] * cfg.episodes
-    if cfg.protocol == "target":
-        from lspe_offline.sim.env import CONTROL_DT
-
-        pairs = recorded_target_pairs(cfg.layouts_of, cfg.level, cfg.seed, cfg.episodes, CONTROL_DT)
-        seeds = [p.layout_seed for p in pairs]
-    else:
-        seeds = (recorded_layout_seeds(cfg.layouts_of, cfg.level, cfg.episodes) if cfg.layouts_of
-                 else heldout_layout_seeds(cfg.seed, cfg.episodes))
+    pairs, seeds = episode_plan(cfg)
     envs = [make_env(cfg, image_size) for _ in range(min(cfg.num_envs, cfg.episodes))]
     dt = float(getattr(envs[0].unwrapped, "dt", 0.1))
     nav = _is_nav_env(envs[0])
@@ -418,21 +444,7 @@ def rollout(cfg: EvaluateConfig, agent: Agent | None = None) -> Evaluation:
             env.close()
 
     finished.sort(key=lambda e: e.index)
-    pooled = None if nav else CoverageGrid.around([e.xy for e in finished], cfg.cell)
-    for ep in finished:
-        doors = None
-        if ep.pair is not None:
-            grid, shortest, doors = layout_grid(ep.layout, cfg.cell), ep.pair.shortest, ep.pair.doors
-        elif ep.layout is not None:
-            grid = layout_grid(ep.layout, cfg.cell)
-            shortest = ep.layout.shortest_path_length(ep.poses[0][:2], ep.goal)
-            doors = doors_between(ep.layout, ep.poses[0], ep.goal)
-        else:
-            grid = pooled
-            shortest = float(np.linalg.norm(ep.goal - ep.poses[0][:2]))
-        ep.result = episode_result(ep.index, ep.layout_seed, ep.success, ep.xy, shortest,
-                                   ep.collisions, grid, ep.steps, ep.reward, doors=doors,
-                                   max_steps=ep.max_steps)
+    measure(finished, cfg.cell, nav)
     summary = summarize([e.result for e in finished])
     seconds = time.perf_counter() - started
     summary["seconds"] = seconds
