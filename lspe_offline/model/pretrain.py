@@ -307,24 +307,13 @@ def _check_resume(folder: Path, model_cfg: ModelConfig, summary: dict[str, Any])
                         f"!= {saved_fp})")
 
 
-def pretrain(cfg: PretrainConfig) -> PretrainResult:
-    """Train φ and ψ on ``cfg.data``; write ``<out>/checkpoint``, TensorBoard logs and diagnostics."""
-    from torch.utils.tensorboard import SummaryWriter
-
+def _open_frames(cfg: PretrainConfig) -> Any:
+    """The decoded training frames, checked for what pretraining needs. A bag is converted at the model's
+    image size (a dataset's own frame size wins), by rank 0 first under torchrun; the others then read
+    the cache."""
     from lspe_offline.data.convert import ConvertConfig
     from lspe_offline.data.sources import open_training_data
-    from lspe_offline.data.windows import WindowSampler
 
-    if not cfg.data:
-        raise LspeError("pretrain needs --data (an MCAP file, a bag folder or a LeRobot dataset)")
-    device = distributed.setup(resolve_device(cfg.device))
-    distributed.per_process(cfg.batch_size)  # a global batch that does not split fails before any work
-    main = distributed.is_main()
-    apply_threads(cfg.threads)
-    out = Path(cfg.out)
-    ckpt = out / CHECKPOINT_DIR
-    # A bag is converted at the model's image size; a dataset's own frame size wins. Rank 0 converts
-    # it into the cache first, the others then read the cache.
     with distributed.main_first():
         dataset = open_training_data(cfg.data, cache_dir=cfg.cache_dir,
                                      convert_cfg=ConvertConfig(image_size=cfg.image_size))
@@ -335,7 +324,49 @@ def pretrain(cfg: PretrainConfig) -> PretrainResult:
     if longest <= cfg.horizon:
         raise LspeError(f"{cfg.data}: the longest episode has {longest} frames; the D-SPN's target lies "
                         f"--horizon {cfg.horizon} frames ahead, so pretraining needs a longer one")
-    model_cfg = cfg.model_config(image_size=int(h), action_dim=int(np.asarray(dataset.action).shape[1]))
+    return dataset
+
+
+def _resume(ckpt: Path, model: LSPEModel, optimizer: torch.optim.Optimizer, sampler: Any,
+            generator: torch.Generator, summary: dict[str, Any]) -> tuple[int, list[dict[str, float]]]:
+    """Load the checkpoint's weights, optimiser, sampler and RNG states; returns (step, history), or
+    (0, []) when a run was killed before its first checkpoint."""
+    if distributed.is_main():
+        recover(ckpt)  # what a kill -9 mid-save left beside the checkpoint
+    distributed.barrier()  # the others read the checkpoint once rank 0 has put it back whole
+    if not (ckpt / TRAINING_STATE).is_file():
+        log.warning("--resume: no checkpoint in %s yet, starting from step 0", ckpt)
+        return 0, []
+    _check_resume(ckpt, model.config, summary)
+    _, tensors = load_pretrained(ckpt)
+    model.load_state_dict(tensors)
+    state = load_training_state(ckpt)
+    optimizer.load_state_dict(state["optimizer"])
+    sampler.load_state_dict(state["sampler"])
+    generator.set_state(state["generator"])
+    torch.set_rng_state(state["torch_rng"])
+    step = int(state["step"])
+    log.info("resumed from %s at step %d", ckpt, step)
+    return step, list(state["history"])
+
+
+def pretrain(cfg: PretrainConfig) -> PretrainResult:
+    """Train φ and ψ on ``cfg.data``; write ``<out>/checkpoint``, TensorBoard logs and diagnostics."""
+    from torch.utils.tensorboard import SummaryWriter
+
+    from lspe_offline.data.windows import WindowSampler
+
+    if not cfg.data:
+        raise LspeError("pretrain needs --data (an MCAP file, a bag folder or a LeRobot dataset)")
+    device = distributed.setup(resolve_device(cfg.device))
+    distributed.per_process(cfg.batch_size)  # a global batch that does not split fails before any work
+    main = distributed.is_main()
+    apply_threads(cfg.threads)
+    out = Path(cfg.out)
+    ckpt = out / CHECKPOINT_DIR
+    dataset = _open_frames(cfg)
+    model_cfg = cfg.model_config(image_size=int(dataset.images.shape[1]),
+                                 action_dim=int(np.asarray(dataset.action).shape[1]))
     summary = _dataset_summary(dataset, cfg.data)
 
     model = LSPEModel(model_cfg, seed=cfg.seed).to(device)
@@ -346,24 +377,8 @@ def pretrain(cfg: PretrainConfig) -> PretrainResult:
                             device=device, rank=distributed.rank(), world_size=distributed.world_size())
     # A stream of its own (seed + 1) so that augmentation and noise do not echo the sampler's draws.
     generator = torch.Generator().manual_seed(cfg.seed + 1)
-    step, history = 0, []
-
-    if cfg.resume and main:
-        recover(ckpt)  # what a kill -9 mid-save left beside the checkpoint
-    distributed.barrier()  # the others read the checkpoint once rank 0 has put it back whole
-    if cfg.resume and (ckpt / TRAINING_STATE).is_file():
-        _check_resume(ckpt, model_cfg, summary)
-        _, tensors = load_pretrained(ckpt)
-        model.load_state_dict(tensors)
-        state = load_training_state(ckpt)
-        optimizer.load_state_dict(state["optimizer"])
-        sampler.load_state_dict(state["sampler"])
-        generator.set_state(state["generator"])
-        torch.set_rng_state(state["torch_rng"])
-        step, history = int(state["step"]), list(state["history"])
-        log.info("resumed from %s at step %d", ckpt, step)
-    elif cfg.resume:
-        log.warning("--resume: no checkpoint in %s yet, starting from step 0", ckpt)
+    step, history = (_resume(ckpt, model, optimizer, sampler, generator, summary) if cfg.resume
+                     else (0, []))
 
     if main:
         save_config(cfg, out)
