@@ -335,8 +335,6 @@ def place_run(layout: Layout, rng: np.random.Generator) -> tuple[np.ndarray, np.
 
 def simulate(cfg: SimConfig, progress: bool = True) -> SimResult:
     """Record ``cfg.runs`` runs into the bag at ``cfg.out`` and return their ground truth."""
-    import cv2
-
     check_config(cfg)
     from lspe_offline.sim.world import LayoutWorld  # opens a GL context
 
@@ -345,13 +343,6 @@ def simulate(cfg: SimConfig, progress: bool = True) -> SimResult:
     layouts: dict[int, Layout] = {}
     timer = _Timer()
     started = time.perf_counter()
-    dt_ns = round(1e9 / cfg.cmd_hz)
-    dt = dt_ns / 1e9
-    odom_ns = round(1e9 / cfg.odom_hz)
-    cam_ns = round(1e9 / cfg.camera_hz)
-    max_steps = max(1, int(cfg.max_run_seconds * cfg.cmd_hz))
-    cam_topic = topics.CAMERA_RAW if cfg.raw_image else topics.CAMERA_COMPRESSED
-    cam_type = "sensor_msgs/msg/Image" if cfg.raw_image else "sensor_msgs/msg/CompressedImage"
     goal_runs = set(np.random.default_rng(np.random.SeedSequence([cfg.seed, 0x5C5]))
                     .permutation(cfg.runs)[: round(cfg.success_share * cfg.runs)].tolist())
     world = None
@@ -371,92 +362,9 @@ def simulate(cfg: SimConfig, progress: bool = True) -> SimResult:
             elif world.layout is not layout:
                 world.load(layout)
             timer.add("setup", ts)
-            rng = np.random.default_rng(np.random.SeedSequence([cfg.seed, episode, 0xB1]))
-            noise_rng = np.random.default_rng(np.random.SeedSequence([cfg.seed, episode, 0x7E]))
-            latency = _Latency(noise_rng, cfg.jitter_ms)
-            if cfg.starts == "anywhere":
-                pose, goal = place_run(layout, np.random.default_rng(
-                    np.random.SeedSequence([cfg.seed, episode, PLACEMENT_TAG])))
-            else:
-                goal = np.array(layout.goal)
-                # The robot is set down near the layout's start, facing any way.
-                pose = np.array([layout.start[0] + rng.uniform(-0.3, 0.3),
-                                 layout.start[1] + rng.uniform(-0.3, 0.3),
-                                 rng.uniform(-math.pi, math.pi)])
-            operator = Operator(layout, goal, rng, to_goal=episode in goal_runs, dt=dt,
-                                avoid_goal_room=cfg.starts == "layout")
-            t0 = clock
-            start_msg = {"event": "start", "episode": episode, "level": cfg.level, "layout_seed": lseed,
-                         "goal": [float(goal[0]), float(goal[1])], "task": TASK,
-                         "start": [float(v) for v in pose]}
-            outbox.put(latency.log_time(topics.EPISODE, t0), topics.EPISODE, "std_msgs/msg/String",
-                       {"data": json.dumps(start_msg)})
-            outbox.put(latency.log_time(topics.GOAL, t0), topics.GOAL, "geometry_msgs/msg/PoseStamped",
-                       {"header": header(t0, "odom"),
-                        "pose": {"position": {"x": float(goal[0]), "y": float(goal[1]), "z": 0.0},
-                                 "orientation": yaw_quaternion(0.0)}})
-            next_odom = t0
-            next_cam = t0 + int(noise_rng.integers(0, cam_ns))
-            t_list, pose_list, cmd_list = [], [], []
-            collided = False
-            success = False
-            collisions = 0
-            frames = 0
-            for k in range(max_steps):
-                t_k = t0 + k * dt_ns
-                outbox.flush(before_ns=t_k)
-                success = math.hypot(pose[0] - goal[0], pose[1] - goal[1]) < cfg.success_radius
-                cmd = np.zeros(2) if success else operator.command(pose, collided)
-                move = world.drive(pose, cmd, dt)
-                collided = move.collided
-                collisions += int(collided)
-                t_list.append(t_k)
-                pose_list.append(pose.copy())
-                cmd_list.append(move.cmd.copy())
-                outbox.put(latency.log_time(topics.CMD_VEL, t_k), topics.CMD_VEL, "geometry_msgs/msg/Twist",
-                           _twist(move.cmd))
-                twist = move.body_twist()
-                t_next = t_k + dt_ns
-                while next_odom < t_next:
-                    p = move.pose_at((next_odom - t_k) / 1e9)
-                    outbox.put(latency.log_time(topics.ODOM, next_odom), topics.ODOM,
-                               "nav_msgs/msg/Odometry", _odometry(next_odom, p, twist))
-                    next_odom += odom_ns
-                while next_cam < t_next:
-                    # The camera's own clock wanders a little around its nominal period.
-                    stamp = next_cam
-                    next_cam += cam_ns + int(noise_rng.normal(0.0, 0.3e6))
-                    if noise_rng.random() < cfg.drop_prob:
-                        continue
-                    tr = time.perf_counter()
-                    rgb = world.render_at(move.pose_at(min(max(stamp - t_k, 0), dt_ns) / 1e9))
-                    te = timer.add("render", tr)
-                    bgr = np.ascontiguousarray(rgb[:, :, ::-1])
-                    if cfg.raw_image:
-                        msg = {"header": header(stamp, "camera_link"), "height": bgr.shape[0],
-                               "width": bgr.shape[1], "encoding": "bgr8", "is_bigendian": 0,
-                               "step": bgr.shape[1] * 3, "data": bgr.tobytes()}
-                    else:
-                        ok, jpg = cv2.imencode(".jpg", bgr, [cv2.IMWRITE_JPEG_QUALITY, cfg.jpeg_quality])
-                        if not ok:
-                            raise LspeError(f"{out}: JPEG encoding of a camera frame failed")
-                        msg = {"header": header(stamp, "camera_link"), "format": "jpeg",
-                               "data": jpg.tobytes()}
-                    timer.add("encode", te)
-                    outbox.put(latency.log_time(cam_topic, stamp), cam_topic, cam_type, msg)
-                    frames += 1
-                pose = move.end
-                if success:
-                    break
-            t_end = t0 + len(t_list) * dt_ns
-            outbox.put(latency.log_time(topics.EPISODE, t_end), topics.EPISODE, "std_msgs/msg/String",
-                       {"data": json.dumps({"event": "end", "episode": episode, "success": bool(success)})})
-            outbox.flush()
-            truths.append(RunTruth(
-                episode=episode, layout_seed=lseed, level=cfg.level,
-                goal=(float(goal[0]), float(goal[1])), success=bool(success),
-                t_ns=np.array(t_list, dtype=np.int64), pose=np.array(pose_list, dtype=np.float64),
-                cmd=np.array(cmd_list, dtype=np.float64), collisions=collisions, camera_frames=frames))
+            truth, t_end = record_run(cfg, episode, lseed, world, outbox, timer, clock,
+                                      to_goal=episode in goal_runs)
+            truths.append(truth)
             bar.set_postfix(steps=sum(len(r.t_ns) for r in truths), reached=sum(r.success for r in truths))
             clock = t_end + int(cfg.gap_seconds * 1e9)
         bar.close()
@@ -473,3 +381,108 @@ def simulate(cfg: SimConfig, progress: bool = True) -> SimResult:
     log.debug("wrote %s: %d runs, %d reached the goal, %d control steps in %.1f s",
               out, len(truths), result.successes, result.steps, seconds)
     return result
+
+
+def run_start(cfg: SimConfig, layout: Layout, episode: int, rng: np.random.Generator
+              ) -> tuple[np.ndarray, np.ndarray]:
+    """(start pose (x, y, yaw), goal (x, y)) of run ``episode``."""
+    if cfg.starts == "anywhere":
+        return place_run(layout, np.random.default_rng(np.random.SeedSequence([cfg.seed, episode,
+                                                                               PLACEMENT_TAG])))
+    # The robot is set down near the layout's start, facing any way.
+    pose = np.array([layout.start[0] + rng.uniform(-0.3, 0.3), layout.start[1] + rng.uniform(-0.3, 0.3),
+                     rng.uniform(-math.pi, math.pi)])
+    return pose, np.array(layout.goal)
+
+
+def record_run(cfg: SimConfig, episode: int, lseed: int, world, outbox: _Outbox, timer: _Timer, t0: int,
+               to_goal: bool) -> tuple[RunTruth, int]:
+    """Drive run ``episode`` in ``world`` from bag time ``t0``, posting its markers, goal, commands,
+    odometry and camera frames; (its ground truth, the bag time it ended)."""
+    dt_ns = round(1e9 / cfg.cmd_hz)
+    dt = dt_ns / 1e9
+    odom_ns = round(1e9 / cfg.odom_hz)
+    cam_ns = round(1e9 / cfg.camera_hz)
+    cam_topic = topics.CAMERA_RAW if cfg.raw_image else topics.CAMERA_COMPRESSED
+    cam_type = "sensor_msgs/msg/Image" if cfg.raw_image else "sensor_msgs/msg/CompressedImage"
+    layout = world.layout
+    rng = np.random.default_rng(np.random.SeedSequence([cfg.seed, episode, 0xB1]))
+    noise_rng = np.random.default_rng(np.random.SeedSequence([cfg.seed, episode, 0x7E]))
+    latency = _Latency(noise_rng, cfg.jitter_ms)
+    pose, goal = run_start(cfg, layout, episode, rng)
+    operator = Operator(layout, goal, rng, to_goal=to_goal, dt=dt, avoid_goal_room=cfg.starts == "layout")
+    start_msg = {"event": "start", "episode": episode, "level": cfg.level, "layout_seed": lseed,
+                 "goal": [float(goal[0]), float(goal[1])], "task": TASK,
+                 "start": [float(v) for v in pose]}
+    outbox.put(latency.log_time(topics.EPISODE, t0), topics.EPISODE, "std_msgs/msg/String",
+               {"data": json.dumps(start_msg)})
+    outbox.put(latency.log_time(topics.GOAL, t0), topics.GOAL, "geometry_msgs/msg/PoseStamped",
+               {"header": header(t0, "odom"),
+                "pose": {"position": {"x": float(goal[0]), "y": float(goal[1]), "z": 0.0},
+                         "orientation": yaw_quaternion(0.0)}})
+    next_odom = t0
+    next_cam = t0 + int(noise_rng.integers(0, cam_ns))
+    t_list, pose_list, cmd_list = [], [], []
+    collided = False
+    success = False
+    collisions = 0
+    frames = 0
+    for k in range(max(1, int(cfg.max_run_seconds * cfg.cmd_hz))):
+        t_k = t0 + k * dt_ns
+        outbox.flush(before_ns=t_k)
+        success = math.hypot(pose[0] - goal[0], pose[1] - goal[1]) < cfg.success_radius
+        cmd = np.zeros(2) if success else operator.command(pose, collided)
+        move = world.drive(pose, cmd, dt)
+        collided = move.collided
+        collisions += int(collided)
+        t_list.append(t_k)
+        pose_list.append(pose.copy())
+        cmd_list.append(move.cmd.copy())
+        outbox.put(latency.log_time(topics.CMD_VEL, t_k), topics.CMD_VEL, "geometry_msgs/msg/Twist",
+                   _twist(move.cmd))
+        twist = move.body_twist()
+        t_next = t_k + dt_ns
+        while next_odom < t_next:
+            p = move.pose_at((next_odom - t_k) / 1e9)
+            outbox.put(latency.log_time(topics.ODOM, next_odom), topics.ODOM,
+                       "nav_msgs/msg/Odometry", _odometry(next_odom, p, twist))
+            next_odom += odom_ns
+        while next_cam < t_next:
+            # The camera's own clock wanders a little around its nominal period.
+            stamp = next_cam
+            next_cam += cam_ns + int(noise_rng.normal(0.0, 0.3e6))
+            if noise_rng.random() < cfg.drop_prob:
+                continue
+            tr = time.perf_counter()
+            rgb = world.render_at(move.pose_at(min(max(stamp - t_k, 0), dt_ns) / 1e9))
+            te = timer.add("render", tr)
+            msg = _camera_message(rgb, stamp, cfg)
+            timer.add("encode", te)
+            outbox.put(latency.log_time(cam_topic, stamp), cam_topic, cam_type, msg)
+            frames += 1
+        pose = move.end
+        if success:
+            break
+    t_end = t0 + len(t_list) * dt_ns
+    outbox.put(latency.log_time(topics.EPISODE, t_end), topics.EPISODE, "std_msgs/msg/String",
+               {"data": json.dumps({"event": "end", "episode": episode, "success": bool(success)})})
+    outbox.flush()
+    return RunTruth(
+        episode=episode, layout_seed=lseed, level=cfg.level,
+        goal=(float(goal[0]), float(goal[1])), success=bool(success),
+        t_ns=np.array(t_list, dtype=np.int64), pose=np.array(pose_list, dtype=np.float64),
+        cmd=np.array(cmd_list, dtype=np.float64), collisions=collisions, camera_frames=frames), t_end
+
+
+def _camera_message(rgb: np.ndarray, stamp: int, cfg: SimConfig) -> dict:
+    """A rendered frame as the camera topic's message: raw bgr8, or JPEG at ``cfg.jpeg_quality``."""
+    import cv2
+
+    bgr = np.ascontiguousarray(rgb[:, :, ::-1])
+    if cfg.raw_image:
+        return {"header": header(stamp, "camera_link"), "height": bgr.shape[0], "width": bgr.shape[1],
+                "encoding": "bgr8", "is_bigendian": 0, "step": bgr.shape[1] * 3, "data": bgr.tobytes()}
+    ok, jpg = cv2.imencode(".jpg", bgr, [cv2.IMWRITE_JPEG_QUALITY, cfg.jpeg_quality])
+    if not ok:
+        raise LspeError(f"{Path(cfg.out)}: JPEG encoding of a camera frame failed")
+    return {"header": header(stamp, "camera_link"), "format": "jpeg", "data": jpg.tobytes()}
