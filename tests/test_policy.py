@@ -272,7 +272,7 @@ def test_a_foreign_dataset_without_poses_or_velocity_state_still_trains(tmp_path
     assert export_policy(cfg.out / "policy", tmp_path / "p.pt")["max_abs_diff"] <= 1e-5
 
 
-def test_body_feature_is_what_the_robot_knew_before_acting(tmp_path, trained):
+def test_body_feature_is_what_the_robot_knew_before_acting():
     """Training features take the previous frame's velocity and command, never the frame's own."""
     from lspe_offline.policy.body_feature import previous_state
 
