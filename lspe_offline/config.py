@@ -265,9 +265,17 @@ def load_yaml(path: str | Path) -> dict[str, Any]:
     return data
 
 
+def ordered_fields(cls: type) -> list[dataclasses.Field]:
+    """A config's fields as ``--help`` and a saved config list them: its own first, then those it shares
+    with its bases (:class:`RunConfig`, a model's sampling, a pipeline's sizes), the run fields last."""
+    inherited = {f.name for base in cls.__mro__[1:] if dataclasses.is_dataclass(base)
+                 for f in dataclasses.fields(base)}
+    run = {f.name for f in dataclasses.fields(RunConfig)} if issubclass(cls, RunConfig) else set()
+    return sorted(dataclasses.fields(cls), key=lambda f: 2 if f.name in run else int(f.name in inherited))
+
+
 def to_dict(cfg: Any) -> dict[str, Any]:
-    """A plain, YAML/JSON-safe mapping of a config: its own fields, then the run fields (as ``--help``
-    lists them)."""
+    """A plain, YAML/JSON-safe mapping of a config, in :func:`ordered_fields` order."""
 
     def plain(v: Any) -> Any:
         if isinstance(v, Path):
@@ -280,9 +288,7 @@ def to_dict(cfg: Any) -> dict[str, Any]:
             return {k: plain(x) for k, x in v.items()}
         return v
 
-    run = {f.name for f in dataclasses.fields(RunConfig)} if isinstance(cfg, RunConfig) else set()
-    fields = sorted(dataclasses.fields(cfg), key=lambda f: f.name in run)  # stable: field order kept
-    return {f.name: plain(getattr(cfg, f.name)) for f in fields}
+    return {f.name: plain(getattr(cfg, f.name)) for f in ordered_fields(type(cfg))}
 
 
 def save_config(cfg: Any, out_dir: str | Path, filename: str = CONFIG_FILENAME) -> Path:
@@ -359,7 +365,7 @@ def add_config_arguments(parser: argparse.ArgumentParser, cls: type, required: t
     group = parser.add_argument_group(f"{cls.__name__} fields (YAML keys of the same name)")
     run_names = {f.name for f in dataclasses.fields(RunConfig)} if issubclass(cls, RunConfig) else set()
     run_group = parser.add_argument_group("how it runs (the same in every verb)") if run_names else group
-    for f in sorted(dataclasses.fields(cls), key=lambda f: f.name in run_names):  # the run fields last
+    for f in ordered_fields(cls):
         flag = flag_name(f.name)
         names = [flag] + ([COMMON_SHORT[f.name]] if f.name in COMMON_SHORT else [])
         inner, _ = _base_type(hints[f.name])

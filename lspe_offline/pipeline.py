@@ -62,6 +62,7 @@ import torch
 from lspe_offline.checkpoint import atomic_path, read_json, write_json
 from lspe_offline.config import RunConfig, check_bounds, save_config, to_dict
 from lspe_offline.errors import LspeError
+from lspe_offline.model.lspe import SamplingConfig
 
 log = logging.getLogger(__name__)
 
@@ -111,7 +112,7 @@ METHODS: dict[str, Method] = {
 
 
 @dataclasses.dataclass
-class ScaleConfig(RunConfig):
+class ScaleConfig(RunConfig, SamplingConfig):
     """How big each step is: shared by ``run`` (one method) and ``benchmark`` (all of them)."""
 
     runs: int = 12
@@ -138,9 +139,7 @@ class ScaleConfig(RunConfig):
     bonus_steps: int = 150
     """Training steps of the RND / ICM networks."""
     num_samples: int = 4
-    """M, D-SPN samples per frame (bonus Σ and policy features)."""
     ddim_steps: int = 5
-    """DDIM steps per D-SPN sample."""
     policy_steps: int = 1000
     """IQL updates."""
     policy_batch_size: int = 256

@@ -30,8 +30,28 @@ MODEL_TYPE = "lspe"
 
 
 @dataclass
-class ModelConfig:
-    """Architecture of the LSPE encoder and D-SPN (everything needed to rebuild the weights)."""
+class SamplingConfig:
+    """How the D-SPN is sampled: M samples per frame, each a short DDIM chain (Eq. 9)."""
+
+    num_samples: int = 8
+    """M: D-SPN samples per frame; their mean is ẑ (and so u's input), their spread Σ (Eq. 9)."""
+    ddim_steps: int = 10
+    """DDIM steps per D-SPN sample."""
+
+
+@dataclass
+class FeatureConfig(SamplingConfig):
+    """The sampling that makes a frame's u: relabel's ERF and train-policy's features share it."""
+
+    feature_seed: int = 0
+    """Seed of the M fixed D-SPN starting noises every frame shares (common random numbers; the deployed
+    policy keeps them); relabel's must equal train-policy's, so the ERF's u_t is the policy's feature."""
+
+
+@dataclass
+class ModelConfig(SamplingConfig):
+    """Architecture of the LSPE encoder and D-SPN (everything needed to rebuild the weights), and the
+    D-SPN's default sampling."""
 
     encoder: Literal["lspe", "mico"] = "lspe"
     """lspe: u = g([z; ẑ_{t+k}]) with the D-SPN in the loop; mico: the "LSPE w MSD" ablation,
@@ -63,10 +83,6 @@ class ModelConfig:
     """Size of the sinusoidal noise-level embedding."""
     diffusion_steps: int = 100
     """N: noise levels of the DDPM (Eq. 4-5), cosine schedule."""
-    ddim_steps: int = 10
-    """Default DDIM steps when sampling the D-SPN."""
-    num_samples: int = 8
-    """Default M: D-SPN samples per state for ẑ's mean and for Σ (Eq. 9)."""
     inverse_hidden: int = 128
     """Hidden width of the inverse-dynamics head (the collapse guard)."""
     distance_beta: float = 0.1

@@ -61,7 +61,7 @@ from lspe_offline.config import RunConfig, apply_threads, resolve_device, save_c
 from lspe_offline.data.episodes import successor_rows
 from lspe_offline.data.sources import open_dataset
 from lspe_offline.errors import LspeError
-from lspe_offline.model.lspe import load_lspe_model, resolve_checkpoint
+from lspe_offline.model.lspe import FeatureConfig, load_lspe_model, resolve_checkpoint
 from lspe_offline.policy.body_feature import (
     BODY_FEATURE_WEIGHTS,
     body_feature_for,
@@ -86,7 +86,7 @@ MAX_PLACES = 20_000
 
 
 @dataclass
-class PolicyTrainConfig(RunConfig):
+class PolicyTrainConfig(RunConfig, FeatureConfig):
     """Offline policy training: IQL on frozen LSPE features."""
 
     data: Path = Path("datasets/sim")
@@ -122,12 +122,6 @@ class PolicyTrainConfig(RunConfig):
     """Hidden width of Q, V and the actor."""
     num_layers: int = 2
     """Hidden layers of Q, V and the actor."""
-    num_samples: int = 8
-    """M, D-SPN samples averaged into u."""
-    ddim_steps: int = 10
-    """DDIM steps per D-SPN sample."""
-    feature_seed: int = 0
-    """Seed of the fixed D-SPN noise of the features (shared by training and the deployed policy)."""
     cache_dir: Path | None = None
     """Cache folder of the data stage (bag conversions, decoded frames); default: its own."""
     feature_cache_dir: Path | None = None

@@ -35,6 +35,7 @@ from lspe_offline.bags.reader import is_bag
 from lspe_offline.checkpoint import atomic_path
 from lspe_offline.config import resolve_device
 from lspe_offline.errors import LspeError
+from lspe_offline.model.lspe import SamplingConfig
 from lspe_offline.replay import rerun_log as ent
 from lspe_offline.replay.blueprint import replay_blueprint
 from lspe_offline.replay.foresight import Foresight, compute_foresight, policy_actions
@@ -54,7 +55,7 @@ APPLICATION_ID = "lspe_offline_replay"
 
 
 @dataclass
-class ReplayConfig:
+class ReplayConfig(SamplingConfig):
     """What to replay, with which model, and where the recording goes."""
 
     data: Path | None = None
@@ -73,10 +74,6 @@ class ReplayConfig:
     """Topic map YAML for a bag (default datasets/go2.yaml)."""
     cache_dir: Path | None = None
     """Where a bag's conversion is cached (default: the data stage's cache, as pretrain and relabel use)."""
-    num_samples: int = 8
-    """M: D-SPN samples per frame (Eq. 9)."""
-    ddim_steps: int = 10
-    """DDIM steps per D-SPN sample."""
     batch_size: int = 256
     """Frames per batched forward pass of the model and the policy."""
     seed: int = 0

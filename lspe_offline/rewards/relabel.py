@@ -58,7 +58,7 @@ from lspe_offline.config import RunConfig, apply_threads, resolve_device, save_c
 from lspe_offline.data.episodes import successor_rows
 from lspe_offline.errors import LspeError
 from lspe_offline.model.dspn import fixed_start_noise
-from lspe_offline.model.lspe import checkpoint_image_size, load_lspe_model
+from lspe_offline.model.lspe import FeatureConfig, checkpoint_image_size, load_lspe_model
 from lspe_offline.rewards.diagnostics import bonus_diagnostics
 from lspe_offline.rewards.erf import (
     directional_variance_reward,
@@ -82,7 +82,7 @@ COLUMNS = ("index", "episode_index", "frame_index", "task_reward", "bonus", "bon
 
 
 @dataclass
-class RelabelConfig(RunConfig):
+class RelabelConfig(RunConfig, FeatureConfig):
     """Which bonus to add to the dataset's rewards, and how."""
 
     data: Path = Path("datasets/sim")
@@ -98,10 +98,6 @@ class RelabelConfig(RunConfig):
     """β in r' = r + β·F̃: weight of the normalised bonus. 0.01 keeps the goal what the return is about
     (the bonus 4–5 % of the return from an episode's start on the target-domain benchmark; 0.1 made it
     29–32 %, README "Results")."""
-    num_samples: int = 8
-    """M, D-SPN samples per frame for Σ (Eq. 9)."""
-    ddim_steps: int = 10
-    """DDIM steps per D-SPN sample."""
     steps: int = 500
     """Training steps of the RND / ICM baseline networks."""
     rnd_lr: float = 1e-4
@@ -116,9 +112,6 @@ class RelabelConfig(RunConfig):
     """Output folder (rewards.parquet, rewards.npz, relabel.json, config.yaml)."""
     seed: int = 0
     """Seed of the ERF directions and the baselines' training."""
-    feature_seed: int = 0
-    """Seed of the M fixed D-SPN starting noises every frame shares in the ERF (common random
-    numbers); must equal train-policy's ``feature_seed`` so the ERF's u_t is the policy's feature."""
     batch_size: int = 256
     """Frames per batched forward pass (and per baseline training step, halved)."""
 
