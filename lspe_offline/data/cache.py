@@ -69,6 +69,15 @@ def default_cache_dir() -> Path:
     return Path(env) if env else Path.home() / ".cache" / "lspe_offline"
 
 
+@dataclass
+class CacheConfig:
+    """Where a stage that reads recordings keeps what it derives from them."""
+
+    cache_dir: Path | None = None
+    """Cache folder of the data stage (bag conversions, decoded frames); default: $LSPE_CACHE_DIR, else
+    ~/.cache/lspe_offline."""
+
+
 def resolve_root(root_or_repo: str | Path) -> Path:
     """A local dataset root, or a repo id resolved by LeRobot (its local cache, or the Hub)."""
     path = Path(root_or_repo)

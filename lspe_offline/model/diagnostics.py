@@ -23,6 +23,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from lspe_offline.data.cache import CacheConfig
 from lspe_offline.errors import LspeError
 from lspe_offline.model.lspe import LSPEModel
 
@@ -169,15 +170,13 @@ def diagnose(model: LSPEModel, dataset: Any, seed: int = 0, holdout: float = 0.2
 
 
 @dataclass
-class ProbeConfig:
+class ProbeConfig(CacheConfig):
     """``lspe-offline probe``: diagnostics of a trained checkpoint on a dataset."""
 
     checkpoint: str = ""
     """An LSPE checkpoint folder (e.g. runs/pretrain/checkpoint)."""
     data: str = ""
     """An MCAP file, a bag folder or a LeRobot dataset to probe on."""
-    cache_dir: str | None = None
-    """Where a bag's conversion is cached (default: the data stage's default cache)."""
     out: str | None = None
     """Folder for diagnostics.json (default: beside the checkpoint folder)."""
     seed: int = 0

@@ -77,6 +77,7 @@ from lspe_offline.checkpoint import (
     write_json,
 )
 from lspe_offline.config import RunConfig, apply_threads, resolve_device, save_config, to_dict
+from lspe_offline.data.cache import CacheConfig
 from lspe_offline.errors import LspeError
 from lspe_offline.model.diagnostics import diagnose, effective_rank, latent_std
 from lspe_offline.model.encoder import random_shift
@@ -96,14 +97,12 @@ NORMALIZATION_JSON = "normalization.json"
 
 
 @dataclass
-class PretrainConfig(RunConfig, ModelConfig):
+class PretrainConfig(RunConfig, CacheConfig, ModelConfig):
     """Pretraining of the LSPE representation; the model's architecture fields and the run fields are
     inherited."""
 
     data: str = ""
     """Training data: an MCAP file, a ROS 2 bag folder, or a LeRobot dataset root."""
-    cache_dir: str | None = None
-    """Where a bag's conversion is cached (default: the data stage's default cache)."""
     out: str = "runs/pretrain"
     """Output folder: checkpoint/, tensorboard/, config.yaml, diagnostics.json."""
     seed: int = 0

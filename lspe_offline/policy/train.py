@@ -58,6 +58,7 @@ from tqdm.auto import tqdm
 from lspe_offline import checkpoint as ckpt
 from lspe_offline import distributed
 from lspe_offline.config import RunConfig, apply_threads, resolve_device, save_config, to_dict
+from lspe_offline.data.cache import CacheConfig
 from lspe_offline.data.episodes import successor_rows
 from lspe_offline.data.sources import open_dataset
 from lspe_offline.errors import LspeError
@@ -86,7 +87,7 @@ MAX_PLACES = 20_000
 
 
 @dataclass
-class PolicyTrainConfig(RunConfig, FeatureConfig):
+class PolicyTrainConfig(RunConfig, CacheConfig, FeatureConfig):
     """Offline policy training: IQL on frozen LSPE features."""
 
     data: Path = Path("datasets/sim")
@@ -122,8 +123,6 @@ class PolicyTrainConfig(RunConfig, FeatureConfig):
     """Hidden width of Q, V and the actor."""
     num_layers: int = 2
     """Hidden layers of Q, V and the actor."""
-    cache_dir: Path | None = None
-    """Cache folder of the data stage (bag conversions, decoded frames); default: its own."""
     feature_cache_dir: Path | None = None
     """Feature cache folder (default features/ under $LSPE_CACHE_DIR or ~/.cache/lspe_offline)."""
     log_every: int = 500

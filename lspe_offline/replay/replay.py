@@ -34,6 +34,7 @@ from tqdm.auto import tqdm
 from lspe_offline.bags.reader import is_bag
 from lspe_offline.checkpoint import atomic_path
 from lspe_offline.config import resolve_device
+from lspe_offline.data.cache import CacheConfig
 from lspe_offline.errors import LspeError
 from lspe_offline.model.lspe import SamplingConfig
 from lspe_offline.replay import rerun_log as ent
@@ -55,7 +56,7 @@ APPLICATION_ID = "lspe_offline_replay"
 
 
 @dataclass
-class ReplayConfig(SamplingConfig):
+class ReplayConfig(CacheConfig, SamplingConfig):
     """What to replay, with which model, and where the recording goes."""
 
     data: Path | None = None
@@ -72,8 +73,6 @@ class ReplayConfig(SamplingConfig):
     """Only these episodes (comma-separated ids); all when unset."""
     topic_map: Path | None = None
     """Topic map YAML for a bag (default datasets/go2.yaml)."""
-    cache_dir: Path | None = None
-    """Where a bag's conversion is cached (default: the data stage's cache, as pretrain and relabel use)."""
     batch_size: int = 256
     """Frames per batched forward pass of the model and the policy."""
     seed: int = 0

@@ -55,6 +55,7 @@ from tqdm.auto import tqdm
 
 from lspe_offline import checkpoint as ckpt
 from lspe_offline.config import RunConfig, apply_threads, resolve_device, save_config, to_dict
+from lspe_offline.data.cache import CacheConfig
 from lspe_offline.data.episodes import successor_rows
 from lspe_offline.errors import LspeError
 from lspe_offline.model.dspn import fixed_start_noise
@@ -82,7 +83,7 @@ COLUMNS = ("index", "episode_index", "frame_index", "task_reward", "bonus", "bon
 
 
 @dataclass
-class RelabelConfig(RunConfig, FeatureConfig):
+class RelabelConfig(RunConfig, CacheConfig, FeatureConfig):
     """Which bonus to add to the dataset's rewards, and how."""
 
     data: Path = Path("datasets/sim")
@@ -106,8 +107,6 @@ class RelabelConfig(RunConfig, FeatureConfig):
     """Adam learning rate of the ICM networks."""
     icm_forward_weight: float = 0.2
     """ICM's β between inverse and forward losses: (1 − β)·L_I + β·L_F."""
-    cache_dir: Path | None = None
-    """Cache folder of the data stage (bag conversions, decoded frames); default: its own."""
     out: Path = Path("runs/relabel")
     """Output folder (rewards.parquet, rewards.npz, relabel.json, config.yaml)."""
     seed: int = 0
