@@ -143,11 +143,11 @@ def test_ctrl_c_in_train_policy_saves_a_checkpoint_that_resumes_bit_identically(
                              feature_cache_dir=tmp_path / "cache", progress=False, device="cpu")
     real, calls = IQL.step, []
 
-    def ctrl_c_inside(self, batch):
+    def ctrl_c_inside(self, batch, *args, **kwargs):
         calls.append(1)
         if len(calls) == 13:
             signal.raise_signal(signal.SIGINT)
-        return real(self, batch)
+        return real(self, batch, *args, **kwargs)
 
     monkeypatch.setattr(IQL, "step", ctrl_c_inside)
     split = tmp_path / "split"
