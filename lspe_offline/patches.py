@@ -26,8 +26,9 @@ Each entry's ``upstream`` says which function of which project should carry the 
 
 from __future__ import annotations
 
+import contextlib
 import logging
-from collections.abc import Mapping
+from collections.abc import Iterator, Mapping, MutableMapping
 from dataclasses import dataclass
 from importlib import metadata
 from typing import Any
@@ -115,3 +116,21 @@ def patch_applies(name: str, *needs: tuple[Any, str]) -> bool:
         log.warning("patch %s skipped (%s): %s's own path runs instead of: %s",
                     name, why, patch.distribution, patch.does)
     return False
+
+
+@contextlib.contextmanager
+def replaced(owner: Any, attr: str, value: Any) -> Iterator[None]:
+    """``owner.attr`` (for a mapping: ``owner[attr]``) is ``value`` inside the ``with``, its own after."""
+    mapping = isinstance(owner, MutableMapping)
+    original = owner[attr] if mapping else getattr(owner, attr)
+    if mapping:
+        owner[attr] = value
+    else:
+        setattr(owner, attr, value)
+    try:
+        yield
+    finally:
+        if mapping:
+            owner[attr] = original
+        else:
+            setattr(owner, attr, original)

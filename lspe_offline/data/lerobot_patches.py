@@ -23,20 +23,19 @@ from __future__ import annotations
 
 import contextlib
 from collections.abc import Iterator
+from contextlib import AbstractContextManager, nullcontext
 from typing import Any
 
-from lspe_offline.patches import patch_applies
+from lspe_offline.patches import patch_applies, replaced
 
 
-@contextlib.contextmanager
-def skip_empty_embed_images() -> Iterator[None]:
+def skip_empty_embed_images() -> AbstractContextManager:
     from datasets.features import features
     from lerobot.datasets import dataset_writer
 
     if not patch_applies("lerobot-embed-images", (dataset_writer, "embed_images"),
                          (features, "require_storage_embed")):
-        yield
-        return
+        return nullcontext()
     original = dataset_writer.embed_images
 
     def embed_images(dataset: Any) -> Any:
@@ -44,36 +43,23 @@ def skip_empty_embed_images() -> Iterator[None]:
             return dataset
         return original(dataset)
 
-    dataset_writer.embed_images = embed_images
-    try:
-        yield
-    finally:
-        dataset_writer.embed_images = original
+    return replaced(dataset_writer, "embed_images", embed_images)
 
 
-@contextlib.contextmanager
-def random_episode_fingerprints() -> Iterator[None]:
+def random_episode_fingerprints() -> AbstractContextManager:
     from datasets import arrow_dataset, fingerprint
 
     if not patch_applies("datasets-fingerprint", (arrow_dataset, "generate_fingerprint"),
                          (fingerprint, "generate_random_fingerprint")):
-        yield
-        return
-    original = arrow_dataset.generate_fingerprint
-    arrow_dataset.generate_fingerprint = lambda dataset: fingerprint.generate_random_fingerprint()
-    try:
-        yield
-    finally:
-        arrow_dataset.generate_fingerprint = original
+        return nullcontext()
+    return replaced(arrow_dataset, "generate_fingerprint", lambda dataset: fingerprint.generate_random_fingerprint())
 
 
-@contextlib.contextmanager
-def memoised_task_index() -> Iterator[None]:
+def memoised_task_index() -> AbstractContextManager:
     from lerobot.datasets.dataset_metadata import LeRobotDatasetMetadata
 
     if not patch_applies("lerobot-task-index", (LeRobotDatasetMetadata, "get_task_index")):
-        yield
-        return
+        return nullcontext()
     original = LeRobotDatasetMetadata.get_task_index
     known: dict[tuple[int, str], int] = {}
 
@@ -86,15 +72,10 @@ def memoised_task_index() -> Iterator[None]:
             known[key] = index
         return known[key]
 
-    LeRobotDatasetMetadata.get_task_index = get_task_index
-    try:
-        yield
-    finally:
-        LeRobotDatasetMetadata.get_task_index = original
+    return replaced(LeRobotDatasetMetadata, "get_task_index", get_task_index)
 
 
-@contextlib.contextmanager
-def exact_uint8_image_stats() -> Iterator[None]:
+def exact_uint8_image_stats() -> AbstractContextManager:
     from lerobot.datasets import compute_stats
 
     from lspe_offline.data.image_stats import uint8_stats_class
@@ -104,14 +85,9 @@ def exact_uint8_image_stats() -> Iterator[None]:
     probe = stats_class() if isinstance(stats_class, type) else None
     if not patch_applies("lerobot-image-stats", (compute_stats, "RunningQuantileStats"),
                          (probe, "_count"), (probe, "_quantile_list"), (probe, "get_statistics")):
-        yield
-        return
+        return nullcontext()
     # The encoder thread imports the class from the module when it starts an episode.
-    compute_stats.RunningQuantileStats = uint8_stats_class(stats_class)
-    try:
-        yield
-    finally:
-        compute_stats.RunningQuantileStats = stats_class
+    return replaced(compute_stats, "RunningQuantileStats", uint8_stats_class(stats_class))
 
 
 @contextlib.contextmanager

@@ -62,7 +62,7 @@ from lspe_offline.bags.messages import header, yaw_quaternion
 from lspe_offline.bags.writer import BagWriter
 from lspe_offline.config import save_config
 from lspe_offline.errors import LspeError
-from lspe_offline.patches import patch_applies
+from lspe_offline.patches import patch_applies, replaced
 from lspe_offline.sim.behaviour import Operator
 from lspe_offline.sim.layout import Layout, check_level, generate_layout
 
@@ -275,8 +275,7 @@ def bulk_float64_arrays() -> Iterator[None]:
                            for a in ("_align", "output", "little_endian", "offset"))):
         yield
         return
-    writers, coerce = _dynamic.ARRAY_WRITERS, _dynamic._coerce_values
-    original_writer = writers["float64"]
+    coerce = _dynamic._coerce_values
 
     def write_float64_array(writer, values) -> None:
         n = len(values)
@@ -290,13 +289,9 @@ def bulk_float64_arrays() -> Iterator[None]:
             return values
         return coerce(values, type_name, default_value)
 
-    writers["float64"] = write_float64_array
-    _dynamic._coerce_values = coerce_values
-    try:
+    with (replaced(_dynamic.ARRAY_WRITERS, "float64", write_float64_array),
+          replaced(_dynamic, "_coerce_values", coerce_values)):
         yield
-    finally:
-        writers["float64"] = original_writer
-        _dynamic._coerce_values = coerce
 
 
 def _odometry(t_ns: int, pose: np.ndarray, twist: tuple[float, float]) -> dict:
