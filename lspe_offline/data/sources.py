@@ -17,8 +17,9 @@ import logging
 from pathlib import Path
 
 from lspe_offline.config import to_dict
+from lspe_offline.data.bag_inputs import bag_fingerprint, expand_inputs
 from lspe_offline.data.cache import DecodedDataset, default_cache_dir
-from lspe_offline.data.convert import ConvertConfig, bag_fingerprint, convert, expand_inputs
+from lspe_offline.data.convert import ConvertConfig, convert
 from lspe_offline.errors import LspeError
 
 log = logging.getLogger(__name__)
