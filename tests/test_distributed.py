@@ -41,18 +41,17 @@ TINY = {"image_size": 32, "conv_channels": 8, "conv_layers": 2, "trunk_dim": 16,
 def _worker(rank: int, world: int, port: int, train, args: tuple, out: Path) -> None:
     os.environ.update(WORLD_SIZE=str(world), RANK=str(rank), LOCAL_RANK=str(rank),
                       MASTER_ADDR="127.0.0.1", MASTER_PORT=str(port))
-    result = train(*args)
-    if rank == 0:
-        torch.save(result, out)
+    torch.save(train(*args), out / f"rank{rank}.pt")
 
 
-def in_two_processes(train, *args, out: Path):
-    """``train(*args)`` in two gloo processes, as ``torchrun --nproc-per-node 2`` runs it; rank 0's result."""
+def in_two_processes(train, *args, out: Path) -> list:
+    """``train(*args)`` in two gloo processes, as ``torchrun --nproc-per-node 2`` runs it; both results."""
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
+    out.mkdir()
     mp.spawn(_worker, args=(2, port, train, args, out), nprocs=2, join=True)
-    return torch.load(out, weights_only=False)
+    return [torch.load(out / f"rank{rank}.pt", weights_only=False) for rank in range(2)]
 
 
 def assert_close_history(two: list[dict], one: list[dict]) -> None:
@@ -75,7 +74,8 @@ def test_pretrain_in_two_processes_takes_the_steps_of_one(tiny_sim_bag, tmp_path
                           batch_size=8, log_every=2, save_every=0, diagnostics=False, **TINY)
     straight = pretrain(dataclasses.replace(base, out=str(tmp_path / "one")))
     split = dataclasses.replace(base, out=str(tmp_path / "two"), steps=4)
-    first = in_two_processes(pretrain, split, out=tmp_path / "result.pt")
+    first, other = in_two_processes(pretrain, split, out=tmp_path / "results")
+    assert other.history == first.history  # the processes' weights and EMA targets move as one
     assert_close_history(first.history, straight.history[:4])
     resumed = pretrain(dataclasses.replace(split, steps=8, resume=True))  # one process, on from two
     assert_close_history(resumed.history, straight.history)
@@ -90,8 +90,10 @@ def test_train_policy_in_two_processes_takes_the_updates_of_one(tiny_model, tiny
                              feature_cache_dir=tmp_path / "cache", progress=False, device="cpu")
     straight = train_policy(dataclasses.replace(base, out=tmp_path / "one"), data, model)
     train_policy(dataclasses.replace(base, out=tmp_path / "two", steps=20), data, model)
-    resumed = in_two_processes(train_policy, dataclasses.replace(base, out=tmp_path / "two", resume=True),
-                               data, model, out=tmp_path / "result.pt")  # two processes, on from one
+    resumed, other = in_two_processes(train_policy, dataclasses.replace(base, out=tmp_path / "two",
+                                                                        resume=True),
+                                      data, model, out=tmp_path / "results")  # two processes, on from one
+    assert other["history"] == resumed["history"]  # each process's own V of the start states: one V
     assert_close_history(resumed["history"], straight["history"])
     for part in ("checkpoint", "policy"):
         assert_close_weights(tmp_path / "two" / part / "model.safetensors",
