@@ -150,7 +150,10 @@ def any_process(flag: bool) -> bool:
 
 
 def data_parallel(module: nn.Module, device: str) -> nn.Module:
-    """``module`` under DistributedDataParallel (gradients averaged over the processes in backward)."""
+    """``module`` under DistributedDataParallel (gradients averaged over the processes in backward);
+    ``module`` itself alone."""
+    if world_size() == 1:
+        return module
     from torch.nn.parallel import DistributedDataParallel
 
     ids = [torch.device(device).index] if device.startswith("cuda") else None

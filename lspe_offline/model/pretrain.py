@@ -264,8 +264,8 @@ def train_step(model: LSPEModel, optimizer: torch.optim.Optimizer, batch: dict[s
                objective: nn.Module | None = None) -> dict[str, float]:
     """One Adam step and the EMA update; returns the losses (and latent health when ``measure``).
 
-    ``objective``: the :class:`Objective` under DistributedDataParallel (torchrun); None computes the
-    losses directly."""
+    ``objective``: the :class:`Objective` of ``model`` that computes the losses (under torchrun wrapped
+    by :func:`~lspe_offline.distributed.data_parallel`); None calls :func:`compute_losses` itself."""
     if objective is None:
         total, parts = compute_losses(model, batch, cfg, generator)
     else:
@@ -395,7 +395,7 @@ def pretrain(cfg: PretrainConfig) -> PretrainResult:
         distributed.barrier()
 
     model.train()
-    objective = distributed.data_parallel(Objective(model, cfg), device) if distributed.world_size() > 1 else None
+    objective = distributed.data_parallel(Objective(model, cfg), device)
     batches = iter(sampler)
     bar = tqdm(total=cfg.steps, initial=step, disable=not cfg.progress or not main, desc="pretrain",
                dynamic_ncols=True)
