@@ -1,10 +1,23 @@
 """Configs as dataclasses: defaults in code, overrides from YAML and the command line.
 
-Every stage of the pipeline has one flat config dataclass. Each field carries a
-one-line docstring (a string literal right under it), which becomes its
-``--help`` text. The precedence is: dataclass default < ``--config FILE`` <
-explicit command-line flag. The resolved config is written next to every output
-with :func:`save_config`, so any result can be traced back to what made it.
+Every stage of the pipeline has one flat config dataclass (flat in YAML and in
+a pipeline's step keys), composed of the field groups it shares with other
+stages, each defined once and inherited: :class:`RunConfig` (device, threads,
+progress), ``model.lspe.SamplingConfig`` / ``FeatureConfig`` (how the D-SPN is
+sampled), ``data.cache.CacheConfig``, ``policy.iql.IQLKnobs``,
+``rewards.conv.BaselineConfig``. Each field carries a one-line docstring (a
+string literal right under it), which becomes its ``--help`` text. The
+precedence is: dataclass default < ``--config FILE`` < explicit command-line
+flag. The resolved config is written next to every output with
+:func:`save_config`, so any result can be traced back to what made it.
+
+Not draccus (LeRobot's config library, installed with it), measured on these
+configs with draccus 0.11.6: its parser spells ``--batch_size`` (not the
+documented ``--batch-size``), wants ``--progress false`` for ``--no-progress``
+and ``--seeds [0,1]`` for ``--seeds 0,1``, has no ``-o``, takes ``--steps -5``,
+and its docstring reader finds no help for 61 of the verbs' 253 fields (those
+typed ``Literal`` and every inherited one). Its ``decode`` reads the bench
+configs as :func:`from_dict` does; the checks here stay one line each.
 
 Numeric fields are checked against :data:`BOUNDS` whenever a config is built
 from YAML or the command line (:func:`from_dict`): one entry per field name,
@@ -422,7 +435,12 @@ class RunConfig:
 
     def run_fields(self) -> dict[str, Any]:
         """This config's run fields, to pass on to the config of a step it runs."""
-        return {f.name: getattr(self, f.name) for f in dataclasses.fields(RunConfig)}
+        return shared_fields(self, RunConfig)
+
+
+def shared_fields(cfg: Any, base: type) -> dict[str, Any]:
+    """``cfg``'s values of the fields it inherits from ``base``, to pass on to another config that has them."""
+    return {f.name: getattr(cfg, f.name) for f in dataclasses.fields(base)}
 
 
 def apply_threads(threads: int) -> None:

@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Literal
 
 import torch
 from torch import nn
@@ -42,36 +43,42 @@ _HALF_LOG_2PI = 0.5 * math.log(2.0 * math.pi)
 
 
 @dataclass
-class IQLConfig:
-    """IQL's knobs. V ← expectile_τ(Q̄ − V); Q ← r + γ(1−d)V(s'); π ← AWR with exp(β·A) ≤ w_max."""
+class IQLKnobs:
+    """The IQL knobs a trainer passes on as they are: the networks' size, the clip, γ, ϱ, the precision."""
 
-    obs_dim: int = 36
-    """Size of the (normalised) feature vector [u ; goal ; state]."""
-    action_dim: int = 2
-    """Action size: (forward speed, yaw rate)."""
     hidden_dim: int = 256
     """Width of every hidden layer (Q, V and π)."""
     num_layers: int = 2
-    """Hidden layers of every network."""
-    expectile: float = 0.9
-    """τ of V's expectile regression (0.7 dense, 0.9 sparse goals)."""
-    temperature: float = 10.0
-    """β, inverse temperature of the advantage weights (3.0 dense, 10.0 sparse goals)."""
+    """Hidden layers of every network (Q, V and π)."""
     max_weight: float = 100.0
     """w_max, clip of the advantage weights exp(β·A)."""
     discount: float = 0.99
     """γ."""
     tau: float = 0.005
     """ϱ, Polyak rate of the target Q."""
+    precision: Literal["fp32", "bf16"] = "fp32"
+    """fp32, or bf16: the forward and backward matmuls under CPU/CUDA bfloat16 autocast, with fp32
+    weights, optimiser state and losses (1.45x the updates/s on an AVX-512-bf16 CPU; see bench/policy.py)."""
+
+
+@dataclass
+class IQLConfig(IQLKnobs):
+    """IQL's knobs. V ← expectile_τ(Q̄ − V); Q ← r + γ(1−d)V(s'); π ← AWR with exp(β·A) ≤ w_max."""
+
+    obs_dim: int = 36
+    """Size of the (normalised) feature vector [u ; goal ; state]."""
+    action_dim: int = 2
+    """Action size: (forward speed, yaw rate)."""
+    expectile: float = 0.9
+    """τ of V's expectile regression (0.7 dense, 0.9 sparse goals)."""
+    temperature: float = 10.0
+    """β, inverse temperature of the advantage weights (3.0 dense, 10.0 sparse goals)."""
     q_lr: float = 3e-4
     """Adam learning rate of the twin Q."""
     v_lr: float = 3e-4
     """Adam learning rate of V."""
     actor_lr: float = 3e-4
     """Adam learning rate of π."""
-    precision: str = "fp32"
-    """"fp32", or "bf16": the forward and backward matmuls under CPU/CUDA bfloat16 autocast, with fp32
-    weights, optimiser state and losses (1.45x the updates/s on an AVX-512-bf16 CPU; see bench/policy.py)."""
 
 
 # --- helpers ---------------------------------------------------------------------------

@@ -57,7 +57,7 @@ from tqdm.auto import tqdm
 
 from lspe_offline import checkpoint as ckpt
 from lspe_offline import distributed
-from lspe_offline.config import RunConfig, apply_threads, resolve_device, save_config, to_dict
+from lspe_offline.config import RunConfig, apply_threads, resolve_device, save_config, shared_fields, to_dict
 from lspe_offline.data.cache import CacheConfig
 from lspe_offline.data.episodes import successor_rows
 from lspe_offline.data.sources import open_dataset
@@ -72,7 +72,7 @@ from lspe_offline.policy.body_feature import (
 from lspe_offline.policy.features import cached_latents, compute_trunk
 from lspe_offline.policy.hindsight import HindsightGoals
 from lspe_offline.policy.inference import ENCODER_DIR, POLICY_TYPE, pose_features, to_unit_actions
-from lspe_offline.policy.iql import IQL, IQL_PRESETS, IQLConfig
+from lspe_offline.policy.iql import IQL, IQL_PRESETS, IQLConfig, IQLKnobs
 from lspe_offline.policy.planner import build_place_graph
 from lspe_offline.rewards.relabel import load_rewards
 
@@ -87,7 +87,7 @@ MAX_PLACES = 20_000
 
 
 @dataclass
-class PolicyTrainConfig(RunConfig, CacheConfig, FeatureConfig):
+class PolicyTrainConfig(RunConfig, CacheConfig, FeatureConfig, IQLKnobs):
     """Offline policy training: IQL on frozen LSPE features."""
 
     data: Path = Path("datasets/sim")
@@ -111,18 +111,8 @@ class PolicyTrainConfig(RunConfig, CacheConfig, FeatureConfig):
     """τ of V's expectile regression (default: from the preset)."""
     temperature: float | None = None
     """β, inverse temperature of the advantage weights (default: from the preset)."""
-    max_weight: float = 100.0
-    """Clip of the advantage weights exp(β·A)."""
-    discount: float = 0.99
-    """γ."""
-    tau: float = 0.005
-    """Polyak rate of the target Q."""
     lr: float = 3e-4
     """Adam learning rate of Q, V and the actor."""
-    hidden_dim: int = 256
-    """Hidden width of Q, V and the actor."""
-    num_layers: int = 2
-    """Hidden layers of Q, V and the actor."""
     feature_cache_dir: Path | None = None
     """Feature cache folder (default features/ under $LSPE_CACHE_DIR or ~/.cache/lspe_offline)."""
     log_every: int = 500
@@ -159,8 +149,6 @@ class PolicyTrainConfig(RunConfig, CacheConfig, FeatureConfig):
     track: bool = True
     """graph: carry the pose estimate from step to step (dead reckoning on the body velocity, pulled
     toward agreeing recorded places); false: localise every frame on its own."""
-    precision: Literal["fp32", "bf16"] = "fp32"
-    """Matmul precision of the IQL updates: fp32, or bf16 autocast (faster on CPUs with bf16 units)."""
     threads: int = 1
     """CPU threads for torch (small MLPs run fastest on one); 0 keeps torch's default (one per core)."""
     resume: bool = False
@@ -213,12 +201,11 @@ def iql_config(cfg: PolicyTrainConfig, obs_dim: int) -> IQLConfig:
     preset = IQL_PRESETS[cfg.preset]
     temperature = cfg.temperature if cfg.temperature is not None else preset["temperature"]
     return IQLConfig(
-        obs_dim=obs_dim, action_dim=2, hidden_dim=cfg.hidden_dim, num_layers=cfg.num_layers,
+        **shared_fields(cfg, IQLKnobs), obs_dim=obs_dim, action_dim=2,
         expectile=cfg.expectile if cfg.expectile is not None else preset["expectile"],
         # GCBC is AWR with β = 0: every recorded action weighs the same.
         temperature=0.0 if cfg.learner == "gcbc" else temperature,
-        max_weight=cfg.max_weight, discount=cfg.discount, tau=cfg.tau,
-        q_lr=cfg.lr, v_lr=cfg.lr, actor_lr=cfg.lr, precision=cfg.precision,
+        q_lr=cfg.lr, v_lr=cfg.lr, actor_lr=cfg.lr,
     )
 
 

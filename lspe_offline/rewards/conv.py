@@ -7,8 +7,23 @@ frames the LSPE encoder sees.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import torch
 from torch import nn
+
+
+@dataclass
+class BaselineConfig:
+    """What the RND and ICM baselines share: how long and on what batches their networks train, and the
+    width of what they see (each has its paper's learning rate)."""
+
+    steps: int = 500
+    """Training steps of the baseline's networks."""
+    batch_size: int = 128
+    """Images (RND) or transitions (ICM) per step."""
+    feature_dim: int = 128
+    """Width of the features the conv net sees images as (RND's target and predictor, ICM's φ)."""
 
 
 def image_batch(images: torch.Tensor) -> torch.Tensor:

@@ -20,22 +20,16 @@ import torch
 from torch import nn
 from tqdm.auto import tqdm
 
-from lspe_offline.rewards.conv import ConvFeatures, image_batch
+from lspe_offline.rewards.conv import BaselineConfig, ConvFeatures, image_batch
 from lspe_offline.robot import VX_LIMITS, WZ_LIMITS
 
 
 @dataclass
-class ICMConfig:
+class ICMConfig(BaselineConfig):
     """Knobs of the ICM baseline."""
 
-    steps: int = 500
-    """Training steps of encoder, inverse and forward models."""
-    batch_size: int = 128
-    """Transitions per step."""
     lr: float = 1e-3
-    """Adam learning rate (Pathak et al. use 1e-3)."""
-    feature_dim: int = 128
-    """Width of φ's feature space."""
+    """Adam learning rate of encoder, inverse and forward models (Pathak et al. use 1e-3)."""
     forward_weight: float = 0.2
     """β between the losses: (1 − β)·L_I + β·L_F."""
 

@@ -60,6 +60,7 @@ from lspe_offline.data.episodes import successor_rows
 from lspe_offline.errors import LspeError
 from lspe_offline.model.dspn import fixed_start_noise
 from lspe_offline.model.lspe import FeatureConfig, checkpoint_image_size, load_lspe_model
+from lspe_offline.rewards.conv import BaselineConfig
 from lspe_offline.rewards.diagnostics import bonus_diagnostics
 from lspe_offline.rewards.erf import (
     directional_variance_reward,
@@ -99,13 +100,13 @@ class RelabelConfig(RunConfig, CacheConfig, FeatureConfig):
     """β in r' = r + β·F̃: weight of the normalised bonus. 0.01 keeps the goal what the return is about
     (the bonus 4–5 % of the return from an episode's start on the target-domain benchmark; 0.1 made it
     29–32 %, README "Results")."""
-    steps: int = 500
+    steps: int = BaselineConfig.steps
     """Training steps of the RND / ICM baseline networks."""
-    rnd_lr: float = 1e-4
+    rnd_lr: float = RNDConfig.lr
     """Adam learning rate of the RND predictor."""
-    icm_lr: float = 1e-3
+    icm_lr: float = ICMConfig.lr
     """Adam learning rate of the ICM networks."""
-    icm_forward_weight: float = 0.2
+    icm_forward_weight: float = ICMConfig.forward_weight
     """ICM's β between inverse and forward losses: (1 − β)·L_I + β·L_F."""
     out: Path = Path("runs/relabel")
     """Output folder (rewards.parquet, rewards.npz, relabel.json, config.yaml)."""

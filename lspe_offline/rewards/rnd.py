@@ -21,21 +21,15 @@ import torch
 from torch import nn
 from tqdm.auto import tqdm
 
-from lspe_offline.rewards.conv import ConvFeatures, image_batch
+from lspe_offline.rewards.conv import BaselineConfig, ConvFeatures, image_batch
 
 
 @dataclass
-class RNDConfig:
+class RNDConfig(BaselineConfig):
     """Knobs of the RND baseline."""
 
-    steps: int = 500
-    """Predictor training steps."""
-    batch_size: int = 128
-    """Images per predictor step."""
     lr: float = 1e-4
     """Adam learning rate of the predictor (Burda et al. use 1e-4)."""
-    feature_dim: int = 128
-    """Output width of target and predictor."""
     gamma_int: float = 0.99
     """Discount of the intrinsic return whose std normalises the bonus."""
     stats_frames: int = 4096
