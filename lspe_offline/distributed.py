@@ -21,12 +21,18 @@ import logging
 import os
 from collections.abc import Iterator
 from contextlib import contextmanager
+from datetime import timedelta
 
 import torch
 import torch.distributed as dist
 from torch import nn
 
 from lspe_offline.errors import LspeError
+
+WAIT = timedelta(hours=2)
+"""How long a collective waits: the others wait at a barrier while rank 0 converts a bag or caches the
+features (NCCL's own default, 10 min, is shorter than a large conversion). A dead process ends the run
+sooner: the launcher stops the rest."""
 
 
 def world_size() -> int:
@@ -58,7 +64,7 @@ def setup(device: str) -> str:
         device = f"cuda:{int(os.environ.get('LOCAL_RANK', '0'))}"
         torch.cuda.set_device(device)
     if not dist.is_initialized():
-        dist.init_process_group("nccl" if device.startswith("cuda") else "gloo")
+        dist.init_process_group("nccl" if device.startswith("cuda") else "gloo", timeout=WAIT)
         atexit.register(dist.destroy_process_group)
     return device
 
