@@ -207,10 +207,10 @@ class IQL(nn.Module):
         """One gradient step on all three losses and a Polyak step of Q̄; returns the scalars as
         detached 0-d tensors (no host sync: ``train-policy`` converts them on logging steps only).
 
-        ``parallel``: this IQL under DistributedDataParallel (torchrun; ``batch`` is then this
-        process's shard), whose call averages the gradients over the processes: with equal shards,
-        the mean over the global batch. The target Q̄ moves from weights that stay the same
-        everywhere, so it does too."""
+        ``parallel``: the module whose call computes the losses, this IQL or (torchrun; ``batch`` is
+        then this process's shard) it under DistributedDataParallel, which averages the gradients
+        over the processes: with equal shards, the mean over the global batch. The target Q̄ moves
+        from weights that stay the same everywhere, so it does too."""
         losses = self.losses if parallel is None else parallel
         if self.cfg.precision == "bf16":
             device = batch["observations"].device.type

@@ -532,7 +532,7 @@ def _run_updates(cfg: PolicyTrainConfig, algo: IQL, data: TransitionSet, generat
     from torch.utils.tensorboard import SummaryWriter
 
     main, ckpt_dir = distributed.is_main(), out / "checkpoint"
-    parallel = distributed.data_parallel(algo, device) if distributed.world_size() > 1 else None
+    parallel = distributed.data_parallel(algo, device)
 
     def start_value() -> float:
         return float(algo.value(data.start_observations).mean())
