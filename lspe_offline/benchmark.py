@@ -106,14 +106,10 @@ def check(cfg: BenchmarkConfig) -> None:
                             f"known: {', '.join(known)}")
     if not cfg.levels or not cfg.seeds or not cfg.methods:
         raise LspeError("benchmark config: levels, seeds and methods must each name at least one")
-    check_scale(cfg)
+    check_scale(cfg)  # every number against config.BOUNDS: workers, data_minutes, the sizes
     if len(set(cfg.seeds + cfg.extra_seeds)) != len(cfg.seeds) + len(cfg.extra_seeds):
         raise LspeError(f"benchmark config fields 'seeds', 'extra_seeds': repeated seed in "
                         f"{cfg.seeds + cfg.extra_seeds}")
-    if cfg.workers < 1:
-        raise LspeError(f"benchmark config field 'workers': must be at least 1, got {cfg.workers}")
-    if any(m <= 0 for m in cfg.data_minutes):
-        raise LspeError(f"benchmark config field 'data_minutes': minutes must be positive, got {cfg.data_minutes}")
 
 
 def _mean_std(values: list[float]) -> tuple[float, float, int]:
