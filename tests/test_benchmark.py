@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import time
 from pathlib import Path
@@ -117,6 +118,32 @@ def test_configs_in_the_repo_load_and_cover_the_comparison():
     with pytest.raises(LspeError, match="repeated seed"):
         check(BenchmarkConfig(seeds=[0, 1], extra_seeds=[1, 2]))
     assert set(target.extra_methods) == {"lspe", "no_bonus"} and len(target.seeds + target.extra_seeds) >= 5
+
+
+#: One hash over every method's evaluate-step fingerprint of smoke.yaml and target.yaml (first level,
+#: seed 0) as 2e7ebbc made them. Each chains the keys of the steps before it (simulate, convert,
+#: pretrain, relabel, train-policy), so a changed step key, which would redo a benchmark's finished
+#: steps, fails here.
+FINISHED_STEP_KEYS = {SMOKE: "122f160618d88d51", TARGET: "ca96740bb3102a5f"}
+
+
+def test_step_keys_are_those_finished_benchmarks_were_made_with(monkeypatch):
+    from lspe_offline import pipeline
+
+    made = {}
+
+    def no_work(folder, name, key, work, keep_partial=False):
+        made[name] = pipeline.fingerprint(key)
+        return {"fingerprint": made[name], "seconds": 0.0, "summary": {}, "curve": [], "driving_minutes": 1.0}
+
+    monkeypatch.setattr(pipeline, "step", no_work)
+    scale = [f.name for f in dataclasses.fields(pipeline.ScaleConfig)]
+    for path, expected in FINISHED_STEP_KEYS.items():
+        bench = from_dict(BenchmarkConfig, load_yaml(path))
+        sizes = {n: getattr(bench, n) for n in scale} | {"threads": 0}  # 0: torch's threads left as they are
+        cfg = pipeline.PipelineConfig(**sizes, level=bench.levels[0], seed=0)
+        pipeline.run_methods(cfg, bench.methods, Path("unused"))
+        assert pipeline.fingerprint({m: made[f"evaluate {m}"] for m in bench.methods}) == expected, path
 
 
 @pytest.mark.slow
