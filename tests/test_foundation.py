@@ -9,6 +9,7 @@ from typing import Literal
 
 import numpy as np
 import pytest
+import yaml
 
 from lspe_offline.bags.messages import header, quaternion_yaw, yaw_quaternion
 from lspe_offline.bags.reader import BagReader
@@ -17,6 +18,7 @@ from lspe_offline.bags.writer import BagWriter
 from lspe_offline.checkpoint import atomic_path, load_pretrained, save_pretrained
 from lspe_offline.config import (
     ConfigError,
+    RunConfig,
     add_config_arguments,
     config_from_args,
     field_docs,
@@ -41,6 +43,13 @@ class DemoConfig:
     """Layer sizes."""
     flag: bool = False
     """A switch."""
+
+
+@dataclasses.dataclass
+class DemoStageConfig(RunConfig):
+    steps: int = 10
+    """How many steps."""
+    threads: int = 1
 
 
 def parse(argv: list[str]) -> DemoConfig:
@@ -71,6 +80,17 @@ def test_field_docs_and_saved_config(tmp_path: Path) -> None:
     assert field_docs(DemoConfig)["lr"] == "Learning rate."
     path = save_config(DemoConfig(steps=7), tmp_path)
     assert "steps: 7" in path.read_text()
+
+
+def test_a_stage_config_inherits_the_run_fields_and_lists_them_last(tmp_path: Path) -> None:
+    parser = argparse.ArgumentParser()
+    add_config_arguments(parser, DemoStageConfig)
+    text = parser.format_help().split("options:")[1]
+    assert text.index("--steps") < text.index("how it runs") < text.index("--device") < text.index("--threads")
+    assert "CPU threads for torch" in text and "(default: 1)" in text  # the base's docstring, its own default
+    saved = yaml.safe_load(save_config(DemoStageConfig(), tmp_path).read_text())
+    assert list(saved) == ["steps", "device", "threads", "progress"] and saved["threads"] == 1
+    assert DemoStageConfig(device="cpu").run_fields() == {"device": "cpu", "threads": 1, "progress": True}
 
 
 def test_atomic_path_leaves_nothing_on_failure(tmp_path: Path) -> None:
