@@ -67,6 +67,11 @@ def test_cache_reused_and_rebuilt_when_data_changes(dataset_root: Path, tmp_path
         assert dataset_fingerprint(dataset_root) != before
         rebuilt = DecodedDataset.open(dataset_root, cache_dir=tmp_path, progress=False)
         assert rebuilt.root != first.root and len(rebuilt) == len(first)
+        # The decoded copy's fingerprint (the policy's feature-cache key, relabel's dataset check)
+        # follows the data, and the image size it was decoded at.
+        assert again.fingerprint == first.fingerprint and rebuilt.fingerprint != first.fingerprint
+        small = DecodedDataset.open(dataset_root, cache_dir=tmp_path, image_size=16, progress=False)
+        assert small.fingerprint not in (first.fingerprint, rebuilt.fingerprint)
     finally:
         os.utime(data_file, ns=(st.st_atime_ns, st.st_mtime_ns))
 

@@ -153,6 +153,13 @@ class DecodedDataset:
     def image_shape(self) -> tuple[int, int, int]:
         return tuple(self.images.shape[1:])  # type: ignore[return-value]
 
+    @property
+    def fingerprint(self) -> str:
+        """What this decoded copy holds: the dataset's files and the image key and size it was decoded
+        with (:func:`dataset_fingerprint`, the end of the cache folder's name). The policy's feature
+        cache is keyed by it, and train-policy checks relabel's rewards were made on the same one."""
+        return self.root.name.rsplit("-", 1)[-1]
+
     @classmethod
     def open(cls, root_or_repo: str | Path, cache_dir: str | Path | None = None,
              image_key: str | None = None, image_size: int | None = None,

@@ -217,7 +217,7 @@ def policy_rewards(dataset, rewards_dir: Path | None) -> tuple[np.ndarray, dict[
     result = load_rewards(rewards_dir)
     fp = getattr(dataset, "fingerprint", None)
     if fp is not None and result.meta.get("dataset_fingerprint") not in (None, fp):
-        raise LspeError(f"{rewards_dir}: relabelled a different dataset (fingerprint "
+        raise LspeError(f"{rewards_dir}: relabelled a different dataset or image size (fingerprint "
                         f"{result.meta.get('dataset_fingerprint')}, this one is {fp})")
     index = getattr(dataset, "index", None)
     index = np.arange(len(task)) if not isinstance(index, np.ndarray) else index.astype(np.int64)
