@@ -283,8 +283,14 @@ def ordered_fields(cls: type) -> list[dataclasses.Field]:
     with its bases (:class:`RunConfig`, a model's sampling, a pipeline's sizes), the run fields last."""
     inherited = {f.name for base in cls.__mro__[1:] if dataclasses.is_dataclass(base)
                  for f in dataclasses.fields(base)}
-    run = {f.name for f in dataclasses.fields(RunConfig)} if issubclass(cls, RunConfig) else set()
+    run = run_field_names(cls)
     return sorted(dataclasses.fields(cls), key=lambda f: 2 if f.name in run else int(f.name in inherited))
+
+
+def run_field_names(cls: type) -> set[str]:
+    """The fields ``cls`` inherits from :class:`RunConfig` (or :class:`DeviceConfig`)."""
+    return {f.name for f in dataclasses.fields(RunConfig)} & {f.name for f in dataclasses.fields(cls)} \
+        if issubclass(cls, DeviceConfig) else set()
 
 
 def to_dict(cfg: Any) -> dict[str, Any]:
@@ -376,7 +382,7 @@ def add_config_arguments(parser: argparse.ArgumentParser, cls: type, required: t
     docs = field_docs(cls)
     hints = _resolved_types(cls)
     group = parser.add_argument_group(f"{cls.__name__} fields (YAML keys of the same name)")
-    run_names = {f.name for f in dataclasses.fields(RunConfig)} if issubclass(cls, RunConfig) else set()
+    run_names = run_field_names(cls)
     run_group = parser.add_argument_group("how it runs (the same in every verb)") if run_names else group
     for f in ordered_fields(cls):
         flag = flag_name(f.name)
@@ -421,12 +427,18 @@ def config_from_args(cls: type[C], args: argparse.Namespace,
 
 
 @dataclasses.dataclass
-class RunConfig:
-    """Where and how visibly a stage runs, not what it makes: the fields every torch stage spells the same
-    way (its config inherits them; a pipeline passes them on to each step, and step keys leave them out)."""
+class DeviceConfig:
+    """Where a stage's torch work runs."""
 
     device: str = "auto"
     """auto, cpu or cuda[:N]."""
+
+
+@dataclasses.dataclass
+class RunConfig(DeviceConfig):
+    """Where and how visibly a stage runs, not what it makes: the fields every torch stage spells the same
+    way (its config inherits them; a pipeline passes them on to each step, and step keys leave them out)."""
+
     threads: int = 0
     """CPU threads for torch; 0 keeps torch's default (one per core). On a shared machine 1 is often
     faster: oversubscribed threads spin."""

@@ -23,6 +23,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from lspe_offline.config import DeviceConfig
 from lspe_offline.data.cache import CacheConfig
 from lspe_offline.errors import LspeError
 from lspe_offline.model.lspe import LSPEModel
@@ -170,7 +171,7 @@ def diagnose(model: LSPEModel, dataset: Any, seed: int = 0, holdout: float = 0.2
 
 
 @dataclass
-class ProbeConfig(CacheConfig):
+class ProbeConfig(DeviceConfig, CacheConfig):
     """``lspe-offline probe``: diagnostics of a trained checkpoint on a dataset."""
 
     checkpoint: str = ""
@@ -181,8 +182,6 @@ class ProbeConfig(CacheConfig):
     """Folder for diagnostics.json (default: beside the checkpoint folder)."""
     seed: int = 0
     """Seed of the held-out split, the D-SPN noise and the untrained model's weights."""
-    device: str = "auto"
-    """auto, cpu or cuda."""
     holdout: float = 0.25
     """Share of episodes held out for the pose probe."""
     ridge: float = 1.0

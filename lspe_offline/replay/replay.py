@@ -33,7 +33,7 @@ from tqdm.auto import tqdm
 
 from lspe_offline.bags.reader import is_bag
 from lspe_offline.checkpoint import atomic_path
-from lspe_offline.config import resolve_device
+from lspe_offline.config import DeviceConfig, resolve_device
 from lspe_offline.data.cache import CacheConfig
 from lspe_offline.errors import LspeError
 from lspe_offline.model.lspe import SamplingConfig
@@ -56,7 +56,7 @@ APPLICATION_ID = "lspe_offline_replay"
 
 
 @dataclass
-class ReplayConfig(CacheConfig, SamplingConfig):
+class ReplayConfig(DeviceConfig, CacheConfig, SamplingConfig):
     """What to replay, with which model, and where the recording goes."""
 
     data: Path | None = None
@@ -78,7 +78,6 @@ class ReplayConfig(CacheConfig, SamplingConfig):
     seed: int = 0
     """Seeds the D-SPN sampling noise and the per-episode ERF directions (as relabel does)."""
     device: str = "cpu"
-    """Torch device for the model and the policy (cpu, cuda, auto)."""
     map_px_per_m: float = 20.0
     """Scale of the top-down map (pixels per metre)."""
 
