@@ -19,8 +19,10 @@ the verb is registered in full, a stage inside ``run`` and ``output_spec``.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
 import functools
+import io
 import importlib
 import os
 from pathlib import Path
@@ -66,6 +68,10 @@ def run_verb(verb: ModuleType, args: argparse.Namespace) -> int:
     if spec is not None:
         resumable = any(f.name == "resume" for f in dataclasses.fields(cfg))
         claim_output(cfg.out, spec, args, resume=resumable and cfg.resume, resume_flag=resumable)
+    if os.environ.get("RANK", "0") != "0":
+        # Under torchrun every process runs the verb; rank 0 alone prints its summary.
+        with contextlib.redirect_stdout(io.StringIO()):
+            return verb.run(cfg, args)
     return verb.run(cfg, args)
 
 
