@@ -60,9 +60,10 @@ from typing import Any, Literal
 import torch
 
 from lspe_offline.checkpoint import atomic_path, read_json, write_json
-from lspe_offline.config import RunConfig, check_bounds, save_config, to_dict
+from lspe_offline.config import RunConfig, check_bounds, save_config, shared_fields, to_dict
 from lspe_offline.errors import LspeError
 from lspe_offline.model.lspe import SamplingConfig
+from lspe_offline.sim.recorder import RecordingConfig
 
 log = logging.getLogger(__name__)
 
@@ -112,17 +113,13 @@ METHODS: dict[str, Method] = {
 
 
 @dataclasses.dataclass
-class ScaleConfig(RunConfig, SamplingConfig):
-    """How big each step is: shared by ``run`` (one method) and ``benchmark`` (all of them)."""
+class ScaleConfig(RunConfig, SamplingConfig, RecordingConfig):
+    """How big each step is: shared by ``run`` (one method) and ``benchmark`` (all of them); the
+    recording's fields are its dataset's."""
 
     runs: int = 12
-    """Simulated recording runs (episodes) per dataset."""
     layouts: int = 6
-    """Distinct training layouts the runs cycle through."""
     max_run_seconds: float = 40.0
-    """Longest recorded run."""
-    success_share: float = 0.5
-    """Share of recorded runs that drive to the goal (the rest wander)."""
     protocol: Literal["heldout", "target"] = "heldout"
     """target: the paper's real-robot protocol, recorded runs and evaluation in one building (runs set
     down anywhere in it; new start/goal pairs); heldout: evaluation in floor plans never recorded."""
@@ -256,10 +253,10 @@ def dataset_step(cfg: PipelineConfig, root: Path) -> tuple[Path, dict[str, Any]]
     from lspe_offline.sim import SimConfig, simulate
 
     target = cfg.protocol == "target"
-    sim_cfg = SimConfig(level=cfg.level, runs=cfg.runs, seed=cfg.seed, out=root / "sim" / "bags",
+    sim_cfg = SimConfig(**shared_fields(cfg, RecordingConfig) | {"layouts": 1 if target else cfg.layouts},
+                        level=cfg.level, seed=cfg.seed, out=root / "sim" / "bags",
                         image_width=cfg.image_size, image_height=cfg.image_size,
-                        max_run_seconds=cfg.max_run_seconds, layouts=1 if target else cfg.layouts,
-                        success_share=cfg.success_share, starts="anywhere" if target else "layout")
+                        starts="anywhere" if target else "layout")
 
     def simulate_work(folder: Path) -> dict[str, Any]:
         result = simulate(sim_cfg, progress=cfg.progress)

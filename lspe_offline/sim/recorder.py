@@ -87,13 +87,26 @@ use another, :data:`lspe_offline.evaluation.pairs.PAIRS_TAG`)."""
 
 
 @dataclass
-class SimConfig:
+class RecordingConfig:
+    """How much a simulated recording holds: its runs, the layouts they cycle through, how long they last
+    and how many drive to the goal."""
+
+    runs: int = 20
+    """Number of runs (episodes) to record."""
+    layouts: int = 4
+    """Distinct layouts the runs cycle through (their seeds derive from seed)."""
+    max_run_seconds: float = 90.0
+    """Longest run; a run also ends on reaching the goal."""
+    success_share: float = 0.5
+    """Share of runs that drive to the goal (the others wander)."""
+
+
+@dataclass
+class SimConfig(RecordingConfig):
     """What ``lspe-offline simulate`` records."""
 
     level: Literal["easy", "medium", "hard"] = "easy"
     """Layout difficulty: easy (4 rooms), medium (6), hard (9+, narrow doors, distractors)."""
-    runs: int = 20
-    """Number of runs (episodes) to record."""
     seed: int = 0
     """Seed of every random choice (layouts, behaviour, jitter, drops)."""
     out: Path = Path("go2_runs.mcap")
@@ -108,18 +121,12 @@ class SimConfig:
     """Odometry rate."""
     cmd_hz: float = 10.0
     """Velocity command rate, which is also the control rate."""
-    success_share: float = 0.5
-    """Share of runs that drive to the goal (the others wander)."""
-    max_run_seconds: float = 90.0
-    """Longest run; a run also ends on reaching the goal."""
     raw_image: bool = False
     """Write raw sensor_msgs/Image (bgr8) on /camera/image_raw instead of JPEGs."""
     drop_prob: float = 0.02
     """Probability that a camera frame is dropped."""
     jitter_ms: float = 4.0
     """Scale of the transport-latency jitter added to log times (ms)."""
-    layouts: int = 4
-    """Distinct layouts the runs cycle through (their seeds derive from seed)."""
     jpeg_quality: int = 90
     """JPEG quality of compressed frames (1-100)."""
     success_radius: float = 0.5
