@@ -3,9 +3,10 @@
 Every stage of the pipeline has one flat config dataclass (flat in YAML and in
 a pipeline's step keys), composed of the field groups it shares with other
 stages, each defined once and inherited: :class:`RunConfig` (device, threads,
-progress), ``model.lspe.SamplingConfig`` / ``FeatureConfig`` (how the D-SPN is
-sampled), ``data.cache.CacheConfig``, ``policy.iql.IQLKnobs``,
-``rewards.conv.BaselineConfig``. Each field carries a one-line docstring (a
+progress; :class:`DeviceConfig` alone for device), ``model.lspe.SamplingConfig``
+/ ``FeatureConfig`` (how the D-SPN is sampled), ``data.cache.CacheConfig``,
+``sim.recorder.RecordingConfig``, ``policy.iql.IQLKnobs``,
+``rewards.conv.BaselineConfig``; :func:`shared_fields` passes a group on. Each field carries a one-line docstring (a
 string literal right under it), which becomes its ``--help`` text. The
 precedence is: dataclass default < ``--config FILE`` < explicit command-line
 flag. The resolved config is written next to every output with
