@@ -63,6 +63,7 @@ from lspe_offline.checkpoint import atomic_path, read_json, write_json
 from lspe_offline.config import RunConfig, check_bounds, save_config, shared_fields, to_dict
 from lspe_offline.errors import LspeError
 from lspe_offline.model.lspe import SamplingConfig
+from lspe_offline.policy.train import LearnerConfig
 from lspe_offline.sim.recorder import RecordingConfig
 
 log = logging.getLogger(__name__)
@@ -113,9 +114,9 @@ METHODS: dict[str, Method] = {
 
 
 @dataclasses.dataclass
-class ScaleConfig(RunConfig, SamplingConfig, RecordingConfig):
+class ScaleConfig(RunConfig, SamplingConfig, RecordingConfig, LearnerConfig):
     """How big each step is: shared by ``run`` (one method) and ``benchmark`` (all of them); the
-    recording's fields are its dataset's."""
+    recording's fields are its dataset's, the learner's its method rows' (a method may name its own)."""
 
     runs: int = 12
     layouts: int = 6
@@ -123,8 +124,6 @@ class ScaleConfig(RunConfig, SamplingConfig, RecordingConfig):
     protocol: Literal["heldout", "target"] = "heldout"
     """target: the paper's real-robot protocol, recorded runs and evaluation in one building (runs set
     down anywhere in it; new start/goal pairs); heldout: evaluation in floor plans never recorded."""
-    learner: Literal["iql", "gcbc", "graph"] = "iql"
-    """The policy learner of the method rows (see ``train-policy --learner``)."""
     image_size: int = 64
     """Camera / encoder image side in pixels."""
     pretrain_steps: int = 150
@@ -141,10 +140,6 @@ class ScaleConfig(RunConfig, SamplingConfig, RecordingConfig):
     """IQL updates."""
     policy_batch_size: int = 256
     """Transitions per IQL update."""
-    state_feature: Literal["previous", "slip", "none"] = "slip"
-    """Body-velocity feature of the policy: slip, previous or none (see :mod:`lspe_offline.policy.train`)."""
-    hindsight: float = 1.0
-    """Share of each IQL batch with a hindsight goal (see :mod:`lspe_offline.policy.hindsight`)."""
     curve_points: int = 2
     """Policies evaluated along training for the learning curve (1 = the final one only)."""
     eval_episodes: int = 4
@@ -341,10 +336,9 @@ def method_steps(cfg: PipelineConfig, root: Path, method_name: str, dataset: Pat
                 "pretrain": pretrain_done["fingerprint"]}, relabel_work)
 
     stages = curve_steps(cfg.policy_steps, cfg.curve_points)
-    train_cfg = PolicyTrainConfig(**{**inputs, "threads": cfg.threads or torch.get_num_threads()},
-                                  rewards=rel_cfg.out, out=base / "train",
-                                  batch_size=cfg.policy_batch_size, hindsight=cfg.hindsight,
-                                  state_feature=cfg.state_feature, learner=learner,
+    train_cfg = PolicyTrainConfig(**inputs | shared_fields(cfg, LearnerConfig) | {
+                                      "threads": cfg.threads or torch.get_num_threads(), "learner": learner},
+                                  rewards=rel_cfg.out, out=base / "train", batch_size=cfg.policy_batch_size,
                                   features=method.features, feature_cache_dir=root / "cache" / "features")
 
     def train_work(folder: Path) -> dict[str, Any]:

@@ -87,7 +87,24 @@ MAX_PLACES = 20_000
 
 
 @dataclass
-class PolicyTrainConfig(RunConfig, CacheConfig, FeatureConfig, IQLKnobs):
+class LearnerConfig:
+    """How the policy learns: the learner, the body-velocity feature it sees, the hindsight goals."""
+
+    learner: Literal["iql", "gcbc", "graph"] = "iql"
+    """iql: flat goal-conditioned IQL; gcbc: goal-conditioned behaviour cloning (the same actor loss with
+    every advantage weight 1); graph: a waypoint planner over the recorded places (localisation by the
+    latent, geodesic distances over the cells the runs drove through; :mod:`lspe_offline.policy.planner`)
+    above an IQL actor that reaches waypoints a few seconds ahead."""
+    state_feature: Literal["previous", "slip", "none"] = "slip"
+    """Body-velocity feature: slip (last command − velocity achieved), previous (the velocity achieved
+    over the last step) or none. See :mod:`lspe_offline.policy.body_feature` for why never the frame's own."""
+    hindsight: float = 1.0
+    """Share of each batch whose goal is a position the episode reaches later (0 = recorded goals only;
+    see :mod:`lspe_offline.policy.hindsight`)."""
+
+
+@dataclass
+class PolicyTrainConfig(RunConfig, CacheConfig, FeatureConfig, IQLKnobs, LearnerConfig):
     """Offline policy training: IQL on frozen LSPE features."""
 
     data: Path = Path("datasets/sim")
@@ -119,19 +136,8 @@ class PolicyTrainConfig(RunConfig, CacheConfig, FeatureConfig, IQLKnobs):
     """Updates between TensorBoard / start-value logs."""
     save_every: int = 5000
     """Updates between checkpoints (0: only at the end and on Ctrl-C, which always save)."""
-    state_feature: Literal["previous", "slip", "none"] = "slip"
-    """Body-velocity feature: slip (last command − velocity achieved), previous (the velocity achieved
-    over the last step) or none. See :mod:`lspe_offline.policy.body_feature` for why never the frame's own."""
-    hindsight: float = 1.0
-    """Share of each batch whose goal is a position the episode reaches later (0 = recorded goals only;
-    see :mod:`lspe_offline.policy.hindsight`)."""
     success_radius: float = 0.5
     """Metres within which a hindsight goal counts as reached (the converter's default)."""
-    learner: Literal["iql", "gcbc", "graph"] = "iql"
-    """iql: flat goal-conditioned IQL; gcbc: goal-conditioned behaviour cloning (the same actor loss with
-    every advantage weight 1); graph: a waypoint planner over the recorded places (localisation by the
-    latent, geodesic distances over the cells the runs drove through; :mod:`lspe_offline.policy.planner`)
-    above an IQL actor that reaches waypoints a few seconds ahead."""
     features: Literal["latent", "pose"] = "latent"
     """latent: the actor sees u (what a robot has); pose: the true odometry pose instead (x, y, cos yaw,
     sin yaw), and the graph learner plans from it: a privileged diagnostic of whether the representation
