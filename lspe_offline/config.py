@@ -3,14 +3,16 @@
 Every stage of the pipeline has one flat config dataclass (flat in YAML and in
 a pipeline's step keys), composed of the field groups it shares with other
 stages, each defined once and inherited: :class:`RunConfig` (device, threads,
-progress; :class:`DeviceConfig` alone for device), ``model.lspe.SamplingConfig``
-/ ``FeatureConfig`` (how the D-SPN is sampled), ``data.cache.CacheConfig``,
-``sim.recorder.RecordingConfig``, ``policy.iql.IQLKnobs``,
-``rewards.conv.BaselineConfig``; :func:`shared_fields` passes a group on. Each field carries a one-line docstring (a
-string literal right under it), which becomes its ``--help`` text. The
-precedence is: dataclass default < ``--config FILE`` < explicit command-line
-flag. The resolved config is written next to every output with
-:func:`save_config`, so any result can be traced back to what made it.
+progress; :class:`DeviceConfig` alone for device),
+``model.lspe.SamplingConfig`` / ``FeatureConfig`` (how the D-SPN is sampled),
+``data.cache.CacheConfig``, ``sim.recorder.RecordingConfig``,
+``policy.train.LearnerConfig``, ``policy.iql.IQLKnobs``,
+``rewards.conv.BaselineConfig``; :func:`shared_fields` passes a group on. Each
+field carries a one-line docstring (a string literal right under it), which
+becomes its ``--help`` text. The precedence is: dataclass default <
+``--config FILE`` < explicit command-line flag. The resolved config is written
+next to every output with :func:`save_config`, so any result can be traced back
+to what made it.
 
 Not draccus (LeRobot's config library, installed with it), measured on these
 configs with draccus 0.11.6: its parser spells ``--batch_size`` (not the
