@@ -23,8 +23,11 @@ from lspe_offline.evaluation.scripted import PolicyAgent
 from lspe_offline.policy.inference import Policy
 
 SETTINGS = {
-    "frame": dict(tracking=False),
-    "track": dict(tracking=True, gain=0.2, gate=1.0, candidates=8, patience=10),
+    "frame": dict(tracking=False, recover_steps=0),
+    "track_norecover": dict(tracking=True, gain=0.2, gate=1.0, candidates=8, patience=10, recover_steps=0),
+    "track": dict(tracking=True, gain=0.2, gate=1.0, candidates=8, patience=10, recover_steps=8),
+    "track_r4": dict(tracking=True, gain=0.2, gate=1.0, candidates=8, patience=10, recover_steps=4),
+    "track_r15": dict(tracking=True, gain=0.2, gate=1.0, candidates=8, patience=10, recover_steps=15),
     "track_g0.1": dict(tracking=True, gain=0.1, gate=1.0, candidates=8, patience=10),
     "track_g0.4": dict(tracking=True, gain=0.4, gate=1.0, candidates=8, patience=10),
     "track_gate0.6": dict(tracking=True, gain=0.2, gate=0.6, candidates=8, patience=10),

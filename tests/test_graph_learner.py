@@ -17,7 +17,15 @@ from lspe_offline.policy.export import CAMERA_TOLERANCE, export_policy
 from lspe_offline.policy.hindsight import HindsightGoals
 from lspe_offline.policy.inference import Policy
 from lspe_offline.policy.iql import advantage_weights
-from lspe_offline.policy.planner import INF, MEMORY_DIM, WaypointPlanner, build_place_graph, to_world
+from lspe_offline.policy.planner import (
+    BACKOFF_COMMAND,
+    INF,
+    MEMORY_DIM,
+    TRACK_DIM,
+    WaypointPlanner,
+    build_place_graph,
+    to_world,
+)
 from lspe_offline.policy.train import (
     PolicyTrainConfig,
     build_transitions,
@@ -178,6 +186,30 @@ def test_tracking_starts_from_the_frame_then_dead_reckons_and_ignores_look_alike
     assert memory[0, 4] == 0
 
 
+def test_a_bump_backs_off_for_recover_steps_toward_the_waypoint_side_then_the_actor_drives():
+    planner, _bank, _pose = _tracking_planner(recover=3)
+    actor = torch.tensor([[0.8, 0.1], [0.8, 0.1]])
+    waypoint = torch.tensor([[1.0, -0.5], [1.0, 0.5]])  # one to the right, one to the left
+    memory = torch.zeros(2, MEMORY_DIM)
+    memory[:, :TRACK_DIM] = torch.arange(TRACK_DIM, dtype=torch.float32)  # the tracking's, kept as is
+    # Robot 0 commanded 0.8 m/s and made 0.1 (a bump); robot 1 made 0.7 (free driving).
+    command, state = torch.tensor([[0.8, 0.0], [0.8, 0.0]]), torch.tensor([[0.1, 0.0], [0.7, 0.0]])
+    out, memory = planner.recover(actor, waypoint, state, command, memory)
+    torch.testing.assert_close(out[0], torch.tensor([BACKOFF_COMMAND[0], -BACKOFF_COMMAND[1]]))
+    torch.testing.assert_close(out[1], actor[1])  # no bump: the actor's own command
+    torch.testing.assert_close(memory[:, :TRACK_DIM], torch.arange(TRACK_DIM).float().expand(2, -1))
+    # Backing off, the forward command is negative: no new bump; it lasts `recover` steps in all.
+    backing = []
+    for _ in range(3):
+        out, memory = planner.recover(actor, waypoint, torch.zeros(2, 2), out, memory)
+        backing.append(bool(out[0, 0] < 0))
+    assert backing == [True, True, False] and torch.equal(out[0], actor[0])
+    # recover=0 never overrides the actor.
+    planner.recover_steps = 0
+    out, _ = planner.recover(actor, waypoint, state, command, torch.zeros(2, MEMORY_DIM))
+    torch.testing.assert_close(out, actor)
+
+
 def test_an_unreachable_goal_cell_heads_for_the_reachable_cell_nearest_it():
     pose, episode, frame = _two_rooms()
     # Room B alone, cut off from room A (no door run): the graph cannot reach it.
@@ -212,7 +244,7 @@ def test_graph_policy_acts_through_its_planner(graph_policy):
     assert plan["pose"].shape == (5, 3) and plan["waypoint"].shape == (5, 2)
     # The actor's goal slot holds the planner's waypoint, not the goal.
     with torch.inference_mode():
-        obs, _ = policy.module.features(torch.from_numpy(data.images[:5]), torch.from_numpy(data.goal[:5]),
+        obs, _, _ = policy.module.features(torch.from_numpy(data.images[:5]), torch.from_numpy(data.goal[:5]),
                                         torch.from_numpy(data.state[:5]), torch.from_numpy(data.action[:5]),
                                         torch.zeros(5, MEMORY_DIM))
     d = policy.module.model.latent_dim
@@ -306,7 +338,7 @@ def test_policy_acts_on_real_size_camera_frames(graph_policy, height, width):
     # It is the policy on the square the converter's fit makes of that frame (the encoder's float input).
     square = CameraFit(height, width, policy.image_size, "crop")(torch.from_numpy(frame)[None])
     with torch.inference_mode():
-        actions, _ = policy.module.features(square, torch.from_numpy(data.goal[:1]),
+        actions, _, _ = policy.module.features(square, torch.from_numpy(data.goal[:1]),
                                             torch.from_numpy(data.state[:1]), torch.zeros(1, 2),
                                             torch.zeros(1, MEMORY_DIM))
         unit = policy.module.actor(actions)

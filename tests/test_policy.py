@@ -316,7 +316,7 @@ def test_policy_features_match_the_training_features(trained):
     policy = Policy.load(trained.cfg.out / "policy")
     cached = np.load(next((trained.root / "cache").glob("u-*.npy")))
     with torch.inference_mode():
-        obs, _ = policy.module.features(torch.from_numpy(trained.data.images[:8]),
+        obs, _, _ = policy.module.features(torch.from_numpy(trained.data.images[:8]),
                                         torch.from_numpy(trained.data.goal[:8]),
                                         torch.from_numpy(trained.data.state[:8]),
                                         torch.from_numpy(trained.data.action[:8]),
@@ -333,6 +333,8 @@ def _hundred_inputs() -> tuple[np.ndarray, ...]:
     memory[::2, :3] = rng.normal(0, 1, (50, 3))
     memory[::2, 3] = 1.0
     memory[::2, 4] = rng.integers(0, 12, 50)
+    memory[1::4, 5] = rng.integers(0, 8, 25)  # backing off after a bump, toward either side
+    memory[1::4, 6] = rng.choice([-1.0, 1.0], 25)
     return (rng.integers(0, 256, (100, 32, 32, 3), dtype=np.uint8),
             rng.normal(0, 2, (100, 2)).astype(np.float32),
             rng.normal(0, 0.5, (100, 2)).astype(np.float32),

@@ -7,9 +7,9 @@ signature is ``actions, next_memory = module(image, goal, state, command,
 memory)`` with image uint8 [B, H, W, 3], goal float32 [B, 2] (robot frame),
 state float32 [B, 2] (vx, wz achieved over the last step), command float32
 [B, 2] (that step's command, the module's previous ``actions``), memory
-float32 [B, 5] (the module's previous ``next_memory``; zeros at the start of a
-run: a tracking planner's pose estimate, passed through unchanged by other
-policies) and actions float32 [B, 2] (vx m/s, wz rad/s) within the robot's
+float32 [B, 7] (the module's previous ``next_memory``; zeros at the start of a
+run: a tracking planner's pose estimate and its backing-off after a bump,
+passed through unchanged by other policies) and actions float32 [B, 2] (vx m/s, wz rad/s) within the robot's
 limits; the batch size B is free. It is deterministic. ONNX files are one
 self-contained file (no external ``.data`` weights).
 
@@ -53,8 +53,10 @@ def example_inputs(size: int | tuple[int, int], batch: int, seed: int,
     memories mix first steps (zeros) with carried estimates, so both paths of a tracking planner run."""
     rng = np.random.default_rng(seed)
     memory = np.concatenate([rng.uniform(0, 8, (batch, 2)), rng.uniform(-np.pi, np.pi, (batch, 1)),
-                             (np.arange(batch) % 2)[:, None], rng.integers(0, 12, (batch, 1))], axis=1)
+                             (np.arange(batch) % 2)[:, None], rng.integers(0, 12, (batch, 1)),
+                             rng.integers(0, 8, (batch, 1)), rng.choice([-1.0, 1.0], (batch, 1))], axis=1)
     memory[memory[:, 3] == 0] = 0.0
+    assert memory.shape[1] == MEMORY_DIM
     height, width = (size, size) if isinstance(size, int) else size
     return (rng.integers(0, 256, (batch, height, width, 3), dtype=np.uint8),
             rng.normal(0, 2, (batch, 2)).astype(np.float32),

@@ -19,10 +19,11 @@ self-contained and needs no dataset or training code:
 
 The whole forward pass is one ``nn.Module``, :class:`PolicyModule`, taking
 (image uint8 [B, H, W, 3], goal [B, 2], state [B, 2], command [B, 2], memory
-[B, 5]) → (actions [B, 2], next memory [B, 5]); the exporter traces exactly
+[B, 7]) → (actions [B, 2], next memory [B, 7]); the exporter traces exactly
 this module. ``memory`` is what the last step returned (zeros at the start of
-a run): the ``graph`` learner's pose estimate, carried from step to step
-(:mod:`lspe_offline.policy.planner`); other policies pass it through.
+a run): the ``graph`` learner's pose estimate and its backing-off after a bump,
+carried from step to step (:mod:`lspe_offline.policy.planner`); other policies
+pass it through.
 :meth:`Policy.act` carries it itself (call :meth:`Policy.reset` when a new run
 starts); :meth:`Policy.step_batch` takes and returns it for many robots.
 
@@ -194,14 +195,15 @@ class PolicyModule(nn.Module):
 
     def features(self, image: torch.Tensor, goal: torch.Tensor, state: torch.Tensor,
                  command: torch.Tensor, memory: torch.Tensor,
-                 pose: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
-        """([u ; goal (or waypoint) ; body-velocity feature] normalised as in training, next memory)."""
+                 pose: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """([u ; goal (or waypoint) ; body-velocity feature] normalised as in training, next memory,
+        the goal slot itself)."""
         goal, place, memory = self.goal_slot(image, goal, state, memory, pose)
         body = self.state_weight * state.to(place.dtype)
         if self.uses_command:
             body = body + self.command_weight * command.to(place.dtype)
         obs = torch.cat([place, goal.to(place.dtype), body], dim=-1)
-        return (obs - self.obs_mean) / self.obs_std, memory
+        return (obs - self.obs_mean) / self.obs_std, memory, goal
 
     def forward(self, image: torch.Tensor, goal: torch.Tensor, state: torch.Tensor,
                 command: torch.Tensor, memory: torch.Tensor,
@@ -209,9 +211,12 @@ class PolicyModule(nn.Module):
         """(actions (vx, wz) [B, 2], the memory to pass in with the next step [B, MEMORY_DIM])."""
         if self.camera is not None:
             image = self.camera(image)
-        obs, memory = self.features(image, goal, state, command, memory, pose)
+        obs, memory, slot = self.features(image, goal, state, command, memory, pose)
         unit = self.actor(obs)
-        return self.action_low + (unit + 1.0) * 0.5 * (self.action_high - self.action_low), memory
+        actions = self.action_low + (unit + 1.0) * 0.5 * (self.action_high - self.action_low)
+        if self.planner is not None and self.planner.recover_steps > 0:
+            actions, memory = self.planner.recover(actions, slot, state, command, memory)
+        return actions, memory
 
 
 class Policy:

@@ -72,6 +72,21 @@ does on the first step (a memory of zeros). Dead reckoning drifts on a real
 robot; the pull toward recorded places is what bounds that drift, and the
 absolute odometry pose is never an input.
 
+**Recovery** (``recover`` steps, 8 by default; 0 turns it off): the recording's
+operator backs off after a bump, for 5–12 steps at −0.3 m/s while turning, and
+a memoryless actor cannot repeat a manoeuvre that long: it sees the slip of one
+bump, backs off for a step, sees no slip any more and drives into the wall
+again. On the target benchmark's hard buildings this was the largest failure:
+runs that push a wall for hundreds of steps (47 % of all steps in collision).
+So the deployed policy carries the manoeuvre itself, in two more numbers of
+its memory: a step whose forward command was above :data:`BUMP_SPEED` and that
+achieved less than half of it is a bump; the next ``recover`` commands are
+:data:`BACKOFF_COMMAND`, turning toward the side the waypoint lies on; then
+the actor drives again. It reads only the body velocity and the last command,
+which the policy gets anyway. On 50 tuning pairs per building (pair seed
+1000 + seed, not the benchmark's), hard, the seed-0 and seed-2 policies:
+48 → 78 % and 56 → 80 % success, collision steps 47 → 3 % and 43 → 3 %.
+
 With ``privileged`` poses (a diagnostic only, never deployed) step 1 is
 replaced by the true pose, which tells how much localisation costs.
 """
@@ -152,9 +167,18 @@ def unit_rows(x: torch.Tensor, mean: torch.Tensor, std: torch.Tensor) -> torch.T
     return x / torch.linalg.vector_norm(x, dim=-1, keepdim=True).clamp_min(1e-6)
 
 
-MEMORY_DIM = 5
+TRACK_DIM = 5
 """A tracking planner's memory per robot: the last pose estimate (x, y, yaw), 1 once it holds one,
 and the steps since a recorded place last agreed with it. Zeros at the start of a run."""
+RECOVERY_DIM = 2
+"""The recovery's memory per robot: steps of backing off left, and the side it turns to (±1)."""
+MEMORY_DIM = TRACK_DIM + RECOVERY_DIM
+"""The deployed policy's memory per robot: the tracking's, then the recovery's."""
+
+BUMP_SPEED = 0.15
+"""A forward command (m/s) above which a step that achieved less than half of it counts as a bump."""
+BACKOFF_COMMAND = (-0.3, 0.9)
+"""(vx m/s, |wz| rad/s) of backing off: the recording operator's own backoff (−0.3 m/s, 0.6–1.2 rad/s)."""
 
 YAW_GATE = math.pi / 4
 """A recorded place whose heading differs from the prediction by more than this never agrees."""
@@ -190,7 +214,8 @@ class WaypointPlanner(nn.Module):
     def __init__(self, bank: torch.Tensor, bank_pose: torch.Tensor, feature_mean: torch.Tensor,
                  feature_std: torch.Tensor, cell_xy: torch.Tensor, dist: torch.Tensor,
                  k: int = 1, lookahead: float = 1.5, track: bool = False, dt: float = 0.1,
-                 gain: float = 0.2, gate: float = 1.0, candidates: int = 8, patience: int = 10):
+                 gain: float = 0.2, gate: float = 1.0, candidates: int = 8, patience: int = 10,
+                 recover: int = 8):
         super().__init__()
         self.register_buffer("bank", bank.float())
         self.register_buffer("bank_pose", bank_pose.float())
@@ -206,6 +231,7 @@ class WaypointPlanner(nn.Module):
         self.gate = float(gate)
         self.candidates = int(min(candidates, len(bank)))
         self.patience = float(patience)
+        self.recover_steps = int(recover)
 
     def localise(self, z: torch.Tensor) -> torch.Tensor:
         """Estimated pose (x, y, yaw) [B, 3]: the median position and circular-mean heading of the k
@@ -284,7 +310,8 @@ class WaypointPlanner(nn.Module):
         restart = ~valid | (misses >= self.patience)
         pose = torch.where(restart[:, None], self.vote(top), pose)
         misses = torch.where(restart, torch.zeros_like(misses), misses)
-        return pose, torch.cat([pose, torch.ones_like(misses)[:, None], misses[:, None]], dim=1)
+        return pose, torch.cat([pose, torch.ones_like(misses)[:, None], misses[:, None],
+                                memory[:, TRACK_DIM:]], dim=1)
 
     def forward(self, z: torch.Tensor, goal: torch.Tensor, velocity: torch.Tensor | None = None,
                 memory: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor | None]:
@@ -296,3 +323,22 @@ class WaypointPlanner(nn.Module):
             pose = self.localise(z)
         waypoint, _ = self.plan(pose, goal)
         return waypoint, memory
+
+    def recover(self, actions: torch.Tensor, waypoint: torch.Tensor, state: torch.Tensor,
+                command: torch.Tensor, memory: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(actions [B, 2], memory [B, MEMORY_DIM]) with a bump answered by backing off for
+        ``recover`` steps, turning toward the waypoint's side; see *Recovery* in the module docstring.
+        ``state`` and ``command`` are the last step's achieved velocity and command."""
+        dtype = actions.dtype
+        left, side = memory[:, TRACK_DIM].to(dtype), memory[:, TRACK_DIM + 1].to(dtype)
+        forward, achieved = command[:, 0].to(dtype), state[:, 0].to(dtype)
+        bumped = (forward > BUMP_SPEED) & (achieved < 0.5 * forward)
+        start = bumped & (left <= 0)
+        toward = torch.where(waypoint[:, 1] >= 0, torch.ones_like(side), -torch.ones_like(side))
+        left = torch.where(start, torch.full_like(left, float(self.recover_steps)), left)
+        side = torch.where(start, toward, side)
+        active = left > 0
+        backoff = torch.stack([torch.full_like(side, BACKOFF_COMMAND[0]), BACKOFF_COMMAND[1] * side], dim=1)
+        actions = torch.where(active[:, None], backoff, actions)
+        left = torch.where(active, left - 1.0, left)
+        return actions, torch.cat([memory[:, :TRACK_DIM].to(dtype), left[:, None], side[:, None]], dim=1)
