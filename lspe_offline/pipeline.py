@@ -389,8 +389,8 @@ def method_steps(cfg: PipelineConfig, root: Path, method_name: str, dataset: Pat
                 "start_value_last": result.get("start_value_last"),
                 "return_decomposition": result.get("return_decomposition")}
 
-    # track is read by the graph learner alone: left out of the flat learners' keys.
-    graph_only = () if train_cfg.learner == "graph" else ("track",)
+    # track and recover are read by the graph learner alone: left out of the flat learners' keys.
+    graph_only = () if train_cfg.learner == "graph" else ("track", "recover")
     train = step(base / "train", f"train-policy {method_name}",
                  {"train": plain_key(train_cfg, ("data", "checkpoint", "rewards", "steps",
                                               "save_every", "log_every", "resume") + graph_only),

@@ -215,7 +215,7 @@ class WaypointPlanner(nn.Module):
                  feature_std: torch.Tensor, cell_xy: torch.Tensor, dist: torch.Tensor,
                  k: int = 1, lookahead: float = 1.5, track: bool = False, dt: float = 0.1,
                  gain: float = 0.2, gate: float = 1.0, candidates: int = 8, patience: int = 10,
-                 recover: int = 8):
+                 recover: int = 0):
         super().__init__()
         self.register_buffer("bank", bank.float())
         self.register_buffer("bank_pose", bank_pose.float())

@@ -184,6 +184,9 @@ class PolicyTrainConfig:
     track: bool = True
     """graph: carry the pose estimate from step to step (dead reckoning on the body velocity, pulled
     toward agreeing recorded places); false: localise every frame on its own."""
+    recover: int = 8
+    """graph: steps the deployed policy backs off after a bump (a step that achieved less than half
+    its forward command), turning toward the waypoint's side; 0: never."""
     precision: Literal["fp32", "bf16"] = "fp32"
     """Matmul precision of the IQL updates: fp32, or bf16 autocast (faster on CPUs with bf16 units)."""
     threads: int = 1
@@ -430,7 +433,8 @@ def build_planner(cfg: PolicyTrainConfig, model, images: np.ndarray, pose: np.nd
         log.warning("%s: observation.state is not a (vx, wz) body velocity, so the graph learner "
                     "localises every frame on its own (no tracking)", cfg.data)
     return {"tensors": tensors,
-            "config": {"k": cfg.places, "lookahead": cfg.lookahead, "track": track, "dt": 1.0 / fps},
+            "config": {"k": cfg.places, "lookahead": cfg.lookahead, "track": track, "dt": 1.0 / fps,
+                       "recover": cfg.recover if velocity_state else 0},
             "map": {"places": len(keep), "cells": graph.num_cells, "cell": cfg.cell,
                     "link": graph.link, "connected_pairs": connected}}
 
