@@ -121,10 +121,11 @@ def test_configs_in_the_repo_load_and_cover_the_comparison():
 
 
 #: One hash over every method's evaluate-step fingerprint of smoke.yaml and target.yaml (first level,
-#: seed 0) as 2e7ebbc made them. Each chains the keys of the steps before it (simulate, convert,
-#: pretrain, relabel, train-policy), so a changed step key, which would redo a benchmark's finished
-#: steps, fails here.
-FINISHED_STEP_KEYS = {SMOKE: "122f160618d88d51", TARGET: "ca96740bb3102a5f"}
+#: seed 0) as the benchmark in bench/results/target-recover-2026-12-15 made them (the graph rows' keys
+#: gained ``recover`` there; the flat, GCBC and privileged flat rows kept 2e7ebbc's). Each chains the
+#: keys of the steps before it (simulate, convert, pretrain, relabel, train-policy), so a changed step
+#: key, which would redo a benchmark's finished steps, fails here.
+FINISHED_STEP_KEYS = {SMOKE: "98f1c2a3c82e2b34", TARGET: "d6dd1ed20c87790e"}
 
 
 def test_step_keys_are_those_finished_benchmarks_were_made_with(monkeypatch):
