@@ -1,6 +1,6 @@
 """Benchmark: does the ERF pay more where the robot rarely went? The rare/common ratio on simulated runs.
 
-The set-up of ``tests/test_policy.py``'s ``simulated`` fixture: ten runs of at most 25 s through one
+The set-up of ``tests/policy/test_policy.py``'s ``simulated`` fixture: ten runs of at most 25 s through one
 easy layout at 32x32 (seed 3), an LSPE model pretrained on them for 200 steps (seed 0), then
 ``relabel`` with the ERF (``--direction expected``) and with RND (200 steps). The ratio is relabel's
 own diagnostic (``lspe_offline.rewards.diagnostics``): the mean bonus of transitions into the

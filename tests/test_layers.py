@@ -114,3 +114,15 @@ def test_the_check_can_fail():
     assert bad == ["data/x.py:1: data imports lspe_offline.pipeline (up)",
                    "sim/x.py:2: sim imports lspe_offline.data.features (sideways)",
                    "model/x.py:3 imports the command line (lspe_offline_cli.main)"]
+
+
+def test_the_tests_mirror_the_package():
+    """tests/<stage>/ holds the tests of lspe_offline/<stage>/ (cli/: the command line, beside the
+    package); cross-cutting suites and the shared fixtures sit at the top."""
+    tests = Path(__file__).parent
+    folders = [d for d in tests.iterdir() if d.is_dir() and not d.name.startswith((".", "__"))]
+    assert folders, "no per-stage test folders"
+    for folder in folders:
+        home = PACKAGE.parent / "cli" if folder.name == "cli" else PACKAGE / folder.name
+        assert home.is_dir(), f"tests/{folder.name}/ mirrors nothing in the package"
+        assert list(folder.glob("test_*.py")), f"tests/{folder.name}/ holds no tests"

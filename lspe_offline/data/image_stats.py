@@ -11,7 +11,7 @@ quantile follow from the counts, exactly instead of from binned floats.
 :func:`uint8_stats_class` returns a subclass of LeRobot's own class that
 takes this path for 2-d uint8 batches and defers to LeRobot for anything else
 (float state vectors, depth), so the statistics LeRobot writes keep their
-keys, shapes and meaning; ``tests/test_convert.py`` checks them against
+keys, shapes and meaning; ``tests/data/test_convert.py`` checks them against
 LeRobot's own class on the same frames.
 """
 

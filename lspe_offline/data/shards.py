@@ -27,7 +27,7 @@ shards' statistics, where one process merges episode by episode: the same
 formulas, different float rounding (measured: 5e-16 relative). Only LeRobot's
 own index columns differ more (:func:`mend_index_stats`; the quantiles of
 ``index`` by up to 1e-4 relative, LeRobot's histogram being not shift-invariant);
-``tests/test_convert_workers.py`` holds both to these bounds.
+``tests/data/test_convert_workers.py`` holds both to these bounds.
 
 The staging folder (``--staging``, default ``.NAME.staging`` beside ``--out``):
 

@@ -26,7 +26,7 @@ holds, so that none is repeated:
 - **A step limit from the shortest path.** :func:`step_limit` allows twice the
   time the shortest path takes at the recorder's cruising speed, plus
   :data:`SLACK_S` for turning on the spot and slowing at the goal: the
-  shortest-path oracle needs well under it (``tests/test_pairs.py``), a
+  shortest-path oracle needs well under it (``tests/evaluation/test_pairs.py``), a
   driver that wanders does not make it.
 
 Pairs are drawn one after another from one generator, so the first ``n`` of

@@ -271,7 +271,7 @@ def bulk_float64_arrays() -> Iterator[None]:
     mcap-ros2-support coerces and packs each array element with its own calls;
     an Odometry's two 36-value covariances are then most of its encoding time,
     and odometry is 5 of the 7.5 messages of a control step. The bytes are the
-    same (``tests/test_sim.py`` compares them); the originals are restored after. Guarded by
+    same (``tests/sim/test_sim.py`` compares them); the originals are restored after. Guarded by
     :func:`~lspe_offline.patches.patch_applies` (``mcap-ros2-float64``).
     """
     from mcap_ros2 import _dynamic

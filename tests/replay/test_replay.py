@@ -21,7 +21,7 @@ from lspe_offline.replay import rerun_log as ent
 from lspe_offline.replay.pca import PCA
 from lspe_offline.replay.replay import ReplayConfig, replay
 
-RERUN = Path(__file__).resolve().parents[1] / ".venv" / "bin" / "rerun"
+RERUN = Path(__file__).resolve().parents[2] / ".venv" / "bin" / "rerun"
 
 
 # --- reading an .rrd back ------------------------------------------------------------
