@@ -18,8 +18,8 @@ def test_tiny_dataset_is_a_decoded_dataset_s_subset(tiny_dataset, duck_typed):
 
 
 def test_the_check_finds_an_extra_attribute_and_a_wrong_signature(tiny_dataset, tiny_model, duck_typed):
-    with pytest.raises(AssertionError, match="fingerprint"):
-        duck_typed(SimpleNamespace(**vars(tiny_dataset()), fingerprint="tiny"), DecodedDataset)
+    with pytest.raises(AssertionError, match="checksum"):
+        duck_typed(SimpleNamespace(**vars(tiny_dataset()), checksum="tiny"), DecodedDataset)
 
     class Renamed:
         def encode(self, images):  # LSPEModel.encode takes ``obs``
