@@ -60,3 +60,17 @@ def previous_state(state: np.ndarray, episode_index: np.ndarray, frame_index: np
     rows = np.flatnonzero(successor >= 0)
     out[successor[rows]] = state[rows]
     return out
+
+
+def recorded_body_feature(feature: str, state: np.ndarray, action: np.ndarray, episode_index: np.ndarray,
+                          frame_index: np.ndarray) -> np.ndarray:
+    """The body feature [N, S] of every recorded frame, as the deployed policy makes it at that frame:
+    the velocity achieved over the last step and that step's command (both zeros on a first frame),
+    weighted by :data:`BODY_FEATURE_WEIGHTS` (the slip: command − velocity)."""
+    state_w, command_w = BODY_FEATURE_WEIGHTS[feature]
+    if not command_w:
+        return state_w * previous_state(state, episode_index, frame_index)
+    # One pass over the episodes for both, of the previous frame.
+    before = previous_state(np.concatenate([state, action], axis=1), episode_index, frame_index)
+    width = state.shape[1]
+    return state_w * before[:, :width] + command_w * before[:, width:]

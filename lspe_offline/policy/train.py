@@ -63,12 +63,7 @@ from lspe_offline.data.episodes import successor_rows
 from lspe_offline.data.sources import open_dataset
 from lspe_offline.errors import LspeError
 from lspe_offline.model.lspe import FeatureConfig, load_lspe_model, resolve_checkpoint
-from lspe_offline.policy.body_feature import (
-    BODY_FEATURE_WEIGHTS,
-    body_feature_for,
-    body_weights,
-    previous_state,
-)
+from lspe_offline.policy.body_feature import body_feature_for, body_weights, recorded_body_feature
 from lspe_offline.policy.features import cached_latents, compute_trunk
 from lspe_offline.policy.hindsight import HindsightGoals
 from lspe_offline.policy.inference import ENCODER_DIR, POLICY_TYPE, pose_features, to_unit_actions
@@ -423,8 +418,6 @@ def train_policy(cfg: PolicyTrainConfig, dataset=None, model=None) -> dict[str, 
                                          cfg.feature_cache_dir, device=device,
                                          progress=cfg.progress and distributed.is_main())
     episode_index, frame_index = np.asarray(dataset.episode_index), np.asarray(dataset.frame_index)
-    # What the robot knows when it picks a_t: the velocity achieved over the last step and that
-    # step's command (both zeros on a first frame), weighted as the deployed policy weights them.
     recorded_state = np.asarray(dataset.state, np.float32).reshape(len(episode_index), -1)
     recorded_action = np.asarray(dataset.action, np.float32).reshape(len(episode_index), -1)
     state_feature = body_feature_for(cfg.state_feature, recorded_state.shape[1], recorded_action.shape[1])
@@ -432,15 +425,7 @@ def train_policy(cfg: PolicyTrainConfig, dataset=None, model=None) -> dict[str, 
         log.warning("%s: observation.state has %d values and action %d: no slip between them; the "
                     "policy sees the previous frame's state instead", cfg.data, recorded_state.shape[1],
                     recorded_action.shape[1])
-    state_w, command_w = BODY_FEATURE_WEIGHTS[state_feature]
-    if command_w:
-        # One pass over the episodes for both: slip = command − velocity, of the previous frame.
-        before = previous_state(np.concatenate([recorded_state, recorded_action], axis=1),
-                                episode_index, frame_index)
-        width = recorded_state.shape[1]
-        body = state_w * before[:, :width] + command_w * before[:, width:]
-    else:
-        body = state_w * previous_state(recorded_state, episode_index, frame_index)
+    body = recorded_body_feature(state_feature, recorded_state, recorded_action, episode_index, frame_index)
     pose = np.asarray(dataset.pose, np.float64)
     if (cfg.features == "pose" or cfg.learner == "graph") and not np.isfinite(pose[:, :3]).all():
         raise LspeError(f"{cfg.data}: the {cfg.learner} learner with {cfg.features} features needs "
