@@ -22,8 +22,8 @@ import argparse
 import contextlib
 import dataclasses
 import functools
-import io
 import importlib
+import io
 import os
 from pathlib import Path
 from types import ModuleType
