@@ -85,43 +85,8 @@ def align_episode(buf: EpisodeBuffer, cfg: ConvertConfig, decoder: ImageDecoder,
     _, odom_err = align.nearest(odom_t, grid)
     keep = (cam_err <= tol) & (odom_err <= tol)
 
-    def decode(j: int) -> np.ndarray | None:
-        msg = cam_msgs[j]
-        try:
-            return decoder(msg.decode() if isinstance(msg, BagMessage) else msg, camera_topic)
-        except LspeError as exc:
-            raise LspeError(f"{buf.bag}: {exc}") from None
-
-    # Decode the chosen images; a corrupt one falls back to its other neighbour in tolerance.
-    first = list(dict.fromkeys(int(j) for j in cam_idx[keep]))
-    decoded: dict[int, Any] = {}
-    if pool is not None and first:
-        # The first image alone, so the decoder settles its JPEG scale before the others run.
-        decoded[first[0]] = decode(first[0])
-        decoded.update({j: pool.submit(decode, j) for j in first[1:]})
-    frames: dict[int, np.ndarray] = {}
-    bad: set[int] = set()
-    for i in np.flatnonzero(keep):
-        img, used, err = None, None, None
-        for j in _neighbours(cam_t, int(cam_idx[i]), int(grid[i]), tol):
-            if j in bad:
-                continue
-            if j not in decoded:
-                decoded[j] = decode(j)
-            img = decoded[j]
-            if isinstance(img, Future):
-                img = decoded[j] = img.result()
-            if img is None:
-                bad.add(j)
-                continue
-            used, err = j, abs(int(cam_t[j]) - int(grid[i]))
-            break
-        if img is None:
-            keep[i] = False
-            continue
-        frames[i] = img
-        cam_idx[i], cam_err[i] = used, err
-    decoded.clear()
+    frames, corrupt = _decode_picked(buf, decoder, camera_topic, pool, cam_t, cam_msgs, grid, cam_idx,
+                                     cam_err, keep, tol)
 
     dropped = int((~keep).sum()) + outside
     grid, cam_err, odom_err = grid[keep], cam_err[keep], odom_err[keep]
@@ -168,9 +133,54 @@ def align_episode(buf: EpisodeBuffer, cfg: ConvertConfig, decoder: ImageDecoder,
         goal_world=goal_world[:n], goal_robot=align.goal_in_robot_frame(goal_world[:n], pose[:n]),
         reward=reward, done=done, success=success, align_error_ns=cam_err[:n],
         odom_error_ns=odom_err[:n], goal_source=source, frames_dropped=dropped,
-        corrupt_images=len(bad), truncated_at_goal=truncated, nonfinite_samples=nonfinite,
+        corrupt_images=corrupt, truncated_at_goal=truncated, nonfinite_samples=nonfinite,
         longest_silence_ns=int(np.diff(cam_t).max(initial=0)),
     )
+
+
+def _decode_picked(buf: EpisodeBuffer, decoder: ImageDecoder, camera_topic: str, pool: Executor | None,
+                   cam_t: np.ndarray, cam_msgs: list, grid: np.ndarray, cam_idx: np.ndarray,
+                   cam_err: np.ndarray, keep: np.ndarray, tol: int) -> tuple[dict[int, np.ndarray], int]:
+    """Decode the image each kept frame picks ((frames by grid row, corrupt images)); a corrupt one
+    falls back to its other neighbour in tolerance. ``keep``, ``cam_idx`` and ``cam_err`` are updated
+    in place: a frame with no decodable image in tolerance is no longer kept."""
+
+    def decode(j: int) -> np.ndarray | None:
+        msg = cam_msgs[j]
+        try:
+            return decoder(msg.decode() if isinstance(msg, BagMessage) else msg, camera_topic)
+        except LspeError as exc:
+            raise LspeError(f"{buf.bag}: {exc}") from None
+
+    first = list(dict.fromkeys(int(j) for j in cam_idx[keep]))
+    decoded: dict[int, Any] = {}
+    if pool is not None and first:
+        # The first image alone, so the decoder settles its JPEG scale before the others run.
+        decoded[first[0]] = decode(first[0])
+        decoded.update({j: pool.submit(decode, j) for j in first[1:]})
+    frames: dict[int, np.ndarray] = {}
+    bad: set[int] = set()
+    for i in np.flatnonzero(keep):
+        img, used, err = None, None, None
+        for j in _neighbours(cam_t, int(cam_idx[i]), int(grid[i]), tol):
+            if j in bad:
+                continue
+            if j not in decoded:
+                decoded[j] = decode(j)
+            img = decoded[j]
+            if isinstance(img, Future):
+                img = decoded[j] = img.result()
+            if img is None:
+                bad.add(j)
+                continue
+            used, err = j, abs(int(cam_t[j]) - int(grid[i]))
+            break
+        if img is None:
+            keep[i] = False
+            continue
+        frames[i] = img
+        cam_idx[i], cam_err[i] = used, err
+    return frames, len(bad)
 
 
 def _neighbours(cam_t: np.ndarray, j: int, t: int, tol: int) -> Iterator[int]:
