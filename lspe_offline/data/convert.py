@@ -243,6 +243,29 @@ def _duration(ns: int) -> str:
     return f"{seconds / 3600:.1f} h" if seconds >= 3600 else f"{seconds:.1f} s"
 
 
+def _count_written(report: ConvertReport, ep: EpisodeFrames, buf: EpisodeBuffer, path: Path,
+                   task: str) -> None:
+    """Add an episode just written to the dataset to the conversion's report."""
+    summary = EpisodeSummary(
+        episode_index=report.episodes, bag=str(path), index_in_bag=buf.index_in_bag,
+        length=len(ep), task=task, goal_source=ep.goal_source,
+        success=bool(ep.success.any()), frames_dropped=ep.frames_dropped,
+        corrupt_images=ep.corrupt_images, worst_align_error_ms=float(ep.align_error_ns.max() / 1e6),
+        marker={**(buf.marker_start or {}), **{f"end_{k}": v for k, v in
+                                               (buf.marker_end or {}).items()}} or None,
+    )
+    report.episode_summaries.append(summary)
+    report.episode_lengths.append(len(ep))
+    report.episodes += 1
+    report.frames += len(ep)
+    report.frames_dropped += ep.frames_dropped
+    report.corrupt_images += ep.corrupt_images
+    report.truncated_at_goal += int(ep.truncated_at_goal)
+    report.worst_align_error_ms = max(report.worst_align_error_ms, summary.worst_align_error_ms)
+    report.worst_odometry_error_ms = max(report.worst_odometry_error_ms,
+                                         float(ep.odom_error_ns.max() / 1e6))
+
+
 def _convert_bag(ds: Any, path: Path, roles: dict[str, str], split: str, cfg: ConvertConfig,
                  decoder: ImageDecoder, report: ConvertReport, errors_ms: list[np.ndarray],
                  pool: Executor | None = None) -> None:
@@ -285,26 +308,8 @@ def _convert_bag(ds: Any, path: Path, roles: dict[str, str], split: str, cfg: Co
                 continue
             task = str((buf.marker_start or {}).get("task") or cfg.task)
             write_episode(ds, ep, task)
-            err_ms = ep.align_error_ns / 1e6
-            errors_ms.append(err_ms)
-            summary = EpisodeSummary(
-                episode_index=report.episodes, bag=str(path), index_in_bag=buf.index_in_bag,
-                length=len(ep), task=task, goal_source=ep.goal_source,
-                success=bool(ep.success.any()), frames_dropped=ep.frames_dropped,
-                corrupt_images=ep.corrupt_images, worst_align_error_ms=float(err_ms.max()),
-                marker={**(buf.marker_start or {}), **{f"end_{k}": v for k, v in
-                                                       (buf.marker_end or {}).items()}} or None,
-            )
-            report.episode_summaries.append(summary)
-            report.episode_lengths.append(len(ep))
-            report.episodes += 1
-            report.frames += len(ep)
-            report.frames_dropped += ep.frames_dropped
-            report.corrupt_images += ep.corrupt_images
-            report.truncated_at_goal += int(ep.truncated_at_goal)
-            report.worst_align_error_ms = max(report.worst_align_error_ms, summary.worst_align_error_ms)
-            report.worst_odometry_error_ms = max(report.worst_odometry_error_ms,
-                                                 float(ep.odom_error_ns.max() / 1e6))
+            errors_ms.append(ep.align_error_ns / 1e6)
+            _count_written(report, ep, buf, path, task)
     finally:
         bar.close()
         bag_sizes, decoder.camera_sizes = decoder.camera_sizes, sizes_before | decoder.camera_sizes
