@@ -72,7 +72,8 @@ does on the first step (a memory of zeros). Dead reckoning drifts on a real
 robot; the pull toward recorded places is what bounds that drift, and the
 absolute odometry pose is never an input.
 
-**Recovery** (``recover`` steps, 8 by default; 0 turns it off): the recording's
+**Recovery** (``recover`` steps: ``train-policy --recover``, 8 by default; 0
+turns it off, and a policy folder written before it loads with 0): the recording's
 operator backs off after a bump, for 5–12 steps at −0.3 m/s while turning, and
 a memoryless actor cannot repeat a manoeuvre that long: it sees the slip of one
 bump, backs off for a step, sees no slip any more and drives into the wall
