@@ -61,6 +61,12 @@ def register(subparsers: Any, name: str, verb: ModuleType) -> argparse.ArgumentP
     return parser
 
 
+def _rank_zero() -> bool:
+    """Rank 0 under torchrun, or no launcher: read from the launcher's ``RANK`` (lspe_offline.distributed
+    imports torch, which ``info`` never needs)."""
+    return os.environ.get("RANK", "0") == "0"
+
+
 def run_verb(verb: ModuleType, args: argparse.Namespace) -> int:
     """Resolve the verb's config (default < ``--config`` < flags), claim its ``--out``, run it."""
     cfg = config_from_args(config_class(verb), args, required=getattr(verb, "REQUIRED", {}))
@@ -68,7 +74,7 @@ def run_verb(verb: ModuleType, args: argparse.Namespace) -> int:
     if spec is not None:
         resumable = any(f.name == "resume" for f in dataclasses.fields(cfg))
         claim_output(cfg.out, spec, args, resume=resumable and cfg.resume, resume_flag=resumable)
-    if os.environ.get("RANK", "0") != "0":
+    if not _rank_zero():
         # Under torchrun every process runs the verb; rank 0 alone prints its summary.
         with contextlib.redirect_stdout(io.StringIO()):
             return verb.run(cfg, args)
@@ -78,7 +84,7 @@ def run_verb(verb: ModuleType, args: argparse.Namespace) -> int:
 def claim_output(path: str | Path, spec: OutputSpec, args: argparse.Namespace, resume: bool = False,
                  resume_flag: bool = False) -> Path:
     """:func:`~lspe_offline.outputs.prepare_output` with the verb's ``--overwrite``."""
-    if os.environ.get("RANK", "0") != "0":
+    if not _rank_zero():
         return Path(path)  # under torchrun rank 0 checks and clears --out (lspe_offline.distributed)
     return prepare_output(path, spec, overwrite=bool(getattr(args, "overwrite", False)), resume=resume,
                           resume_flag=resume_flag)

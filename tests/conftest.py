@@ -26,19 +26,30 @@ def sim_bag(tmp_path_factory):
 
 
 @pytest.fixture(scope="session")
-def tiny_sim_bag(tmp_path_factory):
+def easy_bag():
+    """``easy_bag(path, runs, seed, seconds)``: record that many runs of at most ``seconds`` through one
+    easy layout at 32x32 into ``path`` (the small bags the suites train and convert on)."""
+    from lspe_offline.sim import SimConfig, simulate
+
+    def record(path, runs: int, seed: int, seconds: float):
+        return simulate(SimConfig(level="easy", runs=runs, seed=seed, out=path, max_run_seconds=seconds,
+                                  layouts=1, image_width=32, image_height=32), progress=False)
+
+    return record
+
+
+@pytest.fixture(scope="session")
+def tiny_sim_bag(tmp_path_factory, easy_bag):
     """Three short runs (at most 6 s) through one easy layout at 32x32, converted once into ``cache``.
 
     ``.path`` is the .mcap file, ``.cache`` the folder to pass as ``--cache-dir``.
     """
     from lspe_offline.data.convert import ConvertConfig
     from lspe_offline.data.sources import open_training_data
-    from lspe_offline.sim import SimConfig, simulate
 
     root = tmp_path_factory.mktemp("tiny_sim_bag")
     path = root / "runs.mcap"
-    simulate(SimConfig(level="easy", runs=3, seed=2, out=path, max_run_seconds=6.0, layouts=1,
-                       image_width=32, image_height=32), progress=False)
+    easy_bag(path, runs=3, seed=2, seconds=6.0)
     open_training_data(path, cache_dir=root / "cache", convert_cfg=ConvertConfig(image_size=32))
     return SimpleNamespace(path=path, cache=root / "cache")
 

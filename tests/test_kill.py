@@ -260,14 +260,11 @@ def test_killed_train_policy_resumes_to_the_uninterrupted_weights(bag, straight_
 
 
 @pytest.fixture(scope="module")
-def conversion(tmp_path_factory):
+def conversion(tmp_path_factory, easy_bag):
     """A bag of four 10 s runs (about 5 s to convert here) and its uninterrupted conversion."""
-    from lspe_offline.sim import SimConfig, simulate
-
     root = tmp_path_factory.mktemp("convert")
     bag = root / "runs.mcap"
-    simulate(SimConfig(level="easy", runs=4, seed=3, out=bag, max_run_seconds=10.0, layouts=1,
-                       image_width=32, image_height=32), progress=False)
+    easy_bag(bag, runs=4, seed=3, seconds=10.0)
     out = root / "straight" / "dataset"
     seconds = run_cli(convert_args(bag, out), root / "straight.log")
     return SimpleNamespace(bag=bag, out=out, seconds=seconds)

@@ -18,13 +18,10 @@ TINY = dict(image_size=32, conv_channels=16, conv_layers=3, trunk_dim=24, latent
 
 
 @pytest.fixture(scope="module")
-def bag(tmp_path_factory):
+def bag(tmp_path_factory, easy_bag):
     """Six short runs through one easy layout, recorded at 32x32."""
-    from lspe_offline.sim import SimConfig, simulate
-
     out = tmp_path_factory.mktemp("pretrain_bag") / "go2_runs.mcap"
-    simulate(SimConfig(level="easy", runs=6, seed=1, out=out, max_run_seconds=15.0, layouts=1,
-                       image_width=32, image_height=32), progress=False)
+    easy_bag(out, runs=6, seed=1, seconds=15.0)
     return out
 
 

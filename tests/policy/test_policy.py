@@ -370,17 +370,15 @@ SIM_TINY = dict(image_size=32, conv_channels=16, conv_layers=3, trunk_dim=24, la
 
 
 @pytest.fixture(scope="module")
-def simulated(tmp_path_factory):
+def simulated(tmp_path_factory, easy_bag):
     """Ten runs through one easy layout at 32x32, an LSPE checkpoint pretrained on them, the dataset."""
     from lspe_offline.data.convert import ConvertConfig
     from lspe_offline.data.sources import open_training_data
     from lspe_offline.model.pretrain import PretrainConfig, pretrain
-    from lspe_offline.sim import SimConfig, simulate
 
     root = tmp_path_factory.mktemp("sim_pipeline")
     bag = root / "runs.mcap"
-    simulate(SimConfig(level="easy", runs=10, seed=3, out=bag, max_run_seconds=25.0, layouts=1,
-                       image_width=32, image_height=32), progress=False)
+    easy_bag(bag, runs=10, seed=3, seconds=25.0)
     pretrain(PretrainConfig(data=str(bag), cache_dir=str(root / "cache"), out=str(root / "pre"),
                             steps=200, lr=1e-3, seed=0, diagnostics=False, **SIM_TINY))
     dataset = open_training_data(bag, cache_dir=root / "cache", convert_cfg=ConvertConfig(image_size=32))
