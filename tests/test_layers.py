@@ -22,6 +22,7 @@ LAYERS: list[tuple[str, ...]] = [
     ("data", "sim"),
     ("model",),
     ("rewards",),
+    ("mapping",),
     ("policy",),
     ("evaluation", "replay"),
     ("pipeline",),

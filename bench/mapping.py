@@ -1,0 +1,71 @@
+"""Benchmark: building the map of a 10,000-frame recording (target ≤ 30 s on this CPU), and its ATE.
+
+A synthetic recording (:mod:`lspe_offline.mapping.synthetic`): 30 runs of 333
+frames (10 Hz) wandering a 10 x 8 m floor, a Go2's drifting odometry (3 %
+distance-scale error per run, 2°/min gyro bias, per-step noise), restarting at
+(0, 0, 0) every run (``--origin run``) or one frame for the session, and
+descriptors that are a noisy function of the true pose, with two look-alike
+places (each pair of discs shows the same). What is timed is
+:func:`lspe_offline.mapping.build_map`, place recognition included, evo's error
+against the truth not.
+
+    python bench/mapping.py [--runs 30] [--frames 333] [--origin run|session] [--threads 2] [--plot PNG]
+
+Prints ``RESULT map_build_10k_frames value=<s> target=30 ok|short``, ``RESULT map_ate_rmse
+value=<m> target=0.3 ok|short`` (the easy buildings' acceptance bound; the raw odometry's, one
+alignment, beside it) and ``RESULT map_runs_joined value=<joined>/<runs>``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+TARGET_S = 30.0
+TARGET_ATE_M = 0.3
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--runs", type=int, default=30)
+    parser.add_argument("--frames", type=int, default=333)
+    parser.add_argument("--origin", choices=("run", "session"), default="run")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--threads", type=int, default=2, help="torch threads (both cores)")
+    parser.add_argument("--plot", default=None, help="write the map's picture here")
+    args = parser.parse_args()
+
+    import torch
+
+    from lspe_offline.mapping import MapConfig, build_map, plot_map
+    from lspe_offline.mapping.synthetic import Floor, synthetic_recording
+
+    torch.set_num_threads(args.threads)
+    floor = Floor(10.0, 8.0, look_alike=[((2.0, 2.0), (8.0, 6.0), 1.0), ((8.0, 2.0), (2.0, 6.0), 1.0)])
+    rec = synthetic_recording(runs=args.runs, frames=args.frames, seed=args.seed, origin=args.origin,
+                              floor=floor)
+    t = time.perf_counter()
+    m = build_map(rec.odom_pose, rec.episode_index, rec.frame_index, rec.descriptors, MapConfig())
+    seconds = time.perf_counter() - t
+    from lspe_offline.mapping import trajectory_error
+
+    err = trajectory_error(m.pose, rec.truth, rec.episode_index, rec.frame_index, m.in_map)
+    raw = trajectory_error(rec.odom_pose, rec.truth, rec.episode_index, rec.frame_index, m.in_map)
+    r = m.report
+    print(f"map of {len(rec.odom_pose)} frames ({args.runs} runs, {args.origin} origin): {seconds:.2f} s, "
+          f"{r['closures_kept']} of {r['closures_proposed']} closures kept, runs left out {r['runs_left_out']}")
+    print(f"ATE RMSE {err['ate_rmse_m']:.3f} m (median {err['ate_median_m']:.3f}), RPE RMSE "
+          f"{err['rpe_rmse_m']:.3f} m over 10 frames; raw odometry ATE RMSE {raw['ate_rmse_m']:.3f} m")
+    if args.plot:
+        m.report.update(err)
+        plot_map(m, rec.odom_pose, rec.episode_index, args.plot, truth=rec.truth,
+                 title=f"bench/mapping.py: {args.runs} runs, {args.origin} origin")
+    print(f"RESULT map_build_10k_frames value={seconds:.2f} target={TARGET_S:g} "
+          f"{'ok' if seconds <= TARGET_S else 'short'}")
+    print(f"RESULT map_ate_rmse value={err['ate_rmse_m']:.3f} target={TARGET_ATE_M:g} "
+          f"{'ok' if err['ate_rmse_m'] <= TARGET_ATE_M else 'short'} (raw odometry {raw['ate_rmse_m']:.3f})")
+    print(f"RESULT map_runs_joined value={r['runs_joined']}/{r['runs']}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,416 @@
+"""The map of a recording: drifting odometry and place recognition joined in one GTSAM pose graph.
+
+Steps of :func:`build_map` (``MapConfig`` names the knobs):
+
+1. *Frame.* ``run``: every run's odometry has its own origin (a Go2 restarts at
+   (0, 0, 0) at power-up); ``session``: all runs share one odometry frame.
+   ``auto`` picks ``run`` when every run starts within 1 cm / 1° of the origin.
+2. *Places.* Every ``stride``-th frame of a run (and its last) is a node of the
+   graph; consecutive nodes of a run are joined by the odometry between them
+   (:func:`odometry_sigmas`). In the session frame, consecutive runs are joined
+   by a looser factor: the odometry's own difference across the gap.
+3. *Loop closures* from place recognition (:mod:`.places`): the relative pose
+   is the identity (same place, same view), with ``closure_sigma``.
+4. *Consensus* (:func:`pair_alignment`). Each closure between runs a and b
+   implies where b's odometry frame lies in a's; the alignment most closures
+   agree on (RANSAC over the closures' own) joins the pair when at least
+   ``min_inliers`` agree, and the closures that disagree are rejected before
+   optimisation. A maximum spanning tree over the runs (by agreeing closures;
+   session links count less than any) places every run's frame for the
+   initial guess. Runs outside the largest tree are left out of the map,
+   never merged blindly. Other closures (within a run, or between runs
+   without a consensus of their own) are kept when the initial guess agrees.
+5. *Optimisation.* Levenberg–Marquardt with a robust kernel (Cauchy by
+   default) on the closures; a closure is *kept* when its whitened residual
+   is under ``kept_residual``, and the graph is solved again with the kept
+   closures only. Frames between nodes follow their node by the odometry.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Literal
+
+import gtsam
+import numpy as np
+
+from .places import propose_closures
+
+
+def wrap(a):
+    """Angles wrapped to [−π, π)."""
+    return (np.asarray(a) + np.pi) % (2 * np.pi) - np.pi
+
+
+def compose(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """SE(2) a ∘ b for (x, y, yaw) rows (broadcasting)."""
+    a, b = np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64)
+    c, s = np.cos(a[..., 2]), np.sin(a[..., 2])
+    return np.stack([a[..., 0] + c * b[..., 0] - s * b[..., 1], a[..., 1] + s * b[..., 0] + c * b[..., 1],
+                     wrap(a[..., 2] + b[..., 2])], axis=-1)
+
+
+def inverse(a: np.ndarray) -> np.ndarray:
+    """SE(2) a⁻¹."""
+    a = np.asarray(a, dtype=np.float64)
+    c, s = np.cos(a[..., 2]), np.sin(a[..., 2])
+    return np.stack([-c * a[..., 0] - s * a[..., 1], s * a[..., 0] - c * a[..., 1], wrap(-a[..., 2])], axis=-1)
+
+
+def relative(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """SE(2) a⁻¹ ∘ b: b seen from a."""
+    return compose(inverse(a), b)
+
+
+@dataclass
+class MapConfig:
+    """How :func:`build_map` builds the map; bench/mapping.py measured the defaults (its docstring)."""
+
+    frame: Literal["auto", "run", "session"] = "auto"
+    """run: each run's odometry has its own origin; session: one frame for all runs (consecutive runs
+    linked by a loose factor); auto: run when every run starts within 1 cm / 1° of (0, 0, 0)."""
+    odometry: Literal["drifting", "exact"] = "drifting"
+    """drifting: the noise model below (a Go2's); exact: the odometry is the truth (the simulator's
+    default), so the chains are held rigid (:data:`EXACT_ODOMETRY`) and closures only place runs."""
+    stride: int = 5
+    """Frames between the graph's nodes and the places recognised (0.5 s at 10 Hz)."""
+    window: int = 1
+    """Places on either side averaged into a sequence similarity (±0.5 s at stride 5, 10 Hz)."""
+    min_similarity: float = 0.45
+    """Least sequence-averaged cosine similarity of a closure candidate."""
+    min_gap: int = 150
+    """Least frames between the two ends of a closure within one run (15 s at 10 Hz)."""
+    closures_per_place: int = 3
+    """Candidates each place keeps, most similar first (one per other run at most)."""
+    closure_sigma: tuple[float, float, float] = (0.3, 0.3, 0.15)
+    """(m, m, rad) of a closure's identity pose: a best match localises to 0.14 m median (README)."""
+    robust: Literal["cauchy", "huber", "none"] = "cauchy"
+    """The closures' robust kernel; none: plain least squares (only to show what the kernel does)."""
+    robust_constant: float = 1.0
+    """The kernel's constant, in whitened units (sigmas)."""
+    reject: bool = True
+    """Reject closures that disagree with their runs' consensus (or the initial guess) before solving."""
+    min_inliers: int = 3
+    """Agreeing closures that join two runs."""
+    consensus_xy: float = 1.0
+    """(m) a closure agrees with an alignment when its two ends land this close..."""
+    consensus_yaw: float = 0.35
+    """(rad) ...and this close in heading."""
+    drift_per_metre: float = 0.05
+    """Within a run, the agreement tolerance grows by this share of the path between the two ends."""
+    kept_residual: float = 3.0
+    """A closure is kept when its whitened residual (in sigmas, 3 dof) is under this after solving."""
+    odom_step: tuple[float, float] = (0.002, 0.002)
+    """(m, rad) odometry noise per step."""
+    odom_per_metre: float = 0.03
+    """Odometry translation error per metre driven (a Go2's few % of scale error)."""
+    odom_per_radian: float = 0.03
+    """Odometry heading error per radian turned."""
+    gyro_bias: float = math.radians(2.0) / 60.0
+    """(rad/s) heading creep allowed for: the issue's Go2, 2° a minute."""
+    fps: float = 10.0
+    """Frames per second of the input (the dataset's 10 Hz)."""
+    session_link: tuple[float, float, float] = (0.5, 0.5, 0.1)
+    """(m, m, rad) sigma of the factor across the gap between consecutive runs (session frame)."""
+    max_iterations: int = 100
+    seed: int = 0
+    """RANSAC's sampling of hypotheses (pairs with more than 64 closures)."""
+
+
+EXACT_ODOMETRY = dict(odom_step=(1e-4, 1e-4), odom_per_metre=0.0, odom_per_radian=0.0, gyro_bias=0.0,
+                      session_link=(1e-3, 1e-3, 1e-4))
+"""The noise model of ``odometry="exact"``: with the drifting one, closures (identity poses between
+frames 0.1–0.3 m apart) bend an exact chain by up to 0.3–0.45 m (tests/mapping)."""
+
+
+@dataclass
+class RecordingMap:
+    pose: np.ndarray
+    """[N, 3] float64 optimised (x, y, yaw) per input frame in the map frame; NaN rows for left-out runs."""
+    in_map: np.ndarray
+    """[N] bool."""
+    closures: np.ndarray
+    """[K, 2] int64 input-frame rows of the proposed closures."""
+    kept: np.ndarray
+    """[K] bool: the closure agreed with the consensus and with the solved map."""
+    report: dict = field(default_factory=dict)
+
+
+def detect_frame(odom_pose: np.ndarray, first_rows: np.ndarray) -> str:
+    """run when every run's first pose is within 1 cm and 1° of (0, 0, 0), else session."""
+    first = odom_pose[first_rows]
+    at_origin = (np.hypot(first[:, 0], first[:, 1]) <= 0.01) & (np.abs(wrap(first[:, 2])) <= math.radians(1.0))
+    return "run" if bool(at_origin.all()) else "session"
+
+
+def odometry_sigmas(pose: np.ndarray, cfg: MapConfig) -> np.ndarray:
+    """[n-1, 3] sigmas of the odometry between consecutive frames of one run: per step, per metre driven,
+    per radian turned and the gyro bias over the step."""
+    step = relative(pose[:-1], pose[1:])
+    metres = np.hypot(step[:, 0], step[:, 1])
+    xy = np.hypot(cfg.odom_step[0], cfg.odom_per_metre * metres)
+    yaw = np.sqrt(cfg.odom_step[1] ** 2 + (cfg.odom_per_radian * np.abs(step[:, 2])) ** 2
+                  + (cfg.gyro_bias / cfg.fps) ** 2)
+    return np.stack([xy, xy, yaw], 1)
+
+
+def agrees(a: np.ndarray, b: np.ndarray, xy: float | np.ndarray, yaw: float | np.ndarray) -> np.ndarray:
+    """Whether poses a and b (rows, broadcasting) lie within xy metres and yaw radians of each other."""
+    return (np.hypot(a[..., 0] - b[..., 0], a[..., 1] - b[..., 1]) < xy) & (np.abs(wrap(a[..., 2] - b[..., 2])) < yaw)
+
+
+def pair_alignment(pi: np.ndarray, pj: np.ndarray, cfg: MapConfig,
+                   rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """(A = T_a⁻¹ T_b, inlier mask [K]) from closures whose ends are pi (run a's odometry) and pj (run
+    b's): RANSAC over the alignments the closures imply, then the agreeing ones' mean alignment."""
+    implied = compose(pi, inverse(pj))  # each closure's A: T_a pi = T_b pj
+    hyp = implied if len(implied) <= 64 else implied[rng.choice(len(implied), 64, replace=False)]
+    votes = agrees(pi[None], compose(hyp[:, None], pj[None]), cfg.consensus_xy, cfg.consensus_yaw)
+    inl = votes[int(votes.sum(1).argmax())]
+    yaw = math.atan2(np.sin(implied[inl, 2]).mean(), np.cos(implied[inl, 2]).mean())
+    c, s = math.cos(yaw), math.sin(yaw)
+    moved = pj[inl, :2] @ np.array([[c, s], [-s, c]])
+    a = np.array([*(pi[inl, :2] - moved).mean(0), yaw])
+    return a, agrees(pi, compose(a, pj), cfg.consensus_xy, cfg.consensus_yaw)
+
+
+def revote_runs(pose: np.ndarray, nodes: Nodes, pairs: np.ndarray, group: np.ndarray, run_frame: np.ndarray,
+                cfg: MapConfig, rng: np.random.Generator) -> None:
+    """Each run placed again, in place, by the vote of its closures to the other runs of its group,
+    when that agrees with more of them than where it is: a run that two look-alike stretches merged
+    wrongly early on goes back where the other runs say it is."""
+    ra, rb = nodes.run[pairs[:, 0]], nodes.run[pairs[:, 1]]
+    for r in range(len(group)):
+        k = np.flatnonzero(((ra == r) ^ (rb == r)) & (group[ra] == group[rb]) & (group[ra] == group[r]))
+        if len(k) < cfg.min_inliers:
+            continue
+        mine = np.where(ra[k] == r, pairs[k, 0], pairs[k, 1])
+        other = np.where(ra[k] == r, pairs[k, 1], pairs[k, 0])
+        p_other = compose(run_frame[nodes.run[other]], pose[nodes.row[other]])
+        p_mine = pose[nodes.row[mine]]
+        now = agrees(p_other, compose(run_frame[r], p_mine), cfg.consensus_xy, cfg.consensus_yaw).sum()
+        align, inl = pair_alignment(p_other, p_mine, cfg, rng)
+        if inl.sum() > now:
+            run_frame[r] = align
+
+
+def join_runs(pose: np.ndarray, nodes: Nodes, pairs: np.ndarray, frame: str, runs: int,
+              frames_per_run: np.ndarray, cfg: MapConfig) -> tuple[np.ndarray, np.ndarray, int]:
+    """(each run's odometry frame in the map [R, 3], in-map mask [R], the origin run).
+
+    Agglomerative: every run starts as a group of its own; each round, the closures between two
+    groups vote (:func:`pair_alignment`, ends in their groups' frames) and the two groups with the
+    most agreeing closures, ``min_inliers`` at least, merge by that alignment. So the closures of
+    all runs of a group outvote a stretch of look-alike frames between two of its runs. In the
+    session frame, groups no closure can join are then joined by the shared odometry frame. The
+    group with the most frames is the map, its longest run the origin.
+    """
+    rng = np.random.default_rng(cfg.seed)
+    group, run_frame = np.arange(runs), np.zeros((runs, 3))
+    ra, rb = nodes.run[pairs[:, 0]], nodes.run[pairs[:, 1]]
+    cache: dict[tuple[int, int], tuple[int, np.ndarray]] = {}
+
+    def vote(ga: int, gb: int, k: np.ndarray) -> tuple[int, np.ndarray]:
+        if (ga, gb) not in cache:
+            flip = group[ra[k]] != ga  # orient every closure from group a to group b
+            i, j = np.where(flip, pairs[k, 1], pairs[k, 0]), np.where(flip, pairs[k, 0], pairs[k, 1])
+            pi = compose(run_frame[nodes.run[i]], pose[nodes.row[i]])
+            pj = compose(run_frame[nodes.run[j]], pose[nodes.row[j]])
+            align, inl = pair_alignment(pi, pj, cfg, rng)
+            cache[ga, gb] = (int(inl.sum()), align)
+        return cache[ga, gb]
+
+    def merge(ga: int, gb: int, align: np.ndarray) -> None:
+        moved = group == gb
+        run_frame[moved] = compose(align, run_frame[moved])
+        group[moved] = ga
+        for key in [key for key in cache if ga in key or gb in key]:
+            del cache[key]
+
+    while True:
+        ga_all, gb_all = np.minimum(group[ra], group[rb]), np.maximum(group[ra], group[rb])
+        cross = np.flatnonzero(ga_all != gb_all)
+        keys = ga_all[cross] * runs + gb_all[cross]
+        best = (cfg.min_inliers - 1, None, None, None)
+        for key in np.unique(keys):
+            k = cross[keys == key]
+            if len(k) > best[0]:
+                count, align = vote(int(key // runs), int(key % runs), k)
+                if count > best[0]:
+                    best = (count, int(key // runs), int(key % runs), align)
+        if best[1] is None:
+            break
+        merge(*best[1:])
+    if frame == "session":  # T_r⁻¹ T_r+1 = identity in the shared frame
+        for r in range(runs - 1):
+            if group[r] != group[r + 1]:
+                merge(group[r], group[r + 1], compose(run_frame[r], inverse(run_frame[r + 1])))
+    for _ in range(2):
+        revote_runs(pose, nodes, pairs, group, run_frame, cfg, rng)
+    sizes = np.bincount(group, weights=frames_per_run, minlength=runs)
+    in_map = group == int(sizes.argmax())
+    origin = int(np.flatnonzero(in_map)[frames_per_run[in_map].argmax()])
+    run_frame = compose(inverse(run_frame[origin]), run_frame)
+    run_frame[~in_map] = np.nan
+    return run_frame, in_map, origin
+
+
+def robust_noise(sigmas, cfg: MapConfig):
+    base = gtsam.noiseModel.Diagonal.Sigmas(np.asarray(sigmas, dtype=np.float64))
+    if cfg.robust == "none":
+        return base
+    kernel = {"cauchy": gtsam.noiseModel.mEstimator.Cauchy,
+              "huber": gtsam.noiseModel.mEstimator.Huber}[cfg.robust].Create(cfg.robust_constant)
+    return gtsam.noiseModel.Robust.Create(kernel, base)
+
+
+def solve(initial: np.ndarray, between: list[tuple[int, int, np.ndarray, np.ndarray]],
+          closures: np.ndarray, anchor: int, cfg: MapConfig) -> np.ndarray:
+    """[n, 3] node poses by Levenberg–Marquardt from ``initial`` (NaN rows: not in the graph):
+    Gaussian between-factors (i, j, measured, sigmas), identity closures [K, 2] with the robust kernel,
+    and a prior holding ``anchor`` where it starts (the gauge)."""
+    graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
+    for k in np.flatnonzero(~np.isnan(initial[:, 0])):
+        values.insert(int(k), gtsam.Pose2(*initial[k]))
+    graph.add(gtsam.PriorFactorPose2(anchor, gtsam.Pose2(*initial[anchor]),
+                                     gtsam.noiseModel.Diagonal.Sigmas(np.full(3, 1e-4))))
+    for i, j, measured, sigmas in between:
+        if not (values.exists(int(i)) and values.exists(int(j))):
+            continue  # a run left out of the map
+        graph.add(gtsam.BetweenFactorPose2(int(i), int(j), gtsam.Pose2(*measured),
+                                           gtsam.noiseModel.Diagonal.Sigmas(sigmas)))
+    noise, same = robust_noise(cfg.closure_sigma, cfg), gtsam.Pose2()
+    for i, j in closures:
+        graph.add(gtsam.BetweenFactorPose2(int(i), int(j), same, noise))
+    params = gtsam.LevenbergMarquardtParams()
+    params.setMaxIterations(cfg.max_iterations)
+    params.setRelativeErrorTol(1e-6)
+    result = gtsam.LevenbergMarquardtOptimizer(graph, values, params).optimize()
+    out = np.full_like(initial, np.nan)
+    out[np.array(result.keys(), dtype=np.int64)] = gtsam.utilities.extractPose2(result)
+    return out
+
+
+def closure_residuals(node_pose: np.ndarray, closures: np.ndarray, cfg: MapConfig) -> np.ndarray:
+    """[K] whitened norm of each identity closure's residual in the solved map."""
+    if not len(closures):
+        return np.zeros(0)
+    d = relative(node_pose[closures[:, 0]], node_pose[closures[:, 1]])
+    return np.linalg.norm(d / np.asarray(cfg.closure_sigma), axis=1)
+
+
+@dataclass
+class Nodes:
+    """The graph's nodes: every ``stride``-th frame of a run and its last, in (run, frame) order."""
+
+    row: np.ndarray
+    """[n] sorted-frame row of each node."""
+    run: np.ndarray
+    """[n] run (0..R-1) of each node."""
+    of_frame: np.ndarray
+    """[N] the node at or before each sorted frame in its run."""
+
+
+def pick_nodes(run_of: np.ndarray, stride: int) -> Nodes:
+    bounds = np.searchsorted(run_of, np.arange(int(run_of.max()) + 2))
+    start = bounds[run_of]
+    offset = np.arange(len(run_of)) - start
+    last = np.arange(len(run_of)) == bounds[run_of + 1] - 1
+    row = np.flatnonzero((offset % stride == 0) | last)
+    of_frame = np.searchsorted(row, np.arange(len(run_of)), side="right") - 1
+    return Nodes(row, run_of[row], of_frame)
+
+
+def odometry_factors(pose: np.ndarray, nodes: Nodes, cfg: MapConfig) -> list:
+    """(i, j, measured, sigmas) between consecutive nodes of a run: the odometry between them, with the
+    per-step sigmas of the frames between summed in variance."""
+    var = np.zeros((len(pose), 3))
+    var[1:] = odometry_sigmas(pose, cfg) ** 2
+    cum = np.cumsum(var, axis=0)
+    out = []
+    for i in np.flatnonzero(nodes.run[:-1] == nodes.run[1:]):
+        a, b = nodes.row[i], nodes.row[i + 1]
+        out.append((i, i + 1, relative(pose[a], pose[b]), np.sqrt(cum[b] - cum[a])))
+    return out
+
+
+def gate_closures(initial: np.ndarray, pose: np.ndarray, nodes: Nodes, pairs: np.ndarray,
+                  cfg: MapConfig) -> np.ndarray:
+    """[K] bool, the closures that go into the graph: those whose ends the initial guess puts within
+    the consensus tolerance of each other (within a run, growing with the path between); all the
+    placed ones when ``reject`` is off."""
+    a, b = pairs[:, 0], pairs[:, 1]
+    placed = ~np.isnan(initial[a, 0]) & ~np.isnan(initial[b, 0])
+    if not cfg.reject:
+        return placed
+    step = np.zeros(len(pose))
+    step[1:] = np.hypot(*(pose[1:, :2] - pose[:-1, :2]).T)
+    path = np.cumsum(step)
+    same = nodes.run[a] == nodes.run[b]
+    slack = np.where(same, cfg.drift_per_metre * np.abs(path[nodes.row[b]] - path[nodes.row[a]]), 0.0)
+    with np.errstate(invalid="ignore"):
+        return placed & agrees(initial[a], initial[b], cfg.consensus_xy + slack, cfg.consensus_yaw + slack / 10)
+
+
+def build_map(odom_pose: np.ndarray, episode_index: np.ndarray, frame_index: np.ndarray,
+              descriptors: np.ndarray, cfg: MapConfig = MapConfig(), truth: np.ndarray | None = None,
+              progress: bool = False) -> RecordingMap:
+    """The map of a recording (the module docstring's steps), per input frame, with its report."""
+    started = time.perf_counter()
+    if cfg.odometry == "exact":
+        cfg = dataclasses.replace(cfg, **EXACT_ODOMETRY)
+    order = np.lexsort((frame_index, episode_index))
+    pose = np.asarray(odom_pose, dtype=np.float64)[order]
+    episodes, run_of = np.unique(np.asarray(episode_index)[order], return_inverse=True)
+    run_of = run_of.reshape(-1)
+    runs = len(episodes)
+    frame_of = np.asarray(frame_index, dtype=np.int64)[order]
+    first_rows = np.searchsorted(run_of, np.arange(runs))
+    frame = detect_frame(pose, first_rows) if cfg.frame == "auto" else cfg.frame
+    nodes = pick_nodes(run_of, cfg.stride)
+    log = print if progress else (lambda *_: None)
+
+    pairs, _ = propose_closures(np.asarray(descriptors, dtype=np.float32)[order][nodes.row], nodes.run,
+                                frame_of[nodes.row], cfg.window, cfg.min_similarity, cfg.min_gap,
+                                cfg.closures_per_place)
+    log(f"map: {len(pairs)} loop closures proposed ({time.perf_counter() - started:.1f} s)")
+    run_frame, run_in_map, origin = join_runs(pose, nodes, pairs, frame, runs,
+                                              np.bincount(run_of, minlength=runs).astype(float), cfg)
+    initial = compose(run_frame[nodes.run], pose[nodes.row])
+    use = gate_closures(initial, pose, nodes, pairs, cfg)
+
+    between = odometry_factors(pose, nodes, cfg)
+    if frame == "session":  # the odometry's own difference across the gap between consecutive runs
+        last = np.searchsorted(nodes.run, np.arange(runs), side="right") - 1
+        between += [(last[r], last[r] + 1, relative(pose[nodes.row[last[r]]], pose[nodes.row[last[r] + 1]]),
+                     np.asarray(cfg.session_link)) for r in range(runs - 1)
+                    if run_in_map[r] and run_in_map[r + 1]]
+    anchor = int(np.searchsorted(nodes.run, origin))
+    node_pose = solve(initial, between, pairs[use], anchor, cfg)
+    kept = use & (closure_residuals(node_pose, pairs, cfg) < cfg.kept_residual)
+    if (kept != use).any():
+        node_pose = solve(node_pose, between, pairs[kept], anchor, cfg)
+        kept &= closure_residuals(node_pose, pairs, cfg) < cfg.kept_residual
+    log(f"map: {int(kept.sum())} of {len(pairs)} closures kept ({time.perf_counter() - started:.1f} s)")
+
+    sorted_pose = compose(node_pose[nodes.of_frame], relative(pose[nodes.row[nodes.of_frame]], pose))
+    out = np.full_like(sorted_pose, np.nan)
+    out[order] = sorted_pose
+    in_map = np.zeros(len(order), dtype=bool)
+    in_map[order] = run_in_map[run_of]
+    rows = order[nodes.row[pairs]].reshape(-1, 2)
+    report = {"frame": frame, "runs": runs, "runs_joined": int(run_in_map.sum()),
+              "runs_left_out": [int(e) for e in episodes[~run_in_map]],
+              "closures_proposed": len(pairs), "closures_kept": int(kept.sum())}
+    report["seconds"] = round(time.perf_counter() - started, 3)
+    if truth is not None:
+        from .trajectory_error import trajectory_error
+
+        report.update(trajectory_error(out, truth, episode_index, frame_index, in_map))
+        raw = trajectory_error(np.asarray(odom_pose, dtype=np.float64), truth, episode_index, frame_index,
+                               in_map)
+        report["raw_ate_rmse_m"] = raw["ate_rmse_m"]
+    return RecordingMap(out, in_map, rows.astype(np.int64), kept, report)

@@ -1,0 +1,146 @@
+"""A synthetic recording whose truth is known: for the mapping tests and ``bench/mapping.py``.
+
+Runs wander between random waypoints of a rectangular floor at Go2-like speeds
+(10 Hz). The odometry is the truth's body motion measured the way a Go2's
+drifts: a per-run distance-scale error, a gyro bias that turns the heading even
+standing still, and per-step noise; it restarts at (0, 0, 0) every run
+(``origin="run"``) or integrates on across runs from one power-up
+(``origin="session"``), or is the truth itself (``exact=True``). Descriptors
+are a noisy smooth function of the true pose (random Fourier features of
+position and heading, ``length`` m and ``heading`` rad scales), normalised as
+the planner normalises z; ``look_alike`` pairs of discs make one place's
+descriptors those of another (two rooms that look the same).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .pose_graph import compose, relative, wrap
+
+
+@dataclass
+class SyntheticRecording:
+    odom_pose: np.ndarray
+    """[N, 3] (x, y, yaw) odometry per frame."""
+    truth: np.ndarray
+    """[N, 3] the true pose per frame."""
+    episode_index: np.ndarray
+    frame_index: np.ndarray
+    descriptors: np.ndarray
+    """[N, D] unit rows (cosine similarity = dot)."""
+
+
+@dataclass
+class DriftModel:
+    """How the odometry drifts (defaults: the issue's Go2)."""
+
+    scale_sd: float = 0.03
+    """Per-run distance-scale error, standard deviation."""
+    gyro_bias_deg_per_min: float = 2.0
+    """Heading creep, the same sign for a session, standing still or not."""
+    step_xy: float = 0.003
+    """Per-step translation noise (m)."""
+    step_yaw: float = 0.002
+    """Per-step heading noise (rad)."""
+
+
+@dataclass
+class Floor:
+    width: float = 10.0
+    height: float = 8.0
+    look_alike: list[tuple[tuple[float, float], tuple[float, float], float]] = field(default_factory=list)
+    """(centre a, centre b, radius): inside the disc at b, descriptors are those of the same offset from a."""
+
+
+def unit_descriptors(z: np.ndarray) -> np.ndarray:
+    """Standardised per dimension, then unit rows: the planner's normalisation of z."""
+    z = (z - z.mean(0)) / z.std(0).clip(1e-6)
+    return z / np.linalg.norm(z, axis=1, keepdims=True).clip(1e-6)
+
+
+def wander(rng: np.random.Generator, frames: int, floor: Floor, dt: float = 0.1,
+           speed: float = 0.5, turn: float = 1.2, reach: float = 3.0) -> np.ndarray:
+    """[frames, 3] true poses of one run: set down anywhere, then driving to random waypoints."""
+    margin = 0.4
+    pose = np.array([rng.uniform(margin, floor.width - margin), rng.uniform(margin, floor.height - margin),
+                     rng.uniform(-math.pi, math.pi)])
+    goal = pose[:2].copy()
+    out = np.empty((frames, 3))
+    for t in range(frames):
+        out[t] = pose
+        if np.linalg.norm(goal - pose[:2]) < 0.3:  # the next waypoint, a few metres away
+            goal = np.clip(pose[:2] + rng.uniform(-reach, reach, 2), margin,
+                           [floor.width - margin, floor.height - margin])
+        bearing = wrap(math.atan2(goal[1] - pose[1], goal[0] - pose[0]) - pose[2])
+        wz = float(np.clip(2.0 * bearing, -turn, turn))
+        vx = speed * max(0.0, math.cos(bearing)) ** 2
+        pose = pose + np.array([vx * dt * math.cos(pose[2] + 0.5 * wz * dt),
+                                vx * dt * math.sin(pose[2] + 0.5 * wz * dt), wz * dt])
+        pose[2] = wrap(pose[2])
+    return out
+
+
+def drifted(truth: np.ndarray, start: np.ndarray, scale: float, bias: float, model: DriftModel,
+            rng: np.random.Generator) -> np.ndarray:
+    """Odometry of a true path [T, 3] that starts at the odometry pose ``start``."""
+    step = relative(truth[:-1], truth[1:])
+    step[:, :2] *= scale
+    step[:, :2] += rng.normal(0.0, model.step_xy, (len(step), 2))
+    step[:, 2] += bias + rng.normal(0.0, model.step_yaw, len(step))
+    out = np.empty_like(truth)
+    out[0] = start
+    for t in range(len(step)):
+        out[t + 1] = compose(out[t], step[t])
+    return out
+
+
+def descriptors_of(pose: np.ndarray, floor: Floor, rng: np.random.Generator, dims: int = 64,
+                   length: float = 0.3, heading: float = 0.35, noise: float = 0.3,
+                   seed: int = 12345) -> np.ndarray:
+    """[N, dims] unit descriptors: random Fourier features of (x, y, heading) plus per-frame noise."""
+    seen = pose.copy()
+    for a, b, radius in floor.look_alike:
+        inside = np.linalg.norm(pose[:, :2] - np.asarray(b), axis=1) < radius
+        seen[inside, :2] += np.asarray(a) - np.asarray(b)
+    feats = np.stack([seen[:, 0] / length, seen[:, 1] / length,
+                      np.cos(seen[:, 2]) / heading, np.sin(seen[:, 2]) / heading], 1)
+    fixed = np.random.default_rng(seed)
+    w, b = fixed.normal(size=(4, dims)), fixed.uniform(0, 2 * math.pi, dims)
+    z = np.cos(feats @ w + b) + rng.normal(0.0, noise, (len(pose), dims))
+    return unit_descriptors(z)
+
+
+def synthetic_recording(runs: int = 6, frames: int = 300, seed: int = 0, origin: str = "run",
+                        exact: bool = False, floor: Floor | None = None,
+                        drift: DriftModel | None = None, dt: float = 0.1,
+                        gap_s: float = 30.0) -> SyntheticRecording:
+    """``runs`` runs of ``frames`` frames on one floor (see the module docstring)."""
+    rng = np.random.default_rng(seed)
+    floor = floor or Floor()
+    drift = drift or DriftModel()
+    bias = math.radians(drift.gyro_bias_deg_per_min) / 60.0 * dt * rng.choice([-1.0, 1.0])
+    truth = [wander(rng, frames, floor, dt) for _ in range(runs)]
+    odom, last = [], None
+    for r, path in enumerate(truth):
+        if exact:
+            odom.append(path.copy())
+            continue
+        scale = 1.0 + rng.normal(0.0, drift.scale_sd)
+        if origin == "run" or last is None:
+            start = np.zeros(3)
+        else:  # carried over from the last run: the gap's motion, measured with its own error
+            gap = relative(truth[r - 1][-1:], path[:1])[0]
+            gap[:2] *= scale
+            gap[2] += bias * gap_s / dt + rng.normal(0.0, 0.02)
+            start = compose(last, gap)
+        odom.append(drifted(path, start, scale, bias, drift, rng))
+        last = odom[-1][-1]
+    truth_all = np.concatenate(truth)
+    return SyntheticRecording(
+        odom_pose=np.concatenate(odom), truth=truth_all,
+        episode_index=np.repeat(np.arange(runs), frames), frame_index=np.tile(np.arange(frames), runs),
+        descriptors=descriptors_of(truth_all, floor, rng).astype(np.float32))
