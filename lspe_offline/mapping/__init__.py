@@ -4,8 +4,8 @@ See :mod:`.pose_graph` for the method, :mod:`.places` for place recognition and
 :mod:`.trajectory_error` for how a map is measured against the truth.
 """
 
-from .plot import plot_map
-from .pose_graph import MapConfig, RecordingMap, build_map
-from .trajectory_error import trajectory_error
+from lspe_offline.mapping.plot import plot_map
+from lspe_offline.mapping.pose_graph import MapConfig, RecordingMap, build_map
+from lspe_offline.mapping.trajectory_error import trajectory_error
 
 __all__ = ["MapConfig", "RecordingMap", "build_map", "plot_map", "trajectory_error"]

@@ -6,8 +6,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .pose_graph import RecordingMap
-from .trajectory_error import aligned
+from lspe_offline.mapping.pose_graph import RecordingMap
+from lspe_offline.mapping.trajectory_error import aligned
 
 
 def _runs(ax, pose: np.ndarray, episode_index: np.ndarray, episodes: np.ndarray, cmap) -> None:
@@ -33,7 +33,8 @@ def plot_map(m: RecordingMap, odom_pose: np.ndarray, episode_index: np.ndarray, 
     _runs(axes[0], np.asarray(odom_pose), episode_index, episodes, cmap)
     axes[0].set_title(f"odometry ({m.report.get('frame', '?')} frame)")
     shown = np.all(m.in_map[m.closures], axis=1) if len(m.closures) else np.zeros(0, bool)
-    for ok, style in ((False, dict(color="red", alpha=0.15, lw=0.4)), (True, dict(color="0.3", alpha=0.5, lw=0.4))):
+    rejected, kept = {"color": "red", "alpha": 0.15, "lw": 0.4}, {"color": "0.3", "alpha": 0.5, "lw": 0.4}
+    for ok, style in ((False, rejected), (True, kept)):
         ends = m.closures[shown & (m.kept == ok)]
         if len(ends):
             xy = m.pose[ends][:, :, :2]  # [K, 2 ends, 2]

@@ -37,7 +37,8 @@ from typing import Literal
 import gtsam
 import numpy as np
 
-from .places import propose_closures
+from lspe_offline.mapping.places import propose_closures
+from lspe_offline.mapping.trajectory_error import trajectory_error
 
 
 def wrap(a):
@@ -120,8 +121,8 @@ class MapConfig:
     """RANSAC's sampling of hypotheses (pairs with more than 64 closures)."""
 
 
-EXACT_ODOMETRY = dict(odom_step=(1e-4, 1e-4), odom_per_metre=0.0, odom_per_radian=0.0, gyro_bias=0.0,
-                      session_link=(1e-3, 1e-3, 1e-4))
+EXACT_ODOMETRY = {"odom_step": (1e-4, 1e-4), "odom_per_metre": 0.0, "odom_per_radian": 0.0, "gyro_bias": 0.0,
+                  "session_link": (1e-3, 1e-3, 1e-4)}
 """The noise model of ``odometry="exact"``: with the drifting one, closures (identity poses between
 frames 0.1–0.3 m apart) bend an exact chain by up to 0.3–0.45 m (tests/mapping)."""
 
@@ -356,10 +357,11 @@ def gate_closures(initial: np.ndarray, pose: np.ndarray, nodes: Nodes, pairs: np
 
 
 def build_map(odom_pose: np.ndarray, episode_index: np.ndarray, frame_index: np.ndarray,
-              descriptors: np.ndarray, cfg: MapConfig = MapConfig(), truth: np.ndarray | None = None,
+              descriptors: np.ndarray, cfg: MapConfig | None = None, truth: np.ndarray | None = None,
               progress: bool = False) -> RecordingMap:
     """The map of a recording (the module docstring's steps), per input frame, with its report."""
     started = time.perf_counter()
+    cfg = cfg or MapConfig()
     if cfg.odometry == "exact":
         cfg = dataclasses.replace(cfg, **EXACT_ODOMETRY)
     order = np.lexsort((frame_index, episode_index))
@@ -407,8 +409,6 @@ def build_map(odom_pose: np.ndarray, episode_index: np.ndarray, frame_index: np.
               "closures_proposed": len(pairs), "closures_kept": int(kept.sum())}
     report["seconds"] = round(time.perf_counter() - started, 3)
     if truth is not None:
-        from .trajectory_error import trajectory_error
-
         report.update(trajectory_error(out, truth, episode_index, frame_index, in_map))
         raw = trajectory_error(np.asarray(odom_pose, dtype=np.float64), truth, episode_index, frame_index,
                                in_map)

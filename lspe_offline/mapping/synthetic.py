@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .pose_graph import compose, relative, wrap
+from lspe_offline.mapping.pose_graph import compose, relative, wrap
 
 
 @dataclass

@@ -1,0 +1,128 @@
+"""The map from drifting odometry and place recognition (lspe_offline/mapping/pose_graph.py), on small
+synthetic recordings (a 6 x 5 m floor, 10 runs of 300 frames: 0.2 s to make, < 1 s to map)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from lspe_offline.mapping import MapConfig, build_map
+from lspe_offline.mapping.pose_graph import compose, detect_frame, inverse, relative, wrap
+from lspe_offline.mapping.synthetic import Floor, SyntheticRecording, synthetic_recording
+
+FLOOR = Floor(6.0, 5.0)
+
+
+def recording(seed: int = 1, origin: str = "run", exact: bool = False, runs: int = 10) -> SyntheticRecording:
+    return synthetic_recording(runs=runs, frames=300, seed=seed, origin=origin, exact=exact, floor=FLOOR)
+
+
+def look_alike_stretch(rec: SyntheticRecording, a: int = 0, b: int = 1, length: int = 40) -> tuple[int, int]:
+    """Make 40 frames of run b see exactly what 40 frames of run a saw, where the two runs are farthest
+    apart (two look-alike rooms); returns (row in a, row in b) of the stretches' middles."""
+    pa, pb = np.flatnonzero(rec.episode_index == a), np.flatnonzero(rec.episode_index == b)
+    starts = range(0, len(pa) - length, 10)
+    _, s, t = max((np.linalg.norm(rec.truth[pa[s:s + length], :2] - rec.truth[pb[t:t + length], :2],
+                                    axis=1).min(), s, t) for s in starts for t in starts)
+    rec.descriptors[pb[t:t + length]] = rec.descriptors[pa[s:s + length]]
+    return int(pa[s + length // 2]), int(pb[t + length // 2])
+
+
+def build(rec, cfg=None, truth=True):
+    return build_map(rec.odom_pose, rec.episode_index, rec.frame_index, rec.descriptors, cfg,
+                     truth=rec.truth if truth else None)
+
+
+def test_se2_helpers_invert_and_compose():
+    rng = np.random.default_rng(0)
+    a, b = rng.normal(size=(5, 3)), rng.normal(size=(5, 3))
+    assert np.allclose(compose(a, inverse(a)), 0.0, atol=1e-12)
+    assert np.allclose(compose(a, relative(a, b)), np.concatenate([b[:, :2], wrap(b[:, 2:])], 1))
+    assert np.allclose(compose([1.0, 0.0, math.pi / 2], [1.0, 0.0, 0.0]), [1.0, 1.0, math.pi / 2])
+
+
+def test_drifted_runs_that_restart_come_back():
+    """Ten runs restarting at (0, 0, 0), 3 % scale error, 2°/min gyro bias, per-step noise; closures
+    from descriptors of the true pose: every run joined, ATE far under the raw odometry's."""
+    rec = recording(seed=1, origin="run")
+    m = build(rec)
+    r = m.report
+    assert r["frame"] == "run" and r["runs_joined"] == 10 and r["runs_left_out"] == []
+    assert r["closures_kept"] >= 50
+    assert r["ate_rmse_m"] < 0.25, r
+    assert r["raw_ate_rmse_m"] > 2.0 and r["ate_rmse_m"] < r["raw_ate_rmse_m"] / 10
+    assert r["rpe_rmse_m"] < 0.05
+    assert m.in_map.all() and np.isfinite(m.pose).all()
+
+
+def test_a_drifting_session_comes_back():
+    rec = recording(seed=1, origin="session")
+    r = build(rec).report
+    assert r["frame"] == "session" and r["runs_joined"] == 10
+    assert r["ate_rmse_m"] < 0.2 and r["ate_rmse_m"] < r["raw_ate_rmse_m"] / 2, r
+
+
+@pytest.mark.parametrize("reject", [True, False])
+def test_look_alike_rooms_do_not_fold_the_map(reject):
+    """Forty frames of run 1 see exactly what run 0 saw 5 m away. With the Cauchy kernel the map keeps
+    the two rooms apart (with the consensus rejection on or off); plain least squares folds them
+    together: the test depends on the kernel."""
+    rec = recording(seed=2, origin="session")
+    a, b = look_alike_stretch(rec)
+    true_gap = np.linalg.norm(rec.truth[a, :2] - rec.truth[b, :2])
+    assert true_gap > 4.0
+    robust = build(rec, MapConfig(reject=reject))
+    folded = build(rec, MapConfig(reject=reject, robust="none"))
+
+    def gap(m):
+        return np.linalg.norm(m.pose[a, :2] - m.pose[b, :2])
+
+    assert abs(gap(robust) - true_gap) < 0.5 and robust.report["ate_rmse_m"] < 0.25
+    assert gap(folded) < true_gap - 3.0 and folded.report["ate_rmse_m"] > 0.5
+    fake = (rec.episode_index[robust.closures] == [0, 1]).all(1) & (
+        np.linalg.norm(rec.truth[robust.closures[:, 0], :2] - rec.truth[robust.closures[:, 1], :2], axis=1) > 2)
+    assert fake.sum() >= 3 and not robust.kept[fake].any()
+
+
+def test_exact_odometry_gives_the_input_back():
+    """The simulator's exact /odom (one frame for every run): the map is the input within 5 cm."""
+    rec = recording(seed=0, exact=True)
+    m = build(rec, MapConfig(odometry="exact"), truth=False)
+    assert m.report["frame"] == "session" and m.report["closures_kept"] > 50
+    assert np.linalg.norm(m.pose[:, :2] - rec.odom_pose[:, :2], axis=1).max() < 0.05
+    assert np.abs(wrap(m.pose[:, 2] - rec.odom_pose[:, 2])).max() < math.radians(1.0)
+
+
+def test_a_run_no_closure_reaches_is_left_out_and_reported():
+    rec = recording(seed=1, origin="run")
+    lonely = rec.episode_index == 4
+    rng = np.random.default_rng(0)
+    noise = rng.normal(size=(int(lonely.sum()), rec.descriptors.shape[1]))
+    rec.descriptors[lonely] = noise / np.linalg.norm(noise, axis=1, keepdims=True)
+    m = build(rec)
+    assert m.report["runs_left_out"] == [4] and m.report["runs_joined"] == 9
+    assert not m.in_map[lonely].any() and m.in_map[~lonely].all()
+    assert np.isnan(m.pose[lonely]).all() and np.isfinite(m.pose[~lonely]).all()
+    assert not m.kept[lonely[m.closures].any(1)].any()
+
+
+def test_the_input_order_does_not_matter():
+    rec = recording(seed=1, origin="run", runs=6)
+    shuffle = np.random.default_rng(0).permutation(len(rec.odom_pose))
+    m = build(rec, truth=False)
+    s = build_map(rec.odom_pose[shuffle], rec.episode_index[shuffle], rec.frame_index[shuffle],
+                  rec.descriptors[shuffle], truth=None)
+    assert np.allclose(s.pose, m.pose[shuffle], atol=1e-6, equal_nan=True)
+
+
+def test_auto_frame():
+    first = np.array([[0.0, 0.0, 0.0], [0.005, -0.005, math.radians(0.5)]])
+    assert detect_frame(first, np.array([0, 1])) == "run"
+    assert detect_frame(first + [0.02, 0.0, 0.0], np.array([0, 1])) == "session"
+    assert detect_frame(first + [0.0, 0.0, math.radians(2)], np.array([0, 1])) == "session"
+    assert build(recording(seed=1, origin="run", runs=4), truth=False).report["frame"] == "run"
+    assert build(recording(seed=1, origin="session", runs=4), truth=False).report["frame"] == "session"
+    assert build(recording(seed=1, origin="run", runs=4), MapConfig(frame="session"),
+                 truth=False).report["frame"] == "session"
