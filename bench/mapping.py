@@ -41,7 +41,7 @@ def main() -> None:
     from lspe_offline.mapping.synthetic import Floor, synthetic_recording
 
     torch.set_num_threads(args.threads)
-    floor = Floor(10.0, 8.0, look_alike=[((2.0, 2.0), (8.0, 6.0), 1.0), ((8.0, 2.0), (2.0, 6.0), 1.0)])
+    floor = Floor(10.0, 8.0, look_alike=[((2.0, 2.0), (8.0, 6.0), 1.0)])
     rec = synthetic_recording(runs=args.runs, frames=args.frames, seed=args.seed, origin=args.origin,
                               floor=floor)
     t = time.perf_counter()

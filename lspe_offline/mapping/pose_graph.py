@@ -96,6 +96,12 @@ class MapConfig:
     """Reject closures that disagree with their runs' consensus (or the initial guess) before solving."""
     min_inliers: int = 3
     """Agreeing closures that join two runs."""
+    min_places: int = 2
+    """Distinct places (stretches, below) the agreeing closures of two runs must span to join them: a
+    look-alike room makes closures at one place of each run only."""
+    stretch: int = 15
+    """(frames) agreeing closures whose ends lie within one such span of a run count as one place
+    when alignments compete (1.5 s at 10 Hz: a look-alike room is one place however many closures)."""
     consensus_xy: float = 1.0
     """(m) a closure agrees with an alignment when its two ends land this close..."""
     consensus_yaw: float = 0.35
@@ -163,19 +169,52 @@ def agrees(a: np.ndarray, b: np.ndarray, xy: float | np.ndarray, yaw: float | np
     return (np.hypot(a[..., 0] - b[..., 0], a[..., 1] - b[..., 1]) < xy) & (np.abs(wrap(a[..., 2] - b[..., 2])) < yaw)
 
 
-def pair_alignment(pi: np.ndarray, pj: np.ndarray, cfg: MapConfig,
+def support(inliers: np.ndarray, ends: np.ndarray) -> np.ndarray:
+    """[H] how many distinct places agree: the fewer, over the two ends, of the distinct stretches
+    (``ends`` [K, 2] ids) the inlier closures ([H, K] or [K]) touch. A look-alike room is one
+    stretch of each run however many closures it makes; true overlaps are spread along the runs."""
+    inliers = np.atleast_2d(inliers)
+    out = np.zeros(len(inliers), dtype=np.int64)
+    for h, row in enumerate(inliers):
+        out[h] = min(len(np.unique(ends[row, 0])), len(np.unique(ends[row, 1])))
+    return out
+
+
+def fit_alignment(pi: np.ndarray, pj: np.ndarray) -> np.ndarray:
+    """A with A ∘ pj ≈ pi (least squares): the rotation from the points' layout (2-D Kabsch) when they
+    spread over a metre or more, else the mean of the closures' own heading differences."""
+    ci, cj = pi[:, :2].mean(0), pj[:, :2].mean(0)
+    qi, qj = pi[:, :2] - ci, pj[:, :2] - cj
+    if np.sqrt((qj ** 2).sum(1).mean()) >= 1.0:
+        yaw = math.atan2((qj[:, 0] * qi[:, 1] - qj[:, 1] * qi[:, 0]).sum(), (qj * qi).sum())
+    else:
+        d = wrap(pi[:, 2] - pj[:, 2])
+        yaw = math.atan2(np.sin(d).mean(), np.cos(d).mean())
+    c, s = math.cos(yaw), math.sin(yaw)
+    return np.array([*(ci - np.array([[c, -s], [s, c]]) @ cj), yaw])
+
+
+def pair_alignment(pi: np.ndarray, pj: np.ndarray, ends: np.ndarray, cfg: MapConfig,
                    rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
     """(A = T_a⁻¹ T_b, inlier mask [K]) from closures whose ends are pi (run a's odometry) and pj (run
-    b's): RANSAC over the alignments the closures imply, then the agreeing ones' mean alignment."""
+    b's), ``ends`` their stretch ids: RANSAC over the alignments the closures imply, each of the 8
+    most agreed on refitted to its agreeing closures twice (:func:`fit_alignment`), and the one
+    agreed on at the most distinct places (:func:`support`; then by closures) wins."""
     implied = compose(pi, inverse(pj))  # each closure's A: T_a pi = T_b pj
     hyp = implied if len(implied) <= 64 else implied[rng.choice(len(implied), 64, replace=False)]
     votes = agrees(pi[None], compose(hyp[:, None], pj[None]), cfg.consensus_xy, cfg.consensus_yaw)
-    inl = votes[int(votes.sum(1).argmax())]
-    yaw = math.atan2(np.sin(implied[inl, 2]).mean(), np.cos(implied[inl, 2]).mean())
-    c, s = math.cos(yaw), math.sin(yaw)
-    moved = pj[inl, :2] @ np.array([[c, s], [-s, c]])
-    a = np.array([*(pi[inl, :2] - moved).mean(0), yaw])
-    return a, agrees(pi, compose(a, pj), cfg.consensus_xy, cfg.consensus_yaw)
+    best = (-1, -1, None, None)
+    for h in np.argsort(-votes.sum(1))[:8]:
+        align, inl = hyp[h], votes[h]
+        for _ in range(2):
+            align = fit_alignment(pi[inl], pj[inl])
+            inl = agrees(pi, compose(align, pj), cfg.consensus_xy, cfg.consensus_yaw)
+            if not inl.any():
+                break
+        score = (int(support(inl, ends)[0]), int(inl.sum()))
+        if score > best[:2]:
+            best = (*score, align, inl)
+    return best[2], best[3]
 
 
 def revote_runs(pose: np.ndarray, nodes: Nodes, pairs: np.ndarray, group: np.ndarray, run_frame: np.ndarray,
@@ -192,65 +231,71 @@ def revote_runs(pose: np.ndarray, nodes: Nodes, pairs: np.ndarray, group: np.nda
         other = np.where(ra[k] == r, pairs[k, 1], pairs[k, 0])
         p_other = compose(run_frame[nodes.run[other]], pose[nodes.row[other]])
         p_mine = pose[nodes.row[mine]]
-        now = agrees(p_other, compose(run_frame[r], p_mine), cfg.consensus_xy, cfg.consensus_yaw).sum()
-        align, inl = pair_alignment(p_other, p_mine, cfg, rng)
-        if inl.sum() > now:
+        ends = np.stack([nodes.stretch[other], nodes.stretch[mine]], 1)
+        now = agrees(p_other, compose(run_frame[r], p_mine), cfg.consensus_xy, cfg.consensus_yaw)
+        align, inl = pair_alignment(p_other, p_mine, ends, cfg, rng)
+        if (support(inl, ends)[0], inl.sum()) > (support(now, ends)[0], now.sum()):
             run_frame[r] = align
+
+
+def run_edges(pose: np.ndarray, nodes: Nodes, pairs: np.ndarray, frame: str, runs: int, cfg: MapConfig,
+              rng: np.random.Generator) -> list[tuple[float, int, int, np.ndarray]]:
+    """(weight, a, b, A = T_a⁻¹ T_b) for each pair of runs whose closures agree (:func:`pair_alignment`
+    on the two runs' own odometry) at ``min_places`` places with ``min_inliers`` closures, weighed
+    by places, then closures; in the session frame consecutive runs too, lighter than any."""
+    ra, rb = nodes.run[pairs[:, 0]], nodes.run[pairs[:, 1]]
+    edges = [(0.5, r, r + 1, np.zeros(3)) for r in range(runs - 1)] if frame == "session" else []
+    keys = ra * runs + rb
+    for key in np.unique(keys[ra != rb]):
+        k = np.flatnonzero(keys == key)
+        if len(k) >= cfg.min_inliers:
+            ends = np.stack([nodes.stretch[pairs[k, 0]], nodes.stretch[pairs[k, 1]]], 1)
+            align, inl = pair_alignment(pose[nodes.row[pairs[k, 0]]], pose[nodes.row[pairs[k, 1]]], ends,
+                                        cfg, rng)
+            places = support(inl, ends)[0]
+            if inl.sum() >= cfg.min_inliers and places >= cfg.min_places:
+                edges.append((float(places + inl.sum() / (len(k) + 1)), int(key // runs), int(key % runs), align))
+    return edges
+
+
+def kruskal_placement(pose: np.ndarray, nodes: Nodes, pairs: np.ndarray, edges: list, runs: int,
+                      cfg: MapConfig, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """(each run's frame in its group's [R, 3], group of each run [R]): Kruskal's maximum spanning
+    tree, heaviest edge first, each join by the vote of all the closures between the two groups when
+    they agree at ``min_places`` places (the edge's own alignment otherwise); then every run placed
+    again by all its closures (:func:`revote_runs`)."""
+    ra, rb = nodes.run[pairs[:, 0]], nodes.run[pairs[:, 1]]
+    group, run_frame = np.arange(runs), np.zeros((runs, 3))
+    for _, a, b, align in edges:
+        if group[a] == group[b]:
+            continue
+        ga, gb = group[a], group[b]
+        k = np.flatnonzero(((group[ra] == ga) & (group[rb] == gb)) | ((group[ra] == gb) & (group[rb] == ga)))
+        joined = compose(compose(run_frame[a], align), inverse(run_frame[b]))  # G_a⁻¹ G_b by this edge
+        if len(k) >= cfg.min_inliers:
+            flip = group[ra[k]] != ga  # every closure from group a to group b
+            i, j = np.where(flip, pairs[k, 1], pairs[k, 0]), np.where(flip, pairs[k, 0], pairs[k, 1])
+            ends = np.stack([nodes.stretch[i], nodes.stretch[j]], 1)
+            vote, inl = pair_alignment(compose(run_frame[nodes.run[i]], pose[nodes.row[i]]),
+                                       compose(run_frame[nodes.run[j]], pose[nodes.row[j]]), ends, cfg, rng)
+            if inl.sum() >= cfg.min_inliers and support(inl, ends)[0] >= cfg.min_places:
+                joined = vote
+        moved = group == gb
+        run_frame[moved] = compose(joined, run_frame[moved])
+        group[moved] = ga
+    for _ in range(2):
+        revote_runs(pose, nodes, pairs, group, run_frame, cfg, rng)
+    return run_frame, group
 
 
 def join_runs(pose: np.ndarray, nodes: Nodes, pairs: np.ndarray, frame: str, runs: int,
               frames_per_run: np.ndarray, cfg: MapConfig) -> tuple[np.ndarray, np.ndarray, int]:
-    """(each run's odometry frame in the map [R, 3], in-map mask [R], the origin run).
-
-    Agglomerative: every run starts as a group of its own; each round, the closures between two
-    groups vote (:func:`pair_alignment`, ends in their groups' frames) and the two groups with the
-    most agreeing closures, ``min_inliers`` at least, merge by that alignment. So the closures of
-    all runs of a group outvote a stretch of look-alike frames between two of its runs. In the
-    session frame, groups no closure can join are then joined by the shared odometry frame. The
-    group with the most frames is the map, its longest run the origin.
-    """
+    """(each run's odometry frame in the map [R, 3], in-map mask [R], the origin run):
+    :func:`kruskal_placement` over :func:`run_edges`, heaviest first. The group with the most frames
+    is the map, its longest run the origin (the map's frame is that run's odometry frame)."""
     rng = np.random.default_rng(cfg.seed)
-    group, run_frame = np.arange(runs), np.zeros((runs, 3))
-    ra, rb = nodes.run[pairs[:, 0]], nodes.run[pairs[:, 1]]
-    cache: dict[tuple[int, int], tuple[int, np.ndarray]] = {}
-
-    def vote(ga: int, gb: int, k: np.ndarray) -> tuple[int, np.ndarray]:
-        if (ga, gb) not in cache:
-            flip = group[ra[k]] != ga  # orient every closure from group a to group b
-            i, j = np.where(flip, pairs[k, 1], pairs[k, 0]), np.where(flip, pairs[k, 0], pairs[k, 1])
-            pi = compose(run_frame[nodes.run[i]], pose[nodes.row[i]])
-            pj = compose(run_frame[nodes.run[j]], pose[nodes.row[j]])
-            align, inl = pair_alignment(pi, pj, cfg, rng)
-            cache[ga, gb] = (int(inl.sum()), align)
-        return cache[ga, gb]
-
-    def merge(ga: int, gb: int, align: np.ndarray) -> None:
-        moved = group == gb
-        run_frame[moved] = compose(align, run_frame[moved])
-        group[moved] = ga
-        for key in [key for key in cache if ga in key or gb in key]:
-            del cache[key]
-
-    while True:
-        ga_all, gb_all = np.minimum(group[ra], group[rb]), np.maximum(group[ra], group[rb])
-        cross = np.flatnonzero(ga_all != gb_all)
-        keys = ga_all[cross] * runs + gb_all[cross]
-        best = (cfg.min_inliers - 1, None, None, None)
-        for key in np.unique(keys):
-            k = cross[keys == key]
-            if len(k) > best[0]:
-                count, align = vote(int(key // runs), int(key % runs), k)
-                if count > best[0]:
-                    best = (count, int(key // runs), int(key % runs), align)
-        if best[1] is None:
-            break
-        merge(*best[1:])
-    if frame == "session":  # T_r⁻¹ T_r+1 = identity in the shared frame
-        for r in range(runs - 1):
-            if group[r] != group[r + 1]:
-                merge(group[r], group[r + 1], compose(run_frame[r], inverse(run_frame[r + 1])))
-    for _ in range(2):
-        revote_runs(pose, nodes, pairs, group, run_frame, cfg, rng)
+    edges = sorted(run_edges(pose, nodes, pairs, frame, runs, cfg, rng), key=lambda e: -e[0])
+    run_frame, group = kruskal_placement(pose, nodes, pairs, edges, runs, cfg, rng)
     sizes = np.bincount(group, weights=frames_per_run, minlength=runs)
     in_map = group == int(sizes.argmax())
     origin = int(np.flatnonzero(in_map)[frames_per_run[in_map].argmax()])
@@ -313,16 +358,19 @@ class Nodes:
     """[n] run (0..R-1) of each node."""
     of_frame: np.ndarray
     """[N] the node at or before each sorted frame in its run."""
+    stretch: np.ndarray
+    """[n] id of each node's stretch: its run and ``cfg.stretch``-frame span (closures in one count
+    as one place)."""
 
 
-def pick_nodes(run_of: np.ndarray, stride: int) -> Nodes:
+def pick_nodes(run_of: np.ndarray, frame_of: np.ndarray, stride: int, stretch: int) -> Nodes:
     bounds = np.searchsorted(run_of, np.arange(int(run_of.max()) + 2))
     start = bounds[run_of]
     offset = np.arange(len(run_of)) - start
     last = np.arange(len(run_of)) == bounds[run_of + 1] - 1
     row = np.flatnonzero((offset % stride == 0) | last)
     of_frame = np.searchsorted(row, np.arange(len(run_of)), side="right") - 1
-    return Nodes(row, run_of[row], of_frame)
+    return Nodes(row, run_of[row], of_frame, run_of[row] * (int(frame_of.max()) + 1) + frame_of[row] // stretch)
 
 
 def odometry_factors(pose: np.ndarray, nodes: Nodes, cfg: MapConfig) -> list:
@@ -372,7 +420,7 @@ def build_map(odom_pose: np.ndarray, episode_index: np.ndarray, frame_index: np.
     frame_of = np.asarray(frame_index, dtype=np.int64)[order]
     first_rows = np.searchsorted(run_of, np.arange(runs))
     frame = detect_frame(pose, first_rows) if cfg.frame == "auto" else cfg.frame
-    nodes = pick_nodes(run_of, cfg.stride)
+    nodes = pick_nodes(run_of, frame_of, cfg.stride, cfg.stretch)
     log = print if progress else (lambda *_: None)
 
     pairs, _ = propose_closures(np.asarray(descriptors, dtype=np.float32)[order][nodes.row], nodes.run,
