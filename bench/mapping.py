@@ -5,7 +5,9 @@ frames (10 Hz) wandering a 10 x 8 m floor, a Go2's drifting odometry (3 %
 distance-scale error per run, 2°/min gyro bias, per-step noise), restarting at
 (0, 0, 0) every run (``--origin run``) or one frame for the session, and
 descriptors that are a noisy function of the true pose, with two look-alike
-places (each pair of discs shows the same). What is timed is
+places (a disc of 1 m radius shows exactly what another 7 m away shows: 6-12 %
+of the proposed closures are false, about the README's 16 % of frames a best
+match puts more than 1 m off). What is timed is
 :func:`lspe_offline.mapping.build_map`, place recognition included, evo's error
 against the truth not.
 

@@ -11,15 +11,16 @@ Steps of :func:`build_map` (``MapConfig`` names the knobs):
    by a looser factor: the odometry's own difference across the gap.
 3. *Loop closures* from place recognition (:mod:`.places`): the relative pose
    is the identity (same place, same view), with ``closure_sigma``.
-4. *Consensus* (:func:`pair_alignment`). Each closure between runs a and b
-   implies where b's odometry frame lies in a's; the alignment most closures
-   agree on (RANSAC over the closures' own) joins the pair when at least
-   ``min_inliers`` agree, and the closures that disagree are rejected before
-   optimisation. A maximum spanning tree over the runs (by agreeing closures;
-   session links count less than any) places every run's frame for the
-   initial guess. Runs outside the largest tree are left out of the map,
-   never merged blindly. Other closures (within a run, or between runs
-   without a consensus of their own) are kept when the initial guess agrees.
+4. *Consensus* (:func:`join_runs`). Each closure between runs a and b implies
+   where b's odometry frame lies in a's; the alignment most distinct places
+   agree on (:func:`pair_alignment`: RANSAC, refitted) makes the pair an edge
+   when ``min_inliers`` closures at ``min_places`` places agree. Kruskal's
+   maximum spanning tree joins groups of runs, each join re-voted by all the
+   closures between the two groups, then every run is re-voted by all its
+   closures (a look-alike room is one place, outvoted by the rest); session
+   links join what closures cannot. Runs outside the largest group are left
+   out of the map, never merged blindly. A closure goes into the graph when
+   the initial guess puts its two ends within the consensus tolerance.
 5. *Optimisation.* Levenberg–Marquardt with a robust kernel (Cauchy by
    default) on the closures; a closure is *kept* when its whitened residual
    is under ``kept_residual``, and the graph is solved again with the kept
@@ -130,7 +131,7 @@ class MapConfig:
 EXACT_ODOMETRY = {"odom_step": (1e-4, 1e-4), "odom_per_metre": 0.0, "odom_per_radian": 0.0, "gyro_bias": 0.0,
                   "session_link": (1e-3, 1e-3, 1e-4)}
 """The noise model of ``odometry="exact"``: with the drifting one, closures (identity poses between
-frames 0.1–0.3 m apart) bend an exact chain by up to 0.3–0.45 m (tests/mapping)."""
+frames 0.1–0.3 m apart) bend an exact chain by 0.26–0.46 m at most (three synthetic 10-run sessions)."""
 
 
 @dataclass
