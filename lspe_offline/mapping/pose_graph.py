@@ -402,6 +402,7 @@ def gate_closures(initial: np.ndarray, pose: np.ndarray, nodes: Nodes, pairs: np
     same = nodes.run[a] == nodes.run[b]
     slack = np.where(same, cfg.drift_per_metre * np.abs(path[nodes.row[b]] - path[nodes.row[a]]), 0.0)
     with np.errstate(invalid="ignore"):
+        # heading: a tenth of the metres in radians (0.3° a metre driven at the 5 % default)
         return placed & agrees(initial[a], initial[b], cfg.consensus_xy + slack, cfg.consensus_yaw + slack / 10)
 
 
