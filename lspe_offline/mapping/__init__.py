@@ -27,7 +27,12 @@ places): 2.2–2.8 s to build, ATE RMSE 0.17–0.23 m with restarting odometry
 (seeds 0–2; raw odometry 4.2 m, one alignment; 29–30 of 30 runs joined) and
 0.16 m with one session frame (raw 1.26 m). tests/mapping: exact odometry
 comes back within 5 mm with ``odometry="exact"``; with the drifting noise model
-closures would bend it by up to 0.45 m. Not yet measured on the simulator's z.
+closures would bend it by up to 0.45 m. On a converted simulator bag (easy,
+one building, 30 runs, 9,550 frames, odometry restarting every run), with 16x16
+pixel thumbnails standing in for z (the README: they localise about as well):
+auto picked the run frame, 30 of 30 runs joined, 1,706 of 3,003 closures kept,
+ATE RMSE 0.21 m (median 0.15 m) against each run's true start composed with its
+odometry, in 3.3–4.1 s. Not yet measured with the encoder's z.
 """
 
 from lspe_offline.mapping.plot import plot_map

@@ -4,7 +4,7 @@ Steps of :func:`build_map` (``MapConfig`` names the knobs):
 
 1. *Frame.* ``run``: every run's odometry has its own origin (a Go2 restarts at
    (0, 0, 0) at power-up); ``session``: all runs share one odometry frame.
-   ``auto`` picks ``run`` when every run starts within 1 cm / 1° of the origin.
+   ``auto`` picks ``run`` when every run starts at the origin (within a step's motion).
 2. *Places.* Every ``stride``-th frame of a run (and its last) is a node of the
    graph; consecutive nodes of a run are joined by the odometry between them
    (:func:`odometry_sigmas`). In the session frame, consecutive runs are joined
@@ -73,7 +73,7 @@ class MapConfig:
 
     frame: Literal["auto", "run", "session"] = "auto"
     """run: each run's odometry has its own origin; session: one frame for all runs (consecutive runs
-    linked by a loose factor); auto: run when every run starts within 1 cm / 1° of (0, 0, 0)."""
+    linked by a loose factor); auto: run when every run starts at (0, 0, 0) (:data:`ORIGIN_TOLERANCE`)."""
     odometry: Literal["drifting", "exact"] = "drifting"
     """drifting: the noise model below (a Go2's); exact: the odometry is the truth (the simulator's
     default), so the chains are held rigid (:data:`EXACT_ODOMETRY`) and closures only place runs."""
@@ -147,10 +147,17 @@ class RecordingMap:
     report: dict = field(default_factory=dict)
 
 
+ORIGIN_TOLERANCE = (0.15, math.radians(15.0))
+"""(m, rad) a run whose first frame is this close to (0, 0, 0) started at the origin: the first
+camera frame comes up to a control step after the odometry's restart, and a Go2 covers up to 0.1 m
+and 8.6° in one (a converted 30-run bag: 3.4 cm and 8.4° at most)."""
+
+
 def detect_frame(odom_pose: np.ndarray, first_rows: np.ndarray) -> str:
-    """run when every run's first pose is within 1 cm and 1° of (0, 0, 0), else session."""
+    """run when every run's first pose is within :data:`ORIGIN_TOLERANCE` of (0, 0, 0), else session."""
     first = odom_pose[first_rows]
-    at_origin = (np.hypot(first[:, 0], first[:, 1]) <= 0.01) & (np.abs(wrap(first[:, 2])) <= math.radians(1.0))
+    at_origin = ((np.hypot(first[:, 0], first[:, 1]) <= ORIGIN_TOLERANCE[0])
+                 & (np.abs(wrap(first[:, 2])) <= ORIGIN_TOLERANCE[1]))
     return "run" if bool(at_origin.all()) else "session"
 
 
