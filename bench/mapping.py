@@ -12,6 +12,12 @@ match puts more than 1 m off). What is timed is
 against the truth not.
 
     python bench/mapping.py [--runs 30] [--frames 333] [--origin run|session] [--threads 2] [--plot PNG]
+    python bench/mapping.py --dataset ROOT [--origin run|session] [--plot PNG]
+
+``--dataset``: a converted simulator bag of one building instead (a LeRobot root whose
+``meta/lspe_conversion.json`` markers hold each run's true start, odometry restarting every run):
+the truth is each run's true start composed with its odometry, the Go2 drift above is applied to
+that truth, and 16 x 16 pixel thumbnails stand in for z (the README: they localise about as well).
 
 Prints ``RESULT map_build_10k_frames value=<s> target=30 ok|short``, ``RESULT map_ate_rmse
 value=<m> target=0.3 ok|short`` (the easy buildings' acceptance bound; the raw odometry's, one
@@ -27,6 +33,37 @@ TARGET_S = 30.0
 TARGET_ATE_M = 0.3
 
 
+def simulator_recording(root: str, origin: str, seed: int):
+    """The ``--dataset`` recording: real rendered frames, truth from the markers, Go2 drift applied."""
+    import json
+    from pathlib import Path
+
+    import numpy as np
+
+    from lspe_offline.data.cache import DecodedDataset
+    from lspe_offline.mapping.pose_graph import compose, relative
+    from lspe_offline.mapping.synthetic import DriftModel, SyntheticRecording, drifted, unit_descriptors
+
+    data = DecodedDataset.open(Path(root))
+    runs = json.loads((Path(root) / "meta" / "lspe_conversion.json").read_text())["episode_summaries"]
+    starts = np.array([run["marker"]["truth"]["start"] for run in runs])
+    episode = np.asarray(data.episode_index)
+    truth = compose(starts[episode], np.asarray(data.pose, dtype=np.float64))
+    rng = np.random.default_rng(seed)
+    bias = np.radians(DriftModel().gyro_bias_deg_per_min) / 60.0 / data.fps
+    odom = []
+    for e in np.unique(episode):
+        path, scale, start = truth[episode == e], 1.0 + rng.normal(0.0, DriftModel().scale_sd), np.zeros(3)
+        if origin == "session" and odom:  # carried across the gap (30 s of gyro bias)
+            gap = relative(truth[episode == e - 1][-1:], path[:1])[0]
+            start = compose(odom[-1][-1], gap * [scale, scale, 1.0] + [0.0, 0.0, bias * 300])
+        odom.append(drifted(path, start, scale, bias, DriftModel(), rng))
+    images = np.asarray(data.images, dtype=np.float32)
+    thumbs = images.reshape(len(images), 16, images.shape[1] // 16, 16, images.shape[2] // 16, 3).mean((2, 4))
+    return SyntheticRecording(np.concatenate(odom), truth, episode, np.asarray(data.frame_index),
+                              unit_descriptors(thumbs.reshape(len(images), -1)).astype(np.float32))
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--runs", type=int, default=30)
@@ -35,6 +72,7 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--threads", type=int, default=2, help="torch threads (both cores)")
     parser.add_argument("--plot", default=None, help="write the map's picture here")
+    parser.add_argument("--dataset", default=None, help="a converted simulator bag's root instead")
     args = parser.parse_args()
 
     import torch
@@ -43,9 +81,13 @@ def main() -> None:
     from lspe_offline.mapping.synthetic import Floor, synthetic_recording
 
     torch.set_num_threads(args.threads)
-    floor = Floor(10.0, 8.0, look_alike=[((2.0, 2.0), (8.0, 6.0), 1.0)])
-    rec = synthetic_recording(runs=args.runs, frames=args.frames, seed=args.seed, origin=args.origin,
-                              floor=floor)
+    if args.dataset:
+        rec = simulator_recording(args.dataset, args.origin, args.seed)
+        args.runs = int(rec.episode_index.max()) + 1
+    else:
+        floor = Floor(10.0, 8.0, look_alike=[((2.0, 2.0), (8.0, 6.0), 1.0)])
+        rec = synthetic_recording(runs=args.runs, frames=args.frames, seed=args.seed, origin=args.origin,
+                                  floor=floor)
     t = time.perf_counter()
     m = build_map(rec.odom_pose, rec.episode_index, rec.frame_index, rec.descriptors, MapConfig())
     seconds = time.perf_counter() - t
