@@ -14,4 +14,6 @@ goal:
   - /goal_pose                     # geometry_msgs/msg/PoseStamped (optional)
 episode:
   - /lspe/episode                  # std_msgs/msg/String, JSON {"event": "start"|"end", ...} (optional)
+truth:
+  - /lspe/truth/odom               # nav_msgs/msg/Odometry, ground truth for measurement only (the simulator's; optional)
 required: [camera, odometry, command]

@@ -67,6 +67,7 @@ def _tiny_dataset(episodes: int = 4, length: int = 10, hw: int = 32, seed: int =
         action=np.stack([rng.uniform(*VX_LIMITS, n), rng.uniform(*WZ_LIMITS, n)], 1).astype(np.float32),
         reward=reward, done=frame == length - 1, goal=rng.normal(size=(n, 2)).astype(np.float32),
         state=rng.normal(size=(n, 2)).astype(np.float32), pose=rng.normal(size=(n, 3)).astype(np.float32),
+        truth_pose=np.full((n, 3), np.nan, np.float32),
         episode_index=np.repeat(np.arange(episodes), length), frame_index=frame, fps=10.0, root=None)
 
 

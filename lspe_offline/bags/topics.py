@@ -1,4 +1,4 @@
-"""Topic maps: which topic of a bag plays which role (camera, odometry, command, goal, episode).
+"""Topic maps: which topic of a bag plays which role (camera, odometry, command, goal, episode, truth).
 
 A topic map is a YAML file in ``datasets/`` (default ``datasets/go2.yaml``). Each
 role lists candidate topics; the first one the bag has is taken. Roles in
@@ -14,7 +14,7 @@ import yaml
 
 from lspe_offline.errors import LspeError
 
-ROLES = ("camera", "odometry", "command", "goal", "episode")
+ROLES = ("camera", "odometry", "command", "goal", "episode", "truth")
 
 #: Topic names the simulator writes; the same ones go2_ros2_sdk publishes.
 CAMERA_COMPRESSED = "/camera/image_raw/compressed"
@@ -23,6 +23,9 @@ ODOM = "/odom"
 CMD_VEL = "/cmd_vel"
 GOAL = "/goal_pose"
 EPISODE = "/lspe/episode"
+TRUTH = "/lspe/truth/odom"
+"""The simulator's ground-truth pose (world frame), beside ``/odom`` for measurement only; a real bag
+may name a motion-capture topic in this role. Nothing reads it as odometry."""
 
 #: Message types each role accepts.
 ROLE_TYPES = {
@@ -31,6 +34,7 @@ ROLE_TYPES = {
     "command": ("geometry_msgs/msg/Twist",),
     "goal": ("geometry_msgs/msg/PoseStamped",),
     "episode": ("std_msgs/msg/String",),
+    "truth": ("nav_msgs/msg/Odometry",),
 }
 
 

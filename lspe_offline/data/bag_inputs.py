@@ -6,16 +6,20 @@ Everything here runs before anything is written, so a broken file or a missing t
 from __future__ import annotations
 
 import hashlib
+import logging
 from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, NamedTuple
 
 from lspe_offline.bags.reader import BagReader, bag_files, is_bag, read_summary
 from lspe_offline.bags.topics import TopicMap
+from lspe_offline.data import features as F
 from lspe_offline.errors import LspeError
 
 if TYPE_CHECKING:
     from lspe_offline.data.convert import ConvertConfig
+
+log = logging.getLogger(__name__)
 
 
 def expand_inputs(paths: Sequence[str | Path]) -> list[Path]:
@@ -88,6 +92,13 @@ def plan_bags(sources: Sequence[Path], topic_map: TopicMap, cfg: ConvertConfig) 
         if split == "auto":
             split = "marker" if "episode" in roles else "gap"
         plans.append(BagPlan(path, roles, split))
+    with_truth = [plan for plan in plans if "truth" in plan.roles]
+    if with_truth and len(with_truth) < len(plans):
+        # One dataset has one set of features: ground truth for every bag's frames, or for none.
+        log.warning("%d of %d bags have no ground-truth topic; the dataset is written without %s",
+                    len(plans) - len(with_truth), len(plans), F.TRUTH)
+        plans = [BagPlan(p.path, {r: t for r, t in p.roles.items() if r != "truth"}, p.split)
+                 for p in plans]
     return plans
 
 

@@ -9,7 +9,7 @@ decoded exactly once and in order), and writes:
 - ``images.npy``: uint8 (N, H, W, 3), opened memory-mapped,
 - small arrays kept in RAM: ``action`` (N, A), ``reward`` (N,), ``done`` (N,),
   ``success`` (N,), ``goal`` (N, 2), ``state`` (N, S), ``pose`` (N, 3),
-  ``episode_index``, ``frame_index``, ``episode_from`` / ``episode_to`` (E,),
+  ``truth_pose`` (N, 3) (the ground truth of a simulated dataset; NaN without one), ``episode_index``, ``frame_index``, ``episode_from`` / ``episode_to`` (E,),
 - ``meta.json``: fps, source, image key, which keys the dataset really had.
 
 Foreign datasets (any LeRobot v3 dataset with an image feature, ``action`` and
@@ -44,8 +44,9 @@ from lspe_offline.errors import LspeError
 
 log = logging.getLogger(__name__)
 
-CACHE_VERSION = 1
-ARRAYS = ("action", "reward", "done", "success", "goal", "state", "pose", "episode_index",
+CACHE_VERSION = 2
+"""2: ``truth_pose`` (the ``truth.pose`` feature) joined the arrays."""
+ARRAYS = ("action", "reward", "done", "success", "goal", "state", "pose", "truth_pose", "episode_index",
           "frame_index", "episode_from", "episode_to")
 
 
@@ -127,6 +128,8 @@ class DecodedDataset:
     goal: np.ndarray
     state: np.ndarray
     pose: np.ndarray
+    truth_pose: np.ndarray
+    """(N, 3) ground-truth pose (world frame) for measurement only; NaN rows without one."""
     episode_index: np.ndarray
     frame_index: np.ndarray
     episode_from: np.ndarray
@@ -253,7 +256,7 @@ def build_cache(root: Path, folder: Path, image_key: str | None = None,
     ep_from = np.asarray(episodes["dataset_from_index"], dtype=np.int64)
     ep_to = np.asarray(episodes["dataset_to_index"], dtype=np.int64)
 
-    present = {k: k in names for k in (F.GOAL, F.STATE, F.POSE, F.DONE, F.SUCCESS)}
+    present = {k: k in names for k in (F.GOAL, F.STATE, F.POSE, F.TRUTH, F.DONE, F.SUCCESS)}
     reward = _column(table, reward_key, 1).astype(np.float32)
     if F.DONE in names:
         done = _column(table, F.DONE, 1).astype(np.float32)
@@ -271,6 +274,8 @@ def build_cache(root: Path, folder: Path, image_key: str | None = None,
                   else np.zeros((n, 2), np.float32)),
         "pose": (_column(table, F.POSE).astype(np.float32).reshape(n, -1) if present[F.POSE]
                  else np.full((n, 3), np.nan, np.float32)),
+        "truth_pose": (_column(table, F.TRUTH).astype(np.float32).reshape(n, -1) if present[F.TRUTH]
+                       else np.full((n, 3), np.nan, np.float32)),
         "episode_index": ep_index,
         "frame_index": frame_index,
         "episode_from": ep_from,

@@ -221,7 +221,7 @@ def write_dataset(plans: Sequence[BagPlan], root: Path, cfg: ConvertConfig, robo
     pool = ThreadPoolExecutor(max_workers=max(1, min(4, os.cpu_count() or 1)),
                               thread_name_prefix="lspe-jpeg")
     with pool, writer_settings():
-        ds = create_dataset(root, cfg, robot_type)
+        ds = create_dataset(root, cfg, robot_type, truth=any("truth" in plan.roles for plan in plans))
         try:
             for path, roles, split in plans:
                 _convert_bag(ds, path, roles, split, cfg, decoder, report, errors_ms, pool)

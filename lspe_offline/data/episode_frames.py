@@ -50,6 +50,8 @@ class EpisodeFrames:
     """Odometry and command samples dropped for being NaN or infinite."""
     longest_silence_ns: int = 0
     """The longest stretch of the episode without a camera image (a clock jump shows as hours)."""
+    truth: np.ndarray | None = None
+    """(N, 3) ground-truth pose per frame from the ``truth`` topic (measurement only); None without one."""
 
     def __len__(self) -> int:
         return len(self.t_ns)
@@ -116,6 +118,10 @@ def align_episode(buf: EpisodeBuffer, cfg: ConvertConfig, decoder: ImageDecoder,
     action, _ = align.hold_last(cmd_t, cmd_v, grid, lookahead_ns=int(0.3 * period))
     goal_world, source = episode_goals(buf, cfg, grid, pose)
 
+    truth_t, truth_pose = buf.sorted_truth()
+    truth = (align.interpolate_odometry(truth_t, truth_pose, np.zeros((len(truth_t), 2)), grid)[0]
+             if len(truth_t) else None)
+
     n = len(grid)
     hit = align.first_success(pose, goal_world, cfg.success_radius)
     truncated = hit is not None and hit + 1 < n
@@ -135,6 +141,7 @@ def align_episode(buf: EpisodeBuffer, cfg: ConvertConfig, decoder: ImageDecoder,
         odom_error_ns=odom_err[:n], goal_source=source, frames_dropped=dropped,
         corrupt_images=corrupt, truncated_at_goal=truncated, nonfinite_samples=nonfinite,
         longest_silence_ns=int(np.diff(cam_t).max(initial=0)),
+        truth=truth[:n] if truth is not None else None,
     )
 
 

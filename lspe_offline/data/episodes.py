@@ -63,6 +63,8 @@ class EpisodeBuffer:
     """Odometry read lazily (stamp, undecoded message): decoded only where alignment needs it."""
     cmd: list[tuple[int, float, float]] = field(default_factory=list)
     goal: list[tuple[int, float, float]] = field(default_factory=list)
+    truth: list[tuple[int, float, float, float]] = field(default_factory=list)
+    """Ground-truth poses (stamp, x, y, yaw) from the topic map's ``truth`` role, for measurement only."""
     inherited_goal: tuple[float, float] | None = None
     marker_start: dict[str, Any] | None = None
     marker_end: dict[str, Any] | None = None
@@ -121,6 +123,15 @@ class EpisodeBuffer:
             return np.zeros(0, np.int64), np.zeros((0, 2))
         t = np.array([row[0] for row in self.goal], dtype=np.int64)
         v = np.array([row[1:] for row in self.goal], dtype=np.float64)
+        order = np.argsort(t, kind="stable")
+        return t[order], v[order]
+
+    def sorted_truth(self) -> tuple[np.ndarray, np.ndarray]:
+        """(t, true pose (x, y, yaw)) sorted by stamp; empty without a truth topic."""
+        if not self.truth:
+            return np.zeros(0, np.int64), np.zeros((0, 3))
+        t = np.array([row[0] for row in self.truth], dtype=np.int64)
+        v = np.array([row[1:] for row in self.truth], dtype=np.float64)
         order = np.argsort(t, kind="stable")
         return t[order], v[order]
 
@@ -233,7 +244,7 @@ def _file(buf: EpisodeBuffer, role: str, msg: BagMessage) -> None:
     t = message_time_ns(msg)
     buf.first_log_ns = msg.log_time_ns if buf.first_log_ns is None else min(buf.first_log_ns, msg.log_time_ns)
     buf.last_log_ns = msg.log_time_ns if buf.last_log_ns is None else max(buf.last_log_ns, msg.log_time_ns)
-    if role != "goal":  # the streams put on the frame grid
+    if role not in ("goal", "truth"):  # the streams put on the frame grid
         latest = buf._latest_stamp.get(role)
         if latest is not None and t < latest:
             buf.stamp_backstep_ns[role] = max(buf.stamp_backstep_ns.get(role, 0), latest - t)
@@ -254,6 +265,8 @@ def _file(buf: EpisodeBuffer, role: str, msg: BagMessage) -> None:
     elif role == "goal":
         x, y = _goal_xy(msg)
         buf.goal.append((t, x, y))
+    elif role == "truth":
+        buf.truth.append((t, *_odom_row(d if d is not None else msg.decode())[:3]))
 
 
 def _odom_row(d: Any) -> tuple[float, float, float, float, float]:

@@ -14,6 +14,10 @@ GOAL = "observation.goal"
 """Goal in the robot's frame, float32 (2,) = (forward m, left m)."""
 POSE = "observation.pose"
 """Odometry pose in the world/odom frame, float32 (3,) = (x m, y m, yaw rad)."""
+TRUTH = "truth.pose"
+"""Ground-truth pose in the world frame, float32 (3,) = (x m, y m, yaw rad): only in datasets of bags
+with a ``truth`` topic (the simulator's), for measurement (a map's ATE) and the privileged diagnostics;
+no policy reads it."""
 ACTION = "action"
 """Velocity command held at the frame, float32 (2,) = (vx m/s, wz rad/s)."""
 REWARD = "next.reward"

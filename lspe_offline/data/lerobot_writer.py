@@ -23,9 +23,10 @@ if TYPE_CHECKING:
 CODEC_LOGGER = "lerobot.configs.video"
 
 
-def dataset_features(image_size: int) -> dict[str, dict[str, Any]]:
-    """LeRobot feature spec of a converted dataset (names and shapes from :mod:`features`)."""
-    return {
+def dataset_features(image_size: int, truth: bool = False) -> dict[str, dict[str, Any]]:
+    """LeRobot feature spec of a converted dataset (names and shapes from :mod:`features`); ``truth``
+    adds the ground-truth pose of bags that carry one."""
+    spec = {
         F.IMAGE: {"dtype": "video", "shape": (image_size, image_size, 3),
                   "names": ["height", "width", "channel"]},
         F.STATE: {"dtype": "float32", "shape": (2,), "names": F.STATE_NAMES},
@@ -36,28 +37,38 @@ def dataset_features(image_size: int) -> dict[str, dict[str, Any]]:
         F.DONE: {"dtype": "bool", "shape": (1,), "names": None},
         F.SUCCESS: {"dtype": "bool", "shape": (1,), "names": None},
     }
+    if truth:
+        spec[F.TRUTH] = {"dtype": "float32", "shape": (3,), "names": F.POSE_NAMES}
+    return spec
 
 
 def write_episode(ds: Any, ep: EpisodeFrames, task: str) -> None:
     f32 = np.float32
     state, goal, pose, action = (ep.state.astype(f32), ep.goal_robot.astype(f32),
                                  ep.pose.astype(f32), ep.action.astype(f32))
+    truth = None
+    if F.TRUTH in ds.features:
+        truth = ep.truth.astype(f32) if ep.truth is not None else np.full((len(ep), 3), np.nan, f32)
     for i in range(len(ep)):
-        ds.add_frame({
+        frame = {
             F.IMAGE: ep.images[i],
             F.STATE: state[i], F.GOAL: goal[i], F.POSE: pose[i], F.ACTION: action[i],
             F.REWARD: ep.reward[i : i + 1], F.DONE: ep.done[i : i + 1],
             F.SUCCESS: ep.success[i : i + 1], "task": task,
-        })
+        }
+        if truth is not None:
+            frame[F.TRUTH] = truth[i]
+        ds.add_frame(frame)
     ds.save_episode()
 
 
-def create_dataset(root: Path, cfg: ConvertConfig, robot_type: str | None) -> Any:
-    """A new, empty LeRobot dataset at ``root`` (which must not exist), encoding video as frames come."""
+def create_dataset(root: Path, cfg: ConvertConfig, robot_type: str | None, truth: bool = False) -> Any:
+    """A new, empty LeRobot dataset at ``root`` (which must not exist), encoding video as frames come;
+    with ``truth``, a ground-truth pose feature too."""
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
     return LeRobotDataset.create(
-        repo_id=cfg.repo_id, fps=cfg.fps, features=dataset_features(cfg.image_size),
+        repo_id=cfg.repo_id, fps=cfg.fps, features=dataset_features(cfg.image_size, truth),
         root=root, robot_type=robot_type, use_videos=True,
         video_backend="pyav", streaming_encoding=True,
         # LeRobot drops a frame whose put waits 0.1 s on a full queue: on a busy machine

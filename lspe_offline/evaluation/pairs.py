@@ -172,7 +172,10 @@ def recorded_runs(bags: str | Path, level: str) -> list[dict[str, Any]]:
             if marker.get("level", level) != level:
                 raise LspeError(f"{bag}: its runs are {marker['level']} layouts; pass --level "
                                 f"{marker['level']} to evaluate in them")
-            start, goal = marker.get("start"), marker.get("goal")
+            # The simulator's true start and goal (world frame); bags from before it wrote them have
+            # only the odometry frame's, which was then the world frame.
+            truth = marker.get("truth") if isinstance(marker.get("truth"), dict) else marker
+            start, goal = truth.get("start"), truth.get("goal")
             runs.append({"layout_seed": int(marker["layout_seed"]),
                          "start": tuple(float(v) for v in start[:3]) if start and len(start) >= 3 else None,
                          "goal": tuple(float(v) for v in goal[:2]) if goal and len(goal) >= 2 else None})

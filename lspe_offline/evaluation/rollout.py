@@ -33,8 +33,15 @@ both protocols.
 
 **What the agent sees** is what a robot would: the camera image, the goal in
 the robot's frame (forward, left) and the body velocity (vx, wz) achieved over
-the last step, measured from the pose change as odometry would. Ground truth
-(``info``) is used for the metrics, and by scripted agents only.
+the last step, measured from the pose change as odometry would. With
+``odometry="go2"`` that odometry is the simulated robot's own
+(:class:`~lspe_offline.sim.odometry.Odometer`, drifting as the recorder's
+does, seeded per episode): the goal is given once, at the start, in the
+robot's frame, and from then on carried by the odometry, as on a real robot;
+it never comes from the true pose again, and ``goal_drift_m`` in the results
+says how far the goal the robot believed in had moved from the true one by
+each episode's end. With ``exact`` (the old protocol) odometry is the truth.
+Ground truth (``info``) is used for the metrics, and by the scripted oracle only.
 """
 
 from __future__ import annotations
@@ -66,6 +73,7 @@ from lspe_offline.evaluation.metrics import (
     summarize,
 )
 from lspe_offline.evaluation.pairs import Pair, recorded_runs, target_pairs
+from lspe_offline.sim.odometry import DriftConfig, Odometer
 
 log = logging.getLogger(__name__)
 
@@ -81,11 +89,14 @@ PATHS_PNG = "paths.png"
 FRAMES_PNG = "frames.png"
 TRAJECTORIES_NPZ = "trajectories.npz"
 IMAGE_KEYS = ("image", "rgb", "pixels", "observation.image")
+ODOMETRY_TAG = 0xE0D0
+"""SeedSequence tag of an evaluation episode's odometry drift (with the evaluation seed and episode)."""
 
 
 @dataclasses.dataclass
-class EvaluateConfig(RunConfig):
-    """What ``lspe-offline evaluate`` runs."""
+class EvaluateConfig(DriftConfig, RunConfig):
+    """What ``lspe-offline evaluate`` runs. ``odometry`` is the simulated robot's own, which carries the
+    goal from the episode's start (go2: drifting, as a Go2's does; exact: the true pose)."""
 
     policy: str = "scripted:oracle"
     """A policy folder (``<train-policy out>/policy``) or scripted:oracle|greedy|still|random."""
@@ -294,6 +305,22 @@ class Episode:
     """This episode's step limit (``cfg.max_steps``, or less for a target pair)."""
     pair: Pair | None = None
     """The target protocol's start/goal pair (None in the held-out protocol)."""
+    odometer: Odometer | None = None
+    """The robot's own odometry (``odometry="go2"``); None when it is the true pose."""
+    odom: np.ndarray | None = None
+    """The last odometry pose (x, y, yaw) in the odometry frame."""
+    odom_goal: np.ndarray | None = None
+    """The goal put into the odometry frame at the start: all the robot knows of where it is."""
+
+    def seen_goal(self) -> np.ndarray:
+        """The goal in the robot's frame as the robot has it: carried by its odometry, or the truth."""
+        if self.odometer is None:
+            return goal_in_robot_frame(self.poses[-1], self.goal)
+        return goal_in_robot_frame(self.odom, self.odom_goal)
+
+    def goal_drift(self) -> float:
+        """How far (m) the goal the robot believes in lies from the true one, in its own frame, now."""
+        return float(np.linalg.norm(self.seen_goal() - goal_in_robot_frame(self.poses[-1], self.goal)))
 
     @property
     def xy(self) -> np.ndarray:
@@ -400,10 +427,15 @@ def rollout(cfg: EvaluateConfig, agent: Agent | None = None) -> Evaluation:
             o, info = env.reset(seed=seeds[index] % 2**32)
         pose, goal = _pose_goal(info, env_name)
         layout = getattr(env.unwrapped, "layout", None) if nav else None
-        running[slot] = Episode(index, seeds[index] if nav else info.get("layout_seed"), [pose], goal,
-                                frames=[_image(o, env_name)] if index == 0 else None, layout=layout,
-                                max_steps=cfg.max_steps if pair is None else min(cfg.max_steps, pair.max_steps),
-                                pair=pair)
+        ep = running[slot] = Episode(
+            index, seeds[index] if nav else info.get("layout_seed"), [pose], goal,
+            frames=[_image(o, env_name)] if index == 0 else None, layout=layout,
+            max_steps=cfg.max_steps if pair is None else min(cfg.max_steps, pair.max_steps), pair=pair)
+        if cfg.odometry != "exact":
+            ep.odometer = Odometer(cfg, np.random.default_rng(np.random.SeedSequence(
+                [cfg.seed, index, ODOMETRY_TAG])))
+            ep.odom = ep.odometer.start_run(pose)
+            ep.odom_goal = ep.odometer.to_odom(goal)  # given once, in the robot's frame, at the start
         obs[slot], infos[slot] = _image(o, env_name), info
         states[slot] = np.zeros(2, dtype=np.float32)
         agent.begin(slot, env, info)
@@ -414,7 +446,7 @@ def rollout(cfg: EvaluateConfig, agent: Agent | None = None) -> Evaluation:
         while running:
             slots = sorted(running)
             images = np.stack([_resize(obs[s], image_size) for s in slots])
-            goals = np.stack([goal_in_robot_frame(running[s].poses[-1], running[s].goal) for s in slots])
+            goals = np.stack([running[s].seen_goal() for s in slots])
             state = np.stack([states[s] for s in slots])
             actions = np.asarray(agent.act(slots, images, goals, state, [infos[s] for s in slots]),
                                  dtype=np.float32).reshape(len(slots), 2)
@@ -423,7 +455,12 @@ def rollout(cfg: EvaluateConfig, agent: Agent | None = None) -> Evaluation:
                 o, reward, terminated, truncated, info = envs[slot].step(action)
                 total_steps += 1
                 pose, goal = _pose_goal(info, env_name)
-                states[slot] = body_velocity(ep.poses[-1], pose, dt)
+                if ep.odometer is None:
+                    states[slot] = body_velocity(ep.poses[-1], pose, dt)
+                else:
+                    odom = ep.odometer.step(pose, dt)
+                    states[slot] = body_velocity(ep.odom, odom, dt)
+                    ep.odom = odom
                 ep.poses.append(pose)
                 ep.goal = goal
                 ep.steps += 1
@@ -446,6 +483,10 @@ def rollout(cfg: EvaluateConfig, agent: Agent | None = None) -> Evaluation:
     finished.sort(key=lambda e: e.index)
     measure(finished, cfg.cell, nav)
     summary = summarize([e.result for e in finished])
+    summary["odometry"] = cfg.odometry
+    if cfg.odometry != "exact":
+        drift = [e.goal_drift() for e in finished]
+        summary["goal_drift_m"] = {"median": float(np.median(drift)), "max": float(np.max(drift))}
     seconds = time.perf_counter() - started
     summary["seconds"] = seconds
     summary["steps_per_second"] = total_steps / max(seconds, 1e-9)

@@ -6,10 +6,16 @@ silence. Topics and types are those of go2_ros2_sdk:
 
 - ``/camera/image_raw/compressed`` sensor_msgs/msg/CompressedImage (JPEG, ``camera_hz``), or
   ``/camera/image_raw`` sensor_msgs/msg/Image (bgr8) with ``raw_image``;
-- ``/odom`` nav_msgs/msg/Odometry (``odom_hz``): pose in the ``odom`` frame (which is the
-  layout's world frame) and the body twist actually achieved;
+- ``/odom`` nav_msgs/msg/Odometry (``odom_hz``): pose in the ``odom`` frame and the body twist, as
+  the robot's odometry reports them (:mod:`lspe_offline.sim.odometry`: ``odometry="exact"``, the
+  layout's world frame; ``"go2"``, integrated from the achieved motion with drift, restarting at
+  (0, 0, 0) on every run with ``odometry_origin="run"``);
+- ``/lspe/truth/odom`` nav_msgs/msg/Odometry (``cmd_hz``): the simulator's ground truth in the world
+  frame, beside ``/odom`` for measurement only (a map's ATE, the privileged diagnostics); the topic
+  map names it ``truth``, and nothing reads it as odometry;
 - ``/cmd_vel`` geometry_msgs/msg/Twist (``cmd_hz``, also the control rate);
-- ``/goal_pose`` geometry_msgs/msg/PoseStamped, once at the start of each run;
+- ``/goal_pose`` geometry_msgs/msg/PoseStamped, once at the start of each run, in the ``odom`` frame
+  (where the odometry places the goal at the run's start);
 - ``/lspe/episode`` std_msgs/msg/String, JSON ``{"event": "start", ...}`` and ``{"event": "end", ...}``.
 
 Header stamps are the true sample times (camera frames with a little timer
@@ -32,7 +38,8 @@ This is the paper's real-robot setting, where one building is recorded and
 then evaluated on new start/goal pairs
 (:func:`lspe_offline.evaluation.pairs.target_pairs`, seeded apart from the
 recorder's generators). A run's start and goal are in its episode-start
-marker and its ``/goal_pose`` in both modes.
+marker (in the odometry frame, and in the world frame under ``truth``) and its ``/goal_pose`` in
+both modes.
 
 The resolved config is written beside the bag: ``<out>.config.yaml`` next to
 a file bag, ``config.yaml`` inside a directory bag. Nothing is left behind if
@@ -64,6 +71,7 @@ from lspe_offline.config import save_config
 from lspe_offline.errors import LspeError
 from lspe_offline.patches import patch_applies, replaced
 from lspe_offline.sim.behaviour import Operator
+from lspe_offline.sim.odometry import Odometer, OdometryConfig, check_odometry
 from lspe_offline.sim.layout import Layout, check_level, generate_layout
 
 log = logging.getLogger(__name__)
@@ -76,11 +84,15 @@ LATENCY = {
     topics.CAMERA_COMPRESSED: (12.0, 1.0),
     topics.CAMERA_RAW: (15.0, 1.5),
     topics.ODOM: (1.5, 0.25),
+    topics.TRUTH: (5.0, 0.0),  # after the run's start marker, so its first pose is the run's
     topics.CMD_VEL: (0.8, 0.15),
     topics.GOAL: (0.8, 0.1),
     topics.EPISODE: (0.5, 0.1),
 }
 TASK = "navigate to the goal"
+ODOMETRY_TAG = 0x0D0
+"""SeedSequence tag of the odometry's drift draws (one stream for the whole bag: a session's frame
+carries on across runs)."""
 PLACEMENT_TAG = 0x57A27
 """SeedSequence tag of a run's start and goal draws with ``starts="anywhere"`` (the evaluation pairs
 use another, :data:`lspe_offline.evaluation.pairs.PAIRS_TAG`)."""
@@ -102,7 +114,7 @@ class RecordingConfig:
 
 
 @dataclass
-class SimConfig(RecordingConfig):
+class SimConfig(RecordingConfig, OdometryConfig):
     """What ``lspe-offline simulate`` records."""
 
     level: Literal["easy", "medium", "hard"] = "easy"
@@ -183,6 +195,7 @@ class SimResult:
 def check_config(cfg: SimConfig) -> None:
     """Raise :class:`LspeError` naming the first field that cannot work."""
     check_level(cfg.level)
+    check_odometry(cfg, "sim config")
     checks = [
         ("runs", cfg.runs >= 1, "must be at least 1"),
         ("image_width", 16 <= cfg.image_width <= 640, "must be in 16..640"),
@@ -301,10 +314,10 @@ def bulk_float64_arrays() -> Iterator[None]:
         yield
 
 
-def _odometry(t_ns: int, pose: np.ndarray, twist: tuple[float, float]) -> dict:
+def _odometry(t_ns: int, pose: np.ndarray, twist: tuple[float, float], frame: str = "odom") -> dict:
     zero36 = [0.0] * 36
     return {
-        "header": header(t_ns, "odom"),
+        "header": header(t_ns, frame),
         "child_frame_id": "base_link",
         "pose": {"pose": {"position": {"x": float(pose[0]), "y": float(pose[1]), "z": 0.0},
                           "orientation": yaw_quaternion(float(pose[2]))},
@@ -348,6 +361,7 @@ def simulate(cfg: SimConfig, progress: bool = True) -> SimResult:
     goal_runs = set(np.random.default_rng(np.random.SeedSequence([cfg.seed, 0x5C5]))
                     .permutation(cfg.runs)[: round(cfg.success_share * cfg.runs)].tolist())
     world = None
+    odometer = Odometer(cfg, np.random.default_rng(np.random.SeedSequence([cfg.seed, ODOMETRY_TAG])))
     truths: list[RunTruth] = []
     clock = BASE_TIME_NS
     log.info("recording %d %s runs to %s", cfg.runs, cfg.level, out)
@@ -365,7 +379,7 @@ def simulate(cfg: SimConfig, progress: bool = True) -> SimResult:
                 world.load(layout)
             timer.add("setup", ts)
             truth, t_end = record_run(cfg, episode, lseed, world, outbox, timer, clock,
-                                      to_goal=episode in goal_runs)
+                                      to_goal=episode in goal_runs, odometer=odometer)
             truths.append(truth)
             bar.set_postfix(steps=sum(len(r.t_ns) for r in truths), reached=sum(r.success for r in truths))
             clock = t_end + int(cfg.gap_seconds * 1e9)
@@ -398,9 +412,10 @@ def run_start(cfg: SimConfig, layout: Layout, episode: int, rng: np.random.Gener
 
 
 def record_run(cfg: SimConfig, episode: int, lseed: int, world, outbox: _Outbox, timer: _Timer, t0: int,
-               to_goal: bool) -> tuple[RunTruth, int]:
+               to_goal: bool, odometer: Odometer | None = None) -> tuple[RunTruth, int]:
     """Drive run ``episode`` in ``world`` from bag time ``t0``, posting its markers, goal, commands,
-    odometry and camera frames; (its ground truth, the bag time it ended)."""
+    odometry, ground truth and camera frames; (its ground truth, the bag time it ended). ``odometer``
+    carries a session's odometry frame from run to run (a new one per run when None)."""
     dt_ns = round(1e9 / cfg.cmd_hz)
     dt = dt_ns / 1e9
     odom_ns = round(1e9 / cfg.odom_hz)
@@ -412,16 +427,23 @@ def record_run(cfg: SimConfig, episode: int, lseed: int, world, outbox: _Outbox,
     noise_rng = np.random.default_rng(np.random.SeedSequence([cfg.seed, episode, 0x7E]))
     latency = _Latency(noise_rng, cfg.jitter_ms)
     pose, goal = run_start(cfg, layout, episode, rng)
+    if odometer is None:
+        odometer = Odometer(cfg, np.random.default_rng(np.random.SeedSequence([cfg.seed, ODOMETRY_TAG,
+                                                                               episode])))
+    odom_pose = odometer.start_run(pose)
+    odom_goal = odometer.to_odom(goal)
     operator = Operator(layout, goal, rng, to_goal=to_goal, dt=dt, avoid_goal_room=cfg.starts == "layout")
     start_msg = {"event": "start", "episode": episode, "level": cfg.level, "layout_seed": lseed,
-                 "goal": [float(goal[0]), float(goal[1])], "task": TASK,
-                 "start": [float(v) for v in pose]}
+                 "goal": [float(odom_goal[0]), float(odom_goal[1])], "task": TASK,
+                 "start": [float(v) for v in odom_pose],
+                 "truth": {"start": [float(v) for v in pose], "goal": [float(goal[0]), float(goal[1])]}}
     outbox.put(latency.log_time(topics.EPISODE, t0), topics.EPISODE, "std_msgs/msg/String",
                {"data": json.dumps(start_msg)})
     outbox.put(latency.log_time(topics.GOAL, t0), topics.GOAL, "geometry_msgs/msg/PoseStamped",
                {"header": header(t0, "odom"),
-                "pose": {"position": {"x": float(goal[0]), "y": float(goal[1]), "z": 0.0},
+                "pose": {"position": {"x": float(odom_goal[0]), "y": float(odom_goal[1]), "z": 0.0},
                          "orientation": yaw_quaternion(0.0)}})
+    odom_at = t0
     next_odom = t0
     next_cam = t0 + int(noise_rng.integers(0, cam_ns))
     t_list, pose_list, cmd_list = [], [], []
@@ -444,8 +466,15 @@ def record_run(cfg: SimConfig, episode: int, lseed: int, world, outbox: _Outbox,
                    _twist(move.cmd))
         twist = move.body_twist()
         t_next = t_k + dt_ns
+        outbox.put(latency.log_time(topics.TRUTH, t_k), topics.TRUTH, "nav_msgs/msg/Odometry",
+                   _odometry(t_k, pose, twist, frame="world"))
         while next_odom < t_next:
             p = move.pose_at((next_odom - t_k) / 1e9)
+            if odometer.drifts or odometer.origin == "run":
+                p = odometer.step(p, (next_odom - odom_at) / 1e9)
+                odom_at = next_odom
+                if odometer.drifts:
+                    twist = odometer.twist()
             outbox.put(latency.log_time(topics.ODOM, next_odom), topics.ODOM,
                        "nav_msgs/msg/Odometry", _odometry(next_odom, p, twist))
             next_odom += odom_ns

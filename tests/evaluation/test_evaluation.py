@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 
@@ -287,3 +288,64 @@ def test_layouts_of_a_simulated_bag_replays_its_training_layouts(tmp_path):
                 log_time_ns=1_000_000_000)
     with pytest.raises(LspeError, match="robot.mcap: no simulator layout seeds"):
         recorded_layout_seeds(robot, "easy", 2)
+
+
+class FarPointEnv(PointEnv):
+    """PointEnv with its goal a few metres off, so that the odometry drifts on the way."""
+
+    def reset(self, *, seed=None, options=None):
+        obs, info = super().reset(seed=seed, options=options)
+        self.goal = np.array([4.0, 2.5])
+        return obs, self._info()
+
+
+class GoalRecorder:
+    """scripted:greedy that also keeps what it was given each step, and the truth beside it."""
+
+    name = "goal recorder"
+
+    def __init__(self):
+        from lspe_offline.evaluation.scripted import GreedyAgent
+
+        self.greedy = GreedyAgent(0)
+        self.seen: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
+
+    def begin(self, slot, env, info):
+        self.greedy.begin(slot, env, info)
+
+    def act(self, slots, images, goals, states, infos):
+        self.seen.append((np.array(goals[0], np.float64), np.array(infos[0]["pose"], np.float64),
+                          np.array(infos[0]["goal"], np.float64)))
+        return self.greedy.act(slots, images, goals, states, infos)
+
+
+def test_the_goal_is_carried_by_the_robots_drifting_odometry_never_read_from_the_truth(tmp_path):
+    """With go2 odometry the goal the policy is given is the start's goal carried by the simulated
+    odometry (reproduced here from its seed), not the truth, which it leaves by the drift."""
+    from lspe_offline.evaluation.rollout import ODOMETRY_TAG
+    from lspe_offline.sim.odometry import Odometer
+
+    cfg = EvaluateConfig(env=f"{__name__}:FarPointEnv", episodes=1, num_envs=1, max_steps=80, out=tmp_path,
+                         odometry="go2", odom_scale_error=0.05, odom_gyro_bias=10.0, seed=4,
+                         progress=False)
+    agent = GoalRecorder()
+    summary = rollout(cfg, agent).summary
+    given = np.array([g for g, _, _ in agent.seen])
+    truth = np.array([goal_in_robot_frame(p, goal) for _, p, goal in agent.seen])
+    assert len(given) > 20
+    assert np.allclose(given[0], truth[0], atol=1e-6)  # given once, at the start, in the robot's frame
+    gap = np.linalg.norm(given - truth, axis=1)
+    assert gap[-1] > 0.01 and gap[-1] < 1.0  # the drift of a few metres driven, not a jump
+    odometer = Odometer(cfg, np.random.default_rng(np.random.SeedSequence([cfg.seed, 0, ODOMETRY_TAG])))
+    odom = odometer.start_run(agent.seen[0][1])
+    odom_goal = odometer.to_odom(agent.seen[0][2])
+    expected = [goal_in_robot_frame(odom, odom_goal)]
+    for _, pose, _ in agent.seen[1:]:
+        expected.append(goal_in_robot_frame(odometer.step(pose, 0.1), odom_goal))
+    assert np.allclose(given, np.array(expected), atol=1e-5)
+    assert summary["odometry"] == "go2" and summary["goal_drift_m"]["max"] > 0.01
+
+    exact = GoalRecorder()
+    rollout(dataclasses.replace(cfg, odometry="exact"), exact)
+    assert np.allclose([g for g, _, _ in exact.seen],
+                       [goal_in_robot_frame(p, goal) for _, p, goal in exact.seen], atol=1e-6)

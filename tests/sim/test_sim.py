@@ -51,9 +51,11 @@ def test_hard_bag_types_counts_and_stamps(hard_bag) -> None:
         topics.CMD_VEL: {"geometry_msgs/msg/Twist"},
         topics.GOAL: {"geometry_msgs/msg/PoseStamped"},
         topics.EPISODE: {"std_msgs/msg/String"},
+        topics.TRUTH: {"nav_msgs/msg/Odometry"},
     }
     steps = hard_bag.steps
     assert len(msgs[topics.CMD_VEL]) == steps
+    assert len(msgs[topics.TRUTH]) == steps  # the ground truth at every control step
     assert len(msgs[topics.ODOM]) == 5 * steps  # 50 Hz odometry over 10 Hz control steps
     n_cam = len(msgs[topics.CAMERA_COMPRESSED])
     assert 1.5 * steps * 0.9 <= n_cam <= 1.5 * steps * 1.02  # 15 Hz, about 2% dropped
