@@ -71,8 +71,8 @@ from lspe_offline.config import save_config
 from lspe_offline.errors import LspeError
 from lspe_offline.patches import patch_applies, replaced
 from lspe_offline.sim.behaviour import Operator
-from lspe_offline.sim.odometry import Odometer, OdometryConfig, check_odometry
 from lspe_offline.sim.layout import Layout, check_level, generate_layout
+from lspe_offline.sim.odometry import Odometer, OdometryConfig, check_odometry
 
 log = logging.getLogger(__name__)
 

@@ -294,7 +294,7 @@ class FarPointEnv(PointEnv):
     """PointEnv with its goal a few metres off, so that the odometry drifts on the way."""
 
     def reset(self, *, seed=None, options=None):
-        obs, info = super().reset(seed=seed, options=options)
+        obs, _ = super().reset(seed=seed, options=options)
         self.goal = np.array([4.0, 2.5])
         return obs, self._info()
 
