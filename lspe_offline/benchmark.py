@@ -3,21 +3,29 @@
 For each level and seed, :func:`lspe_offline.pipeline.run_methods` simulates
 one training dataset that all methods share, pretrains each encoder once, and
 relabels, trains and evaluates each method (see :mod:`lspe_offline.pipeline`
-for the methods and the step reuse). Scripted reference rows (the oracle
-following the shortest path, a random policy) run on the same held-out
-layouts, to show where the ceiling and the floor are.
+for the methods and the step reuse). Every row of (level, seed) is evaluated
+alike, by the config's protocol (:mod:`lspe_offline.evaluation.rollout`): new
+start/goal pairs in the recorded building (``target``) or floor plans never
+recorded (``heldout``). Scripted reference rows (the oracle following the
+shortest path, a random policy) run on the same episodes, to show where the
+ceiling and the floor are.
 
 Outputs in ``out``:
 
-``results.json``      every run's summary and learning curve, and the aggregate table;
+``results.json``      what made it (:mod:`lspe_offline.provenance`: ``git.commit``, ``git.dirty``,
+                      ``versions``, ``machine``, ``command``), every run's summary and learning
+                      curve, and the aggregate table;
 ``results.md``        Table 1 form: success rate, mean ± std over seeds, per method × level
-                      (and SPL and coverage tables beneath);
+                      (and SPL and coverage tables beneath), then what made it; its first line
+                      says so when the tree was dirty;
 ``bars.png``          success rate per method and level;
-``learning_curve.png`` success rate vs policy training steps, mean ± std over seeds;
+``learning_curve.png`` success rate vs policy training steps, mean ± std over seeds (not drawn
+                      with one point per curve; results.md says so);
 ``config.yaml``       the resolved :class:`BenchmarkConfig`.
 
-Standard deviations are over seeds with ``ddof = 1`` (0 with one seed); each
-seed's number is itself a mean over ``eval_episodes`` held-out layouts.
+Every title and the results heading name what was measured on, in the words of :func:`measured_on`
+(the protocol; the odometry and deployment day where the config has them). Standard deviations are over seeds with ``ddof = 1`` (0 with one seed); each
+seed's number is itself a mean over its ``eval_episodes`` episodes.
 """
 
 from __future__ import annotations
@@ -27,7 +35,6 @@ import dataclasses
 import datetime as _dt
 import logging
 import os
-import platform
 import shutil
 import signal
 import sys
@@ -38,10 +45,12 @@ from typing import Any
 import numpy as np
 import torch
 
+from lspe_offline import provenance
 from lspe_offline.checkpoint import atomic_path, write_json
 from lspe_offline.config import save_config, to_dict
 from lspe_offline.errors import LspeError
 from lspe_offline.evaluation import plots
+from lspe_offline.evaluation.rollout import measured_on
 from lspe_offline.pipeline import (
     METHODS,
     PipelineConfig,
@@ -49,6 +58,7 @@ from lspe_offline.pipeline import (
     check_scale,
     evaluate_config,
     evaluation_key,
+    protocol_sizes,
     run_methods,
     step,
 )
@@ -73,7 +83,7 @@ class BenchmarkConfig(ScaleConfig):
     levels: list[str] = dataclasses.field(default_factory=lambda: list(LEVEL_NAMES))
     """Simulator levels (easy, medium, hard)."""
     seeds: list[int] = dataclasses.field(default_factory=lambda: [0, 1, 2])
-    """Seeds: one dataset, one training and one set of held-out layouts each."""
+    """Seeds: one dataset, one training and one set of evaluation episodes each."""
     methods: list[str] = dataclasses.field(default_factory=lambda: list(METHODS))
     """Methods to compare: lspe, lspe_wo_erf, lspe_w_msd, rnd, icm, no_bonus."""
     references: list[str] = dataclasses.field(default_factory=lambda: ["oracle", "random"])
@@ -121,7 +131,7 @@ def _mean_std(values: list[float]) -> tuple[float, float, int]:
 
 
 def reference_rows(cfg: BenchmarkConfig, level: str, seed: int, root: Path) -> dict[str, dict[str, Any]]:
-    """Scripted policies on the held-out layouts of (level, seed); reused when measured alike."""
+    """Scripted policies on the evaluation episodes of (level, seed); reused when measured alike."""
     from lspe_offline.evaluation.rollout import evaluate
 
     rows = {}
@@ -189,12 +199,50 @@ def row_label(row: str) -> str:
     return METHODS[row].label
 
 
-def markdown(cfg: BenchmarkConfig, agg: dict[str, Any], seconds: float, command: str) -> str:
-    """results.md: the Table 1 form, then SPL and coverage, then how it was made."""
-    lines = [f"# Benchmark: {len(cfg.methods)} methods × {len(cfg.levels)} levels × {len(cfg.seeds)} seeds",
+def picture_titles(cfg: BenchmarkConfig) -> dict[str, str]:
+    """The title of each summary picture: what it shows, and what it was measured on (:func:`measured_on`)."""
+    on = measured_on(cfg)
+    return {"bars": f"success rate (mean ± std over seeds)\n{on}",
+            "learning_curve": f"success rate along policy training (mean ± std over seeds)\n{on}",
+            "data_curve": f"success against recorded driving, {cfg.levels[0]} (mean ± std over seeds)\n{on}"}
+
+
+def data_curves(cfg: BenchmarkConfig, agg: dict[str, Any]) -> dict[str, dict[str, list[tuple[float, float, float]]]]:
+    """The data curve as :func:`~lspe_offline.evaluation.plots.learning_curve` draws it: success
+    against the driving recorded, one panel (the first level)."""
+    return {cfg.levels[0]: {k: [(driven, mean, std) for _, mean, std, _, driven in v]
+                            for k, v in agg["data_curve"].items()}}
+
+
+def not_drawn(cfg: BenchmarkConfig, agg: dict[str, Any]) -> dict[str, str]:
+    """The summary pictures with nothing to show (one point per curve), each with the line results.md
+    gives for its absence."""
+    reasons = {}
+    if not plots.has_curve(agg["curves"]):
+        reasons["learning_curve"] = (f"No learning_curve.png: one point per curve (curve_points: "
+                                     f"{cfg.curve_points}, the final policy only), nothing to draw.")
+    if agg["data_curve"] and not plots.has_curve(data_curves(cfg, agg)):
+        reasons["data_curve"] = (f"No data_curve.png: one recorded budget (data_minutes: "
+                                 f"{', '.join(f'{m:g}' for m in cfg.data_minutes)}), one point per "
+                                 f"curve; its numbers are in the table above.")
+    return reasons
+
+
+def _count(items: list, noun: str) -> str:
+    return f"{len(items)} {noun}{'' if len(items) == 1 else 's'}"
+
+
+def markdown(cfg: BenchmarkConfig, agg: dict[str, Any], seconds: float, made: dict[str, Any]) -> str:
+    """results.md: the Table 1 form, then SPL and coverage, then how it was made (``made``:
+    :func:`lspe_offline.provenance.collect`'s record). A dirty tree's first line says so."""
+    dirty = provenance.dirty_warning(made)
+    lines = [*([f"**{dirty}**", ""] if dirty else []),
+             (f"# Benchmark: {_count(cfg.methods, 'method')} × {_count(cfg.levels, 'level')} × "
+              f"{_count(cfg.seeds, 'seed')}, {measured_on(cfg)}"),
              "",
-             (f"Made {_dt.date.today().isoformat()} by `{command}` in {seconds / 60:.1f} min "
-             f"({platform.machine()}, {platform.python_version()}). Mean ± std over seeds "
+             (f"Made {_dt.date.today().isoformat()} by `{made['command']}` at {provenance.commit_words(made)} "
+             f"in {seconds / 60:.1f} min (the machine and versions are under *Made by*, below). Mean ± std "
+             f"over seeds "
              f"{', '.join(map(str, cfg.seeds))}"
              + (f" (and {', '.join(map(str, cfg.extra_seeds))} for "
                 f"{', '.join(METHODS[m].label for m in cfg.extra_methods)})" if cfg.extra_seeds else "")
@@ -270,37 +318,48 @@ def markdown(cfg: BenchmarkConfig, agg: dict[str, Any], seconds: float, command:
                 f"{100 * by[m][0]:.1f} ± {100 * by[m][1]:.1f} ({by[m][2]:.1f} min driven)" if m in by else "–"
                 for m in cfg.data_minutes) + " |")
         lines.append("")
-    sizes = {k: v for k, v in to_dict(cfg).items() if k in {f.name for f in dataclasses.fields(ScaleConfig)}}
-    lines += ["## Sizes", "", "```", *(f"{k}: {v}" for k, v in sizes.items()), "```", ""]
+    absent = not_drawn(cfg, agg)
+    if absent:
+        lines += ["## Pictures not drawn", "", *(f"- {reason}" for reason in absent.values()), ""]
+    lines += ["## Made by", "", "```", *provenance.lines(made), "```", ""]
+    lines += [f"## Sizes ({cfg.protocol} protocol)", "", "```",
+              *(f"{k}: {v}" for k, v in protocol_sizes(cfg).items()), "```", ""]
     return "\n".join(lines)
 
 
 def write_results(cfg: BenchmarkConfig, runs: list[dict[str, Any]], seconds: float,
-                  command: str) -> dict[str, Path]:
-    """All four artifacts from the runs so far (called after every level × seed, so partial results show)."""
+                  made: dict[str, Any]) -> dict[str, Path]:
+    """The artifacts from the runs so far (called after every level × seed, so partial results show);
+    ``made`` is :func:`lspe_offline.provenance.collect`'s record of what made them."""
     out = Path(cfg.out)
     agg = aggregate(cfg, runs)
-    results = {"config": to_dict(cfg), "command": command, "seconds": seconds,
+    titles, absent = picture_titles(cfg), not_drawn(cfg, agg)
+    drawn = [name for name in ("bars", "learning_curve", "data_curve")
+             if name not in absent and (name != "data_curve" or agg["data_curve"])]
+    results = {**made, "config": to_dict(cfg), "seconds": seconds,
                "date": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
+               "pictures": {f"{name}.png": titles[name] for name in drawn},
+               "not_drawn": {f"{name}.png": reason for name, reason in absent.items()},
                "labels": {row: row_label(row) for row in agg["table"]},
                "table": {row: {lv: {m: {"mean": v[0], "std": v[1], "n": v[2]} for m, v in per.items()}
                                for lv, per in levels.items()} for row, levels in agg["table"].items()},
                "curves": agg["curves"], "runs": runs}
-    paths = {"results": out / "results.json", "markdown": out / "results.md",
-             "bars": out / "bars.png", "learning_curve": out / "learning_curve.png"}
+    paths = {"results": out / "results.json", "markdown": out / "results.md"}
     with atomic_path(paths["results"]) as tmp:
         write_json(tmp, results)
     with atomic_path(paths["markdown"]) as tmp:
-        tmp.write_text(markdown(cfg, agg, seconds, command))
+        tmp.write_text(markdown(cfg, agg, seconds, made))
     bars = {row_label(row): {lv: v["success_rate"][:2] for lv, v in levels.items()}
             for row, levels in agg["table"].items()}
-    plots.bar_chart(bars, paths["bars"], title="success rate on held-out layouts (mean ± std over seeds)")
-    plots.learning_curve(agg["curves"], paths["learning_curve"])
-    if agg["data_curve"]:
-        paths["data_curve"] = plots.learning_curve(
-            {cfg.levels[0]: {k: [(driven, mean, std) for _, mean, std, _, driven in v]
-                             for k, v in agg["data_curve"].items()}},
-            out / "data_curve.png", xlabel="recorded driving (min)")
+    paths["bars"] = plots.bar_chart(bars, out / "bars.png", title=titles["bars"])
+    if "learning_curve" in drawn:
+        paths["learning_curve"] = plots.learning_curve(agg["curves"], out / "learning_curve.png",
+                                                       title=titles["learning_curve"])
+    if "data_curve" in drawn:
+        paths["data_curve"] = plots.learning_curve(data_curves(cfg, agg), out / "data_curve.png",
+                                                   xlabel="recorded driving (min)", title=titles["data_curve"])
+    for name in absent:  # a picture an earlier run of this folder drew would tell of other numbers
+        (out / f"{name}.png").unlink(missing_ok=True)
     # The floor plan with the evaluation paths of the first method, first seed, per level.
     for level in cfg.levels:
         first = [r for r in runs if r["row"] == cfg.methods[0] and r["level"] == level]
@@ -375,9 +434,14 @@ def _sorted(cfg: BenchmarkConfig, runs: list[dict[str, Any]]) -> list[dict[str, 
 
 
 def run_benchmark(cfg: BenchmarkConfig, command: str = "lspe-offline benchmark") -> dict[str, Any]:
-    """Every level × seed × method (and the data curve); returns results.json's content plus the
-    artifact paths. With ``workers`` > 1 the (level, seed) jobs run in that many processes."""
+    """Every level × seed × method (and the data curve); returns the runs, the seconds, what made them
+    (:func:`lspe_offline.provenance.collect`, taken at the start) and the artifact paths. With
+    ``workers`` > 1 the (level, seed) jobs run in that many processes."""
     check(cfg)
+    made = provenance.collect(command)
+    dirty = provenance.dirty_warning(made)
+    if dirty:
+        log.warning("%s Its results will say so.", dirty)
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
     save_config(cfg, out)
@@ -393,7 +457,7 @@ def run_benchmark(cfg: BenchmarkConfig, command: str = "lspe-offline benchmark")
         for k, job in enumerate(jobs):
             log.info("benchmark %d/%d: %s %s seed %d", k + 1, len(jobs), job[0], job[1], job[2])
             runs = _sorted(cfg, runs + _job_rows(cfg, job))
-            paths = write_results(cfg, runs, time.perf_counter() - started, command)
+            paths = write_results(cfg, runs, time.perf_counter() - started, made)
     else:
         import multiprocessing
         from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -406,10 +470,10 @@ def run_benchmark(cfg: BenchmarkConfig, command: str = "lspe-offline benchmark")
                 job = futures[future]
                 log.info("benchmark %d/%d done: %s %s seed %d", k + 1, len(jobs), job[0], job[1], job[2])
                 runs = _sorted(cfg, runs + future.result())
-                paths = write_results(cfg, runs, time.perf_counter() - started, command)
+                paths = write_results(cfg, runs, time.perf_counter() - started, made)
     runs = _sorted(cfg, runs + [{**r, "row": f"data:{m:g}:{r['row']}", "curve": []} for m in same for r in runs
                                 if r["row"] in cfg.data_methods and r["level"] == cfg.levels[0]])
     seconds = time.perf_counter() - started
-    paths = write_results(cfg, runs, seconds, command)
+    paths = write_results(cfg, runs, seconds, made)
     log.info("benchmark done in %.1f min: %s", seconds / 60, paths["markdown"])
-    return {"runs": runs, "seconds": seconds, "paths": paths}
+    return {"runs": runs, "seconds": seconds, "made": made, "paths": paths}

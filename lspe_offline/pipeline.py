@@ -120,6 +120,8 @@ class ScaleConfig(RunConfig, SamplingConfig, RecordingConfig, LearnerConfig):
 
     runs: int = 12
     layouts: int = 6
+    """Training layouts the runs cycle through (heldout protocol; the target protocol records one
+    building)."""
     max_run_seconds: float = 40.0
     protocol: Literal["heldout", "target"] = "heldout"
     """target: the paper's real-robot protocol, recorded runs and evaluation in one building (runs set
@@ -143,7 +145,7 @@ class ScaleConfig(RunConfig, SamplingConfig, RecordingConfig, LearnerConfig):
     curve_points: int = 2
     """Policies evaluated along training for the learning curve (1 = the final one only)."""
     eval_episodes: int = 4
-    """Held-out evaluation episodes per evaluated policy."""
+    """Evaluation episodes per evaluated policy (new start/goal pairs, or held-out layouts)."""
     train_layout_episodes: int = 0
     """Episodes of the final policy in its own training layouts (a sanity row: does it fit what it
     was trained on?); 0 skips it."""
@@ -171,9 +173,27 @@ class PipelineConfig(ScaleConfig):
     level: Literal["easy", "medium", "hard"] = "easy"
     """Simulator difficulty for both the training bags and the evaluation."""
     seed: int = 0
-    """Seed of the dataset, every training step and the held-out evaluation layouts."""
+    """Seed of the dataset, every training step and the evaluation's start/goal pairs (or held-out
+    layouts)."""
     out: Path = Path("runs/run")
     """Root folder; finished steps found there (done.json) are reused."""
+
+
+UNUSED_BY_PROTOCOL = {"target": ("layouts",), "heldout": ()}
+"""The :class:`ScaleConfig` fields a protocol does not read: the target protocol records one building
+per level and seed (:func:`recorded_layouts`), whatever ``layouts`` says."""
+
+
+def protocol_sizes(cfg: ScaleConfig) -> dict[str, Any]:
+    """``cfg``'s :class:`ScaleConfig` fields (as :func:`~lspe_offline.config.to_dict` spells them) that
+    its protocol reads: what a results file lists as the sizes it was made at."""
+    scale = {f.name for f in dataclasses.fields(ScaleConfig)} - set(UNUSED_BY_PROTOCOL[cfg.protocol])
+    return {k: v for k, v in to_dict(cfg).items() if k in scale}
+
+
+def recorded_layouts(cfg: ScaleConfig) -> int:
+    """Layouts the training runs cycle through: ``layouts``, or the target protocol's one building."""
+    return 1 if cfg.protocol == "target" else cfg.layouts
 
 
 def check_scale(cfg: ScaleConfig) -> None:
@@ -248,7 +268,7 @@ def dataset_step(cfg: PipelineConfig, root: Path) -> tuple[Path, dict[str, Any]]
     from lspe_offline.sim import SimConfig, simulate
 
     target = cfg.protocol == "target"
-    sim_cfg = SimConfig(**shared_fields(cfg, RecordingConfig) | {"layouts": 1 if target else cfg.layouts},
+    sim_cfg = SimConfig(**shared_fields(cfg, RecordingConfig) | {"layouts": recorded_layouts(cfg)},
                         level=cfg.level, seed=cfg.seed, out=root / "sim" / "bags",
                         image_width=cfg.image_size, image_height=cfg.image_size,
                         starts="anywhere" if target else "layout")

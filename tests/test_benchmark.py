@@ -4,21 +4,26 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import logging
+import subprocess
 import time
 from pathlib import Path
 
 import cv2
 import pytest
 
+from lspe_offline import benchmark, provenance
 from lspe_offline.benchmark import (
     BenchmarkConfig,
     aggregate,
     check,
     markdown,
+    picture_titles,
     run_benchmark,
 )
 from lspe_offline.config import from_dict, load_yaml
 from lspe_offline.errors import LspeError
+from lspe_offline.evaluation import plots
 from lspe_offline.pipeline import DONE_JSON, METHODS, curve_steps, step
 
 REPO = Path(__file__).resolve().parents[1]
@@ -82,12 +87,13 @@ def test_table_is_mean_and_sample_std_over_seeds():
          "curve": [], "train_layouts": {"success_rate": 0.25}},
     ]
     agg = aggregate(cfg, runs)
+    made = provenance.collect("lspe-offline benchmark --config x.yaml")
     mean, std, n = agg["table"]["lspe"]["easy"]["success_rate"]
     assert (mean, n) == (0.75, 2) and std == pytest.approx(0.35355, abs=1e-4)
     assert agg["table"]["rnd"]["easy"]["success_rate"] == (0.0, 0.0, 1)
     assert agg["curves"]["easy"]["LSPE"] == [(10, 0.25, pytest.approx(0.35355, abs=1e-4)),
                                              (20, 0.75, pytest.approx(0.35355, abs=1e-4))]
-    text = markdown(cfg, agg, 60.0, "lspe-offline benchmark --config x.yaml")
+    text = markdown(cfg, agg, 60.0, made)
     # RND was measured on one of the two seeds so far: the table says so.
     assert "| LSPE | 75.0 ± 35.4 |" in text and "| RND | 0.0 ± 0.0 (1 seed) |" in text
     assert "lspe-offline benchmark --config x.yaml" in text
@@ -153,10 +159,12 @@ def test_smoke_benchmark_writes_all_four_artifacts_and_resumes(tmp_path):
     cfg = from_dict(BenchmarkConfig, data)
     result = run_benchmark(cfg)
     paths = result["paths"]
-    for name in ("results", "markdown", "bars", "learning_curve", "data_curve", "paths_easy"):
+    for name in ("results", "markdown", "bars", "learning_curve", "paths_easy"):
         assert paths[name].is_file(), name
-    for name in ("bars", "learning_curve", "data_curve", "paths_easy"):
+    for name in ("bars", "learning_curve", "paths_easy"):
         assert cv2.imread(str(paths[name])) is not None
+    # One recorded budget (data_minutes: [0.5]) is one point per curve: nothing to draw.
+    assert "data_curve" not in paths and not (tmp_path / "bench" / "data_curve.png").exists()
     results = json.loads(paths["results"].read_text())
     assert results["config"]["protocol"] == "target"
     rows = {r["row"] for r in results["runs"]}
@@ -172,13 +180,13 @@ def test_smoke_benchmark_writes_all_four_artifacts_and_resumes(tmp_path):
     assert learners["lspe"] == "graph" and learners["lspe_flat"] == "iql" and learners["gcbc"] == "gcbc"
     assert all(len(r["curve"]) == cfg.curve_points for r in results["runs"] if r["row"] in METHODS)
     assert all(r["train_layouts"]["success_rate"] is not None for r in results["runs"] if r["row"] in METHODS)
-    # The oracle on the same held-out layouts is the plumbing's sanity check: it must succeed.
+    # The oracle on the same start/goal pairs is the plumbing's sanity check: it must succeed.
     assert results["table"]["scripted:oracle"]["easy"]["success_rate"]["mean"] == 1.0
     table = paths["markdown"].read_text()
     assert all(METHODS[m].label in table for m in cfg.methods)
     assert "## Success in the training layouts" in table
     assert "## Success by doors" in table and "## What the return is about" in table
-    assert "## Success against recorded driving time" in table
+    assert "## Success against recorded driving time" in table and "- No data_curve.png: one recorded" in table
     evaluation = Path(results["runs"][0]["evaluation"])
     assert (evaluation / "heatmap.png").is_file() and (evaluation / "metrics.json").is_file()
 
@@ -196,3 +204,145 @@ def test_benchmark_verb_names_a_bad_field(tmp_path, capsys):
                  "--out", str(tmp_path)]) == 2
     assert "noisynet" in capsys.readouterr().err
     assert main(["run", "--method", "lspe", "--runs", "0", "--out", str(tmp_path / "r")]) == 2
+
+
+# --- what a results file says about itself ---------------------------------------------------------
+
+
+def made_up_rows(cfg: BenchmarkConfig, job: tuple) -> list[dict]:
+    """A job's rows as :func:`lspe_offline.benchmark._job_rows` returns them, made up (no simulator, no
+    training): a curve of ``curve_points`` points per method, a success of 1 for the references."""
+    kind, level, seed, minutes = job
+    methods = {"data": cfg.data_methods, "extra": cfg.extra_methods}.get(kind, cfg.methods)
+    steps = curve_steps(cfg.policy_steps, cfg.curve_points)
+    rows = []
+    for k, name in enumerate(methods):
+        rate = (seed + k + 1) / 10
+        rows.append({"row": f"data:{minutes:g}:{name}" if kind == "data" else name, "level": level,
+                     "seed": seed, "summary": {"success_rate": rate, "spl": rate / 2, "collision_rate": 0.0,
+                                               "coverage": 0.1},
+                     "curve": [] if kind == "data" else [{"step": n, "success_rate": rate * n / steps[-1]}
+                                                         for n in steps],
+                     "evaluation": None, "driving_minutes": minutes or 1.0})
+    if kind == "main":
+        rows += [{"row": f"scripted:{r}", "level": level, "seed": seed, "curve": [],
+                  "summary": {"success_rate": 1.0, "spl": 1.0, "collision_rate": 0.0, "coverage": 0.1}}
+                 for r in cfg.references]
+    return rows
+
+
+@pytest.fixture
+def tiny_benchmark(tmp_path, monkeypatch):
+    """``run(config, **fields)``: :func:`run_benchmark` on a bench config with made-up job rows
+    (:func:`made_up_rows`), in one process; returns (its result, the title each picture was drawn
+    with by file name)."""
+    drawn: dict[str, str] = {}
+
+    def recording(draw):
+        def wrapper(table, path, *args, title="", **kwargs):
+            drawn[Path(path).name] = title
+            return draw(table, path, *args, title=title, **kwargs)
+        return wrapper
+
+    monkeypatch.setattr(benchmark, "_job_rows", made_up_rows)
+    monkeypatch.setattr(plots, "bar_chart", recording(plots.bar_chart))
+    monkeypatch.setattr(plots, "learning_curve", recording(plots.learning_curve))
+
+    def run(config: Path, **fields):
+        drawn.clear()
+        data = load_yaml(config) | {"out": str(tmp_path / "bench"), "progress": False, "workers": 1} | fields
+        return run_benchmark(from_dict(BenchmarkConfig, data), command="lspe-offline benchmark (test)"), drawn
+    return run
+
+
+def test_a_quick_config_run_names_its_protocol_and_draws_no_one_point_curve(tiny_benchmark):
+    result, drawn = tiny_benchmark(QUICK)
+    out = result["paths"]["results"].parent
+    results = json.loads(result["paths"]["results"].read_text())
+    text = result["paths"]["markdown"].read_text()
+    # bars.png is drawn with the title results.json records, and it names the protocol.
+    assert cv2.imread(str(out / "bars.png")) is not None
+    titles = picture_titles(from_dict(BenchmarkConfig, load_yaml(QUICK)))
+    assert drawn["bars.png"] == results["pictures"]["bars.png"] == titles["bars"]
+    assert "target protocol: new start/goal pairs in the recorded building" in drawn["bars.png"]
+    assert "held-out layouts" not in drawn["bars.png"]
+    heading = next(line for line in text.splitlines() if line.startswith("# "))
+    assert "target protocol" in heading
+    # curve_points: 1 is one point per curve: no learning_curve.png, and results.md says why in a line.
+    assert "learning_curve.png" not in drawn and not (out / "learning_curve.png").exists()
+    assert "learning_curve" not in result["paths"]
+    assert results["not_drawn"]["learning_curve.png"] in text
+    assert [line for line in text.splitlines() if "learning_curve.png" in line] == [
+        "- No learning_curve.png: one point per curve (curve_points: 1, the final policy only), nothing to draw."]
+    # The sizes are those the target protocol reads: one building per level and seed, no layouts.
+    sizes = text[text.index("## Sizes"):]
+    assert "runs: 30" in sizes and "layouts:" not in sizes and "protocol: target" in sizes
+
+
+def test_two_curve_points_draw_the_curve_and_a_rerun_at_one_removes_it(tiny_benchmark):
+    result, drawn = tiny_benchmark(QUICK, curve_points=2)
+    out = result["paths"]["results"].parent
+    assert cv2.imread(str(out / "learning_curve.png")) is not None and "target protocol" in drawn["learning_curve.png"]
+    assert "## Pictures not drawn" not in result["paths"]["markdown"].read_text()
+    result, drawn = tiny_benchmark(QUICK, curve_points=1)
+    assert not (out / "learning_curve.png").exists()  # the earlier picture would tell of other numbers
+
+
+def test_a_heldout_benchmark_says_so_and_lists_its_layouts(tiny_benchmark):
+    result, drawn = tiny_benchmark(QUICK, protocol="heldout", layouts=6)
+    text = result["paths"]["markdown"].read_text()
+    assert "held-out protocol: floor plans never recorded" in drawn["bars.png"]
+    assert "held-out protocol" in next(line for line in text.splitlines() if line.startswith("# "))
+    assert "layouts: 6" in text[text.index("## Sizes"):]
+
+
+def test_titles_name_the_odometry_and_the_day_where_the_config_has_them(tiny_benchmark):
+    @dataclasses.dataclass
+    class Later(BenchmarkConfig):  # the fields later issues add; read where present
+        odometry: str = "go2"
+        odometry_origin: str = "run"
+        deploy_day: str = "changed"
+
+    cfg = from_dict(Later, load_yaml(QUICK))
+    for title in picture_titles(cfg).values():
+        assert "target protocol" in title and "go2 odometry (origin per run)" in title
+        assert "deployment day: changed" in title
+    assert "odometry" not in picture_titles(from_dict(BenchmarkConfig, load_yaml(QUICK)))["bars"]
+    agg = aggregate(cfg, made_up_rows(cfg, ("main", "easy", 0, None)))
+    heading = markdown(cfg, agg, 1.0, provenance.collect("x")).splitlines()
+    assert "go2 odometry" in next(line for line in heading if line.startswith("# "))
+
+
+def test_results_record_the_commit_and_a_dirty_tree_says_so_first(tiny_benchmark, tmp_path, monkeypatch,
+                                                                  caplog):
+    # The real checkout: git.commit is HEAD, git.dirty what git status says.
+    result, _ = tiny_benchmark(SMOKE)
+    results = json.loads(result["paths"]["results"].read_text())
+    head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=REPO, capture_output=True, text=True, check=True).stdout.strip()
+    status = subprocess.run(["git", "status", "--porcelain"], cwd=REPO, capture_output=True, text=True, check=True).stdout
+    assert results["git"]["commit"] == head and results["git"]["dirty"] is bool(status.strip())
+    assert results["versions"]["torch"] and results["machine"]["cores"] >= 1
+    assert results["command"] == "lspe-offline benchmark (test)"
+    assert f"git.commit: {head}" in result["paths"]["markdown"].read_text()
+
+    # A checkout of our own, clean and then dirty.
+    code = tmp_path / "checkout"
+    code.mkdir()
+    (code / "model.py").write_text("x = 1\n")
+    git = ["git", "-C", str(code), "-c", "user.name=t", "-c", "user.email=t@t"]
+    for args in (["init", "-q"], ["add", "."], ["commit", "-q", "-m", "one"]):
+        subprocess.run(git + args, check=True, capture_output=True)
+    commit = subprocess.run(git + ["rev-parse", "HEAD"], capture_output=True, text=True, check=True).stdout.strip()
+    monkeypatch.setattr(provenance, "SOURCE_DIR", code)
+    result, _ = tiny_benchmark(SMOKE)
+    results = json.loads(result["paths"]["results"].read_text())
+    assert results["git"] == {"commit": commit, "dirty": False, "changed": []}
+    assert result["paths"]["markdown"].read_text().startswith("# Benchmark")
+    (code / "model.py").write_text("x = 2\n")
+    with caplog.at_level(logging.WARNING, logger="lspe_offline.benchmark"):
+        result, _ = tiny_benchmark(SMOKE)
+    results = json.loads(result["paths"]["results"].read_text())
+    assert results["git"]["commit"] == commit and results["git"]["dirty"] is True
+    first = result["paths"]["markdown"].read_text().splitlines()[0]
+    assert first.startswith("**Made from a dirty tree") and commit[:12] in first and "model.py" in first
+    assert any("dirty tree" in r.getMessage() for r in caplog.records)

@@ -15,7 +15,7 @@ import lspe_offline
 PACKAGE = Path(lspe_offline.__file__).parent
 
 LAYERS: list[tuple[str, ...]] = [
-    ("errors", "patches"),
+    ("errors", "patches", "provenance"),
     ("checkpoint", "distributed"),
     ("config", "outputs", "robot"),
     ("bags",),

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import textwrap
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
@@ -324,13 +325,15 @@ def write_png(rgb: np.ndarray, path: str | Path) -> Path:
 
 def bar_chart(table: dict[str, dict[str, tuple[float, float]]], path: str | Path,
               metric: str = "success rate", title: str = "") -> Path:
-    """Grouped bars: ``table[method][level] = (mean, std)``, one group per level."""
+    """Grouped bars: ``table[method][level] = (mean, std)``, one group per level; the legend beneath
+    the axes (inside them it hid bars and ran past a narrow figure's edge)."""
     plt = _pyplot()
     methods = list(table)
     levels: list[str] = []
     for m in methods:
         levels.extend(lv for lv in table[m] if lv not in levels)
-    fig, ax = plt.subplots(figsize=(1.6 + 1.4 * len(levels) * max(1, len(methods)) / 3, 3.6))
+    size = (max(4.8, 1.6 + 1.4 * len(levels) * max(1, len(methods)) / 3), 3.6)
+    fig, ax = plt.subplots(figsize=size, layout="constrained")
     width = 0.8 / max(1, len(methods))
     x = np.arange(len(levels))
     for k, m in enumerate(methods):
@@ -341,17 +344,25 @@ def bar_chart(table: dict[str, dict[str, tuple[float, float]]], path: str | Path
     ax.set_xticklabels(levels)
     ax.set_ylabel(metric)
     ax.set_ylim(0, 1.05)
-    ax.legend(fontsize=7, ncol=min(3, max(1, len(methods))))
+    # A label is up to about 2.2 inches at 7 pt: as many columns as the width holds, at most 3.
+    columns = max(1, min(3, len(methods), int(size[0] // 2.2)))
+    fig.legend(fontsize=7, ncol=columns, loc="outside lower center", frameon=False)
+    fig.set_figheight(size[1] + math.ceil(len(methods) / columns) * 0.16)
     if title:
-        ax.set_title(title, fontsize=10)
-    fig.tight_layout()
+        _title(fig, title)
     return _save(fig, path)
 
 
+def has_curve(curves: dict[str, dict[str, list[tuple[float, float, float]]]]) -> bool:
+    """Whether :func:`learning_curve` has something to show: a curve of two points or more (a curve of
+    one point is a dot in empty axes)."""
+    return any(len(points) >= 2 for per_level in curves.values() for points in per_level.values())
+
+
 def learning_curve(curves: dict[str, dict[str, list[tuple[float, float, float]]]], path: str | Path,
-                   metric: str = "success rate", xlabel: str = "policy training steps") -> Path:
+                   metric: str = "success rate", xlabel: str = "policy training steps", title: str = "") -> Path:
     """``curves[level][method] = [(x, mean, std), ...]`` (x: policy steps, or minutes recorded): one
-    panel per level."""
+    panel per level, ``title`` above them."""
     plt = _pyplot()
     levels = list(curves) or [""]
     fig, axes = plt.subplots(1, len(levels), figsize=(3.6 * len(levels), 3.2), squeeze=False)
@@ -370,8 +381,19 @@ def learning_curve(curves: dict[str, dict[str, list[tuple[float, float, float]]]
         ax.set_ylabel(metric)
         ax.set_ylim(-0.02, 1.05)
     axes[0][0].legend(fontsize=7)
+    if title:
+        _title(fig, title)
     fig.tight_layout()
     return _save(fig, path)
+
+
+def _title(fig: Any, title: str, fontsize: float = 8.5) -> None:
+    """``title`` above the axes in lines that fit the figure's width (a character is about 0.55 em),
+    the figure grown by their height so that the axes keep theirs."""
+    chars = max(20, int(fig.get_figwidth() * 72 / (0.55 * fontsize)))
+    lines = [part for line in title.splitlines() for part in textwrap.wrap(line, chars)]
+    fig.set_figheight(fig.get_figheight() + len(lines) * 1.3 * fontsize / 72)
+    fig.suptitle("\n".join(lines), fontsize=fontsize)
 
 
 def _save(fig: Any, path: str | Path) -> Path:

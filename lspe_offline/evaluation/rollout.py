@@ -1,4 +1,7 @@
-"""Closed-loop evaluation: drive an agent through N held-out layouts and measure it.
+"""Closed-loop evaluation: drive an agent through N episodes and measure it.
+
+An episode is a held-out layout from its own start to its goal, or a new start/goal pair in a
+recorded building (the two protocols below; :func:`measured_on` names one in words).
 
 The runner keeps ``num_envs`` environments in this process and steps them in
 lock-step, so a trained policy answers one batched forward pass per control
@@ -30,6 +33,10 @@ shortest path), so success means getting there about as directly as a driver
 who knows the way, not wandering into the goal eventually. Results are also
 broken down by the doors between start and goal (``success_by_doors``), in
 both protocols.
+
+Every picture and table that reports an evaluation says which protocol it measured in the words of
+:func:`measured_on`, built from the config (and, where the config has them, the odometry and the
+deployment day), never from a string written once.
 
 **What the agent sees** is what a robot would: the camera image, the goal in
 the robot's frame (forward, left) and the body velocity (vx, wz) achieved over
@@ -126,6 +133,28 @@ class EvaluateConfig(RunConfig):
     device: str = "cpu"
     """Torch device of the policy (cpu, cuda or auto)."""
     threads: int = 1
+
+
+PROTOCOL_WORDS = {"target": "target protocol: new start/goal pairs in the recorded building",
+                  "heldout": "held-out protocol: floor plans never recorded"}
+"""Each protocol in a few words, for titles, captions and results headings (:func:`measured_on`)."""
+
+
+def measured_on(cfg: Any) -> str:
+    """What ``cfg`` measures on, in words for a title or heading: its protocol (a held-out evaluation
+    in recorded layouts is the training-layout sanity row) and, where the config has the fields, its
+    odometry (``odometry``, ``odometry_origin``) and deployment day (``deploy_day``)."""
+    words = [PROTOCOL_WORDS[cfg.protocol]]
+    if cfg.protocol == "heldout" and getattr(cfg, "layouts_of", ""):
+        words = ["held-out protocol in the recorded layouts (sanity row)"]
+    odometry = getattr(cfg, "odometry", None)
+    if odometry:
+        origin = getattr(cfg, "odometry_origin", None)
+        words.append(f"{odometry} odometry" + (f" (origin per {origin})" if origin else ""))
+    day = getattr(cfg, "deploy_day", None)
+    if day:
+        words.append(f"deployment day: {day}")
+    return " · ".join(words)
 
 
 def heldout_layout_seeds(seed: int, episodes: int) -> list[int]:
@@ -523,7 +552,8 @@ def write_artifacts(cfg: EvaluateConfig, evaluation: Evaluation, agent_name: str
     paths["trajectories"] = out / TRAJECTORIES_NPZ
     if pictures:
         short = agent_name if agent_name.startswith("scripted:") else "/".join(Path(agent_name).parts[-3:])
-        title = f"{short} · {cfg.env or cfg.level} · success {evaluation.summary['success_rate']:.2f}"
+        title = (f"{short} · {cfg.env or cfg.level} · success {evaluation.summary['success_rate']:.2f}"
+                 + ("" if cfg.env else f"\n{measured_on(cfg)}"))
         paths["heatmap"] = plots.coverage_heatmap(
             heatmap_panels(evaluation, cfg.heatmap_episodes, cfg.cell), out / HEATMAP_PNG, title)
         first = evaluation.episodes[0]
@@ -535,8 +565,8 @@ def write_artifacts(cfg: EvaluateConfig, evaluation: Evaluation, agent_name: str
             shown = f" (first {len(panels)} of {layouts} layouts)" if layouts > len(panels) else ""
             paths["paths"] = plots.path_map(
                 panels, out / PATHS_PNG,
-                f"{short}\n{cfg.level} · {cfg.protocol} protocol · {len(evaluation.episodes)} episodes"
-                f"{shown} · success {evaluation.summary['success_rate']:.2f}")
+                f"{short}\n{cfg.level} · {len(evaluation.episodes)} episodes{shown} · success "
+                f"{evaluation.summary['success_rate']:.2f}\n{measured_on(cfg)}")
     metrics = {
         "policy": agent_name,
         "env": cfg.env or "LspeNav-v0",

@@ -28,6 +28,7 @@ from lspe_offline.evaluation.rollout import (
     evaluate,
     goal_in_robot_frame,
     heldout_layout_seeds,
+    measured_on,
     rollout,
 )
 
@@ -257,6 +258,20 @@ def test_frame_strip_bars_and_curves_are_written(tmp_path):
     curves = {"easy": {"LSPE": [(0, 0.1, 0.0), (100, 0.5, 0.1)], "RND": [(100, 0.2, 0.05)]}}
     assert cv2.imread(str(learning_curve(curves, tmp_path / "curve.png"))) is not None
     assert sorted(p.name for p in tmp_path.iterdir()) == ["bars.png", "curve.png", "f.png"]
+
+
+def test_pictures_and_tables_say_what_they_were_measured_on():
+    """The words come from the config: its protocol, and the odometry and day where it has them."""
+    from types import SimpleNamespace
+
+    assert measured_on(EvaluateConfig()) == "held-out protocol: floor plans never recorded"
+    target = EvaluateConfig(protocol="target", layouts_of="bags")
+    assert measured_on(target) == "target protocol: new start/goal pairs in the recorded building"
+    assert "sanity row" in measured_on(EvaluateConfig(layouts_of="bags"))
+    later = SimpleNamespace(protocol="target", odometry="go2", odometry_origin="session", deploy_day="same")
+    assert measured_on(later) == ("target protocol: new start/goal pairs in the recorded building · go2 "
+                                  "odometry (origin per session) · deployment day: same")
+    assert measured_on(SimpleNamespace(protocol="heldout", odometry="exact")).endswith("· exact odometry")
 
 
 def test_layouts_of_a_simulated_bag_replays_its_training_layouts(tmp_path):
