@@ -7,7 +7,8 @@ import shlex
 import sys
 
 HELP = ("Reproduce the paper's comparison (LSPE, LSPE w/o ERF, LSPE w MSD, RND, ICM, no bonus) on "
-        "simulated data: results.json, results.md (Table 1 form), bars.png, learning_curve.png. "
+        "simulated data: results.json and results.md (Table 1 form; both name the commit, versions and "
+        "machine that made them), bars.png, learning_curve.png. "
         "Finished steps under --out are reused.")
 CONFIG = "lspe_offline.benchmark:BenchmarkConfig"
 

@@ -23,9 +23,11 @@ Outputs in ``out``:
                       with one point per curve; results.md says so);
 ``config.yaml``       the resolved :class:`BenchmarkConfig`.
 
-Every title and the results heading name what was measured on, in the words of :func:`measured_on`
-(the protocol; the odometry and deployment day where the config has them). Standard deviations are over seeds with ``ddof = 1`` (0 with one seed); each
-seed's number is itself a mean over its ``eval_episodes`` episodes.
+Every title and the results heading say what was measured on, in the words of
+:func:`~lspe_offline.evaluation.rollout.measured_on` (the protocol; the odometry
+and deployment day where the config has them). Standard deviations are over
+seeds with ``ddof = 1`` (0 with one seed); each seed's number is itself a mean
+over its ``eval_episodes`` episodes.
 """
 
 from __future__ import annotations
