@@ -72,6 +72,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     level = logging.DEBUG if args.verbose else logging.WARNING if args.quiet else logging.INFO
     logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s")
+    logging.getLogger("numexpr").setLevel(max(level, logging.WARNING))  # pandas' "defaulting to N threads"
     os.environ.setdefault("HF_HUB_DISABLE_TELEMETRY", "1")
     try:
         result = args.func(args)

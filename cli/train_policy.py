@@ -18,7 +18,7 @@ def output_spec(cfg=None):
     from lspe_offline.policy.train import PolicyTrainConfig
 
     return OutputSpec("train-policy", marker="config.yaml", config=PolicyTrainConfig,
-                      known=("config.yaml", "checkpoint", "policy", "tb", "metrics.json"))
+                      known=("config.yaml", "checkpoint", "policy", "tb", "metrics.json", "map.json", "map.png"))
 
 
 def run(cfg, args: argparse.Namespace) -> int:
@@ -33,6 +33,12 @@ def run(cfg, args: argparse.Namespace) -> int:
     print(f"trained a policy ({cfg.learner} learner) for {cfg.steps} updates on {result['transitions']} "
           f"transitions{speed}; start-state value {result['start_value_first']:.3f} -> "
           f"{result['start_value_last']:.3f}")
+    if result.get("map"):
+        from lspe_offline.policy.place_map import MAP_PNG, describe
+
+        print(describe(result["map"]))
+        if (cfg.out / MAP_PNG).is_file():
+            print(f"map         {cfg.out / MAP_PNG}")
     print(f"policy      {cfg.out / 'policy'}  (evaluate --policy {cfg.out / 'policy'})")
     print(f"metrics     {cfg.out / 'metrics.json'}")
     return 0

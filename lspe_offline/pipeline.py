@@ -64,6 +64,7 @@ from lspe_offline.config import RunConfig, check_bounds, save_config, shared_fie
 from lspe_offline.errors import LspeError
 from lspe_offline.model.lspe import SamplingConfig
 from lspe_offline.policy.train import LearnerConfig
+from lspe_offline.sim.odometry import DriftConfig, OdometryConfig
 from lspe_offline.sim.recorder import RecordingConfig
 
 log = logging.getLogger(__name__)
@@ -87,6 +88,9 @@ class Method:
     learner: Literal["iql", "gcbc", "graph"] | None = None
     features: Literal["latent", "pose"] = "latent"
     beta_scale: float = 1.0
+    place_poses: Literal["map", "odometry"] | None = None
+    """The graph learner's places: None takes the config's (``place_poses``); odometry is the
+    raw-odometry map (what the pose graph is for)."""
 
 
 METHODS: dict[str, Method] = {
@@ -100,6 +104,7 @@ METHODS: dict[str, Method] = {
     "lspe_penalty": Method("LSPE, bonus as penalty (−β)", "lspe", "lspe", beta_scale=-1.0),
     "lspe_beta_x0.1": Method("LSPE, β × 0.1", "lspe", "lspe", beta_scale=0.1),
     "lspe_beta_x10": Method("LSPE, β × 10", "lspe", "lspe", beta_scale=10.0),
+    "lspe_raw_map": Method("LSPE on the raw-odometry map", "lspe", "lspe", place_poses="odometry"),
     "lspe_flat": Method("LSPE · flat IQL", "lspe", "lspe", learner="iql"),
     "no_bonus_flat": Method("no bonus · flat IQL", "mico", "none", learner="iql"),
     "gcbc": Method("GCBC", "lspe", "none", learner="gcbc"),
@@ -114,9 +119,10 @@ METHODS: dict[str, Method] = {
 
 
 @dataclasses.dataclass
-class ScaleConfig(RunConfig, SamplingConfig, RecordingConfig, LearnerConfig):
+class ScaleConfig(RunConfig, SamplingConfig, RecordingConfig, OdometryConfig, LearnerConfig):
     """How big each step is: shared by ``run`` (one method) and ``benchmark`` (all of them); the
-    recording's fields are its dataset's, the learner's its method rows' (a method may name its own)."""
+    recording's fields are its dataset's, the learner's its method rows' (a method may name its own);
+    the odometry's are the recording robot's and, for its drift, the evaluated robot's."""
 
     runs: int = 12
     layouts: int = 6
@@ -247,7 +253,9 @@ NOT_RESULTS = (*(f.name for f in dataclasses.fields(RunConfig)), "out", "cache_d
                "workers", "executor", "staging", "keep_staging", "slurm_partition", "slurm_time")
 
 
-ADDED_LATER = {"image_fit": "crop"}
+ADDED_LATER = {"image_fit": "crop", "odometry": "exact", "odometry_origin": "session", "odom_scale_error": 0.03,
+               "odom_gyro_bias": 2.0, "place_poses": "odometry", "map_frame": "auto",
+               "map_odometry": "exact"}
 """Fields added after finished steps were recorded, with the value that does what the code did before
 (``crop`` of a square simulator frame is the old resize): left out of a key while they hold it, so
 those steps stay reusable."""
@@ -268,7 +276,8 @@ def dataset_step(cfg: PipelineConfig, root: Path) -> tuple[Path, dict[str, Any]]
     from lspe_offline.sim import SimConfig, simulate
 
     target = cfg.protocol == "target"
-    sim_cfg = SimConfig(**shared_fields(cfg, RecordingConfig) | {"layouts": recorded_layouts(cfg)},
+    sim_cfg = SimConfig(**shared_fields(cfg, RecordingConfig) | shared_fields(cfg, OdometryConfig)
+                        | {"layouts": recorded_layouts(cfg)},
                         level=cfg.level, seed=cfg.seed, out=root / "sim" / "bags",
                         image_width=cfg.image_size, image_height=cfg.image_size,
                         starts="anywhere" if target else "layout")
@@ -357,7 +366,10 @@ def method_steps(cfg: PipelineConfig, root: Path, method_name: str, dataset: Pat
 
     stages = curve_steps(cfg.policy_steps, cfg.curve_points)
     train_cfg = PolicyTrainConfig(**inputs | shared_fields(cfg, LearnerConfig) | {
-                                      "threads": cfg.threads or torch.get_num_threads(), "learner": learner},
+                                      "threads": cfg.threads or torch.get_num_threads(), "learner": learner,
+                                      "place_poses": method.place_poses or cfg.place_poses,
+                                      # the recording's odometry, as its robot's owner would know it
+                                      "map_odometry": "exact" if cfg.odometry == "exact" else "drifting"},
                                   rewards=rel_cfg.out, out=base / "train", batch_size=cfg.policy_batch_size,
                                   features=method.features, feature_cache_dir=root / "cache" / "features")
 
@@ -381,8 +393,9 @@ def method_steps(cfg: PipelineConfig, root: Path, method_name: str, dataset: Pat
                 "start_value_last": result.get("start_value_last"),
                 "return_decomposition": result.get("return_decomposition")}
 
-    # track and recover are read by the graph learner alone: left out of the flat learners' keys.
-    graph_only = () if train_cfg.learner == "graph" else ("track", "recover")
+    # track, recover and the place poses are read by the graph learner alone: left out of the flat learners' keys.
+    graph_only = () if train_cfg.learner == "graph" else ("track", "recover", "place_poses", "map_frame",
+                                                          "map_odometry")
     train = step(base / "train", f"train-policy {method_name}",
                  {"train": plain_key(train_cfg, ("data", "checkpoint", "rewards", "steps",
                                               "save_every", "log_every", "resume") + graph_only),
@@ -442,7 +455,8 @@ def evaluate_config(cfg: ScaleConfig, root: Path, level: str | None = None, seed
     from lspe_offline.evaluation.rollout import EvaluateConfig
 
     target = cfg.protocol == "target"
-    return EvaluateConfig(**cfg.run_fields(), level=level or cfg.level, episodes=cfg.eval_episodes,
+    return EvaluateConfig(**cfg.run_fields(), **shared_fields(cfg, DriftConfig),
+                          level=level or cfg.level, episodes=cfg.eval_episodes,
                           seed=cfg.seed if seed is None else seed, max_steps=cfg.eval_max_steps,
                           num_envs=cfg.num_envs, protocol=cfg.protocol,
                           layouts_of=str(root / "sim" / "bags") if target else "")

@@ -29,6 +29,8 @@ from lspe_offline.pipeline import DONE_JSON, METHODS, curve_steps, step
 REPO = Path(__file__).resolve().parents[1]
 SMOKE = REPO / "bench" / "configs" / "smoke.yaml"
 TARGET = REPO / "bench" / "configs" / "target.yaml"
+TARGET_EXACT = REPO / "bench" / "configs" / "target-exact.yaml"
+TARGET_SESSION = REPO / "bench" / "configs" / "target-session.yaml"
 QUICK = REPO / "bench" / "configs" / "quick.yaml"
 PAPER = REPO / "bench" / "configs" / "paper.yaml"
 
@@ -106,17 +108,27 @@ def test_table_is_mean_and_sample_std_over_seeds():
 
 def test_configs_in_the_repo_load_and_cover_the_comparison():
     paper_rows = {"lspe", "lspe_wo_erf", "lspe_w_msd", "rnd", "icm", "no_bonus"}
-    for path in (SMOKE, PAPER, TARGET, QUICK):
+    for path in (SMOKE, PAPER, TARGET, TARGET_EXACT, TARGET_SESSION, QUICK):
         cfg = from_dict(BenchmarkConfig, load_yaml(path), source=str(path))
         check(cfg)
-        assert paper_rows <= set(cfg.methods) or path == QUICK, path
+        assert paper_rows <= set(cfg.methods) or path in (QUICK, TARGET_SESSION), path
+    # The headline: the robot's own odometry, restarting at every run; the pose graph's map against
+    # the raw odometry's, and the true pose as the diagnostic.
     target = from_dict(BenchmarkConfig, load_yaml(TARGET))
-    assert set(target.methods) == set(METHODS)  # every row, the diagnostics included
+    assert (target.odometry, target.odometry_origin) == ("go2", "run")
+    assert {"lspe", "lspe_raw_map", "priv_graph"} <= set(target.methods)
     assert target.protocol == "target" and target.eval_episodes >= 50 and len(target.seeds) >= 3
     assert target.num_samples == 8 and target.ddim_steps == 10  # DESIGN.md's M and DDIM steps
+    session = from_dict(BenchmarkConfig, load_yaml(TARGET_SESSION))
+    assert (session.odometry, session.odometry_origin) == ("go2", "session")
+    assert {"lspe", "lspe_raw_map", "priv_graph"} <= set(session.methods)
+    exact = from_dict(BenchmarkConfig, load_yaml(TARGET_EXACT))
+    assert set(exact.methods) == set(METHODS) - {"lspe_raw_map"}  # every row the exact numbers had
+    assert (exact.odometry, exact.place_poses) == ("exact", "odometry")
     quick = from_dict(BenchmarkConfig, load_yaml(QUICK))
-    assert {"lspe", "no_bonus", "gcbc"} <= set(quick.methods) and "greedy" in quick.references
+    assert {"lspe", "lspe_raw_map", "no_bonus", "gcbc"} <= set(quick.methods) and "greedy" in quick.references
     assert quick.levels == ["easy"] and len(quick.seeds) == 3 and quick.protocol == "target"
+    assert (quick.odometry, quick.odometry_origin) == ("go2", "run")
     paper = from_dict(BenchmarkConfig, load_yaml(PAPER))
     assert len(paper.seeds) >= 3 and set(paper.levels) == {"easy", "medium", "hard"}
     with pytest.raises(LspeError, match="methods"):
@@ -126,12 +138,14 @@ def test_configs_in_the_repo_load_and_cover_the_comparison():
     assert set(target.extra_methods) == {"lspe", "no_bonus"} and len(target.seeds + target.extra_seeds) >= 5
 
 
-#: One hash over every method's evaluate-step fingerprint of smoke.yaml and target.yaml (first level,
+#: One hash over every method's evaluate-step fingerprint of smoke.yaml and target-exact.yaml (first level,
 #: seed 0) as the benchmark in bench/results/target-recover-2026-12-15 made them (the graph rows' keys
 #: gained ``recover`` there; the flat, GCBC and privileged flat rows kept 2e7ebbc's). Each chains the
 #: keys of the steps before it (simulate, convert, pretrain, relabel, train-policy), so a changed step
 #: key, which would redo a benchmark's finished steps, fails here.
-FINISHED_STEP_KEYS = {SMOKE: "98f1c2a3c82e2b34", TARGET: "d6dd1ed20c87790e"}
+#: smoke.yaml's changed when the graph learner's places moved onto the pose graph's map (it has no
+#: finished results to keep); target-exact.yaml's are still those of target-recover-2026-12-15.
+FINISHED_STEP_KEYS = {SMOKE: "da5268f20e518875", TARGET_EXACT: "d6dd1ed20c87790e"}
 
 
 def test_step_keys_are_those_finished_benchmarks_were_made_with(monkeypatch):
@@ -307,7 +321,8 @@ def test_titles_name_the_odometry_and_the_day_where_the_config_has_them(tiny_ben
     for title in picture_titles(cfg).values():
         assert "target protocol" in title and "go2 odometry (origin per run)" in title
         assert "deployment day: changed" in title
-    assert "odometry" not in picture_titles(from_dict(BenchmarkConfig, load_yaml(QUICK)))["bars"]
+    exact = picture_titles(from_dict(BenchmarkConfig, load_yaml(TARGET_EXACT)))["bars"]
+    assert "exact odometry (origin per session)" in exact and "deployment day" not in exact
     agg = aggregate(cfg, made_up_rows(cfg, ("main", "easy", 0, None)))
     heading = markdown(cfg, agg, 1.0, provenance.collect("x")).splitlines()
     assert "go2 odometry" in next(line for line in heading if line.startswith("# "))

@@ -1,14 +1,16 @@
-# The target-domain protocol at a size that finishes in about 10 minutes on a 2-core CPU (9.2 min):
-# easy only; LSPE and no bonus with the graph learner, the flat IQL learner and GCBC on the same
-# LSPE features, and the greedy / oracle references; 3 seeds.
+# target.yaml at a size that finishes in about 10 minutes on a 2-core CPU: easy only, on the Go2's
+# odometry restarting at every run; LSPE on the pose graph's map and on the raw odometry, no bonus,
+# GCBC on the LSPE features, the graph on the true pose, and the greedy / oracle references; 3 seeds.
 # lspe-offline benchmark --config bench/configs/quick.yaml
 # Interrupt it at will: a rerun reuses every finished step (done.json) under `out`.
-out: runs/bench-quick
+out: runs/bench-quick-go2
 protocol: target
 learner: graph
+odometry: go2
+odometry_origin: run
 levels: [easy]
 seeds: [0, 1, 2]
-methods: [lspe, no_bonus, lspe_flat, gcbc]
+methods: [lspe, lspe_raw_map, no_bonus, gcbc, priv_graph]
 references: [oracle, greedy]
 # One building per seed: 30 runs of up to 60 s, set down anywhere in it, half of them driving to a
 # place in another room (about 16 minutes of driving); 50 new start/goal pairs per seed.

@@ -188,6 +188,18 @@ class DecodedDataset:
         return cls(root=folder, images=images, fps=int(meta["fps"]), meta=meta, **arrays)
 
 
+def measured_pose(dataset: Any) -> np.ndarray:
+    """Where the robot truly was at each frame, where a dataset knows: its ground truth (a simulated
+    bag's ``truth.pose``), else the recorded odometry. For measurement and drawing only (a pose probe,
+    a bonus's visit counts, a replay over the floor plan, the privileged diagnostics): a drifting odometry
+    that restarts at every run is not where the robot was, and no deployable policy reads either."""
+    pose = np.asarray(dataset.pose)
+    truth = getattr(dataset, "truth_pose", None)
+    if truth is not None and len(truth) == len(pose) and np.isfinite(truth).all():
+        return np.asarray(truth)
+    return pose
+
+
 def find_reward_key(names: Any) -> str | None:
     """The reward feature among ``names``: ``next.reward`` (LeRobot's convention), else ``reward``."""
     return F.REWARD if F.REWARD in names else "reward" if "reward" in names else None

@@ -24,7 +24,7 @@ import numpy as np
 import torch
 
 from lspe_offline.config import DeviceConfig
-from lspe_offline.data.cache import CacheConfig
+from lspe_offline.data.cache import CacheConfig, measured_pose
 from lspe_offline.errors import LspeError
 from lspe_offline.model.lspe import LSPEModel
 
@@ -90,8 +90,9 @@ def encode_frames(model: LSPEModel, dataset: Any, max_frames: int = 4000, batch_
         out = model.future_aware(obs.to(device), num_samples, ddim_steps, generator=generator)
         zs.append(out["z"].cpu())
         us.append(out["u"].cpu())
-    return EncodedFrames(torch.cat(zs), torch.cat(us), np.asarray(dataset.pose)[idx, :2],
+    return EncodedFrames(torch.cat(zs), torch.cat(us), measured_pose(dataset)[idx, :2],
                          np.asarray(dataset.episode_index)[idx])
+
 
 
 def holdout_split(episode: np.ndarray, holdout: float = 0.25, seed: int = 0,

@@ -58,7 +58,7 @@ from tqdm.auto import tqdm
 from lspe_offline import checkpoint as ckpt
 from lspe_offline import distributed
 from lspe_offline.config import RunConfig, apply_threads, resolve_device, save_config, shared_fields, to_dict
-from lspe_offline.data.cache import CacheConfig
+from lspe_offline.data.cache import CacheConfig, measured_pose
 from lspe_offline.data.episodes import successor_rows
 from lspe_offline.data.sources import open_dataset
 from lspe_offline.errors import LspeError
@@ -68,6 +68,7 @@ from lspe_offline.policy.features import cached_latents, compute_trunk
 from lspe_offline.policy.hindsight import HindsightGoals
 from lspe_offline.policy.inference import ENCODER_DIR, POLICY_TYPE, pose_features, to_unit_actions
 from lspe_offline.policy.iql import IQL, IQL_PRESETS, IQLConfig, IQLKnobs
+from lspe_offline.policy.place_map import MapSourceConfig, describe, place_map, unit_descriptors, write_map
 from lspe_offline.policy.planner import build_place_graph
 from lspe_offline.rewards.relabel import load_rewards
 
@@ -82,8 +83,9 @@ MAX_PLACES = 20_000
 
 
 @dataclass
-class LearnerConfig:
-    """How the policy learns: the learner, the body-velocity feature it sees, the hindsight goals."""
+class LearnerConfig(MapSourceConfig):
+    """How the policy learns: the learner, the body-velocity feature it sees, the hindsight goals, and
+    (graph) where its places are."""
 
     learner: Literal["iql", "gcbc", "graph"] = "iql"
     """iql: flat goal-conditioned IQL; gcbc: goal-conditioned behaviour cloning (the same actor loss with
@@ -359,22 +361,31 @@ def conversion_fit(dataset) -> str:
 
 def build_planner(cfg: PolicyTrainConfig, model, images: np.ndarray, pose: np.ndarray,
                   episode_index: np.ndarray, frame_index: np.ndarray, device: str,
-                  fps: float = 10.0, velocity_state: bool = True) -> dict[str, Any]:
-    """The graph learner's map: the place bank (unit-length trunk latents and their poses, at most
-    :data:`MAX_PLACES`) and the cell graph with its all-pairs distances (:mod:`lspe_offline.policy.planner`)."""
-    graph = build_place_graph(pose, episode_index, frame_index, cell=cfg.cell)
-    keep = np.linspace(0, len(images) - 1, min(len(images), MAX_PLACES)).round().astype(np.int64)
+                  fps: float = 10.0, velocity_state: bool = True,
+                  truth: np.ndarray | None = None) -> dict[str, Any]:
+    """The graph learner's map: the place bank (unit-length trunk latents and their poses in the map,
+    at most :data:`MAX_PLACES`) and the cell graph with its all-pairs distances
+    (:mod:`lspe_offline.policy.planner`). The places' poses come from :func:`place_map` (a pose graph
+    over the drifting odometry), or, privileged, from ``pose`` as given (the true pose)."""
     if cfg.features == "pose":  # privileged: the planner is handed the true pose, no bank needed
-        z = np.zeros((1, 1), np.float32)
-        keep = keep[:1]
+        places = None
+        usable = np.ones(len(pose), bool)
+        place_pose = pose
+        bank = np.zeros((1, 1), np.float32)
+        mean, std = np.zeros(1, np.float32), np.ones(1, np.float32)
+        keep = np.zeros(1, np.int64)
     else:
-        z = compute_trunk(model, images[keep] if len(keep) < len(images) else images, device=device,
-                          progress=cfg.progress)
-    mean, std = z.mean(0), z.std(0) + 1e-6
-    bank = (z - mean) / std
-    bank /= np.maximum(np.linalg.norm(bank, axis=1, keepdims=True), 1e-6)
+        z = compute_trunk(model, images, device=device, progress=cfg.progress)
+        unit, mean, std = unit_descriptors(z)
+        places = place_map(unit, pose, episode_index, frame_index, truth, cfg, progress=cfg.progress)
+        usable, place_pose = places.usable, places.pose
+        rows = np.flatnonzero(usable)
+        keep = rows[np.linspace(0, len(rows) - 1, min(len(rows), MAX_PLACES)).round().astype(np.int64)]
+        bank = unit[keep]
+        log.info("graph learner: %s", describe(places.report))
+    graph = build_place_graph(place_pose[usable], episode_index[usable], frame_index[usable], cell=cfg.cell)
     t = lambda a: torch.as_tensor(np.ascontiguousarray(a), dtype=torch.float32)
-    tensors = {"bank": t(bank), "bank_pose": t(pose[keep, :3]), "feature_mean": t(mean),
+    tensors = {"bank": t(bank), "bank_pose": t(place_pose[keep, :3]), "feature_mean": t(mean),
                "feature_std": t(std), "cell_xy": t(graph.cell_xy), "dist": t(graph.dist)}
     connected = float((graph.dist < 1e8).mean())
     log.info("graph learner: %d places, %d cells of %.2f m, %.0f%% of cell pairs connected",
@@ -387,7 +398,9 @@ def build_planner(cfg: PolicyTrainConfig, model, images: np.ndarray, pose: np.nd
             "config": {"k": cfg.places, "lookahead": cfg.lookahead, "track": track, "dt": 1.0 / fps,
                        "recover": cfg.recover if velocity_state else 0},
             "map": {"places": len(keep), "cells": graph.num_cells, "cell": cfg.cell,
-                    "link": graph.link, "connected_pairs": connected}}
+                    "link": graph.link, "connected_pairs": connected,
+                    **({"recording": places.report} if places is not None else {})},
+            "place_map": places}
 
 
 # --- the loop ------------------------------------------------------------------------------
@@ -427,6 +440,9 @@ def train_policy(cfg: PolicyTrainConfig, dataset=None, model=None) -> dict[str, 
                     recorded_action.shape[1])
     body = recorded_body_feature(state_feature, recorded_state, recorded_action, episode_index, frame_index)
     pose = np.asarray(dataset.pose, np.float64)
+    truth = np.asarray(getattr(dataset, "truth_pose", np.full_like(pose, np.nan)), np.float64)
+    if cfg.features == "pose":  # the privileged diagnostics are about the truth, where there is one
+        pose = np.asarray(measured_pose(dataset), np.float64)
     if (cfg.features == "pose" or cfg.learner == "graph") and not np.isfinite(pose[:, :3]).all():
         raise LspeError(f"{cfg.data}: the {cfg.learner} learner with {cfg.features} features needs "
                         "odometry poses (observation.pose), and this dataset has none")
@@ -465,7 +481,7 @@ def train_policy(cfg: PolicyTrainConfig, dataset=None, model=None) -> dict[str, 
     if cfg.learner == "graph":
         planner = build_planner(cfg, model, images, pose, episode_index, frame_index, device,
                                 fps=float(getattr(dataset, "fps", 10) or 10),
-                                velocity_state=recorded_state.shape[1] == 2)
+                                velocity_state=recorded_state.shape[1] == 2, truth=truth)
 
     algo, generator, step, history = _start(cfg, obs.shape[1], device, out / "checkpoint")
     step, seconds, first_step = _run_updates(cfg, algo, data, generator, step, history, out, device)
@@ -477,6 +493,7 @@ def train_policy(cfg: PolicyTrainConfig, dataset=None, model=None) -> dict[str, 
         "feature_cache": str(cache),
         "rewards": {k: v for k, v in reward_meta.items() if k != "config"},
         "return_decomposition": decomposition,
+        **({"map": planner["map"].get("recording")} if planner and planner["place_map"] else {}),
         **counts,
     }
     if distributed.is_main():  # the other processes hold the same weights
@@ -490,6 +507,9 @@ def train_policy(cfg: PolicyTrainConfig, dataset=None, model=None) -> dict[str, 
                                "checkpoint": str(checkpoint_dir) if checkpoint_dir else None,
                                "iql": asdict(algo.cfg), "steps": step}},
                     planner["tensors"] if planner else None)
+        if planner and planner["place_map"] is not None:
+            write_map(out, planner["place_map"], pose, episode_index, truth,
+                      title=f"map of {Path(cfg.data).name} ({planner['place_map'].report.get('place_poses')})")
         ckpt.write_json(out / "metrics.json", result)
     return result
 

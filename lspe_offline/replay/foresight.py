@@ -20,6 +20,7 @@ import numpy as np
 import torch
 from tqdm.auto import tqdm
 
+from lspe_offline.data.cache import measured_pose
 from lspe_offline.errors import LspeError
 
 
@@ -137,7 +138,7 @@ def policy_actions(policy_path: Path, dataset, batch_size: int, device: str,
     policy = Policy.load(policy_path, device=device, threads=None)
     images = np.asarray(dataset.images)
     goals = np.asarray(dataset.goal, np.float32)
-    poses = np.asarray(dataset.pose, np.float32) if policy.privileged else None
+    poses = np.asarray(measured_pose(dataset), np.float32) if policy.privileged else None
     episode, frame = np.asarray(dataset.episode_index), np.asarray(dataset.frame_index)
     states = previous_state(np.asarray(dataset.state, np.float32), episode, frame)
     commands = previous_state(np.asarray(dataset.action, np.float32), episode, frame)

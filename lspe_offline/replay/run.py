@@ -21,6 +21,7 @@ from lspe_offline.bags.messages import quaternion_yaw
 from lspe_offline.bags.reader import BagReader
 from lspe_offline.bags.topics import TopicMap
 from lspe_offline.data import align
+from lspe_offline.data.cache import measured_pose
 from lspe_offline.data.episodes import message_time_ns, parse_marker
 from lspe_offline.errors import LspeError
 
@@ -264,7 +265,7 @@ def frames_from_dataset(dataset, source: str | Path = "dataset",
     n = len(episode)
     index = getattr(dataset, "index", None)
     index = np.asarray(index, np.int64) if isinstance(index, np.ndarray) else np.arange(n, dtype=np.int64)
-    pose = np.asarray(dataset.pose, np.float64).reshape(n, 3)
+    pose = np.asarray(measured_pose(dataset), np.float64).reshape(n, 3)  # drawn over the floor plan
     goal = getattr(dataset, "goal", None)
     time_ns = frame_times_ns(dataset)
     fps = float(getattr(dataset, "fps", 0) or 0)

@@ -55,7 +55,7 @@ from tqdm.auto import tqdm
 
 from lspe_offline import checkpoint as ckpt
 from lspe_offline.config import RunConfig, apply_threads, resolve_device, save_config, to_dict
-from lspe_offline.data.cache import CacheConfig
+from lspe_offline.data.cache import CacheConfig, measured_pose
 from lspe_offline.data.episodes import successor_rows
 from lspe_offline.errors import LspeError
 from lspe_offline.model.dspn import fixed_start_noise
@@ -288,8 +288,8 @@ def relabel(cfg: RelabelConfig, dataset=None, model=None, write: bool = True) ->
     valid = normalised[has_next]
     diagnostics = None
     if cfg.bonus != "none":
-        diagnostics = bonus_diagnostics(raw, successor, getattr(dataset, "pose", None),
-                                        getattr(dataset, "action", None))
+        where = measured_pose(dataset) if hasattr(dataset, "pose") else None  # visits: where it truly was
+        diagnostics = bonus_diagnostics(raw, successor, where, getattr(dataset, "action", None))
         if diagnostics is not None:
             shown = [f"{v:.2f}" if isinstance(v, float) else "n/a" for v in (
                 diagnostics.get(k) for k in ("rare_common_ratio", "spearman_visits", "spearman_turn"))]
