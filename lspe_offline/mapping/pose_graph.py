@@ -29,6 +29,7 @@ Steps of :func:`build_map` (``MapConfig`` names the knobs):
 from __future__ import annotations
 
 import dataclasses
+import logging
 import math
 import time
 from dataclasses import dataclass, field
@@ -39,6 +40,8 @@ import numpy as np
 
 from lspe_offline.mapping.places import propose_closures
 from lspe_offline.mapping.trajectory_error import trajectory_error
+
+LOG = logging.getLogger(__name__)
 
 
 def wrap(a):
@@ -141,9 +144,13 @@ class RecordingMap:
 
 
 def detect_frame(odom_pose: np.ndarray, first_rows: np.ndarray) -> str:
-    """run when every run's first pose is within 1 cm and 1° of (0, 0, 0), else session."""
+    """run when every run's first pose is within 0.5 m and 20° of (0, 0, 0), else session.
+
+    A converted run's first frame is the first camera image on the frame grid, a frame or two after the
+    odometry restarted, by when the robot may have moved a little (turning in place at 1.5 rad/s: 17° in
+    0.2 s); runs that share one frame start at (0, 0, 0) all together only by chance."""
     first = odom_pose[first_rows]
-    at_origin = (np.hypot(first[:, 0], first[:, 1]) <= 0.01) & (np.abs(wrap(first[:, 2])) <= math.radians(1.0))
+    at_origin = (np.hypot(first[:, 0], first[:, 1]) <= 0.5) & (np.abs(wrap(first[:, 2])) <= math.radians(20.0))
     return "run" if bool(at_origin.all()) else "session"
 
 
@@ -373,7 +380,7 @@ def build_map(odom_pose: np.ndarray, episode_index: np.ndarray, frame_index: np.
     first_rows = np.searchsorted(run_of, np.arange(runs))
     frame = detect_frame(pose, first_rows) if cfg.frame == "auto" else cfg.frame
     nodes = pick_nodes(run_of, cfg.stride)
-    log = print if progress else (lambda *_: None)
+    log = LOG.info if progress else LOG.debug
 
     pairs, _ = propose_closures(np.asarray(descriptors, dtype=np.float32)[order][nodes.row], nodes.run,
                                 frame_of[nodes.row], cfg.window, cfg.min_similarity, cfg.min_gap,

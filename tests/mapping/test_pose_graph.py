@@ -118,10 +118,11 @@ def test_the_input_order_does_not_matter():
 
 
 def test_auto_frame():
-    first = np.array([[0.0, 0.0, 0.0], [0.005, -0.005, math.radians(0.5)]])
+    # A converted run starts a frame or two after the odometry's restart: near (0, 0, 0), not on it.
+    first = np.array([[0.0, 0.0, 0.0], [0.03, -0.005, math.radians(9)]])
     assert detect_frame(first, np.array([0, 1])) == "run"
-    assert detect_frame(first + [0.02, 0.0, 0.0], np.array([0, 1])) == "session"
-    assert detect_frame(first + [0.0, 0.0, math.radians(2)], np.array([0, 1])) == "session"
+    assert detect_frame(first + [0.6, 0.0, 0.0], np.array([0, 1])) == "session"
+    assert detect_frame(first + [0.0, 0.0, math.radians(15)], np.array([0, 1])) == "session"
     assert build(recording(seed=1, origin="run", runs=4), truth=False).report["frame"] == "run"
     assert build(recording(seed=1, origin="session", runs=4), truth=False).report["frame"] == "session"
     assert build(recording(seed=1, origin="run", runs=4), MapConfig(frame="session"),
