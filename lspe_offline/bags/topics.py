@@ -1,4 +1,10 @@
-"""Topic maps: which topic of a bag plays which role (camera, odometry, command, goal, episode, truth).
+"""Topic maps: which topic of a bag plays which role (camera, odometry, command, goal, episode, truth,
+pose).
+
+``pose`` (optional) is a pose source that replaces the odometry's pose where a bag has one: a SLAM
+pose (slam_toolbox publishes ``/pose``, geometry_msgs/PoseWithCovarianceStamped, in its ``map``
+frame), or any localisation's PoseStamped / Odometry; the odometry still gives the body velocity.
+Its poses are one consistent frame already, so such a bag maps with ``--map-odometry exact``.
 
 A topic map is a YAML file in ``datasets/`` (default ``datasets/go2.yaml``). Each
 role lists candidate topics; the first one the bag has is taken. Roles in
@@ -14,7 +20,7 @@ import yaml
 
 from lspe_offline.errors import LspeError
 
-ROLES = ("camera", "odometry", "command", "goal", "episode", "truth")
+ROLES = ("camera", "odometry", "command", "goal", "episode", "truth", "pose")
 
 #: Topic names the simulator writes; the same ones go2_ros2_sdk publishes.
 CAMERA_COMPRESSED = "/camera/image_raw/compressed"
@@ -35,6 +41,8 @@ ROLE_TYPES = {
     "goal": ("geometry_msgs/msg/PoseStamped",),
     "episode": ("std_msgs/msg/String",),
     "truth": ("nav_msgs/msg/Odometry",),
+    "pose": ("geometry_msgs/msg/PoseWithCovarianceStamped", "geometry_msgs/msg/PoseStamped",
+             "nav_msgs/msg/Odometry"),
 }
 
 

@@ -114,6 +114,9 @@ def align_episode(buf: EpisodeBuffer, cfg: ConvertConfig, decoder: ImageDecoder,
             return None
     cmd_t, cmd_v = cmd_t[cmd_finite], cmd_v[cmd_finite]
     pose, twist = align.interpolate_odometry(odom_t[need], odom_pose, odom_twist, grid)
+    source_t, source_pose = buf.sorted_pose_source()
+    if len(source_t):  # a SLAM pose where the bag has one; the odometry keeps the body velocity
+        pose = align.interpolate_odometry(source_t, source_pose, np.zeros((len(source_t), 2)), grid)[0]
     # A small lookahead absorbs log-time jitter of commands issued at the frame's own step.
     action, _ = align.hold_last(cmd_t, cmd_v, grid, lookahead_ns=int(0.3 * period))
     goal_world, source = episode_goals(buf, cfg, grid, pose)

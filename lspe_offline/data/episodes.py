@@ -65,6 +65,9 @@ class EpisodeBuffer:
     goal: list[tuple[int, float, float]] = field(default_factory=list)
     truth: list[tuple[int, float, float, float]] = field(default_factory=list)
     """Ground-truth poses (stamp, x, y, yaw) from the topic map's ``truth`` role, for measurement only."""
+    pose_source: list[tuple[int, float, float, float]] = field(default_factory=list)
+    """Poses (stamp, x, y, yaw) of the topic map's ``pose`` role (a SLAM pose), which replace the
+    odometry's where a bag has them."""
     inherited_goal: tuple[float, float] | None = None
     marker_start: dict[str, Any] | None = None
     marker_end: dict[str, Any] | None = None
@@ -111,29 +114,18 @@ class EpisodeBuffer:
         return t, pose, twist
 
     def sorted_commands(self) -> tuple[np.ndarray, np.ndarray]:
-        if not self.cmd:
-            return np.zeros(0, np.int64), np.zeros((0, 2))
-        t = np.array([row[0] for row in self.cmd], dtype=np.int64)
-        v = np.array([row[1:] for row in self.cmd], dtype=np.float64)
-        order = np.argsort(t, kind="stable")
-        return t[order], v[order]
+        return _by_time(self.cmd, 2)
 
     def sorted_goals(self) -> tuple[np.ndarray, np.ndarray]:
-        if not self.goal:
-            return np.zeros(0, np.int64), np.zeros((0, 2))
-        t = np.array([row[0] for row in self.goal], dtype=np.int64)
-        v = np.array([row[1:] for row in self.goal], dtype=np.float64)
-        order = np.argsort(t, kind="stable")
-        return t[order], v[order]
+        return _by_time(self.goal, 2)
 
     def sorted_truth(self) -> tuple[np.ndarray, np.ndarray]:
         """(t, true pose (x, y, yaw)) sorted by stamp; empty without a truth topic."""
-        if not self.truth:
-            return np.zeros(0, np.int64), np.zeros((0, 3))
-        t = np.array([row[0] for row in self.truth], dtype=np.int64)
-        v = np.array([row[1:] for row in self.truth], dtype=np.float64)
-        order = np.argsort(t, kind="stable")
-        return t[order], v[order]
+        return _by_time(self.truth, 3)
+
+    def sorted_pose_source(self) -> tuple[np.ndarray, np.ndarray]:
+        """(t, pose (x, y, yaw)) of the topic map's ``pose`` role (a SLAM pose) sorted by stamp."""
+        return _by_time(self.pose_source, 3)
 
     def sorted_camera(self) -> tuple[np.ndarray, list[Any]]:
         t = np.array([row[0] for row in self.camera], dtype=np.int64)
@@ -244,7 +236,7 @@ def _file(buf: EpisodeBuffer, role: str, msg: BagMessage) -> None:
     t = message_time_ns(msg)
     buf.first_log_ns = msg.log_time_ns if buf.first_log_ns is None else min(buf.first_log_ns, msg.log_time_ns)
     buf.last_log_ns = msg.log_time_ns if buf.last_log_ns is None else max(buf.last_log_ns, msg.log_time_ns)
-    if role not in ("goal", "truth"):  # the streams put on the frame grid
+    if role not in ("goal", "truth", "pose"):  # the streams put on the frame grid
         latest = buf._latest_stamp.get(role)
         if latest is not None and t < latest:
             buf.stamp_backstep_ns[role] = max(buf.stamp_backstep_ns.get(role, 0), latest - t)
@@ -265,8 +257,9 @@ def _file(buf: EpisodeBuffer, role: str, msg: BagMessage) -> None:
     elif role == "goal":
         x, y = _goal_xy(msg)
         buf.goal.append((t, x, y))
-    elif role == "truth":
-        buf.truth.append((t, *_odom_row(d if d is not None else msg.decode())[:3]))
+    elif role in ("truth", "pose"):
+        rows = buf.truth if role == "truth" else buf.pose_source
+        rows.append((t, *_pose_row(d if d is not None else msg.decode())))
 
 
 def _odom_row(d: Any) -> tuple[float, float, float, float, float]:
@@ -275,6 +268,23 @@ def _odom_row(d: Any) -> tuple[float, float, float, float, float]:
     tw = d.twist.twist
     return (float(p.position.x), float(p.position.y), quaternion_yaw(p.orientation),
             float(tw.linear.x), float(tw.angular.z))
+
+
+def _by_time(rows: list[tuple], width: int) -> tuple[np.ndarray, np.ndarray]:
+    """(stamps, values [N, width]) of (stamp, *values) rows, sorted by stamp (stably)."""
+    if not rows:
+        return np.zeros(0, np.int64), np.zeros((0, width))
+    t = np.array([row[0] for row in rows], dtype=np.int64)
+    v = np.array([row[1:] for row in rows], dtype=np.float64)
+    order = np.argsort(t, kind="stable")
+    return t[order], v[order]
+
+
+def _pose_row(d: Any) -> tuple[float, float, float]:
+    """(x, y, yaw) of a decoded geometry_msgs/PoseStamped, PoseWithCovarianceStamped or nav_msgs/Odometry."""
+    p = d.pose
+    p = getattr(p, "pose", p)  # PoseWithCovariance (Odometry, PoseWithCovarianceStamped) wraps a Pose
+    return float(p.position.x), float(p.position.y), quaternion_yaw(p.orientation)
 
 
 def _goal_xy(msg: BagMessage) -> tuple[float, float]:
