@@ -4,7 +4,7 @@ Steps of :func:`build_map` (``MapConfig`` names the knobs):
 
 1. *Frame.* ``run``: every run's odometry has its own origin (a Go2 restarts at
    (0, 0, 0) at power-up); ``session``: all runs share one odometry frame.
-   ``auto`` picks ``run`` when every run starts within 1 cm / 1° of the origin.
+   ``auto`` picks ``run`` when every run starts within 0.5 m / 20° of the origin.
 2. *Places.* Every ``stride``-th frame of a run (and its last) is a node of the
    graph; consecutive nodes of a run are joined by the odometry between them
    (:func:`odometry_sigmas`). In the session frame, consecutive runs are joined
@@ -75,7 +75,7 @@ class MapConfig:
 
     frame: Literal["auto", "run", "session"] = "auto"
     """run: each run's odometry has its own origin; session: one frame for all runs (consecutive runs
-    linked by a loose factor); auto: run when every run starts within 1 cm / 1° of (0, 0, 0)."""
+    linked by a loose factor); auto: run when every run starts within 0.5 m / 20° of (0, 0, 0)."""
     odometry: Literal["drifting", "exact"] = "drifting"
     """drifting: the noise model below (a Go2's); exact: the odometry is the truth (the simulator's
     default), so the chains are held rigid (:data:`EXACT_ODOMETRY`) and closures only place runs."""
