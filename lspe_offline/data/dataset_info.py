@@ -139,6 +139,9 @@ def dataset_info(root: str | Path) -> DatasetInfo:
             falls.append("observation.state is not the size of action: uses the previous frame's "
                          "state, not the slip")
         usable["train-policy"] = "yes" if not falls else "yes, " + "; ".join(falls)
+        if F.POSE in feats:  # the graph learner's places: the pose graph over that odometry
+            usable["map"] = ("yes (truth.pose beside it: the map's ATE and RPE are measured)"
+                             if F.TRUTH in feats else "yes")
 
     reward_total = None
     stats = (meta.stats or {}).get(reward_key) if reward_key else None

@@ -541,7 +541,7 @@ def test_info_on_a_converted_dataset(tmp_path: Path, capsys: pytest.CaptureFixtu
     assert info["episode_frames"][2] == max(report.episode_lengths)
     assert info["camera"] == {"key": F.IMAGE, "dtype": "video", "height": IMG, "width": IMG, "codec": "av1"}
     assert info["reward_key"] == F.REWARD and info["reward_total"] == pytest.approx(2.0)  # both reach it
-    assert info["usable"] == {"pretrain": "yes", "relabel": "yes", "train-policy": "yes"}
+    assert info["usable"] == {"pretrain": "yes", "relabel": "yes", "train-policy": "yes", "map": "yes"}
     assert info["conversion"]["frames_dropped"] == report.frames_dropped
     assert main(["info", str(tmp_path / "ds")]) == 0
     text = capsys.readouterr().out
