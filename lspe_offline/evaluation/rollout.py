@@ -1,4 +1,7 @@
-"""Closed-loop evaluation: drive an agent through N held-out layouts and measure it.
+"""Closed-loop evaluation: drive an agent through N episodes and measure it.
+
+An episode is a held-out layout from its own start to its goal, or a new start/goal pair in a
+recorded building (the two protocols below; :func:`measured_on` names one in words).
 
 The runner keeps ``num_envs`` environments in this process and steps them in
 lock-step, so a trained policy answers one batched forward pass per control
@@ -31,10 +34,21 @@ who knows the way, not wandering into the goal eventually. Results are also
 broken down by the doors between start and goal (``success_by_doors``), in
 both protocols.
 
+Every picture and table that reports an evaluation says which protocol it measured in the words of
+:func:`measured_on`, built from the config (and, where the config has them, the odometry and the
+deployment day), never from a string written once.
+
 **What the agent sees** is what a robot would: the camera image, the goal in
 the robot's frame (forward, left) and the body velocity (vx, wz) achieved over
-the last step, measured from the pose change as odometry would. Ground truth
-(``info``) is used for the metrics, and by scripted agents only.
+the last step, measured from the pose change as odometry would. With
+``odometry="go2"`` that odometry is the simulated robot's own
+(:class:`~lspe_offline.sim.odometry.Odometer`, drifting as the recorder's
+does, seeded per episode): the goal is given once, at the start, in the
+robot's frame, and from then on carried by the odometry, as on a real robot;
+it never comes from the true pose again, and ``goal_drift_m`` in the results
+says how far the goal the robot believed in had moved from the true one by
+each episode's end. With ``exact`` (the old protocol) odometry is the truth.
+Ground truth (``info``) is used for the metrics, and by the scripted oracle only.
 """
 
 from __future__ import annotations
@@ -66,6 +80,7 @@ from lspe_offline.evaluation.metrics import (
     summarize,
 )
 from lspe_offline.evaluation.pairs import Pair, recorded_runs, target_pairs
+from lspe_offline.sim.odometry import DriftConfig, Odometer
 
 log = logging.getLogger(__name__)
 
@@ -81,11 +96,14 @@ PATHS_PNG = "paths.png"
 FRAMES_PNG = "frames.png"
 TRAJECTORIES_NPZ = "trajectories.npz"
 IMAGE_KEYS = ("image", "rgb", "pixels", "observation.image")
+ODOMETRY_TAG = 0xE0D0
+"""SeedSequence tag of an evaluation episode's odometry drift (with the evaluation seed and episode)."""
 
 
 @dataclasses.dataclass
-class EvaluateConfig(RunConfig):
-    """What ``lspe-offline evaluate`` runs."""
+class EvaluateConfig(DriftConfig, RunConfig):
+    """What ``lspe-offline evaluate`` runs. ``odometry`` is the simulated robot's own, which carries the
+    goal from the episode's start (go2: drifting, as a Go2's does; exact: the true pose)."""
 
     policy: str = "scripted:oracle"
     """A policy folder (``<train-policy out>/policy``) or scripted:oracle|greedy|still|random."""
@@ -126,6 +144,28 @@ class EvaluateConfig(RunConfig):
     device: str = "cpu"
     """Torch device of the policy (cpu, cuda or auto)."""
     threads: int = 1
+
+
+PROTOCOL_WORDS = {"target": "target protocol: new start/goal pairs in the recorded building",
+                  "heldout": "held-out protocol: floor plans never recorded"}
+"""Each protocol in a few words, for titles, captions and results headings (:func:`measured_on`)."""
+
+
+def measured_on(cfg: Any) -> str:
+    """What ``cfg`` measures on, in words for a title or heading: its protocol (a held-out evaluation
+    in recorded layouts is the training-layout sanity row) and, where the config has the fields, its
+    odometry (``odometry``, ``odometry_origin``) and deployment day (``deploy_day``)."""
+    words = [PROTOCOL_WORDS[cfg.protocol]]
+    if cfg.protocol == "heldout" and getattr(cfg, "layouts_of", ""):
+        words = ["held-out protocol in the recorded layouts (sanity row)"]
+    odometry = getattr(cfg, "odometry", None)
+    if odometry:
+        origin = getattr(cfg, "odometry_origin", None)
+        words.append(f"{odometry} odometry" + (f" (origin per {origin})" if origin else ""))
+    day = getattr(cfg, "deploy_day", None)
+    if day:
+        words.append(f"deployment day: {day}")
+    return " · ".join(words)
 
 
 def heldout_layout_seeds(seed: int, episodes: int) -> list[int]:
@@ -294,6 +334,22 @@ class Episode:
     """This episode's step limit (``cfg.max_steps``, or less for a target pair)."""
     pair: Pair | None = None
     """The target protocol's start/goal pair (None in the held-out protocol)."""
+    odometer: Odometer | None = None
+    """The robot's own odometry (``odometry="go2"``); None when it is the true pose."""
+    odom: np.ndarray | None = None
+    """The last odometry pose (x, y, yaw) in the odometry frame."""
+    odom_goal: np.ndarray | None = None
+    """The goal put into the odometry frame at the start: all the robot knows of where it is."""
+
+    def seen_goal(self) -> np.ndarray:
+        """The goal in the robot's frame as the robot has it: carried by its odometry, or the truth."""
+        if self.odometer is None:
+            return goal_in_robot_frame(self.poses[-1], self.goal)
+        return goal_in_robot_frame(self.odom, self.odom_goal)
+
+    def goal_drift(self) -> float:
+        """How far (m) the goal the robot believes in lies from the true one, in its own frame, now."""
+        return float(np.linalg.norm(self.seen_goal() - goal_in_robot_frame(self.poses[-1], self.goal)))
 
     @property
     def xy(self) -> np.ndarray:
@@ -400,10 +456,15 @@ def rollout(cfg: EvaluateConfig, agent: Agent | None = None) -> Evaluation:
             o, info = env.reset(seed=seeds[index] % 2**32)
         pose, goal = _pose_goal(info, env_name)
         layout = getattr(env.unwrapped, "layout", None) if nav else None
-        running[slot] = Episode(index, seeds[index] if nav else info.get("layout_seed"), [pose], goal,
-                                frames=[_image(o, env_name)] if index == 0 else None, layout=layout,
-                                max_steps=cfg.max_steps if pair is None else min(cfg.max_steps, pair.max_steps),
-                                pair=pair)
+        ep = running[slot] = Episode(
+            index, seeds[index] if nav else info.get("layout_seed"), [pose], goal,
+            frames=[_image(o, env_name)] if index == 0 else None, layout=layout,
+            max_steps=cfg.max_steps if pair is None else min(cfg.max_steps, pair.max_steps), pair=pair)
+        if cfg.odometry != "exact":
+            ep.odometer = Odometer(cfg, np.random.default_rng(np.random.SeedSequence(
+                [cfg.seed, index, ODOMETRY_TAG])))
+            ep.odom = ep.odometer.start_run(pose)
+            ep.odom_goal = ep.odometer.to_odom(goal)  # given once, in the robot's frame, at the start
         obs[slot], infos[slot] = _image(o, env_name), info
         states[slot] = np.zeros(2, dtype=np.float32)
         agent.begin(slot, env, info)
@@ -414,7 +475,7 @@ def rollout(cfg: EvaluateConfig, agent: Agent | None = None) -> Evaluation:
         while running:
             slots = sorted(running)
             images = np.stack([_resize(obs[s], image_size) for s in slots])
-            goals = np.stack([goal_in_robot_frame(running[s].poses[-1], running[s].goal) for s in slots])
+            goals = np.stack([running[s].seen_goal() for s in slots])
             state = np.stack([states[s] for s in slots])
             actions = np.asarray(agent.act(slots, images, goals, state, [infos[s] for s in slots]),
                                  dtype=np.float32).reshape(len(slots), 2)
@@ -423,7 +484,12 @@ def rollout(cfg: EvaluateConfig, agent: Agent | None = None) -> Evaluation:
                 o, reward, terminated, truncated, info = envs[slot].step(action)
                 total_steps += 1
                 pose, goal = _pose_goal(info, env_name)
-                states[slot] = body_velocity(ep.poses[-1], pose, dt)
+                if ep.odometer is None:
+                    states[slot] = body_velocity(ep.poses[-1], pose, dt)
+                else:
+                    odom = ep.odometer.step(pose, dt)
+                    states[slot] = body_velocity(ep.odom, odom, dt)
+                    ep.odom = odom
                 ep.poses.append(pose)
                 ep.goal = goal
                 ep.steps += 1
@@ -446,6 +512,10 @@ def rollout(cfg: EvaluateConfig, agent: Agent | None = None) -> Evaluation:
     finished.sort(key=lambda e: e.index)
     measure(finished, cfg.cell, nav)
     summary = summarize([e.result for e in finished])
+    summary["odometry"] = cfg.odometry
+    if cfg.odometry != "exact":
+        drift = [e.goal_drift() for e in finished]
+        summary["goal_drift_m"] = {"median": float(np.median(drift)), "max": float(np.max(drift))}
     seconds = time.perf_counter() - started
     summary["seconds"] = seconds
     summary["steps_per_second"] = total_steps / max(seconds, 1e-9)
@@ -523,7 +593,8 @@ def write_artifacts(cfg: EvaluateConfig, evaluation: Evaluation, agent_name: str
     paths["trajectories"] = out / TRAJECTORIES_NPZ
     if pictures:
         short = agent_name if agent_name.startswith("scripted:") else "/".join(Path(agent_name).parts[-3:])
-        title = f"{short} · {cfg.env or cfg.level} · success {evaluation.summary['success_rate']:.2f}"
+        title = (f"{short} · {cfg.env or cfg.level} · success {evaluation.summary['success_rate']:.2f}"
+                 + ("" if cfg.env else f"\n{measured_on(cfg)}"))
         paths["heatmap"] = plots.coverage_heatmap(
             heatmap_panels(evaluation, cfg.heatmap_episodes, cfg.cell), out / HEATMAP_PNG, title)
         first = evaluation.episodes[0]
@@ -535,8 +606,8 @@ def write_artifacts(cfg: EvaluateConfig, evaluation: Evaluation, agent_name: str
             shown = f" (first {len(panels)} of {layouts} layouts)" if layouts > len(panels) else ""
             paths["paths"] = plots.path_map(
                 panels, out / PATHS_PNG,
-                f"{short}\n{cfg.level} · {cfg.protocol} protocol · {len(evaluation.episodes)} episodes"
-                f"{shown} · success {evaluation.summary['success_rate']:.2f}")
+                f"{short}\n{cfg.level} · {len(evaluation.episodes)} episodes{shown} · success "
+                f"{evaluation.summary['success_rate']:.2f}\n{measured_on(cfg)}")
     metrics = {
         "policy": agent_name,
         "env": cfg.env or "LspeNav-v0",

@@ -4,7 +4,7 @@ Steps of :func:`build_map` (``MapConfig`` names the knobs):
 
 1. *Frame.* ``run``: every run's odometry has its own origin (a Go2 restarts at
    (0, 0, 0) at power-up); ``session``: all runs share one odometry frame.
-   ``auto`` picks ``run`` when every run starts at the origin (within a step's motion).
+   ``auto`` picks ``run`` when every run starts within 0.5 m / 20° of the origin.
 2. *Places.* Every ``stride``-th frame of a run (and its last) is a node of the
    graph; consecutive nodes of a run are joined by the odometry between them
    (:func:`odometry_sigmas`). In the session frame, consecutive runs are joined
@@ -30,6 +30,7 @@ Steps of :func:`build_map` (``MapConfig`` names the knobs):
 from __future__ import annotations
 
 import dataclasses
+import logging
 import math
 import time
 from dataclasses import dataclass, field
@@ -40,6 +41,8 @@ import numpy as np
 
 from lspe_offline.mapping.places import propose_closures
 from lspe_offline.mapping.trajectory_error import trajectory_error
+
+LOG = logging.getLogger(__name__)
 
 
 def wrap(a):
@@ -73,7 +76,7 @@ class MapConfig:
 
     frame: Literal["auto", "run", "session"] = "auto"
     """run: each run's odometry has its own origin; session: one frame for all runs (consecutive runs
-    linked by a loose factor); auto: run when every run starts at (0, 0, 0) (:data:`ORIGIN_TOLERANCE`)."""
+    linked by a loose factor); auto: run when every run starts within 0.5 m / 20° of (0, 0, 0)."""
     odometry: Literal["drifting", "exact"] = "drifting"
     """drifting: the noise model below (a Go2's); exact: the odometry is the truth (the simulator's
     default), so the chains are held rigid (:data:`EXACT_ODOMETRY`) and closures only place runs."""
@@ -147,17 +150,14 @@ class RecordingMap:
     report: dict = field(default_factory=dict)
 
 
-ORIGIN_TOLERANCE = (0.15, math.radians(15.0))
-"""(m, rad) a run whose first frame is this close to (0, 0, 0) started at the origin: the first
-camera frame comes up to a control step after the odometry's restart, and a Go2 covers up to 0.1 m
-and 8.6° in one (a converted 30-run bag: 3.4 cm and 8.4° at most)."""
-
-
 def detect_frame(odom_pose: np.ndarray, first_rows: np.ndarray) -> str:
-    """run when every run's first pose is within :data:`ORIGIN_TOLERANCE` of (0, 0, 0), else session."""
+    """run when every run's first pose is within 0.5 m and 20° of (0, 0, 0), else session.
+
+    A converted run's first frame is the first camera image on the frame grid, a frame or two after the
+    odometry restarted, by when the robot may have moved a little (turning in place at 1.5 rad/s: 17° in
+    0.2 s); runs that share one frame start at (0, 0, 0) all together only by chance."""
     first = odom_pose[first_rows]
-    at_origin = ((np.hypot(first[:, 0], first[:, 1]) <= ORIGIN_TOLERANCE[0])
-                 & (np.abs(wrap(first[:, 2])) <= ORIGIN_TOLERANCE[1]))
+    at_origin = (np.hypot(first[:, 0], first[:, 1]) <= 0.5) & (np.abs(wrap(first[:, 2])) <= math.radians(20.0))
     return "run" if bool(at_origin.all()) else "session"
 
 
@@ -430,7 +430,7 @@ def build_map(odom_pose: np.ndarray, episode_index: np.ndarray, frame_index: np.
     first_rows = np.searchsorted(run_of, np.arange(runs))
     frame = detect_frame(pose, first_rows) if cfg.frame == "auto" else cfg.frame
     nodes = pick_nodes(run_of, frame_of, cfg.stride, cfg.stretch)
-    log = print if progress else (lambda *_: None)
+    log = LOG.info if progress else LOG.debug
 
     pairs, _ = propose_closures(np.asarray(descriptors, dtype=np.float32)[order][nodes.row], nodes.run,
                                 frame_of[nodes.row], cfg.window, cfg.min_similarity, cfg.min_gap,
