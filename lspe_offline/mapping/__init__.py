@@ -20,19 +20,18 @@ trunk latent z standardised per dimension, unit rows) into one map frame:
 - :func:`trajectory_error`: ATE / RPE against the truth with ``evo``;
   :func:`plot_map`: the optimised runs coloured by run, closures drawn.
 
-Measured (``bench/mapping.py``, this 2-core CPU, synthetic 10,000 frames: 30
-runs of 333 frames on a 10 x 8 m floor, 3 % scale error, 2°/min gyro bias,
-descriptors a noisy function of the true pose with one pair of look-alike
-places): 2.2–2.8 s to build, ATE RMSE 0.17–0.23 m with restarting odometry
-(seeds 0–2; raw odometry 4.2 m, one alignment; 29–30 of 30 runs joined) and
-0.16 m with one session frame (raw 1.26 m). tests/mapping: exact odometry
-comes back within 5 mm with ``odometry="exact"``; with the drifting noise model
-closures would bend it by up to 0.45 m. On a converted simulator bag (easy,
-one building, 30 runs, 9,550 frames, odometry restarting every run), with 16x16
-pixel thumbnails standing in for z (the README: they localise about as well):
-auto picked the run frame, 30 of 30 runs joined, 1,706 of 3,003 closures kept,
-ATE RMSE 0.21 m (median 0.15 m) against each run's true start composed with its
-odometry, in 3.3–4.1 s. Not yet measured with the encoder's z.
+Measured (``bench/mapping.py``, this 2-core CPU; bench/results/mapping-2026-12-18):
+a converted simulator bag (easy, one building, 30 runs, 9,550 frames) with a
+Go2's drift applied to each run's truth and 16x16 pixel thumbnails standing in
+for z (the README: they localise about as well): 3.2 s to build, ATE RMSE
+0.24 m (median 0.19 m) with odometry restarting every run (29 of 30 runs
+joined; raw odometry 6.9 m, one alignment), 0.23 m with one session frame (raw
+1.8 m). Synthetic 10,000 frames (runs wandering a few metres of a 10 x 8 m
+floor, one pair of look-alike places): 1.4–1.8 s, ATE 0.21 m restarting (17 of
+30 runs joined: the others overlap too little to be placed for sure), 0.15 m
+in a session frame. tests/mapping: exact odometry comes back within 5 mm with
+``odometry="exact"``; with the drifting noise model closures would bend it by
+up to 0.45 m. Not yet measured with a trained encoder's z.
 """
 
 from lspe_offline.mapping.plot import plot_map

@@ -100,9 +100,10 @@ class MapConfig:
     """Reject closures that disagree with their runs' consensus (or the initial guess) before solving."""
     min_inliers: int = 3
     """Agreeing closures that join two runs."""
-    min_places: int = 2
+    min_places: int = 3
     """Distinct places (stretches, below) the agreeing closures of two runs must span to join them: a
-    look-alike room makes closures at one place of each run only."""
+    look-alike room makes closures at one place of each run only. 3, not 2: with a barely trained
+    encoder 2 joined runs wrongly (bench/results/mapping-2026-12-18)."""
     stretch: int = 15
     """(frames) agreeing closures whose ends lie within one such span of a run count as one place
     when alignments compete (1.5 s at 10 Hz: a look-alike room is one place however many closures)."""

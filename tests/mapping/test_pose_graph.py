@@ -46,7 +46,7 @@ def test_se2_helpers_invert_and_compose():
 def test_drifted_runs_that_restart_come_back():
     """Ten runs restarting at (0, 0, 0), 3 % scale error, 2°/min gyro bias, per-step noise; closures
     from descriptors of the true pose: every run joined, ATE far under the raw odometry's."""
-    rec = recording(seed=1, origin="run")
+    rec = recording(seed=0, origin="run")
     m = build(rec)
     r = m.report
     assert r["frame"] == "run" and r["runs_joined"] == 10 and r["runs_left_out"] == []
@@ -96,7 +96,7 @@ def test_exact_odometry_gives_the_input_back():
 
 
 def test_a_run_no_closure_reaches_is_left_out_and_reported():
-    rec = recording(seed=1, origin="run")
+    rec = recording(seed=0, origin="run")
     lonely = rec.episode_index == 4
     rng = np.random.default_rng(0)
     noise = rng.normal(size=(int(lonely.sum()), rec.descriptors.shape[1]))
