@@ -1,9 +1,10 @@
 """Benchmark: building the map of a 10,000-frame recording (target ≤ 30 s on this CPU), and its ATE.
 
 A synthetic recording (:mod:`lspe_offline.mapping.synthetic`): 30 runs of 333
-frames (10 Hz) wandering a 10 x 8 m floor, a Go2's drifting odometry (3 %
-distance-scale error per run, 2°/min gyro bias, per-step noise), restarting at
-(0, 0, 0) every run (``--origin run``) or one frame for the session, and
+frames (10 Hz) wandering a 10 x 8 m floor, the simulator's Go2 odometry
+(:mod:`lspe_offline.sim.odometry`: 3 % distance-scale error and 2°/min gyro bias
+per run, per-step noise), restarting at (0, 0, 0) every run (``--origin run``)
+or one frame for the session, and
 descriptors that are a noisy function of the true pose, with two look-alike
 places (a disc of 1 m radius shows exactly what another 7 m away shows: 6-12 %
 of the proposed closures are false, about the README's 16 % of frames a best
@@ -41,23 +42,16 @@ def simulator_recording(root: str, origin: str, seed: int):
     import numpy as np
 
     from lspe_offline.data.cache import DecodedDataset
-    from lspe_offline.mapping.pose_graph import compose, relative
-    from lspe_offline.mapping.synthetic import DriftModel, SyntheticRecording, drifted, unit_descriptors
+    from lspe_offline.mapping.pose_graph import compose
+    from lspe_offline.mapping.synthetic import SyntheticRecording, odometry_of, unit_descriptors
 
     data = DecodedDataset.open(Path(root))
     runs = json.loads((Path(root) / "meta" / "lspe_conversion.json").read_text())["episode_summaries"]
     starts = np.array([run["marker"]["truth"]["start"] for run in runs])
     episode = np.asarray(data.episode_index)
     truth = compose(starts[episode], np.asarray(data.pose, dtype=np.float64))
-    rng = np.random.default_rng(seed)
-    bias = np.radians(DriftModel().gyro_bias_deg_per_min) / 60.0 / data.fps
-    odom = []
-    for e in np.unique(episode):
-        path, scale, start = truth[episode == e], 1.0 + rng.normal(0.0, DriftModel().scale_sd), np.zeros(3)
-        if origin == "session" and odom:  # carried across the gap (30 s of gyro bias)
-            gap = relative(truth[episode == e - 1][-1:], path[:1])[0]
-            start = compose(odom[-1][-1], gap * [scale, scale, 1.0] + [0.0, 0.0, bias * 300])
-        odom.append(drifted(path, start, scale, bias, DriftModel(), rng))
+    paths = [truth[episode == e] for e in np.unique(episode)]
+    odom = [odometry_of(paths, origin, False, np.random.default_rng(seed), 1.0 / data.fps)]
     images = np.asarray(data.images, dtype=np.float32)
     thumbs = images.reshape(len(images), 16, images.shape[1] // 16, 16, images.shape[2] // 16, 3).mean((2, 4))
     return SyntheticRecording(np.concatenate(odom), truth, episode, np.asarray(data.frame_index),

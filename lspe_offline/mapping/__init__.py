@@ -20,18 +20,19 @@ trunk latent z standardised per dimension, unit rows) into one map frame:
 - :func:`trajectory_error`: ATE / RPE against the truth with ``evo``;
   :func:`plot_map`: the optimised runs coloured by run, closures drawn.
 
-Measured (``bench/mapping.py``, this 2-core CPU; bench/results/mapping-2026-12-18):
-a converted simulator bag (easy, one building, 30 runs, 9,550 frames) with a
-Go2's drift applied to each run's truth and 16x16 pixel thumbnails standing in
-for z (the README: they localise about as well): 3.2 s to build, ATE RMSE
-0.24 m (median 0.19 m) with odometry restarting every run (29 of 30 runs
-joined; raw odometry 6.9 m, one alignment), 0.23 m with one session frame (raw
-1.8 m). Synthetic 10,000 frames (runs wandering a few metres of a 10 x 8 m
-floor, one pair of look-alike places): 1.4–1.8 s, ATE 0.21 m restarting (17 of
-30 runs joined: the others overlap too little to be placed for sure), 0.15 m
-in a session frame. tests/mapping: exact odometry comes back within 5 mm with
-``odometry="exact"``; with the drifting noise model closures would bend it by
-up to 0.45 m. Not yet measured with a trained encoder's z.
+Measured (``bench/mapping.py``, this 2-core CPU; bench/results/mapping-2026-12-18),
+odometry from the simulator's Go2 model (:mod:`lspe_offline.sim.odometry`): a
+converted simulator bag (easy, one building, 30 runs, 9,550 frames) with that
+drift applied to each run's truth and 16x16 pixel thumbnails standing in for z
+(the README: they localise about as well): 2.8–3.0 s to build, ATE RMSE 0.25 m
+(median 0.18 m) with odometry restarting every run (29 of 30 runs joined; raw
+odometry 6.9 m, one alignment), 0.21 m with one session frame (raw 0.58 m).
+Synthetic 10,000 frames (runs wandering a few metres of a 10 x 8 m floor, one
+pair of look-alike places): 1.6–1.9 s, ATE 0.18 m restarting (28 of 30 runs
+joined), 0.10 m in a session frame (raw 0.37 m). tests/mapping: exact odometry
+comes back within 5 mm with ``odometry="exact"``; with the drifting noise model
+closures would bend it by up to 0.45 m. Not yet measured with a trained
+encoder's z.
 """
 
 from lspe_offline.mapping.plot import plot_map

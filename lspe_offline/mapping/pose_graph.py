@@ -125,8 +125,10 @@ class MapConfig:
     """(rad/s) heading creep allowed for: the issue's Go2, 2° a minute."""
     fps: float = 10.0
     """Frames per second of the input (the dataset's 10 Hz)."""
-    session_link: tuple[float, float, float] = (0.5, 0.5, 0.1)
-    """(m, m, rad) sigma of the factor across the gap between consecutive runs (session frame)."""
+    session_link: tuple[float, float, float] = (0.1, 0.1, 0.02)
+    """(m, m, rad) sigma of the factor across the gap between consecutive runs (session frame): 0.5 m
+    let closures move whole runs, and six 10-run synthetic sessions came out worse than their raw
+    odometry in three; with 0.1 m better in all six (ATE 0.06–0.12 m against raw 0.10–0.22 m)."""
     max_iterations: int = 100
     seed: int = 0
     """RANSAC's sampling of hypotheses (pairs with more than 64 closures)."""

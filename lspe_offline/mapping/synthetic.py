@@ -1,11 +1,10 @@
 """A synthetic recording whose truth is known: for the mapping tests and ``bench/mapping.py``.
 
 Runs wander between random waypoints of a rectangular floor at Go2-like speeds
-(10 Hz). The odometry is the truth's body motion measured the way a Go2's
-drifts: a per-run distance-scale error, a gyro bias that turns the heading even
-standing still, and per-step noise; it restarts at (0, 0, 0) every run
-(``origin="run"``) or integrates on across runs from one power-up
-(``origin="session"``), or is the truth itself (``exact=True``). Descriptors
+(10 Hz). The odometry is the simulator's own (:mod:`lspe_offline.sim.odometry`):
+a Go2's drift (per-run distance-scale error, gyro bias, per-step noise),
+restarting at (0, 0, 0) every run (``origin="run"``) or carried on across runs
+from one power-up (``origin="session"``), or the truth itself (``exact=True``). Descriptors
 are a noisy smooth function of the true pose (random Fourier features of
 position and heading, ``length`` m and ``heading`` rad scales), normalised as
 the planner normalises z; ``look_alike`` pairs of discs make one place's
@@ -19,7 +18,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from lspe_offline.mapping.pose_graph import compose, relative, wrap
+from lspe_offline.mapping.pose_graph import wrap
+from lspe_offline.sim.odometry import Odometer, OdometryConfig
 
 
 @dataclass
@@ -32,20 +32,6 @@ class SyntheticRecording:
     frame_index: np.ndarray
     descriptors: np.ndarray
     """[N, D] unit rows (cosine similarity = dot)."""
-
-
-@dataclass
-class DriftModel:
-    """How the odometry drifts (defaults: the issue's Go2)."""
-
-    scale_sd: float = 0.03
-    """Per-run distance-scale error, standard deviation."""
-    gyro_bias_deg_per_min: float = 2.0
-    """Heading creep, the same sign for a session, standing still or not."""
-    step_xy: float = 0.003
-    """Per-step translation noise (m)."""
-    step_yaw: float = 0.002
-    """Per-step heading noise (rad)."""
 
 
 @dataclass
@@ -84,18 +70,16 @@ def wander(rng: np.random.Generator, frames: int, floor: Floor, dt: float = 0.1,
     return out
 
 
-def drifted(truth: np.ndarray, start: np.ndarray, scale: float, bias: float, model: DriftModel,
-            rng: np.random.Generator) -> np.ndarray:
-    """Odometry of a true path [T, 3] that starts at the odometry pose ``start``."""
-    step = relative(truth[:-1], truth[1:])
-    step[:, :2] *= scale
-    step[:, :2] += rng.normal(0.0, model.step_xy, (len(step), 2))
-    step[:, 2] += bias + rng.normal(0.0, model.step_yaw, len(step))
-    out = np.empty_like(truth)
-    out[0] = start
-    for t in range(len(step)):
-        out[t + 1] = compose(out[t], step[t])
-    return out
+def odometry_of(truth: list[np.ndarray], origin: str, exact: bool, rng: np.random.Generator,
+                dt: float = 0.1) -> np.ndarray:
+    """The odometry the simulator's :class:`~lspe_offline.sim.odometry.Odometer` reports along each
+    run's true path [T, 3] (a Go2's drift unless ``exact``), all runs concatenated."""
+    odometer = Odometer(OdometryConfig(odometry="exact" if exact else "go2", odometry_origin=origin), rng)
+    out = []
+    for path in truth:
+        out.append(odometer.start_run(path[0]))
+        out.extend(odometer.step(p, dt) for p in path[1:])
+    return np.asarray(out)
 
 
 def descriptors_of(pose: np.ndarray, floor: Floor, rng: np.random.Generator, dims: int = 64,
@@ -115,32 +99,13 @@ def descriptors_of(pose: np.ndarray, floor: Floor, rng: np.random.Generator, dim
 
 
 def synthetic_recording(runs: int = 6, frames: int = 300, seed: int = 0, origin: str = "run",
-                        exact: bool = False, floor: Floor | None = None,
-                        drift: DriftModel | None = None, dt: float = 0.1,
-                        gap_s: float = 30.0) -> SyntheticRecording:
+                        exact: bool = False, floor: Floor | None = None, dt: float = 0.1) -> SyntheticRecording:
     """``runs`` runs of ``frames`` frames on one floor (see the module docstring)."""
     rng = np.random.default_rng(seed)
     floor = floor or Floor()
-    drift = drift or DriftModel()
-    bias = math.radians(drift.gyro_bias_deg_per_min) / 60.0 * dt * rng.choice([-1.0, 1.0])
     truth = [wander(rng, frames, floor, dt) for _ in range(runs)]
-    odom, last = [], None
-    for r, path in enumerate(truth):
-        if exact:
-            odom.append(path.copy())
-            continue
-        scale = 1.0 + rng.normal(0.0, drift.scale_sd)
-        if origin == "run" or last is None:
-            start = np.zeros(3)
-        else:  # carried over from the last run: the gap's motion, measured with its own error
-            gap = relative(truth[r - 1][-1:], path[:1])[0]
-            gap[:2] *= scale
-            gap[2] += bias * gap_s / dt + rng.normal(0.0, 0.02)
-            start = compose(last, gap)
-        odom.append(drifted(path, start, scale, bias, drift, rng))
-        last = odom[-1][-1]
     truth_all = np.concatenate(truth)
     return SyntheticRecording(
-        odom_pose=np.concatenate(odom), truth=truth_all,
+        odom_pose=odometry_of(truth, origin, exact, rng, dt), truth=truth_all,
         episode_index=np.repeat(np.arange(runs), frames), frame_index=np.tile(np.arange(frames), runs),
         descriptors=descriptors_of(truth_all, floor, rng).astype(np.float32))
