@@ -17,7 +17,7 @@ PACKAGE = Path(lspe_offline.__file__).parent
 LAYERS: list[tuple[str, ...]] = [
     ("errors", "patches", "provenance"),
     ("checkpoint", "distributed"),
-    ("config", "outputs", "robot"),
+    ("config", "outputs", "robot", "se2"),
     ("bags",),
     ("data", "sim"),
     ("model",),

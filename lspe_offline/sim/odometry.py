@@ -47,6 +47,7 @@ from typing import Literal
 import numpy as np
 
 from lspe_offline.errors import LspeError
+from lspe_offline.se2 import compose, inverse, relative
 
 ODOMETRY_KINDS = ("exact", "go2")
 XY_WALK = 0.01
@@ -93,28 +94,6 @@ def check_odometry(cfg: DriftConfig, where: str = "config") -> None:
             raise LspeError(f"{where} field '{name}': {why}, got {getattr(cfg, name)!r}")
 
 
-def compose(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """SE(2) ``a ⊕ b``: pose ``b`` given in the frame of pose ``a``, in ``a``'s parent frame."""
-    c, s = math.cos(a[2]), math.sin(a[2])
-    return np.array([a[0] + c * b[0] - s * b[1], a[1] + s * b[0] + c * b[1], wrap(a[2] + b[2])])
-
-
-def between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """SE(2) ``a⁻¹ ⊕ b``: pose ``b`` seen from pose ``a``."""
-    c, s = math.cos(a[2]), math.sin(a[2])
-    dx, dy = b[0] - a[0], b[1] - a[1]
-    return np.array([c * dx + s * dy, -s * dx + c * dy, wrap(b[2] - a[2])])
-
-
-def inverse(a: np.ndarray) -> np.ndarray:
-    """SE(2) ``a⁻¹``."""
-    return between(a, np.zeros(3))
-
-
-def wrap(a: float) -> float:
-    return (a + math.pi) % (2 * math.pi) - math.pi
-
-
 class Odometer:
     """One robot's odometry over a recording or an evaluation episode (see the module docstring).
 
@@ -158,7 +137,7 @@ class Odometer:
     def step(self, true_pose: np.ndarray, dt: float) -> np.ndarray:
         """The odometry pose once the robot has truly moved to ``true_pose`` over ``dt`` seconds."""
         true_pose = np.asarray(true_pose, dtype=np.float64).reshape(3)
-        motion = between(self.true, true_pose)  # the body-frame motion the legs and the IMU felt
+        motion = relative(self.true, true_pose)  # the body-frame motion the legs and the IMU felt
         self.true = true_pose.copy()
         if not self.drifts:
             self.pose = compose(self._world_to_odom, true_pose)

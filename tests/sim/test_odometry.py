@@ -13,7 +13,8 @@ from lspe_offline.bags.messages import quaternion_yaw
 from lspe_offline.bags.reader import BagReader
 from lspe_offline.bags.topics import EPISODE, GOAL, ODOM, TRUTH
 from lspe_offline.errors import LspeError
-from lspe_offline.sim.odometry import Odometer, OdometryConfig, between, compose, inverse
+from lspe_offline.se2 import compose, inverse, relative
+from lspe_offline.sim.odometry import Odometer, OdometryConfig
 
 
 def drive(odometer: Odometer, start: np.ndarray, seconds: float, vx: float, wz: float, dt: float = 0.02):
@@ -129,7 +130,7 @@ def test_a_go2_bag_restarts_odometry_per_run_or_once_and_keeps_the_truth_beside_
         # The goal is published where the odometry places it: the true goal seen from the true start,
         # put in the odometry frame at the run's first pose.
         true_goal = np.array(run["marker"]["truth"]["goal"])
-        seen = between(true_start, np.array([*true_goal, 0.0]))
+        seen = relative(true_start, np.array([*true_goal, 0.0]))
         assert np.allclose(run["goal"], compose(first, seen)[:2], atol=1e-5)
         assert np.allclose(run["marker"]["goal"], run["goal"], atol=1e-6)
         # It drifted: the odometry at the last control step (50 Hz odometry, 10 Hz control: every fifth
