@@ -265,9 +265,9 @@ def test_pictures_and_tables_say_what_they_were_measured_on():
     """The words come from the config: its protocol, and the odometry and day where it has them."""
     from types import SimpleNamespace
 
-    assert measured_on(EvaluateConfig()) == "held-out protocol: floor plans never recorded"
-    target = EvaluateConfig(protocol="target", layouts_of="bags")
-    assert measured_on(target) == "target protocol: new start/goal pairs in the recorded building"
+    assert measured_on(EvaluateConfig()) == "held-out protocol: floor plans never recorded · exact odometry"
+    target = EvaluateConfig(protocol="target", layouts_of="bags", odometry="go2")
+    assert measured_on(target) == "target protocol: new start/goal pairs in the recorded building · go2 odometry"
     assert "sanity row" in measured_on(EvaluateConfig(layouts_of="bags"))
     later = SimpleNamespace(protocol="target", odometry="go2", odometry_origin="session", deploy_day="same")
     assert measured_on(later) == ("target protocol: new start/goal pairs in the recorded building · go2 "
