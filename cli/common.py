@@ -30,7 +30,7 @@ from types import ModuleType
 from typing import Any
 
 from lspe_offline.config import add_config_arguments, config_from_args
-from lspe_offline.outputs import OutputSpec, prepare_output
+from lspe_offline.outputs import INPUT_FIELDS, OutputSpec, prepare_output, refuse_output_in_inputs
 
 #: What --help says of the --overwrite flag every writing verb has.
 OVERWRITE_HELP = ("replace an existing --out written by this verb (never a folder it did not write); "
@@ -70,6 +70,8 @@ def _rank_zero() -> bool:
 def run_verb(verb: ModuleType, args: argparse.Namespace) -> int:
     """Resolve the verb's config (default < ``--config`` < flags), claim its ``--out``, run it."""
     cfg = config_from_args(config_class(verb), args, required=getattr(verb, "REQUIRED", {}))
+    refuse_output_in_inputs(getattr(cfg, "out", None),
+                            {name: getattr(cfg, name, getattr(args, name, None)) for name in INPUT_FIELDS})
     spec = verb.output_spec(cfg) if hasattr(verb, "output_spec") else None
     if spec is not None:
         resumable = any(f.name == "resume" for f in dataclasses.fields(cfg))

@@ -14,14 +14,14 @@ CONFIG = "lspe_offline.policy.export:ExportConfig"
 REQUIRED = {"policy": "a policy folder (<train-policy out>/policy)",
             "out": "the file to write: policy.pt, policy.pt2 or policy.onnx"}
 #: How each format's file starts (TorchScript and torch.export write zip archives; ONNX a protobuf
-#: whose first field is ir_version).
-MAGIC = {".onnx": b"\x08", ".pt2": b"PK"}
+#: whose first field is ir_version): the suffixes export writes.
+MAGIC = {".pt": b"PK", ".pt2": b"PK", ".onnx": b"\x08"}
 
 
 def output_spec(cfg):
     from lspe_offline.outputs import OutputSpec
 
-    return OutputSpec("export", magic=MAGIC.get(cfg.out.suffix.lower(), b"PK"))
+    return OutputSpec("export", magic=MAGIC.get(cfg.out.suffix.lower(), b"PK"), suffixes=tuple(MAGIC))
 
 
 def run(cfg, args: argparse.Namespace) -> int:

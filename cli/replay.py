@@ -13,10 +13,10 @@ RRD_MAGIC = b"RRF"
 
 
 def output_spec(cfg):
-    """A Rerun recording file; nothing to claim for --spawn or a wrong suffix (replay names those)."""
+    """A Rerun recording file; nothing to claim for --spawn."""
     from lspe_offline.outputs import OutputSpec
 
-    return OutputSpec("replay", magic=RRD_MAGIC) if cfg.out is not None and cfg.out.suffix == ".rrd" else None
+    return OutputSpec("replay", magic=RRD_MAGIC, suffixes=(".rrd",)) if cfg.out is not None else None
 
 
 def run(cfg, args: argparse.Namespace) -> int:

@@ -22,7 +22,7 @@ def output_spec(cfg):
     from lspe_offline.sim.recorder import SimConfig
 
     if cfg.out.suffix == ".mcap":
-        return OutputSpec("simulate", magic=MCAP_MAGIC)
+        return OutputSpec("simulate", magic=MCAP_MAGIC, suffixes=(".mcap",))
     return OutputSpec("simulate", marker="config.yaml", config=SimConfig, atomic=True,
                       known=("metadata.yaml", "*.mcap", "config.yaml"))
 

@@ -228,6 +228,22 @@ def read_json(path: str | Path) -> Any:
         raise LspeError(f"{path}: not valid JSON ({exc.msg} at line {exc.lineno})") from None
 
 
+def file_digest(path: Path) -> str:
+    """sha256 of a file's bytes, read in 1 MiB chunks."""
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def weights_digest(folder: str | Path | None) -> str | None:
+    """What a checkpoint folder is, wherever it lies: the sha256 of its ``model.safetensors`` (None without
+    one). relabel.json records it, and train-policy and replay compare it with their own checkpoint's."""
+    weights = Path(folder) / WEIGHTS if folder is not None else None
+    return file_digest(weights) if weights is not None and weights.is_file() else None
+
+
 def save_pretrained(
     folder: str | Path,
     config: dict[str, Any],

@@ -23,7 +23,8 @@ typed ``Literal`` and every inherited one). Its ``decode`` reads the bench
 configs as :func:`from_dict` does; the checks here stay one line each.
 
 Numeric fields are checked against :data:`BOUNDS` whenever a config is built
-from YAML or the command line (:func:`from_dict`): one entry per field name,
+from YAML or the command line (:func:`from_dict`), and every one must be finite
+(``--beta nan``, ``beta: .inf``): one entry per field name,
 since the verbs spell their common options (``steps``, ``batch_size``, ``lr``)
 the same way, so ``--steps -5`` fails in every verb with the same one line.
 """
@@ -37,6 +38,7 @@ import dataclasses
 import inspect
 import json
 import logging
+import math
 import os
 import re
 import textwrap
@@ -224,7 +226,8 @@ def field_bound(cls: type, name: str) -> Bound | None:
 
 
 def check_bounds(cfg: Any, source: str = "config", flags: tuple[str, ...] | set[str] = ()) -> None:
-    """Raise :class:`ConfigError` on the first numeric field outside its :data:`BOUNDS` entry.
+    """Raise :class:`ConfigError` on the first numeric field that is NaN or infinite (any float field, bound
+    or not: ``beta: .nan`` scales every reward to NaN) or outside its :data:`BOUNDS` entry.
 
     A field in ``flags`` came from the command line and is named as its flag
     (``--steps must be >= 1, got -5``); any other as ``source: steps ...``.
@@ -232,13 +235,15 @@ def check_bounds(cfg: Any, source: str = "config", flags: tuple[str, ...] | set[
     for f in dataclasses.fields(cfg):
         bound = field_bound(type(cfg), f.name)
         value = getattr(cfg, f.name)
-        if bound is None or value is None or isinstance(value, bool):
+        if value is None or isinstance(value, bool):
             continue
         for item in value if isinstance(value, (list, tuple)) else (value,):
             if not isinstance(item, (int, float)) or isinstance(item, bool):
                 continue
-            if not bound.fits(item):
-                name = flag_name(f.name) if f.name in flags else f"{source}: {f.name}"
+            name = flag_name(f.name) if f.name in flags else f"{source}: {f.name}"
+            if not math.isfinite(item):  # NaN passes every comparison of a bound, and .inf most
+                raise ConfigError(f"{name} must be a finite number, got {item}")
+            if bound is not None and not bound.fits(item):
                 raise ConfigError(f"{name} {bound.describe()}, got {item}")
 
 

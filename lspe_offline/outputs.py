@@ -2,6 +2,9 @@
 
 Every writing verb calls :func:`prepare_output` before it does any work:
 
+- a file output must end in a suffix its verb writes (``export --out p.txt`` is
+  refused), and a folder output in none of :data:`FILE_SUFFIXES` (a dataset
+  named ``x.mcap`` would read as a bag);
 - a path that does not exist, or an empty folder, is free;
 - anything else is refused with one line naming the path and the flag to pass
   (``--overwrite``; ``--resume`` too, for a verb that can continue);
@@ -12,6 +15,10 @@ Every writing verb calls :func:`prepare_output` before it does any work:
   dataset) and hold nothing but the names the verb writes; a file must start
   with its format's magic bytes. Anything else is refused, so that a mistyped
   ``--out`` can never empty an unrelated folder.
+
+:func:`refuse_output_in_inputs` is the other rule: no output equal to, or under,
+an input being read (a bag folder, a dataset, a checkpoint), checked before
+anything is written.
 
 A folder the verb writes in place is emptied here; one the verb replaces
 whole (``atomic``: convert, relabel, a bag directory) is left for the verb to
@@ -24,10 +31,19 @@ import dataclasses
 import fnmatch
 import shutil
 from pathlib import Path
+from typing import Any
 
 import yaml
 
 from lspe_offline.errors import LspeError
+
+#: The suffixes of the one-file outputs the verbs write (export, replay, simulate): a folder output named
+#: with one of them would read as such a file.
+FILE_SUFFIXES = (".mcap", ".pt", ".pt2", ".onnx", ".rrd")
+
+#: The config fields (and convert's positional ``bags``) that name what a verb reads, spelt the same in
+#: every verb: :func:`refuse_output_in_inputs` checks ``--out`` against them.
+INPUT_FIELDS = ("data", "checkpoint", "rewards", "policy", "layouts_of", "bags")
 
 #: Leftovers of an interrupted atomic write (``atomic_path``, ``BagWriter``): always this tool's.
 TEMPORARIES = (".*.tmp-*", ".*.old-*", ".*.partial")
@@ -49,6 +65,8 @@ class OutputSpec:
     ``--overwrite`` refuse."""
     magic: bytes = b""
     """A file output: the bytes its format starts with (empty: any file of the verb's kind)."""
+    suffixes: tuple[str, ...] = ()
+    """A file output: the suffixes the verb writes (``.pt``, ``.pt2``, ``.onnx``); any other is refused."""
     atomic: bool = False
     """The verb swaps the whole output into place when it is done: nothing to clear beforehand."""
     resumable: bool = False
@@ -69,6 +87,7 @@ def prepare_output(path: str | Path, spec: OutputSpec, *, overwrite: bool = Fals
     path = Path(path)
     if resume and overwrite:
         raise LspeError("--resume and --overwrite exclude each other: continue the output or replace it")
+    check_suffix(path, spec)
     if not path.exists() and not path.is_symlink():
         return path
     if spec.is_file:
@@ -101,6 +120,34 @@ def prepare_output(path: str | Path, spec: OutputSpec, *, overwrite: bool = Fals
         for name in entries:
             _delete(path / name)
     return path
+
+
+def check_suffix(path: Path, spec: OutputSpec) -> None:
+    """Refuse a file ``--out`` whose suffix the verb does not write, and a folder's named like such a file."""
+    suffix = path.suffix.lower()
+    if spec.is_file and spec.suffixes and suffix not in spec.suffixes and not path.is_dir():
+        raise LspeError(f"{path}: {spec.verb} writes {' or '.join(spec.suffixes)} files; name --out with "
+                        "one of those suffixes")
+    if not spec.is_file and suffix in FILE_SUFFIXES:
+        raise LspeError(f"{path}: {spec.verb} --out names a folder, and a {suffix} name reads as a file; "
+                        "choose a name without it")
+
+
+def refuse_output_in_inputs(out: str | Path | None, inputs: dict[str, Any]) -> None:
+    """Refuse an output that is, or lies under, one of ``inputs`` (name -> path; None and non-path names
+    such as ``scripted:greedy`` pass): writing there would change what is being read, and a later
+    ``--overwrite`` would delete it. Paths are compared resolved (symlinks, ``..``)."""
+    if out is None or not str(out):
+        return
+    where = Path(out).resolve()
+    for name, value in inputs.items():
+        for item in value if isinstance(value, (list, tuple)) else (value,):
+            if item is None or not str(item) or not Path(item).exists():
+                continue
+            source = Path(item).resolve()
+            if where == source or where.is_relative_to(source):
+                raise LspeError(f"{out}: is {'' if where == source else 'inside '}the input {item} "
+                                f"({name}); write the output somewhere else")
 
 
 def written_by(folder: Path, spec: OutputSpec) -> bool:

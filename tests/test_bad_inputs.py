@@ -1,4 +1,4 @@
-"""Bad inputs (issue #14, faults): one table of damaged files and mistakes, each run through the real CLI.
+"""Bad inputs (issues #14 and #23): one table of damaged files and mistakes, each run through the real CLI.
 
 Each row of :data:`CASES` is one damaged input and the command line given it, and says what must
 come of it:
@@ -81,6 +81,9 @@ class Case:
     """``{out}`` exists beforehand as a file (which must survive unchanged)."""
     subprocess: bool = False
     """Run ``python -m lspe_offline_cli.main`` in a fresh process instead of in this one."""
+    into: str = ""
+    """An input copied into the row's folder as ``{tmp}/in`` beforehand, so that the check that the
+    folder is as it was covers it (an output inside an input, a run to resume)."""
 
     @property
     def verb(self) -> str:
@@ -248,6 +251,50 @@ CASES: list[Case] = [
     error("disk-full-pretrain", "disk full while writing the run folder",
           "pretrain --data {ds} --cache-dir {cache} --out {out} --no-diagnostics {tiny} {quick}",
           r"cannot write config.yaml \(No space left on device\)", "{out}", fault="disk_full"),
+    # --- numbers that are not numbers (#23): no NaN or infinity in any float field, flag or file
+    error("nan-flag", "--beta nan", "relabel --data {ds} --checkpoint {ckpt} --beta nan --out {out}",
+          r"--beta must be a finite number, got nan"),
+    error("inf-yaml", "YAML config with beta: .inf", "relabel --data {ds} --config {yaml_inf} --out {out}",
+          r"beta must be a finite number, got inf", "{yaml_inf}"),
+    error("nan-yaml", "YAML config with max_weight: .nan",
+          "train-policy --data {ds} --config {yaml_nan} --out {out}",
+          r"max_weight must be a finite number, got nan", "{yaml_nan}"),
+    error("nan-list", "--goal 1,nan (an item of a list field)", "convert {good} --goal 1,nan --out {out}",
+          r"--goal must be a finite number, got nan"),
+    # --- outputs named as another format (#23): a verb writes only its own suffixes
+    error("suffix-export", "export --out with a suffix export does not write",
+          "export --policy {policy} --out {tmp}/policy.txt",
+          r"export writes \.pt or \.pt2 or \.onnx files", "{tmp}/policy.txt"),
+    error("suffix-replay", "replay --out with a suffix replay does not write",
+          "replay --data {ds} --out {tmp}/run.txt", r"replay writes \.rrd files", "{tmp}/run.txt"),
+    error("suffix-folder", "a dataset --out named like a bag file", "convert {good} --out {tmp}/ds.mcap {convert}",
+          r"names a folder, and a \.mcap name reads as a file", "{tmp}/ds.mcap"),
+    # --- outputs inside inputs (#23): refused before anything is written
+    error("out-in-bag", "convert --out inside the ros2 bag folder it reads",
+          "convert {tmp}/in --out {tmp}/in/bag.mcap {convert}", r"is inside the input", "{tmp}/in",
+          into="good_dir"),
+    error("out-in-dataset", "pretrain --out inside the dataset it reads",
+          "pretrain --data {tmp}/in --out {tmp}/in/run {quick}", r"is inside the input .* \(data\)", "{tmp}/in",
+          into="ds"),
+    error("out-is-policy", "evaluate --out the policy folder it drives",
+          "evaluate --policy {tmp}/in --out {tmp}/in --episodes 1 {quick}", r"is the input .* \(policy\)",
+          "{tmp}/in", into="policy"),
+    # --- inputs that must belong together (#23)
+    warning("rewards-other-ckpt", "rewards relabelled with checkpoint B, train-policy --checkpoint A",
+            "train-policy --data {ds} --checkpoint {ckpt} --rewards {rewards_b} --cache-dir {cache} --out {out} "
+            "--steps 2 --batch-size 8 --hidden-dim 16 --num-samples 2 --ddim-steps 2 {quick}",
+            r"ERF bonus was computed with checkpoint .*ckpt_b, and this policy's features come from"),
+    error("resume-other-ckpt", "train-policy --resume on another checkpoint than its policy's features",
+          "train-policy --data {ds} --checkpoint {ckpt_b} --cache-dir {cache} --out {tmp}/in --resume "
+          "--steps 4 --batch-size 8 --hidden-dim 16 --num-samples 2 --ddim-steps 2 {quick}",
+          r"trained on the features of checkpoint .*, not .*ckpt_b's", "{ckpt_b}", into="trained"),
+    warning("replay-other-ckpt", "replay --checkpoint B of a policy trained on checkpoint A",
+            "replay --data {ds} --checkpoint {ckpt_b} --policy {policy} --cache-dir {cache} --out {out}.rrd "
+            "--episodes 0 {light}",
+            r"its encoder is not .*ckpt_b: the latent views"),
+    error("cache-other-dataset", "a decoded cache that holds another dataset's frames",
+          "relabel --data {ds} --checkpoint {ckpt} --cache-dir {cache_other} --out {out} {light} {quick}",
+          r"not this dataset's cache", "{cache_other}"),
 ]
 
 
@@ -456,6 +503,7 @@ def make_inputs(root: Path) -> dict[str, str]:
     folder = write(bags / "dir_missing", recording())
     (folder / "dir_missing_0.mcap").unlink()
     paths["dir_missing"] = folder
+    paths["good_dir"] = write(bags / "good_dir", recording())
 
     # A dataset, and the dataset damaged.
     quick = ConvertConfig(image_size=32, progress=False)
@@ -476,6 +524,7 @@ def make_inputs(root: Path) -> dict[str, str]:
             "ddim_steps": 2}
     ckpt = LSPEModel(ModelConfig(image_size=32, **tiny), seed=0).save(root / "ckpt")
     paths["ckpt"] = ckpt
+    paths["ckpt_b"] = LSPEModel(ModelConfig(image_size=32, **tiny), seed=1).save(root / "ckpt_b")
     paths["ckpt48"] = LSPEModel(ModelConfig(image_size=48, **tiny), seed=0).save(root / "ckpt48")
     other = LSPEModel(ModelConfig(image_size=32, **{**tiny, "conv_channels": 4}), seed=0).save(root / "other")
     paths["ckpt_other"] = root / "ckpt_other"
@@ -499,7 +548,20 @@ def make_inputs(root: Path) -> dict[str, str]:
                                 f"--hidden-dim 16 --num-samples 2 "
                                 f"--ddim-steps 2 --feature-cache-dir {root / 'features'} {FLAGS['quick']}"))
     assert code == 0
+    paths["trained"] = trained
     policy = paths["policy"] = trained / "policy"
+    paths["rewards_b"] = root / "rewards_b"  # relabelled with another checkpoint than the policy's
+    with contextlib.redirect_stdout(io.StringIO()):
+        code = main(shlex.split(f"-q relabel --data {ds} --checkpoint {paths['ckpt_b']} "
+                                f"--cache-dir {paths['cache']} --out {paths['rewards_b']} {FLAGS['light']} "
+                                f"{FLAGS['quick']}"))
+    assert code == 0
+    # The decoded cache, copied, as if another dataset of the same name had been decoded into it.
+    paths["cache_other"] = root / "cache_other"
+    shutil.copytree(paths["cache"] / "decoded", paths["cache_other"] / "decoded")
+    for meta_file in (paths["cache_other"] / "decoded").glob("*/meta.json"):
+        meta = json.loads(meta_file.read_text())
+        meta_file.write_text(json.dumps({**meta, "frames": meta["frames"] + 7}))
     for name, missing in (("policy_no_weights", "model.safetensors"), ("policy_no_encoder", "encoder"),
                           ("policy_no_config", "config.json"),
                           ("policy_no_encoder_weights", "encoder/model.safetensors")):
@@ -510,7 +572,8 @@ def make_inputs(root: Path) -> dict[str, str]:
 
     # Configs.
     yaml_files = {"yaml_types": "steps: many\n", "yaml_unknown": "stpes: 10\n", "yaml_list": "- fps: 10\n",
-                  "yaml_syntax": "steps: [1, 2\n", "yaml_choice": "split: sideways\n"}
+                  "yaml_syntax": "steps: [1, 2\n", "yaml_choice": "split: sideways\n",
+                  "yaml_inf": "beta: .inf\n", "yaml_nan": "max_weight: .nan\n"}
     for name, text in yaml_files.items():
         paths[name] = root / f"{name}.yaml"
         paths[name].write_text(text)
@@ -612,6 +675,8 @@ def prepare(case: Case, tmp: Path, inputs: dict[str, str]) -> dict[str, str]:
     values = {**FLAGS, **inputs, "tmp": str(tmp), "out": str(tmp / "out")}
     if case.out_file:
         (tmp / "out").write_text("a file the user keeps\n")
+    if case.into:
+        shutil.copytree(inputs[case.into], tmp / "in")
     if case.fault == "read_only":
         (tmp / "ro").mkdir()
         (tmp / "ro").chmod(0o555)

@@ -170,6 +170,7 @@ class DecodedDataset:
         fp = dataset_fingerprint(root, {"image_key": image_key, "image_size": image_size})
         folder = cache_dir / "decoded" / f"{root.name}-{fp}"
         if (folder / "meta.json").is_file():
+            check_cache_of(root, folder)
             log.info("decoded cache: reusing %s", folder)
         else:
             log.info("decoded cache: building %s from %s", folder, root)
@@ -183,6 +184,19 @@ class DecodedDataset:
         arrays = {k: np.load(folder / f"{k}.npy") for k in ARRAYS}
         images = np.load(folder / "images.npy", mmap_mode="r")
         return cls(root=folder, images=images, fps=int(meta["fps"]), meta=meta, **arrays)
+
+
+def check_cache_of(root: Path, folder: Path) -> None:
+    """Refuse a decoded cache whose frames and episodes are not the dataset's (a cache folder copied or
+    left from another dataset under the same name): training on it would pair other frames with these
+    rewards."""
+    meta, info = read_json(folder / "meta.json"), read_json(root / "meta" / "info.json")
+    have = (meta.get("frames"), meta.get("episodes"))
+    want = (info.get("total_frames", have[0]), info.get("total_episodes", have[1]))
+    if have != want:
+        raise LspeError(f"{folder}: the decoded cache holds {have[0]} frames of {have[1]} episodes and "
+                        f"{root} has {want[0]} of {want[1]}: not this dataset's cache; delete it or give "
+                        "another --cache-dir")
 
 
 def find_reward_key(names: Any) -> str | None:

@@ -80,7 +80,7 @@ from lspe_offline.data.images import IMAGE_FITS, ImageFit
 from lspe_offline.data.lerobot_writer import create_dataset, dataset_features, write_episode, writer_settings
 from lspe_offline.data.read_ahead import read_ahead
 from lspe_offline.errors import LspeError
-from lspe_offline.outputs import OutputSpec, prepare_output
+from lspe_offline.outputs import OutputSpec, prepare_output, refuse_output_in_inputs
 
 __all__ = [
     "CONFIG_FILE", "OUTPUT", "REPORT_FILE", "BagPlan", "ConvertConfig", "ConvertReport", "EpisodeFrames",
@@ -184,9 +184,11 @@ def convert(bags: Sequence[str | Path] | str | Path, out: str | Path | None = No
     if not str(out) or out == Path("."):
         raise LspeError("convert needs an output folder (--out DIR)")
     cfg = dataclasses.replace(cfg, out=out)
+    bags = [bags] if isinstance(bags, (str, Path)) else list(bags)
+    refuse_output_in_inputs(out, {"bags": bags})  # the CLI checked; a library call gets the same rule
     prepare_output(out, OUTPUT, overwrite=cfg.overwrite)
     check_config(cfg)
-    sources = expand_inputs(bags if not isinstance(bags, (str, Path)) else [bags])
+    sources = expand_inputs(bags)
     topic_map = TopicMap.load(cfg.topic_map)
     plans = plan_bags(sources, topic_map, cfg)
     if cfg.workers > 1 or cfg.executor != "local":

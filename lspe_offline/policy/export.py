@@ -20,9 +20,10 @@ self-contained file (no external ``.data`` weights).
 - ``*.pt2``: ``torch.export`` (an ``ExportedProgram``, free batch size), the
   format PyTorch is moving to: ``torch.export.load(f).module()`` in Python, or
   AOTInductor for a compiled C++ artifact;
-- anything else (``*.pt``): ``torch.jit.trace``, for libtorch
+- ``*.pt``: ``torch.jit.trace``, for libtorch
   (``torch.jit.load`` in Python, ``torch::jit::load`` in C++; torch 2.11
-  marks TorchScript deprecated).
+  marks TorchScript deprecated). The command line refuses any other suffix
+  (``export --out p.txt``; :mod:`lspe_offline.outputs`).
 
 After writing, the file is loaded back and checked against
 :meth:`Policy.act_batch` on random inputs of two batch sizes; one that

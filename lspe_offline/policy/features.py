@@ -25,7 +25,7 @@ import numpy as np
 import torch
 from tqdm.auto import tqdm
 
-from lspe_offline.checkpoint import WEIGHTS, atomic_path
+from lspe_offline.checkpoint import atomic_path, weights_digest
 from lspe_offline.data.cache import default_cache_dir
 from lspe_offline.model.dspn import fixed_start_noise
 from lspe_offline.policy.inference import fixed_noise_latent
@@ -36,21 +36,11 @@ FEATURE_VERSION = 1
 """Bump when the feature computation changes, so old caches are not reused."""
 
 
-def file_digest(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
-
-
 def feature_cache_key(checkpoint_dir: Path | None, dataset_fingerprint: str | None,
                       num_samples: int, ddim_steps: int, seed: int, model=None) -> str:
     """A name for the cached u array that changes whenever anything it depends on changes."""
-    weights = Path(checkpoint_dir) / WEIGHTS if checkpoint_dir is not None else None
-    if weights is not None and weights.is_file():
-        model_id = file_digest(weights)
-    else:
+    model_id = weights_digest(checkpoint_dir)
+    if model_id is None:
         # An in-memory model (tests): hash its weights directly.
         h = hashlib.sha256()
         for name, t in sorted(model.state_dict().items()):

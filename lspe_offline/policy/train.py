@@ -44,6 +44,7 @@ step) is the deployed policy's contract, defined in
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import shutil
 import time
@@ -213,8 +214,13 @@ def iql_config(cfg: PolicyTrainConfig, obs_dim: int) -> IQLConfig:
     )
 
 
-def policy_rewards(dataset, rewards_dir: Path | None) -> tuple[np.ndarray, dict[str, Any]]:
-    """r' per dataset row: the relabel output joined on LeRobot's ``index``, or the task reward."""
+def policy_rewards(dataset, rewards_dir: Path | None,
+                   checkpoint_dir: Path | None = None) -> tuple[np.ndarray, dict[str, Any]]:
+    """r' per dataset row: the relabel output joined on LeRobot's ``index``, or the task reward.
+
+    Rewards of another dataset are refused (always wrong: the rows do not belong together); an ERF
+    computed with another checkpoint than the policy's features (``checkpoint_dir``) is a one-line
+    warning, since a cross-encoder ablation means it (README, "Bad inputs")."""
     task = np.asarray(dataset.reward, dtype=np.float32).reshape(-1)
     if rewards_dir is None:
         return task, {"bonus": "none", "source": "dataset task reward"}
@@ -223,6 +229,17 @@ def policy_rewards(dataset, rewards_dir: Path | None) -> tuple[np.ndarray, dict[
     if fp is not None and result.meta.get("dataset_fingerprint") not in (None, fp):
         raise LspeError(f"{rewards_dir}: relabelled a different dataset or image size (fingerprint "
                         f"{result.meta.get('dataset_fingerprint')}, this one is {fp})")
+    erf_checkpoint = result.meta.get("checkpoint") if result.meta.get("bonus") == "lspe" else None
+    if erf_checkpoint and checkpoint_dir is not None:
+        recorded = result.meta.get("checkpoint_weights")
+        if recorded is None:  # an older relabel.json has the path alone: its weights, where it still is
+            with contextlib.suppress(LspeError):
+                recorded = ckpt.weights_digest(resolve_checkpoint(erf_checkpoint))
+        if recorded is not None and recorded != ckpt.weights_digest(checkpoint_dir):
+            log.warning("%s: its ERF bonus was computed with checkpoint %s, and this policy's features come "
+                        "from %s: the bonus scores novelty in another representation (meant only for a "
+                        "cross-encoder ablation; else relabel with this --checkpoint)", rewards_dir,
+                        erf_checkpoint, checkpoint_dir)
     index = getattr(dataset, "index", None)
     index = np.arange(len(task)) if not isinstance(index, np.ndarray) else index.astype(np.int64)
     lookup = dict(zip(result.columns["index"].tolist(), range(len(result.columns["index"]))))
@@ -299,12 +316,28 @@ def save_training_checkpoint(folder: Path, algo: IQL, step: int, generator: torc
                              history: list[dict[str, float]], cfg: PolicyTrainConfig) -> None:
     ckpt.save_pretrained(
         folder,
-        {"model_type": IQL_TYPE, "iql": asdict(algo.cfg), "step": step, "train": to_dict(cfg)},
+        {"model_type": IQL_TYPE, "iql": asdict(algo.cfg), "step": step, "train": to_dict(cfg),
+         # The features it learns on: --resume refuses another checkpoint's (check_resume_features).
+         "encoder_weights": ckpt.weights_digest(resolve_checkpoint(cfg.checkpoint)) if cfg.checkpoint else None},
         {k: v for k, v in algo.state_dict().items()},
         training_state={"step": step, "optimizer": algo.optimizer.state_dict(),
                         "generator": generator.get_state(), "history": history,
                         "torch_rng": torch.get_rng_state()},
     )
+
+
+def check_resume_features(ckpt_dir: Path, checkpoint_dir: Path | None) -> None:
+    """Refuse to ``--resume`` an IQL state on the features of another encoder checkpoint than the one it
+    was trained on: its Q, V and actor read u, and another representation's u means nothing to them."""
+    config_file = ckpt_dir / ckpt.CONFIG_JSON
+    if checkpoint_dir is None or not config_file.is_file():
+        return
+    saved = ckpt.read_json(config_file)
+    trained_on = saved.get("encoder_weights")
+    if trained_on and trained_on != ckpt.weights_digest(checkpoint_dir):
+        raise LspeError(f"{ckpt_dir}: trained on the features of checkpoint "
+                        f"{saved.get('train', {}).get('checkpoint')}, not {checkpoint_dir}'s; --resume with "
+                        "it would continue on another representation: give that checkpoint, or --overwrite")
 
 
 def return_decomposition(hindsight: HindsightGoals, discount: float, seed: int,
@@ -405,6 +438,8 @@ def train_policy(cfg: PolicyTrainConfig, dataset=None, model=None) -> dict[str, 
     apply_threads(cfg.threads)
     out = Path(cfg.out)
     checkpoint_dir = resolve_checkpoint(cfg.checkpoint) if model is None or cfg.checkpoint else None
+    if cfg.resume:
+        check_resume_features(out / "checkpoint", checkpoint_dir)
     if model is None:
         model = load_lspe_model(cfg.checkpoint, device)
     with distributed.main_first():  # rank 0 converts a bag and caches the features; the others read them
@@ -436,7 +471,7 @@ def train_policy(cfg: PolicyTrainConfig, dataset=None, model=None) -> dict[str, 
     obs_mean = raw_obs.mean(0).astype(np.float32)
     obs_std = (raw_obs.std(0) + 1e-3).astype(np.float32)
     obs = (raw_obs - obs_mean) / obs_std
-    rewards, reward_meta = policy_rewards(dataset, cfg.rewards)
+    rewards, reward_meta = policy_rewards(dataset, cfg.rewards, checkpoint_dir)
     task_reward = np.asarray(dataset.reward, np.float32).reshape(-1)
     data, counts, (keep, next_rows) = build_transitions(
         obs, np.asarray(dataset.action, np.float32), rewards, task_reward, episode_index, frame_index,

@@ -66,7 +66,8 @@ class ReplayConfig(DeviceConfig, CacheConfig, SamplingConfig):
     policy: Path | None = None
     """A trained policy folder; adds its action for each frame beside the recorded command."""
     out: Path | None = None
-    """The .rrd file to write (written under a temporary name, moved into place when complete)."""
+    """The .rrd file to write (written under a temporary name, moved into place when complete; another
+    suffix is refused, :mod:`lspe_offline.outputs`)."""
     spawn: bool = False
     """Stream to a Rerun viewer started for it instead of writing a file."""
     episodes: list[int] | None = None
@@ -91,8 +92,6 @@ class ReplayConfig(DeviceConfig, CacheConfig, SamplingConfig):
             raise LspeError("out: give --out FILE.rrd or --spawn")
         if self.out is not None and self.spawn:
             raise LspeError("out: --out and --spawn exclude each other")
-        if self.out is not None and Path(self.out).suffix != ".rrd":
-            raise LspeError(f"{self.out}: out must end in .rrd")
         for name in ("checkpoint", "policy", "topic_map"):
             value = getattr(self, name)
             if value is not None and not Path(value).exists():
@@ -101,6 +100,19 @@ class ReplayConfig(DeviceConfig, CacheConfig, SamplingConfig):
             raise LspeError(f"num_samples: Eq. 9 needs at least 2 D-SPN samples, got {self.num_samples}")
         if self.batch_size < 1:
             raise LspeError(f"batch_size: must be positive, got {self.batch_size}")
+
+
+def warn_other_encoder(checkpoint: Path, policy: Path) -> None:
+    """One line when the latents shown (``--checkpoint``) are not those the policy acts on (its own
+    ``encoder/``): a comparison can mean it, a replay of one model usually does not."""
+    from lspe_offline.checkpoint import weights_digest
+    from lspe_offline.model.lspe import resolve_checkpoint
+    from lspe_offline.policy.inference import ENCODER_DIR, policy_folder
+
+    own = weights_digest(policy_folder(policy) / ENCODER_DIR)
+    if own is not None and own != weights_digest(resolve_checkpoint(checkpoint)):
+        log.warning("%s: its encoder is not %s: the latent views and F_t shown come from another "
+                    "representation than the one its actions do", policy, checkpoint)
 
 
 # --- the map -----------------------------------------------------------------------
@@ -259,6 +271,8 @@ def prepare(cfg: ReplayConfig, dataset=None) -> ReplayView:
 
     foresight = None
     device = resolve_device(cfg.device)
+    if cfg.checkpoint is not None and cfg.policy is not None:
+        warn_other_encoder(Path(cfg.checkpoint), Path(cfg.policy))
     if cfg.checkpoint is not None:
         foresight = compute_foresight(dataset, Path(cfg.checkpoint), cfg.num_samples, cfg.ddim_steps,
                                       cfg.batch_size, cfg.seed, device)

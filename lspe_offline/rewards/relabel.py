@@ -15,7 +15,9 @@ bonus kind and writes the result as a folder:
 ``rewards.npz``
     The same columns as numpy arrays, for this tool's own fast loading.
 ``relabel.json``
-    ``bonus`` kind, ``beta``, ``normaliser``, ``checkpoint`` path,
+    ``bonus`` kind, ``beta``, ``normaliser``, ``checkpoint`` path and
+    ``checkpoint_weights`` (the sha256 of its weights, which train-policy
+    compares with its own checkpoint's),
     ``dataset`` path and ``dataset_fingerprint``, ``direction`` mode,
     ``seed``, ``feature_seed`` (lspe only), ``num_samples`` (M),
     ``ddim_steps``, the row count and bonus statistics, the baselines'
@@ -59,7 +61,7 @@ from lspe_offline.data.cache import CacheConfig
 from lspe_offline.data.episodes import successor_rows
 from lspe_offline.errors import LspeError
 from lspe_offline.model.dspn import fixed_start_noise
-from lspe_offline.model.lspe import FeatureConfig, checkpoint_image_size, load_lspe_model
+from lspe_offline.model.lspe import FeatureConfig, checkpoint_image_size, load_lspe_model, resolve_checkpoint
 from lspe_offline.rewards.conv import BaselineConfig
 from lspe_offline.rewards.diagnostics import bonus_diagnostics
 from lspe_offline.rewards.erf import (
@@ -303,6 +305,9 @@ def relabel(cfg: RelabelConfig, dataset=None, model=None, write: bool = True) ->
                             "rnd": "std of the discounted intrinsic return (gamma 0.99)",
                             "none": "none"}[cfg.bonus],
         "checkpoint": str(cfg.checkpoint) if cfg.checkpoint is not None else None,
+        # What the checkpoint is, wherever it lies: train-policy compares it with its own.
+        "checkpoint_weights": (ckpt.weights_digest(resolve_checkpoint(cfg.checkpoint))
+                               if cfg.bonus == "lspe" and cfg.checkpoint is not None else None),
         "dataset": str(cfg.data),
         "dataset_fingerprint": getattr(dataset, "fingerprint", None),
         "direction": cfg.direction if cfg.bonus == "lspe" else None,

@@ -171,7 +171,8 @@ def test_every_file_writing_verb_keeps_a_file_it_did_not_write(verb, tmp_path, c
     args, name = FILE_VERBS[verb]
     out = tmp_path / name
     out.write_text("four years of work\n")
-    argv = [a.format(bag=tmp_path, tmp=tmp_path) for a in args] + ["--out", str(out)]
+    # The input beside the output, not above it: an output inside its input is refused first.
+    argv = [a.format(bag=tmp_path / "in", tmp=tmp_path / "in") for a in args] + ["--out", str(out)]
     err = error_of(capsys, argv)
     assert f"{out}: already exists; pass --overwrite" in err, err
     err = error_of(capsys, argv + ["--overwrite"])
