@@ -36,11 +36,11 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from tqdm import tqdm
 
 from lspe_offline.checkpoint import atomic_path, read_json, write_json
 from lspe_offline.data import features as F
 from lspe_offline.errors import LspeError
+from lspe_offline.progress import ProgressBar
 
 log = logging.getLogger(__name__)
 
@@ -341,7 +341,7 @@ def _decode_videos(root: Path, key: str, episodes: dict[str, list[Any]], info: d
         by_file.setdefault(k, []).append(e)
     h, w = images.shape[1:3]
     filled = 0
-    bar = tqdm(total=len(images), unit="frame", desc="decode", disable=None if progress else True,
+    bar = ProgressBar(total=len(images), unit="frame", desc="decode", disable=None if progress else True,
                leave=False)
     for (chunk, file), eps in sorted(by_file.items()):
         path = root / template.format(video_key=key, chunk_index=chunk, file_index=file)
@@ -378,7 +378,7 @@ def _decode_images(root: Path, key: str, table: Any, images: np.ndarray, progres
 
     h, w = images.shape[1:3]
     col = table.column(key).combine_chunks().to_pylist()
-    for i, item in enumerate(tqdm(col, unit="frame", desc="decode", disable=None if progress else True,
+    for i, item in enumerate(ProgressBar(col, unit="frame", desc="decode", disable=None if progress else True,
                                   leave=False)):
         data = item.get("bytes") if isinstance(item, dict) else None
         if data is None and isinstance(item, dict) and item.get("path"):

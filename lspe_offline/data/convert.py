@@ -50,7 +50,6 @@ from pathlib import Path
 from typing import Any, Literal
 
 import numpy as np
-from tqdm import tqdm
 
 from lspe_offline.bags.reader import BagReader
 from lspe_offline.bags.topics import TopicMap
@@ -81,6 +80,7 @@ from lspe_offline.data.lerobot_writer import create_dataset, dataset_features, w
 from lspe_offline.data.read_ahead import read_ahead
 from lspe_offline.errors import LspeError
 from lspe_offline.outputs import OutputSpec, prepare_output, refuse_output_in_inputs
+from lspe_offline.progress import ProgressBar
 
 __all__ = [
     "CONFIG_FILE", "OUTPUT", "REPORT_FILE", "BagPlan", "ConvertConfig", "ConvertReport", "EpisodeFrames",
@@ -281,7 +281,7 @@ def _convert_bag(ds: Any, path: Path, roles: dict[str, str], split: str, cfg: Co
     sizes_before, decoder.camera_sizes = decoder.camera_sizes, set()  # this bag's sizes, merged below
     # Camera and odometry are read with their header alone decoded; the rest on demand.
     lazy = [roles[r] for r in ("camera", "odometry") if r in roles]
-    bar = tqdm(reader.messages(topics, lazy=lazy), total=message_total(reader, topics), unit="msg",
+    bar = ProgressBar(reader.messages(topics, lazy=lazy), total=message_total(reader, topics), unit="msg",
                desc=f"convert {path.name}", disable=None if cfg.progress else True,
                mininterval=0.5, leave=False)
     try:

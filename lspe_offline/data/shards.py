@@ -68,7 +68,6 @@ from typing import Any
 
 import numpy as np
 from datatrove.pipeline.base import PipelineStep
-from tqdm import tqdm
 
 from lspe_offline.bags.reader import bag_files
 from lspe_offline.checkpoint import atomic_path, read_json, write_json
@@ -86,6 +85,7 @@ from lspe_offline.data.convert import OUTPUT, ConvertConfig, write_dataset
 from lspe_offline.data.lerobot_writer import quiet_unless_verbose
 from lspe_offline.errors import LspeError
 from lspe_offline.outputs import prepare_output
+from lspe_offline.progress import ProgressBar
 
 log = logging.getLogger(__name__)
 
@@ -478,8 +478,8 @@ def finished_shards(logs: Path, shards: int) -> int:
 @contextlib.contextmanager
 def _shard_progress(logs: Path, shards: int, enabled: bool) -> Iterator[None]:
     """A bar of finished shards, read from datatrove's completions while the executor runs."""
-    bar = tqdm(total=shards, initial=finished_shards(logs, shards), unit="shard", desc="convert shards",
-               disable=None if enabled else True, leave=False)
+    bar = ProgressBar(total=shards, initial=finished_shards(logs, shards), unit="shard",
+                      desc="convert shards", disable=None if enabled else True, leave=False)
     stop = threading.Event()
 
     def watch() -> None:

@@ -50,7 +50,6 @@ from typing import Any, Literal
 import cv2
 import numpy as np
 import torch
-from tqdm import tqdm
 
 from lspe_offline.checkpoint import atomic_path, write_json
 from lspe_offline.config import RunConfig, resolve_device, save_config, to_dict
@@ -66,6 +65,7 @@ from lspe_offline.evaluation.metrics import (
     summarize,
 )
 from lspe_offline.evaluation.pairs import Pair, recorded_runs, target_pairs
+from lspe_offline.progress import ProgressBar
 
 log = logging.getLogger(__name__)
 
@@ -384,7 +384,7 @@ def rollout(cfg: EvaluateConfig, agent: Agent | None = None) -> Evaluation:
     finished: list[Episode] = []
     started = time.perf_counter()
     total_steps = 0
-    bar = tqdm(total=cfg.episodes, desc=f"evaluate {agent.name} {cfg.level if nav else env_name}",
+    bar = ProgressBar(total=cfg.episodes, desc=f"evaluate {agent.name} {cfg.level if nav else env_name}",
                unit="ep", disable=not cfg.progress, leave=False)
 
     def start(slot: int) -> None:

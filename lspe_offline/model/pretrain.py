@@ -63,7 +63,6 @@ from typing import Any, Literal
 import numpy as np
 import torch
 from torch import nn
-from tqdm import tqdm
 
 from lspe_offline import distributed
 from lspe_offline.checkpoint import (
@@ -88,6 +87,7 @@ from lspe_offline.model.objectives import (
     inverse_dynamics_loss,
     temporal_bisimulation_loss,
 )
+from lspe_offline.progress import ProgressBar
 
 log = logging.getLogger(__name__)
 
@@ -397,7 +397,7 @@ def pretrain(cfg: PretrainConfig) -> PretrainResult:
     model.train()
     objective = distributed.data_parallel(Objective(model, cfg), device)
     batches = iter(sampler)
-    bar = tqdm(total=cfg.steps, initial=step, disable=not cfg.progress or not main, desc="pretrain",
+    bar = ProgressBar(total=cfg.steps, initial=step, disable=not cfg.progress or not main, desc="pretrain",
                dynamic_ncols=True)
     t0, start_step, saved_at = time.perf_counter(), step, None
     with deferred_interrupt() as interrupted:

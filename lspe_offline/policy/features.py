@@ -23,12 +23,12 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from tqdm.auto import tqdm
 
 from lspe_offline.checkpoint import atomic_path, weights_digest
 from lspe_offline.data.cache import default_cache_dir
 from lspe_offline.model.dspn import fixed_start_noise
 from lspe_offline.policy.inference import fixed_noise_latent
+from lspe_offline.progress import ProgressBar
 
 log = logging.getLogger(__name__)
 
@@ -61,7 +61,8 @@ def _per_batch(fn, images: np.ndarray, batch_size: int, device: str, desc: str, 
     """``fn(uint8 [B, 3, H, W] on device)`` over ``images`` (uint8 [N, H, W, 3]) in batches → float32 [N, ...]."""
     out = []
     with torch.inference_mode():
-        for start in tqdm(range(0, len(images), batch_size), desc=desc, disable=not progress, leave=False):
+        for start in ProgressBar(range(0, len(images), batch_size), desc=desc, disable=not progress,
+                                 leave=False):
             obs = torch.from_numpy(np.array(images[start:start + batch_size])).to(device).permute(0, 3, 1, 2)
             out.append(fn(obs).float().cpu().numpy())
     return np.concatenate(out, axis=0)

@@ -54,7 +54,6 @@ from typing import Any, Literal
 
 import numpy as np
 import torch
-from tqdm.auto import tqdm
 
 from lspe_offline import checkpoint as ckpt
 from lspe_offline import distributed
@@ -70,6 +69,7 @@ from lspe_offline.policy.hindsight import HindsightGoals
 from lspe_offline.policy.inference import ENCODER_DIR, POLICY_TYPE, pose_features, to_unit_actions
 from lspe_offline.policy.iql import IQL, IQL_PRESETS, IQLConfig, IQLKnobs
 from lspe_offline.policy.planner import build_place_graph
+from lspe_offline.progress import ProgressBar
 from lspe_offline.rewards.relabel import load_rewards
 
 log = logging.getLogger(__name__)
@@ -578,7 +578,7 @@ def _run_updates(cfg: PolicyTrainConfig, algo: IQL, data: TransitionSet, generat
         if writer is not None:
             writer.add_scalar("value/start_state", history[-1]["start_value"], 0)
     started, first_step = time.perf_counter(), step
-    bar = tqdm(total=cfg.steps, initial=step, desc="iql", disable=not cfg.progress or not main)
+    bar = ProgressBar(total=cfg.steps, initial=step, desc="iql", disable=not cfg.progress or not main)
     saved_at = None
     # Ctrl-C ends the update under way and saves it (the checkpoint's docstring), for --resume.
     with ckpt.deferred_interrupt() as interrupted:

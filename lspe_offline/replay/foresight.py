@@ -18,9 +18,9 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from tqdm.auto import tqdm
 
 from lspe_offline.errors import LspeError
+from lspe_offline.progress import ProgressBar
 
 
 @dataclass
@@ -81,7 +81,7 @@ def compute_foresight(dataset, checkpoint: Path, num_samples: int, ddim_steps: i
         trace = np.concatenate([
             torch.diagonal(predictive_covariance(torch.from_numpy(outs["u_samples"][a:a + 4096])),
                            dim1=-2, dim2=-1).sum(-1).numpy()
-            for a in tqdm(range(0, n, 4096), desc="tr Σ", leave=False)])
+            for a in ProgressBar(range(0, n, 4096), desc="tr Σ", leave=False)])
     k = int(model.config.horizon)
     fut = future_rows(episode, frame_index, k)
     z_future = np.full_like(outs["z"], np.nan)
@@ -106,7 +106,7 @@ def _tracked_actions(policy, images: np.ndarray, goals: np.ndarray, states: np.n
     localised = np.zeros((len(images), 2), np.float32)
     waypoint = np.zeros((len(images), 2), np.float32)
     planner = policy.module.planner
-    for t in tqdm(range(int(lengths.max(initial=0))), desc="policy", leave=False):
+    for t in ProgressBar(range(int(lengths.max(initial=0))), desc="policy", leave=False):
         live = np.flatnonzero(lengths > t)
         rows = order[starts[live] + t]
         # A copy: the dataset's images are a read-only memory map.
@@ -144,7 +144,7 @@ def policy_actions(policy_path: Path, dataset, batch_size: int, device: str,
     if policy.tracks:
         return _tracked_actions(policy, images, goals, states, commands, episode, frame)
     parts, plans = [], []
-    for a in tqdm(range(0, len(images), batch_size), desc="policy", leave=False):
+    for a in ProgressBar(range(0, len(images), batch_size), desc="policy", leave=False):
         # A copy per batch: the dataset's images are a read-only memory map.
         batch = np.array(images[a:a + batch_size])
         pose = None if poses is None else poses[a:a + batch_size]

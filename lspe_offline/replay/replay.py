@@ -29,7 +29,6 @@ from pathlib import Path
 
 import numpy as np
 import rerun as rr
-from tqdm.auto import tqdm
 
 from lspe_offline.bags.reader import is_bag
 from lspe_offline.checkpoint import atomic_path
@@ -37,6 +36,7 @@ from lspe_offline.config import DeviceConfig, resolve_device
 from lspe_offline.data.cache import CacheConfig
 from lspe_offline.errors import LspeError
 from lspe_offline.model.lspe import SamplingConfig
+from lspe_offline.progress import ProgressBar
 from lspe_offline.replay import rerun_log as ent
 from lspe_offline.replay.blueprint import replay_blueprint
 from lspe_offline.replay.foresight import Foresight, compute_foresight, policy_actions
@@ -305,7 +305,7 @@ def write_recording(rec: rr.RecordingStream, view: ReplayView, cfg: ReplayConfig
     frames = view.frames
     times = _timelines(frames)
     steps = ["camera", "map", "commands", "model"]
-    with tqdm(total=len(steps), desc="logging", unit="layer", leave=False) as bar:
+    with ProgressBar(total=len(steps), desc="logging", unit="layer", leave=False) as bar:
         if frames.jpeg is not None:
             ent.log_camera_jpeg(rec, times, frames.jpeg)
         elif frames.images is not None:

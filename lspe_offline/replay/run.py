@@ -15,7 +15,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-from tqdm.auto import tqdm
 
 from lspe_offline.bags.messages import quaternion_yaw
 from lspe_offline.bags.reader import BagReader
@@ -23,6 +22,7 @@ from lspe_offline.bags.topics import TopicMap
 from lspe_offline.data import align
 from lspe_offline.data.episodes import message_time_ns, parse_marker
 from lspe_offline.errors import LspeError
+from lspe_offline.progress import ProgressBar
 
 log = logging.getLogger(__name__)
 
@@ -151,7 +151,7 @@ def read_bag(path: str | Path, topic_map: str | Path | None = None, dataset=None
             seen.file(msg, wanted[msg.topic])
             yield msg
 
-    stream = tap(tqdm(reader.messages(sorted(wanted)), desc=f"reading {path.name}", unit="msg",
+    stream = tap(ProgressBar(reader.messages(sorted(wanted)), desc=f"reading {path.name}", unit="msg",
                       leave=False))
     row_times = None
     if dataset is not None:
@@ -327,7 +327,7 @@ def converted_frame_times(bag: str | Path, dataset, messages=None, topic_map_sou
     times: list[np.ndarray] = []
     if messages is None or topic_map.source != topic_map_source:
         # The conversion used another topic map than the caller's stream: read the bag again.
-        messages = tqdm(reader.messages(sorted(set(roles.values()))), desc="bag clock", unit="msg",
+        messages = ProgressBar(reader.messages(sorted(set(roles.values()))), desc="bag clock", unit="msg",
                         leave=False)
     for buf in split_episodes(messages, roles, Path(bag), split, cfg.gap_s, cfg.duration_s):
         ep = align_episode(buf, cfg, lambda msg, topic: blank, roles["camera"])

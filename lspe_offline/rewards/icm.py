@@ -18,8 +18,8 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 from torch import nn
-from tqdm.auto import tqdm
 
+from lspe_offline.progress import ProgressBar
 from lspe_offline.rewards.conv import BaselineConfig, ConvFeatures, image_batch
 from lspe_offline.robot import VX_LIMITS, WZ_LIMITS
 
@@ -77,7 +77,7 @@ def icm_bonus(images: np.ndarray, action: np.ndarray, successor: np.ndarray, cfg
     rows_all = np.flatnonzero(successor >= 0)
     optimiser = torch.optim.Adam(nets.parameters(), lr=cfg.lr)
     history = []
-    for _ in tqdm(range(cfg.steps), desc="icm train", disable=not progress, leave=False):
+    for _ in ProgressBar(range(cfg.steps), desc="icm train", disable=not progress, leave=False):
         rows = rows_all[torch.randint(len(rows_all), (cfg.batch_size,), generator=generator).numpy()]
         inverse, forward = nets.losses(torch.from_numpy(images[rows]).to(device),
                                        torch.from_numpy(images[successor[rows]]).to(device),
@@ -92,7 +92,7 @@ def icm_bonus(images: np.ndarray, action: np.ndarray, successor: np.ndarray, cfg
     bonus = np.zeros(len(images), dtype=np.float32)
     nets.eval()
     with torch.inference_mode():
-        for start in tqdm(range(0, len(rows_all), batch_size), desc="icm score",
+        for start in ProgressBar(range(0, len(rows_all), batch_size), desc="icm score",
                           disable=not progress, leave=False):
             rows = rows_all[start:start + batch_size]
             _, forward = nets.losses(torch.from_numpy(images[rows]).to(device),

@@ -53,7 +53,6 @@ from typing import Any, Literal
 
 import numpy as np
 import torch
-from tqdm.auto import tqdm
 
 from lspe_offline import checkpoint as ckpt
 from lspe_offline.config import RunConfig, apply_threads, resolve_device, save_config, to_dict
@@ -62,6 +61,7 @@ from lspe_offline.data.episodes import successor_rows
 from lspe_offline.errors import LspeError
 from lspe_offline.model.dspn import fixed_start_noise
 from lspe_offline.model.lspe import FeatureConfig, checkpoint_image_size, load_lspe_model, resolve_checkpoint
+from lspe_offline.progress import ProgressBar
 from lspe_offline.rewards.conv import BaselineConfig
 from lspe_offline.rewards.diagnostics import bonus_diagnostics
 from lspe_offline.rewards.erf import (
@@ -191,7 +191,7 @@ def erf_bonus(model, images: np.ndarray, episode_index: np.ndarray, frame_index:
         bonus[rows] = f.cpu().numpy()
 
     with torch.inference_mode():
-        for start in tqdm(range(0, n, batch_size), desc="erf", disable=not progress, leave=False):
+        for start in ProgressBar(range(0, n, batch_size), desc="erf", disable=not progress, leave=False):
             rows = order[start:start + batch_size]
             out = model.future_aware(channels_first(images, rows, device), num_samples=num_samples,
                                      ddim_steps=ddim_steps, noise=noise)

@@ -19,8 +19,8 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 from torch import nn
-from tqdm.auto import tqdm
 
+from lspe_offline.progress import ProgressBar
 from lspe_offline.rewards.conv import BaselineConfig, ConvFeatures, image_batch
 
 
@@ -96,7 +96,7 @@ def rnd_bonus(images: np.ndarray, successor: np.ndarray, episode_index: np.ndarr
     optimiser = torch.optim.Adam(nets.predictor.parameters(), lr=cfg.lr)
     losses = []
     started = time.perf_counter()
-    for _ in tqdm(range(cfg.steps), desc="rnd train", disable=not progress, leave=False):
+    for _ in ProgressBar(range(cfg.steps), desc="rnd train", disable=not progress, leave=False):
         rows = next_rows[torch.randint(len(next_rows), (cfg.batch_size,), generator=generator).numpy()]
         loss = nets.error(torch.from_numpy(images[rows]).to(device)).mean()
         optimiser.zero_grad(set_to_none=True)
@@ -109,7 +109,7 @@ def rnd_bonus(images: np.ndarray, successor: np.ndarray, episode_index: np.ndarr
     bonus = np.zeros(len(images), dtype=np.float32)
     nets.eval()
     with torch.inference_mode():
-        for start in tqdm(range(0, len(has_next), batch_size), desc="rnd score",
+        for start in ProgressBar(range(0, len(has_next), batch_size), desc="rnd score",
                           disable=not progress, leave=False):
             rows = has_next[start:start + batch_size]
             err = nets.error(torch.from_numpy(images[successor[rows]]).to(device))

@@ -55,7 +55,6 @@ from pathlib import Path
 from typing import Literal
 
 import numpy as np
-from tqdm import tqdm
 
 from lspe_offline.bags import topics
 from lspe_offline.bags.messages import header, yaw_quaternion
@@ -63,6 +62,7 @@ from lspe_offline.bags.writer import BagWriter
 from lspe_offline.config import save_config
 from lspe_offline.errors import LspeError
 from lspe_offline.patches import patch_applies, replaced
+from lspe_offline.progress import ProgressBar
 from lspe_offline.sim.behaviour import Operator
 from lspe_offline.sim.layout import Layout, check_level, generate_layout
 
@@ -354,7 +354,7 @@ def simulate(cfg: SimConfig, progress: bool = True) -> SimResult:
 
     with bulk_float64_arrays(), BagWriter(out) as writer:
         outbox = _Outbox(writer, timer)
-        bar = tqdm(range(cfg.runs), desc="simulate", unit="run", disable=not progress)
+        bar = ProgressBar(range(cfg.runs), desc="simulate", unit="run", disable=not progress)
         for episode in bar:
             ts = time.perf_counter()
             lseed = seeds[episode % len(seeds)]
