@@ -17,7 +17,7 @@ PACKAGE = Path(lspe_offline.__file__).parent
 LAYERS: list[tuple[str, ...]] = [
     ("errors", "patches"),
     ("checkpoint", "distributed"),
-    ("config", "outputs", "robot"),
+    ("config", "outputs", "robot", "progress"),
     ("bags",),
     ("data", "sim"),
     ("model",),
@@ -95,6 +95,14 @@ def test_every_unit_has_a_layer():
 
 def test_imports_point_only_down_the_layers():
     assert violations(package_imports()) == []
+
+
+def test_no_module_of_the_data_stage_imports_the_converter():
+    """``data/convert.py`` runs a conversion (the command line and the pipeline call it); the modules it
+    runs import its config from ``data/convert_config.py`` and never come back up to it (issue #23)."""
+    importers = [f"{file}.py:{line}" for file, line, _, name in package_imports()
+                 if name == "lspe_offline.data.convert" and file.startswith("lspe_offline/data/")]
+    assert importers == []
 
 
 def test_the_check_can_fail():

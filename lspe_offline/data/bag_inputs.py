@@ -8,14 +8,12 @@ from __future__ import annotations
 import hashlib
 from collections.abc import Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, NamedTuple
+from typing import Any, NamedTuple
 
 from lspe_offline.bags.reader import BagReader, bag_files, is_bag, read_summary
 from lspe_offline.bags.topics import TopicMap
+from lspe_offline.data.convert_config import ConvertConfig
 from lspe_offline.errors import LspeError
-
-if TYPE_CHECKING:
-    from lspe_offline.data.convert import ConvertConfig
 
 
 def expand_inputs(paths: Sequence[str | Path]) -> list[Path]:
@@ -89,6 +87,13 @@ def plan_bags(sources: Sequence[Path], topic_map: TopicMap, cfg: ConvertConfig) 
             split = "marker" if "episode" in roles else "gap"
         plans.append(BagPlan(path, roles, split))
     return plans
+
+
+def plan_conversion(bags: Sequence[str | Path], cfg: ConvertConfig) -> tuple[list[BagPlan], str | None]:
+    """The bags named, expanded and with their topics resolved, and the topic map's robot type: what a
+    conversion reads, found before anything is written."""
+    topic_map = TopicMap.load(cfg.topic_map)
+    return plan_bags(expand_inputs(bags), topic_map, cfg), topic_map.robot_type
 
 
 def message_total(reader: BagReader, topics: list[str]) -> int | None:

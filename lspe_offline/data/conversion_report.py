@@ -7,20 +7,21 @@ import dataclasses
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 from lspe_offline.bags.reader import BagReader
 from lspe_offline.checkpoint import write_json
 from lspe_offline.config import save_config, to_dict
 from lspe_offline.data.bag_inputs import BagPlan
+from lspe_offline.data.convert_config import ConvertConfig
 from lspe_offline.data.images import FIT_DESCRIPTIONS
 from lspe_offline.errors import LspeError
-
-if TYPE_CHECKING:
-    from lspe_offline.data.convert import ConvertConfig
+from lspe_offline.outputs import OutputSpec
 
 REPORT_FILE = "meta/lspe_conversion.json"
 CONFIG_FILE = "meta/lspe_convert_config.yaml"
+#: A dataset folder is convert's own when it carries the conversion report, and holds LeRobot's folders.
+OUTPUT = OutputSpec("convert", marker=REPORT_FILE, known=("meta", "data", "videos", "images"), atomic=True)
 
 
 @dataclass

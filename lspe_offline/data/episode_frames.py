@@ -9,19 +9,17 @@ from __future__ import annotations
 from collections.abc import Iterator
 from concurrent.futures import Executor, Future
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 
 from lspe_offline.bags.reader import BagMessage
 from lspe_offline.data import align
+from lspe_offline.data.convert_config import ConvertConfig
 from lspe_offline.data.episodes import EpisodeBuffer
 from lspe_offline.data.goals import episode_goals
 from lspe_offline.data.image_decoder import ImageDecoder
 from lspe_offline.errors import LspeError
-
-if TYPE_CHECKING:
-    from lspe_offline.data.convert import ConvertConfig
 
 NS = align.NS
 

@@ -3,16 +3,12 @@ marker, hindsight)."""
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
-
 import numpy as np
 
 from lspe_offline.data import align
+from lspe_offline.data.convert_config import ConvertConfig
 from lspe_offline.data.episodes import EpisodeBuffer
 from lspe_offline.errors import LspeError
-
-if TYPE_CHECKING:
-    from lspe_offline.data.convert import ConvertConfig
 
 
 def episode_goals(buf: EpisodeBuffer, cfg: ConvertConfig, grid: np.ndarray, pose: np.ndarray,

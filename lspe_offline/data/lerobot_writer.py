@@ -8,16 +8,14 @@ import logging
 import os
 from collections.abc import Iterator
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 
 from lspe_offline.data import features as F
+from lspe_offline.data.convert_config import ConvertConfig
 from lspe_offline.data.episode_frames import EpisodeFrames
 from lspe_offline.data.lerobot_patches import conversion_patches
-
-if TYPE_CHECKING:
-    from lspe_offline.data.convert import ConvertConfig
 
 #: LeRobot names the video codec it picked at INFO, several times a dataset.
 CODEC_LOGGER = "lerobot.configs.video"

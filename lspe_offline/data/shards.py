@@ -10,7 +10,7 @@ rerun (datatrove's ``completions/``); the shards are then merged with
 - :func:`shard_slices` cuts the bags, in the order a one-process ``convert``
   reads them, into contiguous slices (as even in bytes as whole bags allow);
 - :class:`ConvertShard` (task k) converts slice k with the one-process
-  converter (:func:`~lspe_offline.data.convert.write_dataset`) into
+  converter (:func:`~lspe_offline.data.bags_to_dataset.write_dataset`) into
   ``STAGING/shard-0000k``, which appears whole or not at all;
 - :func:`merge_shards` (:class:`MergeShards` on Slurm) aggregates the shards in
   order into ``--out``, swapped into place at the end, with the combined
@@ -73,7 +73,9 @@ from lspe_offline.bags.reader import bag_files
 from lspe_offline.checkpoint import atomic_path, read_json, write_json
 from lspe_offline.config import to_dict
 from lspe_offline.data.bag_inputs import BagPlan, bag_fingerprint
+from lspe_offline.data.bags_to_dataset import write_dataset
 from lspe_offline.data.conversion_report import (
+    OUTPUT,
     REPORT_FILE,
     ConvertReport,
     EpisodeSummary,
@@ -81,7 +83,7 @@ from lspe_offline.data.conversion_report import (
     no_episode_error,
     save_report,
 )
-from lspe_offline.data.convert import OUTPUT, ConvertConfig, write_dataset
+from lspe_offline.data.convert_config import ConvertConfig
 from lspe_offline.data.lerobot_writer import quiet_unless_verbose
 from lspe_offline.errors import LspeError
 from lspe_offline.outputs import prepare_output

@@ -2,7 +2,7 @@
 
 ``lspe-offline pretrain --data go2_runs.mcap`` calls :func:`open_training_data`.
 A bag is converted once, with the default topic map and the given (or
-default) :class:`~lspe_offline.data.convert.ConvertConfig`, into
+default) :class:`~lspe_offline.data.convert_config.ConvertConfig`, into
 ``<cache_dir>/converted/<fingerprint>/``; the fingerprint covers the bag files
 (size, mtime, head/tail hash) and the conversion config, so the same bag with
 the same settings is converted only once.
@@ -17,9 +17,10 @@ import logging
 from pathlib import Path
 
 from lspe_offline.config import to_dict
-from lspe_offline.data.bag_inputs import bag_fingerprint, expand_inputs
+from lspe_offline.data.bag_inputs import bag_fingerprint, expand_inputs, plan_conversion
+from lspe_offline.data.bags_to_dataset import convert_plans
 from lspe_offline.data.cache import DecodedDataset, default_cache_dir
-from lspe_offline.data.convert import ConvertConfig, convert
+from lspe_offline.data.convert_config import ConvertConfig
 from lspe_offline.errors import LspeError
 
 log = logging.getLogger(__name__)
@@ -56,8 +57,9 @@ def open_training_data(path: str | Path, cache_dir: str | Path | None = None,
         log.info("training data: reusing the conversion of %s at %s", path, dest)
     else:
         log.info("training data: converting %s into %s", path, dest)
-        cfg = convert_cfg or ConvertConfig()
-        convert([path], dest, dataclasses.replace(cfg, out=dest, overwrite=True))
+        cfg = dataclasses.replace(convert_cfg or ConvertConfig(), out=dest, overwrite=True)
+        plans, robot_type = plan_conversion([path], cfg)
+        convert_plans(plans, dest, cfg, robot_type)  # the cache's own folder, swapped into place whole
     image_size = (convert_cfg or ConvertConfig()).image_size
     return DecodedDataset.open(dest, cache_dir=cache_dir, image_size=image_size)
 

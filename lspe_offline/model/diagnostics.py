@@ -194,7 +194,7 @@ def run_probe(cfg: ProbeConfig) -> tuple[dict[str, Any], Path]:
     """Load the checkpoint, open the data (converting a bag once), diagnose; write diagnostics.json."""
     from lspe_offline.checkpoint import write_json
     from lspe_offline.config import resolve_device
-    from lspe_offline.data.convert import ConvertConfig
+    from lspe_offline.data.convert_config import ConvertConfig
     from lspe_offline.data.sources import open_training_data
 
     if not cfg.checkpoint or not cfg.data:

@@ -310,7 +310,7 @@ def _open_frames(cfg: PretrainConfig) -> Any:
     """The decoded training frames, checked for what pretraining needs. A bag is converted at the model's
     image size (a dataset's own frame size wins), by rank 0 first under torchrun; the others then read
     the cache."""
-    from lspe_offline.data.convert import ConvertConfig
+    from lspe_offline.data.convert_config import ConvertConfig
     from lspe_offline.data.sources import open_training_data
 
     with distributed.main_first():

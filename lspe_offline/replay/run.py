@@ -308,7 +308,7 @@ def converted_frame_times(bag: str | Path, dataset, messages=None, topic_map_sou
     from lspe_offline.checkpoint import read_json
     from lspe_offline.config import from_dict
     from lspe_offline.data.conversion_report import REPORT_FILE
-    from lspe_offline.data.convert import ConvertConfig
+    from lspe_offline.data.convert_config import ConvertConfig
     from lspe_offline.data.episode_frames import align_episode
     from lspe_offline.data.episodes import split_episodes
 
