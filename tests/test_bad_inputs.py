@@ -765,7 +765,7 @@ def markdown_table(root: Path) -> str:
             return text.replace("|", "\\|")
 
         shown = {**inputs, **dict.fromkeys(FLAGS, ""), "cache": "", "tmp": str(tmp), "out": str(tmp / "out")}
-        command = " ".join(fill(case.argv, shown).replace("--cache-dir ", "").split())
+        command = " ".join(fill(case.argv.replace("--cache-dir {cache}", ""), shown).split())
         said = short(got.line(case))
         lines.append(f"| {case.damage} | `lspe-offline {short(command)}` | {got.code} | {said} |")
     return "\n".join(lines)
