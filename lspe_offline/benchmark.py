@@ -44,20 +44,17 @@ from lspe_offline.errors import LspeError
 from lspe_offline.evaluation import plots
 from lspe_offline.pipeline import (
     METHODS,
+    REFERENCES,
     PipelineConfig,
     ScaleConfig,
     check_scale,
-    evaluate_config,
-    evaluation_key,
+    reference_rows,
     run_methods,
-    step,
 )
 
 log = logging.getLogger(__name__)
 
 LEVEL_NAMES = ("easy", "medium", "hard")
-REFERENCES = {"oracle": "oracle (shortest path)", "greedy": "greedy (goal vector only)", "random": "random",
-              "still": "still"}
 METRICS = (("success_rate", "Success rate (%)", 100.0), ("spl", "SPL (%)", 100.0),
            ("collision_rate", "Collisions (% of steps)", 100.0),
            ("coverage", "Coverage of the free floor (%)", 100.0))
@@ -118,22 +115,6 @@ def _mean_std(values: list[float]) -> tuple[float, float, int]:
         return (float("nan"), 0.0, 0)
     std = float(np.std(vals, ddof=1)) if len(vals) > 1 else 0.0
     return (float(np.mean(vals)), std, len(vals))
-
-
-def reference_rows(cfg: BenchmarkConfig, level: str, seed: int, root: Path) -> dict[str, dict[str, Any]]:
-    """Scripted policies on the held-out layouts of (level, seed); reused when measured alike."""
-    from lspe_offline.evaluation.rollout import evaluate
-
-    rows = {}
-    base = evaluate_config(cfg, root, level, seed)
-    for name in cfg.references:
-        ev_cfg = dataclasses.replace(base, policy=f"scripted:{name}", out=root / "reference" / name,
-                                     image_size=cfg.image_size)
-        # layouts_of is the dataset's own bag or empty: not part of the key.
-        done = step(ev_cfg.out, f"reference {name}", {"evaluate": evaluation_key(ev_cfg, ("layouts_of",))},
-                    lambda folder, c=ev_cfg: {"summary": evaluate(c)[0].summary})
-        rows[name] = done["summary"]
-    return rows
 
 
 def aggregate(cfg: BenchmarkConfig, runs: list[dict[str, Any]]) -> dict[str, Any]:
@@ -343,7 +324,7 @@ def _job_rows(cfg: BenchmarkConfig, job: tuple[str, str, int, float | None]) -> 
                      "return_decomposition": row.get("return_decomposition"),
                      "driving_minutes": result.get("driving_minutes")})
     if kind == "main":
-        for name, summary in reference_rows(cfg, level, seed, root).items():
+        for name, summary in reference_rows(cfg, root, cfg.references, level, seed).items():
             rows.append({"row": f"scripted:{name}", "level": level, "seed": seed, "summary": summary,
                          "curve": []})
     return rows

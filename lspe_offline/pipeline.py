@@ -113,6 +113,11 @@ METHODS: dict[str, Method] = {
 }
 
 
+#: The scripted reference rows, as tables label them.
+REFERENCES = {"oracle": "oracle (shortest path)", "greedy": "greedy (goal vector only)", "random": "random",
+              "still": "still"}
+
+
 @dataclasses.dataclass
 class ScaleConfig(RunConfig, SamplingConfig, RecordingConfig, LearnerConfig):
     """How big each step is: shared by ``run`` (one method) and ``benchmark`` (all of them); the
@@ -157,15 +162,40 @@ class ScaleConfig(RunConfig, SamplingConfig, RecordingConfig, LearnerConfig):
 
 @dataclasses.dataclass
 class PipelineConfig(ScaleConfig):
-    """``lspe-offline run``: one method on one simulated dataset, sized to finish in minutes."""
+    """``lspe-offline run``: one method on one simulated dataset, sized to finish in minutes.
+
+    Its default sizes are the benchmark's quick cut (``bench/configs/quick.yaml``) for one method: 30
+    runs of up to 60 s (about 16 min of driving) in one building and 50 new start/goal pairs there,
+    with the ``greedy`` script on the same pairs for scale (README, first lines, for what it reached
+    and how long it took)."""
 
     protocol: Literal["heldout", "target"] = "target"
     """target (the default here): the runs and the evaluation in one building, as a robot owner
     records and drives; heldout: evaluation in floor plans never recorded."""
     learner: Literal["iql", "gcbc", "graph"] = "graph"
     """The policy learner (see ``train-policy --learner``); graph reaches far goals, iql is flat IQL."""
-    eval_episodes: int = 20
+    runs: int = 30
+    max_run_seconds: float = 60.0
+    pretrain_steps: int = 600
+    """Encoder + D-SPN updates."""
+    bonus_steps: int = 200
+    """Training steps of the RND / ICM networks."""
+    num_samples: int = 8
+    ddim_steps: int = 10
+    policy_steps: int = 2000
+    """IQL updates."""
+    curve_points: int = 1
+    """Policies evaluated along training for the learning curve (1 = the final one only)."""
+    eval_episodes: int = 50
     """Evaluation episodes (new start/goal pairs, or held-out layouts)."""
+    eval_max_steps: int = 600
+    """Control steps before an evaluation episode fails (a target pair's limit comes from its shortest
+    path, at most this)."""
+    num_envs: int = 6
+    """Simulators stepped together during evaluation (batched policy inference)."""
+    reference: Literal["greedy", "oracle", "random", "still", "none"] = "greedy"
+    """A scripted policy driven on the same pairs and printed beside the method's result, so that its
+    number has a scale (greedy steers straight at the goal); none skips it."""
     method: str = "lspe"
     """Which row of the comparison to run: a key of :data:`METHODS` (see the module docstring)."""
     level: Literal["easy", "medium", "hard"] = "easy"
@@ -428,6 +458,24 @@ def evaluate_config(cfg: ScaleConfig, root: Path, level: str | None = None, seed
                           layouts_of=str(root / "sim" / "bags") if target else "")
 
 
+def reference_rows(cfg: ScaleConfig, root: Path, names: list[str], level: str | None = None,
+                   seed: int | None = None) -> dict[str, dict[str, Any]]:
+    """Scripted policies (:data:`REFERENCES`) on the evaluation the methods of (level, seed) under
+    ``root`` get, the same layouts or pairs; reused when measured alike."""
+    from lspe_offline.evaluation.rollout import evaluate
+
+    rows = {}
+    base = evaluate_config(cfg, root, level, seed)
+    for name in names:
+        ev_cfg = dataclasses.replace(base, policy=f"scripted:{name}", out=root / "reference" / name,
+                                     image_size=cfg.image_size)
+        # layouts_of is the dataset's own bag or empty: not part of the key.
+        done = step(ev_cfg.out, f"reference {name}", {"evaluate": evaluation_key(ev_cfg, ("layouts_of",))},
+                    lambda folder, c=ev_cfg: {"summary": evaluate(c)[0].summary})
+        rows[name] = done["summary"]
+    return rows
+
+
 def run_methods(cfg: PipelineConfig, methods: list[str], root: Path | None = None) -> dict[str, Any]:
     """Every method in ``methods`` on the one dataset of ``(cfg.level, cfg.seed)`` under ``root``."""
     unknown = [m for m in methods if m not in METHODS]
@@ -455,12 +503,16 @@ def run_methods(cfg: PipelineConfig, methods: list[str], root: Path | None = Non
 
 
 def run_pipeline(cfg: PipelineConfig) -> dict[str, Any]:
-    """``lspe-offline run``: ``cfg.method`` end to end under ``cfg.out``; writes ``run.json``."""
+    """``lspe-offline run``: ``cfg.method`` end to end under ``cfg.out``, then ``cfg.reference`` on the same
+    pairs; writes ``run.json`` (both results under ``methods`` and ``references``)."""
     check_scale(cfg)
     root = Path(cfg.out)
     root.mkdir(parents=True, exist_ok=True)
     save_config(cfg, root)
+    started = time.perf_counter()
     result = run_methods(cfg, [cfg.method], root)
+    result["references"] = reference_rows(cfg, root, [] if cfg.reference == "none" else [cfg.reference])
+    result["seconds"] = time.perf_counter() - started
     with atomic_path(root / "run.json") as tmp:
         write_json(tmp, result)
     return result
