@@ -318,7 +318,8 @@ def save_training_checkpoint(folder: Path, algo: IQL, step: int, generator: torc
         folder,
         {"model_type": IQL_TYPE, "iql": asdict(algo.cfg), "step": step, "train": to_dict(cfg),
          # The features it learns on: --resume refuses another checkpoint's (check_resume_features).
-         "encoder_weights": ckpt.weights_digest(resolve_checkpoint(cfg.checkpoint)) if cfg.checkpoint else None},
+         "encoder_weights": (ckpt.weights_digest(resolve_checkpoint(cfg.checkpoint)) if cfg.checkpoint
+                             else None)},
         {k: v for k, v in algo.state_dict().items()},
         training_state={"step": step, "optimizer": algo.optimizer.state_dict(),
                         "generator": generator.get_state(), "history": history,

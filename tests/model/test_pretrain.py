@@ -70,7 +70,7 @@ def test_second_run_on_the_bag_reuses_the_conversion(bag, cache_dir, tmp_path, m
     def no_convert(*args, **kwargs):
         raise AssertionError("the bag was converted a second time")
 
-    monkeypatch.setattr(sources, "convert", no_convert)
+    monkeypatch.setattr(sources, "convert_plans", no_convert)
     cfg = PretrainConfig(data=str(bag), cache_dir=str(cache_dir), out=str(tmp_path / "again"), steps=2,
                          diagnostics=False, **TINY)
     assert pretrain(cfg).steps == 2
