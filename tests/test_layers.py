@@ -15,13 +15,14 @@ import lspe_offline
 PACKAGE = Path(lspe_offline.__file__).parent
 
 LAYERS: list[tuple[str, ...]] = [
-    ("errors", "patches"),
+    ("errors", "patches", "provenance"),
     ("checkpoint", "distributed"),
     ("config", "outputs", "robot", "progress"),
     ("bags",),
     ("data", "sim"),
     ("model",),
     ("rewards",),
+    ("mapping",),
     ("policy",),
     ("evaluation", "replay"),
     ("pipeline",),
