@@ -1,15 +1,24 @@
 """Benchmark: building the map of a 10,000-frame recording (target ≤ 30 s on this CPU), and its ATE.
 
 A synthetic recording (:mod:`lspe_offline.mapping.synthetic`): 30 runs of 333
-frames (10 Hz) wandering a 10 x 8 m floor, a Go2's drifting odometry (3 %
-distance-scale error per run, 2°/min gyro bias, per-step noise), restarting at
-(0, 0, 0) every run (``--origin run``) or one frame for the session, and
+frames (10 Hz) wandering a 10 x 8 m floor, the simulator's Go2 odometry
+(:mod:`lspe_offline.sim.odometry`: 3 % distance-scale error and 2°/min gyro bias
+per run, per-step noise), restarting at (0, 0, 0) every run (``--origin run``)
+or one frame for the session, and
 descriptors that are a noisy function of the true pose, with two look-alike
-places (each pair of discs shows the same). What is timed is
+places (a disc of 1 m radius shows exactly what another 7 m away shows: 6-12 %
+of the proposed closures are false, about the README's 16 % of frames a best
+match puts more than 1 m off). What is timed is
 :func:`lspe_offline.mapping.build_map`, place recognition included, evo's error
 against the truth not.
 
     python bench/mapping.py [--runs 30] [--frames 333] [--origin run|session] [--threads 2] [--plot PNG]
+    python bench/mapping.py --dataset ROOT [--origin run|session] [--plot PNG]
+
+``--dataset``: a converted simulator bag of one building instead (a LeRobot root whose
+``meta/lspe_conversion.json`` markers hold each run's true start, odometry restarting every run):
+the truth is each run's true start composed with its odometry, the Go2 drift above is applied to
+that truth, and 16 x 16 pixel thumbnails stand in for z (the README: they localise about as well).
 
 Prints ``RESULT map_build_10k_frames value=<s> target=30 ok|short``, ``RESULT map_ate_rmse
 value=<m> target=0.3 ok|short`` (the easy buildings' acceptance bound; the raw odometry's, one
@@ -25,6 +34,30 @@ TARGET_S = 30.0
 TARGET_ATE_M = 0.3
 
 
+def simulator_recording(root: str, origin: str, seed: int):
+    """The ``--dataset`` recording: real rendered frames, truth from the markers, Go2 drift applied."""
+    import json
+    from pathlib import Path
+
+    import numpy as np
+
+    from lspe_offline.data.cache import DecodedDataset
+    from lspe_offline.mapping.pose_graph import compose
+    from lspe_offline.mapping.synthetic import SyntheticRecording, odometry_of, unit_descriptors
+
+    data = DecodedDataset.open(Path(root))
+    runs = json.loads((Path(root) / "meta" / "lspe_conversion.json").read_text())["episode_summaries"]
+    starts = np.array([run["marker"]["truth"]["start"] for run in runs])
+    episode = np.asarray(data.episode_index)
+    truth = compose(starts[episode], np.asarray(data.pose, dtype=np.float64))
+    paths = [truth[episode == e] for e in np.unique(episode)]
+    odom = [odometry_of(paths, origin, False, np.random.default_rng(seed), 1.0 / data.fps)]
+    images = np.asarray(data.images, dtype=np.float32)
+    thumbs = images.reshape(len(images), 16, images.shape[1] // 16, 16, images.shape[2] // 16, 3).mean((2, 4))
+    return SyntheticRecording(np.concatenate(odom), truth, episode, np.asarray(data.frame_index),
+                              unit_descriptors(thumbs.reshape(len(images), -1)).astype(np.float32))
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--runs", type=int, default=30)
@@ -33,6 +66,7 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--threads", type=int, default=2, help="torch threads (both cores)")
     parser.add_argument("--plot", default=None, help="write the map's picture here")
+    parser.add_argument("--dataset", default=None, help="a converted simulator bag's root instead")
     args = parser.parse_args()
 
     import torch
@@ -41,9 +75,13 @@ def main() -> None:
     from lspe_offline.mapping.synthetic import Floor, synthetic_recording
 
     torch.set_num_threads(args.threads)
-    floor = Floor(10.0, 8.0, look_alike=[((2.0, 2.0), (8.0, 6.0), 1.0), ((8.0, 2.0), (2.0, 6.0), 1.0)])
-    rec = synthetic_recording(runs=args.runs, frames=args.frames, seed=args.seed, origin=args.origin,
-                              floor=floor)
+    if args.dataset:
+        rec = simulator_recording(args.dataset, args.origin, args.seed)
+        args.runs = int(rec.episode_index.max()) + 1
+    else:
+        floor = Floor(10.0, 8.0, look_alike=[((2.0, 2.0), (8.0, 6.0), 1.0)])
+        rec = synthetic_recording(runs=args.runs, frames=args.frames, seed=args.seed, origin=args.origin,
+                                  floor=floor)
     t = time.perf_counter()
     m = build_map(rec.odom_pose, rec.episode_index, rec.frame_index, rec.descriptors, MapConfig())
     seconds = time.perf_counter() - t
