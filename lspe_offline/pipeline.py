@@ -172,16 +172,22 @@ class ScaleConfig(RunConfig, SamplingConfig, RecordingConfig, OdometryConfig, Le
 class PipelineConfig(ScaleConfig):
     """``lspe-offline run``: one method on one simulated dataset, sized to finish in minutes.
 
-    Its default sizes are the benchmark's quick cut (``bench/configs/quick.yaml``) for one method: 30
-    runs of up to 60 s (about 16 min of driving) in one building and 50 new start/goal pairs there,
-    with the ``greedy`` script on the same pairs for scale (README, first lines, for what it reached
-    and how long it took)."""
+    Its defaults are the benchmark's quick cut (``bench/configs/quick.yaml``) for one method: the Go2's
+    odometry restarting at every run, 30 runs of up to 60 s (about 16 min of driving) in one building
+    and 50 new start/goal pairs there, with the ``greedy`` script on the same pairs for scale (README,
+    first lines, for what it reached and how long it took)."""
 
     protocol: Literal["heldout", "target"] = "target"
     """target (the default here): the runs and the evaluation in one building, as a robot owner
     records and drives; heldout: evaluation in floor plans never recorded."""
     learner: Literal["iql", "gcbc", "graph"] = "graph"
     """The policy learner (see ``train-policy --learner``); graph reaches far goals, iql is flat IQL."""
+    odometry: Literal["exact", "go2"] = "go2"
+    """go2 (the default here, as a robot reports it): integrated from the body's motion with a per-run
+    scale error, a gyro bias and noise; exact: the true pose in the world frame."""
+    odometry_origin: Literal["session", "run"] = "run"
+    """run (the default here, as a Go2 powered up for each run): (0, 0, 0) at every run's start;
+    session: one odometry frame for the whole bag."""
     runs: int = 30
     max_run_seconds: float = 60.0
     pretrain_steps: int = 600
