@@ -9,15 +9,13 @@ import hashlib
 import logging
 from collections.abc import Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, NamedTuple
+from typing import Any, NamedTuple
 
 from lspe_offline.bags.reader import BagReader, bag_files, is_bag, read_summary
 from lspe_offline.bags.topics import TopicMap
 from lspe_offline.data import features as F
+from lspe_offline.data.convert_config import ConvertConfig
 from lspe_offline.errors import LspeError
-
-if TYPE_CHECKING:
-    from lspe_offline.data.convert import ConvertConfig
 
 log = logging.getLogger(__name__)
 
@@ -100,6 +98,13 @@ def plan_bags(sources: Sequence[Path], topic_map: TopicMap, cfg: ConvertConfig) 
         plans = [BagPlan(p.path, {r: t for r, t in p.roles.items() if r != "truth"}, p.split)
                  for p in plans]
     return plans
+
+
+def plan_conversion(bags: Sequence[str | Path], cfg: ConvertConfig) -> tuple[list[BagPlan], str | None]:
+    """The bags named, expanded and with their topics resolved, and the topic map's robot type: what a
+    conversion reads, found before anything is written."""
+    topic_map = TopicMap.load(cfg.topic_map)
+    return plan_bags(expand_inputs(bags), topic_map, cfg), topic_map.robot_type
 
 
 def message_total(reader: BagReader, topics: list[str]) -> int | None:

@@ -36,11 +36,11 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from tqdm import tqdm
 
 from lspe_offline.checkpoint import atomic_path, read_json, write_json
 from lspe_offline.data import features as F
 from lspe_offline.errors import LspeError
+from lspe_offline.progress import ProgressBar
 
 log = logging.getLogger(__name__)
 
@@ -173,6 +173,7 @@ class DecodedDataset:
         fp = dataset_fingerprint(root, {"image_key": image_key, "image_size": image_size})
         folder = cache_dir / "decoded" / f"{root.name}-{fp}"
         if (folder / "meta.json").is_file():
+            check_cache_of(root, folder)
             log.info("decoded cache: reusing %s", folder)
         else:
             log.info("decoded cache: building %s from %s", folder, root)
@@ -198,6 +199,19 @@ def measured_pose(dataset: Any) -> np.ndarray:
     if truth is not None and len(truth) == len(pose) and np.isfinite(truth).all():
         return np.asarray(truth)
     return pose
+
+
+def check_cache_of(root: Path, folder: Path) -> None:
+    """Refuse a decoded cache whose frames and episodes are not the dataset's (a cache folder copied or
+    left from another dataset under the same name): training on it would pair other frames with these
+    rewards."""
+    meta, info = read_json(folder / "meta.json"), read_json(root / "meta" / "info.json")
+    have = (meta.get("frames"), meta.get("episodes"))
+    want = (info.get("total_frames", have[0]), info.get("total_episodes", have[1]))
+    if have != want:
+        raise LspeError(f"{folder}: the decoded cache holds {have[0]} frames of {have[1]} episodes and "
+                        f"{root} has {want[0]} of {want[1]}: not this dataset's cache; delete it or give "
+                        "another --cache-dir")
 
 
 def find_reward_key(names: Any) -> str | None:
@@ -344,7 +358,7 @@ def _decode_videos(root: Path, key: str, episodes: dict[str, list[Any]], info: d
         by_file.setdefault(k, []).append(e)
     h, w = images.shape[1:3]
     filled = 0
-    bar = tqdm(total=len(images), unit="frame", desc="decode", disable=None if progress else True,
+    bar = ProgressBar(total=len(images), unit="frame", desc="decode", disable=None if progress else True,
                leave=False)
     for (chunk, file), eps in sorted(by_file.items()):
         path = root / template.format(video_key=key, chunk_index=chunk, file_index=file)
@@ -381,7 +395,7 @@ def _decode_images(root: Path, key: str, table: Any, images: np.ndarray, progres
 
     h, w = images.shape[1:3]
     col = table.column(key).combine_chunks().to_pylist()
-    for i, item in enumerate(tqdm(col, unit="frame", desc="decode", disable=None if progress else True,
+    for i, item in enumerate(ProgressBar(col, unit="frame", desc="decode", disable=None if progress else True,
                                   leave=False)):
         data = item.get("bytes") if isinstance(item, dict) else None
         if data is None and isinstance(item, dict) and item.get("path"):

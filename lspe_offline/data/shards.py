@@ -10,7 +10,7 @@ rerun (datatrove's ``completions/``); the shards are then merged with
 - :func:`shard_slices` cuts the bags, in the order a one-process ``convert``
   reads them, into contiguous slices (as even in bytes as whole bags allow);
 - :class:`ConvertShard` (task k) converts slice k with the one-process
-  converter (:func:`~lspe_offline.data.convert.write_dataset`) into
+  converter (:func:`~lspe_offline.data.bags_to_dataset.write_dataset`) into
   ``STAGING/shard-0000k``, which appears whole or not at all;
 - :func:`merge_shards` (:class:`MergeShards` on Slurm) aggregates the shards in
   order into ``--out``, swapped into place at the end, with the combined
@@ -68,13 +68,14 @@ from typing import Any
 
 import numpy as np
 from datatrove.pipeline.base import PipelineStep
-from tqdm import tqdm
 
 from lspe_offline.bags.reader import bag_files
 from lspe_offline.checkpoint import atomic_path, read_json, write_json
 from lspe_offline.config import to_dict
 from lspe_offline.data.bag_inputs import BagPlan, bag_fingerprint
+from lspe_offline.data.bags_to_dataset import write_dataset
 from lspe_offline.data.conversion_report import (
+    OUTPUT,
     REPORT_FILE,
     ConvertReport,
     EpisodeSummary,
@@ -82,10 +83,11 @@ from lspe_offline.data.conversion_report import (
     no_episode_error,
     save_report,
 )
-from lspe_offline.data.convert import OUTPUT, ConvertConfig, write_dataset
+from lspe_offline.data.convert_config import ConvertConfig
 from lspe_offline.data.lerobot_writer import quiet_unless_verbose
 from lspe_offline.errors import LspeError
 from lspe_offline.outputs import prepare_output
+from lspe_offline.progress import ProgressBar
 
 log = logging.getLogger(__name__)
 
@@ -478,8 +480,8 @@ def finished_shards(logs: Path, shards: int) -> int:
 @contextlib.contextmanager
 def _shard_progress(logs: Path, shards: int, enabled: bool) -> Iterator[None]:
     """A bar of finished shards, read from datatrove's completions while the executor runs."""
-    bar = tqdm(total=shards, initial=finished_shards(logs, shards), unit="shard", desc="convert shards",
-               disable=None if enabled else True, leave=False)
+    bar = ProgressBar(total=shards, initial=finished_shards(logs, shards), unit="shard",
+                      desc="convert shards", disable=None if enabled else True, leave=False)
     stop = threading.Event()
 
     def watch() -> None:

@@ -23,12 +23,12 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from tqdm.auto import tqdm
 
-from lspe_offline.checkpoint import WEIGHTS, atomic_path
+from lspe_offline.checkpoint import atomic_path, weights_digest
 from lspe_offline.data.cache import default_cache_dir
 from lspe_offline.model.dspn import fixed_start_noise
 from lspe_offline.policy.inference import fixed_noise_latent
+from lspe_offline.progress import ProgressBar
 
 log = logging.getLogger(__name__)
 
@@ -36,21 +36,11 @@ FEATURE_VERSION = 1
 """Bump when the feature computation changes, so old caches are not reused."""
 
 
-def file_digest(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
-
-
 def feature_cache_key(checkpoint_dir: Path | None, dataset_fingerprint: str | None,
                       num_samples: int, ddim_steps: int, seed: int, model=None) -> str:
     """A name for the cached u array that changes whenever anything it depends on changes."""
-    weights = Path(checkpoint_dir) / WEIGHTS if checkpoint_dir is not None else None
-    if weights is not None and weights.is_file():
-        model_id = file_digest(weights)
-    else:
+    model_id = weights_digest(checkpoint_dir)
+    if model_id is None:
         # An in-memory model (tests): hash its weights directly.
         h = hashlib.sha256()
         for name, t in sorted(model.state_dict().items()):
@@ -71,7 +61,8 @@ def _per_batch(fn, images: np.ndarray, batch_size: int, device: str, desc: str, 
     """``fn(uint8 [B, 3, H, W] on device)`` over ``images`` (uint8 [N, H, W, 3]) in batches → float32 [N, ...]."""
     out = []
     with torch.inference_mode():
-        for start in tqdm(range(0, len(images), batch_size), desc=desc, disable=not progress, leave=False):
+        for start in ProgressBar(range(0, len(images), batch_size), desc=desc, disable=not progress,
+                                 leave=False):
             obs = torch.from_numpy(np.array(images[start:start + batch_size])).to(device).permute(0, 3, 1, 2)
             out.append(fn(obs).float().cpu().numpy())
     return np.concatenate(out, axis=0)

@@ -15,7 +15,9 @@ bonus kind and writes the result as a folder:
 ``rewards.npz``
     The same columns as numpy arrays, for this tool's own fast loading.
 ``relabel.json``
-    ``bonus`` kind, ``beta``, ``normaliser``, ``checkpoint`` path,
+    ``bonus`` kind, ``beta``, ``normaliser``, ``checkpoint`` path and
+    ``checkpoint_weights`` (the sha256 of its weights, which train-policy
+    compares with its own checkpoint's),
     ``dataset`` path and ``dataset_fingerprint``, ``direction`` mode,
     ``seed``, ``feature_seed`` (lspe only), ``num_samples`` (M),
     ``ddim_steps``, the row count and bonus statistics, the baselines'
@@ -51,7 +53,6 @@ from typing import Any, Literal
 
 import numpy as np
 import torch
-from tqdm.auto import tqdm
 
 from lspe_offline import checkpoint as ckpt
 from lspe_offline.config import RunConfig, apply_threads, resolve_device, save_config, to_dict
@@ -59,7 +60,8 @@ from lspe_offline.data.cache import CacheConfig, measured_pose
 from lspe_offline.data.episodes import successor_rows
 from lspe_offline.errors import LspeError
 from lspe_offline.model.dspn import fixed_start_noise
-from lspe_offline.model.lspe import FeatureConfig, checkpoint_image_size, load_lspe_model
+from lspe_offline.model.lspe import FeatureConfig, checkpoint_image_size, load_lspe_model, resolve_checkpoint
+from lspe_offline.progress import ProgressBar
 from lspe_offline.rewards.conv import BaselineConfig
 from lspe_offline.rewards.diagnostics import bonus_diagnostics
 from lspe_offline.rewards.erf import (
@@ -189,7 +191,7 @@ def erf_bonus(model, images: np.ndarray, episode_index: np.ndarray, frame_index:
         bonus[rows] = f.cpu().numpy()
 
     with torch.inference_mode():
-        for start in tqdm(range(0, n, batch_size), desc="erf", disable=not progress, leave=False):
+        for start in ProgressBar(range(0, n, batch_size), desc="erf", disable=not progress, leave=False):
             rows = order[start:start + batch_size]
             out = model.future_aware(channels_first(images, rows, device), num_samples=num_samples,
                                      ddim_steps=ddim_steps, noise=noise)
@@ -303,6 +305,9 @@ def relabel(cfg: RelabelConfig, dataset=None, model=None, write: bool = True) ->
                             "rnd": "std of the discounted intrinsic return (gamma 0.99)",
                             "none": "none"}[cfg.bonus],
         "checkpoint": str(cfg.checkpoint) if cfg.checkpoint is not None else None,
+        # What the checkpoint is, wherever it lies: train-policy compares it with its own.
+        "checkpoint_weights": (ckpt.weights_digest(resolve_checkpoint(cfg.checkpoint))
+                               if cfg.bonus == "lspe" and cfg.checkpoint is not None else None),
         "dataset": str(cfg.data),
         "dataset_fingerprint": getattr(dataset, "fingerprint", None),
         "direction": cfg.direction if cfg.bonus == "lspe" else None,
