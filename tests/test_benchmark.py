@@ -30,6 +30,7 @@ REPO = Path(__file__).resolve().parents[1]
 SMOKE = REPO / "bench" / "configs" / "smoke.yaml"
 TARGET = REPO / "bench" / "configs" / "target.yaml"
 TARGET_EXACT = REPO / "bench" / "configs" / "target-exact.yaml"
+TARGET_ALL_ROWS = REPO / "bench" / "configs" / "target-all-rows.yaml"
 TARGET_SESSION = REPO / "bench" / "configs" / "target-session.yaml"
 QUICK = REPO / "bench" / "configs" / "quick.yaml"
 PAPER = REPO / "bench" / "configs" / "paper.yaml"
@@ -108,16 +109,20 @@ def test_table_is_mean_and_sample_std_over_seeds():
 
 def test_configs_in_the_repo_load_and_cover_the_comparison():
     paper_rows = {"lspe", "lspe_wo_erf", "lspe_w_msd", "rnd", "icm", "no_bonus"}
-    for path in (SMOKE, PAPER, TARGET, TARGET_EXACT, TARGET_SESSION, QUICK):
+    for path in (SMOKE, PAPER, TARGET, TARGET_ALL_ROWS, TARGET_EXACT, TARGET_SESSION, QUICK):
         cfg = from_dict(BenchmarkConfig, load_yaml(path), source=str(path))
         check(cfg)
-        assert paper_rows <= set(cfg.methods) or path in (QUICK, TARGET_SESSION), path
+        assert paper_rows <= set(cfg.methods) or path in (QUICK, TARGET, TARGET_SESSION), path
     # The headline: the robot's own odometry, restarting at every run; the pose graph's map against
     # the raw odometry's, and the true pose as the diagnostic.
     target = from_dict(BenchmarkConfig, load_yaml(TARGET))
     assert (target.odometry, target.odometry_origin) == ("go2", "run")
     assert {"lspe", "lspe_raw_map", "priv_graph"} <= set(target.methods)
     assert target.protocol == "target" and target.eval_episodes >= 50 and len(target.seeds) >= 3
+    assert "lspe" in target.extra_methods and len(target.seeds + target.extra_seeds) >= 5
+    every = from_dict(BenchmarkConfig, load_yaml(TARGET_ALL_ROWS))
+    assert set(every.methods) >= paper_rows | {"lspe_raw_map", "priv_graph"}
+    assert (every.odometry, every.odometry_origin) == ("go2", "run")
     assert target.num_samples == 8 and target.ddim_steps == 10  # DESIGN.md's M and DDIM steps
     session = from_dict(BenchmarkConfig, load_yaml(TARGET_SESSION))
     assert (session.odometry, session.odometry_origin) == ("go2", "session")
@@ -135,7 +140,7 @@ def test_configs_in_the_repo_load_and_cover_the_comparison():
         check(BenchmarkConfig(methods=["lspe", "noisynet"]))
     with pytest.raises(LspeError, match="repeated seed"):
         check(BenchmarkConfig(seeds=[0, 1], extra_seeds=[1, 2]))
-    assert set(target.extra_methods) == {"lspe", "no_bonus"} and len(target.seeds + target.extra_seeds) >= 5
+    assert set(every.extra_methods) == {"lspe", "no_bonus"} and len(every.seeds + every.extra_seeds) >= 5
 
 
 #: One hash over every method's evaluate-step fingerprint of smoke.yaml and target-exact.yaml (first level,
