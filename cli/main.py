@@ -66,13 +66,15 @@ def build_parser(verb: str | None = None) -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
+    # numexpr (pandas imports it; evo brings it) logs "defaulting to N threads" without this, in every
+    # process a benchmark spawns too; N is what it would default to.
+    os.environ.setdefault("NUMEXPR_MAX_THREADS", str(os.cpu_count() or 1))
     verb = requested_verb(argv)
     # No verb (plain --help, --version, a typo) lists them all without importing any stage.
     parser = build_parser(verb if verb in verb_modules() else "")
     args = parser.parse_args(argv)
     level = logging.DEBUG if args.verbose else logging.WARNING if args.quiet else logging.INFO
     logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s")
-    logging.getLogger("numexpr").setLevel(max(level, logging.WARNING))  # pandas' "defaulting to N threads"
     os.environ.setdefault("HF_HUB_DISABLE_TELEMETRY", "1")
     try:
         result = args.func(args)
