@@ -105,6 +105,9 @@ class EvaluateConfig(DriftConfig, RunConfig):
     """What ``lspe-offline evaluate`` runs. ``odometry`` is the simulated robot's own, which carries the
     goal from the episode's start (go2: drifting, as a Go2's does; exact: the true pose)."""
 
+    odometry: Literal["exact", "go2"] = "go2"
+    """The evaluated robot's odometry, which carries the goal given at the start: go2 (the default: no
+    ground truth at deployment) drifts as a Go2's does; exact is the true pose (the old protocol)."""
     policy: str = "scripted:oracle"
     """A policy folder (``<train-policy out>/policy``) or scripted:oracle|greedy|still|random."""
     level: Literal["easy", "medium", "hard"] = "easy"

@@ -265,7 +265,7 @@ def test_pictures_and_tables_say_what_they_were_measured_on():
     """The words come from the config: its protocol, and the odometry and day where it has them."""
     from types import SimpleNamespace
 
-    assert measured_on(EvaluateConfig()) == "held-out protocol: floor plans never recorded · exact odometry"
+    assert measured_on(EvaluateConfig()) == "held-out protocol: floor plans never recorded · go2 odometry"
     target = EvaluateConfig(protocol="target", layouts_of="bags", odometry="go2")
     assert measured_on(target) == "target protocol: new start/goal pairs in the recorded building · go2 odometry"
     assert "sanity row" in measured_on(EvaluateConfig(layouts_of="bags"))
