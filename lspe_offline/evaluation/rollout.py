@@ -80,6 +80,7 @@ from lspe_offline.evaluation.metrics import (
 )
 from lspe_offline.evaluation.pairs import Pair, recorded_runs, target_pairs
 from lspe_offline.progress import ProgressBar
+from lspe_offline.sim.appearance import check_deploy_day
 from lspe_offline.sim.odometry import DriftConfig, Odometer
 
 log = logging.getLogger(__name__)
@@ -96,6 +97,8 @@ PATHS_PNG = "paths.png"
 FRAMES_PNG = "frames.png"
 TRAJECTORIES_NPZ = "trajectories.npz"
 IMAGE_KEYS = ("image", "rgb", "pixels", "observation.image")
+DAY_TAG = 0xDA70
+"""SeedSequence tag of an evaluation episode's changed day (with the evaluation seed and episode)."""
 ODOMETRY_TAG = 0xE0D0
 """SeedSequence tag of an evaluation episode's odometry drift (with the evaluation seed and episode)."""
 
@@ -144,6 +147,11 @@ class EvaluateConfig(DriftConfig, RunConfig):
     """heldout: new layouts, each from its own start to its goal (or --layouts-of's layouts).
     target: the paper's real-robot setting, new start/goal pairs in the building --layouts-of was
     recorded in, each with a step limit from its shortest path."""
+    deploy_day: Literal["same", "changed"] = "same"
+    """The building on the day of evaluation (bundled simulator only): same, as its layout has it under
+    the default light with nobody about; changed, each episode a day the recording never saw (light
+    darker or brighter than every recorded day, boxes moved, people walking who are obstacles, camera
+    gain noise, blur and JPEG; :mod:`lspe_offline.sim.appearance`)."""
     device: str = "cpu"
     """Torch device of the policy (cpu, cuda or auto)."""
     threads: int = 1
@@ -383,6 +391,10 @@ def episode_plan(cfg: EvaluateConfig) -> tuple[list[Pair | None], list[int]]:
                         "(a simulated bag or folder of bags)")
     if cfg.layouts_of and cfg.env:
         raise LspeError("layouts_of: the recorded layouts are the bundled simulator's; drop --env")
+    check_deploy_day(cfg.deploy_day)
+    if cfg.deploy_day != "same" and cfg.env:
+        raise LspeError(f"deploy_day: a {cfg.deploy_day} day is the bundled simulator's; drop --env or "
+                        "use --deploy-day same")
     if cfg.protocol == "target":
         from lspe_offline.sim.env import CONTROL_DT
 
@@ -391,6 +403,20 @@ def episode_plan(cfg: EvaluateConfig) -> tuple[list[Pair | None], list[int]]:
     seeds = (recorded_layout_seeds(cfg.layouts_of, cfg.level, cfg.episodes) if cfg.layouts_of
              else heldout_layout_seeds(cfg.seed, cfg.episodes))
     return [None] * cfg.episodes, seeds
+
+
+def changed_day(cfg: EvaluateConfig, index: int, layout_seed: int, pair: Pair | None):
+    """Episode ``index``'s changed deployment day: darker than every recorded day on even episodes,
+    brighter on odd ones, its own boxes and people (seeded by the evaluation seed and the episode)."""
+    from lspe_offline.sim.appearance import deployment_day
+    from lspe_offline.sim.layout import generate_layout
+
+    layout = generate_layout(cfg.level, layout_seed)
+    start = np.asarray(pair.start if pair is not None else layout.start, dtype=np.float64)
+    goal = np.asarray(pair.goal if pair is not None else layout.goal, dtype=np.float64)
+    seq = np.random.SeedSequence([cfg.seed, index, DAY_TAG])
+    return deployment_day(layout, np.random.default_rng(seq), start, goal,
+                          seed=int(seq.generate_state(1)[0]), darker=index % 2 == 0)
 
 
 def measure(finished: list[Episode], cell: float, nav: bool) -> None:
@@ -454,6 +480,8 @@ def rollout(cfg: EvaluateConfig, agent: Agent | None = None) -> Evaluation:
             options = {"layout_seed": seeds[index], "level": cfg.level}
             if pair is not None:
                 options.update(start=pair.start, goal=pair.goal)
+            if cfg.deploy_day == "changed":
+                options["day"] = changed_day(cfg, index, seeds[index], pair)
             o, info = env.reset(seed=cfg.seed, options=options)
         else:
             o, info = env.reset(seed=seeds[index] % 2**32)
@@ -516,6 +544,7 @@ def rollout(cfg: EvaluateConfig, agent: Agent | None = None) -> Evaluation:
     measure(finished, cfg.cell, nav)
     summary = summarize([e.result for e in finished])
     summary["odometry"] = cfg.odometry
+    summary["deploy_day"] = cfg.deploy_day
     if cfg.odometry != "exact":
         drift = [e.goal_drift() for e in finished]
         summary["goal_drift_m"] = {"median": float(np.median(drift)), "max": float(np.max(drift))}

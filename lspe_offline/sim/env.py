@@ -20,6 +20,7 @@ import numpy as np
 
 from lspe_offline.errors import LspeError
 from lspe_offline.robot import VX_LIMITS, WZ_LIMITS
+from lspe_offline.sim.appearance import Camera, step_aside
 from lspe_offline.sim.layout import Layout, check_level, generate_layout
 
 ENV_ID = "LspeNav-v0"
@@ -54,10 +55,13 @@ class NavEnv(gym.Env):
         self.steps = 0
         self.collisions = 0
         self._obs: np.ndarray | None = None
+        self.day = None
+        self.camera = None
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
-        """Start an episode; ``options`` may name ``level``, ``layout_seed``, and override ``start`` /
-        ``goal``."""
+        """Start an episode; ``options`` may name ``level``, ``layout_seed``, override ``start`` /
+        ``goal``, and give the ``day`` (a :class:`~lspe_offline.sim.appearance.Day`; None or absent: the
+        layout as generated, the default light, nobody about)."""
         super().reset(seed=seed)
         options = dict(options or {})
         level = check_level(options.get("level", self.level), "options['level']")
@@ -72,20 +76,36 @@ class NavEnv(gym.Env):
             raise LspeError("options: 'start' must be (x, y, yaw) and 'goal' (x, y)")
         self.steps = 0
         self.collisions = 0
-        self._obs = self.world.render_at(self.pose)
+        self.day = options.get("day")
+        self.world.set_day(self.day)
+        self.camera = Camera(self.day) if self.day is not None else None
+        self._obs = self._render(0.0)
         return self._obs, self._info(False, False)
 
     def step(self, action: Any):
         if self.world is None:
             raise LspeError(f"{ENV_ID}: step() before reset()")
+        if self.day is not None and self.day.people:
+            # People walk on (waiting while their next step would touch the robot), then the robot moves.
+            for w in self.day.people:
+                w.advance(self.dt, self.pose if self.day.solid_people else None)
+            self.world.place_people([w.position for w in self.day.people],
+                                    [w.heading() for w in self.day.people])
         move = self.world.drive(self.pose, np.asarray(action, dtype=np.float64).reshape(2), self.dt)
         self.pose = move.end
         self.steps += 1
         self.collisions += int(move.collided)
         success = self.goal_distance() < self.success_radius
         truncated = not success and self.steps >= self.max_episode_steps
-        self._obs = self.world.render_at(self.pose)
+        self._obs = self._render(float(move.cmd[1]))
         return self._obs, 1.0 if success else 0.0, success, truncated, self._info(success, move.collided)
+
+    def _render(self, yaw_rate: float) -> np.ndarray:
+        if self.day is not None and self.day.people and not self.day.solid_people:
+            self.world.place_people([step_aside(w.position, self.pose) for w in self.day.people],
+                                    [w.heading() for w in self.day.people])
+        rgb = self.world.render_at(self.pose)
+        return rgb if self.camera is None else self.camera(rgb, yaw_rate)
 
     def render(self) -> np.ndarray | None:
         return self._obs if self.render_mode == "rgb_array" else None

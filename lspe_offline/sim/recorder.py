@@ -70,6 +70,7 @@ from lspe_offline.config import save_config
 from lspe_offline.errors import LspeError
 from lspe_offline.patches import patch_applies, replaced
 from lspe_offline.progress import ProgressBar
+from lspe_offline.sim.appearance import Camera, check_appearance, recording_day, step_aside
 from lspe_offline.sim.behaviour import Operator
 from lspe_offline.sim.layout import Layout, check_level, generate_layout
 from lspe_offline.sim.odometry import Odometer, OdometryConfig, check_odometry
@@ -93,6 +94,9 @@ TASK = "navigate to the goal"
 ODOMETRY_TAG = 0x0D0
 """SeedSequence tag of the odometry's drift draws (one stream for the whole bag: a session's frame
 carries on across runs)."""
+APPEARANCE_TAG = 0xDA7
+"""SeedSequence tag of a run's day with ``appearance="varied"`` (its own stream, so the motion, the
+timestamps and the drops stay those of a fixed recording)."""
 PLACEMENT_TAG = 0x57A27
 """SeedSequence tag of a run's start and goal draws with ``starts="anywhere"`` (the evaluation pairs
 use another, :data:`lspe_offline.evaluation.pairs.PAIRS_TAG`)."""
@@ -145,6 +149,11 @@ class SimConfig(RecordingConfig, OdometryConfig):
     """Distance to the goal (m) that counts as reaching it."""
     gap_seconds: float = 5.0
     """Silence between runs, so that splitting by time gap also finds the episodes."""
+    appearance: Literal["fixed", "varied"] = "fixed"
+    """fixed: every run under MiniWorld's default light, each box where the layout puts it, nobody
+    about; varied: each run a day of its own (light within MiniWorld's randomisation range, boxes
+    slid along their walls, people walking by, camera gain noise and blur;
+    :mod:`lspe_offline.sim.appearance`), with the same poses, commands and timestamps as fixed."""
     starts: Literal["layout", "anywhere"] = "layout"
     """Where runs start: "layout" near each layout's start pose, all driving for its one goal;
     "anywhere" in a random room at a random point and heading, each run with its own goal in
@@ -196,6 +205,7 @@ def check_config(cfg: SimConfig) -> None:
     """Raise :class:`LspeError` naming the first field that cannot work."""
     check_level(cfg.level)
     check_odometry(cfg, "sim config")
+    check_appearance(cfg.appearance, "sim config field 'appearance'")
     checks = [
         ("runs", cfg.runs >= 1, "must be at least 1"),
         ("image_width", 16 <= cfg.image_width <= 640, "must be in 16..640"),
@@ -433,10 +443,31 @@ def record_run(cfg: SimConfig, episode: int, lseed: int, world, outbox: _Outbox,
     odom_pose = odometer.start_run(pose)
     odom_goal = odometer.to_odom(goal)
     operator = Operator(layout, goal, rng, to_goal=to_goal, dt=dt, avoid_goal_room=cfg.starts == "layout")
+    # The motion first, in the building as its layout has it: a day's look never changes it.
+    moves = []
+    collided = success = False
+    for _k in range(max(1, int(cfg.max_run_seconds * cfg.cmd_hz))):
+        success = math.hypot(pose[0] - goal[0], pose[1] - goal[1]) < cfg.success_radius
+        cmd = np.zeros(2) if success else operator.command(pose, collided)
+        move = world.drive(pose, cmd, dt)
+        collided = move.collided
+        moves.append(move)
+        pose = move.end
+        if success:
+            break
+    day = camera = None
+    if cfg.appearance == "varied":
+        path = np.array([m.start for m in moves] + [moves[-1].end])
+        day = recording_day(layout, np.random.default_rng(np.random.SeedSequence(
+            [cfg.seed, episode, APPEARANCE_TAG])), path, goal, seed=_day_seed(cfg.seed, episode))
+        world.set_day(day)
+        camera = Camera(day)
     start_msg = {"event": "start", "episode": episode, "level": cfg.level, "layout_seed": lseed,
                  "goal": [float(odom_goal[0]), float(odom_goal[1])], "task": TASK,
                  "start": [float(v) for v in odom_pose],
-                 "truth": {"start": [float(v) for v in pose], "goal": [float(goal[0]), float(goal[1])]}}
+                 "truth": {"start": [float(v) for v in moves[0].start], "goal": [float(goal[0]), float(goal[1])]}}
+    if day is not None:
+        start_msg["day"] = day.describe()
     outbox.put(latency.log_time(topics.EPISODE, t0), topics.EPISODE, "std_msgs/msg/String",
                {"data": json.dumps(start_msg)})
     outbox.put(latency.log_time(topics.GOAL, t0), topics.GOAL, "geometry_msgs/msg/PoseStamped",
@@ -447,18 +478,11 @@ def record_run(cfg: SimConfig, episode: int, lseed: int, world, outbox: _Outbox,
     next_odom = t0
     next_cam = t0 + int(noise_rng.integers(0, cam_ns))
     t_list, pose_list, cmd_list = [], [], []
-    collided = False
-    success = False
-    collisions = 0
     frames = 0
-    for k in range(max(1, int(cfg.max_run_seconds * cfg.cmd_hz))):
+    for k, move in enumerate(moves):
         t_k = t0 + k * dt_ns
         outbox.flush(before_ns=t_k)
-        success = math.hypot(pose[0] - goal[0], pose[1] - goal[1]) < cfg.success_radius
-        cmd = np.zeros(2) if success else operator.command(pose, collided)
-        move = world.drive(pose, cmd, dt)
-        collided = move.collided
-        collisions += int(collided)
+        pose = move.start
         t_list.append(t_k)
         pose_list.append(pose.copy())
         cmd_list.append(move.cmd.copy())
@@ -485,15 +509,23 @@ def record_run(cfg: SimConfig, episode: int, lseed: int, world, outbox: _Outbox,
             if noise_rng.random() < cfg.drop_prob:
                 continue
             tr = time.perf_counter()
-            rgb = world.render_at(move.pose_at(min(max(stamp - t_k, 0), dt_ns) / 1e9))
+            at = move.pose_at(min(max(stamp - t_k, 0), dt_ns) / 1e9)
+            if day is not None and day.people:
+                since = (stamp - t0) / 1e9
+                world.place_people([step_aside(w.position_at(w.offset + w.speed * since), at)
+                                    for w in day.people],
+                                   [w.heading() for w in day.people])
+            rgb = world.render_at(at)
+            if camera is not None:
+                rgb = camera(rgb, float(move.cmd[1]))
             te = timer.add("render", tr)
             msg = _camera_message(rgb, stamp, cfg)
             timer.add("encode", te)
             outbox.put(latency.log_time(cam_topic, stamp), cam_topic, cam_type, msg)
             frames += 1
-        pose = move.end
-        if success:
-            break
+    if day is not None:
+        world.set_day(None)
+    collisions = sum(int(m.collided) for m in moves)
     t_end = t0 + len(t_list) * dt_ns
     outbox.put(latency.log_time(topics.EPISODE, t_end), topics.EPISODE, "std_msgs/msg/String",
                {"data": json.dumps({"event": "end", "episode": episode, "success": bool(success)})})
@@ -503,6 +535,11 @@ def record_run(cfg: SimConfig, episode: int, lseed: int, world, outbox: _Outbox,
         goal=(float(goal[0]), float(goal[1])), success=bool(success),
         t_ns=np.array(t_list, dtype=np.int64), pose=np.array(pose_list, dtype=np.float64),
         cmd=np.array(cmd_list, dtype=np.float64), collisions=collisions, camera_frames=frames), t_end
+
+
+def _day_seed(seed: int, episode: int) -> int:
+    """Seed of run ``episode``'s camera noise."""
+    return int(np.random.SeedSequence([seed, episode, APPEARANCE_TAG, 1]).generate_state(1)[0])
 
 
 def _camera_message(rgb: np.ndarray, stamp: int, cfg: SimConfig) -> dict:

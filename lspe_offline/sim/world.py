@@ -42,7 +42,7 @@ pyglet.options["headless"] = True
 # pyglet checks glGetError after every call by default; that is most of a frame's Python time.
 pyglet.options["debug_gl"] = False
 
-from miniworld.entity import Box
+from miniworld.entity import COLORS, Box
 from miniworld.miniworld import MiniWorldEnv, Room
 from miniworld.opengl import FrameBuffer, Texture
 from miniworld.params import DEFAULT_PARAMS
@@ -295,6 +295,10 @@ class LayoutWorld(MiniWorldEnv):
             elif samples != 8:
                 self.obs_fb = FrameBuffer(width, height, samples)
         self.collisions = 0
+        self.day = None
+        """The :class:`~lspe_offline.sim.appearance.Day` the scene shows (None: the layout's own)."""
+        self._people: list[list[Box]] = []
+        self._people_xy = np.zeros((0, 2))
 
     # --- MiniWorld hooks ------------------------------------------------------------
 
@@ -362,6 +366,7 @@ class LayoutWorld(MiniWorldEnv):
     def load(self, layout: Layout) -> None:
         """Rebuild the scene for another layout (the robot goes to its start pose)."""
         self.layout = layout
+        self.day, self._people, self._people_xy = None, [], np.zeros((0, 2))
         self.reset()
         self._segs = None
         self.agent.radius = AGENT_RADIUS
@@ -382,14 +387,21 @@ class LayoutWorld(MiniWorldEnv):
         closest = a + t[:, None] * ab
         if np.any(((closest - p) ** 2).sum(axis=1) < AGENT_RADIUS**2):
             return True
-        return bool(len(radii)) and bool(np.any(((centres - p) ** 2).sum(axis=1)
-                                                < (radii + AGENT_RADIUS) ** 2))
+        if len(radii) and np.any(((centres - p) ** 2).sum(axis=1) < (radii + AGENT_RADIUS) ** 2):
+            return True
+        if self.day is not None and self.day.solid_people and len(self._people_xy):
+            from lspe_offline.sim.appearance import PERSON_RADIUS
+
+            d2 = ((self._people_xy - np.array([x, y])) ** 2).sum(axis=1)
+            return bool(np.any(d2 < (PERSON_RADIUS + AGENT_RADIUS) ** 2))
+        return False
 
     def _prepare_collision(self) -> None:
         segs = np.asarray(self.wall_segs, dtype=np.float64)[:, :, [0, 2]]  # (N, 2 ends, x/z)
         a, ab = segs[:, 0], segs[:, 1] - segs[:, 0]
         ab2 = np.maximum((ab * ab).sum(axis=1), 1e-12)
-        ents = [e for e in self.entities if e is not self.agent]
+        people = {id(e) for parts in self._people for e in parts}
+        ents = [e for e in self.entities if e is not self.agent and id(e) not in people]
         centres = np.array([[e.pos[0], e.pos[2]] for e in ents]).reshape(-1, 2)
         radii = np.array([e.radius for e in ents])
         self._segs = (a, ab, ab2, centres, radii)
@@ -409,6 +421,59 @@ class LayoutWorld(MiniWorldEnv):
             if farther and not self.blocked(*cand):
                 end = np.array([cand[0], cand[1], target[2]])
         return Move(pose, end, cmd, dt, True)
+
+    # --- the day ----------------------------------------------------------------------
+
+    def set_day(self, day) -> None:
+        """Show ``day`` (a :class:`~lspe_offline.sim.appearance.Day`; None: the layout as generated, under
+        MiniWorld's default light, nobody about): its light, its boxes (which also collide where they
+        now stand) and its people (drawn where :meth:`place_people` last put them; obstacles when the day
+        says so)."""
+        from lspe_offline.sim.appearance import Light
+
+        if day is None and self.day is None:
+            return
+        light = day.light if day is not None else Light()
+        self.light_color = list(light.diffuse)
+        self.light_ambient = list(light.ambient)
+        self.light_pos = list(light.position)
+        boxes = list(day.boxes) if day is not None and day.boxes is not None else list(self.layout.distractors)
+        statics = [e for e in self.entities if isinstance(e, StaticBox)]
+        for ent, box in zip(statics, boxes):
+            ent.pos = np.array([box.x, 0.0, -box.y])
+        for parts in self._people:
+            for e in parts:
+                self.entities.remove(e)
+        self._people = [self._person(w.clothes) for w in (day.people if day is not None else [])]
+        for parts in self._people:
+            self.entities.extend(parts)
+        self._people_xy = np.zeros((len(self._people), 2))
+        self.day = day
+        self._segs = None
+        self._render_static()
+        if day is not None:
+            self.place_people([w.position for w in day.people], [w.heading() for w in day.people])
+
+    def _person(self, clothes: str) -> list[Box]:
+        """A person: legs, a torso in ``clothes`` and a head, as three boxes drawn every frame."""
+        parts = []
+        for color, size, lift in (("grey", (0.34, 0.85, 0.24), 0.0), (clothes, (0.45, 0.6, 0.3), 0.85),
+                                  ("yellow", (0.2, 0.24, 0.22), 1.45)):
+            box = Box(color=color, size=np.array(size))
+            box.color_vec = np.clip(np.asarray(COLORS[color], dtype=np.float64) * 0.8, 0, 1)
+            box.pos, box.dir, box.lift = np.zeros(3), 0.0, lift
+            parts.append(box)
+        return parts
+
+    def place_people(self, positions, headings=None) -> None:
+        """Put the day's people at ``positions`` ([P, 2] x, y), facing ``headings`` (yaw)."""
+        xy = np.asarray(positions, dtype=np.float64).reshape(-1, 2)
+        headings = np.zeros(len(xy)) if headings is None else np.asarray(headings, dtype=np.float64)
+        for parts, (x, y), yaw in zip(self._people, xy, headings):
+            for e in parts:
+                e.pos = np.array([x, e.lift, -y])
+                e.dir = float(yaw)
+        self._people_xy = xy[: len(self._people)]
 
     def render_at(self, pose: np.ndarray) -> np.ndarray:
         """The front camera's RGB uint8 (H, W, 3) image from ``pose``."""
