@@ -91,6 +91,13 @@ class Method:
     place_poses: Literal["map", "odometry"] | None = None
     """The graph learner's places: None takes the config's (``place_poses``); odometry is the
     raw-odometry map (what the pose graph is for)."""
+    place_descriptor: Literal["latent", "pixels"] = "latent"
+    """What the graph learner's places are recognised by: the trunk latent, or pixel thumbnails."""
+    deploy_day: Literal["same", "changed"] = "same"
+    """The day the row is evaluated on (:mod:`lspe_offline.sim.appearance`)."""
+    trains_as: str | None = None
+    """The row whose relabelled rewards and policy this row evaluates (a changed-day row is its
+    same-day row's policy on another day): None trains its own."""
 
 
 METHODS: dict[str, Method] = {
@@ -108,6 +115,16 @@ METHODS: dict[str, Method] = {
     "lspe_flat": Method("LSPE · flat IQL", "lspe", "lspe", learner="iql"),
     "no_bonus_flat": Method("no bonus · flat IQL", "mico", "none", learner="iql"),
     "gcbc": Method("GCBC", "lspe", "none", learner="gcbc"),
+    "pixel_bank": Method("LSPE · pixel-thumbnail place bank", "lspe", "lspe", place_descriptor="pixels"),
+    # The same policies on a changed deployment day (issue #22): light, boxes and people the recording
+    # never saw.
+    "lspe_changed": Method("LSPE · changed day", "lspe", "lspe", deploy_day="changed", trains_as="lspe"),
+    "lspe_wo_erf_changed": Method("LSPE w/o ERF · changed day", "lspe", "none", deploy_day="changed",
+                                  trains_as="lspe_wo_erf"),
+    "no_bonus_changed": Method("no bonus · changed day", "mico", "none", deploy_day="changed",
+                               trains_as="no_bonus"),
+    "pixel_bank_changed": Method("LSPE · pixel-thumbnail place bank · changed day", "lspe", "lspe",
+                                 place_descriptor="pixels", deploy_day="changed", trains_as="pixel_bank"),
     # Privileged diagnostics: the true pose instead of u (never deployable).
     "priv_iql": Method("flat IQL on the true pose (diagnostic)", "lspe", "none", learner="iql",
                        features="pose"),
@@ -139,6 +156,13 @@ class ScaleConfig(RunConfig, SamplingConfig, RecordingConfig, OdometryConfig, Le
     down anywhere in it; new start/goal pairs); heldout: evaluation in floor plans never recorded."""
     image_size: int = 64
     """Camera / encoder image side in pixels."""
+    appearance: Literal["fixed", "varied"] = "fixed"
+    """How the recorded building looks from run to run (``simulate --appearance``): fixed, or varied
+    (each run's own light, boxes, people and camera effects)."""
+    image_norm: Literal["none", "per_image"] = "none"
+    """The encoder's input scaling (``pretrain --image-norm``): per_image standardises each frame."""
+    augment_color: float = 0.0
+    """Colour jitter strength of pretraining (``pretrain --augment-color``); 0: none."""
     pretrain_steps: int = 150
     """Encoder + D-SPN updates."""
     pretrain_batch_size: int = 32
@@ -291,7 +315,8 @@ NOT_RESULTS = (*(f.name for f in dataclasses.fields(RunConfig)), "out", "cache_d
 
 ADDED_LATER = {"image_fit": "crop", "odometry": "exact", "odometry_origin": "session", "odom_scale_error": 0.03,
                "odom_gyro_bias": 2.0, "place_poses": "odometry", "map_frame": "auto",
-               "map_odometry": "exact"}
+               "map_odometry": "exact", "appearance": "fixed", "deploy_day": "same",
+               "place_descriptor": "latent", "image_norm": "none", "augment_color": 0.0}
 """Fields added after finished steps were recorded, with the value that does what the code did before
 (``crop`` of a square simulator frame is the old resize): left out of a key while they hold it, so
 those steps stay reusable."""
@@ -313,7 +338,7 @@ def dataset_step(cfg: PipelineConfig, root: Path) -> tuple[Path, dict[str, Any]]
 
     target = cfg.protocol == "target"
     sim_cfg = SimConfig(**shared_fields(cfg, RecordingConfig) | shared_fields(cfg, OdometryConfig)
-                        | {"layouts": recorded_layouts(cfg)},
+                        | {"layouts": recorded_layouts(cfg), "appearance": cfg.appearance},
                         level=cfg.level, seed=cfg.seed, out=root / "sim" / "bags",
                         image_width=cfg.image_size, image_height=cfg.image_size,
                         starts="anywhere" if target else "layout")
@@ -349,6 +374,7 @@ def pretrain_step(cfg: PipelineConfig, root: Path, encoder: str, dataset: Path,
     pre_cfg = PretrainConfig(**cfg.run_fields(), data=str(dataset), out=str(folder), seed=cfg.seed,
                              steps=cfg.pretrain_steps, batch_size=cfg.pretrain_batch_size,
                              encoder=encoder, num_samples=cfg.num_samples, ddim_steps=cfg.ddim_steps,
+                             image_norm=cfg.image_norm, augment_color=cfg.augment_color,
                              save_every=max(50, cfg.pretrain_steps // 4), cache_dir=str(root / "cache"))
 
     def work(out: Path) -> dict[str, Any]:
@@ -382,13 +408,17 @@ def method_steps(cfg: PipelineConfig, root: Path, method_name: str, dataset: Pat
     from lspe_offline.rewards.relabel import RelabelConfig, relabel
 
     method = METHODS[method_name]
-    base = root / method_name
-    learner = method.learner or cfg.learner
+    if method.trains_as is not None and METHODS[method.trains_as].deploy_day != "same":
+        raise LspeError(f"method {method_name}: trains_as names {method.trains_as}, not a row that trains")
+    # A row that evaluates another row's policy shares its relabel and train folders (and keys).
+    trained = METHODS[method.trains_as or method_name]
+    base = root / (method.trains_as or method_name)
+    learner = trained.learner or cfg.learner
     # What relabel and train-policy read alike: the ERF's u_t must be the policy's feature.
     inputs = {**cfg.run_fields(), "data": dataset, "checkpoint": pretrained, "seed": cfg.seed,
               "feature_seed": cfg.seed, "num_samples": cfg.num_samples, "ddim_steps": cfg.ddim_steps,
               "cache_dir": root / "cache"}
-    rel_cfg = RelabelConfig(**inputs, bonus=method.bonus, beta=method.beta_scale * cfg.beta,
+    rel_cfg = RelabelConfig(**inputs, bonus=trained.bonus, beta=trained.beta_scale * cfg.beta,
                             steps=cfg.bonus_steps, out=base / "relabel" / "rewards")
 
     def relabel_work(folder: Path) -> dict[str, Any]:
@@ -403,11 +433,13 @@ def method_steps(cfg: PipelineConfig, root: Path, method_name: str, dataset: Pat
     stages = curve_steps(cfg.policy_steps, cfg.curve_points)
     train_cfg = PolicyTrainConfig(**inputs | shared_fields(cfg, LearnerConfig) | {
                                       "threads": cfg.threads or torch.get_num_threads(), "learner": learner,
-                                      "place_poses": method.place_poses or cfg.place_poses,
+                                      "place_poses": trained.place_poses or cfg.place_poses,
                                       # the recording's odometry, as its robot's owner would know it
                                       "map_odometry": "exact" if cfg.odometry == "exact" else "drifting"},
+                                  **({"place_descriptor": trained.place_descriptor}
+                                     if trained.place_descriptor != "latent" else {}),
                                   rewards=rel_cfg.out, out=base / "train", batch_size=cfg.policy_batch_size,
-                                  features=method.features, feature_cache_dir=root / "cache" / "features")
+                                  features=trained.features, feature_cache_dir=root / "cache" / "features")
 
     def train_work(folder: Path) -> dict[str, Any]:
         policies = folder / "policies"
@@ -431,13 +463,14 @@ def method_steps(cfg: PipelineConfig, root: Path, method_name: str, dataset: Pat
 
     # track, recover and the place poses are read by the graph learner alone: left out of the flat learners' keys.
     graph_only = () if train_cfg.learner == "graph" else ("track", "recover", "place_poses", "map_frame",
-                                                          "map_odometry")
+                                                          "map_odometry", "place_descriptor")
     train = step(base / "train", f"train-policy {method_name}",
                  {"train": plain_key(train_cfg, ("data", "checkpoint", "rewards", "steps",
                                               "save_every", "log_every", "resume") + graph_only),
                   "stages": stages, "relabel": rel["fingerprint"]}, train_work, keep_partial=True)
 
-    eval_cfg = evaluate_config(cfg, root)
+    eval_cfg = dataclasses.replace(evaluate_config(cfg, root), deploy_day=method.deploy_day)
+    evaluation = root / method_name / "evaluate"
 
     train_layouts_cfg = dataclasses.replace(eval_cfg, episodes=cfg.train_layout_episodes, protocol="heldout",
                                             layouts_of=str(root / "sim" / "bags"))
@@ -447,7 +480,7 @@ def method_steps(cfg: PipelineConfig, root: Path, method_name: str, dataset: Pat
         for n in stages:
             policy = base / "train" / "policies" / f"step-{n:07d}"
             final = n == stages[-1]
-            out = folder if final else folder / "curve" / f"step-{n:07d}"
+            out = folder if final else folder / "curve" / f"step-{n:07d}"  # folder is ``evaluation``
             ev_cfg = dataclasses.replace(eval_cfg, policy=str(policy), out=out)
             if not final and (out / "metrics.json").is_file():
                 summary = read_json(out / "metrics.json")["summary"]
@@ -469,14 +502,15 @@ def method_steps(cfg: PipelineConfig, root: Path, method_name: str, dataset: Pat
               "train": train["fingerprint"]}
     if cfg.train_layout_episodes:  # absent otherwise, so earlier runs' evaluations stay reusable
         ev_key["train_layouts"] = cfg.train_layout_episodes
-    ev = step(base / "evaluate", f"evaluate {method_name}", ev_key, evaluate_work, keep_partial=True)
+    ev = step(evaluation, f"evaluate {method_name}", ev_key, evaluate_work, keep_partial=True)
     return {"method": method_name, "label": method.label, "encoder": method.encoder,
             "bonus": method.bonus, "summary": ev["summary"], "curve": ev["curve"],
             "train_layouts": ev.get("train_layouts"),
             "learner": learner, "features": method.features, "beta": rel_cfg.beta,
             "return_decomposition": train.get("return_decomposition"),
             "seconds": {"relabel": rel["seconds"], "train": train["seconds"], "evaluate": ev["seconds"]},
-            "policy": str(base / "train" / "policy"), "evaluation": str(base / "evaluate")}
+            "deploy_day": method.deploy_day,
+            "policy": str(base / "train" / "policy"), "evaluation": str(evaluation)}
 
 
 def evaluation_key(eval_cfg, drop: tuple[str, ...]) -> dict[str, Any]:

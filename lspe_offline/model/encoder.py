@@ -29,6 +29,16 @@ def to_float_image(obs: torch.Tensor) -> torch.Tensor:
     return obs
 
 
+def standardise_image(x: torch.Tensor, eps: float = 0.03) -> torch.Tensor:
+    """Each image's channels to zero mean and a standard deviation of about 0.25 (the spread of the
+    plain [−0.5, 0.5] scaling), over its own pixels: a building under a dimmer, brighter or warmer light
+    gives about the same input, since such a change scales each channel of the frame (``eps`` keeps a
+    blank wall's noise from being blown up)."""
+    mean = x.mean(dim=(-2, -1), keepdim=True)
+    std = x.std(dim=(-2, -1), keepdim=True)
+    return 0.25 * (x - mean) / (std + eps)
+
+
 class ConvTrunk(nn.Module):
     """e(s): conv stack → linear → LayerNorm, giving the trunk latent z in R^dz.
 
@@ -39,8 +49,11 @@ class ConvTrunk(nn.Module):
     """
 
     def __init__(self, image_size: int = 64, channels: int = 32, layers: int = 4, dim: int = 50,
-                 stride2_layers: int = 2):
+                 stride2_layers: int = 2, image_norm: str = "none"):
         super().__init__()
+        if image_norm not in ("none", "per_image"):
+            raise LspeError(f"model config: image_norm must be none or per_image, got {image_norm!r}")
+        self.per_image = image_norm == "per_image"
         convs: list[nn.Module] = []
         for i in range(layers):
             convs += [nn.Conv2d(3 if i == 0 else channels, channels, 3,
@@ -58,7 +71,8 @@ class ConvTrunk(nn.Module):
         self.norm = nn.LayerNorm(dim, elementwise_affine=False)
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
-        h = self.convs(to_float_image(obs)).flatten(1)
+        x = to_float_image(obs)
+        h = self.convs(standardise_image(x) if self.per_image else x).flatten(1)
         return self.norm(self.linear(h))
 
 
@@ -74,6 +88,19 @@ class FusionHead(nn.Module):
 
     def forward(self, z: torch.Tensor, z_future: torch.Tensor) -> torch.Tensor:
         return self.net(torch.cat([z, z_future], dim=-1))
+
+
+def color_jitter(obs: torch.Tensor, strength: float, generator: torch.Generator | None = None) -> torch.Tensor:
+    """Another light for each image: uint8 (or scaled float) [B, 3, H, W] times a brightness factor
+    exp(U(−s, s)) and a per-channel gain exp(U(−s/3, s/3)), clipped, as the float the trunk takes
+    (:func:`to_float_image`'s scale). ``strength`` 0 returns ``obs`` as it came."""
+    if strength <= 0:
+        return obs
+    b = obs.shape[0]
+    x = obs.float() / 255.0 if obs.dtype == torch.uint8 else obs.float() + 0.5
+    bright = torch.empty(b, 1, 1, 1).uniform_(-strength, strength, generator=generator).exp()
+    gain = torch.empty(b, 3, 1, 1).uniform_(-strength / 3, strength / 3, generator=generator).exp()
+    return (x * (bright * gain).to(x.device)).clamp(0.0, 1.0) - 0.5
 
 
 def random_shift(obs: torch.Tensor, pad: int, generator: torch.Generator | None = None) -> torch.Tensor:

@@ -67,6 +67,10 @@ class ModelConfig(SamplingConfig):
     """Number of 3x3 conv layers of the trunk."""
     conv_stride2_layers: int = 2
     """How many leading conv layers have stride 2 (DrQ's 84x84 trunk: 1; see encoder.py)."""
+    image_norm: Literal["none", "per_image"] = "none"
+    """per_image: each frame's channels standardised over its own pixels before the trunk
+    (:func:`~lspe_offline.model.encoder.standardise_image`), so a change of light changes little of
+    what the encoder sees; none: the plain [−0.5, 0.5] scaling."""
     trunk_dim: int = 50
     """dz: size of the trunk latent z = e(s), the space the D-SPN models."""
     latent_dim: int = 32
@@ -111,7 +115,7 @@ class LSPEModel(nn.Module):
             if seed is not None:
                 torch.manual_seed(seed)
             self.trunk = ConvTrunk(c.image_size, c.conv_channels, c.conv_layers, c.trunk_dim,
-                                   c.conv_stride2_layers)
+                                   c.conv_stride2_layers, c.image_norm)
             self.fusion = FusionHead(c.trunk_dim, c.latent_dim, c.fusion_hidden)
             self.dspn = DSPN(c.trunk_dim, c.dspn_hidden, c.dspn_layers, c.time_embed_dim,
                              c.diffusion_steps)

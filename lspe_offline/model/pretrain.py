@@ -79,7 +79,7 @@ from lspe_offline.config import RunConfig, apply_threads, resolve_device, save_c
 from lspe_offline.data.cache import CacheConfig
 from lspe_offline.errors import LspeError
 from lspe_offline.model.diagnostics import diagnose, effective_rank, latent_std
-from lspe_offline.model.encoder import random_shift
+from lspe_offline.model.encoder import color_jitter, random_shift
 from lspe_offline.model.lspe import LSPEModel, ModelConfig
 from lspe_offline.model.objectives import (
     dspn_loss,
@@ -127,6 +127,9 @@ class PretrainConfig(RunConfig, CacheConfig, ModelConfig):
     """Weight of the inverse-dynamics collapse guard."""
     augment_pad: int = 4
     """DrQ random-shift padding in pixels (0: no augmentation)."""
+    augment_color: float = 0.0
+    """Colour jitter: each image's brightness times exp(U(−s, s)) and each channel's gain times
+    exp(U(−s/3, s/3)) (:func:`~lspe_offline.model.encoder.color_jitter`); 0: none."""
     train_future: Literal["onestep", "ddim"] = "onestep"
     """Stand-in for the M-sample mean ẑ in training: onestep = x0 estimate at one noise level
     (1 net call); ddim = one short DDIM sample."""
@@ -190,7 +193,7 @@ def compute_losses(model: LSPEModel, batch: dict[str, torch.Tensor], cfg: Pretra
     process's shard, and the losses are those of the global batch (the module docstring).
     """
     rows = len(batch["obs_t"]) * distributed.world_size()
-    obs_t, obs_t1, obs_tk = (_augment(batch[k], cfg.augment_pad, generator, rows)
+    obs_t, obs_t1, obs_tk = (_augment(batch[k], cfg.augment_pad, generator, rows, cfg.augment_color)
                              for k in ("obs_t", "obs_t1", "obs_tk"))
     b = obs_t.shape[0]
 
@@ -236,15 +239,20 @@ def compute_losses(model: LSPEModel, batch: dict[str, torch.Tensor], cfg: Pretra
     return total, {**parts, "_u": u_t.detach(), "_z": z_t.detach()}
 
 
-def _augment(obs: torch.Tensor, pad: int, generator: torch.Generator, rows: int) -> torch.Tensor:
-    """DrQ's random shift of a shard of a global batch of ``rows``, with the offsets one process draws
-    for those rows: the draw is one offset per row of a global-shaped batch (the other rows blank)."""
+def _augment(obs: torch.Tensor, pad: int, generator: torch.Generator, rows: int,
+             color: float = 0.0) -> torch.Tensor:
+    """DrQ's random shift (and, with ``color``, a colour jitter) of a shard of a global batch of
+    ``rows``, with the draws one process makes for those rows: one draw per row of a global-shaped
+    batch (the other rows blank)."""
+    def both(x: torch.Tensor) -> torch.Tensor:
+        return color_jitter(random_shift(x, pad, generator), color, generator)
+
     if rows == len(obs):
-        return random_shift(obs, pad, generator)
+        return both(obs)
     full = obs.new_zeros((rows, *obs.shape[1:]))
     mine = distributed.shard(rows)
     full[mine] = obs
-    return random_shift(full, pad, generator)[mine]
+    return both(full)[mine]
 
 
 class Objective(nn.Module):
