@@ -28,6 +28,7 @@ from lspe_offline.checkpoint import atomic_path, weights_digest
 from lspe_offline.data.cache import default_cache_dir
 from lspe_offline.model.dspn import fixed_start_noise
 from lspe_offline.policy.inference import fixed_noise_latent
+from lspe_offline.policy.planner import thumbnail_descriptor
 from lspe_offline.progress import ProgressBar
 
 log = logging.getLogger(__name__)
@@ -81,6 +82,16 @@ def compute_trunk(model, images: np.ndarray, batch_size: int = 512, device: str 
     """The trunk latent z = e(s) of every frame (uint8 [N, H, W, 3]) → float32 [N, dz]: what the graph
     learner localises with (cheap next to u, which runs the D-SPN)."""
     return _per_batch(model.encode, images, batch_size, device, "places", progress)
+
+
+def compute_place_descriptors(model, images: np.ndarray, descriptor: str = "latent", batch_size: int = 512,
+                              device: str = "cpu", progress: bool = True) -> np.ndarray:
+    """What the graph learner recognises every frame (uint8 [N, H, W, 3]) by → float32 [N, D]: the trunk
+    latent z (``latent``, :func:`compute_trunk`) or the pixel thumbnail (``pixels``, [N, 768],
+    :func:`~lspe_offline.policy.planner.thumbnail_descriptor`, the deployed module's own function)."""
+    if descriptor == "pixels":
+        return _per_batch(thumbnail_descriptor, images, batch_size, device, "places", progress)
+    return compute_trunk(model, images, batch_size, device, progress)
 
 
 def cached_latents(model, images: np.ndarray, checkpoint_dir: Path | None,

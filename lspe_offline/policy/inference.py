@@ -188,9 +188,10 @@ class PolicyModule(nn.Module):
             if self.planner is not None:
                 goal = self.planner.plan(pose.float(), goal)[0]
             return goal, place, memory
-        z, u = fixed_noise_latents(self.model, image.permute(0, 3, 1, 2), self.noise, self.ddim_steps)
+        obs = image.permute(0, 3, 1, 2)
+        z, u = fixed_noise_latents(self.model, obs, self.noise, self.ddim_steps)
         if self.planner is not None:
-            goal, tracked = self.planner(z, goal, state[:, :2], memory)
+            goal, tracked = self.planner(self.planner.place_descriptor(obs, z), goal, state[:, :2], memory)
             if tracked is not None:
                 memory = tracked.to(memory.dtype)
         return goal, u, memory
@@ -346,7 +347,9 @@ class Policy:
         if poses is not None:
             pose = self._tensor(poses, torch.float32, len(goals))
         else:
-            pose = planner.localise(self.module.model.encode(images.permute(0, 3, 1, 2)))
+            obs = images.permute(0, 3, 1, 2)
+            z = None if planner.descriptor == "pixels" else self.module.model.encode(obs)
+            pose = planner.localise(planner.place_descriptor(obs, z))
         waypoint, cell = planner.plan(pose, goals)
         return {"pose": pose.cpu().numpy(), "waypoint": waypoint.cpu().numpy(), "cell": cell.cpu().numpy()}
 

@@ -10,8 +10,9 @@ themselves are the map.
 
 **The map** (built once, at ``train-policy`` time, from the recording):
 
-- *Places.* Every recorded frame's trunk latent z (normalised, unit length) with
-  the odometry pose it was recorded at: a bank the robot looks itself up in.
+- *Places.* Every recorded frame's trunk latent z (or its pixel thumbnail, see
+  *Place descriptor* below; standardised, unit length) with the odometry pose it
+  was recorded at: a bank the robot looks itself up in.
 - *Cells.* The floor is cut into ``cell`` m squares; a cell the robot visited is
   a node, at the mean position of the frames recorded in it.
 - *Edges.* Two cells are joined when the recording drove from one to the other
@@ -88,6 +89,15 @@ which the policy gets anyway. On 50 tuning pairs per building (pair seed
 1000 + seed, not the benchmark's), hard, the seed-0 and seed-2 policies:
 48 → 78 % and 56 → 80 % success, collision steps 47 → 3 % and 43 → 3 %.
 
+**Place descriptor** (``train-policy --place-descriptor``): what a place is
+recognised by, in the bank, in the map's loop closures and on the robot alike.
+``latent`` (the default): the trunk latent z. ``pixels``: a 16x16 RGB thumbnail
+of the frame, each channel less its mean over the thumbnail and over its std
+(:func:`thumbnail_descriptor`, 768 numbers): the pixel baseline of the
+localisation comparison of issue #22 (does localisation survive a changed
+deployment day?). Normalised per image and per channel, it does not move when
+the light of the whole frame changes by a gain (per channel).
+
 With ``privileged`` poses (a diagnostic only, never deployed) step 1 is
 replaced by the true pose, which tells how much localisation costs.
 """
@@ -99,7 +109,10 @@ from dataclasses import dataclass
 
 import numpy as np
 import torch
+import torch.nn.functional as F
 from torch import nn
+
+from lspe_offline.errors import LspeError
 
 INF = 1e9
 """Graph distance of unconnected cells."""
@@ -168,6 +181,31 @@ def unit_rows(x: torch.Tensor, mean: torch.Tensor, std: torch.Tensor) -> torch.T
     return x / torch.linalg.vector_norm(x, dim=-1, keepdim=True).clamp_min(1e-6)
 
 
+THUMBNAIL = 16
+"""Side of the ``pixels`` place descriptor's thumbnail: 16x16 RGB, 768 numbers."""
+
+
+def thumbnail_descriptor(obs: torch.Tensor, side: int = THUMBNAIL, eps: float = 1e-5) -> torch.Tensor:
+    """The ``pixels`` place descriptor of frames ``obs`` (uint8 or float [B, 3, H, W]) → [B, 3·side²]:
+    the side x side area average of each channel, less its mean over the thumbnail, over its std + eps
+    (per image and channel, so a gain on a channel's light leaves it unchanged). The same function
+    makes the bank at train time and runs inside the deployed module (pure torch: it exports)."""
+    x = obs.float()
+    height, width = int(x.shape[-2]), int(x.shape[-1])
+    if height % side == 0 and width % side == 0:  # a plain average pool: every exporter has one
+        x = F.avg_pool2d(x, (height // side, width // side))
+    else:
+        x = F.adaptive_avg_pool2d(x, side)
+    x = x.flatten(2)  # [B, 3, side²]
+    x = x - x.mean(dim=2, keepdim=True)
+    std = x.square().mean(dim=2, keepdim=True).sqrt()
+    return (x / (std + eps)).flatten(1)
+
+
+PLACE_DESCRIPTORS = ("latent", "pixels")
+"""What the graph learner recognises places by: the trunk latent z, or :func:`thumbnail_descriptor`."""
+
+
 TRACK_DIM = 5
 """A tracking planner's memory per robot: the last pose estimate (x, y, yaw), 1 once it holds one,
 and the steps since a recorded place last agreed with it. Zeros at the start of a run."""
@@ -206,18 +244,22 @@ def to_world(vec: torch.Tensor, pose: torch.Tensor) -> torch.Tensor:
 
 
 class WaypointPlanner(nn.Module):
-    """(trunk latent z [B, dz], goal in the robot frame [B, 2]) → the waypoint in the robot frame [B, 2].
+    """(place descriptor [B, D], goal in the robot frame [B, 2]) → the waypoint in the robot frame [B, 2].
 
-    Also keeps the estimated pose and the chosen cell of the last call
-    (:attr:`last`), for replay. See the module docstring for the steps.
+    The place descriptor is the frame's trunk latent z, or with ``descriptor="pixels"`` its
+    :func:`thumbnail_descriptor` (:meth:`place_descriptor` picks it). Also keeps the estimated pose and
+    the chosen cell of the last call (:attr:`last`), for replay. See the module docstring for the steps.
     """
 
     def __init__(self, bank: torch.Tensor, bank_pose: torch.Tensor, feature_mean: torch.Tensor,
                  feature_std: torch.Tensor, cell_xy: torch.Tensor, dist: torch.Tensor,
                  k: int = 1, lookahead: float = 1.5, track: bool = False, dt: float = 0.1,
                  gain: float = 0.2, gate: float = 1.0, candidates: int = 8, patience: int = 10,
-                 recover: int = 0):
+                 recover: int = 0, descriptor: str = "latent"):
         super().__init__()
+        if descriptor not in PLACE_DESCRIPTORS:
+            raise LspeError(f"planner descriptor: one of {PLACE_DESCRIPTORS}, got {descriptor!r}")
+        self.descriptor = descriptor
         self.register_buffer("bank", bank.float())
         self.register_buffer("bank_pose", bank_pose.float())
         self.register_buffer("feature_mean", feature_mean.float())
@@ -234,13 +276,18 @@ class WaypointPlanner(nn.Module):
         self.patience = float(patience)
         self.recover_steps = int(recover)
 
+    def place_descriptor(self, obs: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
+        """What this planner's bank holds for frames ``obs`` [B, 3, H, W] of trunk latent ``z``."""
+        return thumbnail_descriptor(obs) if self.descriptor == "pixels" else z
+
     def localise(self, z: torch.Tensor) -> torch.Tensor:
         """Estimated pose (x, y, yaw) [B, 3]: the median position and circular-mean heading of the k
         most similar recorded places (k = 1: the best match's own pose)."""
         return self.vote(self.similarity(z).topk(self.k, dim=1).indices)
 
     def similarity(self, z: torch.Tensor) -> torch.Tensor:
-        """[B, N] cosine similarity of each frame's trunk latent to every recorded place."""
+        """[B, N] cosine similarity of each frame's place descriptor (:meth:`place_descriptor`) to every
+        recorded place."""
         return unit_rows(z.float(), self.feature_mean, self.feature_std) @ self.bank.T
 
     def vote(self, top: torch.Tensor) -> torch.Tensor:

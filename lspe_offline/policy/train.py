@@ -64,7 +64,7 @@ from lspe_offline.data.sources import open_dataset
 from lspe_offline.errors import LspeError
 from lspe_offline.model.lspe import FeatureConfig, load_lspe_model, resolve_checkpoint
 from lspe_offline.policy.body_feature import body_feature_for, body_weights, recorded_body_feature
-from lspe_offline.policy.features import cached_latents, compute_trunk
+from lspe_offline.policy.features import cached_latents, compute_place_descriptors
 from lspe_offline.policy.hindsight import HindsightGoals
 from lspe_offline.policy.inference import ENCODER_DIR, POLICY_TYPE, pose_features, to_unit_actions
 from lspe_offline.policy.iql import IQL, IQL_PRESETS, IQLConfig, IQLKnobs
@@ -93,6 +93,10 @@ class LearnerConfig(MapSourceConfig):
     every advantage weight 1); graph: a waypoint planner over the recorded places (localisation by the
     latent, geodesic distances over the cells the runs drove through; :mod:`lspe_offline.policy.planner`)
     above an IQL actor that reaches waypoints a few seconds ahead."""
+    place_descriptor: Literal["latent", "pixels"] = "latent"
+    """graph: what places are recognised by, in the bank, the map's loop closures and on the robot: latent
+    (the trunk latent z) or pixels (a 16x16 RGB thumbnail normalised per image and channel, the pixel
+    baseline of the localisation comparison; :mod:`lspe_offline.policy.planner`)."""
     state_feature: Literal["previous", "slip", "none"] = "slip"
     """Body-velocity feature: slip (last command − velocity achieved), previous (the velocity achieved
     over the last step) or none. See :mod:`lspe_offline.policy.body_feature` for why never the frame's own."""
@@ -397,8 +401,8 @@ def build_planner(cfg: PolicyTrainConfig, model, images: np.ndarray, pose: np.nd
                   episode_index: np.ndarray, frame_index: np.ndarray, device: str,
                   fps: float = 10.0, velocity_state: bool = True,
                   truth: np.ndarray | None = None) -> dict[str, Any]:
-    """The graph learner's map: the place bank (unit-length trunk latents and their poses in the map,
-    at most :data:`MAX_PLACES`) and the cell graph with its all-pairs distances
+    """The graph learner's map: the place bank (unit-length place descriptors, ``place_descriptor``: trunk
+    latents or pixel thumbnails, and their poses in the map, at most :data:`MAX_PLACES`) and the cell graph with its all-pairs distances
     (:mod:`lspe_offline.policy.planner`). The places' poses come from :func:`place_map` (a pose graph
     over the drifting odometry), or, privileged, from ``pose`` as given (the true pose)."""
     if cfg.features == "pose":  # privileged: the planner is handed the true pose, no bank needed
@@ -409,8 +413,9 @@ def build_planner(cfg: PolicyTrainConfig, model, images: np.ndarray, pose: np.nd
         mean, std = np.zeros(1, np.float32), np.ones(1, np.float32)
         keep = np.zeros(1, np.int64)
     else:
-        z = compute_trunk(model, images, device=device, progress=cfg.progress)
-        unit, mean, std = unit_descriptors(z)
+        descriptors = compute_place_descriptors(model, images, cfg.place_descriptor, device=device,
+                                                progress=cfg.progress)
+        unit, mean, std = unit_descriptors(descriptors)
         places = place_map(unit, pose, episode_index, frame_index, truth, cfg, progress=cfg.progress)
         usable, place_pose = places.usable, places.pose
         rows = np.flatnonzero(usable)
@@ -430,7 +435,7 @@ def build_planner(cfg: PolicyTrainConfig, model, images: np.ndarray, pose: np.nd
                     "localises every frame on its own (no tracking)", cfg.data)
     return {"tensors": tensors,
             "config": {"k": cfg.places, "lookahead": cfg.lookahead, "track": track, "dt": 1.0 / fps,
-                       "recover": cfg.recover if velocity_state else 0},
+                       "recover": cfg.recover if velocity_state else 0, "descriptor": cfg.place_descriptor},
             "map": {"places": len(keep), "cells": graph.num_cells, "cell": cfg.cell,
                     "link": graph.link, "connected_pairs": connected,
                     **({"recording": places.report} if places is not None else {})},

@@ -24,7 +24,9 @@ from lspe_offline.policy.planner import (
     TRACK_DIM,
     WaypointPlanner,
     build_place_graph,
+    thumbnail_descriptor,
     to_world,
+    unit_rows,
 )
 from lspe_offline.policy.train import (
     PolicyTrainConfig,
@@ -145,6 +147,26 @@ def test_planner_localises_by_the_latent_and_heads_for_the_door():
     assert cell.item() == -1 and torch.equal(waypoint, near)
 
 
+@pytest.mark.parametrize("size", [32, 40])  # an average pool of 2x2; the adaptive pool of 40 / 16
+def test_thumbnail_descriptor_ignores_a_gain_per_channel_and_tells_images_apart(size):
+    rng = np.random.default_rng(3)
+    image = torch.from_numpy(rng.uniform(0, 150, (2, 3, size, size)).astype(np.float32))
+    gain = torch.tensor([0.6, 1.0, 1.5])[None, :, None, None]  # darker red, brighter blue, none clipped
+    d = thumbnail_descriptor(image)
+    assert d.shape == (2, 768)
+    np.testing.assert_allclose(thumbnail_descriptor(image * gain).numpy(), d.numpy(), atol=1e-5, rtol=0)
+    np.testing.assert_allclose(thumbnail_descriptor(image.round().to(torch.uint8)).numpy(),
+                               thumbnail_descriptor(image.round()).numpy(), atol=1e-6, rtol=0)
+    channels = d.reshape(2, 3, 256)  # each channel of each image: mean 0, std 1
+    np.testing.assert_allclose(channels.mean(-1).numpy(), 0.0, atol=1e-5)
+    np.testing.assert_allclose(channels.std(-1, unbiased=False).numpy(), 1.0, atol=1e-4)
+    assert (d[0] - d[1]).abs().max() > 0.5  # another image is another place
+    # A change that is not a gain (one quarter of the frame brighter) moves it.
+    lit = image.clone()
+    lit[..., : size // 2, : size // 2] *= 1.5
+    assert (thumbnail_descriptor(lit) - d).abs().max() > 0.1
+
+
 def _tracking_planner(**kw):
     pose, episode, frame = _two_rooms()
     graph = build_place_graph(pose, episode, frame)
@@ -253,6 +275,61 @@ def test_graph_policy_acts_through_its_planner(graph_policy):
     assert result["return_decomposition"]["goal_share"] > 0
 
 
+@pytest.fixture(scope="module")
+def pixels_policy(tmp_path_factory, train_tiny):
+    t = train_tiny(tmp_path_factory.mktemp("pixels"), steps=30, save_every=30, learner="graph",
+                   place_descriptor="pixels")
+    return t.root, t.cfg, t.result, t.data
+
+
+def test_pixels_policy_banks_thumbnails_and_localises_by_them(pixels_policy, graph_policy):
+    _root, cfg, _, data = pixels_policy
+    policy, latent = Policy.load(cfg.out / "policy"), Policy.load(graph_policy[1].out / "policy")
+    planner, latent_planner = policy.module.planner, latent.module.planner
+    assert policy.config["planner"]["descriptor"] == planner.descriptor == "pixels"
+    assert latent.config["planner"]["descriptor"] == latent_planner.descriptor == "latent"
+    # The bank: every frame's thumbnail (the same function as deployed), standardised, unit rows.
+    assert planner.bank.shape == (len(data.images), 768)
+    thumbs = thumbnail_descriptor(torch.from_numpy(data.images).permute(0, 3, 1, 2))
+    np.testing.assert_allclose(unit_rows(thumbs, planner.feature_mean, planner.feature_std).numpy(),
+                               planner.bank.numpy(), atol=1e-5)
+    # New frames: the pixels policy finds the place whose thumbnail is nearest, the latent one the
+    # place whose z is; where the two differ, so does what each drives toward.
+    images = np.random.default_rng(5).integers(0, 256, (20, 32, 32, 3), dtype=np.uint8)
+    obs = torch.from_numpy(images).permute(0, 3, 1, 2)
+    goals = np.random.default_rng(6).normal(0, 2, (20, 2)).astype(np.float32)
+    by_pixels = planner.similarity(thumbnail_descriptor(obs)).argmax(1).numpy()
+    with torch.inference_mode():
+        by_latent = latent_planner.similarity(latent.module.model.encode(obs)).argmax(1).numpy()
+    differ = by_pixels != by_latent
+    assert differ.sum() >= 5
+    plan, latent_plan = policy.waypoints(images, goals), latent.waypoints(images, goals)
+    np.testing.assert_allclose(plan["pose"], planner.bank_pose[by_pixels].numpy(), atol=1e-6)
+    np.testing.assert_allclose(latent_plan["pose"], latent_planner.bank_pose[by_latent].numpy(), atol=1e-6)
+    # The deployed step puts the thumbnail lookup's waypoint in the actor's goal slot.
+    with torch.inference_mode():
+        _, _, slot = policy.module.features(torch.from_numpy(images), torch.from_numpy(goals),
+                                            torch.zeros(20, 2), torch.zeros(20, 2), torch.zeros(20, MEMORY_DIM))
+    np.testing.assert_allclose(slot.numpy(), plan["waypoint"], atol=1e-5)
+    # Same actor (same features, seed and goals), another place: other actions.
+    actions = policy.act_batch(images, goals, np.zeros((20, 2), np.float32))
+    latent_actions = latent.act_batch(images, goals, np.zeros((20, 2), np.float32))
+    moved = ~np.isclose(plan["waypoint"], latent_plan["waypoint"]).all(1)
+    assert moved.any() and not np.allclose(actions[moved], latent_actions[moved])
+    np.testing.assert_allclose(actions[~differ], latent_actions[~differ], atol=1e-6)
+
+
+def test_a_policy_folder_without_a_descriptor_loads_as_latent(graph_policy, tmp_path):
+    import json
+    import shutil
+
+    folder = shutil.copytree(graph_policy[1].out / "policy", tmp_path / "policy")
+    config = json.loads((folder / "config.json").read_text())
+    del config["planner"]["descriptor"]
+    (folder / "config.json").write_text(json.dumps(config))
+    assert Policy.load(folder).module.planner.descriptor == "latent"
+
+
 def _run_exported(path, inputs) -> list[np.ndarray]:
     """(actions, next memory) of an exported file: ONNX Runtime for .onnx, torch.export for .pt2, else
     TorchScript."""
@@ -267,8 +344,9 @@ def _run_exported(path, inputs) -> list[np.ndarray]:
 
 
 @pytest.mark.parametrize("name", ["graph.pt", "graph.pt2", "graph.onnx"])
-def test_graph_policy_exports_as_one_file_equal_to_policy_act(graph_policy, tmp_path, name):
-    _root, cfg, _, _ = graph_policy
+@pytest.mark.parametrize("trained", ["graph_policy", "pixels_policy"])
+def test_graph_policy_exports_as_one_file_equal_to_policy_act(request, trained, tmp_path, name):
+    _root, cfg, _, _ = request.getfixturevalue(trained)
     info = export_policy(cfg.out / "policy", tmp_path / name)
     assert info["max_abs_diff"] <= 1e-5
     inputs = _hundred_inputs()
