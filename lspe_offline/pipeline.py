@@ -434,10 +434,9 @@ def method_steps(cfg: PipelineConfig, root: Path, method_name: str, dataset: Pat
     train_cfg = PolicyTrainConfig(**inputs | shared_fields(cfg, LearnerConfig) | {
                                       "threads": cfg.threads or torch.get_num_threads(), "learner": learner,
                                       "place_poses": trained.place_poses or cfg.place_poses,
+                                      "place_descriptor": trained.place_descriptor,
                                       # the recording's odometry, as its robot's owner would know it
                                       "map_odometry": "exact" if cfg.odometry == "exact" else "drifting"},
-                                  **({"place_descriptor": trained.place_descriptor}
-                                     if trained.place_descriptor != "latent" else {}),
                                   rewards=rel_cfg.out, out=base / "train", batch_size=cfg.policy_batch_size,
                                   features=trained.features, feature_cache_dir=root / "cache" / "features")
 
@@ -528,7 +527,7 @@ def evaluate_config(cfg: ScaleConfig, root: Path, level: str | None = None, seed
     return EvaluateConfig(**cfg.run_fields(), **shared_fields(cfg, DriftConfig),
                           level=level or cfg.level, episodes=cfg.eval_episodes,
                           seed=cfg.seed if seed is None else seed, max_steps=cfg.eval_max_steps,
-                          num_envs=cfg.num_envs, protocol=cfg.protocol,
+                          num_envs=cfg.num_envs, protocol=cfg.protocol, appearance=cfg.appearance,
                           layouts_of=str(root / "sim" / "bags") if target else "")
 
 

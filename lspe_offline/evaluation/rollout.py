@@ -148,10 +148,15 @@ class EvaluateConfig(DriftConfig, RunConfig):
     target: the paper's real-robot setting, new start/goal pairs in the building --layouts-of was
     recorded in, each with a step limit from its shortest path."""
     deploy_day: Literal["same", "changed"] = "same"
-    """The building on the day of evaluation (bundled simulator only): same, as its layout has it under
-    the default light with nobody about; changed, each episode a day the recording never saw (light
-    darker or brighter than every recorded day, boxes moved, people walking who are obstacles, camera
-    gain noise, blur and JPEG; :mod:`lspe_offline.sim.appearance`)."""
+    """The building on the day of evaluation (bundled simulator only): same, a day like the recorded
+    ones (see ``appearance``); changed, each episode a day the recording never saw (light darker or
+    brighter than every recorded day, boxes moved, people walking who are obstacles, camera gain
+    noise, blur and JPEG; :mod:`lspe_offline.sim.appearance`)."""
+    appearance: Literal["fixed", "varied"] = "fixed"
+    """How the recording looked (its ``simulate --appearance``), which a same day repeats: fixed, the
+    layout as generated under the default light, nobody about; varied, each episode a day drawn as the
+    recorder draws a run's (light within the recorded range, boxes slid, people who step aside, the
+    camera's effects and the bag's JPEG)."""
     device: str = "cpu"
     """Torch device of the policy (cpu, cuda or auto)."""
     threads: int = 1
@@ -405,18 +410,24 @@ def episode_plan(cfg: EvaluateConfig) -> tuple[list[Pair | None], list[int]]:
     return [None] * cfg.episodes, seeds
 
 
-def changed_day(cfg: EvaluateConfig, index: int, layout_seed: int, pair: Pair | None):
-    """Episode ``index``'s changed deployment day: darker than every recorded day on even episodes,
-    brighter on odd ones, its own boxes and people (seeded by the evaluation seed and the episode)."""
-    from lspe_offline.sim.appearance import deployment_day
+def deployment_day_of(cfg: EvaluateConfig, index: int, layout_seed: int, pair: Pair | None):
+    """Episode ``index``'s day (seeded by the evaluation seed and the episode; None: the layout as
+    generated). Changed: darker than every recorded day on even episodes, brighter on odd ones, its
+    own boxes and people. Same, after a varied recording: a day drawn as the recorder draws a run's,
+    through the bag's JPEG."""
+    from lspe_offline.sim.appearance import JPEG_QUALITY, deployment_day, recording_day
     from lspe_offline.sim.layout import generate_layout
 
+    if cfg.deploy_day == "same" and cfg.appearance == "fixed":
+        return None
     layout = generate_layout(cfg.level, layout_seed)
     start = np.asarray(pair.start if pair is not None else layout.start, dtype=np.float64)
     goal = np.asarray(pair.goal if pair is not None else layout.goal, dtype=np.float64)
     seq = np.random.SeedSequence([cfg.seed, index, DAY_TAG])
-    return deployment_day(layout, np.random.default_rng(seq), start, goal,
-                          seed=int(seq.generate_state(1)[0]), darker=index % 2 == 0)
+    rng, seed = np.random.default_rng(seq), int(seq.generate_state(1)[0])
+    if cfg.deploy_day == "changed":
+        return deployment_day(layout, rng, start, goal, seed=seed, darker=index % 2 == 0)
+    return dataclasses.replace(recording_day(layout, rng, None, goal, seed=seed), jpeg=JPEG_QUALITY)
 
 
 def measure(finished: list[Episode], cell: float, nav: bool) -> None:
@@ -480,8 +491,8 @@ def rollout(cfg: EvaluateConfig, agent: Agent | None = None) -> Evaluation:
             options = {"layout_seed": seeds[index], "level": cfg.level}
             if pair is not None:
                 options.update(start=pair.start, goal=pair.goal)
-            if cfg.deploy_day == "changed":
-                options["day"] = changed_day(cfg, index, seeds[index], pair)
+            if cfg.deploy_day == "changed" or cfg.appearance == "varied":
+                options["day"] = deployment_day_of(cfg, index, seeds[index], pair)
             o, info = env.reset(seed=cfg.seed, options=options)
         else:
             o, info = env.reset(seed=seeds[index] % 2**32)
@@ -545,6 +556,7 @@ def rollout(cfg: EvaluateConfig, agent: Agent | None = None) -> Evaluation:
     summary = summarize([e.result for e in finished])
     summary["odometry"] = cfg.odometry
     summary["deploy_day"] = cfg.deploy_day
+    summary["appearance"] = cfg.appearance
     if cfg.odometry != "exact":
         drift = [e.goal_drift() for e in finished]
         summary["goal_drift_m"] = {"median": float(np.median(drift)), "max": float(np.max(drift))}

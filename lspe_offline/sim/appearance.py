@@ -40,8 +40,14 @@ of where it would go: either would change the motion.
 - *Camera effects*, as recorded, and the frame goes through JPEG at the bag's quality (90), as the
   robot's own camera topic would hand it over.
 
-``deploy_day="same"`` is the building as the layout has it, under MiniWorld's default light, with no
-people and no camera effects: what every evaluation measured before this module existed.
+``deploy_day="same"`` repeats the recording's kind of day. After a fixed recording it is the building
+as the layout has it, under MiniWorld's default light, with no people and no camera effects: what
+every evaluation measured before this module existed. After a varied one (``evaluate --appearance
+varied``) each episode is a day drawn as :func:`recording_day` draws a run's, through the bag's JPEG.
+(Measured on one easy building: a policy trained on a varied recording reached 50–66 % on the plain
+default-light day, below its 78–90 % on a changed day. MiniWorld's default light stands at (0, 2.5, 0),
+inside the building, where every recorded day's stands tens of metres away, and its frames carry no
+camera noise: the plain day was the one the recording had never seen.)
 """
 
 from __future__ import annotations
@@ -294,9 +300,10 @@ def walkers(layout: Layout, rng: np.random.Generator, count: int, avoid: list[np
 def recording_day(layout: Layout, rng: np.random.Generator, path: np.ndarray, goal: np.ndarray,
                   seed: int) -> Day:
     """A recorded run's day (see the module docstring): ``path`` [N, ≥2] is the run's motion, which the
-    moved boxes keep clear of."""
+    moved boxes keep clear of (None: a day like it for an evaluation, where the boxes collide where
+    they are)."""
     light = _light(rng, RECORDED_DIFFUSE, RECORDED_AMBIENT)
-    boxes = moved_boxes(layout, rng, (0.0, BOX_SLIDE), keep_clear=np.asarray(path))
+    boxes = moved_boxes(layout, rng, (0.0, BOX_SLIDE), keep_clear=None if path is None else np.asarray(path))
     people = walkers(layout, rng, int(rng.integers(0, people_count(layout) + 1)), avoid=[goal])
     return Day(light, boxes, people, solid_people=False, camera=True, jpeg=0, seed=seed, kind="recorded")
 

@@ -10,7 +10,7 @@ import pytest
 from mcap.reader import make_reader
 
 from lspe_offline.errors import LspeError
-from lspe_offline.evaluation.rollout import EvaluateConfig, changed_day, rollout
+from lspe_offline.evaluation.rollout import EvaluateConfig, deployment_day_of, rollout
 from lspe_offline.sim import appearance as A
 from lspe_offline.sim.env import NavEnv
 from lspe_offline.sim.layout import generate_layout
@@ -82,30 +82,36 @@ def test_a_walking_person_waits_for_the_robot_instead_of_walking_into_it():
     assert np.allclose(w.position_at(4.0 + 1.0), [3.0, 0.0]) and np.allclose(w.position_at(8.5), [0.5, 0.0])
 
 
-def test_a_changed_day_renders_differently_from_the_same_day_for_the_same_pair():
+def test_a_deployment_day_of_renders_differently_from_the_same_day_for_the_same_pair():
     layout = generate_layout("easy", 11)
     start, goal = np.array(layout.start), np.array(layout.goal)
     cfg = EvaluateConfig(level="easy", seed=2, deploy_day="changed")
-    day = changed_day(cfg, 0, layout.seed, None)
+    day = deployment_day_of(cfg, 0, layout.seed, None)
     env = NavEnv(level="easy", layout_seed=layout.seed, width=32, height=32)
     same, info_same = env.reset(seed=0, options={"start": start, "goal": goal})
     changed, info_changed = env.reset(seed=0, options={"start": start, "goal": goal, "day": day})
     assert np.array_equal(info_same["pose"], info_changed["pose"])
     assert np.abs(same.astype(int) - changed.astype(int)).mean() > 3.0
     # Darker on even episodes, brighter on odd ones, outside every recorded day's light.
-    darker, brighter = day, changed_day(cfg, 1, layout.seed, None)
+    darker, brighter = day, deployment_day_of(cfg, 1, layout.seed, None)
     assert darker.kind == "darker" and max(darker.light.diffuse) < A.RECORDED_DIFFUSE[0]
     assert brighter.kind == "brighter" and min(brighter.light.diffuse) > A.RECORDED_DIFFUSE[1]
     # People keep off the start and the goal; seeded: the same episode gets the same day.
     for w in darker.people:
         assert A._far_from(w.route, [start[:2], goal], 1.0)
-    again = changed_day(cfg, 0, layout.seed, None)
+    # A same day repeats the recording's kind: nothing after a fixed one, a recorded-like day after a
+    # varied one (through the bag's JPEG).
+    assert deployment_day_of(dataclasses.replace(cfg, deploy_day="same"), 0, layout.seed, None) is None
+    like = deployment_day_of(dataclasses.replace(cfg, deploy_day="same", appearance="varied"), 0, layout.seed, None)
+    assert like.kind == "recorded" and like.jpeg == A.JPEG_QUALITY and not like.solid_people
+    assert A.RECORDED_DIFFUSE[0] - A.TINT <= min(like.light.diffuse) <= A.RECORDED_DIFFUSE[1] + A.TINT
+    again = deployment_day_of(cfg, 0, layout.seed, None)
     assert again.light == darker.light and [w.route.tolist() for w in again.people] == \
         [w.route.tolist() for w in darker.people]
     env.close()
 
 
-def test_evaluate_on_a_changed_day_runs_closed_loop_and_says_so():
+def test_evaluate_on_a_deployment_day_of_runs_closed_loop_and_says_so():
     cfg = EvaluateConfig(policy="scripted:oracle", level="easy", episodes=2, num_envs=2, max_steps=300,
                          image_size=32, progress=False, odometry="exact")
     same = rollout(cfg)
