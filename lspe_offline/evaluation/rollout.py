@@ -170,7 +170,8 @@ PROTOCOL_WORDS = {"target": "target protocol: new start/goal pairs in the record
 def measured_on(cfg: Any) -> str:
     """What ``cfg`` measures on, in words for a title or heading: its protocol (a held-out evaluation
     in recorded layouts is the training-layout sanity row) and, where the config has the fields, its
-    odometry (``odometry``, ``odometry_origin``) and deployment day (``deploy_day``)."""
+    odometry (``odometry``, ``odometry_origin``), the recording's appearance (``appearance``) and the
+    deployment day (``deploy_day``)."""
     words = [PROTOCOL_WORDS[cfg.protocol]]
     if cfg.protocol == "heldout" and getattr(cfg, "layouts_of", ""):
         words = ["held-out protocol in the recorded layouts (sanity row)"]
@@ -178,6 +179,8 @@ def measured_on(cfg: Any) -> str:
     if odometry:
         origin = getattr(cfg, "odometry_origin", None)
         words.append(f"{odometry} odometry" + (f" (origin per {origin})" if origin else ""))
+    if getattr(cfg, "appearance", None) == "varied":
+        words.append("recorded days varied")
     day = getattr(cfg, "deploy_day", None)
     if day:
         words.append(f"deployment day: {day}")
