@@ -179,10 +179,11 @@ def measured_on(cfg: Any) -> str:
     if odometry:
         origin = getattr(cfg, "odometry_origin", None)
         words.append(f"{odometry} odometry" + (f" (origin per {origin})" if origin else ""))
-    if getattr(cfg, "appearance", None) == "varied":
+    varied = getattr(cfg, "appearance", None) == "varied"
+    if varied:
         words.append("recorded days varied")
     day = getattr(cfg, "deploy_day", None)
-    if day:
+    if day and (day != "same" or varied):  # a same day after a fixed recording is the old protocol
         words.append(f"deployment day: {day}")
     return " · ".join(words)
 

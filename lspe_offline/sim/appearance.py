@@ -17,8 +17,9 @@ is powered up for each run:
 - *Furniture*: every distractor box slid along its wall by up to ±0.6 m, except a box that the run's
   own path comes near, where it stays (below).
 - *People*: 0 to :func:`people_count` people walking to and fro along the door graph between two
-  points of the building at 0.6–1.2 m/s. They step aside for the operator's robot (a person inside
-  the robot's clearance is drawn at its edge), so they are seen and never hit.
+  points of the building at 0.6–1.2 m/s. They make way for the operator's robot (one within 1.5 m
+  and not behind it steps sideways to 1 m beside its line of travel, :func:`step_aside`), so they
+  are seen and never hit.
 - *Camera*: auto-exposure gain, sensor noise that grows with the gain, and horizontal motion blur
   at the yaw rate; the bag's JPEG is the recorder's own.
 
@@ -85,6 +86,10 @@ PERSON_SPEED = (0.6, 1.2)
 """Walking speed range (m/s)."""
 CLEARANCE = AGENT_RADIUS + PERSON_RADIUS + 0.1
 """Centre distance (m) at which a person waits for (deployment) or steps aside for (recording) the robot."""
+YIELD_RADIUS = 1.5
+"""Distance (m) at which a person in a recording makes way for the operator's robot."""
+YIELD_SIDE = 1.0
+"""How far (m) beside the robot's line of travel a person who makes way stands."""
 JPEG_QUALITY = 90
 """The bag's JPEG quality (the recorder's default), applied to a deployment day's frames."""
 CLOTHES = ("blue", "red", "green", "purple", "grey", "yellow")
@@ -319,14 +324,21 @@ def deployment_day(layout: Layout, rng: np.random.Generator, start: np.ndarray, 
                kind="darker" if darker else "brighter")
 
 
-def step_aside(position: np.ndarray, robot_xy: np.ndarray) -> np.ndarray:
-    """Where a person at ``position`` stands once they have stepped out of the robot's clearance."""
-    d = np.asarray(position, dtype=np.float64) - robot_xy[:2]
-    n = float(np.linalg.norm(d))
-    if n >= CLEARANCE:
-        return np.asarray(position, dtype=np.float64)
-    d = np.array([0.0, 1.0]) if n < 1e-6 else d / n
-    return robot_xy[:2] + d * CLEARANCE
+def step_aside(position: np.ndarray, robot: np.ndarray) -> np.ndarray:
+    """Where a person at ``position`` stands once they have made way for the robot at ``robot``
+    (x, y, yaw): within :data:`YIELD_RADIUS` of it and not behind it, they step sideways until they
+    are :data:`YIELD_SIDE` m beside its line of travel, as people in a corridor do; elsewhere, where
+    they are."""
+    p = np.asarray(position, dtype=np.float64)
+    d = p - robot[:2]
+    if float(np.linalg.norm(d)) >= YIELD_RADIUS:
+        return p
+    c, s = math.cos(float(robot[2])), math.sin(float(robot[2]))
+    ahead, left = c * d[0] + s * d[1], -s * d[0] + c * d[1]
+    if ahead < -CLEARANCE or abs(left) >= YIELD_SIDE:
+        return p
+    left = YIELD_SIDE if left >= 0 else -YIELD_SIDE
+    return robot[:2] + np.array([c * ahead - s * left, s * ahead + c * left])
 
 
 class Camera:

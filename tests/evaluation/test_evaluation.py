@@ -269,9 +269,11 @@ def test_pictures_and_tables_say_what_they_were_measured_on():
     target = EvaluateConfig(protocol="target", layouts_of="bags", odometry="go2")
     assert measured_on(target) == "target protocol: new start/goal pairs in the recorded building · go2 odometry"
     assert "sanity row" in measured_on(EvaluateConfig(layouts_of="bags"))
-    later = SimpleNamespace(protocol="target", odometry="go2", odometry_origin="session", deploy_day="same")
+    later = SimpleNamespace(protocol="target", odometry="go2", odometry_origin="session", deploy_day="same",
+                            appearance="varied")
     assert measured_on(later) == ("target protocol: new start/goal pairs in the recorded building · go2 "
-                                  "odometry (origin per session) · deployment day: same")
+                                  "odometry (origin per session) · recorded days varied · deployment day: same")
+    assert measured_on(EvaluateConfig(deploy_day="changed")).endswith("go2 odometry · deployment day: changed")
     assert measured_on(SimpleNamespace(protocol="heldout", odometry="exact")).endswith("· exact odometry")
 
 
