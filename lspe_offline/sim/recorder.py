@@ -177,6 +177,10 @@ class RunTruth:
     """(N, 2) float (vx, wz) commanded at each step (zero on the step that reaches the goal)."""
     collisions: int = 0
     camera_frames: int = 0
+    end: np.ndarray | None = None
+    """(3,) the true pose after the last step (where the next run of a robot left in place starts)."""
+    stopped: str | None = None
+    """Why a driver ended the run early (its end marker's ``stopped``); None when it ran its course."""
 
 
 @dataclass
@@ -421,11 +425,32 @@ def run_start(cfg: SimConfig, layout: Layout, episode: int, rng: np.random.Gener
     return pose, np.array(layout.goal)
 
 
+class StopRun(Exception):
+    """Raised by a seeing driver's ``command`` to end its run now (Ctrl-C, a collision budget spent):
+    the run is closed cleanly, its last step a stop, and ``reason`` goes into its end marker."""
+
+    def __init__(self, reason: str):
+        super().__init__(reason)
+        self.reason = reason
+
+
 def record_run(cfg: SimConfig, episode: int, lseed: int, world, outbox: _Outbox, timer: _Timer, t0: int,
-               to_goal: bool, odometer: Odometer | None = None) -> tuple[RunTruth, int]:
+               to_goal: bool, odometer: Odometer | None = None, driver=None,
+               placed: tuple[np.ndarray, np.ndarray] | None = None,
+               marker: dict | None = None) -> tuple[RunTruth, int]:
     """Drive run ``episode`` in ``world`` from bag time ``t0``, posting its markers, goal, commands,
     odometry, ground truth and camera frames; (its ground truth, the bag time it ended). ``odometer``
-    carries a session's odometry frame from run to run (a new one per run when None)."""
+    carries a session's odometry frame from run to run (a new one per run when None).
+
+    Without ``driver`` an :class:`Operator` drives (it knows the building: it is given the true pose)
+    and the motion is simulated before the messages. A ``driver`` is the robot itself: before each
+    command it is shown what the robot has then, ``driver.see(frame, odom_pose, twist)`` (the last
+    camera frame that arrived, the last odometry pose and body velocity), and is asked
+    ``driver.command(odom_pose, bumped)``; it may raise :class:`StopRun` to end the run. ``placed``
+    (start pose, goal) in the world frame replaces the recorder's own draw, and ``marker`` adds its
+    keys to the run's start marker. A driver needs the fixed appearance (a varied day is drawn around
+    the whole path, known only afterwards).
+    """
     dt_ns = round(1e9 / cfg.cmd_hz)
     dt = dt_ns / 1e9
     odom_ns = round(1e9 / cfg.odom_hz)
@@ -436,25 +461,31 @@ def record_run(cfg: SimConfig, episode: int, lseed: int, world, outbox: _Outbox,
     rng = np.random.default_rng(np.random.SeedSequence([cfg.seed, episode, 0xB1]))
     noise_rng = np.random.default_rng(np.random.SeedSequence([cfg.seed, episode, 0x7E]))
     latency = _Latency(noise_rng, cfg.jitter_ms)
-    pose, goal = run_start(cfg, layout, episode, rng)
+    pose, goal = run_start(cfg, layout, episode, rng) if placed is None else (
+        np.asarray(placed[0], dtype=np.float64), np.asarray(placed[1], dtype=np.float64))
     if odometer is None:
         odometer = Odometer(cfg, np.random.default_rng(np.random.SeedSequence([cfg.seed, ODOMETRY_TAG,
                                                                                episode])))
     odom_pose = odometer.start_run(pose)
     odom_goal = odometer.to_odom(goal)
-    operator = Operator(layout, goal, rng, to_goal=to_goal, dt=dt, avoid_goal_room=cfg.starts == "layout")
-    # The motion first, in the building as its layout has it: a day's look never changes it.
+    if driver is not None and cfg.appearance != "fixed":
+        raise LspeError("a driver that sees records with appearance 'fixed' only")
+    steps = max(1, int(cfg.max_run_seconds * cfg.cmd_hz))
     moves = []
     collided = success = False
-    for _k in range(max(1, int(cfg.max_run_seconds * cfg.cmd_hz))):
-        success = math.hypot(pose[0] - goal[0], pose[1] - goal[1]) < cfg.success_radius
-        cmd = np.zeros(2) if success else operator.command(pose, collided)
-        move = world.drive(pose, cmd, dt)
-        collided = move.collided
-        moves.append(move)
-        pose = move.end
-        if success:
-            break
+    stopped = None
+    if driver is None:
+        operator = Operator(layout, goal, rng, to_goal=to_goal, dt=dt, avoid_goal_room=cfg.starts == "layout")
+        # The motion first, in the building as its layout has it: a day's look never changes it.
+        for _k in range(steps):
+            success = math.hypot(pose[0] - goal[0], pose[1] - goal[1]) < cfg.success_radius
+            cmd = np.zeros(2) if success else operator.command(pose, collided)
+            move = world.drive(pose, cmd, dt)
+            collided = move.collided
+            moves.append(move)
+            pose = move.end
+            if success:
+                break
     day = camera = None
     if cfg.appearance == "varied":
         path = np.array([m.start for m in moves] + [moves[-1].end])
@@ -462,24 +493,26 @@ def record_run(cfg: SimConfig, episode: int, lseed: int, world, outbox: _Outbox,
             [cfg.seed, episode, APPEARANCE_TAG])), path, goal, seed=_day_seed(cfg.seed, episode))
         world.set_day(day)
         camera = Camera(day)
+    start_pose = moves[0].start if moves else pose
     start_msg = {"event": "start", "episode": episode, "level": cfg.level, "layout_seed": lseed,
                  "goal": [float(odom_goal[0]), float(odom_goal[1])], "task": TASK,
                  "start": [float(v) for v in odom_pose],
-                 "truth": {"start": [float(v) for v in moves[0].start], "goal": [float(goal[0]), float(goal[1])]}}
+                 "truth": {"start": [float(v) for v in start_pose], "goal": [float(goal[0]), float(goal[1])]}}
     if day is not None:
         start_msg["day"] = day.describe()
+    start_msg.update(marker or {})
     outbox.put(latency.log_time(topics.EPISODE, t0), topics.EPISODE, "std_msgs/msg/String",
                {"data": json.dumps(start_msg)})
     outbox.put(latency.log_time(topics.GOAL, t0), topics.GOAL, "geometry_msgs/msg/PoseStamped",
                {"header": header(t0, "odom"),
                 "pose": {"position": {"x": float(odom_goal[0]), "y": float(odom_goal[1]), "z": 0.0},
                          "orientation": yaw_quaternion(0.0)}})
-    odom_at = t0
-    next_odom = t0
-    next_cam = t0 + int(noise_rng.integers(0, cam_ns))
+    state = {"odom_at": t0, "next_odom": t0, "next_cam": t0 + int(noise_rng.integers(0, cam_ns)),
+             "frames": 0, "frame": None, "odom": odom_pose, "twist": (0.0, 0.0)}
     t_list, pose_list, cmd_list = [], [], []
-    frames = 0
-    for k, move in enumerate(moves):
+
+    def post(k: int, move) -> None:
+        """Post step ``k``'s command, ground truth, odometry and camera frames (rendered here)."""
         t_k = t0 + k * dt_ns
         outbox.flush(before_ns=t_k)
         pose = move.start
@@ -492,20 +525,22 @@ def record_run(cfg: SimConfig, episode: int, lseed: int, world, outbox: _Outbox,
         t_next = t_k + dt_ns
         outbox.put(latency.log_time(topics.TRUTH, t_k), topics.TRUTH, "nav_msgs/msg/Odometry",
                    _odometry(t_k, pose, twist, frame="world"))
-        while next_odom < t_next:
+        while state["next_odom"] < t_next:
+            next_odom = state["next_odom"]
             p = move.pose_at((next_odom - t_k) / 1e9)
             if odometer.drifts or odometer.origin == "run":
-                p = odometer.step(p, (next_odom - odom_at) / 1e9)
-                odom_at = next_odom
+                p = odometer.step(p, (next_odom - state["odom_at"]) / 1e9)
+                state["odom_at"] = next_odom
                 if odometer.drifts:
                     twist = odometer.twist()
             outbox.put(latency.log_time(topics.ODOM, next_odom), topics.ODOM,
                        "nav_msgs/msg/Odometry", _odometry(next_odom, p, twist))
-            next_odom += odom_ns
-        while next_cam < t_next:
+            state["odom"], state["twist"] = p, twist
+            state["next_odom"] = next_odom + odom_ns
+        while state["next_cam"] < t_next:
             # The camera's own clock wanders a little around its nominal period.
-            stamp = next_cam
-            next_cam += cam_ns + int(noise_rng.normal(0.0, 0.3e6))
+            stamp = state["next_cam"]
+            state["next_cam"] = stamp + cam_ns + int(noise_rng.normal(0.0, 0.3e6))
             if noise_rng.random() < cfg.drop_prob:
                 continue
             tr = time.perf_counter()
@@ -522,19 +557,48 @@ def record_run(cfg: SimConfig, episode: int, lseed: int, world, outbox: _Outbox,
             msg = _camera_message(rgb, stamp, cfg)
             timer.add("encode", te)
             outbox.put(latency.log_time(cam_topic, stamp), cam_topic, cam_type, msg)
-            frames += 1
+            state["frames"] += 1
+            state["frame"] = rgb
+
+    if driver is None:
+        for k, move in enumerate(moves):
+            post(k, move)
+    else:
+        # The robot drives itself: each command is chosen from what it has seen so far (its first
+        # look is a frame from where it stands, taken before the recording's camera starts).
+        state["frame"] = world.render_at(pose)
+        for k in range(steps):
+            success = math.hypot(pose[0] - goal[0], pose[1] - goal[1]) < cfg.success_radius
+            cmd = np.zeros(2)
+            if not success:
+                try:
+                    driver.see(state["frame"], np.asarray(state["odom"], dtype=np.float64), state["twist"])
+                    cmd = driver.command(np.asarray(state["odom"], dtype=np.float64), collided)
+                except StopRun as stop:
+                    stopped, cmd = stop.reason, np.zeros(2)
+            move = world.drive(pose, cmd, dt)
+            collided = move.collided
+            moves.append(move)
+            post(k, move)
+            pose = move.end
+            if success or stopped:
+                break
     if day is not None:
         world.set_day(None)
     collisions = sum(int(m.collided) for m in moves)
     t_end = t0 + len(t_list) * dt_ns
+    end_msg = {"event": "end", "episode": episode, "success": bool(success)}
+    if stopped:
+        end_msg["stopped"] = stopped
     outbox.put(latency.log_time(topics.EPISODE, t_end), topics.EPISODE, "std_msgs/msg/String",
-               {"data": json.dumps({"event": "end", "episode": episode, "success": bool(success)})})
+               {"data": json.dumps(end_msg)})
     outbox.flush()
     return RunTruth(
         episode=episode, layout_seed=lseed, level=cfg.level,
         goal=(float(goal[0]), float(goal[1])), success=bool(success),
         t_ns=np.array(t_list, dtype=np.int64), pose=np.array(pose_list, dtype=np.float64),
-        cmd=np.array(cmd_list, dtype=np.float64), collisions=collisions, camera_frames=frames), t_end
+        cmd=np.array(cmd_list, dtype=np.float64), collisions=collisions, camera_frames=state["frames"],
+        end=moves[-1].end.copy(), stopped=stopped), t_end
 
 
 def _day_seed(seed: int, episode: int) -> int:
