@@ -191,12 +191,14 @@ BOUNDS: dict[str, Bound] = {
         "seed", "seeds", "extra_seeds", "feature_seed", "threads", "save_every", "augment_pad",
         "conv_stride2_layers", "hindsight_horizon", "train_layout_episodes", "bisim_weight", "dspn_weight",
         "inverse_weight", "distance_beta", "probe_ridge", "ridge", "temperature", "jitter_ms", "gap_seconds",
-        "recover", "odom_scale_error", "odom_gyro_bias"),
+        "recover", "odom_scale_error", "odom_gyro_bias", "collision_budget", "layout_seed", "noise_sigma",
+        "bonus_weight", "open_weight", "distance_weight"),
         NON_NEGATIVE),
     **dict.fromkeys((
         "lr", "rnd_lr", "icm_lr", "max_weight", "lookahead", "cell", "success_radius", "camera_hz",
         "odom_hz", "cmd_hz", "max_run_seconds", "gap", "gap_s", "duration_s", "max_align_error_s",
-        "map_px_per_m", "data_minutes"), POSITIVE),
+        "map_px_per_m", "data_minutes", "minutes", "run_seconds", "replan_seconds", "cruise",
+        "backoff_seconds"), POSITIVE),
     **dict.fromkeys((
         "tau", "gamma", "discount", "hindsight", "success_share", "drop_prob", "icm_forward_weight"),
         SHARE),

@@ -25,6 +25,7 @@ LAYERS: list[tuple[str, ...]] = [
     ("mapping",),
     ("policy",),
     ("evaluation", "replay"),
+    ("explore",),
     ("pipeline",),
     ("benchmark",),
 ]

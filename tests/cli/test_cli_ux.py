@@ -147,6 +147,7 @@ WRITING_VERBS = {
     "run": ["run"],
     "benchmark": ["benchmark"],
     "simulate-dir": ["simulate"],
+    "explore": ["explore", "--driver", "random", "--layout-seed", "5"],
 }
 FILE_VERBS = {
     "simulate": (["simulate"], "runs.mcap"),
@@ -256,6 +257,7 @@ def _verb_configs() -> list[type]:
     from lspe_offline.benchmark import BenchmarkConfig
     from lspe_offline.data.convert import ConvertConfig
     from lspe_offline.evaluation.rollout import EvaluateConfig
+    from lspe_offline.explore.session import ExploreConfig
     from lspe_offline.model.diagnostics import ProbeConfig
     from lspe_offline.model.pretrain import PretrainConfig
     from lspe_offline.pipeline import PipelineConfig
@@ -266,7 +268,7 @@ def _verb_configs() -> list[type]:
     from lspe_offline.sim.recorder import SimConfig
 
     return [ConvertConfig, BenchmarkConfig, EvaluateConfig, ProbeConfig, PretrainConfig, PipelineConfig,
-            PolicyTrainConfig, ReplayConfig, RelabelConfig, SimConfig, ExportConfig, InfoConfig]
+            PolicyTrainConfig, ReplayConfig, RelabelConfig, SimConfig, ExportConfig, InfoConfig, ExploreConfig]
 
 
 # --- 3, 4. required inputs --------------------------------------------------------------------

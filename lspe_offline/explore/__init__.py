@@ -1,0 +1,35 @@
+"""Exploration: the robot records its own building, driven by LSPE's exploration reward (issue #24).
+
+``lspe-offline explore --checkpoint PRETRAIN --building BAG --minutes M --out FOLDER`` sets the
+simulated Go2 down in the building a bag was recorded in (``--building``, read like ``evaluate
+--layouts-of``; or ``--level`` and ``--layout-seed``) and lets it drive itself for ``M`` minutes of
+robot time, in runs of ``--run-seconds`` (60), one ordinary simulator bag per run in ``FOLDER``
+(``run_0000.mcap``, ...: the topics, messages and odometry model of ``simulate``, so ``convert``,
+``pretrain`` and ``train-policy`` take them unchanged; each run's start marker names its
+``driver``). A second call with the same ``--out`` appends runs up to the new ``--minutes``, never
+rewriting a finished bag; ``--collision-budget N`` ends a run after N bumps and counts an operator's
+help (the robot is set down elsewhere); Ctrl-C closes the current run cleanly (its bag stays valid)
+and keeps every run finished so far.
+
+**Drivers** (``--driver``, :mod:`~lspe_offline.explore.drivers`). ``erf``, ``rnd`` and ``icm`` are one
+frontier driver with three bonuses (:mod:`~lspe_offline.explore.bonus`): in the run's own odometry
+frame it keeps a grid of visited cells (``--cell``), each carrying the mean bonus of the
+transitions that ended there; every ``--replan-seconds`` (or on arriving, or after a bump) it picks
+an unvisited cell beside a visited one, scored by the normalised bonus around it
+(``--bonus-weight``), its unvisited neighbours (``--open-weight``) and the path to it over visited
+cells (``--distance-weight`` per metre), drives there, and after a bump backs off, turns and marks
+the cell ahead as blocked. ``erf`` scores each control step's transition with the ERF of a frozen
+checkpoint, F = ⟨Δ_t, z⟩² · zᵀΣ_t z (Eq. 8–10; ``--direction expected``, the default, Eq. 11's
+closed form): high where the latent moves and the D-SPN is unsure, i.e. where the pretraining data
+was thin. ``rnd`` and ``icm`` train their networks online on what the robot sees. Sharing the
+driver isolates the bonus in a comparison. ``random`` is the recording operator's random walk
+without its map; ``noisynet`` seeks goals drawn a few metres away, with a trained ``--policy`` under
+NoisyNet-style weight noise (``--noise-sigma``), or without one a turn-then-drive controller with
+Ornstein-Uhlenbeck action noise. A driver reads only odometry, the camera frame, the body velocity
+and its bump sensing, never the true pose; ground truth is for measuring coverage
+(``bench/explore_coverage.py``). Every random choice derives from ``--seed`` and the run's number.
+"""
+
+from lspe_offline.explore.session import ExploreConfig, ExploreResult, explore
+
+__all__ = ["ExploreConfig", "ExploreResult", "explore"]

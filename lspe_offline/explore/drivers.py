@@ -1,0 +1,321 @@
+"""The robot's own drivers: what chooses each velocity command while it explores.
+
+A driver follows the recorder's seeing-driver protocol
+(:func:`lspe_offline.sim.recorder.record_run`): ``see(frame, odom_pose, twist)`` then
+``command(odom_pose, bumped) -> (vx, wz)``, and ``start_run(seed)`` at each run's start. It reads
+only what the robot has: its odometry (in the run's own frame), the camera frame, the body velocity
+and its bump sensing (the foot contacts' "stopped by something"); never the true pose.
+
+- :class:`FrontierDriver` (``erf``, ``rnd``, ``icm``): a visited-cell grid in the run's odometry
+  frame, each cell carrying the mean bonus of the transitions that ended in it; every few seconds
+  (or on reaching its target, or after a bump) it picks an unvisited cell beside a visited one,
+  scored by the bonus around it, how open it looks (its unvisited neighbours) and the path length to
+  it over visited cells, and drives there, backing off and turning after a bump. The bonus alone
+  differs between the three, so a comparison of their coverage isolates the bonus.
+- :class:`RandomWalkDriver` (``random``): the recorder's operator's wander (a random walk on both
+  sticks in segments of a few seconds, backing off after a bump), without the operator's map.
+- :class:`NoisyGoalDriver` (``noisynet``): goals drawn in the robot's frame a few metres away; a
+  trained policy drives to them with NoisyNet-style Gaussian noise on its actor's weights,
+  resampled with each goal, or without a policy a goal-seeking controller with
+  Ornstein-Uhlenbeck noise on its actions.
+
+Every random choice comes from the generator of the run (``start_run``'s seed).
+"""
+
+from __future__ import annotations
+
+import heapq
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from lspe_offline.robot import VX_LIMITS, WZ_LIMITS
+from lspe_offline.sim.behaviour import PathFollower, steer
+
+Cell = tuple[int, int]
+NEIGHBOURS = ((1, 0), (-1, 0), (0, 1), (0, -1), (1, 1), (1, -1), (-1, 1), (-1, -1))
+
+
+@dataclass
+class FrontierConfig:
+    """The frontier driver's knobs."""
+
+    cell: float = 0.5
+    """Side (m) of a grid cell of the driver's visited map (odometry frame)."""
+    replan_seconds: float = 4.0
+    """Longest time (s) a target is kept before the driver picks again."""
+    bonus_weight: float = 1.0
+    """Weight of the normalised bonus around a frontier cell in its score."""
+    open_weight: float = 0.5
+    """Weight of a frontier cell's unvisited, unblocked neighbours (how open it looks)."""
+    distance_weight: float = 0.3
+    """Score lost per metre of path to a frontier cell."""
+    cruise: float = 0.6
+    """Forward speed (m/s) toward a target."""
+    backoff_seconds: float = 0.8
+    """How long (s) the driver backs off and turns after a bump."""
+
+
+def clip(cmd) -> np.ndarray:
+    return np.array([float(np.clip(cmd[0], *VX_LIMITS)), float(np.clip(cmd[1], *WZ_LIMITS))])
+
+
+class _Backoff:
+    """After a bump: back off and turn to a random side for a while."""
+
+    def __init__(self) -> None:
+        self.steps = 0
+        self.cmd = np.zeros(2)
+
+    def start(self, rng: np.random.Generator, steps: int) -> None:
+        self.steps = steps
+        self.cmd = np.array([-0.3, float(rng.choice([-1.0, 1.0]) * rng.uniform(0.6, 1.2))])
+
+    def next(self) -> np.ndarray | None:
+        if self.steps <= 0:
+            return None
+        self.steps -= 1
+        return self.cmd.copy()
+
+
+class FrontierDriver:
+    """Frontier exploration scored by a bonus (see the module docstring)."""
+
+    def __init__(self, bonus, cfg: FrontierConfig | None = None, dt: float = 0.1, name: str | None = None):
+        self.bonus = bonus
+        self.cfg = cfg or FrontierConfig()
+        self.dt = dt
+        self.name = name or bonus.name
+        self.bonus_total = 0.0
+        self.bonus_count = 0
+        self.start_run(0)
+
+    def start_run(self, seed: int) -> None:
+        """Odometry restarts with the run: so does the map."""
+        self.rng = np.random.default_rng(seed)
+        self.bonus.start_run(seed)
+        self.visits: dict[Cell, int] = {}
+        self.cell_bonus: dict[Cell, list[float]] = {}
+        self.blocked: set[Cell] = set()
+        self.target: Cell | None = None
+        self.follower: PathFollower | None = None
+        self.since_plan = 0
+        self.backoff = _Backoff()
+        self.frame = None
+        self.last_cmd = np.zeros(2)
+        self.targets: list[Cell] = []
+
+    def cell_of(self, xy) -> Cell:
+        return (int(math.floor(xy[0] / self.cfg.cell)), int(math.floor(xy[1] / self.cfg.cell)))
+
+    def centre(self, cell: Cell) -> np.ndarray:
+        return (np.array(cell, dtype=np.float64) + 0.5) * self.cfg.cell
+
+    def see(self, frame: np.ndarray, odom_pose: np.ndarray, twist) -> None:
+        self.frame = frame
+
+    def command(self, pose: np.ndarray, bumped: bool) -> np.ndarray:
+        here = self.cell_of(pose)
+        self.visits[here] = self.visits.get(here, 0) + 1
+        if self.frame is not None:
+            b = self.bonus.score(self.frame, self.last_cmd)
+            self.cell_bonus.setdefault(here, []).append(b)
+            self.bonus_total += b
+            self.bonus_count += 1
+        cmd = self._command(pose, here, bumped)
+        self.last_cmd = cmd
+        return cmd
+
+    def _command(self, pose: np.ndarray, here: Cell, bumped: bool) -> np.ndarray:
+        if bumped and self.backoff.steps <= 0:
+            ahead = self.cell_of(pose[:2] + 0.45 * np.array([math.cos(pose[2]), math.sin(pose[2])]))
+            if ahead not in self.visits:
+                self.blocked.add(ahead)
+            if self.target is not None and max(abs(self.target[0] - ahead[0]),
+                                               abs(self.target[1] - ahead[1])) <= 1:
+                self.blocked.add(self.target)
+            self.backoff.start(self.rng, max(1, round(self.cfg.backoff_seconds / self.dt)))
+            self.target = None
+        cmd = self.backoff.next()
+        if cmd is not None:
+            return cmd
+        self.since_plan += 1
+        if (self.target is None or here == self.target or self.target in self.blocked
+                or self.since_plan * self.dt >= self.cfg.replan_seconds
+                or (self.follower is not None and self.follower.done)):
+            self._plan(here)
+        if self.follower is None:
+            return np.array([0.0, 0.8])  # nothing to go to: look around
+        return clip(self.follower.command(pose))
+
+    def _normalised(self, cell: Cell) -> float:
+        """Mean bonus of the visited cells around ``cell`` over the session's mean bonus."""
+        values = [v for dx in (-1, 0, 1) for dy in (-1, 0, 1)
+                  for v in self.cell_bonus.get((cell[0] + dx, cell[1] + dy), ())]
+        mean = self.bonus_total / self.bonus_count if self.bonus_count else 0.0
+        if not values or mean <= 1e-12:
+            return 0.0
+        return min(float(np.mean(values)) / mean, 5.0)
+
+    def _plan(self, here: Cell) -> None:
+        """Pick the best frontier cell and a path to it over visited cells."""
+        self.since_plan = 0
+        dist, parent = self._distances(here)
+        best, best_score = None, -math.inf
+        for cell, d in dist.items():
+            for dx, dy in NEIGHBOURS:
+                n = (cell[0] + dx, cell[1] + dy)
+                if n in self.visits or n in self.blocked:
+                    continue
+                openness = sum((n[0] + a, n[1] + b) not in self.visits and (n[0] + a, n[1] + b)
+                               not in self.blocked for a, b in NEIGHBOURS)
+                score = (self.cfg.bonus_weight * self._normalised(cell) + self.cfg.open_weight * openness / 8
+                         - self.cfg.distance_weight * (d + math.hypot(dx, dy) * self.cfg.cell)
+                         + 1e-3 * self.rng.random())
+                if score > best_score:
+                    best, best_score = (n, cell), score
+        if best is None:
+            self.target, self.follower = None, None
+            return
+        self.target = best[0]
+        self.targets.append(self.target)
+        chain = [best[1]]
+        while chain[-1] != here:
+            chain.append(parent[chain[-1]])
+        points = [self.centre(c) for c in reversed(chain)]  # from here (waypoint 0, which the follower skips)
+        # Aim through the target cell, one cell beyond its centre: arriving is entering the cell.
+        beyond = self.centre(best[0]) + (self.centre(best[0]) - self.centre(best[1]))
+        self.follower = PathFollower(np.array([*points, beyond]), cruise=self.cfg.cruise)
+
+    def _distances(self, here: Cell) -> tuple[dict[Cell, float], dict[Cell, Cell]]:
+        """Path lengths (m) from ``here`` to every visited cell, moving over visited cells (Dijkstra)."""
+        dist = {here: 0.0}
+        parent: dict[Cell, Cell] = {}
+        queue = [(0.0, here)]
+        while queue:
+            d, cell = heapq.heappop(queue)
+            if d > dist[cell]:
+                continue
+            for dx, dy in NEIGHBOURS:
+                n = (cell[0] + dx, cell[1] + dy)
+                if n not in self.visits:
+                    continue
+                nd = d + math.hypot(dx, dy) * self.cfg.cell
+                if nd < dist.get(n, math.inf):
+                    dist[n], parent[n] = nd, cell
+                    heapq.heappush(queue, (nd, n))
+        return dist, parent
+
+
+class RandomWalkDriver:
+    """The operator's wander without a map: walk segments of 2–6 s, back off 0.5–1.2 s after a bump."""
+
+    name = "random"
+
+    def __init__(self, dt: float = 0.1):
+        self.dt = dt
+        self.start_run(0)
+
+    def start_run(self, seed: int) -> None:
+        self.rng = np.random.default_rng(seed)
+        self.steps = 0
+        self.cmd = np.zeros(2)
+        self.backoff = _Backoff()
+
+    def see(self, frame: np.ndarray, odom_pose: np.ndarray, twist) -> None:
+        pass
+
+    def command(self, pose: np.ndarray, bumped: bool) -> np.ndarray:
+        rng = self.rng
+        if bumped and self.backoff.steps <= 0:
+            self.backoff.start(rng, int(rng.integers(5, 12)))
+            self.steps = 0
+        cmd = self.backoff.next()
+        if cmd is not None:
+            return cmd
+        if self.steps <= 0:
+            self.steps = int(rng.uniform(2.0, 6.0) / self.dt)
+            self.cmd = np.array([rng.uniform(0.2, 0.6), rng.uniform(-0.5, 0.5)])
+        self.steps -= 1
+        # The recorder's operator's random walk: the forward stick drifts around a slow walk.
+        self.cmd = self.cmd + rng.normal([0.0, 0.0], [0.08, 0.25])
+        self.cmd = np.array([np.clip(self.cmd[0], 0.0, 0.8), np.clip(self.cmd[1], -1.0, 1.0)])
+        return clip(self.cmd)
+
+
+class NoisyGoalDriver:
+    """Goal seeking with noise: NoisyNet-style weight noise on a policy's actor, or action noise.
+
+    Goals are points 2–6 m away at any bearing, in the run's odometry frame (carried by odometry, as
+    the policy's goals are), replaced when reached, after ``goal_seconds`` or after a bump. With a
+    ``policy`` (a :class:`~lspe_offline.policy.inference.Policy`) every actor weight gets Gaussian
+    noise of ``sigma`` times that tensor's std, drawn again with each goal (NoisyNet's noise is
+    per-parameter and resampled per rollout; here a rollout is one goal). Without one the
+    turn-then-drive controller of :func:`~lspe_offline.sim.behaviour.steer` drives, with
+    Ornstein-Uhlenbeck noise on both commands.
+    """
+
+    name = "noisynet"
+
+    def __init__(self, policy=None, sigma: float = 0.1, goal_seconds: float = 10.0, dt: float = 0.1):
+        self.policy = policy
+        self.sigma = sigma
+        self.goal_seconds = goal_seconds
+        self.dt = dt
+        self._clean = None
+        if policy is not None:
+            self._clean = {k: v.clone() for k, v in policy.module.actor.state_dict().items()}
+        self.start_run(0)
+
+    def start_run(self, seed: int) -> None:
+        self.rng = np.random.default_rng(seed)
+        self.goal: np.ndarray | None = None
+        self.goal_steps = 0
+        self.backoff = _Backoff()
+        self.hand = np.zeros(2)
+        self.frame = None
+        self.twist = (0.0, 0.0)
+        self.last_cmd = np.zeros(2)
+        if self.policy is not None:
+            self.policy.reset()
+
+    def see(self, frame: np.ndarray, odom_pose: np.ndarray, twist) -> None:
+        self.frame, self.twist = frame, twist
+
+    def _new_goal(self, pose: np.ndarray) -> None:
+        bearing, reach = self.rng.uniform(-math.pi, math.pi), self.rng.uniform(2.0, 6.0)
+        self.goal = pose[:2] + reach * np.array([math.cos(pose[2] + bearing), math.sin(pose[2] + bearing)])
+        self.goal_steps = int(self.goal_seconds / self.dt)
+        if self.policy is not None:
+            import torch
+
+            g = torch.Generator().manual_seed(int(self.rng.integers(2**31)))
+            noisy = {k: v + self.sigma * (v.std() if v.numel() > 1 else v.abs()) * torch.randn(
+                v.shape, generator=g, dtype=v.dtype) for k, v in self._clean.items()}
+            self.policy.module.actor.load_state_dict(noisy)
+            self.policy.reset()
+
+    def command(self, pose: np.ndarray, bumped: bool) -> np.ndarray:
+        if bumped and self.backoff.steps <= 0:
+            self.backoff.start(self.rng, int(self.rng.integers(5, 12)))
+            self.goal = None
+        cmd = self.backoff.next()
+        if cmd is None:
+            self.goal_steps -= 1
+            if self.goal is None or self.goal_steps <= 0 or math.hypot(*(self.goal - pose[:2])) < 0.5:
+                self._new_goal(pose)
+            cmd = self._drive(pose)
+        self.last_cmd = clip(cmd)
+        return self.last_cmd
+
+    def _drive(self, pose: np.ndarray) -> np.ndarray:
+        if self.policy is not None and self.frame is not None:
+            d = self.goal - pose[:2]
+            c, s = math.cos(pose[2]), math.sin(pose[2])
+            goal = (c * d[0] + s * d[1], -s * d[0] + c * d[1])
+            return np.array(self.policy.act(self.frame, goal, self.twist, self.last_cmd))
+        theta, sigma = 2.0, np.array([0.15, 0.5])
+        self.hand += -theta * self.hand * self.dt + sigma * math.sqrt(self.dt) * self.rng.normal(size=2)
+        return steer(pose, self.goal, cruise=0.6, final=False) + self.hand
+

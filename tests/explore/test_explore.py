@@ -1,0 +1,190 @@
+"""``lspe-offline explore``: the robot records its own building (issue #24), at 32x32 and a few hundred steps."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from lspe_offline.explore import ExploreConfig, explore
+from lspe_offline.explore.bonus import ERFBonus, ZeroBonus
+
+LAYOUT = 5
+
+
+@pytest.fixture(scope="module")
+def checkpoint(tmp_path_factory, tiny_model):
+    """A tiny untrained LSPE checkpoint for 32x32 frames (its ERF still varies with what it sees)."""
+    root = tmp_path_factory.mktemp("explore_ckpt")
+    tiny_model().save(root / "lspe")
+    return root / "lspe"
+
+
+def config(out: Path, checkpoint: Path, **fields) -> ExploreConfig:
+    base = dict(checkpoint=checkpoint, layout_seed=LAYOUT, minutes=1 / 3, run_seconds=20.0, out=out,
+                progress=False, num_samples=4, ddim_steps=3, threads=1, device="cpu")
+    return ExploreConfig(**{**base, **fields})
+
+
+def trajectory(result) -> np.ndarray:
+    return np.concatenate([run.pose[:, :2] for run in result.runs])
+
+
+def digest(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+class Interrupting:
+    """A bonus that raises KeyboardInterrupt (as Ctrl-C inside the driver would) on its ``at``-th frame."""
+
+    name = "none"
+
+    def __init__(self, at: int):
+        self.at, self.calls = at, 0
+
+    def start_run(self, seed: int) -> None:
+        pass
+
+    def score(self, frame, action) -> float:
+        self.calls += 1
+        if self.calls == self.at:
+            raise KeyboardInterrupt
+        return 0.0
+
+
+def test_erf_driver_goes_elsewhere_than_the_random_walk_and_than_without_its_bonus(tmp_path, checkpoint):
+    erf = explore(config(tmp_path / "erf", checkpoint))
+    again = explore(config(tmp_path / "again", checkpoint))
+    blind = explore(config(tmp_path / "blind", checkpoint), bonus=ZeroBonus())
+    walk = explore(config(tmp_path / "walk", checkpoint, driver="random"))
+    path = trajectory(erf)
+    np.testing.assert_array_equal(path, trajectory(again))  # seeded: the same run twice
+    for other in (blind, walk):
+        theirs = trajectory(other)
+        n = min(len(path), len(theirs))
+        assert np.abs(path[:n] - theirs[:n]).max() > 0.5
+    # The frontier driver really moves (it is not the bonus alone that differs).
+    assert np.ptp(path, axis=0).max() > 1.0
+    starts = [json.loads(m.decode().data) for m in _markers(tmp_path / "erf" / "run_0000.mcap")]
+    assert starts[0]["event"] == "start" and starts[0]["driver"] == "erf"
+
+
+def test_online_erf_is_the_relabel_erf_of_the_same_frames(tiny_model):
+    """ERFBonus scores consecutive frames exactly as relabel's ERF scores them as one episode."""
+    from lspe_offline.rewards.relabel import erf_bonus
+
+    model = tiny_model()
+    frames = np.random.default_rng(0).integers(0, 256, (5, 32, 32, 3), dtype=np.uint8)
+    bonus = ERFBonus(model, "expected", num_samples=4, ddim_steps=3, feature_seed=3)
+    bonus.start_run(0)
+    online = [bonus.score(f, np.zeros(2)) for f in frames]
+    n = len(frames)
+    successor = np.append(np.arange(1, n), -1)
+    offline = erf_bonus(model, frames, np.zeros(n, np.int64), np.arange(n), successor, "expected", 0, 4, 3,
+                        n, "cpu", progress=False, feature_seed=3)
+    assert online[0] == 0.0 and all(v > 0 for v in online[1:])
+    np.testing.assert_allclose(online[1:], offline[:-1], rtol=1e-4)
+
+
+def test_ctrl_c_in_the_driver_closes_the_run_and_resuming_appends(tmp_path, checkpoint):
+    """KeyboardInterrupt inside the driver in the second run: both bags on disk are valid and readable;
+    a second call appends runs as new files and leaves the finished ones as they were."""
+    from lspe_offline.bags.info import bag_info
+    from lspe_offline.bags.reader import BagReader
+
+    out = tmp_path / "session"
+    cfg = config(out, checkpoint, minutes=0.5, run_seconds=10.0)
+    first = explore(cfg, bonus=Interrupting(at=150))
+    assert first.interrupted
+    names = sorted(p.name for p in out.glob("run_*.mcap"))
+    assert names == ["run_0000.mcap", "run_0001.mcap"]
+    assert not list(out.glob(".*partial*"))
+    ledger = json.loads((out / "explore.json").read_text())
+    assert [r["stopped"] for r in ledger["runs"]] == [None, "interrupted"]
+    for name in names:
+        info = bag_info(out / name)
+        assert info.episodes_marked == 1
+        events = [json.loads(m.decode().data) for m in _markers(out / name)]
+        assert [e["event"] for e in events] == ["start", "end"]
+    assert json.loads(list(BagReader(out / "run_0001.mcap").messages(["/lspe/episode"]))[-1]
+                      .decode().data)["stopped"] == "interrupted"
+    kept = {name: digest(out / name) for name in names}
+
+    second = explore(cfg)
+    assert not second.interrupted
+    ledger = json.loads((out / "explore.json").read_text())
+    assert [r["episode"] for r in ledger["runs"]] == list(range(len(ledger["runs"])))
+    assert len(ledger["runs"]) >= 3 and second.robot_seconds >= 30.0 - 1e-6
+    assert {name: digest(out / name) for name in names} == kept
+    # Runs go on in time and in seeds: no stamp of a new run before the last one's end.
+    starts = [list(BagReader(out / r["file"]).messages(["/lspe/episode"]))[0].log_time_ns for r in ledger["runs"]]
+    assert starts == sorted(starts)
+    # Another building in the same folder is refused.
+    from lspe_offline.errors import LspeError
+
+    with pytest.raises(LspeError, match="layout"):
+        explore(config(out, checkpoint, layout_seed=LAYOUT + 1, minutes=1.0))
+
+
+def test_collision_budget_ends_runs_as_operator_help(tmp_path, checkpoint):
+    result = explore(config(tmp_path / "s", checkpoint, driver="random", minutes=0.5, run_seconds=15.0,
+                            collision_budget=1))
+    runs = result.ledger["runs"]
+    assert result.operator_help >= 1
+    helped = [r for r in runs if r["operator_help"]]
+    assert all(r["stopped"] == "collision budget" and r["bumps"] >= 1 for r in helped)
+
+
+def test_explore_bags_convert(tmp_path, checkpoint):
+    from lspe_offline.data.convert import convert
+    from lspe_offline.data.convert_config import ConvertConfig
+
+    out = tmp_path / "bags"
+    result = explore(config(out, checkpoint, driver="noisynet", minutes=0.25, run_seconds=8.0))
+    report = convert(out, tmp_path / "ds", ConvertConfig(image_size=32, progress=False))
+    assert report.episodes == len(result.runs) == 2
+
+
+def test_sigint_to_the_cli_keeps_a_valid_bag(tmp_path):
+    """Ctrl-C sent to ``lspe-offline explore``: it exits 130 and every bag in --out opens."""
+    from lspe_offline.bags.reader import BagReader
+
+    out = tmp_path / "cli"
+    env = {**os.environ, "HF_HUB_OFFLINE": "1", "PYGLET_HEADLESS": "true"}
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "lspe_offline_cli.main", "explore", "--driver", "random", "--layout-seed",
+         str(LAYOUT), "--minutes", "10", "--run-seconds", "5", "--image-size", "32", "--out", str(out),
+         "--no-progress"], env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        deadline = time.monotonic() + 120
+        while not (out / "run_0000.mcap").exists() and time.monotonic() < deadline and proc.poll() is None:
+            time.sleep(0.2)
+        assert (out / "run_0000.mcap").exists(), proc.stdout.read() if proc.poll() is not None else ""
+        proc.send_signal(signal.SIGINT)
+        output, _ = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 130, output
+    bags = sorted(out.glob("run_*.mcap"))
+    ledger = json.loads((out / "explore.json").read_text())
+    assert [r["file"] for r in ledger["runs"]] == [b.name for b in bags]
+    assert ledger["runs"][-1]["stopped"] == "interrupted"
+    for bag in bags:
+        assert [json.loads(m.decode().data)["event"] for m in BagReader(bag).messages(["/lspe/episode"])] \
+            == ["start", "end"]
+
+
+def _markers(bag: Path):
+    from lspe_offline.bags.reader import BagReader
+
+    return list(BagReader(bag).messages(["/lspe/episode"]))
+
