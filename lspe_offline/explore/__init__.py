@@ -16,8 +16,9 @@ frontier driver with three bonuses (:mod:`~lspe_offline.explore.bonus`): in the 
 frame it keeps a grid of visited cells (``--cell``), each carrying the mean bonus of the
 transitions that ended there; every ``--replan-seconds`` (or on arriving, or after a bump) it picks
 an unvisited cell beside a visited one, scored by the normalised bonus around it
-(``--bonus-weight``), its unvisited neighbours (``--open-weight``) and the path to it over visited
-cells (``--distance-weight`` per metre), drives there, and after a bump backs off, turns and marks
+(``--bonus-weight``), its unvisited neighbours (``--open-weight``), the path to it over visited
+cells (``--distance-weight`` per metre) and the turn toward it (``--turn-weight``: turning in place
+costs time, and without this term coverage fell by a third), drives there, and after a bump backs off, turns and marks
 the cell ahead as blocked. ``erf`` scores each control step's transition with the ERF of a frozen
 checkpoint, F = ⟨Δ_t, z⟩² · zᵀΣ_t z (Eq. 8–10; ``--direction expected``, the default, Eq. 11's
 closed form): high where the latent moves and the D-SPN is unsure, i.e. where the pretraining data

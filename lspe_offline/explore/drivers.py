@@ -10,7 +10,8 @@ and its bump sensing (the foot contacts' "stopped by something"); never the true
   frame, each cell carrying the mean bonus of the transitions that ended in it; every few seconds
   (or on reaching its target, or after a bump) it picks an unvisited cell beside a visited one,
   scored by the bonus around it, how open it looks (its unvisited neighbours) and the path length to
-  it over visited cells, and drives there, backing off and turning after a bump. The bonus alone
+  it over visited cells and the turn toward it, and drives there, backing off and turning after a
+  bump. The bonus alone
   differs between the three, so a comparison of their coverage isolates the bonus.
 - :class:`RandomWalkDriver` (``random``): the recorder's operator's wander (a random walk on both
   sticks in segments of a few seconds, backing off after a bump), without the operator's map.
@@ -31,7 +32,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from lspe_offline.robot import VX_LIMITS, WZ_LIMITS
-from lspe_offline.sim.behaviour import PathFollower, steer
+from lspe_offline.sim.behaviour import PathFollower, steer, wrap
 
 Cell = tuple[int, int]
 NEIGHBOURS = ((1, 0), (-1, 0), (0, 1), (0, -1), (1, 1), (1, -1), (-1, 1), (-1, -1))
@@ -39,18 +40,20 @@ NEIGHBOURS = ((1, 0), (-1, 0), (0, 1), (0, -1), (1, 1), (1, -1), (-1, 1), (-1, -
 
 @dataclass
 class FrontierConfig:
-    """The frontier driver's knobs."""
+    """The frontier driver's knobs (the defaults' tiny measurement: bench/results/explore-coverage.md)."""
 
-    cell: float = 0.5
+    cell: float = 0.75
     """Side (m) of a grid cell of the driver's visited map (odometry frame)."""
     replan_seconds: float = 4.0
     """Longest time (s) a target is kept before the driver picks again."""
-    bonus_weight: float = 1.0
-    """Weight of the normalised bonus around a frontier cell in its score."""
+    bonus_weight: float = 0.5
+    """Weight of the bonus around a frontier cell in its score, as a z-score over the frontier cells."""
     open_weight: float = 0.5
     """Weight of a frontier cell's unvisited, unblocked neighbours (how open it looks)."""
     distance_weight: float = 0.3
     """Score lost per metre of path to a frontier cell."""
+    turn_weight: float = 1.0
+    """Score lost per π of turning toward a frontier cell's first waypoint (turning in place costs time)."""
     cruise: float = 0.6
     """Forward speed (m/s) toward a target."""
     backoff_seconds: float = 0.8
@@ -87,8 +90,6 @@ class FrontierDriver:
         self.cfg = cfg or FrontierConfig()
         self.dt = dt
         self.name = name or bonus.name
-        self.bonus_total = 0.0
-        self.bonus_count = 0
         self.start_run(0)
 
     def start_run(self, seed: int) -> None:
@@ -121,8 +122,6 @@ class FrontierDriver:
         if self.frame is not None:
             b = self.bonus.score(self.frame, self.last_cmd)
             self.cell_bonus.setdefault(here, []).append(b)
-            self.bonus_total += b
-            self.bonus_count += 1
         cmd = self._command(pose, here, bumped)
         self.last_cmd = cmd
         return cmd
@@ -144,25 +143,26 @@ class FrontierDriver:
         if (self.target is None or here == self.target or self.target in self.blocked
                 or self.since_plan * self.dt >= self.cfg.replan_seconds
                 or (self.follower is not None and self.follower.done)):
-            self._plan(here)
+            self._plan(here, pose)
         if self.follower is None:
             return np.array([0.0, 0.8])  # nothing to go to: look around
         return clip(self.follower.command(pose))
 
-    def _normalised(self, cell: Cell) -> float:
-        """Mean bonus of the visited cells around ``cell`` over the session's mean bonus."""
+    def _around(self, cell: Cell) -> float | None:
+        """Mean bonus of the transitions that ended in the visited cells around ``cell`` (None: none)."""
         values = [v for dx in (-1, 0, 1) for dy in (-1, 0, 1)
                   for v in self.cell_bonus.get((cell[0] + dx, cell[1] + dy), ())]
-        mean = self.bonus_total / self.bonus_count if self.bonus_count else 0.0
-        if not values or mean <= 1e-12:
-            return 0.0
-        return min(float(np.mean(values)) / mean, 5.0)
+        return float(np.mean(values)) if values else None
 
-    def _plan(self, here: Cell) -> None:
+    def _plan(self, here: Cell, pose: np.ndarray) -> None:
         """Pick the best frontier cell and a path to it over visited cells."""
         self.since_plan = 0
         dist, parent = self._distances(here)
-        best, best_score = None, -math.inf
+        first = {here: here}  # each cell's first step on its path from here
+        for cell in sorted(dist, key=dist.get):
+            if cell != here:
+                first[cell] = cell if parent[cell] == here else first[parent[cell]]
+        candidates = []  # (frontier cell, its visited neighbour, score without the bonus)
         for cell, d in dist.items():
             for dx, dy in NEIGHBOURS:
                 n = (cell[0] + dx, cell[1] + dy)
@@ -170,11 +170,23 @@ class FrontierDriver:
                     continue
                 openness = sum((n[0] + a, n[1] + b) not in self.visits and (n[0] + a, n[1] + b)
                                not in self.blocked for a, b in NEIGHBOURS)
-                score = (self.cfg.bonus_weight * self._normalised(cell) + self.cfg.open_weight * openness / 8
-                         - self.cfg.distance_weight * (d + math.hypot(dx, dy) * self.cfg.cell)
-                         + 1e-3 * self.rng.random())
-                if score > best_score:
-                    best, best_score = (n, cell), score
+                toward = self.centre(first[cell] if cell != here else n) - pose[:2]
+                turn = abs(wrap(math.atan2(toward[1], toward[0]) - pose[2])) / math.pi
+                candidates.append((n, cell, self.cfg.open_weight * openness / 8
+                                   - self.cfg.distance_weight * (d + math.hypot(dx, dy) * self.cfg.cell)
+                                   - self.cfg.turn_weight * turn + 1e-3 * self.rng.random()))
+        # The bonus ranks the frontiers among themselves (a z-score over the candidates): its scale,
+        # which differs between the ERF, RND and ICM and drifts as RND/ICM learn, does not matter.
+        around = {cell: self._around(cell) for cell in {c[1] for c in candidates}}
+        known = np.array([v for v in around.values() if v is not None])
+        mean, std = (float(known.mean()), float(known.std())) if len(known) else (0.0, 0.0)
+        best, best_score = None, -math.inf
+        for n, cell, score in candidates:
+            b = around[cell]
+            if std > 1e-12 and b is not None:
+                score += self.cfg.bonus_weight * float(np.clip((b - mean) / std, -3.0, 3.0))
+            if score > best_score:
+                best, best_score = (n, cell), score
         if best is None:
             self.target, self.follower = None, None
             return
