@@ -188,3 +188,16 @@ def _markers(bag: Path):
 
     return list(BagReader(bag).messages(["/lspe/episode"]))
 
+
+
+def test_noisynet_drives_a_trained_policy_under_weight_noise(tmp_path, checkpoint, train_tiny):
+    """--policy: the actor's weights get noise per goal (another sigma, another path), the clean
+    weights are kept to draw from."""
+    trained = train_tiny(tmp_path / "policy")
+    paths = []
+    for sigma in (0.0, 0.5):
+        result = explore(config(tmp_path / f"s{sigma}", checkpoint, driver="noisynet", minutes=0.2,
+                                run_seconds=12.0, policy=trained.cfg.out, noise_sigma=sigma))
+        paths.append(trajectory(result))
+    n = min(map(len, paths))
+    assert np.abs(paths[0][:n] - paths[1][:n]).max() > 1e-3
