@@ -4,10 +4,12 @@ For every (level, seed) of a finished benchmark folder (``lspe-offline benchmark
 ``appearance: varied``, e.g. ``bench/configs/target-days.yaml``), the recorded frames of its one
 building are a place bank, each frame at its true pose (``truth.pose``: the map's own error is
 ``bench/mapping.py``'s business, this is place recognition alone). Query frames are rendered at
-``--queries`` uniform poses of the building (a uniform point of a uniform room, any heading, seeded):
+``--queries`` poses where a robot drives (every 0.5 m along the shortest paths between uniform points
+of the building, facing along the path ± 15°, seeded):
 
-- *same day*: the building as its layout has it, the default light, nobody about (``evaluate
-  --deploy-day same``);
+- *same day*: ten days drawn as the recorder draws a run's (light within the recorded range, boxes
+  slid, people making way, the camera's effects and the bag's JPEG), as ``evaluate --deploy-day same``
+  draws them after a varied recording (after a fixed one: the building as its layout has it);
 - *changed day*: ten deployment days (:func:`lspe_offline.sim.appearance.deployment_day`, five darker
   and five brighter than every recorded day, boxes moved, people walking), with the camera's gain
   noise, blur and JPEG (``evaluate --deploy-day changed``).
@@ -39,28 +41,50 @@ ENCODERS = ("lspe", "mico")
 
 
 def query_poses(layout, count: int, seed: int) -> np.ndarray:
+    """``count`` poses where a robot drives: along the shortest paths between uniform points of two
+    uniform rooms, every 0.5 m, facing along the path (± 15°)."""
     rng = np.random.default_rng(np.random.SeedSequence([seed, 0x10CA]))
-    return np.array([[*layout.random_point(rng), rng.uniform(-np.pi, np.pi)] for _ in range(count)])
+    poses: list[list[float]] = []
+    while len(poses) < count:
+        a, b = np.array(layout.random_point(rng)), np.array(layout.random_point(rng))
+        path = np.asarray(layout.shortest_path(a, b), dtype=np.float64).reshape(-1, 2)
+        for p, q in zip(path[:-1], path[1:]):
+            length = float(np.linalg.norm(q - p))
+            yaw = float(np.arctan2(q[1] - p[1], q[0] - p[0]))
+            for t in np.arange(0.0, length, 0.5):
+                xy = p + (q - p) * t / max(length, 1e-9)
+                poses.append([xy[0], xy[1], yaw + rng.uniform(-np.pi / 12, np.pi / 12)])
+    return np.array(poses[:count])
 
 
-def render_queries(layout, poses: np.ndarray, size: int, seed: int) -> dict[str, np.ndarray]:
-    """The query frames of both days: {"same": uint8 [Q, H, W, 3], "changed": ...}."""
-    from lspe_offline.sim.appearance import Camera, deployment_day
+def render_queries(layout, poses: np.ndarray, size: int, seed: int, varied: bool) -> dict[str, np.ndarray]:
+    """The query frames of both days: {"same": uint8 [Q, H, W, 3], "changed": ...}, ``DAYS`` days each
+    (a same day after a ``varied`` recording is a recorded-like day, as ``evaluate`` draws it)."""
+    import dataclasses
+
+    from lspe_offline.sim.appearance import JPEG_QUALITY, Camera, deployment_day, recording_day
     from lspe_offline.sim.world import LayoutWorld
 
     world = LayoutWorld(layout, size, size)
-    same = np.stack([world.render_at(p) for p in poses])
-    changed = []
+    frames: dict[str, list[np.ndarray]] = {"same": [], "changed": []}
     per_day = int(np.ceil(len(poses) / DAYS))
-    for d in range(DAYS):
-        rng = np.random.default_rng(np.random.SeedSequence([seed, d, 0xDA7E]))
-        day = deployment_day(layout, rng, poses[0], poses[0][:2], seed=seed * 100 + d, darker=d % 2 == 0)
-        world.set_day(day)
-        camera = Camera(day)
-        for p in poses[d * per_day:(d + 1) * per_day]:
-            changed.append(camera(world.render_at(p)))
+    for kind in frames:
+        for d in range(DAYS):
+            rng = np.random.default_rng(np.random.SeedSequence([seed, d, 0xDA7E, kind == "same"]))
+            goal = np.array(layout.random_point(rng))
+            if kind == "changed":
+                day = deployment_day(layout, rng, poses[0], goal, seed=seed * 100 + d, darker=d % 2 == 0)
+            elif varied:
+                day = dataclasses.replace(recording_day(layout, rng, None, goal, seed=seed * 100 + d),
+                                          jpeg=JPEG_QUALITY)  # its people walking all the while
+            else:
+                day = None
+            world.set_day(day)
+            camera = Camera(day) if day is not None else (lambda rgb: rgb)
+            for p in poses[d * per_day:(d + 1) * per_day]:
+                frames[kind].append(camera(world.render_at(p)))
     world.close()
-    return {"same": same, "changed": np.stack(changed)}
+    return {k: np.stack(v) for k, v in frames.items()}
 
 
 def descriptors(name: str, images: np.ndarray, folder: Path) -> np.ndarray:
@@ -70,7 +94,7 @@ def descriptors(name: str, images: np.ndarray, folder: Path) -> np.ndarray:
         from lspe_offline.policy.planner import thumbnail_descriptor
 
         with torch.no_grad():
-            return thumbnail_descriptor(torch.as_tensor(images)).numpy()
+            return thumbnail_descriptor(torch.as_tensor(images).permute(0, 3, 1, 2)).numpy()
     from lspe_offline.model.lspe import load_lspe_model
     from lspe_offline.policy.features import compute_trunk
 
@@ -101,7 +125,10 @@ def measure(folder: Path, level: str, seed: int, queries: int) -> dict[str, dict
     lseed = recorded_runs(folder / "sim" / "bags", level)[0]["layout_seed"]
     layout = generate_layout(level, lseed)
     poses = query_poses(layout, queries, seed)
-    frames = render_queries(layout, poses, images.shape[1], seed)
+    from lspe_offline.checkpoint import read_json
+
+    varied = read_json(folder / "sim" / "done.json")["key"]["sim"].get("appearance") == "varied"
+    frames = render_queries(layout, poses, images.shape[1], seed, varied)
     out: dict[str, dict[str, dict[str, float]]] = {}
     for name in (*ENCODERS, "pixels"):
         if name != "pixels" and not (folder / f"pretrain-{name}" / "done.json").is_file():

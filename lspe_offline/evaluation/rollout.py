@@ -431,7 +431,9 @@ def deployment_day_of(cfg: EvaluateConfig, index: int, layout_seed: int, pair: P
     rng, seed = np.random.default_rng(seq), int(seq.generate_state(1)[0])
     if cfg.deploy_day == "changed":
         return deployment_day(layout, rng, start, goal, seed=seed, darker=index % 2 == 0)
-    return dataclasses.replace(recording_day(layout, rng, None, goal, seed=seed), jpeg=JPEG_QUALITY)
+    steps = cfg.max_steps if pair is None else min(cfg.max_steps, pair.max_steps)
+    return dataclasses.replace(recording_day(layout, rng, None, goal, seed=seed, seconds=steps * 0.1),
+                               jpeg=JPEG_QUALITY)
 
 
 def measure(finished: list[Episode], cell: float, nav: bool) -> None:

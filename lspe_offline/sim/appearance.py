@@ -16,9 +16,9 @@ is powered up for each run:
   anywhere in MiniWorld's range (±40 m across, 2.5–5 m up): the time of day.
 - *Furniture*: every distractor box slid along its wall by up to ±0.6 m, except a box that the run's
   own path comes near, where it stays (below).
-- *People*: 0 to :func:`people_count` people walking to and fro along the door graph between two
-  points of the building at 0.6–1.2 m/s. They make way for the operator's robot (one within 1.5 m
-  and not behind it steps sideways to 1 m beside its line of travel, :func:`step_aside`), so they
+- *People*: 0 to :func:`people_count` passers-by, each walking once along the door graph between two
+  points of the building at 0.6–1.2 m/s, setting off at a random time of the run (:func:`passers_by`). They make way for the operator's robot (one within 2.5 m
+  and not behind it steps sideways to 1.5 m beside its line of travel, :func:`step_aside`), so they
   are seen and never hit.
 - *Camera*: auto-exposure gain, sensor noise that grows with the gain, and horizontal motion blur
   at the yaw rate; the bag's JPEG is the recorder's own.
@@ -86,9 +86,9 @@ PERSON_SPEED = (0.6, 1.2)
 """Walking speed range (m/s)."""
 CLEARANCE = AGENT_RADIUS + PERSON_RADIUS + 0.1
 """Centre distance (m) at which a person waits for (deployment) or steps aside for (recording) the robot."""
-YIELD_RADIUS = 1.5
+YIELD_RADIUS = 2.5
 """Distance (m) at which a person in a recording makes way for the operator's robot."""
-YIELD_SIDE = 1.0
+YIELD_SIDE = 1.5
 """How far (m) beside the robot's line of travel a person who makes way stands."""
 JPEG_QUALITY = 90
 """The bag's JPEG quality (the recorder's default), applied to a deployment day's frames."""
@@ -116,6 +116,9 @@ class Walker:
     clothes: str = "blue"
     travelled: float = field(default=0.0, init=False)
     """Metres walked so far (a waiting person does not advance)."""
+    once: bool = False
+    """Walk the route once, from ``start`` s into the run, and be gone before and after."""
+    start: float = 0.0
 
     def __post_init__(self) -> None:
         self.route = np.asarray(self.route, dtype=np.float64).reshape(-1, 2)
@@ -126,6 +129,16 @@ class Walker:
     @property
     def length(self) -> float:
         return float(self._cum[-1])
+
+    def present_at(self, seconds: float) -> bool:
+        """Whether the person is in the building ``seconds`` into the run (always, unless ``once``)."""
+        return not self.once or 0.0 <= seconds - self.start <= self.length / max(self.speed, 1e-9)
+
+    def at_time(self, seconds: float) -> np.ndarray | None:
+        """Where a person who never waits is ``seconds`` into the run (None: not in the building)."""
+        if not self.present_at(seconds):
+            return None
+        return self.position_at(self.offset + self.speed * (seconds - (self.start if self.once else 0.0)))
 
     def position_at(self, travelled: float) -> np.ndarray:
         """(x, y) after walking ``travelled`` m, turning back at either end."""
@@ -302,14 +315,27 @@ def walkers(layout: Layout, rng: np.random.Generator, count: int, avoid: list[np
     return people
 
 
+def passers_by(people: list[Walker], rng: np.random.Generator, seconds: float) -> list[Walker]:
+    """``people`` as passers-by of a run of ``seconds``: each walks the length of their route once, from
+    one end, setting off at a uniform time of the run, and is gone before and after (a building is
+    quiet on the days an operator records; :meth:`Walker.present`)."""
+    for w in people:
+        w.once = True
+        w.offset = w.travelled = 0.0
+        w.start = float(rng.uniform(0.0, max(seconds - w.length / w.speed, 0.0)))
+    return people
+
+
 def recording_day(layout: Layout, rng: np.random.Generator, path: np.ndarray, goal: np.ndarray,
-                  seed: int) -> Day:
+                  seed: int, seconds: float | None = None) -> Day:
     """A recorded run's day (see the module docstring): ``path`` [N, ≥2] is the run's motion, which the
     moved boxes keep clear of (None: a day like it for an evaluation, where the boxes collide where
-    they are)."""
+    they are); with ``seconds`` (the run's length) its people are passers-by (:func:`passers_by`)."""
     light = _light(rng, RECORDED_DIFFUSE, RECORDED_AMBIENT)
     boxes = moved_boxes(layout, rng, (0.0, BOX_SLIDE), keep_clear=None if path is None else np.asarray(path))
     people = walkers(layout, rng, int(rng.integers(0, people_count(layout) + 1)), avoid=[goal])
+    if seconds is not None:
+        people = passers_by(people, rng, seconds)
     return Day(light, boxes, people, solid_people=False, camera=True, jpeg=0, seed=seed, kind="recorded")
 
 
@@ -324,11 +350,13 @@ def deployment_day(layout: Layout, rng: np.random.Generator, start: np.ndarray, 
                kind="darker" if darker else "brighter")
 
 
-def step_aside(position: np.ndarray, robot: np.ndarray) -> np.ndarray:
+def step_aside(position: np.ndarray | None, robot: np.ndarray) -> np.ndarray | None:
     """Where a person at ``position`` stands once they have made way for the robot at ``robot``
     (x, y, yaw): within :data:`YIELD_RADIUS` of it and not behind it, they step sideways until they
     are :data:`YIELD_SIDE` m beside its line of travel, as people in a corridor do; elsewhere, where
     they are."""
+    if position is None:
+        return None
     p = np.asarray(position, dtype=np.float64)
     d = p - robot[:2]
     if float(np.linalg.norm(d)) >= YIELD_RADIUS:

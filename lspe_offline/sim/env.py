@@ -85,10 +85,10 @@ class NavEnv(gym.Env):
     def step(self, action: Any):
         if self.world is None:
             raise LspeError(f"{ENV_ID}: step() before reset()")
-        if self.day is not None and self.day.people:
+        if self.day is not None and self.day.people and self.day.solid_people:
             # People walk on (waiting while their next step would touch the robot), then the robot moves.
             for w in self.day.people:
-                w.advance(self.dt, self.pose if self.day.solid_people else None)
+                w.advance(self.dt, self.pose)
             self.world.place_people([w.position for w in self.day.people],
                                     [w.heading() for w in self.day.people])
         move = self.world.drive(self.pose, np.asarray(action, dtype=np.float64).reshape(2), self.dt)
@@ -102,8 +102,9 @@ class NavEnv(gym.Env):
 
     def _render(self, yaw_rate: float) -> np.ndarray:
         if self.day is not None and self.day.people and not self.day.solid_people:
-            self.world.place_people([step_aside(w.position, self.pose) for w in self.day.people],
-                                    [w.heading() for w in self.day.people])
+            # A recorded-like day's people make way for the robot, as they did for the operator's.
+            self.world.place_people([step_aside(w.at_time(self.steps * self.dt), self.pose)
+                                     for w in self.day.people], [w.heading() for w in self.day.people])
         rgb = self.world.render_at(self.pose)
         return rgb if self.camera is None else self.camera(rgb, yaw_rate)
 

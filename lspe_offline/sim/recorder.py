@@ -490,7 +490,8 @@ def record_run(cfg: SimConfig, episode: int, lseed: int, world, outbox: _Outbox,
     if cfg.appearance == "varied":
         path = np.array([m.start for m in moves] + [moves[-1].end])
         day = recording_day(layout, np.random.default_rng(np.random.SeedSequence(
-            [cfg.seed, episode, APPEARANCE_TAG])), path, goal, seed=_day_seed(cfg.seed, episode))
+            [cfg.seed, episode, APPEARANCE_TAG])), path, goal, seed=_day_seed(cfg.seed, episode),
+            seconds=len(moves) * dt)
         world.set_day(day)
         camera = Camera(day)
     start_pose = moves[0].start if moves else pose
@@ -547,8 +548,7 @@ def record_run(cfg: SimConfig, episode: int, lseed: int, world, outbox: _Outbox,
             at = move.pose_at(min(max(stamp - t_k, 0), dt_ns) / 1e9)
             if day is not None and day.people:
                 since = (stamp - t0) / 1e9
-                world.place_people([step_aside(w.position_at(w.offset + w.speed * since), at)
-                                    for w in day.people],
+                world.place_people([step_aside(w.at_time(since), at) for w in day.people],
                                    [w.heading() for w in day.people])
             rgb = world.render_at(at)
             if camera is not None:

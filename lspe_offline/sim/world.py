@@ -466,14 +466,21 @@ class LayoutWorld(MiniWorldEnv):
         return parts
 
     def place_people(self, positions, headings=None) -> None:
-        """Put the day's people at ``positions`` ([P, 2] x, y), facing ``headings`` (yaw)."""
-        xy = np.asarray(positions, dtype=np.float64).reshape(-1, 2)
-        headings = np.zeros(len(xy)) if headings is None else np.asarray(headings, dtype=np.float64)
-        for parts, (x, y), yaw in zip(self._people, xy, headings):
+        """Put the day's people at ``positions`` (P of (x, y), or None for one not in the building),
+        facing ``headings`` (yaw)."""
+        positions = list(positions)
+        headings = [0.0] * len(positions) if headings is None else list(headings)
+        here = []
+        for parts, xy, yaw in zip(self._people, positions, headings):
+            if xy is None:
+                for e in parts:
+                    e.pos = np.array([0.0, -100.0, 0.0])  # out of sight, below the floor
+                continue
+            here.append(xy)
             for e in parts:
-                e.pos = np.array([x, e.lift, -y])
+                e.pos = np.array([float(xy[0]), e.lift, -float(xy[1])])
                 e.dir = float(yaw)
-        self._people_xy = xy[: len(self._people)]
+        self._people_xy = np.asarray(here, dtype=np.float64).reshape(-1, 2)
 
     def render_at(self, pose: np.ndarray) -> np.ndarray:
         """The front camera's RGB uint8 (H, W, 3) image from ``pose``."""
