@@ -128,7 +128,10 @@ def test_configs_in_the_repo_load_and_cover_the_comparison():
     assert (session.odometry, session.odometry_origin) == ("go2", "session")
     assert {"lspe", "lspe_raw_map", "priv_graph"} <= set(session.methods)
     exact = from_dict(BenchmarkConfig, load_yaml(TARGET_EXACT))
-    assert set(exact.methods) == set(METHODS) - {"lspe_raw_map"}  # every row the exact numbers had
+    # every row the exact numbers had: all but those added after them (the raw-odometry map, the
+    # deployment-day rows and the pixel bank)
+    later = {"lspe_raw_map", "pixel_bank"} | {n for n, m in METHODS.items() if m.deploy_day != "same"}
+    assert set(exact.methods) == set(METHODS) - later
     assert (exact.odometry, exact.place_poses) == ("exact", "odometry")
     quick = from_dict(BenchmarkConfig, load_yaml(QUICK))
     assert {"lspe", "lspe_raw_map", "no_bonus", "gcbc"} <= set(quick.methods) and "greedy" in quick.references

@@ -162,7 +162,10 @@ def test_sigint_to_the_cli_keeps_a_valid_bag(tmp_path):
     proc = subprocess.Popen(
         [sys.executable, "-m", "lspe_offline_cli.main", "explore", "--driver", "random", "--layout-seed",
          str(LAYOUT), "--minutes", "10", "--run-seconds", "5", "--image-size", "32", "--out", str(out),
-         "--no-progress"], env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+         "--no-progress"], env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+        # A shell without job control starts background jobs with SIGINT ignored, and Python keeps
+        # an inherited ignore: give the child the terminal's default, as a user's Ctrl-C meets it.
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     try:
         deadline = time.monotonic() + 120
         while not (out / "run_0000.mcap").exists() and time.monotonic() < deadline and proc.poll() is None:
