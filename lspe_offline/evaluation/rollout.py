@@ -420,6 +420,7 @@ def deployment_day_of(cfg: EvaluateConfig, index: int, layout_seed: int, pair: P
     own boxes and people. Same, after a varied recording: a day drawn as the recorder draws a run's,
     through the bag's JPEG."""
     from lspe_offline.sim.appearance import JPEG_QUALITY, deployment_day, recording_day
+    from lspe_offline.sim.env import CONTROL_DT
     from lspe_offline.sim.layout import generate_layout
 
     if cfg.deploy_day == "same" and cfg.appearance == "fixed":
@@ -432,7 +433,7 @@ def deployment_day_of(cfg: EvaluateConfig, index: int, layout_seed: int, pair: P
     if cfg.deploy_day == "changed":
         return deployment_day(layout, rng, start, goal, seed=seed, darker=index % 2 == 0)
     steps = cfg.max_steps if pair is None else min(cfg.max_steps, pair.max_steps)
-    return dataclasses.replace(recording_day(layout, rng, None, goal, seed=seed, seconds=steps * 0.1),
+    return dataclasses.replace(recording_day(layout, rng, None, goal, seed=seed, seconds=steps * CONTROL_DT),
                                jpeg=JPEG_QUALITY)
 
 
@@ -497,8 +498,7 @@ def rollout(cfg: EvaluateConfig, agent: Agent | None = None) -> Evaluation:
             options = {"layout_seed": seeds[index], "level": cfg.level}
             if pair is not None:
                 options.update(start=pair.start, goal=pair.goal)
-            if cfg.deploy_day == "changed" or cfg.appearance == "varied":
-                options["day"] = deployment_day_of(cfg, index, seeds[index], pair)
+            options["day"] = deployment_day_of(cfg, index, seeds[index], pair)
             o, info = env.reset(seed=cfg.seed, options=options)
         else:
             o, info = env.reset(seed=seeds[index] % 2**32)

@@ -191,13 +191,13 @@ class Day:
     def nominal(self) -> bool:
         return self.kind == "nominal"
 
-    def describe(self) -> dict:
-        """What an episode marker or a results file says about the day."""
+    def describe(self, layout: Layout) -> dict:
+        """What an episode marker or a results file says about the day in ``layout``."""
+        moved = 0 if self.boxes is None else sum(b != o for b, o in zip(self.boxes, layout.distractors))
         return {"kind": self.kind, "diffuse": [round(v, 3) for v in self.light.diffuse],
                 "ambient": [round(v, 3) for v in self.light.ambient],
                 "light_position": [round(v, 2) for v in self.light.position],
-                "boxes_moved": 0 if self.boxes is None else int(sum(
-                    1 for _ in self.boxes)), "people": len(self.people)}
+                "boxes_moved": int(moved), "people": len(self.people)}
 
 
 def check_appearance(value: str, field_name: str = "appearance") -> str:

@@ -500,7 +500,7 @@ def record_run(cfg: SimConfig, episode: int, lseed: int, world, outbox: _Outbox,
                  "start": [float(v) for v in odom_pose],
                  "truth": {"start": [float(v) for v in start_pose], "goal": [float(goal[0]), float(goal[1])]}}
     if day is not None:
-        start_msg["day"] = day.describe()
+        start_msg["day"] = day.describe(layout)
     start_msg.update(marker or {})
     outbox.put(latency.log_time(topics.EPISODE, t0), topics.EPISODE, "std_msgs/msg/String",
                {"data": json.dumps(start_msg)})

@@ -108,6 +108,7 @@ from pyglet.gl import (
 
 from lspe_offline.patches import patch_applies
 from lspe_offline.robot import VX_LIMITS, WZ_LIMITS
+from lspe_offline.sim.appearance import PERSON_RADIUS, Light
 from lspe_offline.sim.layout import AGENT_RADIUS, Layout
 
 CAMERA_HEIGHT = 0.45
@@ -390,8 +391,6 @@ class LayoutWorld(MiniWorldEnv):
         if len(radii) and np.any(((centres - p) ** 2).sum(axis=1) < (radii + AGENT_RADIUS) ** 2):
             return True
         if self.day is not None and self.day.solid_people and len(self._people_xy):
-            from lspe_offline.sim.appearance import PERSON_RADIUS
-
             d2 = ((self._people_xy - np.array([x, y])) ** 2).sum(axis=1)
             return bool(np.any(d2 < (PERSON_RADIUS + AGENT_RADIUS) ** 2))
         return False
@@ -429,8 +428,6 @@ class LayoutWorld(MiniWorldEnv):
         MiniWorld's default light, nobody about): its light, its boxes (which also collide where they
         now stand) and its people (drawn where :meth:`place_people` last put them; obstacles when the day
         says so)."""
-        from lspe_offline.sim.appearance import Light
-
         if day is None and self.day is None:
             return
         light = day.light if day is not None else Light()
