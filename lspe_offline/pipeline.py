@@ -333,7 +333,6 @@ def plain_key(cfg: Any, drop: tuple[str, ...] = ()) -> dict[str, Any]:
 
 def dataset_step(cfg: PipelineConfig, root: Path) -> tuple[Path, dict[str, Any]]:
     """Simulate the training bags and convert them: the dataset every method of (level, seed) uses."""
-    from lspe_offline.data.convert import ConvertConfig, convert
     from lspe_offline.sim import SimConfig, simulate
 
     target = cfg.protocol == "target"
@@ -352,15 +351,23 @@ def dataset_step(cfg: PipelineConfig, root: Path) -> tuple[Path, dict[str, Any]]
     # starts is left out of the key while it holds its default, so earlier datasets stay reusable.
     sim = step(root / "sim", "simulate", {"sim": plain_key(sim_cfg, () if target else ("starts",))},
                simulate_work)
+    return convert_step(cfg, root, sim_cfg.out, sim)
+
+
+def convert_step(cfg: ScaleConfig, root: Path, bags: Path, upstream: dict[str, Any]) -> tuple[Path, dict[str, Any]]:
+    """Convert ``bags`` (the done record of the step that made them is ``upstream``) into
+    ``root/convert/dataset``, the LeRobot dataset the later steps read."""
+    from lspe_offline.data.convert import ConvertConfig, convert
+
     conv_cfg = ConvertConfig(image_size=cfg.image_size, progress=cfg.progress)
     dataset = root / "convert" / "dataset"
 
     def convert_work(folder: Path) -> dict[str, Any]:
-        report = convert(sim_cfg.out, dataset, conv_cfg)
+        report = convert(bags, dataset, conv_cfg)
         return {"episodes": report.episodes, "frames": report.frames,
-                "driving_minutes": sim.get("driving_minutes")}
+                "driving_minutes": upstream.get("driving_minutes")}
 
-    conv = step(root / "convert", "convert", {"convert": plain_key(conv_cfg), "sim": sim["fingerprint"]},
+    conv = step(root / "convert", "convert", {"convert": plain_key(conv_cfg), "sim": upstream["fingerprint"]},
                 convert_work)
     return dataset, conv
 
@@ -401,8 +408,10 @@ def curve_steps(total: int, points: int) -> list[int]:
 
 
 def method_steps(cfg: PipelineConfig, root: Path, method_name: str, dataset: Path,
-                 pretrained: Path, pretrain_done: dict[str, Any]) -> dict[str, Any]:
-    """Relabel, train the policy in stages, and evaluate each stage's policy."""
+                 pretrained: Path, pretrain_done: dict[str, Any], layouts_of: Path | None = None) -> dict[str, Any]:
+    """Relabel, train the policy in stages, and evaluate each stage's policy. ``layouts_of`` (target
+    protocol) is the recording whose building and runs the pairs are drawn against: by default
+    ``root/sim/bags``; rows trained on other data pass one recording so that they share their pairs."""
     from lspe_offline.evaluation.rollout import evaluate
     from lspe_offline.policy.train import PolicyTrainConfig, train_policy
     from lspe_offline.rewards.relabel import RelabelConfig, relabel
@@ -468,7 +477,7 @@ def method_steps(cfg: PipelineConfig, root: Path, method_name: str, dataset: Pat
                                               "save_every", "log_every", "resume") + graph_only),
                   "stages": stages, "relabel": rel["fingerprint"]}, train_work, keep_partial=True)
 
-    eval_cfg = dataclasses.replace(evaluate_config(cfg, root), deploy_day=method.deploy_day)
+    eval_cfg = dataclasses.replace(evaluate_config(cfg, root, layouts_of=layouts_of), deploy_day=method.deploy_day)
     evaluation = root / method_name / "evaluate"
 
     train_layouts_cfg = dataclasses.replace(eval_cfg, episodes=cfg.train_layout_episodes, protocol="heldout",
@@ -518,9 +527,11 @@ def evaluation_key(eval_cfg, drop: tuple[str, ...]) -> dict[str, Any]:
     return plain_key(eval_cfg, drop + (("protocol",) if eval_cfg.protocol == "heldout" else ()))
 
 
-def evaluate_config(cfg: ScaleConfig, root: Path, level: str | None = None, seed: int | None = None):
+def evaluate_config(cfg: ScaleConfig, root: Path, level: str | None = None, seed: int | None = None,
+                    layouts_of: Path | None = None):
     """The evaluation every row of (level, seed) gets: held-out layouts, or the target protocol's new
-    start/goal pairs in the building the dataset under ``root`` was recorded in."""
+    start/goal pairs in the building the dataset under ``root`` (or the bags ``layouts_of``) was
+    recorded in."""
     from lspe_offline.evaluation.rollout import EvaluateConfig
 
     target = cfg.protocol == "target"
@@ -528,7 +539,7 @@ def evaluate_config(cfg: ScaleConfig, root: Path, level: str | None = None, seed
                           level=level or cfg.level, episodes=cfg.eval_episodes,
                           seed=cfg.seed if seed is None else seed, max_steps=cfg.eval_max_steps,
                           num_envs=cfg.num_envs, protocol=cfg.protocol, appearance=cfg.appearance,
-                          layouts_of=str(root / "sim" / "bags") if target else "")
+                          layouts_of=str(layouts_of or root / "sim" / "bags") if target else "")
 
 
 def reference_rows(cfg: ScaleConfig, root: Path, names: list[str], level: str | None = None,

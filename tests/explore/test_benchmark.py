@@ -1,0 +1,74 @@
+"""The exploration benchmark (issue #24) at a tiny size: what each row is trained on, and resuming."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from lspe_offline.checkpoint import read_json
+from lspe_offline.errors import LspeError
+from lspe_offline.explore.benchmark import ExploreBenchConfig, check, jobs_of, run_explore_benchmark, truth_xy
+
+TINY = dict(protocol="target", learner="graph", odometry="go2", odometry_origin="run", levels=["easy"], seeds=[0],
+            drivers=["erf", "random"], first_drivers=1, operator_runs=2, runs=4, max_run_seconds=10.0,
+            image_size=32, explore_run_seconds=5.0, step_minutes=0.1, pretrain_steps=10, bonus_steps=5,
+            policy_steps=10, eval_episodes=2, eval_max_steps=40, num_envs=2, workers=1, threads=1,
+            progress=False)
+
+
+def done_records(root: Path) -> dict[str, str]:
+    return {str(p.relative_to(root)): read_json(p)["finished"] + read_json(p)["fingerprint"]
+            for p in root.rglob("done.json")}
+
+
+@pytest.fixture(scope="module")
+def bench(tmp_path_factory):
+    cfg = ExploreBenchConfig(**TINY, out=tmp_path_factory.mktemp("explore-bench"))
+    return cfg, run_explore_benchmark(cfg, "test")
+
+
+def test_rows_are_trained_on_the_short_recording_plus_the_explored_minutes(bench):
+    cfg, result = bench
+    rows = {r["row"]: r for r in result["rows"]}
+    assert set(rows) == {"operator-short", "operator-long", "explore:erf", "explore:random", "scripted:greedy"}
+    base = Path(cfg.out) / "easy" / "seed-0"
+    short_xy = truth_xy(base / "operator-short" / "sim" / "bags")
+    long_xy = truth_xy(base / "operator-long" / "sim" / "bags")
+    # The short recording is the long one's first runs.
+    assert len(short_xy) < len(long_xy) and (short_xy == long_xy[:len(short_xy)]).all()
+    for driver in cfg.drivers:
+        row = rows[f"explore:{driver}"]
+        # Explored for as long as the long recording drove beyond the short one (to a control step).
+        gap = rows["operator-long"]["driving_minutes"] - rows["operator-short"]["driving_minutes"]
+        assert row["explored_minutes"] == pytest.approx(gap, abs=0.1 / 60 + 1e-9)
+        explored = truth_xy(base / f"explore-{driver}" / "explore" / "bags")
+        dataset = truth_xy(base / f"explore-{driver}" / "sim" / "bags")
+        assert len(dataset) == len(short_xy) + len(explored)
+        assert json.loads((base / f"explore-{driver}" / "explore" / "bags" / "explore.json").read_text())[
+            "runs"][0]["driver"] == driver
+        curve = row["coverage_curve"]["share"]
+        assert all(b >= a for a, b in zip(curve, curve[1:])) and curve[-1] > 0
+    # Every row is evaluated on the same pairs: those drawn against the long recording.
+    pairs = {name: read_json(Path(r["evaluation"]) / "metrics.json")["pairs"] for name, r in rows.items()
+             if "evaluation" in r}
+    assert len(pairs) == 4 and all(p == pairs["operator-long"] for p in pairs.values())
+    assert (Path(cfg.out) / "results.md").is_file() and (Path(cfg.out) / "coverage-easy.png").is_file()
+
+
+def test_a_rerun_reuses_every_finished_step(bench):
+    cfg, result = bench
+    before = done_records(Path(cfg.out))
+    again = run_explore_benchmark(cfg, "test")
+    assert done_records(Path(cfg.out)) == before
+    assert sorted(r["row"] for r in again["rows"]) == sorted(r["row"] for r in result["rows"])
+
+
+def test_phases_and_bad_fields():
+    cfg = ExploreBenchConfig(**TINY | {"seeds": [0, 1], "drivers": ["erf", "random", "icm"]})
+    assert jobs_of(cfg) == [("easy", 0, 0), ("easy", 1, 0), ("easy", 0, 1), ("easy", 1, 1)]
+    for bad, field in (({"drivers": ["erf", "walk"]}, "drivers"), ({"operator_runs": 4}, "operator_runs"),
+                       ({"protocol": "heldout"}, "protocol")):
+        with pytest.raises(LspeError, match=field):
+            check(ExploreBenchConfig(**TINY | bad))
