@@ -17,8 +17,8 @@ against robot minutes, and how often it needed an operator (a run that spent its
 
 Every step is one of :func:`lspe_offline.pipeline.step`'s, so an interrupted benchmark picks up where
 it stopped; jobs are (level, seed, phase), ``phase`` 0 the two operator rows and the first
-``first_drivers``, 1 the other drivers, run in that order (all levels' phase 0 first) by ``workers``
-processes. ``results.json`` and ``results.md`` are rewritten after every job; ``coverage-<level>.png``
+``first_drivers``, 1 the other drivers, run level by level (a level's phase 0 for every seed, then its
+phase 1) by ``workers`` processes. ``results.json`` and ``results.md`` are rewritten after every job; ``coverage-<level>.png``
 draws the coverage curves.
 """
 
@@ -287,7 +287,7 @@ def job_rows(cfg: ExploreBenchConfig, job: tuple[str, int, int]) -> list[dict[st
 
 def jobs_of(cfg: ExploreBenchConfig) -> list[tuple[str, int, int]]:
     phases = [0, 1] if len(cfg.drivers) > cfg.first_drivers else [0]
-    return [(level, seed, phase) for phase in phases for level in cfg.levels for seed in cfg.seeds]
+    return [(level, seed, phase) for level in cfg.levels for phase in phases for seed in cfg.seeds]
 
 
 def run_explore_benchmark(cfg: ExploreBenchConfig, command: str) -> dict[str, Any]:

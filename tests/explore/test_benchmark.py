@@ -66,8 +66,10 @@ def test_a_rerun_reuses_every_finished_step(bench):
 
 
 def test_phases_and_bad_fields():
-    cfg = ExploreBenchConfig(**TINY | {"seeds": [0, 1], "drivers": ["erf", "random", "icm"]})
-    assert jobs_of(cfg) == [("easy", 0, 0), ("easy", 1, 0), ("easy", 0, 1), ("easy", 1, 1)]
+    cfg = ExploreBenchConfig(**TINY | {"levels": ["hard", "easy"], "seeds": [0, 1],
+                                       "drivers": ["erf", "random", "icm"]})
+    assert jobs_of(cfg) == [("hard", 0, 0), ("hard", 1, 0), ("hard", 0, 1), ("hard", 1, 1),
+                            ("easy", 0, 0), ("easy", 1, 0), ("easy", 0, 1), ("easy", 1, 1)]
     for bad, field in (({"drivers": ["erf", "walk"]}, "drivers"), ({"operator_runs": 4}, "operator_runs"),
                        ({"protocol": "heldout"}, "protocol")):
         with pytest.raises(LspeError, match=field):
