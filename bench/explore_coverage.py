@@ -9,7 +9,10 @@ easy layout (``--operator-runs`` runs of 20 s at 32x32, seed 3), pretrains a sma
 (``--pretrain-steps``) and explores that bag's building, as ``explore --building`` would.
 
     python bench/explore_coverage.py [--drivers erf,rnd,icm,random,noisynet] [--seeds 0,1,2]
-        [--minutes 4] [--run-seconds 60] [--checkpoint C --building BAG] [--out runs/bench_explore]
+        [--minutes 4] [--run-seconds 60] [--checkpoint C --building BAG --level L] [--out runs/bench_explore]
+
+The full-size measurement, coverage on the target protocol's buildings with every driver beside the
+success it buys, is ``bench/explore_success.py`` (:mod:`lspe_offline.explore.benchmark`).
 
 Writes ``coverage.png`` (mean ± std over seeds per driver) and ``coverage.json`` in ``--out``; prints
 a table (coverage at each mark, mean ± std over seeds, and operator-help events) and
@@ -46,23 +49,6 @@ def pretrained(out: Path, runs: int, steps: int, threads: int) -> tuple[Path, Pa
     return bag, out / "pre"
 
 
-def coverage_curve(runs, grid, marks_s: np.ndarray, dt: float) -> np.ndarray:
-    """Coverage after each of ``marks_s`` seconds of robot time, over the runs in order."""
-    visited = np.zeros(grid.free.shape, dtype=bool)
-    curve, elapsed, i = np.zeros(len(marks_s)), 0.0, 0
-    for run in runs:
-        for k in range(1, len(run.pose) + 1):
-            t = elapsed + k * dt
-            while i < len(marks_s) and marks_s[i] <= t + 1e-9:
-                part = visited | (grid.visits(run.pose[:k, :2]) > 0)
-                curve[i] = (part & grid.free).sum() / max(1, grid.free.sum())
-                i += 1
-        visited |= grid.visits(run.pose[:, :2]) > 0
-        elapsed += len(run.pose) * dt
-    curve[i:] = (visited & grid.free).sum() / max(1, grid.free.sum())
-    return curve
-
-
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--drivers", default="erf,rnd,icm,random,noisynet")
@@ -73,6 +59,7 @@ def main() -> None:
     parser.add_argument("--cell", type=float, default=0.5, help="coverage cell (m)")
     parser.add_argument("--checkpoint", type=Path, default=None)
     parser.add_argument("--building", type=Path, default=None, help="the bag whose building to explore")
+    parser.add_argument("--level", default="easy", choices=("easy", "medium", "hard"), help="--building's level")
     parser.add_argument("--operator-runs", type=int, default=8)
     parser.add_argument("--pretrain-steps", type=int, default=200)
     parser.add_argument("--threads", type=int, default=1)
@@ -82,6 +69,7 @@ def main() -> None:
     import torch
 
     from lspe_offline.evaluation.rollout import layout_grid
+    from lspe_offline.explore.benchmark import coverage_curve
     from lspe_offline.explore.session import ExploreConfig, building_seed, explore
     from lspe_offline.sim.layout import generate_layout
 
@@ -96,7 +84,8 @@ def main() -> None:
         raise SystemExit("--checkpoint needs --building BAG (the building to explore)")
     drivers = [d for d in args.drivers.split(",") if d]
     seeds = [int(s) for s in args.seeds.split(",") if s]
-    base = ExploreConfig(checkpoint=checkpoint, building=bag, minutes=args.minutes, run_seconds=args.run_seconds,
+    base = ExploreConfig(checkpoint=checkpoint, building=bag, level=args.level if args.building else "easy",
+                         minutes=args.minutes, run_seconds=args.run_seconds,
                          progress=False, threads=args.threads, device="cpu")
     layout = generate_layout(base.level, building_seed(base))
     grid = layout_grid(layout, args.cell)

@@ -75,7 +75,7 @@ class ExploreBenchConfig(ScaleConfig):
     """Runs of the short operator recording (the first runs of the long one's seed)."""
     method: str = "lspe"
     """The pipeline row every dataset is trained with (:data:`lspe_offline.pipeline.METHODS`)."""
-    explore_run_seconds: float = 60.0
+    explore_run_seconds: float = 240.0
     """Length (s) of one explored run (``explore --run-seconds``)."""
     collision_budget: int = 20
     """Bumps in one explored run before an operator's help is counted (``explore --collision-budget``)."""
