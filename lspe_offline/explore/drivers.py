@@ -99,10 +99,12 @@ class FrontierDriver:
         self.visits: dict[Cell, int] = {}
         self.cell_bonus: dict[Cell, list[float]] = {}
         self.blocked: set[Cell] = set()
+        self.walls: set[tuple[Cell, Cell]] = set()
         self.target: Cell | None = None
         self.follower: PathFollower | None = None
         self.since_plan = 0
         self.backoff = _Backoff()
+        self.wander = _Backoff()
         self.frame = None
         self.last_cmd = np.zeros(2)
         self.targets: list[Cell] = []
@@ -131,6 +133,8 @@ class FrontierDriver:
             ahead = self.cell_of(pose[:2] + 0.45 * np.array([math.cos(pose[2]), math.sin(pose[2])]))
             if ahead not in self.visits:
                 self.blocked.add(ahead)
+            if ahead != here:  # a wall or a box between two cells: no path crosses there again
+                self.walls.update({(here, ahead), (ahead, here)})
             if self.target is not None and max(abs(self.target[0] - ahead[0]),
                                                abs(self.target[1] - ahead[1])) <= 1:
                 self.blocked.add(self.target)
@@ -145,7 +149,13 @@ class FrontierDriver:
                 or (self.follower is not None and self.follower.done)):
             self._plan(here, pose)
         if self.follower is None:
-            return np.array([0.0, 0.8])  # nothing to go to: look around
+            # Nothing reachable to go to (every frontier walled off): wander for a while, as the
+            # operator's walk does, until new cells open the map again.
+            if self.wander.steps <= 0:
+                self.wander.steps = max(1, round(2.0 / self.dt))
+                self.wander.cmd = np.array([0.4, float(self.rng.uniform(-0.6, 0.6))])
+            self.since_plan = max(0, round(self.cfg.replan_seconds / self.dt) - self.wander.steps)
+            return self.wander.next()
         return clip(self.follower.command(pose))
 
     def _around(self, cell: Cell) -> float | None:
@@ -166,7 +176,7 @@ class FrontierDriver:
         for cell, d in dist.items():
             for dx, dy in NEIGHBOURS:
                 n = (cell[0] + dx, cell[1] + dy)
-                if n in self.visits or n in self.blocked:
+                if n in self.visits or n in self.blocked or not self._passable(cell, n):
                     continue
                 openness = sum((n[0] + a, n[1] + b) not in self.visits and (n[0] + a, n[1] + b)
                                not in self.blocked for a, b in NEIGHBOURS)
@@ -200,6 +210,17 @@ class FrontierDriver:
         beyond = self.centre(best[0]) + (self.centre(best[0]) - self.centre(best[1]))
         self.follower = PathFollower(np.array([*points, beyond]), cruise=self.cfg.cruise)
 
+    def _passable(self, a: Cell, b: Cell, known: bool = False) -> bool:
+        """Whether a move from cell a to its neighbour b may be planned: no bump was felt across it and,
+        diagonally, it cuts no corner (both cells beside the diagonal were driven through when ``known``,
+        neither is blocked)."""
+        if (a, b) in self.walls:
+            return False
+        if a[0] == b[0] or a[1] == b[1]:
+            return True
+        sides = ((a[0], b[1]), (b[0], a[1]))
+        return all(c not in self.blocked and (not known or c in self.visits) for c in sides)
+
     def _distances(self, here: Cell) -> tuple[dict[Cell, float], dict[Cell, Cell]]:
         """Path lengths (m) from ``here`` to every visited cell, moving over visited cells (Dijkstra)."""
         dist = {here: 0.0}
@@ -211,7 +232,7 @@ class FrontierDriver:
                 continue
             for dx, dy in NEIGHBOURS:
                 n = (cell[0] + dx, cell[1] + dy)
-                if n not in self.visits:
+                if n not in self.visits or not self._passable(cell, n, known=True):
                     continue
                 nd = d + math.hypot(dx, dy) * self.cfg.cell
                 if nd < dist.get(n, math.inf):

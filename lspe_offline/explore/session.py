@@ -5,8 +5,9 @@ The robot is set down once in the building (a random point of a random room) and
 each an ordinary simulator bag (:func:`lspe_offline.sim.recorder.record_run`: the same topics,
 messages and odometry model as ``simulate``), its start marker naming the ``driver``. A run starts
 where the last one left the robot; it ends early when its driver has bumped into something
-``collision_budget`` times, which counts as an operator's help (the operator then sets the robot
-down somewhere else) and is written in its end marker (``"stopped": "collision budget"``).
+``collision_budget`` times, which counts as an operator's help (the operator turns the robot about
+where it got stuck, and a new run starts there) and is written in its end marker (``"stopped":
+"collision budget"``).
 
 ``explore.json`` in the folder is the session's ledger, rewritten after every finished bag: the
 building, and per run its file, driver, seconds, collisions, why it stopped and where the robot was
@@ -36,6 +37,7 @@ from lspe_offline.errors import LspeError
 from lspe_offline.explore.drivers import FrontierConfig, FrontierDriver, NoisyGoalDriver, RandomWalkDriver
 from lspe_offline.model.lspe import FeatureConfig
 from lspe_offline.progress import ProgressBar
+from lspe_offline.se2 import wrap as wrap_angle
 from lspe_offline.sim.layout import check_level
 from lspe_offline.sim.odometry import DriftConfig
 from lspe_offline.sim.recorder import BASE_TIME_NS, RunTruth, SimConfig, StopRun
@@ -46,6 +48,8 @@ LEDGER = "explore.json"
 DRIVERS = ("erf", "rnd", "icm", "random", "noisynet")
 PLACE_TAG = 0xE4B1
 """SeedSequence tag of where the robot is set down (the session's start, and after an operator's help)."""
+MIN_RUN_SECONDS = 1.0
+"""A session that lacks less than this (s) of its minutes is done (no run shorter is recorded)."""
 DRIVER_TAG = 0xE4D2
 """SeedSequence tag of a run's driver generator."""
 
@@ -154,6 +158,13 @@ def set_down(layout, seed: int, index: int) -> np.ndarray:
     room = int(rng.integers(len(layout.rooms)))
     x, y = layout.random_point(rng, room)
     return np.array([x, y, float(rng.uniform(-math.pi, math.pi))])
+
+
+def freed(end: np.ndarray, seed: int, index: int) -> np.ndarray:
+    """Where an operator who came to help leaves the robot: where it got stuck, turned about (±45°).
+    Not carried to another room: that would give the drivers that bump most the most new ground."""
+    rng = np.random.default_rng(np.random.SeedSequence([seed, index, PLACE_TAG, 2]))
+    return np.array([end[0], end[1], float(wrap_angle(end[2] + math.pi + rng.uniform(-math.pi / 4, math.pi / 4)))])
 
 
 def run_goal(layout, start: np.ndarray, seed: int, index: int) -> np.ndarray:
@@ -298,12 +309,13 @@ def explore(cfg: ExploreConfig, model=None, bonus=None, progress: bool | None = 
                       unit="run", disable=not show)
     try:
         with ckpt.deferred_interrupt() as interrupted, bulk_float64_arrays():
-            while have < goal_seconds - 1e-6 and not guard.stop_requested:
+            while have < goal_seconds - MIN_RUN_SECONDS and not guard.stop_requested:
                 index = next_index(out, ledger)
                 runs = ledger["runs"]
                 last = runs[-1] if runs else None
-                start = (np.array(last["end"]) if last is not None and not last.get("operator_help")
-                         else set_down(layout, cfg.seed, index))
+                start = (set_down(layout, cfg.seed, index) if last is None
+                         else freed(np.array(last["end"]), cfg.seed, index) if last.get("operator_help")
+                         else np.array(last["end"]))
                 goal = run_goal(layout, start, cfg.seed, index)
                 sim.max_run_seconds = max(dt, min(cfg.run_seconds, goal_seconds - have))
                 guard.start_run(int(np.random.SeedSequence([cfg.seed, index, DRIVER_TAG]).generate_state(1)[0]))
