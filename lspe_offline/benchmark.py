@@ -353,18 +353,23 @@ def write_results(cfg: BenchmarkConfig, runs: list[dict[str, Any]], seconds: flo
     return paths
 
 
+def start_job(level: str, seed: int, threads: int) -> None:
+    """A job's start in a spawned worker: log as the command line does, each line naming the job, and
+    set torch's threads."""
+    root_logger = logging.getLogger()
+    if not root_logger.handlers or getattr(root_logger, "_lspe_worker", False):
+        logging.basicConfig(level=logging.INFO, force=True,
+                            format=f"%(levelname)s [{level} seed {seed}] %(name)s: %(message)s")
+        root_logger._lspe_worker = True
+    if threads > 0:
+        torch.set_num_threads(threads)
+
+
 def _job_rows(cfg: BenchmarkConfig, job: tuple[str, str, int, float | None]) -> list[dict[str, Any]]:
     """The result rows of one job: every method and reference of (level, seed), or one point of the
     data curve. A top-level function, so that a worker process can run it."""
     kind, level, seed, minutes = job
-    root_logger = logging.getLogger()
-    if not root_logger.handlers or getattr(root_logger, "_lspe_worker", False):
-        # A spawned worker: log as the command line does, each line naming this job.
-        logging.basicConfig(level=logging.INFO, force=True,
-                            format=f"%(levelname)s [{level} seed {seed}] %(name)s: %(message)s")
-        root_logger._lspe_worker = True
-    if cfg.threads > 0:
-        torch.set_num_threads(cfg.threads)
+    start_job(level, seed, cfg.threads)
     sizes = {f.name: getattr(cfg, f.name) for f in dataclasses.fields(ScaleConfig)}
     out = Path(cfg.out)
     rows: list[dict[str, Any]] = []

@@ -265,16 +265,10 @@ def _done(folder: Path) -> dict[str, Any]:
 
 def job_rows(cfg: ExploreBenchConfig, job: tuple[str, int, int]) -> list[dict[str, Any]]:
     """The rows of one (level, seed, phase) job (a top-level function, for a worker process)."""
-    import torch
+    from lspe_offline.benchmark import start_job
 
     level, seed, phase = job
-    root_logger = logging.getLogger()
-    if not root_logger.handlers or getattr(root_logger, "_lspe_worker", False):
-        logging.basicConfig(level=logging.INFO, force=True,
-                            format=f"%(levelname)s [{level} seed {seed}] %(name)s: %(message)s")
-        root_logger._lspe_worker = True
-    if cfg.threads > 0:
-        torch.set_num_threads(cfg.threads)
+    start_job(level, seed, cfg.threads)
     long, short, rows = operator_rows(cfg, level, seed)
     if phase == 1:
         rows = []  # phase 0 reported them
@@ -347,16 +341,20 @@ def write_results(cfg: ExploreBenchConfig, rows: list[dict[str, Any]], seconds: 
     out = Path(cfg.out)
     rows = sorted(rows, key=lambda r: (r["level"], r["seed"], r["row"]))
     levels = [lv for lv in cfg.levels if any(r["level"] == lv for r in rows)]
-    pick = lambda name, level, key: [r.get(key) if key != "success" else r["summary"]["success_rate"]  # noqa: E731
-                                     for r in rows if r["row"] == name and r["level"] == level]
-    lines = [f"# Exploration benchmark (issue #24): {cfg.method} trained on an operator's recording, "
-             f"or a short one plus the robot's own",
+
+    def pick(name: str, level: str, key: str) -> list:
+        return [r["summary"]["success_rate"] if key == "success" else r.get(key)
+                for r in rows if r["row"] == name and r["level"] == level]
+
+    commit = str(made.get("git", {}).get("commit"))[:12]
+    dirty = " (dirty tree)" if made.get("git", {}).get("dirty") else ""
+    lines = [(f"# Exploration benchmark (issue #24): {cfg.method} trained on an operator's recording, "
+              f"or a short one plus the robot's own"),
              "",
-             f"Made by `{made.get('command')}` at commit `{str(made.get('git', {}).get('commit'))[:12]}`"
-             f"{' (dirty tree)' if made.get('git', {}).get('dirty') else ''} in {seconds / 60:.1f} min. "
-             f"Target protocol, {cfg.odometry} odometry (origin per run), {cfg.eval_episodes} new start/goal "
-             f"pairs per seed, the same pairs for every row of a (level, seed). Mean ± std over seeds "
-             f"(ddof 1; the count in brackets).", ""]
+             (f"Made by `{made.get('command')}` at commit `{commit}`{dirty} in {seconds / 60:.1f} min. "
+              f"Target protocol, {cfg.odometry} odometry (origin per run), {cfg.eval_episodes} new start/goal "
+              f"pairs per seed, the same pairs for every row of a (level, seed). Mean ± std over seeds "
+              f"(ddof 1; the count in brackets)."), ""]
     order = row_order(cfg)
     for title, key, scale in (("Success rate (%)", "success", 100.0),
                               ("Recorded driving (min)", "driving_minutes", 1.0),
