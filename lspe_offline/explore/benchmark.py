@@ -375,14 +375,13 @@ def write_results(cfg: ExploreBenchConfig, rows: list[dict[str, Any]], seconds: 
         curves = {d: c for d, c in curves.items() if c}
         if not curves:
             continue
-        marks = min((c[0]["minutes"] for c in curves.values()), key=len)
+        marks, shares = common_marks(curves)
         lines += [f"{level}:", "", "| driver | " + " | ".join(f"{m:.3g} min" for m in marks) + " |",
                   "|---|" + "---|" * len(marks)]
-        for d, cs in curves.items():
-            a = np.array([c["share"][:len(marks)] for c in cs])
+        for d, a in shares.items():
             lines.append(f"| {d} | " + " | ".join(_stat(list(a[:, i])) for i in range(len(marks))) + " |")
         lines.append("")
-        paths[f"coverage_{level}"] = plot_coverage(curves, marks, out / f"coverage-{level}.png", level)
+        paths[f"coverage_{level}"] = plot_coverage(marks, shares, out / f"coverage-{level}.png", level)
     lines += ["## Per seed (success %)", "", "| level | seed | " + " | ".join(n for n, _ in order) + " |",
               "|---|---|" + "---|" * len(order)]
     for level in levels:
@@ -401,15 +400,25 @@ def write_results(cfg: ExploreBenchConfig, rows: list[dict[str, Any]], seconds: 
     return paths
 
 
-def plot_coverage(curves: dict[str, list[dict]], marks: list[float], path: Path, level: str) -> Path:
+def common_marks(curves: dict[str, list[dict]]) -> tuple[list[float], dict[str, np.ndarray]]:
+    """The minute marks every curve was read at (seeds explore for different minutes: each for as long
+    as its own operator drove beyond the short recording), and each driver's (seeds, marks) shares."""
+    keys = [{round(m, 6) for m in c["minutes"]} for cs in curves.values() for c in cs]
+    marks = sorted(set.intersection(*keys))
+    shares = {d: np.array([[dict(zip((round(m, 6) for m in c["minutes"]), c["share"]))[m] for m in marks]
+                           for c in cs]) for d, cs in curves.items()}
+    return marks, shares
+
+
+def plot_coverage(marks: list[float], shares: dict[str, np.ndarray], path: Path, level: str) -> Path:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(6, 4))
-    for driver, cs in curves.items():
-        a = 100 * np.array([c["share"][:len(marks)] for c in cs])
+    for driver, share in shares.items():
+        a = 100 * share
         mean, std = a.mean(0), a.std(0, ddof=1) if len(a) > 1 else np.zeros(a.shape[1])
         ax.plot(marks, mean, marker="o", label=f"{driver} ({len(a)} seeds)")
         ax.fill_between(marks, mean - std, mean + std, alpha=0.2)

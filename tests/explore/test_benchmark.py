@@ -74,3 +74,23 @@ def test_phases_and_bad_fields():
                        ({"protocol": "heldout"}, "protocol")):
         with pytest.raises(LspeError, match=field):
             check(ExploreBenchConfig(**TINY | bad))
+
+
+def test_results_read_seeds_that_explored_for_different_minutes_at_their_common_marks(tmp_path):
+    # Each seed explores for as long as its own operator drove beyond the short recording, so the
+    # seeds' coverage curves end at different minutes; the table and the plot read them where all were.
+    from lspe_offline.explore.benchmark import write_results
+
+    cfg = ExploreBenchConfig(**TINY | {"levels": ["hard"], "seeds": [0, 1]}, out=tmp_path)
+    rows = []
+    for seed, minutes in ((0, [1.0, 2.0, 2.6]), (1, [1.0, 1.8])):
+        for driver, base in (("erf", 0.2), ("random", 0.1)):
+            share = [base * m for m in minutes]
+            rows.append({"row": f"explore:{driver}", "driver": driver, "level": "hard", "seed": seed,
+                         "summary": {"success_rate": 0.5}, "coverage_curve": {"minutes": minutes, "share": share}})
+    paths = write_results(cfg, rows, 60.0, {"command": "test"})
+    text = paths["markdown"].read_text()
+    table = text.split("by robot minutes")[1]
+    assert "| driver | 1 min |\n" in table  # 1.8, 2 and 2.6 min are not every seed's
+    assert "| erf | 20.0 ± 0.0 (2) |" in table and "| random | 10.0 ± 0.0 (2) |" in table
+    assert paths["coverage_hard"].stat().st_size > 0
