@@ -55,11 +55,23 @@ class ExportConfig:
 
     policy: Path | None = None
     """Policy folder (<train-policy out>/policy, or the train-policy out itself)."""
+    checkpoint: Path | None = None
+    """Instead of --policy: a pretrained checkpoint, whose ERF driver (explore --driver erf) is written
+    for a robot (lspe_offline.explore.export)."""
     out: Path | None = None
     """Output file: policy.pt (TorchScript), policy.pt2 (torch.export) or policy.onnx."""
     camera: str = ""
     """WIDTHxHEIGHT (e.g. 640x480): the file takes this camera's RGB frames as they come and crops (or
     pads) and resizes them inside as convert did; default: frames of the policy's own square size."""
+    camera_fit: str = "crop"
+    """--checkpoint with --camera: how the camera's frames are made square (convert's image_fit; a
+    policy knows its own)."""
+    num_samples: int = 8
+    """--checkpoint: D-SPN samples per frame for the ERF's Σ (explore's --num-samples)."""
+    ddim_steps: int = 10
+    """--checkpoint: DDIM steps per sample (explore's --ddim-steps)."""
+    feature_seed: int = 0
+    """--checkpoint: seed of the D-SPN's fixed start noise (explore's --feature-seed)."""
 
 
 def example_inputs(size: int | tuple[int, int], batch: int, seed: int,
@@ -123,7 +135,8 @@ def _exported_program(module: torch.nn.Module, inputs: tuple[torch.Tensor, ...],
         return _torch_runner(torch.export.load(str(path)).module())
 
 
-def _onnx(module: torch.nn.Module, inputs: tuple[torch.Tensor, ...], path: Path):
+def _onnx(module: torch.nn.Module, inputs: tuple[torch.Tensor, ...], path: Path,
+          input_names: tuple[str, ...] = INPUT_NAMES, output_names: tuple[str, ...] = OUTPUT_NAMES):
     """Export with the dynamo exporter (free batch size); returns a function that runs it in ONNX Runtime."""
     try:
         import onnxruntime
@@ -142,15 +155,29 @@ def _onnx(module: torch.nn.Module, inputs: tuple[torch.Tensor, ...], path: Path)
         warnings.simplefilter("ignore")  # the exporter's own deprecation and fallback chatter
         # One self-contained file: weights inside the model, not in a .data file beside it (which
         # would be named after the temporary file and lost when the file alone is copied).
-        torch.onnx.export(module, inputs, str(path), dynamo=True, input_names=list(INPUT_NAMES),
-                          output_names=list(OUTPUT_NAMES), dynamic_shapes=_free_batch(inputs),
+        torch.onnx.export(module, inputs, str(path), dynamo=True, input_names=list(input_names),
+                          output_names=list(output_names), dynamic_shapes=_free_batch(inputs),
                           external_data=False, verbose=False)
     session = onnxruntime.InferenceSession(str(path), providers=["CPUExecutionProvider"])
 
     def run(*arrays: np.ndarray) -> tuple[np.ndarray, ...]:
-        return tuple(session.run(None, dict(zip(INPUT_NAMES, arrays, strict=True))))
+        return tuple(session.run(None, dict(zip(input_names, arrays, strict=True))))
 
     return run
+
+
+FORMATS = {".onnx": "onnx", ".pt2": "torch.export"}
+"""The format each suffix writes (any other: TorchScript)."""
+
+
+def write_module(module: torch.nn.Module, inputs: tuple[torch.Tensor, ...], path: Path, fmt: str,
+                 input_names: tuple[str, ...] = INPUT_NAMES, output_names: tuple[str, ...] = OUTPUT_NAMES):
+    """Write ``module`` traced on ``inputs`` (first dimension a free batch size) to ``path`` as ``fmt``
+    ("onnx", "torch.export" or "torchscript"); returns a function of numpy inputs that runs the file
+    loaded back."""
+    if fmt == "onnx":
+        return _onnx(module, inputs, path, input_names, output_names)
+    return (_exported_program if fmt == "torch.export" else _torchscript)(module, inputs, path)
 
 
 def parse_camera(text: str | None) -> tuple[int, int] | None:
@@ -193,10 +220,9 @@ def export_policy(policy_dir: str | Path, out_file: str | Path, tolerance: float
     state_dim = int(policy.config.get("state_dim", 2))
     inputs = tuple(torch.from_numpy(a) for a in example_inputs(frame, 2, 0, state_dim))
     out_file = Path(out_file)
-    fmt = {".onnx": "onnx", ".pt2": "torch.export"}.get(out_file.suffix.lower(), "torchscript")
-    writer = {"onnx": _onnx, "torch.export": _exported_program, "torchscript": _torchscript}[fmt]
+    fmt = FORMATS.get(out_file.suffix.lower(), "torchscript")
     with atomic_path(out_file) as tmp:
-        run = writer(module, inputs, tmp)
+        run = write_module(module, inputs, tmp, fmt)
         worst = 0.0
         for batch, seed in ((1, 1), (7, 2)):
             arrays = example_inputs(frame, batch, seed, state_dim)
