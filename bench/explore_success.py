@@ -20,7 +20,7 @@ import numpy as np
 
 def main() -> None:
     from lspe_offline.config import from_dict, load_yaml
-    from lspe_offline.explore.benchmark import ExploreBenchConfig, run_explore_benchmark
+    from lspe_offline.explore.benchmark import ExploreBenchConfig, coverage_gaps, run_explore_benchmark
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--config", required=True)
@@ -55,6 +55,10 @@ def main() -> None:
             if diffs:
                 print(f"RESULT explore_erf_minus_{base}_{level} value={np.mean(diffs):.1f} target={target:g} "
                       f"{'ok' if np.mean(diffs) >= target else 'short'}")
+        for g in coverage_gaps(rows, level, cfg.drivers):
+            print(f"RESULT explore_coverage_erf_minus_{g['driver']}_{level} value={g['gap']:.1f} "
+                  f"target={g['spread']:.1f} {'ok' if g['ahead'] else 'short'}  # at {g['minutes']:.3g} min, "
+                  f"{g['seeds']} seeds, target: the larger std over seeds")
     print(f"results: {result['paths']['markdown']}")
 
 

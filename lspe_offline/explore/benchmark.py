@@ -381,6 +381,18 @@ def write_results(cfg: ExploreBenchConfig, rows: list[dict[str, Any]], seconds: 
         for d, a in shares.items():
             lines.append(f"| {d} | " + " | ".join(_stat(list(a[:, i])) for i in range(len(marks))) + " |")
         lines.append("")
+        gaps = coverage_gaps(rows, level, cfg.drivers)
+        if gaps:
+            lines += [(f"At {gaps[0]['minutes']:.3g} min, the ERF driver's coverage against each other "
+                      "driver's (percentage points; *spread*: the larger of the two std over seeds; *paired*: "
+                      "the per-seed differences):"), "",
+                      ("| driver | ERF | driver | ERF − driver | spread | paired mean ± std | ERF ahead by more "
+                      "than the spread |"), "|---|---|---|---|---|---|---|"]
+            for g in gaps:
+                lines.append(f"| {g['driver']} | {g['erf']:.1f} | {g['other']:.1f} | {g['gap']:+.1f} | "
+                             f"{g['spread']:.1f} | {g['paired']:+.1f} ± {g['paired_std']:.1f} ({g['seeds']}) | "
+                             f"{'yes' if g['ahead'] else 'no'} |")
+            lines.append("")
         paths[f"coverage_{level}"] = plot_coverage(marks, shares, out / f"coverage-{level}.png", level)
     lines += ["## Per seed (success %)", "", "| level | seed | " + " | ".join(n for n, _ in order) + " |",
               "|---|---|" + "---|" * len(order)]
@@ -398,6 +410,42 @@ def write_results(cfg: ExploreBenchConfig, rows: list[dict[str, Any]], seconds: 
     with atomic_path(paths["json"]) as tmp:
         write_json(tmp, {"made": made, "config": to_dict(cfg), "seconds": seconds, "rows": rows})
     return paths
+
+
+def coverage_gaps(rows: list[dict[str, Any]], level: str, drivers: list[str],
+                  reference: str = "erf") -> list[dict[str, Any]]:
+    """The ``reference`` driver's coverage against each other driver's at the last minute mark every
+    curve of ``level`` has, over the seeds both explored (percentage points): means, the larger of
+    the two std over seeds (ddof 1), the paired per-seed differences, and whether the reference is
+    ahead by more than that spread (the issue's "by more than the spread over seeds")."""
+    curves = {d: {r["seed"]: r["coverage_curve"] for r in rows if r["row"] == f"explore:{d}" and r["level"] == level}
+              for d in drivers}
+    if not curves.get(reference) or not any(curves[d] for d in drivers if d != reference):
+        return []
+    marks, _ = common_marks({d: list(c.values()) for d, c in curves.items() if c})
+    if not marks:
+        return []
+    mark = marks[-1]
+
+    def at(curve: dict) -> float:
+        return 100.0 * dict(zip((round(m, 6) for m in curve["minutes"]), curve["share"]))[mark]
+
+    out = []
+    for driver in drivers:
+        if driver == reference or not curves[driver]:
+            continue
+        seeds = sorted(set(curves[reference]) & set(curves[driver]))
+        if not seeds:
+            continue
+        mine = np.array([at(curves[reference][s]) for s in seeds])
+        theirs = np.array([at(curves[driver][s]) for s in seeds])
+        std = (lambda a: float(np.std(a, ddof=1)) if len(a) > 1 else 0.0)
+        gap, spread = float(mine.mean() - theirs.mean()), max(std(mine), std(theirs))
+        out.append({"driver": driver, "minutes": mark, "seeds": len(seeds), "erf": float(mine.mean()),
+                    "other": float(theirs.mean()), "gap": gap, "spread": spread,
+                    "paired": float((mine - theirs).mean()), "paired_std": std(mine - theirs),
+                    "ahead": bool(len(seeds) > 1 and gap > spread)})
+    return out
 
 
 def common_marks(curves: dict[str, list[dict]]) -> tuple[list[float], dict[str, np.ndarray]]:

@@ -94,3 +94,19 @@ def test_results_read_seeds_that_explored_for_different_minutes_at_their_common_
     assert "| driver | 1 min |\n" in table  # 1.8, 2 and 2.6 min are not every seed's
     assert "| erf | 20.0 ± 0.0 (2) |" in table and "| random | 10.0 ± 0.0 (2) |" in table
     assert paths["coverage_hard"].stat().st_size > 0
+    # At that mark the ERF's 20 % against the random walk's 10 % (no spread): ahead by more than it.
+    assert "| random | 20.0 | 10.0 | +10.0 | 0.0 | +10.0 ± 0.0 (2) | yes |" in table
+
+
+def test_the_erf_is_ahead_only_by_more_than_the_spread_over_seeds():
+    from lspe_offline.explore.benchmark import coverage_gaps
+
+    def rows(erf: list[float], other: list[float]) -> list[dict]:
+        return [{"row": f"explore:{d}", "level": "hard", "seed": s,
+                 "coverage_curve": {"minutes": [1.0, 2.0], "share": [v / 2, v]}}
+                for d, vals in (("erf", erf), ("icm", other)) for s, v in enumerate(vals)]
+
+    near = coverage_gaps(rows([0.30, 0.20, 0.25], [0.22, 0.24, 0.20]), "hard", ["erf", "icm"])[0]
+    assert near["minutes"] == 2.0 and round(near["gap"], 6) == 3.0 and not near["ahead"]  # 3 points < 5 std
+    far = coverage_gaps(rows([0.30, 0.28, 0.29], [0.20, 0.21, 0.19]), "hard", ["erf", "icm"])[0]
+    assert far["ahead"] and round(far["paired"], 6) == 9.0
