@@ -18,11 +18,12 @@ Steps of :func:`build_map` (``MapConfig`` names the knobs):
    maximum spanning tree joins groups of runs, each join re-voted by all the
    closures between the two groups, then every run is re-voted by all its
    closures (a look-alike room is one place, outvoted by the rest); session
-   links join what closures cannot. Then the cycle check (``cycle_check``,
-   :func:`confirmed_runs`): a run whose edges to the rest of its group
-   disagree with where it is placed more than they agree is left out. Runs
-   outside the largest group are left out of the map, never merged blindly. A closure goes into the graph when
-   the initial guess puts its two ends within the consensus tolerance.
+   links join what closures cannot. Then, in the run frame, the cycle check
+   (``cycle_check``, :func:`confirmed_runs`): a run whose edges to the rest of
+   its group disagree with where it is placed more than they agree is left
+   out. Runs outside the largest group are left out of the map, never merged
+   blindly. A closure goes into the graph when the initial guess puts its two
+   ends within the consensus tolerance.
 5. *Optimisation.* Levenberg–Marquardt with a robust kernel (Cauchy by
    default) on the closures; a closure is *kept* when its whitened residual
    is under ``kept_residual``, and the graph is solved again with the kept
@@ -90,10 +91,10 @@ class MapConfig:
     consensus_yaw: float = 0.35
     """(rad) ...and this close in heading."""
     cycle_check: bool = True
-    """Leave out of the map the runs whose place the cycles through their group contradict
-    (:func:`confirmed_runs`); off: every run Kruskal joined stays. On the 15 varied-appearance
-    buildings of bench/results/map-consistency-2026-12-22.md: ATE RMSE median 0.92 → 0.49 m, runs
-    joined 434 → 405 of 450."""
+    """Run frame: leave out of the map the runs whose place the cycles through their group contradict
+    (:func:`confirmed_runs`); off: every run Kruskal joined stays. On 15 varied-appearance buildings
+    ATE RMSE median 0.92 → 0.49 m, worst 4.35 → 4.08 m, runs joined 434 → 405 of 450
+    (bench/results/map-consistency-2026-12-22.md)."""
     cycle_slack: float = 2.0
     """An edge agrees with its runs' placement within this many times the consensus tolerance (two
     alignments' errors add up along a cycle)."""
@@ -237,9 +238,10 @@ def revote_runs(pose: np.ndarray, nodes: Nodes, pairs: np.ndarray, group: np.nda
 
 def run_edges(pose: np.ndarray, nodes: Nodes, pairs: np.ndarray, frame: str, runs: int, cfg: MapConfig,
               rng: np.random.Generator) -> list[tuple[float, int, int, np.ndarray, np.ndarray]]:
-    """(weight, a, b, A = T_a⁻¹ T_b, where its agreeing closures lie in b's odometry) for each pair of runs whose closures agree (:func:`pair_alignment`
+    """(weight, a, b, A = T_a⁻¹ T_b, at) for each pair of runs whose closures agree (:func:`pair_alignment`
     on the two runs' own odometry) at ``min_places`` places with ``min_inliers`` closures, weighed
-    by places, then closures; in the session frame consecutive runs too, lighter than any."""
+    by places, then closures; in the session frame consecutive runs too, lighter than any. ``at``:
+    the agreeing closures' mean position in b's odometry (where the alignment was measured)."""
     ra, rb = nodes.run[pairs[:, 0]], nodes.run[pairs[:, 1]]
     edges = [(0.5, r, r + 1, np.zeros(3), np.zeros(3)) for r in range(runs - 1)] if frame == "session" else []
     keys = ra * runs + rb
@@ -251,8 +253,8 @@ def run_edges(pose: np.ndarray, nodes: Nodes, pairs: np.ndarray, frame: str, run
             align, inl = pair_alignment(pose[nodes.row[pairs[k, 0]]], pj, ends, cfg, rng)
             places = support(inl, ends)[0]
             if inl.sum() >= cfg.min_inliers and places >= cfg.min_places:
-                edges.append((float(places + inl.sum() / (len(k) + 1)), int(key // runs), int(key % runs), align,
-                              np.array([*pj[inl, :2].mean(0), 0.0])))
+                weight, at = float(places + inl.sum() / (len(k) + 1)), np.array([*pj[inl, :2].mean(0), 0.0])
+                edges.append((weight, int(key // runs), int(key % runs), align, at))
     return edges
 
 
@@ -262,9 +264,10 @@ def confirmed_runs(group: np.ndarray, run_frame: np.ndarray, edges: list, cfg: M
     G_a A_ab puts b's agreeing closures (their mean) within ``cycle_slack`` times the consensus
     tolerance of where G_b does. The run whose edges disagree by the most weight beyond those that
     agree goes first, then the next with the edges left, until every run is agreed with at least as
-    much as not. What it catches: a run Kruskal joined by a false edge while its other edges put it
-    elsewhere; what it cannot: a run whose only edge is false (no cycle), nor a false alignment that
-    a whole set of edges agrees on (two look-alike corridors)."""
+    much as not. What it catches: a run that a false edge, or the closures' votes, placed where its
+    other edges say it is not; what it cannot: a run whose only edge is false (no cycle), nor a false
+    alignment that a whole set of edges agrees on (two look-alike corridors, bench/results/
+    map-consistency-2026-12-22.md)."""
     group = group.copy()
     xy, yaw = cfg.cycle_slack * cfg.consensus_xy, cfg.cycle_slack * cfg.consensus_yaw
     while True:
@@ -284,8 +287,7 @@ def kruskal_placement(pose: np.ndarray, nodes: Nodes, pairs: np.ndarray, edges: 
     """(each run's frame in its group's [R, 3], group of each run [R]): Kruskal's maximum spanning
     tree, heaviest edge first, each join by the vote of all the closures between the two groups when
     they agree at ``min_places`` places (the edge's own alignment otherwise); then every run placed
-    again by all its closures (:func:`revote_runs`), and with ``cycle_check`` the runs that cycles
-    contradict left on their own (:func:`confirmed_runs`)."""
+    again by all its closures (:func:`revote_runs`)."""
     ra, rb = nodes.run[pairs[:, 0]], nodes.run[pairs[:, 1]]
     group, run_frame = np.arange(runs), np.zeros((runs, 3))
     for _, a, b, align, _ in edges:
@@ -307,19 +309,21 @@ def kruskal_placement(pose: np.ndarray, nodes: Nodes, pairs: np.ndarray, edges: 
         group[moved] = ga
     for _ in range(2):
         revote_runs(pose, nodes, pairs, group, run_frame, cfg, rng)
-    if cfg.cycle_check:
-        group = confirmed_runs(group, run_frame, edges, cfg)
     return run_frame, group
 
 
 def join_runs(pose: np.ndarray, nodes: Nodes, pairs: np.ndarray, frame: str, runs: int,
               frames_per_run: np.ndarray, cfg: MapConfig) -> tuple[np.ndarray, np.ndarray, int]:
     """(each run's odometry frame in the map [R, 3], in-map mask [R], the origin run):
-    :func:`kruskal_placement` over :func:`run_edges`, heaviest first. The group with the most frames
-    is the map, its longest run the origin (the map's frame is that run's odometry frame)."""
+    :func:`kruskal_placement` over :func:`run_edges`, heaviest first, then in the run frame the cycle
+    check (``cycle_check``, :func:`confirmed_runs`; in the session frame the odometry itself links
+    the runs). The group with the most frames is the map, its longest run the origin (the map's
+    frame is that run's odometry frame)."""
     rng = np.random.default_rng(cfg.seed)
     edges = sorted(run_edges(pose, nodes, pairs, frame, runs, cfg, rng), key=lambda e: -e[0])
     run_frame, group = kruskal_placement(pose, nodes, pairs, edges, runs, cfg, rng)
+    if cfg.cycle_check and frame == "run":
+        group = confirmed_runs(group, run_frame, edges, cfg)
     sizes = np.bincount(group, weights=frames_per_run)
     in_map = group == int(sizes.argmax())
     origin = int(np.flatnonzero(in_map)[frames_per_run[in_map].argmax()])

@@ -8,7 +8,7 @@ import math
 import numpy as np
 
 from lspe_offline.mapping import MapConfig, build_map
-from lspe_offline.mapping.pose_graph import compose, detect_frame, inverse, relative, wrap
+from lspe_offline.mapping.pose_graph import compose, confirmed_runs, detect_frame, inverse, relative, wrap
 from lspe_offline.mapping.synthetic import Floor, SyntheticRecording, synthetic_recording
 
 FLOOR = Floor(6.0, 5.0)
@@ -85,6 +85,35 @@ def test_look_alike_rooms_do_not_fold_the_map():
         assert fake.sum() >= 3 and not m.kept[fake].any()
     folded = build(rec, MapConfig(reject=False, robust="none"))
     assert gap(folded) < true_gap - 2.0 and folded.report["ate_rmse_m"] > 0.5
+
+
+def test_a_run_its_cycles_contradict_is_left_out():
+    """The first 180 frames of run 7 see exactly what run 8's last 180 saw, 2.9 m away on average: a
+    false alignment many closures agree on, which the closures' votes take over run 7's true edge
+    (to run 9). Without the cycle check run 7 is placed there (ATE 0.99 m); with it, run 7's
+    heavier true edge disagrees with that place and run 7 is left out (ATE 0.14 m)."""
+    rec = recording(seed=2, origin="run")
+    seven, eight = np.flatnonzero(rec.episode_index == 7), np.flatnonzero(rec.episode_index == 8)
+    rec.descriptors[seven[:180]] = rec.descriptors[eight[-180:]]
+    old, new = build(rec, MapConfig(cycle_check=False)), build(rec)
+    assert 7 not in old.report["runs_left_out"] and old.report["ate_rmse_m"] > 0.5, old.report
+    assert 7 in new.report["runs_left_out"] and new.report["ate_rmse_m"] < 0.2, new.report
+    assert new.report["runs_joined"] == old.report["runs_joined"] - 1
+
+
+def test_confirmed_runs_weighs_the_edges_of_each_run():
+    """Runs 0 and 1 agree (edge weight 5); run 2 is placed by its edge to run 0 (weight 3), and its
+    heavier edge to run 1 (weight 4) says 3 m elsewhere: run 2 goes to a group of its own. With the
+    edge to run 1 lighter than the one to run 0 it stays (agreed with more than not)."""
+    frame = np.array([[0.0, 0.0, 0.0], [5.0, 0.0, 0.0], [0.0, 5.0, 0.0]])
+    at = np.zeros(3)
+
+    def edges(w12):
+        return [(5.0, 0, 1, relative(frame[0], frame[1]), at), (3.0, 0, 2, relative(frame[0], frame[2]), at),
+                (w12, 1, 2, relative(frame[1], frame[2] + [3.0, 0.0, 0.0]), at)]
+
+    assert list(confirmed_runs(np.zeros(3, int), frame, edges(4.0), MapConfig())) == [0, 0, 5]
+    assert list(confirmed_runs(np.zeros(3, int), frame, edges(2.0), MapConfig())) == [0, 0, 0]
 
 
 def test_exact_odometry_gives_the_input_back():
