@@ -14,11 +14,18 @@ against the truth not.
 
     python bench/mapping.py [--runs 30] [--frames 333] [--origin run|session] [--threads 2] [--plot PNG]
     python bench/mapping.py --dataset ROOT [--origin run|session] [--plot PNG]
+    python bench/mapping.py --buildings BENCH_ROOT [--no-cycle-check]
 
 ``--dataset``: a converted simulator bag of one building instead (a LeRobot root whose
 ``meta/lspe_conversion.json`` markers hold each run's true start, odometry restarting every run):
 the truth is each run's true start composed with its odometry, the Go2 drift above is applied to
 that truth, and 16 x 16 pixel thumbnails stand in for z (the README: they localise about as well).
+
+``--buildings``: every ``LEVEL/seed-N`` of a finished ``lspe-offline benchmark`` folder mapped as
+``lspe-offline map`` maps it (its ``convert/dataset``, the trunk latent z of its ``pretrain-lspe``
+checkpoint, the map fields of its ``lspe/train/config.yaml``); one Markdown row per building (runs
+joined, closures kept, ATE RMSE and median against the truth), then the median and worst ATE.
+``--no-cycle-check``: ``MapConfig.cycle_check`` off, the map before the check.
 
 Prints ``RESULT map_build_10k_frames value=<s> target=30 ok|short``, ``RESULT map_ate_rmse
 value=<m> target=0.3 ok|short`` (the easy buildings' acceptance bound; the raw odometry's, one
@@ -58,6 +65,38 @@ def simulator_recording(root: str, origin: str, seed: int):
                               unit_descriptors(thumbs.reshape(len(images), -1)).astype(np.float32))
 
 
+def map_buildings(root: str, cycle_check: bool, threads: int) -> None:
+    """The ``--buildings`` table (module docstring)."""
+    from pathlib import Path
+
+    import numpy as np
+    import yaml
+
+    from lspe_offline.config import apply_threads
+    from lspe_offline.data.sources import open_dataset
+    from lspe_offline.mapping import MapConfig, build_map
+    from lspe_offline.model.lspe import load_lspe_model
+    from lspe_offline.policy.features import compute_trunk
+    from lspe_offline.policy.place_map import unit_descriptors
+
+    apply_threads(threads)
+    ate = []
+    print("| building | runs joined | closures kept | ATE RMSE m | ATE median m |\n|---|---|---|---|---|")
+    for folder in sorted(Path(root).glob("*/seed-*")):
+        train = yaml.safe_load((folder / "lspe" / "train" / "config.yaml").read_text())
+        model = load_lspe_model(folder / "pretrain-lspe" / "checkpoint", "cpu")
+        data = open_dataset(folder / "convert" / "dataset", model.config.image_size, folder / "cache")
+        z = compute_trunk(model, np.asarray(data.images), progress=False)
+        cfg = MapConfig(frame=train["map_frame"], odometry=train["map_odometry"], cycle_check=cycle_check)
+        r = build_map(np.asarray(data.pose, np.float64), np.asarray(data.episode_index),
+                      np.asarray(data.frame_index), unit_descriptors(z)[0], cfg,
+                      truth=np.asarray(data.truth_pose, np.float64)).report
+        ate.append(r["ate_rmse_m"])
+        print(f"| {folder.parent.name}/{folder.name} | {r['runs_joined']} of {r['runs']} | {r['closures_kept']} of "
+              f"{r['closures_proposed']} | {r['ate_rmse_m']:.2f} | {r['ate_median_m']:.2f} |", flush=True)
+    print(f"RESULT map_buildings_ate_rmse median={np.median(ate):.2f} worst={max(ate):.2f} buildings={len(ate)}")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--runs", type=int, default=30)
@@ -67,7 +106,12 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=2, help="torch threads (both cores)")
     parser.add_argument("--plot", default=None, help="write the map's picture here")
     parser.add_argument("--dataset", default=None, help="a converted simulator bag's root instead")
+    parser.add_argument("--buildings", default=None, help="a finished benchmark folder's buildings instead")
+    parser.add_argument("--cycle-check", action=argparse.BooleanOptionalAction, default=True,
+                        help="MapConfig.cycle_check")
     args = parser.parse_args()
+    if args.buildings:
+        return map_buildings(args.buildings, args.cycle_check, args.threads)
 
     import torch
 
@@ -83,7 +127,8 @@ def main() -> None:
         rec = synthetic_recording(runs=args.runs, frames=args.frames, seed=args.seed, origin=args.origin,
                                   floor=floor)
     t = time.perf_counter()
-    m = build_map(rec.odom_pose, rec.episode_index, rec.frame_index, rec.descriptors, MapConfig())
+    m = build_map(rec.odom_pose, rec.episode_index, rec.frame_index, rec.descriptors,
+                  MapConfig(cycle_check=args.cycle_check))
     seconds = time.perf_counter() - t
     from lspe_offline.mapping import trajectory_error
 
