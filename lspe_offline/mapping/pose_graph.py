@@ -90,11 +90,12 @@ class MapConfig:
     """(m) a closure agrees with an alignment when its two ends land this close..."""
     consensus_yaw: float = 0.35
     """(rad) ...and this close in heading."""
-    cycle_check: bool = True
+    cycle_check: bool = False
     """Run frame: leave out of the map the runs whose place the cycles through their group contradict
     (:func:`confirmed_runs`); off: every run Kruskal joined stays. On 15 varied-appearance buildings
     ATE RMSE median 0.92 → 0.49 m, worst 4.35 → 4.08 m, runs joined 434 → 405 of 450
-    (bench/results/map-consistency-2026-12-22.md)."""
+    (bench/results/map-consistency-2026-12-22.md). Off by default until the benchmarks' success
+    rates are measured with it (``train-policy --map-cycle-check`` turns it on)."""
     cycle_slack: float = 2.0
     """An edge agrees with its runs' placement within this many times the consensus tolerance (two
     alignments' errors add up along a cycle)."""

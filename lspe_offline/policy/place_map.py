@@ -52,6 +52,11 @@ class MapSourceConfig:
     map_odometry: Literal["drifting", "exact"] = "drifting"
     """drifting: the poses are a robot's odometry, which loop closures correct; exact: they are already
     consistent (a SLAM pose, or the simulator's exact odometry), and closures only join runs."""
+    map_cycle_check: bool = False
+    """Run frame: leave out a run whose edges to the other runs disagree with where it was placed by more
+    weight than they agree (lspe_offline.mapping.pose_graph.confirmed_runs; on 15 varied-appearance
+    buildings the map's ATE RMSE median 0.92 -> 0.49 m, 29 of 450 runs more left out). Off by default:
+    the success it buys is not measured yet."""
 
 
 @dataclass
@@ -93,7 +98,8 @@ def place_map(descriptors: np.ndarray, pose: np.ndarray, episode_index: np.ndarr
             report.update({f"raw_{k}": v for k, v in error.items()})
         return PlaceMap(pose, np.ones(len(pose), bool), report)
     built = build_map(pose, episode_index, frame_index, descriptors,
-                      MapConfig(frame=cfg.map_frame, odometry=cfg.map_odometry), truth=truth, progress=progress)
+                      MapConfig(frame=cfg.map_frame, odometry=cfg.map_odometry, cycle_check=cfg.map_cycle_check),
+                      truth=truth, progress=progress)
     report = {"place_poses": "map", **built.report}
     usable = np.asarray(built.in_map, bool)
     if not usable.any():

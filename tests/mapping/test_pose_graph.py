@@ -95,10 +95,23 @@ def test_a_run_its_cycles_contradict_is_left_out():
     rec = recording(seed=2, origin="run")
     seven, eight = np.flatnonzero(rec.episode_index == 7), np.flatnonzero(rec.episode_index == 8)
     rec.descriptors[seven[:180]] = rec.descriptors[eight[-180:]]
-    old, new = build(rec, MapConfig(cycle_check=False)), build(rec)
+    old, new = build(rec), build(rec, MapConfig(cycle_check=True))
     assert 7 not in old.report["runs_left_out"] and old.report["ate_rmse_m"] > 0.5, old.report
     assert 7 in new.report["runs_left_out"] and new.report["ate_rmse_m"] < 0.2, new.report
     assert new.report["runs_joined"] == old.report["runs_joined"] - 1
+
+
+def test_train_policy_s_map_cycle_check_turns_the_check_on():
+    """The graph learner's map (place_map) takes the check from --map-cycle-check, off by default."""
+    from lspe_offline.policy.place_map import MapSourceConfig, place_map
+
+    rec = recording(seed=2, origin="run")
+    seven, eight = np.flatnonzero(rec.episode_index == 7), np.flatnonzero(rec.episode_index == 8)
+    rec.descriptors[seven[:180]] = rec.descriptors[eight[-180:]]
+    left = {on: place_map(rec.descriptors, rec.odom_pose, rec.episode_index, rec.frame_index, rec.truth,
+                          MapSourceConfig(map_frame="run", map_cycle_check=on)).report["runs_left_out"]
+            for on in (False, True)}
+    assert 7 not in left[False] and 7 in left[True]
 
 
 def test_confirmed_runs_weighs_the_edges_of_each_run():
