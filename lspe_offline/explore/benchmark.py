@@ -147,8 +147,24 @@ def building_grid(level: str, bags: Path, cell: float):
     return layout_grid(generate_layout(level, recorded_runs(bags, level)[0]["layout_seed"]), cell)
 
 
+SET_DOWN_M = 0.5
+"""A step between two consecutive true positions longer than this (m) is a set-down, not driving (the
+robot moves at most 0.1 m in a control step)."""
+
+
+def driven_paths(xy: np.ndarray) -> list[np.ndarray]:
+    """``xy`` (N, 2) cut where the robot was set down elsewhere: a simulator bag holds many runs."""
+    cuts = np.flatnonzero(np.linalg.norm(np.diff(xy, axis=0), axis=1) > SET_DOWN_M) + 1
+    return [p for p in np.split(xy, cuts) if len(p)]
+
+
 def dataset_coverage(grid, bags: Path) -> float:
-    return float(((grid.visits(truth_xy(bags)) > 0) & grid.free).sum() / max(1, int(grid.free.sum())))
+    """Share of ``grid``'s free cells the robot drove through in ``bags`` (the lines between one run's
+    end and the next's start are no driving: :func:`driven_paths`)."""
+    visited = np.zeros(grid.free.shape, dtype=bool)
+    for path in driven_paths(truth_xy(bags)):
+        visited |= grid.visits(path) > 0
+    return float((visited & grid.free).sum() / max(1, int(grid.free.sum())))
 
 
 def _link_tree(source: Path, dest: Path) -> None:
@@ -205,8 +221,7 @@ def explore_row(cfg: ExploreBenchConfig, level: str, seed: int, driver: str, sho
         _link_tree(short_root / "sim" / "bags", bags / "operator")
         for path in sorted((root / "explore" / "bags").glob("run_*.mcap")):
             os.link(path, bags / path.name)
-        return {"driving_minutes": short["driving_minutes"] + explored["robot_minutes"],
-                "coverage": dataset_coverage(grid, bags)}
+        return {"driving_minutes": short["driving_minutes"] + explored["robot_minutes"]}
 
     assembled = step(root / "sim", f"assemble {driver}",
                      {"short_sim": short["sim_fingerprint"], "explore": explored["fingerprint"]}, assemble_work)
@@ -218,7 +233,7 @@ def explore_row(cfg: ExploreBenchConfig, level: str, seed: int, driver: str, sho
             "summary": result["summary"], "driving_minutes": assembled["driving_minutes"],
             "explored_minutes": explored["robot_minutes"], "operator_help": explored["operator_help"],
             "explore_collisions": explored["collisions"], "coverage_curve": explored["coverage"],
-            "dataset_coverage": assembled["coverage"], "evaluation": result["evaluation"],
+            "dataset_coverage": dataset_coverage(grid, root / "sim" / "bags"), "evaluation": result["evaluation"],
             "seconds": {"explore": explored["seconds"], **result["seconds"]}}
 
 

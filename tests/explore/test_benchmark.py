@@ -110,3 +110,19 @@ def test_the_erf_is_ahead_only_by_more_than_the_spread_over_seeds():
     assert near["minutes"] == 2.0 and round(near["gap"], 6) == 3.0 and not near["ahead"]  # 3 points < 5 std
     far = coverage_gaps(rows([0.30, 0.28, 0.29], [0.20, 0.21, 0.19]), "hard", ["erf", "icm"])[0]
     assert far["ahead"] and round(far["paired"], 6) == 9.0
+
+
+def test_dataset_coverage_counts_no_floor_between_one_run_and_the_next(monkeypatch):
+    # Two runs in one bag, 6 m apart: the line from the first's end to the second's start is a
+    # set-down, not driving, and the cells along it are not covered.
+    import numpy as np
+
+    from lspe_offline.evaluation.metrics import CoverageGrid
+    from lspe_offline.explore import benchmark
+
+    grid = CoverageGrid((0.0, 0.0), 0.5, np.ones((2, 16), dtype=bool))
+    runs = np.concatenate([np.stack([np.linspace(0.1, 1.0, 10), np.full(10, 0.2)], 1),
+                           np.stack([np.linspace(7.0, 7.9, 10), np.full(10, 0.2)], 1)])
+    monkeypatch.setattr(benchmark, "truth_xy", lambda bags: runs)
+    assert [len(p) for p in benchmark.driven_paths(runs)] == [10, 10]
+    assert benchmark.dataset_coverage(grid, Path("bags")) == 5 / 32  # cells 0-2 and 14-15 of row 0

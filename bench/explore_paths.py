@@ -1,0 +1,89 @@
+"""Where each recording of the exploration benchmark went: the true paths over the building's rooms.
+
+    python bench/explore_paths.py --out runs/bench-explore --level hard --seed 0 [--png paths.png]
+
+One panel per dataset of a (level, seed) of ``bench/explore_success.py``'s folder: the operator's
+first runs (short), all its runs (long), and for each driver the short runs (grey) under the runs
+the driver recorded by itself (one colour per run). Reads the bags' ``/lspe/truth/odom`` (the true
+pose, which no driver reads); prints each panel's free-floor coverage.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+
+def run_paths(bags: list[Path]) -> list:
+    """(N, 2) true positions of each driven path in ``bags``: a simulator bag holds several runs, each
+    set down somewhere else (:func:`~lspe_offline.explore.benchmark.driven_paths`)."""
+    from lspe_offline.explore.benchmark import driven_paths, truth_xy
+
+    return [p for bag in bags for p in driven_paths(truth_xy(bag))]
+
+
+def main() -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.patches import Rectangle
+
+    from lspe_offline.evaluation.pairs import recorded_runs
+    from lspe_offline.explore.benchmark import building_grid
+    from lspe_offline.explore.session import DRIVERS
+    from lspe_offline.sim.layout import generate_layout
+
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--out", required=True, help="the benchmark folder (explore_success.py --out)")
+    parser.add_argument("--level", default="hard")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--png", help="the picture to write (default: <out>/paths-<level>-seed-<seed>.png)")
+    args = parser.parse_args()
+    base = Path(args.out) / args.level / f"seed-{args.seed}"
+    long_bags = base / "operator-long" / "sim" / "bags"
+    if not long_bags.is_dir():
+        raise SystemExit(f"{long_bags}: no operator recording there (run bench/explore_success.py first)")
+    layout = generate_layout(args.level, recorded_runs(long_bags, args.level)[0]["layout_seed"])
+    grid = building_grid(args.level, long_bags, 0.5)
+    short = run_paths(sorted((base / "operator-short" / "sim" / "bags").rglob("*.mcap")))
+    panels = [("operator, short", short, []), ("operator, long", run_paths(sorted(long_bags.rglob("*.mcap"))), [])]
+    for driver in DRIVERS:
+        bags = base / f"explore-{driver}" / "sim" / "bags"  # the row's dataset: the short runs and the driver's
+        if bags.is_dir():
+            panels.append((f"short + {driver}", run_paths(sorted((bags / "operator").rglob("*.mcap"))),
+                           run_paths(sorted(bags.glob("run_*.mcap")))))
+    cols = min(4, len(panels))
+    rows = (len(panels) + cols - 1) // cols
+    fig, axes = plt.subplots(rows, cols, figsize=(3.6 * cols, 3.4 * rows), squeeze=False)
+    for ax in axes.flat[len(panels):]:
+        ax.axis("off")
+    import numpy as np
+
+    for ax, (title, under, over) in zip(axes.flat, panels):
+        for r in layout.rooms:
+            ax.add_patch(Rectangle((r.x0, r.y0), r.x1 - r.x0, r.y1 - r.y0, facecolor="0.93", edgecolor="0.6"))
+        for xy in under:
+            ax.plot(xy[:, 0], xy[:, 1], color="0.55" if over else "tab:blue", lw=0.6)
+        colours = plt.cm.viridis(np.linspace(0, 1, max(1, len(over))))
+        for xy, colour in zip(over, colours):
+            ax.plot(xy[:, 0], xy[:, 1], color=colour, lw=0.8)
+        visited = np.zeros(grid.free.shape, dtype=bool)
+        for xy in under + over:
+            visited |= grid.visits(xy) > 0
+        share = 100 * (visited & grid.free).sum() / max(1, int(grid.free.sum()))
+        ax.set_title(f"{title}: {share:.0f} % of the floor", fontsize=9)
+        ax.set_aspect("equal")
+        ax.set_xticks([])
+        ax.set_yticks([])
+        print(f"{title}: {share:.1f} % of the free floor")
+    fig.suptitle(f"Exploration benchmark, {args.level} seed {args.seed}: true paths "
+                 "(grey: the operator's short runs under a driver's own, one colour per run)", fontsize=10)
+    fig.tight_layout()
+    path = Path(args.png) if args.png else Path(args.out) / f"paths-{args.level}-seed-{args.seed}.png"
+    fig.savefig(path, dpi=110)
+    print(f"wrote {path}")
+
+
+if __name__ == "__main__":
+    main()
