@@ -55,8 +55,9 @@ def main() -> None:
             if diffs:
                 print(f"RESULT explore_erf_minus_{base}_{level} value={np.mean(diffs):.1f} target={target:g} "
                       f"{'ok' if np.mean(diffs) >= target else 'short'}")
-        for g in coverage_gaps(rows, level, cfg.drivers):
-            print(f"RESULT explore_coverage_erf_minus_{g['driver']}_{level} value={g['gap']:.1f} "
+        for g in [g for ref in ("erf", "erf-map") if ref in cfg.drivers
+                  for g in ({**g, "ref": ref} for g in coverage_gaps(rows, level, cfg.drivers, ref))]:
+            print(f"RESULT explore_coverage_{g['ref']}_minus_{g['driver']}_{level} value={g['gap']:.1f} "
                   f"target={g['spread']:.1f} {'ok' if g['ahead'] else 'short'}  # at {g['minutes']:.3g} min, "
                   f"{g['seeds']} seeds, target: the larger std over seeds")
     print(f"results: {result['paths']['markdown']}")

@@ -66,7 +66,8 @@ class ExploreBenchConfig(ScaleConfig):
     levels: list[str] = dataclasses.field(default_factory=lambda: ["hard", "medium"])
     """Simulator levels, in the order they run."""
     seeds: list[int] = dataclasses.field(default_factory=lambda: [0, 1, 2, 3, 4])
-    drivers: list[str] = dataclasses.field(default_factory=lambda: ["erf", "random", "rnd", "icm", "noisynet"])
+    drivers: list[str] = dataclasses.field(default_factory=lambda: ["erf", "erf-map", "random", "rnd", "icm",
+                                                                   "noisynet"])
     """Exploration drivers (``explore --driver``), in the order they run."""
     first_drivers: int = 2
     """Drivers run with the operator rows in a level's first pass (the rest follow once every level's
@@ -87,6 +88,12 @@ class ExploreBenchConfig(ScaleConfig):
     """Scripted rows on the same pairs (for scale)."""
     workers: int = 2
     """Processes running (level, seed, phase) jobs side by side."""
+
+
+POLICY_DRIVERS = ("noisynet", "erf-map")
+"""Drivers that drive with the short recording's trained policy."""
+ERF_DRIVERS = ("erf", "erf-map")
+"""The drivers LSPE's ERF steers, each compared with every other driver's coverage."""
 
 
 def check(cfg: ExploreBenchConfig) -> None:
@@ -192,7 +199,7 @@ def explore_row(cfg: ExploreBenchConfig, level: str, seed: int, driver: str, sho
     ex_cfg = ExploreConfig(checkpoint=short_root / f"pretrain-{METHODS[cfg.method].encoder}",
                            building=short_root / "sim" / "bags", level=level, minutes=minutes,
                            run_seconds=cfg.explore_run_seconds, driver=driver,
-                           policy=Path(row["policy"]) if driver == "noisynet" else None,
+                           policy=Path(row["policy"]) if driver in POLICY_DRIVERS else None,
                            collision_budget=cfg.collision_budget, odometry=cfg.odometry,
                            odom_scale_error=cfg.odom_scale_error, odom_gyro_bias=cfg.odom_gyro_bias,
                            image_size=cfg.image_size, num_samples=cfg.num_samples, ddim_steps=cfg.ddim_steps,
@@ -213,7 +220,7 @@ def explore_row(cfg: ExploreBenchConfig, level: str, seed: int, driver: str, sho
     # is recorded again, a few CPU minutes).
     explored = step(root / "explore", f"explore {driver}",
                     {"explore": plain_key(ex_cfg, ("checkpoint", "building", "policy", "out")),
-                     "short": short["methods"][cfg.method]["train_fingerprint"] if driver == "noisynet"
+                     "short": short["methods"][cfg.method]["train_fingerprint"] if driver in POLICY_DRIVERS
                      else short["pretrain_fingerprint"]}, explore_work)
 
     def assemble_work(folder: Path) -> dict[str, Any]:
@@ -396,13 +403,15 @@ def write_results(cfg: ExploreBenchConfig, rows: list[dict[str, Any]], seconds: 
         for d, a in shares.items():
             lines.append(f"| {d} | " + " | ".join(_stat(list(a[:, i])) for i in range(len(marks))) + " |")
         lines.append("")
-        gaps = coverage_gaps(rows, level, cfg.drivers)
-        if gaps:
-            lines += [(f"At {gaps[0]['minutes']:.3g} min, the ERF driver's coverage against each other "
-                      "driver's (percentage points; *spread*: the larger of the two std over seeds; *paired*: "
-                      "the per-seed differences):"), "",
-                      ("| driver | ERF | driver | ERF − driver | spread | paired mean ± std | ERF ahead by more "
-                      "than the spread |"), "|---|---|---|---|---|---|---|"]
+        for ref in [d for d in ERF_DRIVERS if d in cfg.drivers]:
+            gaps = coverage_gaps(rows, level, cfg.drivers, ref)
+            if not gaps:
+                continue
+            lines += [(f"At {gaps[0]['minutes']:.3g} min, the {ref} driver's coverage against each other "
+                       "driver's (percentage points; *spread*: the larger of the two std over seeds; *paired*: "
+                       "the per-seed differences):"), "",
+                      (f"| driver | {ref} | driver | {ref} − driver | spread | paired mean ± std | {ref} ahead by "
+                       "more than the spread |"), "|---|---|---|---|---|---|---|"]
             for g in gaps:
                 lines.append(f"| {g['driver']} | {g['erf']:.1f} | {g['other']:.1f} | {g['gap']:+.1f} | "
                              f"{g['spread']:.1f} | {g['paired']:+.1f} ± {g['paired_std']:.1f} ({g['seeds']}) | "
@@ -447,7 +456,7 @@ def coverage_gaps(rows: list[dict[str, Any]], level: str, drivers: list[str],
 
     out = []
     for driver in drivers:
-        if driver == reference or not curves[driver]:
+        if driver in (reference, *ERF_DRIVERS) or not curves[driver]:
             continue
         seeds = sorted(set(curves[reference]) & set(curves[driver]))
         if not seeds:

@@ -13,6 +13,8 @@ and its bump sensing (the foot contacts' "stopped by something"); never the true
   it over visited cells and the turn toward it, and drives there, backing off and turning after a
   bump. The bonus alone
   differs between the three, so a comparison of their coverage isolates the bonus.
+- :class:`MapFrontierDriver` (``erf-map``): the ERF frontier driver, carried by a trained
+  navigation policy between the places of that policy's map (the short recording's), in turns.
 - :class:`RandomWalkDriver` (``random``): the recorder's operator's wander (a random walk on both
   sticks in segments of a few seconds, backing off after a bump), without the operator's map.
 - :class:`NoisyGoalDriver` (``noisynet``): goals drawn in the robot's frame a few metres away; a
@@ -119,14 +121,25 @@ class FrontierDriver:
         self.frame = frame
 
     def command(self, pose: np.ndarray, bumped: bool) -> np.ndarray:
-        here = self.cell_of(pose)
-        self.visits[here] = self.visits.get(here, 0) + 1
-        if self.frame is not None:
-            b = self.bonus.score(self.frame, self.last_cmd)
-            self.cell_bonus.setdefault(here, []).append(b)
+        here, _ = self.observe(pose)
         cmd = self._command(pose, here, bumped)
         self.last_cmd = cmd
         return cmd
+
+    def observe(self, pose: np.ndarray) -> tuple[Cell, float | None]:
+        """Count a visit to the cell at ``pose`` and score the transition into it (None before the
+        first frame): what :meth:`command` does before deciding, for a caller that drives itself."""
+        here = self.cell_of(pose)
+        self.visits[here] = self.visits.get(here, 0) + 1
+        b = None
+        if self.frame is not None:
+            b = self.bonus.score(self.frame, self.last_cmd)
+            self.cell_bonus.setdefault(here, []).append(b)
+        return here, b
+
+    def replan(self) -> None:
+        """Forget the current target (someone else drove meanwhile): the next command picks again."""
+        self.target, self.follower, self.since_plan = None, None, 0
 
     def _command(self, pose: np.ndarray, here: Cell, bumped: bool) -> np.ndarray:
         if bumped and self.backoff.steps <= 0:
@@ -239,6 +252,123 @@ class FrontierDriver:
                     dist[n], parent[n] = nd, cell
                     heapq.heappush(queue, (nd, n))
         return dist, parent
+
+
+class MapFrontierDriver:
+    """The ERF frontier driver, carried between the places of a map by a navigation policy.
+
+    A graph-learner policy trained on a short recording holds a map of it (the cells of floor that
+    recording drove through, their geodesic distances) and a tracker that localises the robot in that
+    map from the camera and the body velocity (:mod:`lspe_offline.policy.planner`). The driver
+    alternates: *travel* to a cell of that map, the policy driving; then *explore* there for
+    ``local_seconds`` with the frontier driver (its own grid in the run's odometry frame, scored by
+    the ERF). A cell's score: the map's edge (few map cells within 2 m: where the recording turned
+    back or stopped), plus the mean ERF the robot measured near it in this session (``erf_weight``,
+    a z-score over the cells measured; high where the D-SPN is unsure), less the visits near it in
+    this session (log) and ``distance_weight`` per metre of the map's path to it. Travel ends within
+    ``arrive`` m of the cell (by the tracker's estimate), after ``travel_seconds``, or after
+    ``travel_bumps`` bumps. The policy steps every control step, so its tracker keeps up while the
+    frontier driver drives. Without an estimate (no tracking policy) the robot explores locally.
+    """
+
+    def __init__(self, policy, frontier: FrontierDriver, dt: float = 0.1, travel_seconds: float = 30.0,
+                 local_seconds: float = 40.0, arrive: float = 1.0, travel_bumps: int = 3,
+                 erf_weight: float = 0.5, distance_weight: float = 0.1, name: str = "erf-map"):
+        planner = getattr(policy.module, "planner", None)
+        if planner is None:
+            from lspe_offline.errors import LspeError
+
+            raise LspeError("driver erf-map needs a graph-learner policy (train-policy --learner graph): "
+                            "its map is where the driver travels")
+        self.policy, self.frontier, self.dt, self.name = policy, frontier, dt, name
+        self.cell_xy = planner.cell_xy.cpu().numpy().astype(np.float64)
+        dist = planner.dist.cpu().numpy().astype(np.float64)
+        self.dist = np.where(dist < 1e8, dist, np.inf)
+        around = (self.dist <= 2.0).sum(1).astype(np.float64)
+        self.edge = -(around - around.mean()) / (around.std() + 1e-9)
+        self.travel_steps, self.local_steps = int(travel_seconds / dt), int(local_seconds / dt)
+        self.arrive, self.travel_bumps = arrive, travel_bumps
+        self.erf_weight, self.distance_weight = erf_weight, distance_weight
+        self.start_run(0)
+
+    def start_run(self, seed: int) -> None:
+        self.rng = np.random.default_rng(seed)
+        self.frontier.start_run(seed)
+        self.policy.reset()
+        self.erf_sum = np.zeros(len(self.cell_xy))
+        self.erf_n = np.zeros(len(self.cell_xy))
+        self.visited = np.zeros(len(self.cell_xy))
+        self.mode, self.steps, self.bumps, self.target = "travel", 0, 0, None
+        self.frame, self.twist, self.last_cmd = None, (0.0, 0.0), np.zeros(2)
+        self.targets: list[int] = []
+
+    def see(self, frame: np.ndarray, odom_pose: np.ndarray, twist) -> None:
+        self.frame, self.twist = frame, twist
+        self.frontier.see(frame, odom_pose, twist)
+
+    def estimate(self) -> np.ndarray | None:
+        """The tracker's pose in the map (x, y, yaw), or None before it holds one."""
+        memory = getattr(self.policy, "memory", None)
+        if memory is None or float(memory[0, 3]) < 0.5:
+            return None
+        return np.asarray(memory[0, :3], dtype=np.float64)
+
+    def pick(self, here: np.ndarray) -> int | None:
+        start = int(np.argmin(np.linalg.norm(self.cell_xy - here[:2], axis=1)))
+        path = self.dist[start]
+        near = np.linalg.norm(self.cell_xy - here[:2], axis=1) < 2.0
+        ok = np.isfinite(path) & ~near
+        if not ok.any():
+            return None
+        measured = self.erf_n > 0
+        erf = np.zeros(len(self.cell_xy))
+        if measured.sum() > 1:
+            mean = self.erf_sum[measured] / self.erf_n[measured]
+            erf[measured] = (mean - mean.mean()) / (mean.std() + 1e-12)
+        score = (self.edge + self.erf_weight * erf - np.log1p(self.visited) - self.distance_weight * path
+                 + 1e-6 * self.rng.random(len(path)))
+        return int(np.flatnonzero(ok)[score[ok].argmax()])
+
+    def command(self, pose: np.ndarray, bumped: bool) -> np.ndarray:
+        here, bonus = self.frontier.observe(pose)
+        est = self.estimate()
+        if est is not None:
+            d = np.linalg.norm(self.cell_xy - est[:2], axis=1)
+            self.visited[d < 1.5] += 1
+            if bonus is not None:
+                c = int(d.argmin())
+                self.erf_sum[c] += bonus
+                self.erf_n[c] += 1
+        if self.mode == "travel" and est is not None and self.target is None:
+            self.target = self.pick(est)
+            self.steps, self.bumps = self.travel_steps, 0
+            if self.target is not None:
+                self.targets.append(self.target)
+        if self.mode == "travel":
+            self.bumps += int(bumped)
+            self.steps -= 1
+            arrived = (est is not None and self.target is not None
+                       and np.linalg.norm(self.cell_xy[self.target] - est[:2]) < self.arrive)
+            if est is not None and (self.target is None or arrived or self.steps <= 0
+                                    or self.bumps >= self.travel_bumps):
+                self.mode, self.steps = "local", self.local_steps
+                self.frontier.replan()
+        goal = (1.0, 0.0)
+        if est is not None and self.target is not None:
+            dx, dy = self.cell_xy[self.target] - est[:2]
+            c, s = math.cos(est[2]), math.sin(est[2])
+            goal = (c * dx + s * dy, -s * dx + c * dy)
+        # The policy steps every control step: its tracker follows the robot whoever drives.
+        cmd = np.array(self.policy.act(self.frame, goal, self.twist, self.last_cmd)) if self.frame is not None \
+            else np.zeros(2)
+        if self.mode == "local":
+            cmd = self.frontier._command(pose, here, bumped)
+            self.steps -= 1
+            if self.steps <= 0:
+                self.mode, self.target = "travel", None
+        self.last_cmd = clip(cmd)
+        self.frontier.last_cmd = self.last_cmd
+        return self.last_cmd
 
 
 class RandomWalkDriver:

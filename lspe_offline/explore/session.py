@@ -45,7 +45,7 @@ from lspe_offline.sim.recorder import BASE_TIME_NS, RunTruth, SimConfig, StopRun
 log = logging.getLogger(__name__)
 
 LEDGER = "explore.json"
-DRIVERS = ("erf", "rnd", "icm", "random", "noisynet")
+DRIVERS = ("erf", "rnd", "icm", "random", "noisynet", "erf-map")
 PLACE_TAG = 0xE4B1
 """SeedSequence tag of where the robot is set down (the session's start, and after an operator's help)."""
 MIN_RUN_SECONDS = 1.0
@@ -73,12 +73,13 @@ class ExploreConfig(RunConfig, FeatureConfig, FrontierConfig, DriftConfig):
     """Length (s) of one run (one bag file). The frontier drivers' map lives as long as a run's odometry
     frame: on hard, 6 robot minutes in runs of 240 s covered 0.23 of the floor against 0.15 in runs of
     60 s (ERF driver, 2 seeds; the random walk 0.18 and 0.16; bench/results/explore-coverage.md)."""
-    driver: Literal["erf", "rnd", "icm", "random", "noisynet"] = "erf"
+    driver: Literal["erf", "rnd", "icm", "random", "noisynet", "erf-map"] = "erf"
     """Who drives: the frontier driver scored by the ERF (erf), RND's or ICM's online bonus, the
-    operator's random walk (random), or noisy goal seeking (noisynet; a trained --policy with weight
-    noise, else a controller with action noise)."""
+    operator's random walk (random), noisy goal seeking (noisynet; a trained --policy with weight
+    noise, else a controller with action noise), or the ERF frontier driver carried between the
+    places of a graph --policy's map by that policy (erf-map)."""
     policy: Path | None = None
-    """A train-policy output, for --driver noisynet."""
+    """A train-policy output, for --driver noisynet or erf-map."""
     noise_sigma: float = 0.1
     """noisynet: std of the weight noise, as a share of each actor tensor's std."""
     collision_budget: int = 20
@@ -124,7 +125,9 @@ def check_config(cfg: ExploreConfig) -> None:
         ("driver", cfg.driver in DRIVERS, f"must be one of {', '.join(DRIVERS)}"),
         ("building", cfg.building is not None or cfg.layout_seed is not None,
          "give --building BAG or --layout-seed N"),
-        ("checkpoint", cfg.driver != "erf" or cfg.checkpoint is not None, "--driver erf needs it"),
+        ("checkpoint", cfg.driver not in ("erf", "erf-map") or cfg.checkpoint is not None,
+         f"--driver {cfg.driver} needs it"),
+        ("policy", cfg.driver != "erf-map" or cfg.policy is not None, "--driver erf-map needs a graph policy"),
         ("image_size", cfg.image_size is None or cfg.image_size >= 16, "must be at least 16"),
     ]
     for name, ok, why in checks:
@@ -179,16 +182,21 @@ def make_driver(cfg: ExploreConfig, image_size: int, model=None, dt: float = 0.1
     """The driver ``cfg.driver`` names (``bonus`` replaces a frontier driver's own, for ablations)."""
     device = resolve_device(cfg.device)
     frontier = FrontierConfig(**{f.name: getattr(cfg, f.name) for f in dataclasses.fields(FrontierConfig)})
-    if cfg.driver in ("erf", "rnd", "icm"):
+    if cfg.driver in ("erf", "rnd", "icm", "erf-map"):
         if bonus is None:
             from lspe_offline.explore.bonus import ERFBonus, ICMBonus, RNDBonus
 
-            if cfg.driver == "erf":
+            if cfg.driver in ("erf", "erf-map"):
                 bonus = ERFBonus(model, cfg.direction, cfg.num_samples, cfg.ddim_steps, cfg.feature_seed,
                                  device)
             else:
                 bonus = (RNDBonus if cfg.driver == "rnd" else ICMBonus)(image_size, seed=cfg.seed,
                                                                         device=device)
+        if cfg.driver == "erf-map":
+            from lspe_offline.explore.drivers import MapFrontierDriver
+            from lspe_offline.policy.inference import Policy
+
+            return MapFrontierDriver(Policy.load(cfg.policy, device), FrontierDriver(bonus, frontier, dt), dt)
         return FrontierDriver(bonus, frontier, dt, name=cfg.driver)
     if cfg.driver == "random":
         return RandomWalkDriver(dt)
@@ -281,7 +289,7 @@ def explore(cfg: ExploreConfig, model=None, bonus=None, progress: bool | None = 
     started = time.perf_counter()
     apply_threads(cfg.threads)
     show = cfg.progress if progress is None else progress
-    if model is None and cfg.checkpoint is not None and cfg.driver == "erf":
+    if model is None and cfg.checkpoint is not None and cfg.driver in ("erf", "erf-map"):
         from lspe_offline.model.lspe import load_lspe_model
 
         model = load_lspe_model(cfg.checkpoint, resolve_device(cfg.device))

@@ -12,7 +12,7 @@ from lspe_offline.errors import LspeError
 from lspe_offline.explore.benchmark import ExploreBenchConfig, check, jobs_of, run_explore_benchmark, truth_xy
 
 TINY = dict(protocol="target", learner="graph", odometry="go2", odometry_origin="run", levels=["easy"], seeds=[0],
-            drivers=["erf", "random"], first_drivers=1, operator_runs=2, runs=4, max_run_seconds=10.0,
+            drivers=["erf", "random", "erf-map"], first_drivers=1, operator_runs=2, runs=4, max_run_seconds=10.0,
             image_size=32, explore_run_seconds=5.0, step_minutes=0.1, pretrain_steps=10, bonus_steps=5,
             policy_steps=10, eval_episodes=2, eval_max_steps=40, num_envs=2, workers=1, threads=1,
             progress=False)
@@ -32,7 +32,8 @@ def bench(tmp_path_factory):
 def test_rows_are_trained_on_the_short_recording_plus_the_explored_minutes(bench):
     cfg, result = bench
     rows = {r["row"]: r for r in result["rows"]}
-    assert set(rows) == {"operator-short", "operator-long", "explore:erf", "explore:random", "scripted:greedy"}
+    assert set(rows) == {"operator-short", "operator-long", "explore:erf", "explore:random", "explore:erf-map",
+                         "scripted:greedy"}
     base = Path(cfg.out) / "easy" / "seed-0"
     short_xy = truth_xy(base / "operator-short" / "sim" / "bags")
     long_xy = truth_xy(base / "operator-long" / "sim" / "bags")
@@ -53,7 +54,7 @@ def test_rows_are_trained_on_the_short_recording_plus_the_explored_minutes(bench
     # Every row is evaluated on the same pairs: those drawn against the long recording.
     pairs = {name: read_json(Path(r["evaluation"]) / "metrics.json")["pairs"] for name, r in rows.items()
              if "evaluation" in r}
-    assert len(pairs) == 4 and all(p == pairs["operator-long"] for p in pairs.values())
+    assert len(pairs) == 5 and all(p == pairs["operator-long"] for p in pairs.values())
     assert (Path(cfg.out) / "results.md").is_file() and (Path(cfg.out) / "coverage-easy.png").is_file()
 
 

@@ -204,3 +204,54 @@ def test_noisynet_drives_a_trained_policy_under_weight_noise(tmp_path, checkpoin
         paths.append(trajectory(result))
     n = min(map(len, paths))
     assert np.abs(paths[0][:n] - paths[1][:n]).max() > 1e-3
+
+
+class MapPolicy:
+    """A stand-in graph policy: a map of five cells along x (0..4 m), a tracker that reads the odometry
+    pose as its estimate (the map frame is the run's), and an actor that drives (0.5, 0) toward the
+    goal's side; it records every goal it was given."""
+
+    def __init__(self):
+        import torch
+        from types import SimpleNamespace
+
+        xy = torch.tensor([[float(i), 0.0] for i in range(5)])
+        dist = torch.cdist(xy, xy)
+        self.module = SimpleNamespace(planner=SimpleNamespace(cell_xy=xy, dist=dist))
+        self.memory, self.goals, self.pose = None, [], np.zeros(3)
+
+    def reset(self):
+        self.memory = None
+
+    def act(self, image, goal, state, command=(0.0, 0.0)):
+        self.goals.append(np.array(goal))
+        self.memory = np.array([[*self.pose, 1.0, 0.0, 0.0, 0.0]])
+        return 0.5, float(np.sign(goal[1]) * 0.3)
+
+
+def test_erf_map_travels_to_the_maps_edge_with_the_policy_then_explores_there():
+    from lspe_offline.explore.drivers import FrontierConfig, FrontierDriver, MapFrontierDriver
+
+    policy = MapPolicy()
+    local = FrontierDriver(ZeroBonus(), FrontierConfig())
+    driver = MapFrontierDriver(policy, local, dt=0.1, travel_seconds=3.0, local_seconds=1.0)
+    driver.start_run(0)
+    frame, pose, modes, cmds = np.zeros((32, 32, 3), np.uint8), np.zeros(3), [], []
+    for _ in range(60):
+        policy.pose = pose.copy()
+        driver.see(frame, pose, (0.0, 0.0))
+        cmds.append(driver.command(pose, False))
+        modes.append(driver.mode)
+        pose = pose + [0.1 * np.cos(pose[2]), 0.1 * np.sin(pose[2]), 0.0]
+    # The first target is an end of the map (cell 0 or 4: fewest cells around), beyond 2 m: cell 4.
+    assert driver.targets[0] == 4
+    # Travelling, the robot goes where the policy says (its goal was the target in the robot frame);
+    # once there it explores with the frontier driver for a second, then travels again.
+    assert modes[0] == "travel" and "local" in modes and modes.index("local") >= 20
+    first_goal = policy.goals[1]
+    np.testing.assert_allclose(first_goal, [4.0, 0.0], atol=0.2)
+    assert len(driver.targets) >= 2 and driver.targets[1] != 4  # visited: the next target is elsewhere
+    with pytest.raises(Exception, match="graph"):
+        from types import SimpleNamespace
+
+        MapFrontierDriver(SimpleNamespace(module=SimpleNamespace()), local)
