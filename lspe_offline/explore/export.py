@@ -15,6 +15,7 @@ it does in the simulator, with :class:`ExportedBonus` (ONNX Runtime or torch) wh
 has the checkpoint, and the settings the file's sidecar (``<out>.json``) names::
 
     driver = load_driver("erf_bonus.onnx")   # FrontierDriver(ExportedBonus(...), FrontierConfig(...))
+    # or load_driver("erf_bonus.onnx", policy="runs/policy/policy"): erf-map, carried by that policy
     driver.start_run(seed)                   # at power-up: odometry, and so the map, restart
     every 0.1 s:  driver.see(frame, odom_pose, twist); vx, wz = driver.command(odom_pose, bumped)
 
@@ -210,10 +211,19 @@ class ExportedBonus:
         return float(np.asarray(bonus)[0])
 
 
-def load_driver(path: str | Path, dt: float = 0.1) -> FrontierDriver:
-    """The ``erf`` driver over an exported file, with the frontier settings its sidecar names."""
+def load_driver(path: str | Path, dt: float = 0.1, policy: str | Path | None = None, device: str = "cpu"):
+    """The ``erf`` driver over an exported file, with the frontier settings its sidecar names; with
+    ``policy`` (a graph-learner policy folder: its map, tracker and actor) the ``erf-map`` driver
+    (:class:`~lspe_offline.explore.drivers.MapFrontierDriver`), which reads that map and the tracker's
+    estimate, so it runs the policy folder rather than an exported policy file."""
     path = Path(path)
     if not sidecar(path).is_file():
         raise LspeError(f"{sidecar(path)}: missing; export writes it beside the driver's file")
     frontier = FrontierConfig(**read_json(sidecar(path))["export"]["frontier"])
-    return FrontierDriver(ExportedBonus(path), frontier, dt, name="erf")
+    local = FrontierDriver(ExportedBonus(path), frontier, dt, name="erf")
+    if policy is None:
+        return local
+    from lspe_offline.explore.drivers import MapFrontierDriver
+    from lspe_offline.policy.inference import Policy
+
+    return MapFrontierDriver(Policy.load(policy, device), local, dt)

@@ -91,3 +91,15 @@ def test_the_command_line_exports_a_checkpoint_or_a_policy_never_both(checkpoint
     lonely.write_bytes(b"\x08")
     with pytest.raises(LspeError, match="erf.onnx.json"):
         ExportedBonus(lonely)
+
+
+def test_with_a_graph_policy_the_robots_driver_is_erf_map(checkpoint, tmp_path, train_tiny):
+    from lspe_offline.explore.drivers import MapFrontierDriver
+
+    out = tmp_path / "erf.pt"
+    export_driver(checkpoint, out, num_samples=4, ddim_steps=3)
+    graph = train_tiny(tmp_path / "graph", steps=30, save_every=30, learner="graph")
+    driver = load_driver(out, policy=graph.cfg.out)
+    assert isinstance(driver, MapFrontierDriver) and isinstance(driver.frontier.bonus, ExportedBonus)
+    cmds = drive(driver, steps=20)
+    assert np.isfinite(cmds).all() and np.abs(cmds).max() > 0
