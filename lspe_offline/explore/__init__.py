@@ -3,13 +3,13 @@
 ``lspe-offline explore --checkpoint PRETRAIN --building BAG --minutes M --out FOLDER`` sets the
 simulated Go2 down in the building a bag was recorded in (``--building``, read like ``evaluate
 --layouts-of``; or ``--level`` and ``--layout-seed``) and lets it drive itself for ``M`` minutes of
-robot time, in runs of ``--run-seconds`` (60), one ordinary simulator bag per run in ``FOLDER``
+robot time, in runs of ``--run-seconds`` (240), one ordinary simulator bag per run in ``FOLDER``
 (``run_0000.mcap``, ...: the topics, messages and odometry model of ``simulate``, so ``convert``,
 ``pretrain`` and ``train-policy`` take them unchanged; each run's start marker names its
 ``driver``). A second call with the same ``--out`` appends runs up to the new ``--minutes``, never
 rewriting a finished bag; ``--collision-budget N`` ends a run after N bumps and counts an operator's
-help (the robot is set down elsewhere); Ctrl-C closes the current run cleanly (its bag stays valid)
-and keeps every run finished so far.
+help (the robot is turned about where it got stuck, and a new run starts there); Ctrl-C closes the
+current run cleanly (its bag stays valid) and keeps every run finished so far.
 
 **Drivers** (``--driver``, :mod:`~lspe_offline.explore.drivers`). ``erf``, ``rnd`` and ``icm`` are one
 frontier driver with three bonuses (:mod:`~lspe_offline.explore.bonus`): in the run's own odometry
@@ -26,7 +26,10 @@ was thin. ``rnd`` and ``icm`` train their networks online on what the robot sees
 driver isolates the bonus in a comparison. ``random`` is the recording operator's random walk
 without its map; ``noisynet`` seeks goals drawn a few metres away, with a trained ``--policy`` under
 NoisyNet-style weight noise (``--noise-sigma``), or without one a turn-then-drive controller with
-Ornstein-Uhlenbeck action noise. A driver reads only odometry, the camera frame, the body velocity
+Ornstein-Uhlenbeck action noise. ``erf-map`` is the ERF frontier driver carried between the places of
+a graph ``--policy``'s map (the short recording's) by that policy: travel to a cell at the map's edge
+scored by the ERF measured near it and this session's visits, explore there, travel on
+(:class:`~lspe_offline.explore.drivers.MapFrontierDriver`). A driver reads only odometry, the camera frame, the body velocity
 and its bump sensing, never the true pose; ground truth is for measuring coverage
 (``bench/explore_coverage.py``). Every random choice derives from ``--seed`` and the run's number.
 """
