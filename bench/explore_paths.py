@@ -5,7 +5,8 @@
 One panel per dataset of a (level, seed) of ``bench/explore_success.py``'s folder: the operator's
 first runs (short), all its runs (long), and for each driver the short runs (grey) under the runs
 the driver recorded by itself (one colour per run). Reads the bags' ``/lspe/truth/odom`` (the true
-pose, which no driver reads); prints each panel's free-floor coverage.
+pose, which no driver reads); prints each panel's free-floor coverage and the rooms its own runs
+drove in for 5 s or more (a driver's runs; the operator's panels: theirs).
 """
 
 from __future__ import annotations
@@ -20,6 +21,15 @@ def run_paths(bags: list[Path]) -> list:
     from lspe_offline.explore.benchmark import driven_paths, truth_xy
 
     return [p for bag in bags for p in driven_paths(truth_xy(bag))]
+
+
+def rooms_driven(layout, xy, seconds: float = 5.0, dt: float = 0.1) -> int:
+    """How many of ``layout``'s rooms hold at least ``seconds`` of the positions ``xy`` (control steps)."""
+    import numpy as np
+
+    rooms = [layout.room_at(float(x), float(y)) for x, y in xy]
+    counts = np.bincount([r for r in rooms if r is not None and r >= 0], minlength=len(layout.rooms))
+    return int((counts * dt >= seconds).sum())
 
 
 def main() -> None:
@@ -72,11 +82,14 @@ def main() -> None:
         for xy in under + over:
             visited |= grid.visits(xy) > 0
         share = 100 * (visited & grid.free).sum() / max(1, int(grid.free.sum()))
-        ax.set_title(f"{title}: {share:.0f} % of the floor", fontsize=9)
+        mine = over or under  # a driver's panel: the rooms its own runs reached
+        rooms = rooms_driven(layout, np.concatenate(mine) if mine else np.zeros((0, 2)))
+        ax.set_title(f"{title}: {share:.0f} % of the floor, {rooms} rooms", fontsize=9)
         ax.set_aspect("equal")
         ax.set_xticks([])
         ax.set_yticks([])
-        print(f"{title}: {share:.1f} % of the free floor")
+        print(f"{title}: {share:.1f} % of the free floor; its own runs drove 5 s or more in {rooms} of "
+              f"{len(layout.rooms)} rooms")
     fig.suptitle(f"Exploration benchmark, {args.level} seed {args.seed}: true paths "
                  "(grey: the operator's short runs under a driver's own, one colour per run)", fontsize=10)
     fig.tight_layout()
