@@ -12,6 +12,7 @@ drove in for 5 s or more (a driver's runs; the operator's panels: theirs).
 from __future__ import annotations
 
 import argparse
+import itertools
 from pathlib import Path
 
 
@@ -30,6 +31,15 @@ def rooms_driven(layout, xy, seconds: float = 5.0, dt: float = 0.1) -> int:
     rooms = [layout.room_at(float(x), float(y)) for x, y in xy]
     counts = np.bincount([r for r in rooms if r is not None and r >= 0], minlength=len(layout.rooms))
     return int((counts * dt >= seconds).sum())
+
+
+def door_crossings(layout, paths: list) -> int:
+    """How often the driven ``paths`` went from one room into another (a set-down is no crossing)."""
+    total = 0
+    for xy in paths:
+        rooms = [r for r in (layout.room_at(float(x), float(y)) for x, y in xy) if r is not None and r >= 0]
+        total += sum(a != b for a, b in itertools.pairwise(rooms))
+    return total
 
 
 def main() -> None:
@@ -89,7 +99,8 @@ def main() -> None:
         ax.set_xticks([])
         ax.set_yticks([])
         print(f"{title}: {share:.1f} % of the free floor; its own runs drove 5 s or more in {rooms} of "
-              f"{len(layout.rooms)} rooms")
+              f"{len(layout.rooms)} rooms and crossed {door_crossings(layout, mine)} doors; with the short runs "
+              f"{door_crossings(layout, under + over)} doors")
     fig.suptitle(f"Exploration benchmark, {args.level} seed {args.seed}: true paths "
                  "(grey: the operator's short runs under a driver's own, one colour per run)", fontsize=10)
     fig.tight_layout()
