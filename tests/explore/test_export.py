@@ -3,8 +3,6 @@
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 
 import numpy as np
 import pytest
@@ -77,16 +75,15 @@ def test_a_camera_file_takes_the_cameras_frames(checkpoint, tmp_path):
     assert [bonus.score(f[:48], np.zeros(2)) > 0 for f in frames] == [False, True, True]
 
 
-def test_the_command_line_exports_a_checkpoint_or_a_policy_never_both(checkpoint, tmp_path):
-    ok = subprocess.run([sys.executable, "-m", "lspe_offline_cli.main", "export", "--checkpoint", str(checkpoint),
-                         "--out", str(tmp_path / "erf.pt"), "--num-samples", "4", "--ddim-steps", "3"],
-                        capture_output=True, text=True)
-    assert ok.returncode == 0, ok.stderr
-    assert json.loads(ok.stdout)["driver"] == "erf" and (tmp_path / "erf.pt.json").is_file()
-    both = subprocess.run([sys.executable, "-m", "lspe_offline_cli.main", "export", "--checkpoint", str(checkpoint),
-                           "--policy", str(checkpoint.parent), "--out", str(tmp_path / "b.pt")],
-                          capture_output=True, text=True)
-    assert both.returncode != 0 and "--checkpoint" in both.stderr and not (tmp_path / "b.pt").exists()
+def test_the_command_line_exports_a_checkpoint_or_a_policy_never_both(checkpoint, tmp_path, capsys):
+    from lspe_offline_cli.main import main
+
+    assert main(["export", "--checkpoint", str(checkpoint), "--out", str(tmp_path / "erf.pt"), "--num-samples", "4",
+                 "--ddim-steps", "3"]) == 0
+    assert json.loads(capsys.readouterr().out)["driver"] == "erf" and (tmp_path / "erf.pt.json").is_file()
+    assert main(["export", "--checkpoint", str(checkpoint), "--policy", str(checkpoint.parent),
+                 "--out", str(tmp_path / "b.pt")]) == 2
+    assert "--checkpoint" in capsys.readouterr().err and not (tmp_path / "b.pt").exists()
     lonely = tmp_path / "erf.onnx"
     lonely.write_bytes(b"\x08")
     with pytest.raises(LspeError, match="erf.onnx.json"):
