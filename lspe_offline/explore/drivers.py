@@ -267,7 +267,7 @@ class MapFrontierDriver:
     a z-score over the cells measured; high where the D-SPN is unsure), less the visits near it in
     this session (log) and ``distance_weight`` per metre of the map's path to it. Travel ends within
     ``arrive`` m of the cell (by the tracker's estimate), after ``travel_seconds``, or after
-    ``travel_bumps`` bumps. The policy steps every control step, so its tracker keeps up while the
+    ``travel_bumps`` blocked steps (a contact that lasts three steps ends it). The policy steps every control step, so its tracker keeps up while the
     frontier driver drives. Without an estimate (no tracking policy) the robot explores locally.
     """
 
