@@ -50,7 +50,7 @@ def main() -> None:
     from matplotlib.patches import Rectangle
 
     from lspe_offline.evaluation.pairs import recorded_runs
-    from lspe_offline.explore.benchmark import building_grid
+    from lspe_offline.explore.benchmark import building_grid, paths_coverage
     from lspe_offline.explore.session import DRIVERS
     from lspe_offline.sim.layout import generate_layout
 
@@ -88,10 +88,7 @@ def main() -> None:
         colours = plt.cm.viridis(np.linspace(0, 1, max(1, len(over))))
         for xy, colour in zip(over, colours):
             ax.plot(xy[:, 0], xy[:, 1], color=colour, lw=0.8)
-        visited = np.zeros(grid.free.shape, dtype=bool)
-        for xy in under + over:
-            visited |= grid.visits(xy) > 0
-        share = 100 * (visited & grid.free).sum() / max(1, int(grid.free.sum()))
+        share = 100 * paths_coverage(grid, under + over)
         mine = over or under  # a driver's panel: the rooms its own runs reached
         rooms = rooms_driven(layout, np.concatenate(mine) if mine else np.zeros((0, 2)))
         ax.set_title(f"{title}: {share:.0f} % of the floor, {rooms} rooms", fontsize=9)

@@ -165,13 +165,18 @@ def driven_paths(xy: np.ndarray) -> list[np.ndarray]:
     return [p for p in np.split(xy, cuts) if len(p)]
 
 
+def paths_coverage(grid, paths: list[np.ndarray]) -> float:
+    """Share of ``grid``'s free cells that any of the driven ``paths`` passed through."""
+    visited = np.zeros(grid.free.shape, dtype=bool)
+    for path in paths:
+        visited |= grid.visits(path) > 0
+    return float((visited & grid.free).sum() / max(1, int(grid.free.sum())))
+
+
 def dataset_coverage(grid, bags: Path) -> float:
     """Share of ``grid``'s free cells the robot drove through in ``bags`` (the lines between one run's
     end and the next's start are no driving: :func:`driven_paths`)."""
-    visited = np.zeros(grid.free.shape, dtype=bool)
-    for path in driven_paths(truth_xy(bags)):
-        visited |= grid.visits(path) > 0
-    return float((visited & grid.free).sum() / max(1, int(grid.free.sum())))
+    return paths_coverage(grid, driven_paths(truth_xy(bags)))
 
 
 def _link_tree(source: Path, dest: Path) -> None:
