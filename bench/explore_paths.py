@@ -6,7 +6,9 @@ One panel per dataset of a (level, seed) of ``bench/explore_success.py``'s folde
 first runs (short), all its runs (long), and for each driver the short runs (grey) under the runs
 the driver recorded by itself (one colour per run). Reads the bags' ``/lspe/truth/odom`` (the true
 pose, which no driver reads); prints each panel's free-floor coverage and the rooms its own runs
-drove in for 5 s or more (a driver's runs; the operator's panels: theirs).
+drove in for 5 s or more (a driver's runs; the operator's panels: theirs), the doors they crossed,
+and how many of the row's evaluation pairs start and end within 1 m of where its dataset drove (and
+how many of those its policy reached): whether a failure is a place the data never saw.
 """
 
 from __future__ import annotations
@@ -42,6 +44,20 @@ def door_crossings(layout, paths: list) -> int:
     return total
 
 
+def pairs_near(paths: list, metrics: Path, radius: float = 1.0) -> tuple[int, int, int]:
+    """(pairs, pairs whose start and goal both lie within ``radius`` m of the driven ``paths``, successes
+    among those) of the evaluation in ``metrics`` (an ``evaluate`` folder's metrics.json)."""
+    import numpy as np
+
+    from lspe_offline.checkpoint import read_json
+
+    m = read_json(metrics)
+    xy = np.concatenate(paths) if paths else np.zeros((0, 2))
+    near = [all(len(xy) and np.linalg.norm(xy - np.asarray(p[k][:2]), axis=1).min() < radius
+                for k in ("start", "goal")) for p in m["pairs"]]
+    return len(near), sum(near), sum(bool(e["success"]) for e, n in zip(m["episodes"], near) if n)
+
+
 def main() -> None:
     import matplotlib
 
@@ -67,12 +83,13 @@ def main() -> None:
     layout = generate_layout(args.level, recorded_runs(long_bags, args.level)[0]["layout_seed"])
     grid = building_grid(args.level, long_bags, 0.5)
     short = run_paths(sorted((base / "operator-short" / "sim" / "bags").rglob("*.mcap")))
-    panels = [("operator, short", short, []), ("operator, long", run_paths(sorted(long_bags.rglob("*.mcap"))), [])]
+    panels = [("operator, short", short, [], base / "operator-short"),
+              ("operator, long", run_paths(sorted(long_bags.rglob("*.mcap"))), [], base / "operator-long")]
     for driver in DRIVERS:
         bags = base / f"explore-{driver}" / "sim" / "bags"  # the row's dataset: the short runs and the driver's
         if bags.is_dir():
             panels.append((f"short + {driver}", run_paths(sorted((bags / "operator").rglob("*.mcap"))),
-                           run_paths(sorted(bags.glob("run_*.mcap")))))
+                           run_paths(sorted(bags.glob("run_*.mcap"))), base / f"explore-{driver}"))
     cols = min(4, len(panels))
     rows = (len(panels) + cols - 1) // cols
     fig, axes = plt.subplots(rows, cols, figsize=(3.6 * cols, 3.4 * rows), squeeze=False)
@@ -80,7 +97,7 @@ def main() -> None:
         ax.axis("off")
     import numpy as np
 
-    for ax, (title, under, over) in zip(axes.flat, panels):
+    for ax, (title, under, over, row) in zip(axes.flat, panels):
         for r in layout.rooms:
             ax.add_patch(Rectangle((r.x0, r.y0), r.x1 - r.x0, r.y1 - r.y0, facecolor="0.93", edgecolor="0.6"))
         for xy in under:
@@ -98,6 +115,10 @@ def main() -> None:
         print(f"{title}: {share:.1f} % of the free floor; its own runs drove 5 s or more in {rooms} of "
               f"{len(layout.rooms)} rooms and crossed {door_crossings(layout, mine)} doors; with the short runs "
               f"{door_crossings(layout, under + over)} doors")
+        for metrics in sorted(row.glob("*/evaluate/metrics.json")):
+            n, near, reached = pairs_near(under + over, metrics)
+            print(f"  {metrics.parent.parent.name}: {near} of {n} pairs start and end within 1 m of where the "
+                  f"dataset drove; reached {reached} of those")
     fig.suptitle(f"Exploration benchmark, {args.level} seed {args.seed}: true paths "
                  "(grey: the operator's short runs under a driver's own, one colour per run)", fontsize=10)
     fig.tight_layout()

@@ -127,3 +127,22 @@ def test_dataset_coverage_counts_no_floor_between_one_run_and_the_next(monkeypat
     monkeypatch.setattr(benchmark, "truth_xy", lambda bags: runs)
     assert [len(p) for p in benchmark.driven_paths(runs)] == [10, 10]
     assert benchmark.dataset_coverage(grid, Path("bags")) == 5 / 32  # cells 0-2 and 14-15 of row 0
+
+
+def test_pairs_near_counts_the_pairs_whose_start_and_goal_the_dataset_drove_by(tmp_path):
+    import importlib.util
+    import json
+
+    import numpy as np
+
+    spec = importlib.util.spec_from_file_location("explore_paths", Path(__file__).parents[2] / "bench" / "explore_paths.py")
+    explore_paths = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(explore_paths)
+    path = np.stack([np.linspace(0.0, 5.0, 51), np.zeros(51)], 1)  # along y = 0, x from 0 to 5 m
+    pairs = [{"start": [0.5, 0.5, 0.0], "goal": [4.0, -0.5]},   # both within 1 m
+             {"start": [0.5, 0.5, 0.0], "goal": [4.0, 3.0]},    # the goal 3 m off
+             {"start": [7.0, 0.0, 0.0], "goal": [2.0, 0.0]},    # the start 2 m beyond the end
+             {"start": [2.0, 0.9, 0.0], "goal": [5.5, 0.0]}]    # both within 1 m
+    episodes = [{"success": s} for s in (True, True, False, False)]
+    (tmp_path / "metrics.json").write_text(json.dumps({"pairs": pairs, "episodes": episodes}))
+    assert explore_paths.pairs_near([path[:20], path[20:]], tmp_path / "metrics.json") == (4, 2, 1)
