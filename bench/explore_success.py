@@ -12,6 +12,7 @@ See :mod:`lspe_offline.explore.benchmark` for the protocol. Writes ``results.md`
 from __future__ import annotations
 
 import argparse
+import itertools
 import logging
 import sys
 
@@ -21,6 +22,7 @@ import numpy as np
 def main() -> None:
     from lspe_offline.config import from_dict, load_yaml
     from lspe_offline.explore.benchmark import ExploreBenchConfig, coverage_gaps, run_explore_benchmark
+    from lspe_offline.explore.drivers import ERF_DRIVERS
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--config", required=True)
@@ -49,13 +51,14 @@ def main() -> None:
             print(f"RESULT explore_success_{level}_{name.replace(':', '_')} value={np.mean(vals):.1f} "
                   f"target=none ok")
         by_seed = {(r["row"], r["seed"]): 100 * r["summary"]["success_rate"] for r in mine}
-        for base, target in (("operator-long", 0.0), ("operator-short", 20.0)):
-            diffs = [by_seed[("explore:erf", s)] - by_seed[(base, s)] for s in cfg.seeds
-                     if ("explore:erf", s) in by_seed and (base, s) in by_seed]
+        for ref, (base, target) in itertools.product([d for d in ERF_DRIVERS if d in cfg.drivers],
+                                                     (("operator-long", 0.0), ("operator-short", 20.0))):
+            diffs = [by_seed[(f"explore:{ref}", s)] - by_seed[(base, s)] for s in cfg.seeds
+                     if (f"explore:{ref}", s) in by_seed and (base, s) in by_seed]
             if diffs:
-                print(f"RESULT explore_erf_minus_{base}_{level} value={np.mean(diffs):.1f} target={target:g} "
+                print(f"RESULT explore_{ref}_minus_{base}_{level} value={np.mean(diffs):.1f} target={target:g} "
                       f"{'ok' if np.mean(diffs) >= target else 'short'}")
-        for g in [g for ref in ("erf", "erf-map") if ref in cfg.drivers
+        for g in [g for ref in ERF_DRIVERS if ref in cfg.drivers
                   for g in ({**g, "ref": ref} for g in coverage_gaps(rows, level, cfg.drivers, ref))]:
             print(f"RESULT explore_coverage_{g['ref']}_minus_{g['driver']}_{level} value={g['gap']:.1f} "
                   f"target={g['spread']:.1f} {'ok' if g['ahead'] else 'short'}  # at {g['minutes']:.3g} min, "

@@ -12,7 +12,7 @@ odometry: go2
 odometry_origin: run
 levels: [hard, medium]
 seeds: [0, 1, 2, 3, 4]
-drivers: [erf, erf-map, random, rnd, icm, noisynet]
+drivers: [erf, erf-map, random, rnd, icm, noisynet, erf-tour]
 first_drivers: 2
 operator_runs: 8
 method: lspe

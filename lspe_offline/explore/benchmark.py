@@ -38,6 +38,7 @@ from lspe_offline import provenance
 from lspe_offline.checkpoint import atomic_path, write_json
 from lspe_offline.config import save_config, to_dict
 from lspe_offline.errors import LspeError
+from lspe_offline.explore.drivers import ERF_DRIVERS, MAP_DRIVERS
 from lspe_offline.pipeline import (
     METHODS,
     PipelineConfig,
@@ -67,7 +68,7 @@ class ExploreBenchConfig(ScaleConfig):
     """Simulator levels, in the order they run."""
     seeds: list[int] = dataclasses.field(default_factory=lambda: [0, 1, 2, 3, 4])
     drivers: list[str] = dataclasses.field(default_factory=lambda: ["erf", "erf-map", "random", "rnd", "icm",
-                                                                   "noisynet"])
+                                                                   "noisynet", "erf-tour"])
     """Exploration drivers (``explore --driver``), in the order they run."""
     first_drivers: int = 2
     """Drivers run with the operator rows in a level's first pass (the rest follow once every level's
@@ -90,10 +91,10 @@ class ExploreBenchConfig(ScaleConfig):
     """Processes running (level, seed, phase) jobs side by side."""
 
 
-POLICY_DRIVERS = ("noisynet", "erf-map")
+POLICY_DRIVERS = ("noisynet", *MAP_DRIVERS)
 """Drivers that drive with the short recording's trained policy."""
-ERF_DRIVERS = ("erf", "erf-map")
-"""The drivers LSPE's ERF steers, each compared with every other driver's coverage."""
+# ERF_DRIVERS (lspe_offline.explore.drivers): the drivers LSPE's ERF steers, each compared with every
+# other driver's coverage.
 
 
 def check(cfg: ExploreBenchConfig) -> None:

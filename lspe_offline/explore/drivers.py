@@ -13,8 +13,9 @@ and its bump sensing (the foot contacts' "stopped by something"); never the true
   it over visited cells and the turn toward it, and drives there, backing off and turning after a
   bump. The bonus alone
   differs between the three, so a comparison of their coverage isolates the bonus.
-- :class:`MapFrontierDriver` (``erf-map``): the ERF frontier driver, carried by a trained
-  navigation policy between the places of that policy's map (the short recording's), in turns.
+- :class:`MapFrontierDriver` (``erf-map``, ``erf-tour``): the ERF frontier driver, carried by a trained
+  navigation policy between the places of that policy's map (the short recording's), in turns;
+  ``erf-tour`` mostly travels (:data:`MAP_DRIVERS`).
 - :class:`RandomWalkDriver` (``random``): the recorder's operator's wander (a random walk on both
   sticks in segments of a few seconds, backing off after a bump), without the operator's map.
 - :class:`NoisyGoalDriver` (``noisynet``): goals drawn in the robot's frame a few metres away; a
@@ -278,7 +279,7 @@ class MapFrontierDriver:
         if planner is None:
             from lspe_offline.errors import LspeError
 
-            raise LspeError("driver erf-map needs a graph-learner policy (train-policy --learner graph): "
+            raise LspeError(f"driver {name} needs a graph-learner policy (train-policy --learner graph): "
                             "its map is where the driver travels")
         self.policy, self.frontier, self.dt, self.name = policy, frontier, dt, name
         self.cell_xy = planner.cell_xy.cpu().numpy().astype(np.float64)
@@ -369,6 +370,26 @@ class MapFrontierDriver:
         self.last_cmd = clip(cmd)
         self.frontier.last_cmd = self.last_cmd
         return self.last_cmd
+
+
+MAP_DRIVERS: dict[str, dict[str, float]] = {
+    "erf-map": {},
+    "erf-tour": {"travel_seconds": 45.0, "local_seconds": 10.0, "distance_weight": -0.05, "travel_bumps": 5},
+}
+"""The drivers a graph policy's map carries (:class:`MapFrontierDriver`), and their settings. ``erf-map``
+explores 40 s at each place it travels to. ``erf-tour`` mostly travels: 10 s at a place, up to 45 s
+(or 5 blocked steps) to the next, the far places preferred (0.05 per metre of path to them): its runs
+cross the building's doors as an operator's goal runs do, which is what the learned policy's success
+was measured to need (README, *Exploration*)."""
+
+
+ERF_DRIVERS = ("erf", *MAP_DRIVERS)
+"""The drivers LSPE's ERF steers (they need a checkpoint)."""
+
+
+def map_driver(name: str, policy, frontier: FrontierDriver, dt: float = 0.1) -> MapFrontierDriver:
+    """The :data:`MAP_DRIVERS` driver ``name`` over ``policy``'s map, exploring with ``frontier``."""
+    return MapFrontierDriver(policy, frontier, dt, name=name, **MAP_DRIVERS[name])
 
 
 class RandomWalkDriver:

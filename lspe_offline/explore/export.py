@@ -211,11 +211,12 @@ class ExportedBonus:
         return float(np.asarray(bonus)[0])
 
 
-def load_driver(path: str | Path, dt: float = 0.1, policy: str | Path | None = None, device: str = "cpu"):
+def load_driver(path: str | Path, dt: float = 0.1, policy: str | Path | None = None, device: str = "cpu",
+                map_driver: str = "erf-map"):
     """The ``erf`` driver over an exported file, with the frontier settings its sidecar names; with
-    ``policy`` (a graph-learner policy folder: its map, tracker and actor) the ``erf-map`` driver
-    (:class:`~lspe_offline.explore.drivers.MapFrontierDriver`), which reads that map and the tracker's
-    estimate, so it runs the policy folder rather than an exported policy file."""
+    ``policy`` (a graph-learner policy folder: its map, tracker and actor) the ``map_driver`` driver
+    (``erf-map`` or ``erf-tour``: :class:`~lspe_offline.explore.drivers.MapFrontierDriver`), which reads
+    that map and the tracker's estimate, so it runs the policy folder rather than an exported policy file."""
     path = Path(path)
     if not sidecar(path).is_file():
         raise LspeError(f"{sidecar(path)}: missing; export writes it beside the driver's file")
@@ -223,7 +224,10 @@ def load_driver(path: str | Path, dt: float = 0.1, policy: str | Path | None = N
     local = FrontierDriver(ExportedBonus(path), frontier, dt, name="erf")
     if policy is None:
         return local
-    from lspe_offline.explore.drivers import MapFrontierDriver
+    from lspe_offline.explore.drivers import MAP_DRIVERS
+    from lspe_offline.explore.drivers import map_driver as make
     from lspe_offline.policy.inference import Policy
 
-    return MapFrontierDriver(Policy.load(policy, device), local, dt)
+    if map_driver not in MAP_DRIVERS:
+        raise LspeError(f"map_driver {map_driver!r}: one of {', '.join(MAP_DRIVERS)}")
+    return make(map_driver, Policy.load(policy, device), local, dt)

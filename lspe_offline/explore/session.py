@@ -34,7 +34,15 @@ import numpy as np
 from lspe_offline import checkpoint as ckpt
 from lspe_offline.config import RunConfig, apply_threads, resolve_device, save_config
 from lspe_offline.errors import LspeError
-from lspe_offline.explore.drivers import FrontierConfig, FrontierDriver, NoisyGoalDriver, RandomWalkDriver
+from lspe_offline.explore.drivers import (
+    ERF_DRIVERS,
+    MAP_DRIVERS,
+    FrontierConfig,
+    FrontierDriver,
+    NoisyGoalDriver,
+    RandomWalkDriver,
+    map_driver,
+)
 from lspe_offline.model.lspe import FeatureConfig
 from lspe_offline.progress import ProgressBar
 from lspe_offline.se2 import wrap as wrap_angle
@@ -45,7 +53,7 @@ from lspe_offline.sim.recorder import BASE_TIME_NS, RunTruth, SimConfig, StopRun
 log = logging.getLogger(__name__)
 
 LEDGER = "explore.json"
-DRIVERS = ("erf", "rnd", "icm", "random", "noisynet", "erf-map")
+DRIVERS = ("erf", "rnd", "icm", "random", "noisynet", "erf-map", "erf-tour")
 PLACE_TAG = 0xE4B1
 """SeedSequence tag of where the robot is set down (the session's start, and after an operator's help)."""
 MIN_RUN_SECONDS = 1.0
@@ -73,13 +81,14 @@ class ExploreConfig(RunConfig, FeatureConfig, FrontierConfig, DriftConfig):
     """Length (s) of one run (one bag file). The frontier drivers' map lives as long as a run's odometry
     frame: on hard, 6 robot minutes in runs of 240 s covered 0.23 of the floor against 0.15 in runs of
     60 s (ERF driver, 2 seeds; the random walk 0.18 and 0.16; bench/results/explore-coverage.md)."""
-    driver: Literal["erf", "rnd", "icm", "random", "noisynet", "erf-map"] = "erf"
+    driver: Literal["erf", "rnd", "icm", "random", "noisynet", "erf-map", "erf-tour"] = "erf"
     """Who drives: the frontier driver scored by the ERF (erf), RND's or ICM's online bonus, the
     operator's random walk (random), noisy goal seeking (noisynet; a trained --policy with weight
     noise, else a controller with action noise), or the ERF frontier driver carried between the
-    places of a graph --policy's map by that policy (erf-map)."""
+    places of a graph --policy's map by that policy (erf-map; erf-tour: mostly travelling, to far
+    places, 10 s of exploring at each)."""
     policy: Path | None = None
-    """A train-policy output, for --driver noisynet or erf-map."""
+    """A train-policy output, for --driver noisynet, erf-map or erf-tour."""
     noise_sigma: float = 0.1
     """noisynet: std of the weight noise, as a share of each actor tensor's std."""
     collision_budget: int = 20
@@ -125,9 +134,10 @@ def check_config(cfg: ExploreConfig) -> None:
         ("driver", cfg.driver in DRIVERS, f"must be one of {', '.join(DRIVERS)}"),
         ("building", cfg.building is not None or cfg.layout_seed is not None,
          "give --building BAG or --layout-seed N"),
-        ("checkpoint", cfg.driver not in ("erf", "erf-map") or cfg.checkpoint is not None,
+        ("checkpoint", cfg.driver not in ERF_DRIVERS or cfg.checkpoint is not None,
          f"--driver {cfg.driver} needs it"),
-        ("policy", cfg.driver != "erf-map" or cfg.policy is not None, "--driver erf-map needs a graph policy"),
+        ("policy", cfg.driver not in MAP_DRIVERS or cfg.policy is not None,
+         f"--driver {cfg.driver} needs a graph policy"),
         ("image_size", cfg.image_size is None or cfg.image_size >= 16, "must be at least 16"),
     ]
     for name, ok, why in checks:
@@ -182,21 +192,20 @@ def make_driver(cfg: ExploreConfig, image_size: int, model=None, dt: float = 0.1
     """The driver ``cfg.driver`` names (``bonus`` replaces a frontier driver's own, for ablations)."""
     device = resolve_device(cfg.device)
     frontier = FrontierConfig(**{f.name: getattr(cfg, f.name) for f in dataclasses.fields(FrontierConfig)})
-    if cfg.driver in ("erf", "rnd", "icm", "erf-map"):
+    if cfg.driver in ("rnd", "icm", *ERF_DRIVERS):
         if bonus is None:
             from lspe_offline.explore.bonus import ERFBonus, ICMBonus, RNDBonus
 
-            if cfg.driver in ("erf", "erf-map"):
+            if cfg.driver in ERF_DRIVERS:
                 bonus = ERFBonus(model, cfg.direction, cfg.num_samples, cfg.ddim_steps, cfg.feature_seed,
                                  device)
             else:
                 bonus = (RNDBonus if cfg.driver == "rnd" else ICMBonus)(image_size, seed=cfg.seed,
                                                                         device=device)
-        if cfg.driver == "erf-map":
-            from lspe_offline.explore.drivers import MapFrontierDriver
+        if cfg.driver in MAP_DRIVERS:
             from lspe_offline.policy.inference import Policy
 
-            return MapFrontierDriver(Policy.load(cfg.policy, device), FrontierDriver(bonus, frontier, dt), dt)
+            return map_driver(cfg.driver, Policy.load(cfg.policy, device), FrontierDriver(bonus, frontier, dt), dt)
         return FrontierDriver(bonus, frontier, dt, name=cfg.driver)
     if cfg.driver == "random":
         return RandomWalkDriver(dt)
@@ -289,7 +298,7 @@ def explore(cfg: ExploreConfig, model=None, bonus=None, progress: bool | None = 
     started = time.perf_counter()
     apply_threads(cfg.threads)
     show = cfg.progress if progress is None else progress
-    if model is None and cfg.checkpoint is not None and cfg.driver in ("erf", "erf-map"):
+    if model is None and cfg.checkpoint is not None and cfg.driver in ERF_DRIVERS:
         from lspe_offline.model.lspe import load_lspe_model
 
         model = load_lspe_model(cfg.checkpoint, resolve_device(cfg.device))

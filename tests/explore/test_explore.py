@@ -255,3 +255,25 @@ def test_erf_map_travels_to_the_maps_edge_with_the_policy_then_explores_there():
         from types import SimpleNamespace
 
         MapFrontierDriver(SimpleNamespace(module=SimpleNamespace()), local)
+
+
+def test_erf_tour_spends_more_of_its_time_travelling_than_erf_map():
+    """The two map drivers differ in their settings alone: erf-tour explores 10 s at a place and
+    travels on, erf-map 40 s (a driver built without MAP_DRIVERS' settings fails this)."""
+    from lspe_offline.explore.drivers import FrontierConfig, FrontierDriver, map_driver
+
+    share = {}
+    for name in ("erf-map", "erf-tour"):
+        policy = MapPolicy()
+        driver = map_driver(name, policy, FrontierDriver(ZeroBonus(), FrontierConfig()), dt=0.1)
+        assert driver.name == name
+        driver.start_run(0)
+        frame, pose, modes = np.zeros((32, 32, 3), np.uint8), np.zeros(3), []
+        for _ in range(600):
+            policy.pose = pose.copy()
+            driver.see(frame, pose, (0.0, 0.0))
+            driver.command(pose, False)
+            modes.append(driver.mode)
+            pose = pose + [0.1 * np.cos(pose[2]), 0.1 * np.sin(pose[2]), 0.0]
+        share[name] = modes.count("travel") / len(modes)
+    assert share["erf-tour"] > share["erf-map"] + 0.2, share
