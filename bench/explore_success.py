@@ -12,7 +12,6 @@ See :mod:`lspe_offline.explore.benchmark` for the protocol. Writes ``results.md`
 from __future__ import annotations
 
 import argparse
-import itertools
 import logging
 import sys
 
@@ -21,7 +20,12 @@ import numpy as np
 
 def main() -> None:
     from lspe_offline.config import from_dict, load_yaml
-    from lspe_offline.explore.benchmark import ExploreBenchConfig, coverage_gaps, run_explore_benchmark
+    from lspe_offline.explore.benchmark import (
+        ExploreBenchConfig,
+        coverage_gaps,
+        run_explore_benchmark,
+        success_gaps,
+    )
     from lspe_offline.explore.drivers import ERF_DRIVERS
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -50,14 +54,11 @@ def main() -> None:
             vals = [100 * r["summary"]["success_rate"] for r in mine if r["row"] == name]
             print(f"RESULT explore_success_{level}_{name.replace(':', '_')} value={np.mean(vals):.1f} "
                   f"target=none ok")
-        by_seed = {(r["row"], r["seed"]): 100 * r["summary"]["success_rate"] for r in mine}
-        for ref, (base, target) in itertools.product([d for d in ERF_DRIVERS if d in cfg.drivers],
-                                                     (("operator-long", 0.0), ("operator-short", 20.0))):
-            diffs = [by_seed[(f"explore:{ref}", s)] - by_seed[(base, s)] for s in cfg.seeds
-                     if (f"explore:{ref}", s) in by_seed and (base, s) in by_seed]
-            if diffs:
-                print(f"RESULT explore_{ref}_minus_{base}_{level} value={np.mean(diffs):.1f} target={target:g} "
-                      f"{'ok' if np.mean(diffs) >= target else 'short'}")
+        for g in success_gaps(rows, level, [d for d in ERF_DRIVERS if d in cfg.drivers]):
+            for base, target in (("operator-long", 0.0), ("operator-short", 20.0)):
+                value = g[base.removeprefix("operator-")]
+                print(f"RESULT explore_{g['driver']}_minus_{base}_{level} value={value:.1f} target={target:g} "
+                      f"{'ok' if value >= target else 'short'}  # {g['seeds']} seeds, paired")
         for g in [g for ref in ERF_DRIVERS if ref in cfg.drivers
                   for g in ({**g, "ref": ref} for g in coverage_gaps(rows, level, cfg.drivers, ref))]:
             print(f"RESULT explore_coverage_{g['ref']}_minus_{g['driver']}_{level} value={g['gap']:.1f} "

@@ -424,7 +424,15 @@ def write_results(cfg: ExploreBenchConfig, rows: list[dict[str, Any]], seconds: 
                              f"{'yes' if g['ahead'] else 'no'} |")
             lines.append("")
         paths[f"coverage_{level}"] = plot_coverage(marks, shares, out / f"coverage-{level}.png", level)
-    lines += ["## Per seed (success %)", "", "| level | seed | " + " | ".join(n for n, _ in order) + " |",
+    lines += ["## Success of each driver's dataset against the operator's (paired, percentage points)", "",
+              ("Per seed, short + explored minus short and minus long; the issue's target on hard: at least "
+               "+20 over short and at least 0 against long."), "",
+              "| level | driver | − short | − long | seeds |", "|---|---|---|---|---|"]
+    for level in levels:
+        for g in success_gaps(rows, level, cfg.drivers):
+            lines.append(f"| {level} | {g['driver']} | {g['short']:+.1f} ± {g['short_std']:.1f} | "
+                         f"{g['long']:+.1f} ± {g['long_std']:.1f} | {g['seeds']} |")
+    lines += ["", "## Per seed (success %)", "", "| level | seed | " + " | ".join(n for n, _ in order) + " |",
               "|---|---|" + "---|" * len(order)]
     for level in levels:
         for seed in sorted({r["seed"] for r in rows if r["level"] == level}):
@@ -440,6 +448,25 @@ def write_results(cfg: ExploreBenchConfig, rows: list[dict[str, Any]], seconds: 
     with atomic_path(paths["json"]) as tmp:
         write_json(tmp, {"made": made, "config": to_dict(cfg), "seconds": seconds, "rows": rows})
     return paths
+
+
+def success_gaps(rows: list[dict[str, Any]], level: str, drivers: list[str]) -> list[dict[str, Any]]:
+    """Per driver of ``level``: the mean and std (ddof 1) over seeds of its row's success minus the short
+    operator row's (``short``) and minus the long one's (``long``), in percentage points, over the seeds
+    that hold all three."""
+    rate = {(r["row"], r["seed"]): 100 * r["summary"]["success_rate"] for r in rows if r["level"] == level}
+    gaps = []
+    for driver in drivers:
+        seeds = [s for (row, s) in rate if row == f"explore:{driver}"
+                 and all((o, s) in rate for o in OPERATOR_ROWS)]
+        if not seeds:
+            continue
+        g = {"driver": driver, "seeds": len(seeds)}
+        for key, other in (("short", "operator-short"), ("long", "operator-long")):
+            d = np.array([rate[(f"explore:{driver}", s)] - rate[(other, s)] for s in sorted(seeds)])
+            g[key], g[f"{key}_std"] = float(d.mean()), float(d.std(ddof=1)) if len(d) > 1 else 0.0
+        gaps.append(g)
+    return gaps
 
 
 def coverage_gaps(rows: list[dict[str, Any]], level: str, drivers: list[str],

@@ -146,3 +146,18 @@ def test_pairs_near_counts_the_pairs_whose_start_and_goal_the_dataset_drove_by(t
     episodes = [{"success": s} for s in (True, True, False, False)]
     (tmp_path / "metrics.json").write_text(json.dumps({"pairs": pairs, "episodes": episodes}))
     assert explore_paths.pairs_near([path[:20], path[20:]], tmp_path / "metrics.json") == (4, 2, 1)
+
+
+def test_success_gaps_are_paired_over_the_seeds_that_hold_every_row():
+    import numpy as np
+
+    from lspe_offline.explore.benchmark import success_gaps
+
+    rates = {"operator-short": [0.20, 0.40, 0.30], "operator-long": [0.80, 0.90, 0.70],
+             "explore:erf-tour": [0.50, 0.60]}  # seed 2 not explored yet
+    rows = [{"row": name, "level": "hard", "seed": s, "summary": {"success_rate": v}}
+            for name, vals in rates.items() for s, v in enumerate(vals)]
+    (g,) = success_gaps(rows + [{**rows[0], "level": "medium"}], "hard", ["erf-tour", "random"])
+    assert g["driver"] == "erf-tour" and g["seeds"] == 2
+    assert round(g["short"], 6) == 25.0 and round(g["short_std"], 6) == round(np.std([30, 20], ddof=1), 6)
+    assert round(g["long"], 6) == -30.0
