@@ -15,6 +15,7 @@ drivers:
 - rnd
 - icm
 - noisynet
+- erf-tour
 first_drivers: 2
 operator_runs: 8
 method: lspe
