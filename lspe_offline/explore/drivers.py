@@ -372,7 +372,7 @@ class MapFrontierDriver:
         return self.last_cmd
 
 
-MAP_DRIVERS: dict[str, dict[str, float]] = {
+MAP_DRIVERS: dict[str, dict[str, float | int]] = {
     "erf-map": {},
     "erf-tour": {"travel_seconds": 45.0, "local_seconds": 10.0, "distance_weight": -0.05, "travel_bumps": 5},
 }
