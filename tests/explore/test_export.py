@@ -100,3 +100,7 @@ def test_with_a_graph_policy_the_robots_driver_is_erf_map(checkpoint, tmp_path, 
     assert isinstance(driver, MapFrontierDriver) and isinstance(driver.frontier.bonus, ExportedBonus)
     cmds = drive(driver, steps=20)
     assert np.isfinite(cmds).all() and np.abs(cmds).max() > 0
+    tour = load_driver(out, policy=graph.cfg.out, map_driver="erf-tour")
+    assert tour.name == "erf-tour" and tour.local_steps < driver.local_steps
+    with pytest.raises(LspeError, match="map_driver"):
+        load_driver(out, policy=graph.cfg.out, map_driver="erf-maps")
