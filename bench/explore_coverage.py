@@ -12,7 +12,7 @@ easy layout (``--operator-runs`` runs of 20 s at 32x32, seed 3), pretrains a sma
         [--minutes 4] [--run-seconds 60] [--checkpoint C --building BAG --level L] [--out runs/bench_explore]
 
 The full-size measurement, coverage on the target protocol's buildings with every driver beside the
-success it buys, is ``bench/explore_success.py`` (:mod:`lspe_offline.explore.benchmark`).
+success it buys, is ``bench/explore_success.py`` (:mod:`lspe_offline.explore_benchmark`).
 
 Writes ``coverage.png`` (mean ± std over seeds per driver) and ``coverage.json`` in ``--out``; prints
 a table (coverage at each mark, mean ± std over seeds, and operator-help events) and
@@ -69,7 +69,7 @@ def main() -> None:
     import torch
 
     from lspe_offline.evaluation.rollout import layout_grid
-    from lspe_offline.explore.benchmark import coverage_curve
+    from lspe_offline.explore_benchmark import coverage_curve
     from lspe_offline.explore.session import ExploreConfig, building_seed, explore
     from lspe_offline.sim.layout import generate_layout
 

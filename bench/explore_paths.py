@@ -20,8 +20,8 @@ from pathlib import Path
 
 def run_paths(bags: list[Path]) -> list:
     """(N, 2) true positions of each driven path in ``bags``: a simulator bag holds several runs, each
-    set down somewhere else (:func:`~lspe_offline.explore.benchmark.driven_paths`)."""
-    from lspe_offline.explore.benchmark import driven_paths, truth_xy
+    set down somewhere else (:func:`~lspe_offline.explore_benchmark.driven_paths`)."""
+    from lspe_offline.explore_benchmark import driven_paths, truth_xy
 
     return [p for bag in bags for p in driven_paths(truth_xy(bag))]
 
@@ -66,7 +66,7 @@ def main() -> None:
     from matplotlib.patches import Rectangle
 
     from lspe_offline.evaluation.pairs import recorded_runs
-    from lspe_offline.explore.benchmark import building_grid, paths_coverage
+    from lspe_offline.explore_benchmark import building_grid, paths_coverage
     from lspe_offline.explore.session import DRIVERS
     from lspe_offline.sim.layout import generate_layout
 

@@ -4,7 +4,7 @@ plus what each exploration driver recorded by itself; coverage while exploring.
     python bench/explore_success.py --config bench/configs/explore.yaml [--out DIR] [--levels hard]
         [--seeds 0,1] [--drivers erf,random] [--workers 2]
 
-See :mod:`lspe_offline.explore.benchmark` for the protocol. Writes ``results.md``, ``results.json`` and
+See :mod:`lspe_offline.explore_benchmark` for the protocol. Writes ``results.md``, ``results.json`` and
 ``coverage-<level>.png`` in ``out`` after every job; a rerun reuses every finished step. Prints
 ``RESULT`` lines: per level, the mean success of each row and the ERF driver's paired differences.
 """
@@ -20,7 +20,7 @@ import numpy as np
 
 def main() -> None:
     from lspe_offline.config import from_dict, load_yaml
-    from lspe_offline.explore.benchmark import (
+    from lspe_offline.explore_benchmark import (
         ExploreBenchConfig,
         coverage_gaps,
         run_explore_benchmark,

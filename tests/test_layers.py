@@ -28,6 +28,7 @@ LAYERS: list[tuple[str, ...]] = [
     ("explore",),
     ("pipeline",),
     ("benchmark",),
+    ("explore_benchmark",),
 ]
 """Bottom first. A unit is the first name under ``lspe_offline`` (a subpackage or a top-level module)."""
 

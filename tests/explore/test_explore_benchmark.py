@@ -9,7 +9,7 @@ import pytest
 
 from lspe_offline.checkpoint import read_json
 from lspe_offline.errors import LspeError
-from lspe_offline.explore.benchmark import ExploreBenchConfig, check, jobs_of, run_explore_benchmark, truth_xy
+from lspe_offline.explore_benchmark import ExploreBenchConfig, check, jobs_of, run_explore_benchmark, truth_xy
 
 TINY = dict(protocol="target", learner="graph", odometry="go2", odometry_origin="run", levels=["easy"], seeds=[0],
             drivers=["erf", "random", "erf-map"], first_drivers=1, operator_runs=2, runs=4, max_run_seconds=10.0,
@@ -80,7 +80,7 @@ def test_phases_and_bad_fields():
 def test_results_read_seeds_that_explored_for_different_minutes_at_their_common_marks(tmp_path):
     # Each seed explores for as long as its own operator drove beyond the short recording, so the
     # seeds' coverage curves end at different minutes; the table and the plot read them where all were.
-    from lspe_offline.explore.benchmark import write_results
+    from lspe_offline.explore_benchmark import write_results
 
     cfg = ExploreBenchConfig(**TINY | {"levels": ["hard"], "seeds": [0, 1]}, out=tmp_path)
     rows = []
@@ -100,7 +100,7 @@ def test_results_read_seeds_that_explored_for_different_minutes_at_their_common_
 
 
 def test_the_erf_is_ahead_only_by_more_than_the_spread_over_seeds():
-    from lspe_offline.explore.benchmark import coverage_gaps
+    from lspe_offline.explore_benchmark import coverage_gaps
 
     def rows(erf: list[float], other: list[float]) -> list[dict]:
         return [{"row": f"explore:{d}", "level": "hard", "seed": s,
@@ -119,7 +119,7 @@ def test_dataset_coverage_counts_no_floor_between_one_run_and_the_next(monkeypat
     import numpy as np
 
     from lspe_offline.evaluation.metrics import CoverageGrid
-    from lspe_offline.explore import benchmark
+    from lspe_offline import explore_benchmark as benchmark
 
     grid = CoverageGrid((0.0, 0.0), 0.5, np.ones((2, 16), dtype=bool))
     runs = np.concatenate([np.stack([np.linspace(0.1, 1.0, 10), np.full(10, 0.2)], 1),
@@ -151,7 +151,7 @@ def test_pairs_near_counts_the_pairs_whose_start_and_goal_the_dataset_drove_by(t
 def test_success_gaps_are_paired_over_the_seeds_that_hold_every_row():
     import numpy as np
 
-    from lspe_offline.explore.benchmark import success_gaps
+    from lspe_offline.explore_benchmark import success_gaps
 
     rates = {"operator-short": [0.20, 0.40, 0.30], "operator-long": [0.80, 0.90, 0.70],
              "explore:erf-tour": [0.50, 0.60]}  # seed 2 not explored yet
