@@ -93,8 +93,6 @@ class ExploreBenchConfig(ScaleConfig):
 
 POLICY_DRIVERS = ("noisynet", *MAP_DRIVERS)
 """Drivers that drive with the short recording's trained policy."""
-# ERF_DRIVERS (lspe_offline.explore.drivers): the drivers LSPE's ERF steers, each compared with every
-# other driver's coverage.
 
 
 def check(cfg: ExploreBenchConfig) -> None:

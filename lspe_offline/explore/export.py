@@ -225,7 +225,7 @@ def load_driver(path: str | Path, dt: float = 0.1, policy: str | Path | None = N
     if policy is None:
         return local
     from lspe_offline.explore.drivers import MAP_DRIVERS
-    from lspe_offline.explore.drivers import map_driver as make
+    from lspe_offline.explore.drivers import map_driver as make  # the name is this function's argument
     from lspe_offline.policy.inference import Policy
 
     if map_driver not in MAP_DRIVERS:
