@@ -18,8 +18,13 @@ from pathlib import Path
 
 import numpy as np
 
+import dataclasses
+
+from lspe_offline.benchmark import BenchmarkConfig
+from lspe_offline.config import from_dict, load_yaml
 from lspe_offline.evaluation.agents import PolicyAgent
-from lspe_offline.evaluation.rollout import EvaluateConfig, rollout, write_artifacts
+from lspe_offline.evaluation.rollout import rollout, write_artifacts
+from lspe_offline.pipeline import evaluate_config
 from lspe_offline.policy.inference import Policy
 
 SETTINGS = {
@@ -32,6 +37,10 @@ SETTINGS = {
     "track_g0.4": dict(tracking=True, gain=0.4, gate=1.0, candidates=8, patience=10),
     "track_gate0.6": dict(tracking=True, gain=0.2, gate=0.6, candidates=8, patience=10),
     "track_p30": dict(tracking=True, gain=0.2, gate=1.0, candidates=8, patience=30),
+    "track_p60": dict(tracking=True, gain=0.2, gate=1.0, candidates=8, patience=60),
+    "track_c32": dict(tracking=True, gain=0.2, gate=1.0, candidates=32, patience=10),
+    "track_c32_p30": dict(tracking=True, gain=0.2, gate=1.0, candidates=32, patience=30),
+    "track_c128_p30": dict(tracking=True, gain=0.2, gate=1.0, candidates=128, patience=30),
 }
 
 
@@ -44,13 +53,16 @@ def main() -> None:
     ap.add_argument("--settings", nargs="+", default=["frame", "track"])
     ap.add_argument("--episodes", type=int, default=50)
     ap.add_argument("--pair-seed", type=int, default=1000)
+    ap.add_argument("--deploy-day", default="same", choices=["same", "changed"])
     ap.add_argument("--out", default=None, help="append JSON lines here")
     ap.add_argument("--artifacts", default=None, help="write each evaluation's metrics and pictures under here")
     args = ap.parse_args()
+    bench_cfg = from_dict(BenchmarkConfig, load_yaml(Path(args.bench) / "config.yaml"), "config.yaml")
     scores: dict[str, list[float]] = {s: [] for s in args.settings}
     for level, seed in itertools.product(args.levels, args.seeds):
         root = Path(args.bench) / level / f"seed-{seed}"
-        policy_dir = sorted((root / args.method / "train" / "policies").glob("step-*"))[-1]
+        steps = sorted((root / args.method / "train" / "policies").glob("step-*"))
+        policy_dir = steps[-1] if steps else root / args.method / "train" / "policy"
         policy = Policy.load(policy_dir)
         for name in args.settings:
             planner = policy.module.planner
@@ -58,16 +70,17 @@ def main() -> None:
                 setattr(planner, key, value)
             planner.dt = 0.1
             planner.candidates = min(planner.candidates, len(planner.bank))
-            cfg = EvaluateConfig(policy=str(policy_dir), level=level, episodes=args.episodes,
-                                 seed=args.pair_seed + seed, layouts_of=str(root / "sim" / "bags"),
-                                 protocol="target", max_steps=900, num_envs=6, progress=False, threads=1)
+            # The benchmark's own evaluation (odometry, appearance, step limits), on tuning pairs.
+            cfg = dataclasses.replace(evaluate_config(bench_cfg, root, level, seed), policy=str(policy_dir),
+                                      episodes=args.episodes, seed=args.pair_seed + seed,
+                                      deploy_day=args.deploy_day, progress=False, threads=1)
             ev = rollout(cfg, PolicyAgent(policy, str(policy_dir)))
             if args.artifacts:
                 cfg.out = str(Path(args.artifacts) / f"{level}-{seed}-{name}")
                 write_artifacts(cfg, ev, str(policy_dir))
             s = ev.summary
             scores[name].append(s["success_rate"])
-            line = {"level": level, "seed": seed, "setting": name, "success": s["success_rate"],
+            line = {"level": level, "seed": seed, "setting": name, "deploy_day": args.deploy_day, "success": s["success_rate"],
                     "spl": s["spl"], "collision_rate": s["collision_rate"]}
             print(json.dumps(line), flush=True)
             if args.out:

@@ -91,8 +91,9 @@ class Method:
     place_poses: Literal["map", "odometry"] | None = None
     """The graph learner's places: None takes the config's (``place_poses``); odometry is the
     raw-odometry map (what the pose graph is for)."""
-    place_descriptor: Literal["latent", "pixels"] = "latent"
-    """What the graph learner's places are recognised by: the trunk latent, or pixel thumbnails."""
+    place_descriptor: Literal["latent", "pixels", "learned"] | None = None
+    """What the graph learner's places are recognised by: None takes the config's
+    (``place_descriptor``); pixels: thumbnails, the pixel baseline of issue #22."""
     deploy_day: Literal["same", "changed"] = "same"
     """The day the row is evaluated on (:mod:`lspe_offline.sim.appearance`)."""
     trains_as: str | None = None
@@ -443,7 +444,7 @@ def method_steps(cfg: PipelineConfig, root: Path, method_name: str, dataset: Pat
     train_cfg = PolicyTrainConfig(**inputs | shared_fields(cfg, LearnerConfig) | {
                                       "threads": cfg.threads or torch.get_num_threads(), "learner": learner,
                                       "place_poses": trained.place_poses or cfg.place_poses,
-                                      "place_descriptor": trained.place_descriptor,
+                                      "place_descriptor": trained.place_descriptor or cfg.place_descriptor,
                                       # the recording's odometry, as its robot's owner would know it
                                       "map_odometry": "exact" if cfg.odometry == "exact" else "drifting"},
                                   rewards=rel_cfg.out, out=base / "train", batch_size=cfg.policy_batch_size,

@@ -15,6 +15,10 @@ odometry_origin: run
 appearance: varied
 image_norm: per_image
 augment_color: 0.3
+# Places recognised by a head trained on the map's own cross-run matches (z and thumbnails in), so
+# that a place seen on two days is one place (lspe_offline/policy/place_head.py); the pixel-bank rows
+# keep their thumbnails.
+place_descriptor: learned
 levels: [easy, medium, hard]
 seeds: [0, 1, 2]
 methods: [lspe, lspe_changed, lspe_wo_erf, lspe_wo_erf_changed, no_bonus, no_bonus_changed, pixel_bank,

@@ -202,8 +202,9 @@ def thumbnail_descriptor(obs: torch.Tensor, side: int = THUMBNAIL, eps: float = 
     return (x / (std + eps)).flatten(1)
 
 
-PLACE_DESCRIPTORS = ("latent", "pixels")
-"""What the graph learner recognises places by: the trunk latent z, or :func:`thumbnail_descriptor`."""
+PLACE_DESCRIPTORS = ("latent", "pixels", "learned")
+"""What the graph learner recognises places by: the trunk latent z, :func:`thumbnail_descriptor`, or
+both through a head trained on the recording's map (:mod:`lspe_offline.policy.place_head`)."""
 
 
 TRACK_DIM = 5
@@ -255,10 +256,13 @@ class WaypointPlanner(nn.Module):
                  feature_std: torch.Tensor, cell_xy: torch.Tensor, dist: torch.Tensor,
                  k: int = 1, lookahead: float = 1.5, track: bool = False, dt: float = 0.1,
                  gain: float = 0.2, gate: float = 1.0, candidates: int = 8, patience: int = 10,
-                 recover: int = 0, descriptor: str = "latent"):
+                 recover: int = 0, descriptor: str = "latent", head: nn.Module | None = None):
         super().__init__()
         if descriptor not in PLACE_DESCRIPTORS:
             raise LspeError(f"planner descriptor: one of {PLACE_DESCRIPTORS}, got {descriptor!r}")
+        if (descriptor == "learned") != (head is not None):
+            raise LspeError("planner descriptor: a learned descriptor needs its head, and only it has one")
+        self.head = head
         self.descriptor = descriptor
         self.register_buffer("bank", bank.float())
         self.register_buffer("bank_pose", bank_pose.float())
@@ -278,6 +282,8 @@ class WaypointPlanner(nn.Module):
 
     def place_descriptor(self, obs: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
         """What this planner's bank holds for frames ``obs`` [B, 3, H, W] of trunk latent ``z``."""
+        if self.descriptor == "learned":
+            return self.head(z, thumbnail_descriptor(obs))
         return thumbnail_descriptor(obs) if self.descriptor == "pixels" else z
 
     def localise(self, z: torch.Tensor) -> torch.Tensor:

@@ -93,10 +93,12 @@ class LearnerConfig(MapSourceConfig):
     every advantage weight 1); graph: a waypoint planner over the recorded places (localisation by the
     latent, geodesic distances over the cells the runs drove through; :mod:`lspe_offline.policy.planner`)
     above an IQL actor that reaches waypoints a few seconds ahead."""
-    place_descriptor: Literal["latent", "pixels"] = "latent"
+    place_descriptor: Literal["latent", "pixels", "learned"] = "latent"
     """graph: what places are recognised by, in the bank, the map's loop closures and on the robot: latent
-    (the trunk latent z) or pixels (a 16x16 RGB thumbnail normalised per image and channel, the pixel
-    baseline of the localisation comparison; :mod:`lspe_offline.policy.planner`)."""
+    (the trunk latent z), pixels (a 16x16 RGB thumbnail normalised per image and channel, the pixel
+    baseline of the localisation comparison; :mod:`lspe_offline.policy.planner`) or learned (both, through
+    a head trained on the map's own cross-run matches to tell places apart across days; the map is built
+    from both first, then again from the head's descriptors: :mod:`lspe_offline.policy.place_head`)."""
     state_feature: Literal["previous", "slip", "none"] = "slip"
     """Body-velocity feature: slip (last command − velocity achieved), previous (the velocity achieved
     over the last step) or none. See :mod:`lspe_offline.policy.body_feature` for why never the frame's own."""
@@ -397,6 +399,29 @@ def conversion_fit(dataset) -> str:
     return "crop"
 
 
+def learned_places(cfg: PolicyTrainConfig, model, images: np.ndarray, pose: np.ndarray,
+                   episode_index: np.ndarray, frame_index: np.ndarray, truth: np.ndarray | None,
+                   device: str) -> tuple[Any, np.ndarray, Any]:
+    """(the place head, every frame's unit learned descriptor, the map made with them) of the ``learned``
+    place descriptor: a first map from z and the thumbnail together, the head trained on its poses
+    (:func:`~lspe_offline.policy.place_head.train_place_head`), then the map again from the head's
+    descriptors."""
+    from lspe_offline.policy.place_head import train_place_head
+
+    z = compute_place_descriptors(model, images, "latent", device=device, progress=cfg.progress)
+    thumbs = compute_place_descriptors(model, images, "pixels", device=device, progress=cfg.progress)
+    both = np.concatenate([unit_descriptors(z)[0], unit_descriptors(thumbs)[0]], axis=1)
+    first = place_map(unit_descriptors(both)[0], pose, episode_index, frame_index, truth, cfg,
+                      progress=cfg.progress)
+    log.info("graph learner, first map (z and thumbnails): %s", describe(first.report))
+    rows = np.flatnonzero(first.usable)
+    head = train_place_head(z[rows], thumbs[rows], first.pose[rows], episode_index[rows], frame_index[rows],
+                            seed=cfg.seed, progress=cfg.progress)
+    unit = head.embed(z, thumbs)
+    places = place_map(unit, pose, episode_index, frame_index, truth, cfg, progress=cfg.progress)
+    return head, unit, places
+
+
 def build_planner(cfg: PolicyTrainConfig, model, images: np.ndarray, pose: np.ndarray,
                   episode_index: np.ndarray, frame_index: np.ndarray, device: str,
                   fps: float = 10.0, velocity_state: bool = True,
@@ -405,6 +430,7 @@ def build_planner(cfg: PolicyTrainConfig, model, images: np.ndarray, pose: np.nd
     latents or pixel thumbnails, and their poses in the map, at most :data:`MAX_PLACES`) and the cell graph with its all-pairs distances
     (:mod:`lspe_offline.policy.planner`). The places' poses come from :func:`place_map` (a pose graph
     over the drifting odometry), or, privileged, from ``pose`` as given (the true pose)."""
+    head = None
     if cfg.features == "pose":  # privileged: the planner is handed the true pose, no bank needed
         places = None
         usable = np.ones(len(pose), bool)
@@ -413,10 +439,15 @@ def build_planner(cfg: PolicyTrainConfig, model, images: np.ndarray, pose: np.nd
         mean, std = np.zeros(1, np.float32), np.ones(1, np.float32)
         keep = np.zeros(1, np.int64)
     else:
-        descriptors = compute_place_descriptors(model, images, cfg.place_descriptor, device=device,
-                                                progress=cfg.progress)
-        unit, mean, std = unit_descriptors(descriptors)
-        places = place_map(unit, pose, episode_index, frame_index, truth, cfg, progress=cfg.progress)
+        if cfg.place_descriptor == "learned":
+            head, unit, places = learned_places(cfg, model, images, pose, episode_index, frame_index, truth,
+                                                device)
+            mean, std = np.zeros(unit.shape[1], np.float32), np.ones(unit.shape[1], np.float32)
+        else:
+            descriptors = compute_place_descriptors(model, images, cfg.place_descriptor, device=device,
+                                                    progress=cfg.progress)
+            unit, mean, std = unit_descriptors(descriptors)
+            places = place_map(unit, pose, episode_index, frame_index, truth, cfg, progress=cfg.progress)
         usable, place_pose = places.usable, places.pose
         rows = np.flatnonzero(usable)
         keep = rows[np.linspace(0, len(rows) - 1, min(len(rows), MAX_PLACES)).round().astype(np.int64)]
@@ -426,6 +457,8 @@ def build_planner(cfg: PolicyTrainConfig, model, images: np.ndarray, pose: np.nd
     t = lambda a: torch.as_tensor(np.ascontiguousarray(a), dtype=torch.float32)
     tensors = {"bank": t(bank), "bank_pose": t(place_pose[keep, :3]), "feature_mean": t(mean),
                "feature_std": t(std), "cell_xy": t(graph.cell_xy), "dist": t(graph.dist)}
+    if head is not None:
+        tensors.update({f"head.{k}": v for k, v in head.tensors().items()})
     connected = float((graph.dist < 1e8).mean())
     log.info("graph learner: %d places, %d cells of %.2f m, %.0f%% of cell pairs connected",
              len(keep), graph.num_cells, cfg.cell, 100 * connected)
