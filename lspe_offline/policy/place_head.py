@@ -44,6 +44,8 @@ NEGATIVE_YAW = 0.8
 """(rad) ...heading window of that rule."""
 SAME_RUN_GAP = 150
 """Frames of one run this far apart (15 s at 10 Hz) may be positives too: a run that came back."""
+LINEAR_STEPS = 300
+"""Updates of a linear head, the map rounds' (``hidden=0``)."""
 MIN_ANCHORS = 16
 """Fewest frames with a positive that the head trains on."""
 
@@ -60,7 +62,8 @@ class PlaceHead(nn.Module):
         self.register_buffer("p_std", p_std.float())
         dz, dp = int(z_mean.numel()), int(p_mean.numel())
         self.z_scale, self.p_scale = 1.0 / dz ** 0.5, 1.0 / dp ** 0.5
-        self.net = nn.Sequential(nn.Linear(dz + dp, hidden), nn.ReLU(), nn.Linear(hidden, out))
+        layers = [nn.Linear(dz + dp, hidden), nn.ReLU(), nn.Linear(hidden, out)] if hidden else [nn.Linear(dz + dp, out)]
+        self.net = nn.Sequential(*layers)
 
     def forward(self, z: torch.Tensor, thumbnail: torch.Tensor) -> torch.Tensor:
         x = torch.cat([(z.float() - self.z_mean) / self.z_std * self.z_scale,
@@ -74,7 +77,9 @@ class PlaceHead(nn.Module):
 
     @classmethod
     def from_tensors(cls, tensors: dict[str, torch.Tensor]) -> PlaceHead:
-        hidden, out = tensors["net.0.weight"].shape[0], tensors["net.2.weight"].shape[0]
+        last = "net.2.weight" if "net.2.weight" in tensors else "net.0.weight"
+        hidden = tensors["net.0.weight"].shape[0] if last == "net.2.weight" else 0
+        out = tensors[last].shape[0]
         head = cls(tensors["z_mean"], tensors["z_std"], tensors["p_mean"], tensors["p_std"], hidden, out)
         head.load_state_dict(tensors)
         return head.eval()
@@ -103,7 +108,8 @@ def positives(pose: np.ndarray, episode_index: np.ndarray, frame_index: np.ndarr
 
 def train_place_head(z: np.ndarray, thumbnail: np.ndarray, pose: np.ndarray, episode_index: np.ndarray,
                      frame_index: np.ndarray, steps: int = 1500, batch_size: int = 256, lr: float = 1e-3,
-                     temperature: float = 0.1, seed: int = 0, progress: bool = False) -> PlaceHead:
+                     temperature: float = 0.1, seed: int = 0, progress: bool = False, hidden: int = 256,
+                     out: int = 64, weight_decay: float = 1e-4) -> PlaceHead:
     """The head of the module docstring, trained on frames at their map ``pose`` [N, 3]."""
     pose = np.asarray(pose, np.float64)
     pos = positives(pose, np.asarray(episode_index), np.asarray(frame_index))
@@ -117,9 +123,9 @@ def train_place_head(z: np.ndarray, thumbnail: np.ndarray, pose: np.ndarray, epi
     zt, pt = t(z), t(thumbnail)
     with torch.random.fork_rng():  # the layers' initial weights, seeded without touching the caller's
         torch.manual_seed(int(seed))
-        head = PlaceHead(zt.mean(0), zt.std(0) + 1e-6, pt.mean(0), pt.std(0) + 1e-6)
+        head = PlaceHead(zt.mean(0), zt.std(0) + 1e-6, pt.mean(0), pt.std(0) + 1e-6, hidden, out)
     rng = np.random.default_rng(np.random.SeedSequence([int(seed), 0x91ACE]))
-    opt = torch.optim.Adam(head.parameters(), lr=lr, weight_decay=1e-4)
+    opt = torch.optim.Adam(head.parameters(), lr=lr, weight_decay=weight_decay)
     xy, yaw = t(pose[:, :2]), t(pose[:, 2])
     b = int(min(batch_size, len(anchors)))
     labels = torch.arange(b)
