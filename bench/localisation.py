@@ -17,8 +17,11 @@ of the building, facing along the path ± 15°, seeded):
 Each query is localised as the graph learner's planner does without tracking: the recorded place
 whose descriptor is most similar (cosine of per-dimension standardised descriptors) gives the pose.
 Descriptors: the trunk latent z of the ``lspe`` checkpoint and of the ``mico`` one (the no-bonus
-row's encoder, MICo), and 16 x 16 pixel thumbnails standardised per image and channel
-(:func:`lspe_offline.policy.planner.thumbnail_descriptor`, the pixel-thumbnail place bank's).
+row's encoder, MICo), 16 x 16 pixel thumbnails standardised per image and channel
+(:func:`lspe_offline.policy.planner.thumbnail_descriptor`, the pixel-thumbnail place bank's), and,
+where the ``lspe`` policy was trained with ``place_descriptor: learned``, its own place head over z
+and the thumbnail (:mod:`lspe_offline.policy.place_head`; trained on that policy's map of the
+recording, not on the true poses).
 
 Prints one line per level × descriptor × day (the median error in metres and the share of queries
 more than 1 m off, mean ± std over seeds) and ``RESULT`` lines; ``--out`` writes them as JSON and
@@ -87,9 +90,23 @@ def render_queries(layout, poses: np.ndarray, size: int, seed: int, varied: bool
     return {k: np.stack(v) for k, v in frames.items()}
 
 
+def learned_head(folder: Path):
+    """The place head of the folder's ``lspe`` policy when it was trained with the learned descriptor."""
+    from lspe_offline.policy.inference import Policy
+
+    steps = sorted((folder / "lspe" / "train" / "policies").glob("step-*"))
+    if not steps:
+        return None
+    planner = Policy.load(steps[-1]).module.planner
+    return planner.head if planner is not None and planner.descriptor == "learned" else None
+
+
 def descriptors(name: str, images: np.ndarray, folder: Path) -> np.ndarray:
     import torch
 
+    if name == "learned":
+        head = learned_head(folder)
+        return head.embed(descriptors("lspe", images, folder), descriptors("pixels", images, folder))
     if name == "pixels":
         from lspe_offline.policy.planner import thumbnail_descriptor
 
@@ -130,8 +147,10 @@ def measure(folder: Path, level: str, seed: int, queries: int) -> dict[str, dict
     varied = read_json(folder / "sim" / "done.json")["key"]["sim"].get("appearance") == "varied"
     frames = render_queries(layout, poses, images.shape[1], seed, varied)
     out: dict[str, dict[str, dict[str, float]]] = {}
-    for name in (*ENCODERS, "pixels"):
-        if name != "pixels" and not (folder / f"pretrain-{name}" / "done.json").is_file():
+    for name in (*ENCODERS, "pixels", "learned"):
+        if name in ENCODERS and not (folder / f"pretrain-{name}" / "done.json").is_file():
+            continue
+        if name == "learned" and learned_head(folder) is None:
             continue
         bank = descriptors(name, images, folder)
         out[name] = {}
@@ -162,7 +181,7 @@ def main() -> None:
                 print(f"{level} seed {seed}: " + json.dumps(runs[f"{level}/{seed}"]), flush=True)
     lines = ["| level | descriptor | day | median error (m) | share > 1 m off | seeds |", "|---|---|---|---|---|---|"]
     for level in args.levels:
-        for name in (*ENCODERS, "pixels"):
+        for name in (*ENCODERS, "pixels", "learned"):
             for day in ("same", "changed"):
                 got = [r[name][day] for k, r in runs.items() if k.startswith(level + "/") and name in r]
                 if not got:

@@ -125,3 +125,12 @@ def test_a_learned_policy_banks_the_heads_descriptors_and_runs_the_head_deployed
     actions, memory = policy.step_batch(data.images[:3], data.goal[:3], data.state[:3], data.action[:3],
                                         np.zeros((3, MEMORY_DIM), np.float32))
     assert np.isfinite(actions).all() and memory.shape == (3, MEMORY_DIM)
+
+
+@pytest.mark.parametrize("name", ["policy.pt", "policy.onnx"])
+def test_a_learned_policy_exports_with_its_head(learned_policy, tmp_path, name):
+    from lspe_offline.policy.export import TOLERANCE, export_policy
+
+    cfg, _ = learned_policy
+    info = export_policy(cfg.out / "policy", tmp_path / name)
+    assert (tmp_path / name).is_file() and info["max_abs_diff"] <= TOLERANCE
