@@ -1,0 +1,73 @@
+"""Diagnostic (issue #22): what part of a changed deployment day costs a trained policy its success?
+
+Evaluates a finished benchmark's ``lspe`` policy of one (level, seed) on the benchmark's own pairs on
+changed days (``evaluate --deploy-day changed``) with one part of the day taken out:
+
+- ``as-is``: the changed day as the benchmark has it;
+- ``no-people``: nobody walking;
+- ``people-step-aside``: the people walk but make way for the robot, as on a recorded day (seen, never
+  in the way);
+- ``boxes-in-place``: the boxes where the layout has them;
+- ``default-light``: MiniWorld's default light instead of the darker or brighter one.
+
+    python bench/day_parts.py --bench runs/bench-target-days --level medium --seed 0 \\
+        --parts as-is no-people people-step-aside boxes-in-place
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+from pathlib import Path
+
+PARTS = ("as-is", "no-people", "people-step-aside", "boxes-in-place", "default-light")
+
+
+def main() -> None:
+    import lspe_offline.sim.appearance as appearance
+    from lspe_offline.benchmark import BenchmarkConfig
+    from lspe_offline.config import from_dict, load_yaml
+    from lspe_offline.evaluation.agents import PolicyAgent
+    from lspe_offline.evaluation.rollout import rollout
+    from lspe_offline.pipeline import evaluate_config
+    from lspe_offline.policy.inference import Policy
+
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--bench", type=Path, required=True)
+    ap.add_argument("--level", default="medium")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--parts", nargs="+", default=list(PARTS), choices=PARTS)
+    args = ap.parse_args()
+    bench_cfg = from_dict(BenchmarkConfig, load_yaml(args.bench / "config.yaml"), "config.yaml")
+    root = args.bench / args.level / f"seed-{args.seed}"
+    policy_dir = sorted((root / "lspe" / "train" / "policies").glob("step-*"))[-1]
+    changed_day = appearance.deployment_day
+    for part in args.parts:
+        def day(layout, rng, start, goal, seed, darker, part=part):
+            d = changed_day(layout, rng, start, goal, seed, darker)  # the same draws whatever is taken out
+            if part == "no-people":
+                return dataclasses.replace(d, people=[])
+            if part == "people-step-aside":
+                return dataclasses.replace(d, solid_people=False)
+            if part == "boxes-in-place":
+                return dataclasses.replace(d, boxes=None)
+            if part == "default-light":
+                return dataclasses.replace(d, light=appearance.Light())
+            return d
+
+        appearance.deployment_day = day  # the evaluation imports it when it draws each episode's day
+        try:
+            policy = Policy.load(policy_dir)
+            cfg = dataclasses.replace(evaluate_config(bench_cfg, root, args.level, args.seed),
+                                      policy=str(policy_dir), deploy_day="changed", progress=False)
+            summary = rollout(cfg, PolicyAgent(policy, str(policy_dir))).summary
+        finally:
+            appearance.deployment_day = changed_day
+        print(json.dumps({"level": args.level, "seed": args.seed, "part": part,
+                          "success": summary["success_rate"], "collision_rate": summary["collision_rate"]}),
+              flush=True)
+
+
+if __name__ == "__main__":
+    main()
