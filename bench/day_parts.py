@@ -25,13 +25,13 @@ PARTS = ("as-is", "no-people", "people-step-aside", "boxes-in-place", "default-l
 
 
 def main() -> None:
-    import lspe_offline.sim.appearance as appearance
     from lspe_offline.benchmark import BenchmarkConfig
     from lspe_offline.config import from_dict, load_yaml
     from lspe_offline.evaluation.agents import PolicyAgent
     from lspe_offline.evaluation.rollout import rollout
     from lspe_offline.pipeline import evaluate_config
     from lspe_offline.policy.inference import Policy
+    from lspe_offline.sim import appearance
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--bench", type=Path, required=True)
@@ -41,7 +41,7 @@ def main() -> None:
     args = ap.parse_args()
     bench_cfg = from_dict(BenchmarkConfig, load_yaml(args.bench / "config.yaml"), "config.yaml")
     root = args.bench / args.level / f"seed-{args.seed}"
-    policy_dir = sorted((root / "lspe" / "train" / "policies").glob("step-*"))[-1]
+    policy_dir = max((root / "lspe" / "train" / "policies").glob("step-*"))
     changed_day = appearance.deployment_day
     for part in args.parts:
         def day(layout, rng, start, goal, seed, darker, part=part):

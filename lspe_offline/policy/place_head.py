@@ -8,16 +8,21 @@ and the most similar recorded frame is often elsewhere: on the varied-appearance
 
 The map knows better than the pixels. Once the pose graph has put every run in one frame, two frames
 of *different runs* that lie within :data:`POSITIVE_XY` m and :data:`POSITIVE_YAW` rad of each other
-are the same place seen on two days. The head, an MLP over [z ; thumbnail] (each standardised per
+are the same place seen on two days. The head, an MLP (or a linear map) over [z ; thumbnail] (each standardised per
 dimension over the recording), is trained on such pairs with a symmetric InfoNCE loss (CLIP's, or
 NetVLAD's weak supervision by position): each anchor against the other positives in its batch, those
 of frames within :data:`NEGATIVE_XY` m of it left out of the negatives. What differs from day to day
 is what it learns to ignore. Deployed, it runs inside the policy on the frame's own z and thumbnail.
 
-Measured on one hard varied-appearance building (target-days, seed 0; bench/localisation.py's
-queries, the bank at the true poses, the head trained on them): frames more than 1 m off 40 → 17 %
-(same day) and 38 → 17 % (changed day), against 30 / 28 % for the thumbnails, in 17 s of training on
-this 2-core CPU.
+``hidden=0`` makes the head linear: :func:`lspe_offline.policy.train.learned_places` builds the map
+again from linear heads, which cannot learn a misplaced run's frames by heart (an MLP kept the first
+map's errors), and deploys an MLP trained on the last map.
+
+Measured (README, issue #22): on the 9 varied buildings of target-days seeds 0–2, each policy's own
+head (trained on its map, never on the truth) put 21–27 % of bench/localisation.py's query frames
+more than 1 m off, against 42–47 % for z and 30–39 % for thumbnails; the benchmark's changed-day
+success rose 3.6 / 6.4 / 8.4 points (easy / medium / hard, paired over 5 seeds). A head trains in
+about 15 s on this 2-core CPU.
 """
 
 from __future__ import annotations

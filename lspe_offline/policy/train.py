@@ -97,8 +97,9 @@ class LearnerConfig(MapSourceConfig):
     """graph: what places are recognised by, in the bank, the map's loop closures and on the robot: latent
     (the trunk latent z), pixels (a 16x16 RGB thumbnail normalised per image and channel, the pixel
     baseline of the localisation comparison; :mod:`lspe_offline.policy.planner`) or learned (both, through
-    a head trained on the map's own cross-run matches to tell places apart across days; the map is built
-    from both first, then again from the head's descriptors: :mod:`lspe_offline.policy.place_head`)."""
+    a head trained on the map's own cross-run matches to tell places apart across days; the map is z's
+    first, then built again from linear heads' descriptors: :func:`learned_places`,
+    :mod:`lspe_offline.policy.place_head`)."""
     state_feature: Literal["previous", "slip", "none"] = "slip"
     """Body-velocity feature: slip (last command − velocity achieved), previous (the velocity achieved
     over the last step) or none. See :mod:`lspe_offline.policy.body_feature` for why never the frame's own."""
@@ -418,7 +419,8 @@ def learned_places(cfg: PolicyTrainConfig, model, images: np.ndarray, pose: np.n
     thumbs = compute_place_descriptors(model, images, "pixels", device=device, progress=cfg.progress)
     places = place_map(unit_descriptors(z)[0], pose, episode_index, frame_index, truth, cfg,
                        progress=cfg.progress)
-    for round_ in range(MAP_ROUNDS):
+    # Places on the odometry as recorded (place_poses: odometry) do not move with the descriptor.
+    for round_ in range(MAP_ROUNDS if cfg.place_poses == "map" else 0):
         log.info("graph learner, map round %d: %s", round_, describe(places.report))
         rows = np.flatnonzero(places.usable)
         linear = train_place_head(z[rows], thumbs[rows], places.pose[rows], episode_index[rows],
