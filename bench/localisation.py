@@ -101,11 +101,11 @@ def learned_head(folder: Path):
     return planner.head if planner is not None and planner.descriptor == "learned" else None
 
 
-def descriptors(name: str, images: np.ndarray, folder: Path) -> np.ndarray:
+def descriptors(name: str, images: np.ndarray, folder: Path, head=None) -> np.ndarray:
+    """``name``'s descriptors of ``images``; ``learned`` needs the policy's ``head`` (:func:`learned_head`)."""
     import torch
 
     if name == "learned":
-        head = learned_head(folder)
         return head.embed(descriptors("lspe", images, folder), descriptors("pixels", images, folder))
     if name == "pixels":
         from lspe_offline.policy.planner import thumbnail_descriptor
@@ -147,15 +147,16 @@ def measure(folder: Path, level: str, seed: int, queries: int) -> dict[str, dict
     varied = read_json(folder / "sim" / "done.json")["key"]["sim"].get("appearance") == "varied"
     frames = render_queries(layout, poses, images.shape[1], seed, varied)
     out: dict[str, dict[str, dict[str, float]]] = {}
+    head = learned_head(folder)
     for name in (*ENCODERS, "pixels", "learned"):
         if name in ENCODERS and not (folder / f"pretrain-{name}" / "done.json").is_file():
             continue
-        if name == "learned" and learned_head(folder) is None:
+        if name == "learned" and head is None:
             continue
-        bank = descriptors(name, images, folder)
+        bank = descriptors(name, images, folder, head)
         out[name] = {}
         for day, q in frames.items():
-            est = localise(bank, truth[:, :3], descriptors(name, q, folder))
+            est = localise(bank, truth[:, :3], descriptors(name, q, folder, head))
             err = np.linalg.norm(est[:, :2] - poses[:, :2], axis=1)
             out[name][day] = {"median_m": float(np.median(err)), "over_1m": float(np.mean(err > 1.0))}
     return out

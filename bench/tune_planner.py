@@ -12,13 +12,12 @@ untuned). Prints one line per (level, seed, setting) and a mean per setting.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import itertools
 import json
 from pathlib import Path
 
 import numpy as np
-
-import dataclasses
 
 from lspe_offline.benchmark import BenchmarkConfig
 from lspe_offline.config import from_dict, load_yaml
