@@ -28,6 +28,7 @@ from lspe_offline.policy.inference import Policy
 
 SETTINGS = {
     "frame": dict(tracking=False, recover_steps=0),
+    "frame_r8": dict(tracking=False, recover_steps=8),
     "track_norecover": dict(tracking=True, gain=0.2, gate=1.0, candidates=8, patience=10, recover_steps=0),
     "track": dict(tracking=True, gain=0.2, gate=1.0, candidates=8, patience=10, recover_steps=8),
     "track_r4": dict(tracking=True, gain=0.2, gate=1.0, candidates=8, patience=10, recover_steps=4),
@@ -37,6 +38,7 @@ SETTINGS = {
     "track_gate0.6": dict(tracking=True, gain=0.2, gate=0.6, candidates=8, patience=10),
     "track_p30": dict(tracking=True, gain=0.2, gate=1.0, candidates=8, patience=30),
     "track_p60": dict(tracking=True, gain=0.2, gate=1.0, candidates=8, patience=60),
+    "track_p1000": dict(tracking=True, gain=0.2, gate=1.0, candidates=8, patience=1000),
     "track_c32": dict(tracking=True, gain=0.2, gate=1.0, candidates=32, patience=10),
     "track_c32_p30": dict(tracking=True, gain=0.2, gate=1.0, candidates=32, patience=30),
     "track_c128_p30": dict(tracking=True, gain=0.2, gate=1.0, candidates=128, patience=30),

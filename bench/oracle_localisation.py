@@ -1,0 +1,169 @@
+"""Diagnostic (issue #22): how much of a trained graph policy's failure is its localisation?
+
+For each (level, seed) of a finished benchmark folder, the ``lspe`` policy is evaluated twice on the
+benchmark's own pairs (``--day same|changed``):
+
+- *as deployed*: its tracker localises it on its map from the camera; each step's estimate is compared
+  with the truth put into the map's frame (a rigid fit of the bank's map poses to the same frames'
+  true poses), and each restart of the tracker is counted with where it landed;
+- *oracle*: the same policy with its pose estimate replaced, every step, by the truth in the map's
+  frame (pulls and restarts off): what the map, the planner and the actor reach when localisation is
+  perfect.
+
+The policy's bank holds every frame of the runs its map joined (``map.json``'s ``runs_left_out``
+are not in it), in the dataset's order; the script checks the count before it fits.
+
+    python bench/oracle_localisation.py --bench runs/bench-target-days --levels hard --seeds 0 1
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+FAR = 1.0
+"""An estimate more than this many metres from the truth is *off*."""
+
+
+def rigid_fit(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+    """(R [2, 2], t [2], angle): the rotation and translation taking points ``a`` [N, 2] onto ``b``,
+    least squares, refitted three times without the pairs more than 3 medians (at least 0.5 m) off."""
+    keep = np.ones(len(a), bool)
+    for _ in range(4):
+        ca, cb = a[keep].mean(0), b[keep].mean(0)
+        h = (a[keep] - ca).T @ (b[keep] - cb)
+        angle = math.atan2(h[0, 1] - h[1, 0], h[0, 0] + h[1, 1])
+        r = np.array([[math.cos(angle), -math.sin(angle)], [math.sin(angle), math.cos(angle)]])
+        t = cb - r @ ca
+        res = np.linalg.norm(a @ r.T + t - b, axis=1)
+        keep = res < max(0.5, 3 * float(np.median(res)))
+    return r, t, angle
+
+
+def main() -> None:
+    from lspe_offline.benchmark import BenchmarkConfig
+    from lspe_offline.config import from_dict, load_yaml
+    from lspe_offline.data.sources import open_dataset
+    from lspe_offline.evaluation.rollout import rollout
+    from lspe_offline.pipeline import evaluate_config
+    from lspe_offline.policy.inference import Policy
+    from lspe_offline.policy.train import PolicyTrainConfig
+
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--bench", type=Path, required=True)
+    ap.add_argument("--levels", nargs="+", default=["hard"])
+    ap.add_argument("--seeds", nargs="+", type=int, default=[0])
+    ap.add_argument("--day", default="same", choices=["same", "changed"])
+    ap.add_argument("--out", type=Path, default=None, help="append the JSON lines here")
+    args = ap.parse_args()
+    bench_cfg = from_dict(BenchmarkConfig, load_yaml(args.bench / "config.yaml"), "config.yaml")
+    for level in args.levels:
+        for seed in args.seeds:
+            root = args.bench / level / f"seed-{seed}"
+            train = root / "lspe" / "train"
+            policy_dir = max((train / "policies").glob("step-*"))
+            cfg = from_dict(PolicyTrainConfig, load_yaml(train / "config.yaml"), "config.yaml")
+            policy = Policy.load(policy_dir)
+            planner = policy.module.planner
+            data = open_dataset(cfg.data, policy.image_size, cfg.cache_dir)
+            left_out = set(json.loads((train / "map.json").read_text()).get("runs_left_out") or [])
+            keep = ~np.isin(np.asarray(data.episode_index), sorted(left_out))
+            bank_pose = planner.bank_pose.numpy().astype(np.float64)
+            if keep.sum() != len(bank_pose):
+                raise SystemExit(f"{train}: {keep.sum()} frames of joined runs, the bank holds {len(bank_pose)}")
+            truth = np.asarray(data.truth_pose, np.float64)[keep]
+            r, t, angle = rigid_fit(truth[:, :2], bank_pose[:, :2])
+            fit = np.linalg.norm(truth[:, :2] @ r.T + t - bank_pose[:, :2], axis=1)
+
+            in_map = MapFrame(r, t, angle)
+
+            ecfg = dataclasses.replace(evaluate_config(bench_cfg, root, level, seed), policy=str(policy_dir),
+                                       deploy_day=args.day, progress=False)
+            line = {"level": level, "seed": seed, "day": args.day,
+                    "map_fit_median_m": round(float(np.median(fit)), 3)}
+            for mode in ("deployed", "oracle"):
+                agent = TruthAgent(policy, str(policy_dir), in_map, oracle=mode == "oracle")
+                saved = planner.gain, planner.patience
+                if mode == "oracle":
+                    planner.gain, planner.patience = 0.0, 1e9
+                try:
+                    summary = rollout(ecfg, agent).summary
+                finally:
+                    planner.gain, planner.patience = saved
+                line[f"{mode}_success"] = summary["success_rate"]
+                if mode == "deployed":
+                    err = np.concatenate([np.asarray(e) for e in agent.errors if e])
+                    line["steps_off_share"] = round(float((err > FAR).mean()), 3)
+                    line["steps_error_median_m"] = round(float(np.median(err)), 2)
+                    line["restarts_per_episode"] = round(len(agent.restarts) / max(len(agent.errors), 1), 1)
+                    line["restarts_off_share"] = round(float(np.mean(np.asarray(agent.restarts) > FAR)), 3)
+            print(json.dumps(line), flush=True)
+            if args.out:
+                with open(args.out, "a") as f:
+                    f.write(json.dumps(line) + "\n")
+
+
+@dataclasses.dataclass
+class MapFrame:
+    """A true pose (x, y, yaw) put into the map's frame by the rigid fit of :func:`rigid_fit`."""
+
+    r: np.ndarray
+    t: np.ndarray
+    angle: float
+
+    def __call__(self, p: np.ndarray) -> np.ndarray:
+        xy = self.r @ p[:2] + self.t
+        return np.array([xy[0], xy[1], math.atan2(math.sin(p[2] + self.angle), math.cos(p[2] + self.angle))])
+
+
+class TruthAgent:
+    """A :class:`~lspe_offline.evaluation.agents.PolicyAgent` that measures its tracker against the
+    truth in the map's frame, or (``oracle``) hands the tracker the truth as its last estimate."""
+
+    def __init__(self, policy, name: str, in_map, oracle: bool):
+        from lspe_offline.evaluation.agents import PolicyAgent
+
+        self.inner = PolicyAgent(policy, name)
+        self.policy, self.name = policy, name
+        self.bank_pose = policy.module.planner.bank_pose.numpy()
+        self.in_map, self.oracle = in_map, oracle
+        self.previous: dict[int, np.ndarray | None] = {}
+        self.current: dict[int, list[float]] = {}
+        self.errors: list[list[float]] = []
+        self.restarts: list[float] = []
+
+    def begin(self, slot, env, info) -> None:
+        self.inner.begin(slot, env, info)
+        self.previous[slot] = None
+        self.current[slot] = []
+        self.errors.append(self.current[slot])
+
+    def act(self, slots, images, goals, states, infos):
+        truths = {s: self.in_map(np.asarray(i["pose"], np.float64)) for s, i in zip(slots, infos)}
+        if self.oracle:
+            for s in slots:
+                if self.previous[s] is not None:
+                    # The last step's truth as the last estimate: the tracker's own dead reckoning then
+                    # brings it to this step, as it would its own estimate.
+                    self.inner.memory[s][:5] = [*self.previous[s], 1.0, 0.0]
+        actions = self.inner.act(slots, images, goals, states, infos)
+        for s in slots:
+            mem = self.inner.memory[s]
+            error = float(np.hypot(*(mem[:2] - truths[s][:2])))
+            self.current[s].append(error)
+            # A restart puts the estimate on a recorded place's pose exactly (a pull moves it a share
+            # of the way there, dead reckoning from where it was).
+            if (len(self.current[s]) > 1 and not self.oracle
+                    and np.abs(self.bank_pose - mem[None, :3]).max(axis=1).min() < 1e-5):
+                self.restarts.append(error)
+            self.previous[s] = truths[s]
+        return actions
+
+
+if __name__ == "__main__":
+    main()
