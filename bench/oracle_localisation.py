@@ -45,6 +45,40 @@ def rigid_fit(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray, flo
     return r, t, angle
 
 
+def building_args(description: str) -> argparse.ArgumentParser:
+    """The arguments of a diagnostic over a benchmark's buildings: --bench, --levels, --seeds, --day, --out."""
+    ap = argparse.ArgumentParser(description=description)
+    ap.add_argument("--bench", type=Path, required=True)
+    ap.add_argument("--levels", nargs="+", default=["hard"])
+    ap.add_argument("--seeds", nargs="+", type=int, default=[0])
+    ap.add_argument("--day", default="same", choices=["same", "changed"])
+    ap.add_argument("--out", type=Path, default=None, help="append the JSON lines here")
+    return ap
+
+
+def buildings(args: argparse.Namespace):
+    """(level, seed, root, train folder, policy folder, train config) of each ``lspe`` policy asked for."""
+    from lspe_offline.config import from_dict, load_yaml
+    from lspe_offline.policy.train import PolicyTrainConfig
+
+    for level in args.levels:
+        for seed in args.seeds:
+            root = args.bench / level / f"seed-{seed}"
+            train = root / "lspe" / "train"
+            cfg = from_dict(PolicyTrainConfig, load_yaml(train / "config.yaml"), "config.yaml")
+            yield level, seed, root, train, max((train / "policies").glob("step-*")), cfg
+
+
+def bank_frames(train: Path, data, bank_size: int) -> np.ndarray:
+    """[N] bool over the dataset's frames: those in the policy's bank (every frame of the runs its map
+    joined, in the dataset's order). Stops when the count is not the bank's."""
+    left_out = json.loads((train / "map.json").read_text()).get("runs_left_out") or []
+    keep = ~np.isin(np.asarray(data.episode_index), left_out)
+    if keep.sum() != bank_size:
+        raise SystemExit(f"{train}: {keep.sum()} frames of joined runs, the bank holds {bank_size}")
+    return keep
+
+
 def main() -> None:
     from lspe_offline.benchmark import BenchmarkConfig
     from lspe_offline.config import from_dict, load_yaml
@@ -52,60 +86,46 @@ def main() -> None:
     from lspe_offline.evaluation.rollout import rollout
     from lspe_offline.pipeline import evaluate_config
     from lspe_offline.policy.inference import Policy
-    from lspe_offline.policy.train import PolicyTrainConfig
 
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--bench", type=Path, required=True)
-    ap.add_argument("--levels", nargs="+", default=["hard"])
-    ap.add_argument("--seeds", nargs="+", type=int, default=[0])
-    ap.add_argument("--day", default="same", choices=["same", "changed"])
-    ap.add_argument("--out", type=Path, default=None, help="append the JSON lines here")
+    ap = building_args(__doc__.splitlines()[0])
     args = ap.parse_args()
     bench_cfg = from_dict(BenchmarkConfig, load_yaml(args.bench / "config.yaml"), "config.yaml")
-    for level in args.levels:
-        for seed in args.seeds:
-            root = args.bench / level / f"seed-{seed}"
-            train = root / "lspe" / "train"
-            policy_dir = max((train / "policies").glob("step-*"))
-            cfg = from_dict(PolicyTrainConfig, load_yaml(train / "config.yaml"), "config.yaml")
-            policy = Policy.load(policy_dir)
-            planner = policy.module.planner
-            data = open_dataset(cfg.data, policy.image_size, cfg.cache_dir)
-            left_out = set(json.loads((train / "map.json").read_text()).get("runs_left_out") or [])
-            keep = ~np.isin(np.asarray(data.episode_index), sorted(left_out))
-            bank_pose = planner.bank_pose.numpy().astype(np.float64)
-            if keep.sum() != len(bank_pose):
-                raise SystemExit(f"{train}: {keep.sum()} frames of joined runs, the bank holds {len(bank_pose)}")
-            truth = np.asarray(data.truth_pose, np.float64)[keep]
-            r, t, angle = rigid_fit(truth[:, :2], bank_pose[:, :2])
-            fit = np.linalg.norm(truth[:, :2] @ r.T + t - bank_pose[:, :2], axis=1)
+    for level, seed, root, train, policy_dir, cfg in buildings(args):
+        policy = Policy.load(policy_dir)
+        planner = policy.module.planner
+        data = open_dataset(cfg.data, policy.image_size, cfg.cache_dir)
+        keep = bank_frames(train, data, len(planner.bank))
+        bank_pose = planner.bank_pose.numpy().astype(np.float64)
+        truth = np.asarray(data.truth_pose, np.float64)[keep]
+        r, t, angle = rigid_fit(truth[:, :2], bank_pose[:, :2])
+        fit = np.linalg.norm(truth[:, :2] @ r.T + t - bank_pose[:, :2], axis=1)
 
-            in_map = MapFrame(r, t, angle)
+        in_map = MapFrame(r, t, angle)
 
-            ecfg = dataclasses.replace(evaluate_config(bench_cfg, root, level, seed), policy=str(policy_dir),
-                                       deploy_day=args.day, progress=False)
-            line = {"level": level, "seed": seed, "day": args.day,
-                    "map_fit_median_m": round(float(np.median(fit)), 3)}
-            for mode in ("deployed", "oracle"):
-                agent = TruthAgent(policy, str(policy_dir), in_map, oracle=mode == "oracle")
-                saved = planner.gain, planner.patience
-                if mode == "oracle":
-                    planner.gain, planner.patience = 0.0, 1e9
-                try:
-                    summary = rollout(ecfg, agent).summary
-                finally:
-                    planner.gain, planner.patience = saved
-                line[f"{mode}_success"] = summary["success_rate"]
-                if mode == "deployed":
-                    err = np.concatenate([np.asarray(e) for e in agent.errors if e])
-                    line["steps_off_share"] = round(float((err > FAR).mean()), 3)
-                    line["steps_error_median_m"] = round(float(np.median(err)), 2)
-                    line["restarts_per_episode"] = round(len(agent.restarts) / max(len(agent.errors), 1), 1)
-                    line["restarts_off_share"] = round(float(np.mean(np.asarray(agent.restarts) > FAR)), 3)
-            print(json.dumps(line), flush=True)
-            if args.out:
-                with open(args.out, "a") as f:
-                    f.write(json.dumps(line) + "\n")
+        ecfg = dataclasses.replace(evaluate_config(bench_cfg, root, level, seed), policy=str(policy_dir),
+                                   deploy_day=args.day, progress=False)
+        line = {"level": level, "seed": seed, "day": args.day,
+                "map_fit_median_m": round(float(np.median(fit)), 3)}
+        for mode in ("deployed", "oracle"):
+            agent = TruthAgent(policy, str(policy_dir), in_map, oracle=mode == "oracle")
+            saved = planner.gain, planner.patience
+            if mode == "oracle":
+                planner.gain, planner.patience = 0.0, 1e9
+            try:
+                summary = rollout(ecfg, agent).summary
+            finally:
+                planner.gain, planner.patience = saved
+            line[f"{mode}_success"] = summary["success_rate"]
+            if mode == "deployed":
+                err = np.concatenate([np.asarray(e) for e in agent.errors if e])
+                line["steps_off_share"] = round(float((err > FAR).mean()), 3)
+                line["steps_error_median_m"] = round(float(np.median(err)), 2)
+                line["restarts_per_episode"] = round(len(agent.restarts) / max(len(agent.errors), 1), 1)
+                line["restarts_off_share"] = round(float(np.mean(np.asarray(agent.restarts) > FAR)), 3)
+        print(json.dumps(line), flush=True)
+        if args.out:
+            with open(args.out, "a") as f:
+                f.write(json.dumps(line) + "\n")
 
 
 @dataclasses.dataclass

@@ -17,10 +17,8 @@ The policy's planner is switched in memory (nothing is written); it is evaluated
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import json
-from pathlib import Path
 
 import numpy as np
 import torch
@@ -72,57 +70,43 @@ class PooledAgent:
 
 
 def main() -> None:
+    from oracle_localisation import bank_frames, building_args, buildings  # bench/, beside this script
+
     from lspe_offline.benchmark import BenchmarkConfig
     from lspe_offline.config import from_dict, load_yaml
     from lspe_offline.data.sources import open_dataset
     from lspe_offline.evaluation.rollout import rollout
     from lspe_offline.pipeline import evaluate_config
     from lspe_offline.policy.inference import Policy
-    from lspe_offline.policy.train import PolicyTrainConfig
 
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--bench", type=Path, required=True)
-    ap.add_argument("--levels", nargs="+", default=["hard"])
-    ap.add_argument("--seeds", nargs="+", type=int, default=[0])
+    ap = building_args(__doc__.splitlines()[0])
     ap.add_argument("--alphas", nargs="+", type=float, default=[1.0, 0.3])
     ap.add_argument("--pair-seed", type=int, default=2000, help="pairs' seed less the benchmark seed (0: its own)")
-    ap.add_argument("--day", default="same", choices=["same", "changed"])
-    ap.add_argument("--out", type=Path, default=None, help="append the JSON lines here")
     args = ap.parse_args()
     bench_cfg = from_dict(BenchmarkConfig, load_yaml(args.bench / "config.yaml"), "config.yaml")
-    for level in args.levels:
-        for seed in args.seeds:
-            root = args.bench / level / f"seed-{seed}"
-            train = root / "lspe" / "train"
-            policy_dir = max((train / "policies").glob("step-*"))
-            cfg = from_dict(PolicyTrainConfig, load_yaml(train / "config.yaml"), "config.yaml")
-            episode = None
-            for alpha in args.alphas:
-                policy = Policy.load(policy_dir)
-                planner = policy.module.planner
-                if not (bool((planner.feature_mean == 0).all()) and bool((planner.feature_std == 1).all())):
-                    # The pooled rows go through the planner's own standardisation again: only the
-                    # learned descriptor's (none) leaves a unit row as it is.
-                    raise SystemExit(f"{policy_dir}: pooling is written for the learned place descriptor")
-                if alpha < 1:
-                    if episode is None:
-                        data = open_dataset(cfg.data, policy.image_size, cfg.cache_dir)
-                        left_out = json.loads((train / "map.json").read_text()).get("runs_left_out") or []
-                        episode = np.asarray(data.episode_index)
-                        episode = episode[~np.isin(episode, left_out)]
-                        if len(episode) != len(planner.bank):
-                            raise SystemExit(f"{train}: {len(episode)} frames of joined runs, the bank "
-                                             f"holds {len(planner.bank)}")
-                    planner.bank.copy_(torch.from_numpy(pooled_bank(planner.bank.numpy(), episode, alpha)))
-                ecfg = dataclasses.replace(evaluate_config(bench_cfg, root, level, seed), policy=str(policy_dir),
-                                           deploy_day=args.day, seed=args.pair_seed + seed, progress=False)
-                summary = rollout(ecfg, PooledAgent(policy, str(policy_dir), alpha)).summary
-                line = {"level": level, "seed": seed, "day": args.day, "pair_seed": args.pair_seed,
-                        "alpha": alpha, "success": summary["success_rate"]}
-                print(json.dumps(line), flush=True)
-                if args.out:
-                    with open(args.out, "a") as f:
-                        f.write(json.dumps(line) + "\n")
+    for level, seed, root, train, policy_dir, cfg in buildings(args):
+        episode = None
+        for alpha in args.alphas:
+            policy = Policy.load(policy_dir)
+            planner = policy.module.planner
+            if not (bool((planner.feature_mean == 0).all()) and bool((planner.feature_std == 1).all())):
+                # The pooled rows go through the planner's own standardisation again: only the
+                # learned descriptor's (none) leaves a unit row as it is.
+                raise SystemExit(f"{policy_dir}: pooling is written for the learned place descriptor")
+            if alpha < 1:
+                if episode is None:
+                    data = open_dataset(cfg.data, policy.image_size, cfg.cache_dir)
+                    episode = np.asarray(data.episode_index)[bank_frames(train, data, len(planner.bank))]
+                planner.bank.copy_(torch.from_numpy(pooled_bank(planner.bank.numpy(), episode, alpha)))
+            ecfg = dataclasses.replace(evaluate_config(bench_cfg, root, level, seed), policy=str(policy_dir),
+                                       deploy_day=args.day, seed=args.pair_seed + seed, progress=False)
+            summary = rollout(ecfg, PooledAgent(policy, str(policy_dir), alpha)).summary
+            line = {"level": level, "seed": seed, "day": args.day, "pair_seed": args.pair_seed,
+                    "alpha": alpha, "success": summary["success_rate"]}
+            print(json.dumps(line), flush=True)
+            if args.out:
+                with open(args.out, "a") as f:
+                    f.write(json.dumps(line) + "\n")
 
 
 if __name__ == "__main__":
