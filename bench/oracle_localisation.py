@@ -4,8 +4,8 @@ For each (level, seed) of a finished benchmark folder, the ``lspe`` policy is ev
 benchmark's own pairs (``--day same|changed``):
 
 - *as deployed*: its tracker localises it on its map from the camera; each step's estimate is compared
-  with the truth put into the map's frame (a rigid fit of the bank's map poses to the same frames'
-  true poses), and each restart of the tracker is counted with where it landed;
+  with the truth put into the map's frame (a rigid fit of the same frames' true poses to the bank's
+  map poses), and each restart of the tracker is counted with where it landed;
 - *oracle*: the same policy with its pose estimate replaced, every step, by the truth in the map's
   frame (pulls and restarts off): what the map, the planner and the actor reach when localisation is
   perfect.
@@ -21,7 +21,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-import math
+from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -30,19 +30,19 @@ FAR = 1.0
 """An estimate more than this many metres from the truth is *off*."""
 
 
-def rigid_fit(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
-    """(R [2, 2], t [2], angle): the rotation and translation taking points ``a`` [N, 2] onto ``b``,
-    least squares, refitted three times without the pairs more than 3 medians (at least 0.5 m) off."""
-    keep = np.ones(len(a), bool)
+def map_alignment(truth: np.ndarray, bank_pose: np.ndarray) -> np.ndarray:
+    """(x, y, yaw) A with A ∘ truth ≈ the bank's map poses: the map pipeline's own least-squares fit
+    (:func:`lspe_offline.mapping.pose_graph.fit_alignment`), refitted three times without the frames
+    more than 3 medians (at least 0.5 m) off."""
+    from lspe_offline.mapping.pose_graph import fit_alignment
+    from lspe_offline.se2 import compose
+
+    keep = np.ones(len(truth), bool)
     for _ in range(4):
-        ca, cb = a[keep].mean(0), b[keep].mean(0)
-        h = (a[keep] - ca).T @ (b[keep] - cb)
-        angle = math.atan2(h[0, 1] - h[1, 0], h[0, 0] + h[1, 1])
-        r = np.array([[math.cos(angle), -math.sin(angle)], [math.sin(angle), math.cos(angle)]])
-        t = cb - r @ ca
-        res = np.linalg.norm(a @ r.T + t - b, axis=1)
+        a = fit_alignment(bank_pose[keep], truth[keep])
+        res = np.linalg.norm(compose(a, truth)[:, :2] - bank_pose[:, :2], axis=1)
         keep = res < max(0.5, 3 * float(np.median(res)))
-    return r, t, angle
+    return a
 
 
 def building_args(description: str) -> argparse.ArgumentParser:
@@ -86,6 +86,7 @@ def main() -> None:
     from lspe_offline.evaluation.rollout import rollout
     from lspe_offline.pipeline import evaluate_config
     from lspe_offline.policy.inference import Policy
+    from lspe_offline.se2 import compose
 
     ap = building_args(__doc__.splitlines()[0])
     args = ap.parse_args()
@@ -97,10 +98,9 @@ def main() -> None:
         keep = bank_frames(train, data, len(planner.bank))
         bank_pose = planner.bank_pose.numpy().astype(np.float64)
         truth = np.asarray(data.truth_pose, np.float64)[keep]
-        r, t, angle = rigid_fit(truth[:, :2], bank_pose[:, :2])
-        fit = np.linalg.norm(truth[:, :2] @ r.T + t - bank_pose[:, :2], axis=1)
-
-        in_map = MapFrame(r, t, angle)
+        align = map_alignment(truth, bank_pose)
+        fit = np.linalg.norm(compose(align, truth)[:, :2] - bank_pose[:, :2], axis=1)
+        in_map = partial(compose, align)
 
         ecfg = dataclasses.replace(evaluate_config(bench_cfg, root, level, seed), policy=str(policy_dir),
                                    deploy_day=args.day, progress=False)
@@ -126,19 +126,6 @@ def main() -> None:
         if args.out:
             with open(args.out, "a") as f:
                 f.write(json.dumps(line) + "\n")
-
-
-@dataclasses.dataclass
-class MapFrame:
-    """A true pose (x, y, yaw) put into the map's frame by the rigid fit of :func:`rigid_fit`."""
-
-    r: np.ndarray
-    t: np.ndarray
-    angle: float
-
-    def __call__(self, p: np.ndarray) -> np.ndarray:
-        xy = self.r @ p[:2] + self.t
-        return np.array([xy[0], xy[1], math.atan2(math.sin(p[2] + self.angle), math.cos(p[2] + self.angle))])
 
 
 class TruthAgent:
