@@ -1,14 +1,19 @@
 """Diagnostic (issue #22): how much of a trained graph policy's failure is its localisation?
 
-For each (level, seed) of a finished benchmark folder, the ``lspe`` policy is evaluated twice on the
-benchmark's own pairs (``--day same|changed``):
+For each (level, seed) of a finished benchmark folder, the ``lspe`` policy is evaluated on the
+benchmark's own pairs (``--day same|changed``) in each of ``--modes`` (deployed and oracle by default):
 
 - *as deployed*: its tracker localises it on its map from the camera; each step's estimate is compared
   with the truth put into the map's frame (a rigid fit of the same frames' true poses to the bank's
   map poses), and each restart of the tracker is counted with where it landed;
 - *oracle*: the same policy with its pose estimate replaced, every step, by the truth in the map's
   frame (pulls and restarts off): what the map, the planner and the actor reach when localisation is
-  perfect.
+  perfect;
+- *start*: the truth handed over for the first ``--start-steps`` steps only, then
+  the tracker on its own (how much a right start is worth).
+
+``--setting`` deploys one of ``bench/tune_planner.py``'s tracker settings (``track``, the policy's own,
+by default) and ``--pair-seed`` draws other pairs than the benchmark's.
 
 The policy's bank holds every frame of the runs its map joined (``map.json``'s ``runs_left_out``
 are not in it), in the dataset's order; the script checks the count before it fits.
@@ -25,6 +30,7 @@ from functools import partial
 from pathlib import Path
 
 import numpy as np
+from tune_planner import setting
 
 FAR = 1.0
 """An estimate more than this many metres from the truth is *off*."""
@@ -53,6 +59,8 @@ def building_args(description: str) -> argparse.ArgumentParser:
     ap.add_argument("--seeds", nargs="+", type=int, default=[0])
     ap.add_argument("--day", default="same", choices=["same", "changed"])
     ap.add_argument("--out", type=Path, default=None, help="append the JSON lines here")
+    ap.add_argument("--pair-seed", type=int, default=None,
+                    help="evaluate on pairs of seed PAIR_SEED + seed (default: the benchmark's own pairs)")
     return ap
 
 
@@ -89,6 +97,11 @@ def main() -> None:
     from lspe_offline.se2 import compose
 
     ap = building_args(__doc__.splitlines()[0])
+    ap.add_argument("--setting", default="track",
+                    help="the tracker as deployed: one of bench/tune_planner.py's settings")
+    ap.add_argument("--modes", nargs="+", default=["deployed", "oracle"], choices=["deployed", "oracle", "start"],
+                    help="start: the truth handed over for the first --start-steps steps only, then the tracker")
+    ap.add_argument("--start-steps", type=int, default=20)
     args = ap.parse_args()
     bench_cfg = from_dict(BenchmarkConfig, load_yaml(args.bench / "config.yaml"), "config.yaml")
     for level, seed, root, train, policy_dir, cfg in buildings(args):
@@ -104,10 +117,17 @@ def main() -> None:
 
         ecfg = dataclasses.replace(evaluate_config(bench_cfg, root, level, seed), policy=str(policy_dir),
                                    deploy_day=args.day, progress=False)
-        line = {"level": level, "seed": seed, "day": args.day,
+        if args.pair_seed is not None:
+            ecfg = dataclasses.replace(ecfg, seed=args.pair_seed + seed)
+        for key, value in setting(args.setting).items():
+            setattr(planner, key, value)
+        if planner.window and "oracle" in args.modes:
+            raise SystemExit("the oracle mode hands the pose to the plain tracker: --modes deployed with a window")
+        line = {"level": level, "seed": seed, "day": args.day, "setting": args.setting,
                 "map_fit_median_m": round(float(np.median(fit)), 3)}
-        for mode in ("deployed", "oracle"):
-            agent = TruthAgent(policy, str(policy_dir), in_map, oracle=mode == "oracle")
+        for mode in args.modes:
+            agent = TruthAgent(policy, str(policy_dir), in_map, oracle=mode != "deployed",
+                               until=args.start_steps if mode == "start" else None)
             saved = planner.gain, planner.patience
             if mode == "oracle":
                 planner.gain, planner.patience = 0.0, 1e9
@@ -116,12 +136,13 @@ def main() -> None:
             finally:
                 planner.gain, planner.patience = saved
             line[f"{mode}_success"] = summary["success_rate"]
-            if mode == "deployed":
+            if mode != "oracle":
+                pre = "" if mode == "deployed" else f"{mode}_"
                 err = np.concatenate([np.asarray(e) for e in agent.errors if e])
-                line["steps_off_share"] = round(float((err > FAR).mean()), 3)
-                line["steps_error_median_m"] = round(float(np.median(err)), 2)
-                line["restarts_per_episode"] = round(len(agent.restarts) / max(len(agent.errors), 1), 1)
-                line["restarts_off_share"] = round(float(np.mean(np.asarray(agent.restarts) > FAR)), 3)
+                line[f"{pre}steps_off_share"] = round(float((err > FAR).mean()), 3)
+                line[f"{pre}steps_error_median_m"] = round(float(np.median(err)), 2)
+                line[f"{pre}restarts_per_episode"] = round(len(agent.restarts) / max(len(agent.errors), 1), 1)
+                line[f"{pre}restarts_off_share"] = round(float(np.mean(np.asarray(agent.restarts) > FAR)), 3)
         print(json.dumps(line), flush=True)
         if args.out:
             with open(args.out, "a") as f:
@@ -132,13 +153,13 @@ class TruthAgent:
     """A :class:`~lspe_offline.evaluation.agents.PolicyAgent` that measures its tracker against the
     truth in the map's frame, or (``oracle``) hands the tracker the truth as its last estimate."""
 
-    def __init__(self, policy, name: str, in_map, oracle: bool):
+    def __init__(self, policy, name: str, in_map, oracle: bool, until: int | None = None):
         from lspe_offline.evaluation.agents import PolicyAgent
 
         self.inner = PolicyAgent(policy, name)
         self.policy, self.name = policy, name
         self.bank_pose = policy.module.planner.bank_pose.numpy()
-        self.in_map, self.oracle = in_map, oracle
+        self.in_map, self.oracle, self.until = in_map, oracle, until
         self.previous: dict[int, np.ndarray | None] = {}
         self.current: dict[int, list[float]] = {}
         self.errors: list[list[float]] = []
@@ -154,7 +175,7 @@ class TruthAgent:
         truths = {s: self.in_map(np.asarray(i["pose"], np.float64)) for s, i in zip(slots, infos)}
         if self.oracle:
             for s in slots:
-                if self.previous[s] is not None:
+                if self.previous[s] is not None and (self.until is None or len(self.current[s]) < self.until):
                     # The last step's truth as the last estimate: the tracker's own dead reckoning then
                     # brings it to this step, as it would its own estimate.
                     self.inner.memory[s][:5] = [*self.previous[s], 1.0, 0.0]
@@ -165,7 +186,7 @@ class TruthAgent:
             self.current[s].append(error)
             # A restart puts the estimate on a recorded place's pose exactly (a pull moves it a share
             # of the way there, dead reckoning from where it was).
-            if (len(self.current[s]) > 1 and not self.oracle
+            if (len(self.current[s]) > 1 and (not self.oracle or self.until is not None)
                     and np.abs(self.bank_pose - mem[None, :3]).max(axis=1).min() < 1e-5):
                 self.restarts.append(error)
             self.previous[s] = truths[s]

@@ -43,6 +43,23 @@ SETTINGS = {
     "track_c32_p30": dict(tracking=True, gain=0.2, gate=1.0, candidates=32, patience=30),
     "track_c128_p30": dict(tracking=True, gain=0.2, gate=1.0, candidates=128, patience=30),
 }
+WINDOW_KEYS = {"w": "window", "v": "votes", "t": "vote_temperature", "p": "patience",
+               "c": "candidates"}
+"""Short names of a ``win:`` setting's parameters (the planner's attributes)."""
+
+
+def setting(name: str) -> dict:
+    """A named setting of :data:`SETTINGS`, or the tracker with a window of hypotheses spelt
+    ``win:w=60,v=8,p=10`` (defaults: window 30, 8 votes, temperature 0.05, patience 10)."""
+    if name in SETTINGS:
+        return SETTINGS[name]
+    if not name.startswith("win"):
+        raise SystemExit(f"unknown setting {name!r}: one of {', '.join(SETTINGS)} or win:key=value,...")
+    out = dict(SETTINGS["track"], window=30, votes=8, vote_temperature=0.05)
+    for item in filter(None, name[4:].split(",")):
+        key, value = item.split("=")
+        out[WINDOW_KEYS[key]] = int(value) if key in ("w", "v", "p", "c") else float(value)
+    return out
 
 
 def main() -> None:
@@ -59,7 +76,7 @@ def main() -> None:
     ap.add_argument("--artifacts", default=None, help="write each evaluation's metrics and pictures under here")
     args = ap.parse_args()
     bench_cfg = from_dict(BenchmarkConfig, load_yaml(Path(args.bench) / "config.yaml"), "config.yaml")
-    scores: dict[str, list[float]] = {s: [] for s in args.settings}
+    scores: dict[str, list[float]] = {name: [] for name in args.settings}
     for level, seed in itertools.product(args.levels, args.seeds):
         root = Path(args.bench) / level / f"seed-{seed}"
         steps = sorted((root / args.method / "train" / "policies").glob("step-*"))
@@ -67,7 +84,7 @@ def main() -> None:
         policy = Policy.load(policy_dir)
         for name in args.settings:
             planner = policy.module.planner
-            for key, value in SETTINGS[name].items():
+            for key, value in setting(name).items():
                 setattr(planner, key, value)
             planner.dt = 0.1
             planner.candidates = min(planner.candidates, len(planner.bank))

@@ -48,7 +48,7 @@ class PolicyAgent:
         self.name = name
         self.last: dict[int, np.ndarray] = {}
         self.memory: dict[int, np.ndarray] = {}
-        self.memory_dim = MEMORY_DIM
+        self.memory_dim = int(getattr(policy, "memory_dim", MEMORY_DIM))
 
     def begin(self, slot: int, env: Any, info: dict[str, Any]) -> None:
         self.last[slot] = np.zeros(2, dtype=np.float32)

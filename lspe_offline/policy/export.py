@@ -75,15 +75,20 @@ class ExportConfig:
 
 
 def example_inputs(size: int | tuple[int, int], batch: int, seed: int,
-                   state_dim: int = 2) -> tuple[np.ndarray, ...]:
+                   state_dim: int = 2, memory_dim: int = MEMORY_DIM) -> tuple[np.ndarray, ...]:
     """Random (image uint8, goal, state, command, memory) inputs for tracing and parity checks; the
-    memories mix first steps (zeros) with carried estimates, so both paths of a tracking planner run."""
+    memories mix first steps (zeros) with carried estimates, so both paths of a tracking planner run.
+    Past :data:`MEMORY_DIM` (a tracker's window): remembered hypotheses, (x, y, yaw, weight) each."""
     rng = np.random.default_rng(seed)
     memory = np.concatenate([rng.uniform(0, 8, (batch, 2)), rng.uniform(-np.pi, np.pi, (batch, 1)),
                              (np.arange(batch) % 2)[:, None], rng.integers(0, 12, (batch, 1)),
                              rng.integers(0, 8, (batch, 1)), rng.choice([-1.0, 1.0], (batch, 1))], axis=1)
+    extra = memory_dim - MEMORY_DIM
+    window = np.stack([rng.uniform(0, 8, (batch, extra // 4)), rng.uniform(0, 8, (batch, extra // 4)),
+                       rng.uniform(-np.pi, np.pi, (batch, extra // 4)), rng.uniform(0, 1, (batch, extra // 4))],
+                      axis=2).reshape(batch, extra)
+    memory = np.concatenate([memory, window], axis=1)
     memory[memory[:, 3] == 0] = 0.0
-    assert memory.shape[1] == MEMORY_DIM
     height, width = (size, size) if isinstance(size, int) else size
     return (rng.integers(0, 256, (batch, height, width, 3), dtype=np.uint8),
             rng.normal(0, 2, (batch, 2)).astype(np.float32),
@@ -218,14 +223,14 @@ def export_policy(policy_dir: str | Path, out_file: str | Path, tolerance: float
     policy.use_camera(*frame)
     module = policy.module.eval()
     state_dim = int(policy.config.get("state_dim", 2))
-    inputs = tuple(torch.from_numpy(a) for a in example_inputs(frame, 2, 0, state_dim))
+    inputs = tuple(torch.from_numpy(a) for a in example_inputs(frame, 2, 0, state_dim, policy.memory_dim))
     out_file = Path(out_file)
     fmt = FORMATS.get(out_file.suffix.lower(), "torchscript")
     with atomic_path(out_file) as tmp:
         run = write_module(module, inputs, tmp, fmt)
         worst = 0.0
         for batch, seed in ((1, 1), (7, 2)):
-            arrays = example_inputs(frame, batch, seed, state_dim)
+            arrays = example_inputs(frame, batch, seed, state_dim, policy.memory_dim)
             for got, want in zip(run(*arrays), policy.step_batch(*arrays), strict=True):
                 worst = max(worst, float(np.abs(got - want).max()))
         if not worst <= tolerance:
@@ -236,8 +241,8 @@ def export_policy(policy_dir: str | Path, out_file: str | Path, tolerance: float
             "camera": {"height": frame[0], "width": frame[1],
                        "fit": policy.image_fit if camera else "none"},
             "inputs": f"image uint8 RGB [B,{frame[0]},{frame[1]},3], goal float32 [B,2], state float32 [B,2], "
-                      f"command float32 [B,2], memory float32 [B,{MEMORY_DIM}] (zeros at a run's start)",
-            "outputs": f"actions float32 [B,2] = (vx m/s, wz rad/s), next_memory float32 [B,{MEMORY_DIM}]",
+                      f"command float32 [B,2], memory float32 [B,{policy.memory_dim}] (zeros at a run's start)",
+            "outputs": f"actions float32 [B,2] = (vx m/s, wz rad/s), next_memory float32 [B,{policy.memory_dim}]",
             "tracks": policy.tracks}
     write_json(out_file.with_suffix(out_file.suffix + ".json"), info)
     return info

@@ -240,6 +240,13 @@ class Policy:
         self.memory = None
 
     @property
+    def memory_dim(self) -> int:
+        """Numbers of memory per robot :meth:`step_batch` takes and returns: :data:`MEMORY_DIM`, more for a
+        tracking planner with a window (:func:`~lspe_offline.policy.planner.window_memory_dim`)."""
+        planner = self.module.planner
+        return MEMORY_DIM if planner is None else max(MEMORY_DIM, planner.memory_dim)
+
+    @property
     def tracks(self) -> bool:
         """True when the policy carries a pose estimate from step to step (the ``graph`` learner's)."""
         return self.module.planner is not None and self.module.planner.tracking and not self.privileged
@@ -324,7 +331,7 @@ class Policy:
         self.use_camera(images.shape[1], images.shape[2])
         b = len(images)
         commands = np.zeros((b, 2), np.float32) if commands is None else commands
-        memory = np.zeros((b, MEMORY_DIM), np.float32) if memory is None else memory
+        memory = np.zeros((b, self.memory_dim), np.float32) if memory is None else memory
         actions, memory = self.module(
             self._tensor(images, torch.uint8), self._tensor(goals, torch.float32, b),
             self._tensor(states, torch.float32, b), self._tensor(commands, torch.float32, b),

@@ -73,6 +73,27 @@ does on the first step (a memory of zeros). Dead reckoning drifts on a real
 robot; the pull toward recorded places is what bounds that drift, and the
 absolute odometry pose is never an input.
 
+**Window** (``window`` steps: ``train-policy --track-window``, 0 by default):
+a restart from the last frame alone lands on that frame's best match, and on
+the views a driving robot has (turning, backing off after a bump, close to a
+wall) that match is often elsewhere: on issue #22's varied buildings (medium
+and hard, seed 0, a changed day, 50 tuning pairs each), the true place (within
+1 m and 45°) was the best match on 29–31 % of the driven steps and among the 64
+best on only 50–52 % (and over seeds 0–2, 77–80 % of restarts landed more
+than 1 m off: ``bench/oracle_localisation.py``). With a
+window the memory also holds the ``votes`` best matches of each of the last
+``window`` frames, each moved every step by the same dead reckoning as the
+estimate (so all of them speak of where the robot is now) and weighted by
+exp((similarity − the frame's best) / ``vote_temperature``). A restart lands
+on the vote that the most weight agrees with (within :data:`SUPPORT_XY` m and
+:data:`SUPPORT_YAW` rad): a place that a whole stretch of driving recognised,
+not one frame's look-alike. Replayed on the same driven steps
+(``bench/localisation_replay.py``), a window of 60 put 45.7 / 50.1 % of steps
+more than 1 m off against 58.4 / 58.9 % (medium / hard); driving on 50 fresh
+pairs of each of 10 buildings (medium and hard, seeds 0–4, changed day), it
+moved success by +1.8 points (standard error 1.4): within the noise, so it
+is not the default. It costs 4 · ``window`` · ``votes`` numbers of memory.
+
 **Recovery** (``recover`` steps: ``train-policy --recover``, 8 by default; 0
 turns it off, and a policy folder written before it loads with 0): the recording's
 operator backs off after a bump, for 5–12 steps at −0.3 m/s while turning, and
@@ -223,6 +244,18 @@ BACKOFF_COMMAND = (-0.3, 0.9)
 YAW_GATE = math.pi / 4
 """A recorded place whose heading differs from the prediction by more than this never agrees."""
 
+SUPPORT_XY = 0.5
+"""(m) two pose hypotheses of the tracker's window this close (and within :data:`SUPPORT_YAW`) support
+each other."""
+SUPPORT_YAW = 0.5
+"""(rad) ...and this close in heading."""
+
+
+def window_memory_dim(window: int, votes: int) -> int:
+    """Memory per robot of a planner with a ``window`` of ``votes`` hypotheses per step:
+    :data:`MEMORY_DIM`, then each hypothesis's pose (x, y, yaw) and weight, oldest step first."""
+    return MEMORY_DIM + 4 * int(window) * int(votes)
+
 
 def wrap_angle(a: torch.Tensor) -> torch.Tensor:
     """Angles wrapped to (−π, π], by atan2 (exports to ONNX, unlike ``torch.remainder`` on floats)."""
@@ -256,7 +289,8 @@ class WaypointPlanner(nn.Module):
                  feature_std: torch.Tensor, cell_xy: torch.Tensor, dist: torch.Tensor,
                  k: int = 1, lookahead: float = 1.5, track: bool = False, dt: float = 0.1,
                  gain: float = 0.2, gate: float = 1.0, candidates: int = 8, patience: int = 10,
-                 recover: int = 0, descriptor: str = "latent", head: nn.Module | None = None):
+                 recover: int = 0, descriptor: str = "latent", head: nn.Module | None = None,
+                 window: int = 0, votes: int = 8, vote_temperature: float = 0.05):
         super().__init__()
         if descriptor not in PLACE_DESCRIPTORS:
             raise LspeError(f"planner descriptor: one of {PLACE_DESCRIPTORS}, got {descriptor!r}")
@@ -279,6 +313,14 @@ class WaypointPlanner(nn.Module):
         self.candidates = int(min(candidates, len(bank)))
         self.patience = float(patience)
         self.recover_steps = int(recover)
+        self.window = int(window)
+        self.votes = int(min(votes, len(bank)))
+        self.vote_temperature = float(vote_temperature)
+
+    @property
+    def memory_dim(self) -> int:
+        """Numbers of memory per robot this planner reads and returns (:func:`window_memory_dim`)."""
+        return window_memory_dim(self.window if self.tracking else 0, self.votes)
 
     def place_descriptor(self, obs: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
         """What this planner's bank holds for frames ``obs`` [B, 3, H, W] of trunk latent ``z``."""
@@ -348,7 +390,7 @@ class WaypointPlanner(nn.Module):
                             wrap_angle(prev[:, 2] + turn)], dim=1)
         # Correct: the most similar of the closest recorded places that lie within the gate.
         # One similarity pass serves both the candidates and a restart's own estimate.
-        sims, top = self.similarity(z).topk(max(self.candidates, self.k), dim=1)
+        sims, top = self.similarity(z).topk(max(self.candidates, self.k, self.votes if self.window else 1), dim=1)
         sims, cand = sims[:, :self.candidates], self.bank_pose[top[:, :self.candidates]]  # [B, K(, 3)]
         off = cand[..., :2] - pred[:, None, :2]
         turn_off = wrap_angle(cand[..., 2] - pred[:, None, 2])
@@ -362,10 +404,39 @@ class WaypointPlanner(nn.Module):
         pose = torch.where(seen[:, None], corrected, pred)
         misses = torch.where(seen, torch.zeros_like(misses), misses + 1.0)
         restart = ~valid | (misses >= self.patience)
-        pose = torch.where(restart[:, None], self.vote(top), pose)
+        if self.window:
+            # A restart lands where the window's votes agree most (see *Window*).
+            consensus, hypotheses = self.consensus(sims, top, velocity, memory)
+            pose = torch.where(restart[:, None], consensus, pose)
+        else:
+            pose = torch.where(restart[:, None], self.vote(top), pose)
         misses = torch.where(restart, torch.zeros_like(misses), misses)
-        return pose, torch.cat([pose, torch.ones_like(misses)[:, None], misses[:, None],
-                                memory[:, TRACK_DIM:]], dim=1)
+        head = torch.cat([pose, torch.ones_like(misses)[:, None], misses[:, None],
+                          memory[:, TRACK_DIM:MEMORY_DIM]], dim=1)
+        return pose, (torch.cat([head, hypotheses], dim=1) if self.window else head)
+
+    def consensus(self, sims: torch.Tensor, top: torch.Tensor, velocity: torch.Tensor,
+                  memory: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(the window's best-supported pose [B, 3], the window to remember [B, 4·window·votes]); see
+        *Window* in the module docstring."""
+        b, n = memory.shape[0], self.window * self.votes
+        old = memory[:, MEMORY_DIM:MEMORY_DIM + 4 * n].reshape(b, n, 4)
+        # Every remembered hypothesis moves as the robot did over the step (its own heading's unicycle).
+        turn = velocity[:, 1:2] * self.dt
+        step = velocity[:, 0:1] * self.dt
+        mid = old[..., 2] + 0.5 * turn
+        moved = torch.stack([old[..., 0] + step * torch.cos(mid), old[..., 1] + step * torch.sin(mid),
+                             wrap_angle(old[..., 2] + turn), old[..., 3]], dim=-1)
+        weight = torch.exp((sims[:, :self.votes] - sims[:, :1]) / self.vote_temperature)
+        new = torch.cat([self.bank_pose[top[:, :self.votes]], weight[..., None]], dim=-1)
+        window = torch.cat([moved[:, self.votes:], new], dim=1)  # the oldest step drops out
+        near = ((window[:, :, None, :2] - window[:, None, :, :2]).square().sum(-1) < SUPPORT_XY ** 2) & (
+            wrap_angle(window[:, :, None, 2] - window[:, None, :, 2]).abs() < SUPPORT_YAW)
+        support = (near.to(window.dtype) * window[:, None, :, 3]).sum(-1)  # [B, n]: each one's weight of votes
+        # Only a vote is a candidate: a run's first steps leave slots of zeros (weight 0).
+        best = torch.where(window[..., 3] > 0, support, torch.full_like(support, -1.0)).argmax(dim=1, keepdim=True)
+        consensus = window.gather(1, best[..., None].expand(-1, 1, 4))[:, 0, :3]
+        return consensus, window.reshape(b, 4 * n)
 
     def forward(self, z: torch.Tensor, goal: torch.Tensor, velocity: torch.Tensor | None = None,
                 memory: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor | None]:
@@ -395,4 +466,5 @@ class WaypointPlanner(nn.Module):
         backoff = torch.stack([torch.full_like(side, BACKOFF_COMMAND[0]), BACKOFF_COMMAND[1] * side], dim=1)
         actions = torch.where(active[:, None], backoff, actions)
         left = torch.where(active, left - 1.0, left)
-        return actions, torch.cat([memory[:, :TRACK_DIM].to(dtype), left[:, None], side[:, None]], dim=1)
+        return actions, torch.cat([memory[:, :TRACK_DIM].to(dtype), left[:, None], side[:, None],
+                                   memory[:, MEMORY_DIM:].to(dtype)], dim=1)

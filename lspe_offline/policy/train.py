@@ -160,6 +160,11 @@ class PolicyTrainConfig(RunConfig, CacheConfig, FeatureConfig, IQLKnobs, Learner
     track: bool = True
     """graph: carry the pose estimate from step to step (dead reckoning on the body velocity, pulled
     toward agreeing recorded places); false: localise every frame on its own."""
+    track_window: int = 0
+    """graph, tracking: control steps of recent place matches the tracker remembers, each moved by dead
+    reckoning as the robot moves; a lost estimate restarts onto the pose they agree on most, not onto
+    the last frame's best match (:mod:`lspe_offline.policy.planner`, *Window*: 60 put 8–9 % fewer
+    steps more than 1 m off, and moved success by +1.8 points, within the noise). 0: the last frame's."""
     recover: int = 8
     """graph: steps the deployed policy backs off after a bump (a step that achieved less than half
     its forward command), turning toward the waypoint's side; 0: never."""
@@ -480,7 +485,8 @@ def build_planner(cfg: PolicyTrainConfig, model, images: np.ndarray, pose: np.nd
                     "localises every frame on its own (no tracking)", cfg.data)
     return {"tensors": tensors,
             "config": {"k": cfg.places, "lookahead": cfg.lookahead, "track": track, "dt": 1.0 / fps,
-                       "recover": cfg.recover if velocity_state else 0, "descriptor": cfg.place_descriptor},
+                       "recover": cfg.recover if velocity_state else 0, "descriptor": cfg.place_descriptor,
+                       "window": cfg.track_window if track else 0},
             "map": {"places": len(keep), "cells": graph.num_cells, "cell": cfg.cell,
                     "link": graph.link, "connected_pairs": connected,
                     **({"recording": places.report} if places is not None else {})},

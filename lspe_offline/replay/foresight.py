@@ -97,12 +97,12 @@ def _tracked_actions(policy, images: np.ndarray, goals: np.ndarray, states: np.n
                      ) -> tuple[np.ndarray, dict[str, np.ndarray]]:
     """:func:`policy_actions` of a policy that carries its pose estimate from step to step: every
     episode driven through in order, from a fresh memory, with step t of all episodes in one batch."""
-    from lspe_offline.policy.planner import MEMORY_DIM, to_world
+    from lspe_offline.policy.planner import to_world
 
     order = np.lexsort((frame, episode))
     _, starts = np.unique(episode[order], return_index=True)
     lengths = np.diff(np.r_[starts, len(order)])
-    memory = np.zeros((len(starts), MEMORY_DIM), np.float32)
+    memory = np.zeros((len(starts), policy.memory_dim), np.float32)
     actions = np.zeros((len(images), 2), np.float32)
     localised = np.zeros((len(images), 2), np.float32)
     waypoint = np.zeros((len(images), 2), np.float32)

@@ -27,6 +27,7 @@ from lspe_offline.policy.planner import (
     thumbnail_descriptor,
     to_world,
     unit_rows,
+    window_memory_dim,
 )
 from lspe_offline.policy.train import (
     PolicyTrainConfig,
@@ -175,7 +176,8 @@ def _tracking_planner(**kw):
     bank = bank / bank.norm(dim=1, keepdim=True)
     planner = WaypointPlanner(bank, torch.from_numpy(pose).float(), torch.zeros(16), torch.ones(16),
                               torch.from_numpy(graph.cell_xy), torch.from_numpy(graph.dist),
-                              track=True, dt=0.1, gain=0.2, gate=1.0, patience=3, candidates=1, **kw)
+                              **{"track": True, "dt": 0.1, "gain": 0.2, "gate": 1.0, "patience": 3,
+                                 "candidates": 1, **kw})
     return planner, bank, torch.from_numpy(pose).float()
 
 
@@ -206,6 +208,45 @@ def test_tracking_starts_from_the_frame_then_dead_reckons_and_ignores_look_alike
         est, memory = planner.track(3 * bank[[100]], torch.zeros(1, 2), memory)
     torch.testing.assert_close(est, pose[[100]])
     assert memory[0, 4] == 0
+
+
+def test_a_window_restarts_to_what_the_recent_frames_agree_on_not_to_the_last_frame():
+    planner, bank, pose = _tracking_planner(window=8, votes=1)
+    assert planner.memory_dim == window_memory_dim(8, 1) == MEMORY_DIM + 32
+    memory = torch.zeros(1, planner.memory_dim)
+    standing = torch.zeros(1, 2)
+    for _ in range(5):  # five frames of place 10
+        est, memory = planner.track(3 * bank[[10]], standing, memory)
+    torch.testing.assert_close(est, pose[[10]])
+    # Three frames of a look-alike across the building: `patience` misses. The plain tracker restarts
+    # on the last frame's match (place 100); the window still holds five votes for place 10 to three.
+    plain, _, _ = _tracking_planner()
+    plain_memory = torch.zeros(1, MEMORY_DIM)
+    for _ in range(5):
+        _, plain_memory = plain.track(3 * bank[[10]], standing, plain_memory)
+    for _ in range(3):
+        est, memory = planner.track(3 * bank[[100]], standing, memory)
+        plain_est, plain_memory = plain.track(3 * bank[[100]], standing, plain_memory)
+    torch.testing.assert_close(plain_est, pose[[100]])
+    torch.testing.assert_close(est, pose[[10]])
+    assert memory[0, 4] == 0  # it did restart, onto the consensus
+    # Once the look-alike is what the window holds most (the robot was carried there), it goes there.
+    for _ in range(3):
+        est, memory = planner.track(3 * bank[[100]], standing, memory)
+    torch.testing.assert_close(est, pose[[100]])
+    # The window's votes move with the robot: driving 1 m/s for 0.1 s moves the remembered place 10
+    # as the robot, so a restart after driving lands where place 10's votes now point.
+    moving, _, _ = _tracking_planner(window=8, votes=1, patience=1)
+    memory = torch.zeros(1, moving.memory_dim)
+    for _ in range(6):
+        est, memory = moving.track(3 * bank[[10]], torch.zeros(1, 2), memory)
+    est, memory = moving.track(3 * bank[[100]], torch.tensor([[1.0, 0.0]]), memory)
+    heading = pose[10, 2]
+    expected = pose[10, :2] + 0.1 * torch.stack([torch.cos(heading), torch.sin(heading)])
+    torch.testing.assert_close(est[0, :2], expected)
+    # The recovery keeps the window's memory as it is.
+    _, after = moving.recover(torch.zeros(1, 2), torch.ones(1, 2), torch.zeros(1, 2), torch.zeros(1, 2), memory)
+    torch.testing.assert_close(after[:, MEMORY_DIM:], memory[:, MEMORY_DIM:])
 
 
 def test_a_bump_backs_off_for_recover_steps_toward_the_waypoint_side_then_the_actor_drives():
@@ -355,6 +396,36 @@ def test_graph_policy_exports_as_one_file_equal_to_policy_act(request, trained, 
     assert info["tracks"] and not np.array_equal(want[1], inputs[4])  # the planner's memory moved
     for got, expected in zip(exported, want, strict=True):
         np.testing.assert_allclose(got, expected, atol=1e-5, rtol=0)
+
+
+@pytest.mark.parametrize("name", ["window.pt2", "window.onnx"])
+def test_a_tracker_with_a_window_exports_with_its_longer_memory(graph_policy, tmp_path, name):
+    import json
+    import shutil
+
+    folder = shutil.copytree(graph_policy[1].out / "policy", tmp_path / "policy")
+    config = json.loads((folder / "config.json").read_text())
+    config["planner"].update(window=6, votes=4)
+    (folder / "config.json").write_text(json.dumps(config))
+    policy = Policy.load(folder)
+    assert policy.memory_dim == window_memory_dim(6, 4)
+    info = export_policy(folder, tmp_path / name)
+    assert info["max_abs_diff"] <= 1e-5 and f"[B,{policy.memory_dim}]" in info["inputs"]
+    # Ten steps of three robots, the memory carried: the file and the policy agree all along.
+    data = graph_policy[3]
+    frames = np.asarray(data.images[:30]).reshape(10, 3, *np.shape(data.images)[1:])
+    if frames.shape[2] == 3:  # channels first in the dataset
+        frames = frames.transpose(0, 1, 3, 4, 2)
+    memory = np.zeros((3, policy.memory_dim), np.float32)
+    for t in range(10):
+        inputs = (np.ascontiguousarray(frames[t]), data.goal[:3], data.state[3 * t:3 * t + 3],
+                  data.action[:3], memory)
+        got = _run_exported(tmp_path / name, inputs)
+        want = policy.step_batch(*inputs)
+        for a, b in zip(got, want, strict=True):
+            np.testing.assert_allclose(a, b, atol=1e-4, rtol=0)
+        memory = want[1]
+    assert np.abs(memory[:, MEMORY_DIM:]).sum() > 0  # the window filled
 
 
 def test_act_carries_the_pose_estimate_until_reset(graph_policy):
