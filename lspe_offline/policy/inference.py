@@ -23,7 +23,7 @@ The whole forward pass is one ``nn.Module``, :class:`PolicyModule`, taking
 this module. ``memory`` is what the last step returned (zeros at the start of
 a run): the ``graph`` learner's pose estimate and its backing-off after a bump,
 carried from step to step (:mod:`lspe_offline.policy.planner`); other policies
-pass it through.
+pass it through. A tracker with a window remembers more (:attr:`Policy.memory_dim`).
 :meth:`Policy.act` carries it itself (call :meth:`Policy.reset` when a new run
 starts); :meth:`Policy.step_batch` takes and returns it for many robots.
 

@@ -106,6 +106,10 @@ class LearnerConfig(MapSourceConfig):
     hindsight: float = 1.0
     """Share of each batch whose goal is a position the episode reaches later (0 = recorded goals only;
     see :mod:`lspe_offline.policy.hindsight`)."""
+    track_window: int = 0
+    """graph, tracking: control steps of recent place matches the tracker remembers, each moved by dead
+    reckoning as the robot moves; a lost estimate restarts onto the pose they agree on most, not onto
+    the last frame's best match (:mod:`lspe_offline.policy.planner`, *Window*). 0: the last frame's."""
 
 
 @dataclass
@@ -160,11 +164,6 @@ class PolicyTrainConfig(RunConfig, CacheConfig, FeatureConfig, IQLKnobs, Learner
     track: bool = True
     """graph: carry the pose estimate from step to step (dead reckoning on the body velocity, pulled
     toward agreeing recorded places); false: localise every frame on its own."""
-    track_window: int = 0
-    """graph, tracking: control steps of recent place matches the tracker remembers, each moved by dead
-    reckoning as the robot moves; a lost estimate restarts onto the pose they agree on most, not onto
-    the last frame's best match (:mod:`lspe_offline.policy.planner`, *Window*: 60 put 8–9 % fewer
-    steps more than 1 m off, and moved success by +1.8 points, within the noise). 0: the last frame's."""
     recover: int = 8
     """graph: steps the deployed policy backs off after a bump (a step that achieved less than half
     its forward command), turning toward the waypoint's side; 0: never."""
