@@ -90,9 +90,12 @@ on the vote that the most weight agrees with (within :data:`SUPPORT_XY` m and
 not one frame's look-alike. Replayed on the same driven steps
 (``bench/localisation_replay.py``), a window of 60 put 45.7 / 50.1 % of steps
 more than 1 m off against 58.4 / 58.9 % (medium / hard); driving on 50 fresh
-pairs of each of 10 buildings (medium and hard, seeds 0–4, changed day), it
-moved success by +1.8 points (standard error 1.4): within the noise, so it
-is not the default. It costs 4 · ``window`` · ``votes`` numbers of memory.
+pairs of each of 10 buildings (medium and hard, seeds 0–4), it moved success
+by +1.8 points on the changed day (standard error 1.4) and +5.0 (2.6) on the
+same day; on the target-days benchmark's own pairs (medium and hard, seeds
+0–2) +3.0 (2.2) over 12 building-days. Not the default until the rest of
+that benchmark has run with it (README, issue #22). It costs
+4 · ``window`` · ``votes`` numbers of memory.
 
 **Recovery** (``recover`` steps: ``train-policy --recover``, 8 by default; 0
 turns it off, and a policy folder written before it loads with 0): the recording's
