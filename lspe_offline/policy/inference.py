@@ -332,6 +332,9 @@ class Policy:
         b = len(images)
         commands = np.zeros((b, 2), np.float32) if commands is None else commands
         memory = np.zeros((b, self.memory_dim), np.float32) if memory is None else memory
+        if np.shape(memory) != (b, self.memory_dim):
+            raise LspeError(f"memory must be float32 [B, {self.memory_dim}] for this policy (what its last "
+                            f"step returned, zeros at a run's start), got {np.shape(memory)}")
         actions, memory = self.module(
             self._tensor(images, torch.uint8), self._tensor(goals, torch.float32, b),
             self._tensor(states, torch.float32, b), self._tensor(commands, torch.float32, b),

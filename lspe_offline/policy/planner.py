@@ -393,7 +393,8 @@ class WaypointPlanner(nn.Module):
                             wrap_angle(prev[:, 2] + turn)], dim=1)
         # Correct: the most similar of the closest recorded places that lie within the gate.
         # One similarity pass serves both the candidates and a restart's own estimate.
-        sims, top = self.similarity(z).topk(max(self.candidates, self.k, self.votes if self.window else 1), dim=1)
+        count = max(self.candidates, self.k, self.votes if self.window else 1)
+        sims, top = self.similarity(z).topk(count, dim=1)
         sims, cand = sims[:, :self.candidates], self.bank_pose[top[:, :self.candidates]]  # [B, K(, 3)]
         off = cand[..., :2] - pred[:, None, :2]
         turn_off = wrap_angle(cand[..., 2] - pred[:, None, 2])
@@ -435,9 +436,10 @@ class WaypointPlanner(nn.Module):
         window = torch.cat([moved[:, self.votes:], new], dim=1)  # the oldest step drops out
         near = ((window[:, :, None, :2] - window[:, None, :, :2]).square().sum(-1) < SUPPORT_XY ** 2) & (
             wrap_angle(window[:, :, None, 2] - window[:, None, :, 2]).abs() < SUPPORT_YAW)
-        support = (near.to(window.dtype) * window[:, None, :, 3]).sum(-1)  # [B, n]: each one's weight of votes
+        support = (near.to(window.dtype) * window[:, None, :, 3]).sum(-1)  # [B, n]: the votes' weight near each
         # Only a vote is a candidate: a run's first steps leave slots of zeros (weight 0).
-        best = torch.where(window[..., 3] > 0, support, torch.full_like(support, -1.0)).argmax(dim=1, keepdim=True)
+        votes = torch.where(window[..., 3] > 0, support, torch.full_like(support, -1.0))
+        best = votes.argmax(dim=1, keepdim=True)
         consensus = window.gather(1, best[..., None].expand(-1, 1, 4))[:, 0, :3]
         return consensus, window.reshape(b, 4 * n)
 

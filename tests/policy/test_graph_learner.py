@@ -426,6 +426,10 @@ def test_a_tracker_with_a_window_exports_with_its_longer_memory(graph_policy, tm
             np.testing.assert_allclose(a, b, atol=1e-4, rtol=0)
         memory = want[1]
     assert np.abs(memory[:, MEMORY_DIM:]).sum() > 0  # the window filled
+    # A memory of another policy's length is refused in one line, not misread.
+    with pytest.raises(LspeError, match=rf"memory must be float32 \[B, {policy.memory_dim}\]"):
+        policy.step_batch(np.ascontiguousarray(frames[0]), data.goal[:3], data.state[:3], data.action[:3],
+                          np.zeros((3, MEMORY_DIM), np.float32))
 
 
 def test_act_carries_the_pose_estimate_until_reset(graph_policy):
