@@ -28,12 +28,11 @@ from __future__ import annotations
 
 import dataclasses
 import json
-from functools import partial
 from pathlib import Path
 
 import numpy as np
 import torch
-from oracle_localisation import FAR, bank_frames, building_args, buildings, map_alignment
+from oracle_localisation import FAR, building_args, buildings, truth_in_map
 from tune_planner import setting
 
 
@@ -82,26 +81,20 @@ class Recorder:
 def record(args) -> None:
     from lspe_offline.benchmark import BenchmarkConfig
     from lspe_offline.config import from_dict, load_yaml
-    from lspe_offline.data.sources import open_dataset
     from lspe_offline.evaluation.rollout import rollout
     from lspe_offline.pipeline import evaluate_config
     from lspe_offline.policy.inference import Policy
-    from lspe_offline.se2 import compose
 
     bench_cfg = from_dict(BenchmarkConfig, load_yaml(args.bench / "config.yaml"), "config.yaml")
     args.rec.mkdir(parents=True, exist_ok=True)
     for level, seed, root, train, policy_dir, cfg in buildings(args):
         policy = Policy.load(policy_dir)
-        planner = policy.module.planner
-        data = open_dataset(cfg.data, policy.image_size, cfg.cache_dir)
-        keep = bank_frames(train, data, len(planner.bank))
-        truth = np.asarray(data.truth_pose, np.float64)[keep]
-        align = map_alignment(truth, planner.bank_pose.numpy().astype(np.float64))
+        in_map, _ = truth_in_map(policy, train, cfg)
         ecfg = dataclasses.replace(evaluate_config(bench_cfg, root, level, seed), policy=str(policy_dir),
                                    deploy_day=args.day, progress=False)
         if args.pair_seed is not None:
             ecfg = dataclasses.replace(ecfg, seed=args.pair_seed + seed)
-        agent = Recorder(policy, str(policy_dir), partial(compose, align), args.keep)
+        agent = Recorder(policy, str(policy_dir), in_map, args.keep)
         ev = rollout(ecfg, agent)
         arrays = {}
         for i, ep in enumerate(agent.episodes):

@@ -87,14 +87,26 @@ def bank_frames(train: Path, data, bank_size: int) -> np.ndarray:
     return keep
 
 
+def truth_in_map(policy, train: Path, cfg):
+    """(a function putting true poses into the policy's map frame, the fit's residual per bank frame in
+    metres): :func:`map_alignment` of the bank's frames' true poses to their map poses."""
+    from lspe_offline.data.sources import open_dataset
+    from lspe_offline.se2 import compose
+
+    data = open_dataset(cfg.data, policy.image_size, cfg.cache_dir)
+    planner = policy.module.planner
+    bank_pose = planner.bank_pose.numpy().astype(np.float64)
+    truth = np.asarray(data.truth_pose, np.float64)[bank_frames(train, data, len(planner.bank))]
+    align = map_alignment(truth, bank_pose)
+    return partial(compose, align), np.linalg.norm(compose(align, truth)[:, :2] - bank_pose[:, :2], axis=1)
+
+
 def main() -> None:
     from lspe_offline.benchmark import BenchmarkConfig
     from lspe_offline.config import from_dict, load_yaml
-    from lspe_offline.data.sources import open_dataset
     from lspe_offline.evaluation.rollout import rollout
     from lspe_offline.pipeline import evaluate_config
     from lspe_offline.policy.inference import Policy
-    from lspe_offline.se2 import compose
 
     ap = building_args(__doc__.splitlines()[0])
     ap.add_argument("--setting", default="track",
@@ -107,13 +119,7 @@ def main() -> None:
     for level, seed, root, train, policy_dir, cfg in buildings(args):
         policy = Policy.load(policy_dir)
         planner = policy.module.planner
-        data = open_dataset(cfg.data, policy.image_size, cfg.cache_dir)
-        keep = bank_frames(train, data, len(planner.bank))
-        bank_pose = planner.bank_pose.numpy().astype(np.float64)
-        truth = np.asarray(data.truth_pose, np.float64)[keep]
-        align = map_alignment(truth, bank_pose)
-        fit = np.linalg.norm(compose(align, truth)[:, :2] - bank_pose[:, :2], axis=1)
-        in_map = partial(compose, align)
+        in_map, fit = truth_in_map(policy, train, cfg)
 
         ecfg = dataclasses.replace(evaluate_config(bench_cfg, root, level, seed), policy=str(policy_dir),
                                    deploy_day=args.day, progress=False)

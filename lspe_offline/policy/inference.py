@@ -244,7 +244,7 @@ class Policy:
         """Numbers of memory per robot :meth:`step_batch` takes and returns: :data:`MEMORY_DIM`, more for a
         tracking planner with a window (:func:`~lspe_offline.policy.planner.window_memory_dim`)."""
         planner = self.module.planner
-        return MEMORY_DIM if planner is None else max(MEMORY_DIM, planner.memory_dim)
+        return MEMORY_DIM if planner is None else planner.memory_dim
 
     @property
     def tracks(self) -> bool:
