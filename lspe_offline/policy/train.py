@@ -110,6 +110,9 @@ class LearnerConfig(MapSourceConfig):
     """graph, tracking: control steps of recent place matches the tracker remembers, each moved by dead
     reckoning as the robot moves; a lost estimate restarts onto the pose they agree on most, not onto
     the last frame's best match (:mod:`lspe_offline.policy.planner`, *Window*). 0: the last frame's."""
+    track_votes: int = 8
+    """graph, tracking with a window: best matches of each frame the window keeps (its memory is
+    4 · track_window · track_votes numbers; the cost of a step grows with its square)."""
 
 
 @dataclass
@@ -485,7 +488,7 @@ def build_planner(cfg: PolicyTrainConfig, model, images: np.ndarray, pose: np.nd
     return {"tensors": tensors,
             "config": {"k": cfg.places, "lookahead": cfg.lookahead, "track": track, "dt": 1.0 / fps,
                        "recover": cfg.recover if velocity_state else 0, "descriptor": cfg.place_descriptor,
-                       "window": cfg.track_window if track else 0},
+                       "window": cfg.track_window if track else 0, "votes": cfg.track_votes},
             "map": {"places": len(keep), "cells": graph.num_cells, "cell": cfg.cell,
                     "link": graph.link, "connected_pairs": connected,
                     **({"recording": places.report} if places is not None else {})},

@@ -432,6 +432,14 @@ def test_a_tracker_with_a_window_exports_with_its_longer_memory(graph_policy, tm
                           np.zeros((3, MEMORY_DIM), np.float32))
 
 
+def test_train_policy_writes_the_window_and_its_votes_into_the_policy(tmp_path, train_tiny):
+    t = train_tiny(tmp_path, steps=10, save_every=10, learner="graph", track_window=3, track_votes=2)
+    policy = Policy.load(t.cfg.out / "policy")
+    planner = policy.module.planner
+    assert (planner.window, planner.votes) == (3, 2) and policy.config["planner"]["votes"] == 2
+    assert policy.memory_dim == window_memory_dim(3, 2) == MEMORY_DIM + 24
+
+
 def test_act_carries_the_pose_estimate_until_reset(graph_policy):
     _root, cfg, _, data = graph_policy
     policy = Policy.load(cfg.out / "policy")
