@@ -142,6 +142,7 @@ def main() -> None:
             finally:
                 planner.gain, planner.patience = saved
             line[f"{mode}_success"] = summary["success_rate"]
+            line[f"{mode}_collision_rate"] = round(summary["collision_rate"], 4)
             if mode != "oracle":
                 pre = "" if mode == "deployed" else f"{mode}_"
                 err = np.concatenate([np.asarray(e) for e in agent.errors if e])

@@ -44,13 +44,14 @@ SETTINGS = {
     "track_c128_p30": dict(tracking=True, gain=0.2, gate=1.0, candidates=128, patience=30),
 }
 WINDOW_KEYS = {"w": "window", "v": "votes", "t": "vote_temperature", "p": "patience",
-               "c": "candidates"}
+               "c": "candidates", "g": "gain", "s": "switch"}
 """Short names of a ``win:`` setting's parameters (the planner's attributes)."""
 
 
 def setting(name: str) -> dict:
     """A named setting of :data:`SETTINGS`, or the tracker with a window of hypotheses spelt
-    ``win:w=60,v=8,p=10`` (defaults: window 30, 8 votes, temperature 0.05, patience 10)."""
+    ``win:w=60,v=8,p=10,g=0.2,s=0`` (defaults: window 30, 8 votes, temperature 0.05, patience 10, gain
+    0.2, no switch)."""
     if name in SETTINGS:
         return SETTINGS[name]
     if not name.startswith("win"):

@@ -186,12 +186,12 @@ BOUNDS: dict[str, Bound] = {
         "probe_frames", "log_every", "workers", "fps", "min_episode_frames",
         "conv_channels", "conv_layers", "trunk_dim", "latent_dim", "fusion_hidden", "dspn_hidden",
         "dspn_layers", "time_embed_dim", "inverse_hidden", "horizon", "hidden_dim", "num_layers",
-        "action_dim", "places", "image_width", "image_height", "track_votes"), COUNT),
+        "action_dim", "places", "image_width", "image_height", "track_votes", "track_patience"), COUNT),
     **dict.fromkeys((
         "seed", "seeds", "extra_seeds", "feature_seed", "threads", "save_every", "augment_pad",
         "conv_stride2_layers", "hindsight_horizon", "train_layout_episodes", "bisim_weight", "dspn_weight",
         "inverse_weight", "distance_beta", "probe_ridge", "ridge", "temperature", "jitter_ms", "gap_seconds",
-        "recover", "track_window", "odom_scale_error", "odom_gyro_bias", "augment_color", "collision_budget",
+        "recover", "track_window", "track_switch", "track_gain", "odom_scale_error", "odom_gyro_bias", "augment_color", "collision_budget",
         "layout_seed", "noise_sigma", "bonus_weight", "open_weight", "distance_weight", "turn_weight"),
         NON_NEGATIVE),
     **dict.fromkeys((

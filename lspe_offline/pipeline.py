@@ -318,7 +318,7 @@ ADDED_LATER = {"image_fit": "crop", "odometry": "exact", "odometry_origin": "ses
                "odom_gyro_bias": 2.0, "place_poses": "odometry", "map_frame": "auto",
                "map_odometry": "exact", "appearance": "fixed", "deploy_day": "same",
                "place_descriptor": "latent", "image_norm": "none", "augment_color": 0.0, "map_cycle_check": False,
-               "track_window": 0, "track_votes": 8}
+               "track_window": 0, "track_votes": 8, "track_switch": 0.0, "track_gain": 0.2, "track_patience": 10}
 """Fields added after finished steps were recorded, with the value that does what the code did before
 (``crop`` of a square simulator frame is the old resize): left out of a key while they hold it, so
 those steps stay reusable."""
@@ -474,7 +474,8 @@ def method_steps(cfg: PipelineConfig, root: Path, method_name: str, dataset: Pat
     # track, recover and the place poses are read by the graph learner alone: left out of the flat learners' keys.
     graph_only = () if train_cfg.learner == "graph" else ("track", "recover", "place_poses", "map_frame",
                                                           "map_odometry", "place_descriptor", "map_cycle_check",
-                                                          "track_window", "track_votes")
+                                                          "track_window", "track_votes", "track_switch", "track_gain",
+                                                          "track_patience")
     train = step(base / "train", f"train-policy {method_name}",
                  {"train": plain_key(train_cfg, ("data", "checkpoint", "rewards", "steps",
                                               "save_every", "log_every", "resume") + graph_only),

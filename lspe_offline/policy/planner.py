@@ -293,7 +293,7 @@ class WaypointPlanner(nn.Module):
                  k: int = 1, lookahead: float = 1.5, track: bool = False, dt: float = 0.1,
                  gain: float = 0.2, gate: float = 1.0, candidates: int = 8, patience: int = 10,
                  recover: int = 0, descriptor: str = "latent", head: nn.Module | None = None,
-                 window: int = 0, votes: int = 8, vote_temperature: float = 0.05):
+                 window: int = 0, votes: int = 8, vote_temperature: float = 0.05, switch: float = 0.0):
         super().__init__()
         if descriptor not in PLACE_DESCRIPTORS:
             raise LspeError(f"planner descriptor: one of {PLACE_DESCRIPTORS}, got {descriptor!r}")
@@ -319,6 +319,7 @@ class WaypointPlanner(nn.Module):
         self.window = int(window)
         self.votes = int(min(votes, len(bank)))
         self.vote_temperature = float(vote_temperature)
+        self.switch = float(switch)
 
     @property
     def memory_dim(self) -> int:
@@ -409,8 +410,10 @@ class WaypointPlanner(nn.Module):
         misses = torch.where(seen, torch.zeros_like(misses), misses + 1.0)
         restart = ~valid | (misses >= self.patience)
         if self.window:
-            # A restart lands where the window's votes agree most (see *Window*).
-            consensus, hypotheses = self.consensus(sims, top, velocity, memory)
+            # A restart lands where the window's votes agree most (see *Window*); with ``switch``, so
+            # does an estimate that much less of the window supports.
+            consensus, hypotheses, takes_over = self.consensus(sims, top, velocity, memory, pose)
+            restart = restart | takes_over
             pose = torch.where(restart[:, None], consensus, pose)
         else:
             pose = torch.where(restart[:, None], self.vote(top), pose)
@@ -419,10 +422,11 @@ class WaypointPlanner(nn.Module):
                           memory[:, TRACK_DIM:MEMORY_DIM]], dim=1)
         return pose, (torch.cat([head, hypotheses], dim=1) if self.window else head)
 
-    def consensus(self, sims: torch.Tensor, top: torch.Tensor, velocity: torch.Tensor,
-                  memory: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """(the window's best-supported pose [B, 3], the window to remember [B, 4·window·votes]); see
-        *Window* in the module docstring."""
+    def consensus(self, sims: torch.Tensor, top: torch.Tensor, velocity: torch.Tensor, memory: torch.Tensor,
+                  pose: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """(the window's best-supported pose [B, 3], the window to remember [B, 4·window·votes], [B] True
+        where that pose should replace the estimate ``pose`` even without a restart: ``switch`` > 0 and
+        more than ``switch`` times the support of the estimate); see *Window* in the module docstring."""
         b, n = memory.shape[0], self.window * self.votes
         old = memory[:, MEMORY_DIM:MEMORY_DIM + 4 * n].reshape(b, n, 4)
         # Every remembered hypothesis moves as the robot did over the step (its own heading's unicycle).
@@ -434,14 +438,24 @@ class WaypointPlanner(nn.Module):
         weight = torch.exp((sims[:, :self.votes] - sims[:, :1]) / self.vote_temperature)
         new = torch.cat([self.bank_pose[top[:, :self.votes]], weight[..., None]], dim=-1)
         window = torch.cat([moved[:, self.votes:], new], dim=1)  # the oldest step drops out
-        near = ((window[:, :, None, :2] - window[:, None, :, :2]).square().sum(-1) < SUPPORT_XY ** 2) & (
-            wrap_angle(window[:, :, None, 2] - window[:, None, :, 2]).abs() < SUPPORT_YAW)
-        support = (near.to(window.dtype) * window[:, None, :, 3]).sum(-1)  # [B, n]: the votes' weight near each
+        support = self.support(window[..., :3], window)  # [B, n]: the votes' weight near each
         # Only a vote is a candidate: a run's first steps leave slots of zeros (weight 0).
         votes = torch.where(window[..., 3] > 0, support, torch.full_like(support, -1.0))
         best = votes.argmax(dim=1, keepdim=True)
         consensus = window.gather(1, best[..., None].expand(-1, 1, 4))[:, 0, :3]
-        return consensus, window.reshape(b, 4 * n)
+        if self.switch > 0:
+            takes_over = votes.gather(1, best)[:, 0] > self.switch * self.support(pose[:, None], window)[:, 0]
+        else:
+            takes_over = torch.zeros_like(best[:, 0], dtype=torch.bool)
+        return consensus, window.reshape(b, 4 * n), takes_over
+
+    @staticmethod
+    def support(poses: torch.Tensor, window: torch.Tensor) -> torch.Tensor:
+        """[B, m]: the weight of the window's votes [B, n, 4] within :data:`SUPPORT_XY` m and
+        :data:`SUPPORT_YAW` rad of each of the poses [B, m, 3]."""
+        near = ((poses[:, :, None, :2] - window[:, None, :, :2]).square().sum(-1) < SUPPORT_XY ** 2) & (
+            wrap_angle(poses[:, :, None, 2] - window[:, None, :, 2]).abs() < SUPPORT_YAW)
+        return (near.to(window.dtype) * window[:, None, :, 3]).sum(-1)
 
     def forward(self, z: torch.Tensor, goal: torch.Tensor, velocity: torch.Tensor | None = None,
                 memory: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor | None]:

@@ -113,6 +113,14 @@ class LearnerConfig(MapSourceConfig):
     track_votes: int = 8
     """graph, tracking with a window: best matches of each frame the window keeps (its memory is
     4 · track_window · track_votes numbers; the cost of a step grows with its square)."""
+    track_switch: float = 0.0
+    """graph, tracking with a window: the window's best-supported pose also replaces an estimate it
+    supports this many times more than the estimate itself, without waiting for a restart (0: only
+    at restarts; :mod:`lspe_offline.policy.planner`, *Window*)."""
+    track_gain: float = 0.2
+    """graph, tracking: the share of the way to an agreeing recorded place the estimate is pulled each step."""
+    track_patience: int = 10
+    """graph, tracking: steps without an agreeing recorded place before the estimate restarts."""
 
 
 @dataclass
@@ -488,7 +496,8 @@ def build_planner(cfg: PolicyTrainConfig, model, images: np.ndarray, pose: np.nd
     return {"tensors": tensors,
             "config": {"k": cfg.places, "lookahead": cfg.lookahead, "track": track, "dt": 1.0 / fps,
                        "recover": cfg.recover if velocity_state else 0, "descriptor": cfg.place_descriptor,
-                       "window": cfg.track_window if track else 0, "votes": cfg.track_votes},
+                       "window": cfg.track_window if track else 0, "votes": cfg.track_votes,
+                       "switch": cfg.track_switch, "gain": cfg.track_gain, "patience": cfg.track_patience},
             "map": {"places": len(keep), "cells": graph.num_cells, "cell": cfg.cell,
                     "link": graph.link, "connected_pairs": connected,
                     **({"recording": places.report} if places is not None else {})},

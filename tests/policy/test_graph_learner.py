@@ -249,6 +249,30 @@ def test_a_window_restarts_to_what_the_recent_frames_agree_on_not_to_the_last_fr
     torch.testing.assert_close(after[:, MEMORY_DIM:], memory[:, MEMORY_DIM:])
 
 
+def test_with_switch_the_window_takes_over_an_estimate_it_outvotes_without_waiting_for_a_restart():
+    # Patience so long that no restart comes: only the switch can move the estimate off place 10.
+    runs = {}
+    for switch in (0.0, 2.0):
+        planner, bank, pose = _tracking_planner(window=8, votes=1, patience=1000, switch=switch)
+        memory = torch.zeros(1, planner.memory_dim)
+        standing = torch.zeros(1, 2)
+        est, memory = planner.track(3 * bank[[10]], standing, memory)  # the first frame: place 10
+        trail = []
+        for _ in range(7):  # then the robot is seen at place 100, again and again
+            est, memory = planner.track(3 * bank[[100]], standing, memory)
+            trail.append(est.clone())
+        runs[switch] = trail
+    # Without a switch it dead-reckons at place 10 all along (patience not spent).
+    for est in runs[0.0]:
+        torch.testing.assert_close(est, pose[[10]])
+    # With switch 2: place 100 takes over once its votes outweigh place 10's one vote more than twice
+    # (the third frame of it), and stays.
+    for est in runs[2.0][:2]:
+        torch.testing.assert_close(est, pose[[10]])
+    for est in runs[2.0][2:]:
+        torch.testing.assert_close(est, pose[[100]])
+
+
 def test_a_bump_backs_off_for_recover_steps_toward_the_waypoint_side_then_the_actor_drives():
     planner, _bank, _pose = _tracking_planner(recover=3)
     actor = torch.tensor([[0.8, 0.1], [0.8, 0.1]])
