@@ -12,8 +12,10 @@ variant's effect drowns. This script separates localisation from driving:
   backing off, turning fast or driving straight, and how often the best match is right on each,
   beside the same shares of the recording the bank was made from;
 - ``replay``: tracker settings of bench/tune_planner.py are run on those recorded steps (the
-  planner's own ``track``, fed the recorded similarities) and the estimate is
-  compared with the truth: median error, the share of steps more than 1 m off.
+  planner's own ``track``, fed the recorded similarities, all episodes as one batch) and the
+  estimate is compared with the truth: median error, the share of steps more than 1 m off.
+  ``--truth-start`` hands the tracker the true pose on the first step (``win:w=0,g=0,p=100000``
+  then measures dead reckoning alone).
 
 The replay of ``track`` gives the recorded estimates again, step for step (the check that it replays
 what drove). Results: ``bench/results/localisation-replay-2026-12-23/``.
@@ -155,33 +157,17 @@ def replay(args) -> None:
     from lspe_offline.policy.inference import Policy
 
     for level, seed, root, train, policy_dir, cfg in buildings(args):
-        path = args.rec / f"{level}-{seed}-{args.day}.npz"
-        rec = np.load(path)
-        n_ep = len({k.split("/")[0] for k in rec.files if "/" in k})
+        eps = episodes(np.load(args.rec / f"{level}-{seed}-{args.day}.npz"))
         for name in args.settings:
-            policy = Policy.load(policy_dir)
-            planner = policy.module.planner
+            planner = Policy.load(policy_dir).module.planner
             for key, value in setting(name).items():
                 setattr(planner, key, value)
-            planner.candidates = min(planner.candidates, rec["0/index"].shape[1])
-            n_bank = len(planner.bank)
-            errors = []
-            for e in range(n_ep):
-                index, sim = rec[f"{e}/index"], rec[f"{e}/sim"]
-                velocity, truth = rec[f"{e}/velocity"], rec[f"{e}/truth"]
-                memory = torch.zeros(1, planner.memory_dim)
-                err = []
-                for t in range(len(index)):
-                    full = torch.full((1, n_bank), -10.0)
-                    full[0, torch.from_numpy(index[t].astype(np.int64))] = torch.from_numpy(sim[t])
-                    planner.similarity = lambda z, full=full: full
-                    with torch.inference_mode():
-                        pose, memory = planner.track(None, torch.from_numpy(velocity[t])[None], memory)
-                    err.append(float(np.hypot(*(pose[0, :2].numpy() - truth[t, :2]))))
-                errors.append(np.asarray(err))
+            planner.candidates = min(planner.candidates, eps[0]["index"].shape[1])
+            errors = replay_episodes(planner, eps, args.truth_start)
             allerr = np.concatenate(errors)
             per_ep = np.asarray([np.mean(e > FAR) for e in errors])
             line = {"level": level, "seed": seed, "day": args.day, "setting": name,
+                    **({"truth_start": True} if args.truth_start else {}),
                     "steps_off_share": round(float(np.mean(allerr > FAR)), 3),
                     "median_m": round(float(np.median(allerr)), 2),
                     "episode_off_share_mean": round(float(per_ep.mean()), 3)}
@@ -191,12 +177,41 @@ def replay(args) -> None:
                     f.write(json.dumps(line) + "\n")
 
 
+def replay_episodes(planner, eps: list[dict[str, np.ndarray]], truth_start: bool = False) -> list[np.ndarray]:
+    """Each episode's per-step error (m) of ``planner.track`` run open loop on the recorded steps, all
+    episodes as one batch (the planner fed the recorded similarities, −10 for places not recorded).
+    ``truth_start``: the first step's memory holds the true pose, as a valid estimate."""
+    n_bank, batch = len(planner.bank), len(eps)
+    memory = torch.zeros(batch, planner.memory_dim)
+    if truth_start:
+        memory[:, :3] = torch.from_numpy(np.stack([e["truth"][0, :3] for e in eps])).float()
+        memory[:, 3] = 1.0
+    errors = [np.zeros(len(e["index"])) for e in eps]
+    for t in range(max(len(e["index"]) for e in eps)):
+        live = [b for b in range(batch) if t < len(eps[b]["index"])]
+        full = torch.full((len(live), n_bank), -10.0)
+        for row, b in enumerate(live):
+            full[row, torch.from_numpy(eps[b]["index"][t].astype(np.int64))] = torch.from_numpy(eps[b]["sim"][t])
+        velocity = torch.from_numpy(np.stack([eps[b]["velocity"][t] for b in live])).float()
+        planner.similarity = lambda z, full=full: full
+        with torch.inference_mode():
+            pose, memory[live] = planner.track(None, velocity, memory[live])
+        truth = np.stack([eps[b]["truth"][t] for b in live])
+        off = np.hypot(*(pose[:, :2].numpy() - truth[:, :2]).T)
+        for row, b in enumerate(live):
+            errors[b][t] = off[row]
+    return errors
+
+
 def main() -> None:
     ap = building_args(__doc__.splitlines()[0])
     ap.add_argument("mode", choices=["record", "views", "replay"])
     ap.add_argument("--rec", type=Path, required=True, help="the recordings' folder")
     ap.add_argument("--keep", type=int, default=64, help="best matches recorded per step")
     ap.add_argument("--settings", nargs="+", default=["track"])
+    ap.add_argument("--truth-start", action="store_true",
+                    help="replay: the tracker starts from the true pose (how far dead reckoning and the "
+                         "pulls carry it)")
     args = ap.parse_args()
     {"record": record, "views": views, "replay": replay}[args.mode](args)
 

@@ -71,7 +71,17 @@ robot off; after ``patience`` steps without an agreeing place (a wrong start,
 a robot carried elsewhere) the estimate restarts from the frame alone, as it
 does on the first step (a memory of zeros). Dead reckoning drifts on a real
 robot; the pull toward recorded places is what bounds that drift, and the
-absolute odometry pose is never an input.
+absolute odometry pose is never an input. How little it drifts here, and how
+much the pulls cost: replayed from the true start pose on the 50 driven
+changed-day episodes of issue #22's medium and hard seed-0 buildings
+(``bench/localisation_replay.py replay --truth-start``), dead reckoning alone
+(gain 0, no restarts) stayed within 1 m on 100 / 99.9 % of steps (median 0.08 /
+0.14 m, the Go2 odometry model's 3 % scale error and 2°/min gyro bias); the
+default pulls from the same start put 26.6 / 25.7 % of steps more than 1 m off
+(median 0.55 / 0.54 m): a look-alike within the gate drags the estimate. So
+``gain`` (``train-policy --track-gain``) and ``patience``
+(``--track-patience``) are settings, and *Switch* below can take over the
+restarts' job.
 
 **Window** (``window`` steps: ``train-policy --track-window``, 0 by default):
 a restart from the last frame alone lands on that frame's best match, and on
@@ -93,9 +103,19 @@ more than 1 m off against 58.4 / 58.9 % (medium / hard); driving on 50 fresh
 pairs of each of 10 buildings (medium and hard, seeds 0–4), it moved success
 by +1.8 points on the changed day (standard error 1.4) and +5.0 (2.6) on the
 same day; on the target-days benchmark's own pairs (medium and hard, seeds
-0–2) +3.0 (2.2) over 12 building-days. Not the default until the rest of
-that benchmark has run with it (README, issue #22). It costs
-4 · ``window`` · ``votes`` numbers of memory.
+0–2) +3.0 (2.2) over 12 building-days. Not the default (README, issue #22).
+It costs 4 · ``window`` · ``votes`` numbers of memory (``votes``:
+``train-policy --track-votes``), and a step's work grows with their square:
+a window of 240 steps with 2 votes costs what 60 with 8 does, and replayed it
+put 37.1 / 42.0 % of steps more than 1 m off (medium / hard).
+
+**Switch** (``switch``: ``train-policy --track-switch``, 0 by default): with
+a window, its best-supported pose also replaces the estimate whenever its
+support is more than ``switch`` times the support (the same weighted count of
+votes) the estimate itself has, without waiting for ``patience`` misses. With
+it the tracker can trust its odometry: window 240, 2 votes, switch 2, gain 0.05
+and no restarts (patience 100000) replayed to 34.6 / 38.6 % of steps more than
+1 m off. See the README (issue #22) for what it does driving.
 
 **Recovery** (``recover`` steps: ``train-policy --recover``, 8 by default; 0
 turns it off, and a policy folder written before it loads with 0): the recording's
