@@ -235,9 +235,29 @@ class Policy:
         self.device = device
         self.memory: np.ndarray | None = None
 
-    def reset(self) -> None:
-        """Start a new run: forget the pose estimate :meth:`act` carries from step to step."""
-        self.memory = None
+    def reset(self, start_pose=None) -> None:
+        """Start a new run: forget the pose estimate :meth:`act` carries from step to step, or start it
+        at ``start_pose`` (x, y, yaw in the map's frame, where the robot is known to start: see
+        :meth:`start_memory`)."""
+        self.memory = None if start_pose is None else self.start_memory(np.asarray(start_pose)[None])
+
+    def start_memory(self, poses: np.ndarray) -> np.ndarray:
+        """The first memory [B, :attr:`memory_dim`] of robots that start at known ``poses`` [B, 3] (x, y,
+        yaw in the map's frame, such as a dock's, read off a recorded run that left from it): the
+        tracker starts from them instead of from the first frame's best match. Zeros elsewhere, as at
+        any run's start. From a right start, dead reckoning alone kept the estimate within 1 m on
+        99.9 % of steps (README, issue #22), so such a policy is best trained with a small
+        ``--track-gain`` and a long ``--track-patience``."""
+        if not self.tracks:
+            raise LspeError("start_memory: this policy does not track its pose (a graph policy with "
+                            "tracking does)")
+        poses = np.asarray(poses, np.float32)
+        if poses.ndim != 2 or poses.shape[1] != 3:
+            raise LspeError(f"start_memory: poses must be [B, 3] (x, y, yaw), got {poses.shape}")
+        memory = np.zeros((len(poses), self.memory_dim), np.float32)
+        memory[:, :3] = poses
+        memory[:, 3] = 1.0  # a valid estimate, no misses yet
+        return memory
 
     @property
     def memory_dim(self) -> int:

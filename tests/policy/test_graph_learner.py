@@ -477,6 +477,23 @@ def test_act_carries_the_pose_estimate_until_reset(graph_policy):
     assert policy.memory is None and policy.act(data.images[0], data.goal[0], data.state[0]) == first
 
 
+def test_a_known_start_pose_starts_the_tracker_there_not_at_the_first_frames_match(graph_policy):
+    _root, cfg, _, data = graph_policy
+    policy = Policy.load(cfg.out / "policy")
+    bank_pose = policy.module.planner.bank_pose.numpy()
+    # A start far from every recorded place: no place agrees with it, so standing still keeps it.
+    start = np.array([bank_pose[:, 0].max() + 50.0, bank_pose[:, 1].min(), 0.5], np.float32)
+    policy.reset(start_pose=start)
+    np.testing.assert_allclose(policy.memory[0, :4], [*start, 1.0])
+    policy.act(data.images[0], data.goal[0], np.zeros(2, np.float32))
+    np.testing.assert_allclose(policy.memory[0, :3], start, atol=1e-5)
+    policy.reset()  # without it, the first step is the frame's best match, a recorded place
+    policy.act(data.images[0], data.goal[0], np.zeros(2, np.float32))
+    assert np.abs(bank_pose - policy.memory[0, :3]).max(axis=1).min() < 1e-5
+    with pytest.raises(LspeError, match=r"poses must be \[B, 3\]"):
+        policy.start_memory(np.zeros((2, 2)))
+
+
 def test_privileged_policy_needs_the_pose_and_is_never_exported(tmp_path, train_tiny):
     t = train_tiny(tmp_path, steps=5, save_every=5, learner="graph", features="pose")
     cfg, data = t.cfg, t.data
