@@ -51,7 +51,8 @@ def main() -> None:
     summary = []
     groups = [(lv, r) for lv in args.levels for r in args.rows] + [("all", "all")]
     for level, row in groups:
-        cells = [t for t in table if (level == "all" or t["level"] == level) and (row == "all" or t["row"] == row)]
+        cells = [t for t in table
+                 if level in ("all", t["level"]) and row in ("all", t["row"])]
         if not cells:
             continue
         line = {"level": level, "row": row, "n": len(cells)}

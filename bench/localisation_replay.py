@@ -191,7 +191,8 @@ def replay_episodes(planner, eps: list[dict[str, np.ndarray]], truth_start: bool
         live = [b for b in range(batch) if t < len(eps[b]["index"])]
         full = torch.full((len(live), n_bank), -10.0)
         for row, b in enumerate(live):
-            full[row, torch.from_numpy(eps[b]["index"][t].astype(np.int64))] = torch.from_numpy(eps[b]["sim"][t])
+            index = torch.from_numpy(eps[b]["index"][t].astype(np.int64))
+            full[row, index] = torch.from_numpy(eps[b]["sim"][t])
         velocity = torch.from_numpy(np.stack([eps[b]["velocity"][t] for b in live])).float()
         planner.similarity = lambda z, full=full: full
         with torch.inference_mode():
