@@ -159,11 +159,14 @@ def replay(args) -> None:
     for level, seed, root, train, policy_dir, cfg in buildings(args):
         eps = episodes(np.load(args.rec / f"{level}-{seed}-{args.day}.npz"))
         for name in args.settings:
-            planner = Policy.load(policy_dir).module.planner
+            policy = Policy.load(policy_dir)
+            planner = policy.module.planner
             for key, value in setting(name).items():
                 setattr(planner, key, value)
             planner.candidates = min(planner.candidates, eps[0]["index"].shape[1])
-            errors = replay_episodes(planner, eps, args.truth_start)
+            truths = np.stack([e["truth"][0, :3] for e in eps])
+            start = policy.start_memory(truths) if args.truth_start else None
+            errors = replay_episodes(planner, eps, start)
             allerr = np.concatenate(errors)
             per_ep = np.asarray([np.mean(e > FAR) for e in errors])
             line = {"level": level, "seed": seed, "day": args.day, "setting": name,
@@ -177,15 +180,13 @@ def replay(args) -> None:
                     f.write(json.dumps(line) + "\n")
 
 
-def replay_episodes(planner, eps: list[dict[str, np.ndarray]], truth_start: bool = False) -> list[np.ndarray]:
+def replay_episodes(planner, eps: list[dict[str, np.ndarray]],
+                    start: np.ndarray | None = None) -> list[np.ndarray]:
     """Each episode's per-step error (m) of ``planner.track`` run open loop on the recorded steps, all
     episodes as one batch (the planner fed the recorded similarities, −10 for places not recorded).
-    ``truth_start``: the first step's memory holds the true pose, as a valid estimate."""
+    ``start``: the first step's memory (:meth:`Policy.start_memory`), zeros without it."""
     n_bank, batch = len(planner.bank), len(eps)
-    memory = torch.zeros(batch, planner.memory_dim)
-    if truth_start:
-        memory[:, :3] = torch.from_numpy(np.stack([e["truth"][0, :3] for e in eps])).float()
-        memory[:, 3] = 1.0
+    memory = torch.zeros(batch, planner.memory_dim) if start is None else torch.from_numpy(start)
     errors = [np.zeros(len(e["index"])) for e in eps]
     for t in range(max(len(e["index"]) for e in eps)):
         live = [b for b in range(batch) if t < len(eps[b]["index"])]
