@@ -415,8 +415,8 @@ class WaypointPlanner(nn.Module):
         # Correct: the most similar of the closest recorded places that lie within the gate.
         # One similarity pass serves both the candidates and a restart's own estimate.
         count = max(self.candidates, self.k, self.votes if self.window else 1)
-        sims, top = self.similarity(z).topk(count, dim=1)
-        sims, cand = sims[:, :self.candidates], self.bank_pose[top[:, :self.candidates]]  # [B, K(, 3)]
+        ranked, top = self.similarity(z).topk(count, dim=1)
+        sims, cand = ranked[:, :self.candidates], self.bank_pose[top[:, :self.candidates]]  # [B, K(, 3)]
         off = cand[..., :2] - pred[:, None, :2]
         turn_off = wrap_angle(cand[..., 2] - pred[:, None, 2])
         agree = (torch.linalg.vector_norm(off, dim=-1) < self.gate) & (turn_off.abs() < YAW_GATE)
@@ -432,7 +432,7 @@ class WaypointPlanner(nn.Module):
         if self.window:
             # A restart lands where the window's votes agree most (see *Window*); with ``switch``, so
             # does an estimate that much less of the window supports.
-            consensus, hypotheses, takes_over = self.consensus(sims, top, velocity, memory, pose)
+            consensus, hypotheses, takes_over = self.consensus(ranked, top, velocity, memory, pose)
             restart = restart | takes_over
             pose = torch.where(restart[:, None], consensus, pose)
         else:

@@ -273,6 +273,20 @@ def test_with_switch_the_window_takes_over_an_estimate_it_outvotes_without_waiti
         torch.testing.assert_close(est, pose[[100]])
 
 
+def test_a_window_may_keep_more_votes_per_frame_than_the_tracker_has_candidates():
+    # One candidate pulls; the window keeps each frame's four best matches, weighted by their own
+    # similarity (the best match weight 1, the others less).
+    planner, bank, pose = _tracking_planner(window=3, votes=4, candidates=1)
+    memory = torch.zeros(1, planner.memory_dim)
+    for _ in range(2):
+        _, memory = planner.track(3 * bank[[10]], torch.zeros(1, 2), memory)
+    weights = memory[0, MEMORY_DIM:].reshape(-1, 4)[-4:, 3]
+    assert weights[0] == 1 and bool((weights[1:] < 1).all() and (weights[1:] > 0).all())
+    sims = unit_rows(3 * bank[[10]], planner.feature_mean, planner.feature_std) @ planner.bank.T
+    top = sims.topk(4, dim=1).values[0]
+    torch.testing.assert_close(weights, torch.exp((top - top[0]) / planner.vote_temperature))
+
+
 def test_a_bump_backs_off_for_recover_steps_toward_the_waypoint_side_then_the_actor_drives():
     planner, _bank, _pose = _tracking_planner(recover=3)
     actor = torch.tensor([[0.8, 0.1], [0.8, 0.1]])
