@@ -10,6 +10,8 @@ read that recording:
 - ``cover``: per start, the nearest recorded place and the median rank of the true place's best
   match over the turn's frames.
 
+``episodes`` drives the 50 pairs in full with ``--setting`` and prints each one's outcome.
+
     PYTHONPATH=<patched checkout>/bench:<patched checkout> python survey_starts.py record \\
         --bench /work/bench-runs/target-days --level medium --seed 0
 """
@@ -159,16 +161,55 @@ def cover(args) -> None:
                   f"median rank of the true place {rank:6.0f}")
 
 
+def episodes(args) -> None:
+    """Each of the 50 changed-day tuning pairs driven with ``--setting``: its outcome, steps, step limit,
+    collisions and the tracker's error against the truth, one JSON line each."""
+    import json
+
+    from oracle_localisation import TruthAgent, truth_in_map
+
+    from lspe_offline.benchmark import BenchmarkConfig
+    from lspe_offline.config import from_dict, load_yaml
+    from lspe_offline.evaluation.rollout import rollout
+    from lspe_offline.pipeline import evaluate_config
+    from lspe_offline.policy.train import PolicyTrainConfig
+
+    policy, planner, train = load(args.bench, args.level, args.seed)
+    cfg = from_dict(PolicyTrainConfig, load_yaml(train / "config.yaml"), "config.yaml")
+    in_map, _ = truth_in_map(policy, train, cfg)
+    use(planner, args.setting)
+    bench_cfg = from_dict(BenchmarkConfig, load_yaml(args.bench / "config.yaml"), "config.yaml")
+    root = args.bench / args.level / f"seed-{args.seed}"
+    ecfg = dataclasses.replace(evaluate_config(bench_cfg, root, args.level, args.seed), policy=str(train),
+                               deploy_day="changed", progress=False, seed=args.pair_seed + args.seed)
+    starts: list[np.ndarray] = []
+
+    class Agent(TruthAgent):
+        def begin(self, slot, env, info):
+            super().begin(slot, env, info)
+            starts.append(np.asarray(info["pose"])[:2].copy())
+
+    agent = Agent(policy, str(train), in_map, oracle=False)
+    for episode in rollout(ecfg, agent).episodes:
+        error = np.asarray(agent.errors[int(np.argmin([np.linalg.norm(s - episode.poses[0][:2]) for s in starts]))])
+        print(json.dumps({"index": episode.index, "success": bool(episode.success), "steps": episode.steps,
+                          "max_steps": episode.max_steps, "collisions": episode.collisions,
+                          "err63": float(error[min(STEPS - 1, len(error) - 1)]),
+                          "err_median": float(np.median(error)), "off": float((error > 1).mean())}))
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("mode", choices=["record", "errors", "confidence", "cover"])
+    ap.add_argument("mode", choices=["record", "errors", "confidence", "cover", "episodes"])
     ap.add_argument("--bench", type=Path, required=True)
     ap.add_argument("--level", default="medium")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--pair-seed", type=int, default=1000)
     ap.add_argument("--out", type=Path, default=Path("."), help="where the recordings are kept")
+    ap.add_argument("--setting", default="win:w=240,v=2", help="episodes: the tracker, as tune_planner spells it")
     args = ap.parse_args()
-    {"record": record, "errors": errors, "confidence": confidence, "cover": cover}[args.mode](args)
+    modes = {"record": record, "errors": errors, "confidence": confidence, "cover": cover, "episodes": episodes}
+    modes[args.mode](args)
 
 
 if __name__ == "__main__":
