@@ -276,7 +276,7 @@ def test_with_switch_the_window_takes_over_an_estimate_it_outvotes_without_waiti
 def test_a_window_may_keep_more_votes_per_frame_than_the_tracker_has_candidates():
     # One candidate pulls; the window keeps each frame's four best matches, weighted by their own
     # similarity (the best match weight 1, the others less).
-    planner, bank, pose = _tracking_planner(window=3, votes=4, candidates=1)
+    planner, bank, _pose = _tracking_planner(window=3, votes=4, candidates=1)
     memory = torch.zeros(1, planner.memory_dim)
     for _ in range(2):
         _, memory = planner.track(3 * bank[[10]], torch.zeros(1, 2), memory)
