@@ -60,25 +60,32 @@ def turned(planner, z: torch.Tensor, v: torch.Tensor, name: str) -> tuple[torch.
     return est, memory
 
 
-def record(args) -> None:
+def changed_day(args, policy, train, **changes):
+    """(a function putting true poses into the policy's map frame, the evaluation of the changed day's
+    tuning pairs of pair seed ``--pair-seed`` + seed, with ``changes``)."""
     from oracle_localisation import truth_in_map
 
     from lspe_offline.benchmark import BenchmarkConfig
     from lspe_offline.config import from_dict, load_yaml
-    from lspe_offline.evaluation.agents import PolicyAgent
-    from lspe_offline.evaluation.rollout import rollout
     from lspe_offline.pipeline import evaluate_config
     from lspe_offline.policy.train import PolicyTrainConfig
 
-    policy, planner, train = load(args.bench, args.level, args.seed)
     cfg = from_dict(PolicyTrainConfig, load_yaml(train / "config.yaml"), "config.yaml")
     in_map, _ = truth_in_map(policy, train, cfg)
-    use(planner, f"win:w={STEPS},v=2,g=0,p=100000,l={STEPS - 1}")
     bench_cfg = from_dict(BenchmarkConfig, load_yaml(args.bench / "config.yaml"), "config.yaml")
     root = args.bench / args.level / f"seed-{args.seed}"
-    ecfg = dataclasses.replace(evaluate_config(bench_cfg, root, args.level, args.seed), policy=str(train),
-                               deploy_day="changed", progress=False, seed=args.pair_seed + args.seed,
-                               episodes=50, max_steps=STEPS)
+    ecfg = evaluate_config(bench_cfg, root, args.level, args.seed)
+    return in_map, dataclasses.replace(ecfg, policy=str(train), deploy_day="changed", progress=False,
+                                       seed=args.pair_seed + args.seed, **changes)
+
+
+def record(args) -> None:
+    from lspe_offline.evaluation.agents import PolicyAgent
+    from lspe_offline.evaluation.rollout import rollout
+
+    policy, planner, train = load(args.bench, args.level, args.seed)
+    in_map, ecfg = changed_day(args, policy, train, episodes=50, max_steps=STEPS)
+    use(planner, f"win:w={STEPS},v=2,g=0,p=100000,l={STEPS - 1}")
     log: dict[int, list] = {}
     now: dict = {}
     track = planner.track
@@ -93,11 +100,14 @@ def record(args) -> None:
 
     class Recorder:
         def __init__(self):
-            self.inner, self.name, self.episode = PolicyAgent(policy, str(train)), str(train), {}
+            self.inner, self.name = PolicyAgent(policy, str(train)), str(train)
+            self.episode: dict[int, int] = {}  # slot -> the episode it runs
+            self.begun = 0
 
         def begin(self, slot, env, info):
             self.inner.begin(slot, env, info)
-            self.episode[slot] = len(self.episode)
+            self.episode[slot] = self.begun
+            self.begun += 1
 
         def act(self, slots, images, goals, states, infos):
             now.update(slots=slots, episode=self.episode,
@@ -166,22 +176,13 @@ def episodes(args) -> None:
     collisions and the tracker's error against the truth, one JSON line each."""
     import json
 
-    from oracle_localisation import TruthAgent, truth_in_map
+    from oracle_localisation import TruthAgent
 
-    from lspe_offline.benchmark import BenchmarkConfig
-    from lspe_offline.config import from_dict, load_yaml
     from lspe_offline.evaluation.rollout import rollout
-    from lspe_offline.pipeline import evaluate_config
-    from lspe_offline.policy.train import PolicyTrainConfig
 
     policy, planner, train = load(args.bench, args.level, args.seed)
-    cfg = from_dict(PolicyTrainConfig, load_yaml(train / "config.yaml"), "config.yaml")
-    in_map, _ = truth_in_map(policy, train, cfg)
+    in_map, ecfg = changed_day(args, policy, train)
     use(planner, args.setting)
-    bench_cfg = from_dict(BenchmarkConfig, load_yaml(args.bench / "config.yaml"), "config.yaml")
-    root = args.bench / args.level / f"seed-{args.seed}"
-    ecfg = dataclasses.replace(evaluate_config(bench_cfg, root, args.level, args.seed), policy=str(train),
-                               deploy_day="changed", progress=False, seed=args.pair_seed + args.seed)
     starts: list[np.ndarray] = []
 
     class Agent(TruthAgent):
