@@ -186,7 +186,8 @@ BOUNDS: dict[str, Bound] = {
         "probe_frames", "log_every", "workers", "fps", "min_episode_frames",
         "conv_channels", "conv_layers", "trunk_dim", "latent_dim", "fusion_hidden", "dspn_hidden",
         "dspn_layers", "time_embed_dim", "inverse_hidden", "horizon", "hidden_dim", "num_layers",
-        "action_dim", "places", "image_width", "image_height", "track_votes", "track_patience"), COUNT),
+        "action_dim", "places", "image_width", "image_height", "track_votes", "track_patience",
+        "place_cnn_steps"), COUNT),
     **dict.fromkeys((
         "seed", "seeds", "extra_seeds", "feature_seed", "threads", "save_every", "augment_pad",
         "conv_stride2_layers", "hindsight_horizon", "train_layout_episodes", "bisim_weight", "dspn_weight",

@@ -91,7 +91,7 @@ class Method:
     place_poses: Literal["map", "odometry"] | None = None
     """The graph learner's places: None takes the config's (``place_poses``); odometry is the
     raw-odometry map (what the pose graph is for)."""
-    place_descriptor: Literal["latent", "pixels", "learned"] | None = None
+    place_descriptor: Literal["latent", "pixels", "learned", "cnn"] | None = None
     """What the graph learner's places are recognised by: None takes the config's
     (``place_descriptor``); pixels: thumbnails, the pixel baseline of issue #22."""
     deploy_day: Literal["same", "changed"] = "same"
@@ -318,7 +318,8 @@ ADDED_LATER = {"image_fit": "crop", "odometry": "exact", "odometry_origin": "ses
                "odom_gyro_bias": 2.0, "place_poses": "odometry", "map_frame": "auto",
                "map_odometry": "exact", "appearance": "fixed", "deploy_day": "same",
                "place_descriptor": "latent", "image_norm": "none", "augment_color": 0.0, "map_cycle_check": False,
-               "track_window": 0, "track_votes": 8, "track_switch": 0.0, "track_gain": 0.2, "track_patience": 10}
+               "track_window": 0, "track_votes": 8, "track_switch": 0.0, "track_gain": 0.2, "track_patience": 10,
+               "place_cnn_steps": 800}
 """Fields added after finished steps were recorded, with the value that does what the code did before
 (``crop`` of a square simulator frame is the old resize): left out of a key while they hold it, so
 those steps stay reusable."""
@@ -475,7 +476,7 @@ def method_steps(cfg: PipelineConfig, root: Path, method_name: str, dataset: Pat
     graph_only = () if train_cfg.learner == "graph" else ("track", "recover", "place_poses", "map_frame",
                                                           "map_odometry", "place_descriptor", "map_cycle_check",
                                                           "track_window", "track_votes", "track_switch", "track_gain",
-                                                          "track_patience")
+                                                          "track_patience", "place_cnn_steps")
     train = step(base / "train", f"train-policy {method_name}",
                  {"train": plain_key(train_cfg, ("data", "checkpoint", "rewards", "steps",
                                               "save_every", "log_every", "resume") + graph_only),

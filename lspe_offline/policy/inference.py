@@ -298,10 +298,12 @@ class Policy:
 
             p = {k[len("planner."):]: v for k, v in tensors.items() if k.startswith("planner.")}
             head = None
-            if config["planner"].get("descriptor") == "learned":
-                from lspe_offline.policy.place_head import PlaceHead
+            descriptor = config["planner"].get("descriptor")
+            if descriptor in ("learned", "cnn"):
+                from lspe_offline.policy.place_head import PlaceCNN, PlaceHead
 
-                head = PlaceHead.from_tensors({k[len("head."):]: v for k, v in p.items() if k.startswith("head.")})
+                kind = PlaceCNN if descriptor == "cnn" else PlaceHead
+                head = kind.from_tensors({k[len("head."):]: v for k, v in p.items() if k.startswith("head.")})
             planner = WaypointPlanner(p["bank"], p["bank_pose"], p["feature_mean"], p["feature_std"],
                                       p["cell_xy"], p["dist"], head=head, **config["planner"])
         module = PolicyModule(model, actor, tensors["obs_mean"], tensors["obs_std"], tensors["noise"],

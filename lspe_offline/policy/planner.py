@@ -140,7 +140,10 @@ of the frame, each channel less its mean over the thumbnail and over its std
 (:func:`thumbnail_descriptor`, 768 numbers): the pixel baseline of the
 localisation comparison of issue #22 (does localisation survive a changed
 deployment day?). Normalised per image and per channel, it does not move when
-the light of the whole frame changes by a gain (per channel).
+the light of the whole frame changes by a gain (per channel). ``learned``: a head over both, trained on
+the map's cross-run matches; ``cnn``: a small network over the frame itself, trained the same way on
+frames made to look like other days (:mod:`lspe_offline.policy.place_head`). Both run inside the
+deployed module (``head``) and export with it.
 
 With ``privileged`` poses (a diagnostic only, never deployed) step 1 is
 replaced by the true pose, which tells how much localisation costs.
@@ -246,7 +249,9 @@ def thumbnail_descriptor(obs: torch.Tensor, side: int = THUMBNAIL, eps: float = 
     return (x / (std + eps)).flatten(1)
 
 
-PLACE_DESCRIPTORS = ("latent", "pixels", "learned")
+PLACE_DESCRIPTORS = ("latent", "pixels", "learned", "cnn")
+HEAD_DESCRIPTORS = ("learned", "cnn")
+"""The place descriptors computed by a trained module of the policy folder (``planner.head.``)."""
 """What the graph learner recognises places by: the trunk latent z, :func:`thumbnail_descriptor`, or
 both through a head trained on the recording's map (:mod:`lspe_offline.policy.place_head`)."""
 
@@ -317,8 +322,9 @@ class WaypointPlanner(nn.Module):
         super().__init__()
         if descriptor not in PLACE_DESCRIPTORS:
             raise LspeError(f"planner descriptor: one of {PLACE_DESCRIPTORS}, got {descriptor!r}")
-        if (descriptor == "learned") != (head is not None):
-            raise LspeError("planner descriptor: a learned descriptor needs its head, and only it has one")
+        if (descriptor in HEAD_DESCRIPTORS) != (head is not None):
+            raise LspeError(f"planner descriptor: {' and '.join(HEAD_DESCRIPTORS)} need their trained module, "
+                            "and only they have one")
         self.head = head
         self.descriptor = descriptor
         self.register_buffer("bank", bank.float())
@@ -350,6 +356,8 @@ class WaypointPlanner(nn.Module):
         """What this planner's bank holds for frames ``obs`` [B, 3, H, W] of trunk latent ``z``."""
         if self.descriptor == "learned":
             return self.head(z, thumbnail_descriptor(obs))
+        if self.descriptor == "cnn":
+            return self.head(obs)
         return thumbnail_descriptor(obs) if self.descriptor == "pixels" else z
 
     def localise(self, z: torch.Tensor) -> torch.Tensor:

@@ -93,13 +93,17 @@ class LearnerConfig(MapSourceConfig):
     every advantage weight 1); graph: a waypoint planner over the recorded places (localisation by the
     latent, geodesic distances over the cells the runs drove through; :mod:`lspe_offline.policy.planner`)
     above an IQL actor that reaches waypoints a few seconds ahead."""
-    place_descriptor: Literal["latent", "pixels", "learned"] = "latent"
+    place_descriptor: Literal["latent", "pixels", "learned", "cnn"] = "latent"
     """graph: what places are recognised by, in the bank, the map's loop closures and on the robot: latent
     (the trunk latent z), pixels (a 16x16 RGB thumbnail normalised per image and channel, the pixel
     baseline of the localisation comparison; :mod:`lspe_offline.policy.planner`) or learned (both, through
     a head trained on the map's own cross-run matches to tell places apart across days; the map is z's
     first, then built again from linear heads' descriptors: :func:`learned_places`,
-    :mod:`lspe_offline.policy.place_head`)."""
+    :mod:`lspe_offline.policy.place_head`) or cnn (a small convolutional network over the frame, trained
+    on the learned descriptor's map with frames made to look like other days: :func:`train_place_cnn`)."""
+    place_cnn_steps: int = 800
+    """graph, place_descriptor cnn: training updates of the network (batches of 128 pairs; about 11 min
+    on a 2-core CPU at 64x64)."""
     state_feature: Literal["previous", "slip", "none"] = "slip"
     """Body-velocity feature: slip (last command − velocity achieved), previous (the velocity achieved
     over the last step) or none. See :mod:`lspe_offline.policy.body_feature` for why never the frame's own."""
@@ -466,9 +470,16 @@ def build_planner(cfg: PolicyTrainConfig, model, images: np.ndarray, pose: np.nd
         mean, std = np.zeros(1, np.float32), np.ones(1, np.float32)
         keep = np.zeros(1, np.int64)
     else:
-        if cfg.place_descriptor == "learned":
+        if cfg.place_descriptor in ("learned", "cnn"):
             head, unit, places = learned_places(cfg, model, images, pose, episode_index, frame_index, truth,
                                                 device)
+            if cfg.place_descriptor == "cnn":
+                from lspe_offline.policy.place_head import train_place_cnn
+
+                rows = np.flatnonzero(places.usable)
+                head = train_place_cnn(images[rows], places.pose[rows], episode_index[rows], frame_index[rows],
+                                       steps=cfg.place_cnn_steps, seed=cfg.seed, progress=cfg.progress)
+                unit = head.embed(images)
             mean, std = np.zeros(unit.shape[1], np.float32), np.ones(unit.shape[1], np.float32)
         else:
             descriptors = compute_place_descriptors(model, images, cfg.place_descriptor, device=device,
