@@ -1,15 +1,13 @@
 """The ``cnn`` place descriptor: a small network over the frame, trained on the map's poses with frames
-made to look like other days (issue #22)."""
+made to look like other days (issue #22). A policy with it is tested beside the learned head's, in
+test_place_head.py."""
 
 from __future__ import annotations
 
 import numpy as np
-import pytest
 import torch
 
-from lspe_offline.policy.inference import Policy
 from lspe_offline.policy.place_head import PlaceCNN, day_augment, standardise_frames, train_place_cnn
-from lspe_offline.policy.planner import MEMORY_DIM
 
 
 def _corridor(runs: int = 4, places: int = 16, side: int = 32, seed: int = 0):
@@ -83,46 +81,3 @@ def test_the_cnn_is_seeded_and_round_trips_through_its_tensors():
     assert np.array_equal(a.embed(images), b.embed(images))
     assert not np.allclose(a.embed(images), c.embed(images))
     np.testing.assert_array_equal(PlaceCNN.from_tensors(a.tensors()).embed(images), a.embed(images))
-
-
-@pytest.fixture(scope="module")
-def cnn_policy(tmp_path_factory, tiny_model, tiny_dataset):
-    """A graph policy with the cnn descriptor, on a tiny dataset whose runs drive one corridor."""
-    from lspe_offline.policy.train import PolicyTrainConfig, train_policy
-
-    root = tmp_path_factory.mktemp("cnn")
-    model, data = tiny_model(), tiny_dataset(episodes=4, length=30)
-    n = len(data.pose)
-    data.pose[:] = np.stack([np.asarray(data.frame_index) * 0.1, np.zeros(n), np.zeros(n)], 1).astype(np.float32)
-    model.save(root / "lspe")
-    cfg = PolicyTrainConfig(out=root / "run", checkpoint=root / "lspe", steps=20, batch_size=16, hidden_dim=32,
-                            num_samples=4, ddim_steps=3, log_every=10, save_every=20,
-                            feature_cache_dir=root / "cache", progress=False, device="cpu", learner="graph",
-                            place_descriptor="cnn", place_cnn_steps=4, place_poses="odometry")
-    train_policy(cfg, dataset=data, model=model)
-    return cfg, data
-
-
-def test_a_cnn_policy_banks_the_networks_descriptors_and_runs_it_deployed(cnn_policy):
-    cfg, data = cnn_policy
-    policy = Policy.load(cfg.out / "policy")
-    planner = policy.module.planner
-    assert policy.config["planner"]["descriptor"] == planner.descriptor == "cnn"
-    assert isinstance(planner.head, PlaceCNN)
-    obs = torch.from_numpy(data.images).permute(0, 3, 1, 2)
-    with torch.inference_mode():
-        deployed = planner.place_descriptor(obs, policy.module.model.encode(obs))
-        assert torch.allclose(deployed, planner.bank, atol=1e-5)
-        torch.testing.assert_close(deployed, planner.head(obs))
-    actions, memory = policy.step_batch(data.images[:3], data.goal[:3], data.state[:3], data.action[:3],
-                                        np.zeros((3, MEMORY_DIM), np.float32))
-    assert np.isfinite(actions).all() and memory.shape == (3, MEMORY_DIM)
-
-
-@pytest.mark.parametrize("name", ["policy.pt", "policy.onnx"])
-def test_a_cnn_policy_exports_with_its_network(cnn_policy, tmp_path, name):
-    from lspe_offline.policy.export import TOLERANCE, export_policy
-
-    cfg, _ = cnn_policy
-    info = export_policy(cfg.out / "policy", tmp_path / name)
-    assert (tmp_path / name).is_file() and info["max_abs_diff"] <= TOLERANCE

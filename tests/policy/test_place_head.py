@@ -1,4 +1,5 @@
-"""The ``learned`` place descriptor: a head trained on the map's cross-run matches (issue #22)."""
+"""The ``learned`` place descriptor: a head trained on the map's cross-run matches (issue #22); policies
+with it and with the ``cnn`` descriptor (test_place_cnn.py) bank, deploy and export their module."""
 
 from __future__ import annotations
 
@@ -8,7 +9,7 @@ import torch
 
 from lspe_offline.errors import LspeError
 from lspe_offline.policy.inference import Policy
-from lspe_offline.policy.place_head import SAME_RUN_GAP, PlaceHead, positives, train_place_head
+from lspe_offline.policy.place_head import SAME_RUN_GAP, PlaceCNN, PlaceHead, positives, train_place_head
 from lspe_offline.policy.planner import MEMORY_DIM, thumbnail_descriptor
 
 
@@ -89,12 +90,13 @@ def test_a_head_round_trips_through_its_tensors():
     np.testing.assert_array_equal(again.embed(z, p), head.embed(z, p))
 
 
-@pytest.fixture(scope="module")
-def learned_policy(tmp_path_factory, tiny_model, tiny_dataset):
-    """A graph policy with the learned descriptor, on a tiny dataset whose runs drive one corridor."""
+@pytest.fixture(scope="module", params=["learned", "cnn"])
+def learned_policy(request, tmp_path_factory, tiny_model, tiny_dataset):
+    """A graph policy with a trained place descriptor (the head, or the cnn), on a tiny dataset whose runs
+    drive one corridor."""
     from lspe_offline.policy.train import PolicyTrainConfig, train_policy
 
-    root = tmp_path_factory.mktemp("learned")
+    root = tmp_path_factory.mktemp(request.param)
     model, data = tiny_model(), tiny_dataset(episodes=4, length=30)
     n = len(data.pose)
     frame = np.asarray(data.frame_index)
@@ -103,7 +105,7 @@ def learned_policy(tmp_path_factory, tiny_model, tiny_dataset):
     cfg = PolicyTrainConfig(out=root / "run", checkpoint=root / "lspe", steps=20, batch_size=16, hidden_dim=32,
                             num_samples=4, ddim_steps=3, log_every=10, save_every=20,
                             feature_cache_dir=root / "cache", progress=False, device="cpu", learner="graph",
-                            place_descriptor="learned", place_poses="odometry")
+                            place_descriptor=request.param, place_cnn_steps=4, place_poses="odometry")
     train_policy(cfg, dataset=data, model=model)
     return cfg, data
 
@@ -112,7 +114,8 @@ def test_a_learned_policy_banks_the_heads_descriptors_and_runs_the_head_deployed
     cfg, data = learned_policy
     policy = Policy.load(cfg.out / "policy")
     planner = policy.module.planner
-    assert policy.config["planner"]["descriptor"] == planner.descriptor == "learned"
+    assert policy.config["planner"]["descriptor"] == planner.descriptor == cfg.place_descriptor
+    assert isinstance(planner.head, PlaceCNN if cfg.place_descriptor == "cnn" else PlaceHead)
     obs = torch.from_numpy(data.images).permute(0, 3, 1, 2)
     with torch.inference_mode():
         z = policy.module.model.encode(obs)
@@ -120,7 +123,7 @@ def test_a_learned_policy_banks_the_heads_descriptors_and_runs_the_head_deployed
         # The bank holds the head's own descriptors of the recorded frames, so each finds itself.
         assert torch.allclose(deployed, planner.bank, atol=1e-5)
         assert torch.equal(planner.similarity(deployed).argmax(1), torch.arange(len(data.images)))
-        direct = planner.head(z, thumbnail_descriptor(obs))
+        direct = planner.head(obs) if cfg.place_descriptor == "cnn" else planner.head(z, thumbnail_descriptor(obs))
     torch.testing.assert_close(deployed, direct)
     actions, memory = policy.step_batch(data.images[:3], data.goal[:3], data.state[:3], data.action[:3],
                                         np.zeros((3, MEMORY_DIM), np.float32))
