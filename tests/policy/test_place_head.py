@@ -130,7 +130,10 @@ def test_a_learned_policy_banks_the_heads_descriptors_and_runs_the_head_deployed
     assert np.isfinite(actions).all() and memory.shape == (3, MEMORY_DIM)
 
 
-@pytest.mark.parametrize("name", ["policy.pt", "policy.onnx"])
+# ONNX once, for the network: the head's MLP goes through the same planner and exporter (suite time).
+@pytest.mark.parametrize(("learned_policy", "name"),
+                         [("learned", "policy.pt"), ("cnn", "policy.pt"), ("cnn", "policy.onnx")],
+                         indirect=["learned_policy"])
 def test_a_learned_policy_exports_with_its_head(learned_policy, tmp_path, name):
     from lspe_offline.policy.export import TOLERANCE, export_policy
 
