@@ -10,6 +10,7 @@ from lspe_offline.policy.inference import Policy
 from lspe_offline.config import from_dict, load_yaml
 from lspe_offline.policy.train import PolicyTrainConfig
 from lspe_offline.data.sources import open_dataset
+from scratch_cnn import Net, norm
 
 ap = argparse.ArgumentParser()
 ap.add_argument("--level", default="medium"); ap.add_argument("--seed", type=int, default=0)
@@ -44,11 +45,6 @@ anchors = np.flatnonzero(has)
 print(f"{args.level}: {N} frames, {len(anchors)} with a positive", flush=True)
 pos_t = torch.from_numpy(pos | np.eye(N, dtype=bool))
 
-def norm(x):  # per image and channel
-    x = x.float() / 255.0
-    m = x.mean((2, 3), keepdim=True); s = x.std((2, 3), keepdim=True) + 1e-3
-    return (x - m) / s
-
 def augment(x):
     x = x.float() / 255.0; b = len(x)
     gain = torch.empty(b, 3, 1, 1).uniform_(0.5, 1.6) * torch.empty(b, 1, 1, 1).uniform_(0.6, 1.4)
@@ -62,16 +58,6 @@ def augment(x):
             x[i, :, y0:y0 + h, x0:x0 + w] = torch.rand(3, 1, 1)
     x = x + 0.02 * torch.randn_like(x)
     return norm((x.clamp(0, 1) * 255))
-
-class Net(nn.Module):
-    def __init__(self, w, dim):
-        super().__init__()
-        self.f = nn.Sequential(nn.Conv2d(3, w, 5, 2, 2), nn.ReLU(), nn.Conv2d(w, 2 * w, 3, 2, 1), nn.ReLU(),
-                               nn.Conv2d(2 * w, 4 * w, 3, 2, 1), nn.ReLU(), nn.Conv2d(4 * w, 4 * w, 3, 1, 1), nn.ReLU(),
-                               nn.AdaptiveAvgPool2d((2, 4)))
-        self.head = nn.Linear(4 * w * 8, dim)
-    def forward(self, x):
-        return F.normalize(self.head(self.f(x).flatten(1)), dim=-1)
 
 net = Net(args.width, args.dim); opt = torch.optim.Adam(net.parameters(), 1e-3)
 t0 = time.time()

@@ -1,9 +1,9 @@
 """Scratch: record driven steps with each step's place descriptor (unit rows) for sequence scoring."""
-import dataclasses, json, sys
+import sys
 from pathlib import Path
 import numpy as np, torch
 sys.path.insert(0, "/work/main/bench")
-from oracle_localisation import building_args, buildings, truth_in_map
+from oracle_localisation import building_args
 from localisation_replay import Recorder
 from lspe_offline.policy.planner import unit_rows
 
@@ -37,31 +37,13 @@ class DescRecorder(Recorder):
         return out
 
 def main():
-    from lspe_offline.benchmark import BenchmarkConfig
-    from lspe_offline.config import from_dict, load_yaml
-    from lspe_offline.evaluation.rollout import rollout
-    from lspe_offline.pipeline import evaluate_config
-    from lspe_offline.policy.inference import Policy
+    """bench/localisation_replay.py's record, its recorder keeping the descriptors and frames too."""
+    import localisation_replay
     ap = building_args("record")
     ap.add_argument("--rec", type=Path, required=True)
     args = ap.parse_args()
-    bench_cfg = from_dict(BenchmarkConfig, load_yaml(args.bench / "config.yaml"), "config.yaml")
-    args.rec.mkdir(parents=True, exist_ok=True)
-    for level, seed, root, train, policy_dir, cfg in buildings(args):
-        policy = Policy.load(policy_dir)
-        in_map, _ = truth_in_map(policy, train, cfg)
-        ecfg = dataclasses.replace(evaluate_config(bench_cfg, root, level, seed), policy=str(policy_dir),
-                                   deploy_day=args.day, progress=False)
-        if args.pair_seed is not None:
-            ecfg = dataclasses.replace(ecfg, seed=args.pair_seed + seed)
-        agent = DescRecorder(policy, str(policy_dir), in_map, 64)
-        ev = rollout(ecfg, agent)
-        arrays = {}
-        for i, ep in enumerate(agent.episodes):
-            for key, rows in ep.items():
-                arrays[f"{i}/{key}"] = np.stack(rows)
-        arrays["success"] = np.asarray([e.success for e in ev.episodes], bool)
-        np.savez_compressed(args.rec / f"{level}-{seed}-{args.day}.npz", **arrays)
-        print(json.dumps({"level": level, "seed": seed, "success": ev.summary["success_rate"]}), flush=True)
+    args.keep = 64
+    localisation_replay.Recorder = DescRecorder
+    localisation_replay.record(args)
 
 main()

@@ -4,6 +4,7 @@ from pathlib import Path
 import numpy as np, torch
 import torch.nn.functional as F
 from lspe_offline.se2 import compose, inverse, wrap
+from seqgrid import Grid, dr
 from lspe_offline.policy.planner import unit_rows
 
 ap = argparse.ArgumentParser()
@@ -25,36 +26,8 @@ planner = Policy.load(pdir).module.planner
 bank = planner.bank.float(); bpose = planner.bank_pose.double().numpy()
 rec = np.load(f"/work/diag/survey/rec-{args.level}-{args.seed}-1000.npz")
 Z, V, TR = rec["z"], rec["v"].astype(np.float64), rec["truth"]
-lo = bpose[:, :2].min(0) - 1.0; hi = bpose[:, :2].max(0) + 1.0
-X, Y = np.ceil((hi - lo) / args.cell).astype(int); B = args.bins
-bx = np.clip(((bpose[:, 0] - lo[0]) / args.cell).astype(int), 0, X - 1)
-by = np.clip(((bpose[:, 1] - lo[1]) / args.cell).astype(int), 0, Y - 1)
-bh = (np.floor((wrap(bpose[:, 2]) + math.pi) / (2 * math.pi) * B).astype(int)) % B
-flat_bank = torch.from_numpy((bh * X + bx) * Y + by)
-
-def grids(desc):
-    s = desc.float() @ bank.T
-    s = (s - s.mean(1, keepdim=True)) / s.std(1, keepdim=True)
-    g = torch.full((len(desc), B * X * Y), -1e9)
-    g.scatter_reduce_(1, flat_bank[None].expand(len(desc), -1), s, reduce="amax", include_self=True)
-    g = g.view(len(desc), B, X, Y); hp = args.hpool
-    if hp: g = torch.cat([g[:, -hp:], g, g[:, :hp]], dim=1)
-    g = F.max_pool3d(g[:, None], kernel_size=(2 * hp + 1, 2 * args.pool + 1, 2 * args.pool + 1), stride=1,
-                     padding=(0, args.pool, args.pool))[:, 0]
-    return torch.where(g < -1e8, torch.full_like(g, args.empty), g)
-
-def lookup(grid, q):
-    ix = np.floor((q[..., 0] - lo[0]) / args.cell).astype(int); iy = np.floor((q[..., 1] - lo[1]) / args.cell).astype(int)
-    ih = np.floor((wrap(q[..., 2]) + math.pi) / (2 * math.pi) * B).astype(int) % B
-    inside = (ix >= 0) & (ix < X) & (iy >= 0) & (iy < Y)
-    return np.where(inside, grid[ih, np.clip(ix, 0, X - 1), np.clip(iy, 0, Y - 1)].numpy(), args.empty)
-
-def dr(vel, dt=0.1):
-    o = np.zeros((len(vel), 3))
-    for t in range(1, len(vel)):
-        turn = vel[t, 1] * dt; mid = o[t - 1, 2] + 0.5 * turn; st = vel[t, 0] * dt
-        o[t] = [o[t - 1, 0] + st * math.cos(mid), o[t - 1, 1] + st * math.sin(mid), wrap(o[t - 1, 2] + turn)]
-    return o
+grid = Grid(bank, bpose, args.cell, args.pool, args.bins, args.hpool, args.empty)
+grids, lookup = grid.grids, grid.lookup
 
 perts = [np.array([[dx, dy, dh] for dx in (-r, 0, r) for dy in (-r, 0, r) for dh in np.deg2rad([-a, -a/2, 0, a/2, a])])
          for r, a in [(0.3, 16), (0.15, 8), (0.08, 4), (0.04, 2)]]
