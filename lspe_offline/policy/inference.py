@@ -294,12 +294,12 @@ class Policy:
         actor.load_state_dict({k[len("actor."):]: v for k, v in tensors.items() if k.startswith("actor.")})
         planner = None
         if config.get("learner") == "graph":
-            from lspe_offline.policy.planner import WaypointPlanner
+            from lspe_offline.policy.planner import HEAD_DESCRIPTORS, WaypointPlanner
 
             p = {k[len("planner."):]: v for k, v in tensors.items() if k.startswith("planner.")}
             head = None
             descriptor = config["planner"].get("descriptor")
-            if descriptor in ("learned", "cnn"):
+            if descriptor in HEAD_DESCRIPTORS:
                 from lspe_offline.policy.place_head import PlaceCNN, PlaceHead
 
                 kind = PlaceCNN if descriptor == "cnn" else PlaceHead

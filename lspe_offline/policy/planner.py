@@ -250,10 +250,11 @@ def thumbnail_descriptor(obs: torch.Tensor, side: int = THUMBNAIL, eps: float = 
 
 
 PLACE_DESCRIPTORS = ("latent", "pixels", "learned", "cnn")
+"""What the graph learner recognises places by: the trunk latent z, :func:`thumbnail_descriptor`,
+both through a head trained on the recording's map, or the frame through a network trained on that
+map (:mod:`lspe_offline.policy.place_head`)."""
 HEAD_DESCRIPTORS = ("learned", "cnn")
 """The place descriptors computed by a trained module of the policy folder (``planner.head.``)."""
-"""What the graph learner recognises places by: the trunk latent z, :func:`thumbnail_descriptor`, or
-both through a head trained on the recording's map (:mod:`lspe_offline.policy.place_head`)."""
 
 
 TRACK_DIM = 5

@@ -69,7 +69,7 @@ from lspe_offline.policy.hindsight import HindsightGoals
 from lspe_offline.policy.inference import ENCODER_DIR, POLICY_TYPE, pose_features, to_unit_actions
 from lspe_offline.policy.iql import IQL, IQL_PRESETS, IQLConfig, IQLKnobs
 from lspe_offline.policy.place_map import MapSourceConfig, describe, place_map, unit_descriptors, write_map
-from lspe_offline.policy.planner import build_place_graph
+from lspe_offline.policy.planner import HEAD_DESCRIPTORS, build_place_graph
 from lspe_offline.progress import ProgressBar
 from lspe_offline.rewards.relabel import load_rewards
 
@@ -431,7 +431,8 @@ def learned_places(cfg: PolicyTrainConfig, model, images: np.ndarray, pose: np.n
     then :data:`MAP_ROUNDS` times a linear head is trained on the map's poses and the map is built again
     from its descriptors (a linear head cannot learn a misplaced run's frames by heart, so the places
     the other runs agree on pull it back: on one varied hard building ATE RMSE 4.35 → 0.90 m); the
-    deployed head, an MLP, is trained on the last map."""
+    deployed head, an MLP, is trained on the last map (with ``place_descriptor: cnn``, the network over
+    the frame of :func:`~lspe_offline.policy.place_head.train_place_cnn` instead)."""
     from lspe_offline.policy.place_head import LINEAR_STEPS, train_place_head
 
     z = compute_place_descriptors(model, images, "latent", device=device, progress=cfg.progress)
@@ -448,6 +449,12 @@ def learned_places(cfg: PolicyTrainConfig, model, images: np.ndarray, pose: np.n
         places = place_map(linear.embed(z, thumbs), pose, episode_index, frame_index, truth, cfg,
                            progress=cfg.progress)
     rows = np.flatnonzero(places.usable)
+    if cfg.place_descriptor == "cnn":  # the deployed module is the network over the frame instead
+        from lspe_offline.policy.place_head import train_place_cnn
+
+        cnn = train_place_cnn(images[rows], places.pose[rows], episode_index[rows], frame_index[rows],
+                              steps=cfg.place_cnn_steps, seed=cfg.seed, progress=cfg.progress)
+        return cnn, cnn.embed(images), places
     head = train_place_head(z[rows], thumbs[rows], places.pose[rows], episode_index[rows], frame_index[rows],
                             seed=cfg.seed, progress=cfg.progress)
     return head, head.embed(z, thumbs), places
@@ -470,16 +477,9 @@ def build_planner(cfg: PolicyTrainConfig, model, images: np.ndarray, pose: np.nd
         mean, std = np.zeros(1, np.float32), np.ones(1, np.float32)
         keep = np.zeros(1, np.int64)
     else:
-        if cfg.place_descriptor in ("learned", "cnn"):
+        if cfg.place_descriptor in HEAD_DESCRIPTORS:
             head, unit, places = learned_places(cfg, model, images, pose, episode_index, frame_index, truth,
                                                 device)
-            if cfg.place_descriptor == "cnn":
-                from lspe_offline.policy.place_head import train_place_cnn
-
-                rows = np.flatnonzero(places.usable)
-                head = train_place_cnn(images[rows], places.pose[rows], episode_index[rows], frame_index[rows],
-                                       steps=cfg.place_cnn_steps, seed=cfg.seed, progress=cfg.progress)
-                unit = head.embed(images)
             mean, std = np.zeros(unit.shape[1], np.float32), np.ones(unit.shape[1], np.float32)
         else:
             descriptors = compute_place_descriptors(model, images, cfg.place_descriptor, device=device,
