@@ -15,10 +15,11 @@ odometry_origin: run
 appearance: varied
 image_norm: per_image
 augment_color: 0.3
-# Places recognised by a head trained on the map's own cross-run matches (z and thumbnails in), so
-# that a place seen on two days is one place (lspe_offline/policy/place_head.py); the pixel-bank rows
-# keep their thumbnails.
-place_descriptor: learned
+# Places recognised by a small network over the frame, trained on the learned map's own cross-run
+# matches with frames made to look like other days (place_descriptor cnn, lspe_offline/policy/place_head.py),
+# so that a place seen on two days is one place; the pixel-bank rows keep their thumbnails. The runs
+# before 2026-12-24 used `learned` (the head over z and thumbnails): README, issue #22.
+place_descriptor: cnn
 levels: [easy, medium, hard]
 seeds: [0, 1, 2]
 methods: [lspe, lspe_changed, lspe_wo_erf, lspe_wo_erf_changed, no_bonus, no_bonus_changed, pixel_bank,

@@ -254,7 +254,7 @@ def day_augment(obs: torch.Tensor, gen: torch.Generator) -> torch.Tensor:
 
 
 CNN_STEPS = 800
-"""Updates of :func:`train_place_cnn` (``train-policy --place-steps``): about 11 min on this 2-core CPU."""
+"""Updates of :func:`train_place_cnn` (``train-policy --place-cnn-steps``): about 11 min on this 2-core CPU."""
 
 
 def train_place_cnn(images: np.ndarray, pose: np.ndarray, episode_index: np.ndarray, frame_index: np.ndarray,
