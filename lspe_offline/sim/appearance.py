@@ -36,8 +36,13 @@ of where it would go: either would change the motion.
 - *Every box moved* along its wall by 0.3–0.6 m.
 - *People walking* (:func:`people_count` of them) who are obstacles: the robot's disc collides with
   theirs, they occlude what is behind them, and they do not step aside; a person whose next step
-  would touch the robot waits until it has passed. Their routes keep 1 m from the episode's start and
-  goal, so nobody parks on a goal.
+  would touch the robot waits, and one kept waiting :data:`PATIENCE` s in all while the robot stays
+  within :data:`YIELD_RADIUS` of them turns back along their route, as somebody who meets a robot in
+  a corridor does (:meth:`Walker.advance`). Their routes keep 1 m from the episode's start and goal,
+  so nobody parks on a goal. (Before 2026-12-24 a person waited for as long as the robot stood in
+  their way: on the target-days benchmark's hard changed day, 43 of 105 failed episodes ended in such
+  a stand-off, the person within 1 m of the robot for most of the last 15 s, kept waiting 6–59 s;
+  no pedestrian model of a social-navigation simulator stands that long.)
 - *Camera effects*, as recorded, and the frame goes through JPEG at the bag's quality (90), as the
   robot's own camera topic would hand it over.
 
@@ -88,6 +93,8 @@ CLEARANCE = AGENT_RADIUS + PERSON_RADIUS + 0.1
 """Centre distance (m) at which a person waits for (deployment) or steps aside for (recording) the robot."""
 YIELD_RADIUS = 2.5
 """Distance (m) at which a person in a recording makes way for the operator's robot."""
+PATIENCE = 2.0
+"""Seconds a deployment day's person waits, in all, for a robot in their way before turning back."""
 YIELD_SIDE = 1.5
 """How far (m) beside the robot's line of travel a person who makes way stands."""
 JPEG_QUALITY = 90
@@ -115,7 +122,10 @@ class Walker:
     offset: float = 0.0
     clothes: str = "blue"
     travelled: float = field(default=0.0, init=False)
-    """Metres walked so far (a waiting person does not advance)."""
+    """Where along the route, there and back (:meth:`position_at`): metres walked so far, until the
+    person turns back (a waiting person does not advance)."""
+    waited: float = field(default=0.0, init=False)
+    """Seconds kept waiting by the robot since it last came within :data:`YIELD_RADIUS`."""
     once: bool = False
     """Walk the route once, from ``start`` s into the run, and be gone before and after."""
     start: float = 0.0
@@ -161,11 +171,34 @@ class Walker:
         return math.atan2(b[1] - a[1], b[0] - a[0])
 
     def advance(self, dt: float, robot_xy: np.ndarray | None = None) -> None:
-        """Walk ``dt`` s on, unless the next position would touch the robot at ``robot_xy`` (then wait)."""
-        nxt = self.travelled + self.speed * dt
-        if robot_xy is not None and np.linalg.norm(self.position_at(nxt) - robot_xy[:2]) < CLEARANCE:
+        """Walk ``dt`` s on, unless the next position would touch the robot at ``robot_xy``: then wait,
+        and once kept waiting :data:`PATIENCE` s in all (counted while the robot stays within
+        :data:`YIELD_RADIUS`) turn back and walk the other way where that is free."""
+        if robot_xy is None:
+            self.travelled += self.speed * dt
             return
-        self.travelled = nxt
+        robot_xy = np.asarray(robot_xy, dtype=np.float64)[:2]
+        if np.linalg.norm(self.position - robot_xy) >= YIELD_RADIUS:
+            self.waited = 0.0
+        nxt = self.travelled + self.speed * dt
+        if np.linalg.norm(self.position_at(nxt) - robot_xy) >= CLEARANCE:
+            self.travelled = nxt
+            return
+        self.waited += dt
+        if self.waited >= PATIENCE:
+            self.turn_back()
+            self.waited = 0.0
+            nxt = self.travelled + self.speed * dt
+            if np.linalg.norm(self.position_at(nxt) - robot_xy) >= CLEARANCE:
+                self.travelled = nxt
+
+    def turn_back(self) -> None:
+        """Face the other way where one stands: the same position, walked from the route's other end."""
+        loop = 2 * self.length
+        if loop <= 1e-9:
+            return
+        base = math.floor(self.travelled / loop) * loop
+        self.travelled = base + (loop - (self.travelled - base))
 
 
 @dataclass

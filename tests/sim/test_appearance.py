@@ -82,6 +82,29 @@ def test_a_walking_person_waits_for_the_robot_instead_of_walking_into_it():
     assert np.allclose(w.position_at(4.0 + 1.0), [3.0, 0.0]) and np.allclose(w.position_at(8.5), [0.5, 0.0])
 
 
+def test_a_person_kept_waiting_by_the_robot_turns_back_after_their_patience():
+    w = A.Walker(np.array([[0.0, 0.0], [4.0, 0.0]]), speed=1.0)
+    w.travelled = 1.3  # 0.7 m from the robot; one more step would be within the clearance
+    robot = np.array([2.0, 0.0, 0.0])  # stands in the way for good
+    steps = int(round(A.PATIENCE / 0.1))
+    for _ in range(steps - 1):
+        w.advance(0.1, robot)
+    assert np.allclose(w.position, [1.3, 0.0]) and w.waited == pytest.approx(A.PATIENCE - 0.1)
+    w.advance(0.1, robot)  # patience spent: they turn and walk back toward the route's start
+    assert np.allclose(w.position, [1.2, 0.0]) and w.waited == 0.0
+    for _ in range(5):
+        w.advance(0.1, robot)
+    assert np.allclose(w.position, [0.7, 0.0])
+    assert abs(abs(w.heading()) - np.pi) < 1e-6  # facing west, the way they now walk
+    # Waiting is counted per encounter: a robot that went off (beyond the yield radius) starts it anew.
+    w2 = A.Walker(np.array([[0.0, 0.0], [4.0, 0.0]]), speed=1.0)
+    w2.travelled = 1.3
+    for _ in range(steps - 1):
+        w2.advance(0.1, robot)
+    w2.advance(0.1, np.array([9.0, 0.0, 0.0]))
+    assert w2.waited == 0.0 and np.allclose(w2.position, [1.4, 0.0])
+
+
 def test_a_deployment_day_of_renders_differently_from_the_same_day_for_the_same_pair():
     layout = generate_layout("easy", 11)
     start, goal = np.array(layout.start), np.array(layout.goal)
