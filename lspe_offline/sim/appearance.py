@@ -42,7 +42,7 @@ of where it would go: either would change the motion.
   so nobody parks on a goal. (Before 2026-12-24 a person waited for as long as the robot stood in
   their way: on the target-days benchmark's hard changed day, 43 of 105 failed episodes ended in such
   a stand-off, the person within 1 m of the robot for most of the last 15 s, kept waiting 6–59 s;
-  no pedestrian model of a social-navigation simulator stands that long.)
+  nobody kept waiting by a robot in a real corridor stands there that long.)
 - *Camera effects*, as recorded, and the frame goes through JPEG at the bag's quality (90), as the
   robot's own camera topic would hand it over.
 
