@@ -12,6 +12,9 @@ changed days (``evaluate --deploy-day changed``) with one part of the day taken 
 
     python bench/day_parts.py --bench runs/bench-target-days --level medium --seed 0 \\
         --parts as-is no-people people-step-aside boxes-in-place
+
+``--patience S`` gives the people another patience than today's (seconds a person waits for the robot
+before turning back; ``inf``: never, as before 2026-12-24).
 """
 
 from __future__ import annotations
@@ -38,7 +41,10 @@ def main() -> None:
     ap.add_argument("--level", default="medium")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--parts", nargs="+", default=list(PARTS), choices=PARTS)
+    ap.add_argument("--patience", type=float, default=appearance.PATIENCE,
+                    help="seconds a person waits for the robot before turning back (inf: never)")
     args = ap.parse_args()
+    appearance.PATIENCE = args.patience  # Walker.advance reads the module's value at each step
     bench_cfg = from_dict(BenchmarkConfig, load_yaml(args.bench / "config.yaml"), "config.yaml")
     root = args.bench / args.level / f"seed-{args.seed}"
     policy_dir = max((root / "lspe" / "train" / "policies").glob("step-*"))
@@ -64,7 +70,7 @@ def main() -> None:
             summary = rollout(cfg, PolicyAgent(policy, str(policy_dir))).summary
         finally:
             appearance.deployment_day = changed_day
-        print(json.dumps({"level": args.level, "seed": args.seed, "part": part,
+        print(json.dumps({"level": args.level, "seed": args.seed, "part": part, "patience_s": args.patience,
                           "success": summary["success_rate"], "collision_rate": summary["collision_rate"]}),
               flush=True)
 
