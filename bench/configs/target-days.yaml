@@ -20,6 +20,11 @@ augment_color: 0.3
 # so that a place seen on two days is one place; the pixel-bank rows keep their thumbnails. The runs
 # before 2026-12-24 used `learned` (the head over z and thumbnails): README, issue #22.
 place_descriptor: cnn
+# The tracker restarts onto where the last 240 steps' best matches agree, each carried by dead
+# reckoning (2 votes a step; train-policy --track-window 240 --track-votes 2). Since 2026-12-24:
+# README, issue #22 (+1.9 points over the 30 building-days, hard +5.2).
+track_window: 240
+track_votes: 2
 levels: [easy, medium, hard]
 seeds: [0, 1, 2]
 methods: [lspe, lspe_changed, lspe_wo_erf, lspe_wo_erf_changed, no_bonus, no_bonus_changed, pixel_bank,
