@@ -3,6 +3,7 @@ the hindsight horizon, and the goal-vs-bonus split of the return."""
 
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
@@ -409,17 +410,28 @@ def test_a_policy_folder_without_a_descriptor_loads_as_latent(graph_policy, tmp_
     assert Policy.load(folder).module.planner.descriptor == "latent"
 
 
+@functools.lru_cache(maxsize=4)
+def _exported_runner(path: str, mtime_ns: int):
+    """The loaded file of :func:`_run_exported`, kept while a test steps it (loading a .pt2 or an ONNX
+    session takes longer than a step)."""
+    if path.endswith(".onnx"):
+        import onnxruntime as ort
+
+        session = ort.InferenceSession(path, providers=["CPUExecutionProvider"])
+        return lambda inputs: session.run(None, dict(zip(["image", "goal", "state", "command", "memory"], inputs)))
+    module = torch.export.load(path).module() if path.endswith(".pt2") else torch.jit.load(path)
+
+    def run(inputs):
+        with torch.inference_mode():
+            return [o.numpy() for o in module(*(torch.from_numpy(a) for a in inputs))]
+
+    return run
+
+
 def _run_exported(path, inputs) -> list[np.ndarray]:
     """(actions, next memory) of an exported file: ONNX Runtime for .onnx, torch.export for .pt2, else
     TorchScript."""
-    if path.suffix == ".onnx":
-        import onnxruntime as ort
-
-        session = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
-        return session.run(None, dict(zip(["image", "goal", "state", "command", "memory"], inputs)))
-    module = torch.export.load(str(path)).module() if path.suffix == ".pt2" else torch.jit.load(str(path))
-    with torch.inference_mode():
-        return [o.numpy() for o in module(*(torch.from_numpy(a) for a in inputs))]
+    return _exported_runner(str(path), path.stat().st_mtime_ns)(inputs)
 
 
 @pytest.mark.parametrize("name", ["graph.pt", "graph.pt2", "graph.onnx"])
