@@ -1,9 +1,10 @@
-# CI plumbing check: every method, one level, two seeds (so mean ± std has something to say),
+# CI plumbing check: every method, one level, one seed (the killed-benchmark test runs two seeds for
+# real, and the made-up-row tests check mean ± std over seeds),
 # everything tiny. The numbers mean nothing; that every artifact appears is the point.
 # lspe-offline benchmark --config bench/configs/smoke.yaml --out runs/bench-smoke
 out: runs/bench-smoke
 levels: [easy]
-seeds: [0, 1]
+seeds: [0]
 protocol: target
 learner: graph
 methods: [lspe, lspe_wo_erf, lspe_w_msd, rnd, icm, no_bonus, lspe_penalty, lspe_flat, gcbc, priv_graph]
