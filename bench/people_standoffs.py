@@ -23,9 +23,8 @@ from pathlib import Path
 from types import SimpleNamespace
 
 import numpy as np
+from people_blocks import NEAR
 
-NEAR = 1.0
-"""Centre distance (m) from a person counted as *near* one."""
 END = 150
 """The last steps of an episode looked at for a stand-off."""
 

@@ -180,17 +180,16 @@ class Walker:
         robot_xy = np.asarray(robot_xy, dtype=np.float64)[:2]
         if np.linalg.norm(self.position - robot_xy) >= YIELD_RADIUS:
             self.waited = 0.0
-        nxt = self.travelled + self.speed * dt
-        if np.linalg.norm(self.position_at(nxt) - robot_xy) >= CLEARANCE:
-            self.travelled = nxt
-            return
-        self.waited += dt
-        if self.waited >= PATIENCE:
+        blocked = lambda: np.linalg.norm(self.position_at(self.travelled + self.speed * dt) - robot_xy) < CLEARANCE
+        if blocked():
+            self.waited += dt
+            if self.waited < PATIENCE:
+                return
             self.turn_back()
             self.waited = 0.0
-            nxt = self.travelled + self.speed * dt
-            if np.linalg.norm(self.position_at(nxt) - robot_xy) >= CLEARANCE:
-                self.travelled = nxt
+            if blocked():
+                return
+        self.travelled += self.speed * dt
 
     def turn_back(self) -> None:
         """Face the other way where one stands: the same position, walked from the route's other end."""
