@@ -41,7 +41,7 @@ def run(cfg, args: argparse.Namespace) -> int:
         info = export_driver(cfg.checkpoint, cfg.out, parse_camera(cfg.camera), cfg.camera_fit, cfg.num_samples,
                              cfg.ddim_steps, cfg.feature_seed)
     else:
-        info = export_policy(cfg.policy, cfg.out, camera=parse_camera(cfg.camera))
+        info = export_policy(cfg.policy, cfg.out, camera=parse_camera(cfg.camera), tracker=cfg.tracker)
     print(json.dumps(info, indent=2))
     save_config_beside(cfg, cfg.out)
     return 0

@@ -319,7 +319,7 @@ ADDED_LATER = {"image_fit": "crop", "odometry": "exact", "odometry_origin": "ses
                "map_odometry": "exact", "appearance": "fixed", "deploy_day": "same",
                "place_descriptor": "latent", "image_norm": "none", "augment_color": 0.0, "map_cycle_check": False,
                "track_window": 0, "track_votes": 8, "track_switch": 0.0, "track_gain": 0.2, "track_patience": 10,
-               "place_cnn_steps": 800}
+               "place_cnn_steps": 800, "tracker": {}}
 """Fields added after finished steps were recorded, with the value that does what the code did before
 (``crop`` of a square simulator frame is the old resize): left out of a key while they hold it, so
 those steps stay reusable."""
@@ -475,14 +475,16 @@ def method_steps(cfg: PipelineConfig, root: Path, method_name: str, dataset: Pat
     # track, recover and the place poses are read by the graph learner alone: left out of the flat learners' keys.
     graph_only = () if train_cfg.learner == "graph" else ("track", "recover", "place_poses", "map_frame",
                                                           "map_odometry", "place_descriptor", "map_cycle_check",
-                                                          "track_window", "track_votes", "track_switch", "track_gain",
-                                                          "track_patience", "place_cnn_steps")
+                                                          "place_cnn_steps")
+    # The tracker's settings are the evaluation's (Policy.load's ``tracker``), never the training's: a
+    # policy trained once is evaluated with each.
     train = step(base / "train", f"train-policy {method_name}",
-                 {"train": plain_key(train_cfg, ("data", "checkpoint", "rewards", "steps",
-                                              "save_every", "log_every", "resume") + graph_only),
+                 {"train": plain_key(train_cfg, ("data", "checkpoint", "rewards", "steps", "save_every",
+                                                 "log_every", "resume", *TRACKER_FIELDS) + graph_only),
                   "stages": stages, "relabel": rel["fingerprint"]}, train_work, keep_partial=True)
 
-    eval_cfg = dataclasses.replace(evaluate_config(cfg, root, layouts_of=layouts_of), deploy_day=method.deploy_day)
+    eval_cfg = dataclasses.replace(evaluate_config(cfg, root, layouts_of=layouts_of), deploy_day=method.deploy_day,
+                                   tracker=tracker_of(train_cfg))
     evaluation = root / method_name / "evaluate"
 
     train_layouts_cfg = dataclasses.replace(eval_cfg, episodes=cfg.train_layout_episodes, protocol="heldout",
@@ -527,9 +529,25 @@ def method_steps(cfg: PipelineConfig, root: Path, method_name: str, dataset: Pat
 
 
 def evaluation_key(eval_cfg, drop: tuple[str, ...]) -> dict[str, Any]:
-    """An evaluation's step key without ``drop`` and, while it holds its default, ``protocol`` (so that
-    evaluations made before the field existed stay reusable)."""
-    return plain_key(eval_cfg, drop + (("protocol",) if eval_cfg.protocol == "heldout" else ()))
+    """An evaluation's step key without ``drop`` and, while they hold their defaults, ``protocol`` and
+    each tracker setting (so that evaluations made before the fields existed stay reusable)."""
+    key = plain_key(eval_cfg, drop + (("protocol",) if eval_cfg.protocol == "heldout" else ()))
+    tracker = {k: v for k, v in key.pop("tracker", {}).items() if TRACKER_DEFAULTS.get(k) != v}
+    return key | ({"tracker": tracker} if tracker else {})
+
+
+TRACKER_FIELDS = {"track_window": "window", "track_votes": "votes", "track_switch": "switch",
+                  "track_gain": "gain", "track_patience": "patience"}
+"""The learner fields that set a graph policy's tracker, and the setting each is (Policy.load's ``tracker``)."""
+TRACKER_DEFAULTS = {setting: ADDED_LATER[name] for name, setting in TRACKER_FIELDS.items()}
+
+
+def tracker_of(train_cfg) -> dict[str, Any]:
+    """The tracker settings a tracking graph policy trained with ``train_cfg`` is evaluated with: every
+    one of them, so a policy reused from a run with other settings drives with these ({}: no tracker)."""
+    if train_cfg.learner != "graph" or not train_cfg.track or train_cfg.features == "pose":
+        return {}
+    return {setting: getattr(train_cfg, name) for name, setting in TRACKER_FIELDS.items()}
 
 
 def evaluate_config(cfg: ScaleConfig, root: Path, level: str | None = None, seed: int | None = None,

@@ -175,6 +175,32 @@ def test_step_keys_are_those_finished_benchmarks_were_made_with(monkeypatch):
         assert pipeline.fingerprint({m: made[f"evaluate {m}"] for m in bench.methods}) == expected, path
 
 
+def test_the_tracker_settings_are_the_evaluations_not_the_trainings(monkeypatch):
+    from lspe_offline import pipeline
+
+    def keys(**tracker):
+        made = {}
+
+        def no_work(folder, name, key, work, keep_partial=False):
+            made[name] = (pipeline.fingerprint(key), key)
+            return {"fingerprint": made[name][0], "seconds": 0.0, "summary": {}, "curve": [],
+                    "driving_minutes": 1.0}
+
+        monkeypatch.setattr(pipeline, "step", no_work)
+        bench = from_dict(BenchmarkConfig, load_yaml(SMOKE))
+        sizes = {f.name: getattr(bench, f.name) for f in dataclasses.fields(pipeline.ScaleConfig)}
+        cfg = pipeline.PipelineConfig(**sizes | {"threads": 0} | tracker, level=bench.levels[0], seed=0)
+        pipeline.run_methods(cfg, ["lspe"], Path("unused"))
+        return made
+
+    plain, window = keys(), keys(track_window=240, track_votes=2, track_gain=0.1)
+    # One trained policy serves both: only its evaluation is done again, with the window.
+    assert plain["train-policy lspe"] == window["train-policy lspe"]
+    assert plain["evaluate lspe"][0] != window["evaluate lspe"][0]
+    assert "tracker" not in plain["evaluate lspe"][1]["evaluate"]  # the defaults: keys made before hold
+    assert window["evaluate lspe"][1]["evaluate"]["tracker"] == {"window": 240, "votes": 2, "gain": 0.1}
+
+
 @pytest.mark.slow
 def test_smoke_benchmark_writes_all_four_artifacts_and_resumes(tmp_path):
     data = load_yaml(SMOKE) | {"out": str(tmp_path / "bench"), "progress": False}

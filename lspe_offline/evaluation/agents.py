@@ -68,15 +68,17 @@ class PolicyAgent:
         return actions
 
 
-def load_agent(spec: str | Path, seed: int = 0, device: str = "cpu") -> Agent:
+def load_agent(spec: str | Path, seed: int = 0, device: str = "cpu", tracker: dict | None = None) -> Agent:
     """``scripted:oracle|still|random|greedy``, or the folder of a trained policy (or the train-policy
-    ``out``)."""
+    ``out``), its tracker settings replaced by ``tracker`` (:meth:`Policy.load`)."""
     text = str(spec)
     if text.startswith(SCRIPTED_PREFIX):
         kind = text[len(SCRIPTED_PREFIX):]
         if kind not in SCRIPTED:
             raise LspeError(f"policy: unknown scripted policy {kind!r}; one of "
                             f"{', '.join(SCRIPTED_PREFIX + k for k in SCRIPTED)}")
+        if tracker:
+            raise LspeError(f"tracker: settings of a trained graph policy's tracker; {text} has none")
         return SCRIPTED[kind](seed)
     from lspe_offline.policy.inference import Policy, policy_folder
 
@@ -84,7 +86,7 @@ def load_agent(spec: str | Path, seed: int = 0, device: str = "cpu") -> Agent:
     if not path.is_dir():
         raise LspeError(f"policy: {path} is neither a policy folder nor scripted:oracle|still|random|greedy")
 
-    return PolicyAgent(Policy.load(path, device=device, threads=None), name=str(path))
+    return PolicyAgent(Policy.load(path, device=device, threads=None, tracker=tracker), name=str(path))
 
 
 def policy_image_size(agent: Agent) -> int | None:

@@ -157,6 +157,10 @@ class EvaluateConfig(DriftConfig, RunConfig):
     layout as generated under the default light, nobody about; varied, each episode a day drawn as the
     recorder draws a run's (light within the recorded range, boxes slid, people who step aside, the
     camera's effects and the bag's JPEG)."""
+    tracker: dict = dataclasses.field(default_factory=dict)
+    """A graph policy's tracker settings that replace its folder's for this evaluation (JSON on the
+    command line, such as ``{"window": 240, "votes": 2}``): window, votes, switch, gain and patience,
+    ``train-policy``'s ``--track-*``. Empty: the folder's."""
     device: str = "cpu"
     """Torch device of the policy (cpu, cuda or auto)."""
     threads: int = 1
@@ -472,7 +476,8 @@ def rollout(cfg: EvaluateConfig, agent: Agent | None = None) -> Evaluation:
         # The renderer (llvmpipe) runs threads of its own; two torch threads beside it on a busy
         # 2-core machine made a trained policy's rollout 14x slower (14 vs 204 steps/s).
         torch.set_num_threads(cfg.threads)
-    agent = agent if agent is not None else load_agent(cfg.policy, cfg.seed, resolve_device(cfg.device))
+    agent = agent if agent is not None else load_agent(cfg.policy, cfg.seed, resolve_device(cfg.device),
+                                                       cfg.tracker)
     image_size = cfg.image_size or policy_image_size(agent) or 64
     env_name = cfg.env or "LspeNav-v0"
     pairs, seeds = episode_plan(cfg)
@@ -679,7 +684,7 @@ def write_artifacts(cfg: EvaluateConfig, evaluation: Evaluation, agent_name: str
 
 def evaluate(cfg: EvaluateConfig, pictures: bool = True) -> tuple[Evaluation, dict[str, Path]]:
     """Roll the policy out, then write its metrics (and, with ``pictures``, heatmap and frames)."""
-    agent = load_agent(cfg.policy, cfg.seed, resolve_device(cfg.device))
+    agent = load_agent(cfg.policy, cfg.seed, resolve_device(cfg.device), cfg.tracker)
     evaluation = rollout(cfg, agent)
     paths = write_artifacts(cfg, evaluation, agent.name, pictures=pictures)
     log.info("evaluated %s on %d episodes: success %.2f, SPL %.2f (%.1f s)", agent.name,

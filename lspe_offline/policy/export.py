@@ -36,7 +36,7 @@ import contextlib
 import io
 import logging
 import warnings
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -45,7 +45,7 @@ import torch
 
 from lspe_offline.checkpoint import atomic_path, write_json
 from lspe_offline.errors import LspeError
-from lspe_offline.policy.inference import Policy
+from lspe_offline.policy.inference import TRACKER_SETTINGS, Policy
 from lspe_offline.policy.planner import MEMORY_DIM
 
 
@@ -72,6 +72,9 @@ class ExportConfig:
     """--checkpoint: DDIM steps per sample (explore's --ddim-steps)."""
     feature_seed: int = 0
     """--checkpoint: seed of the D-SPN's fixed start noise (explore's --feature-seed)."""
+    tracker: dict = field(default_factory=dict)
+    """--policy: tracker settings that replace the folder's in the file, as ``evaluate --tracker``
+    (JSON, such as ``{"window": 240, "votes": 2}``): the file drives as that evaluation did."""
 
 
 def example_inputs(size: int | tuple[int, int], batch: int, seed: int,
@@ -207,15 +210,16 @@ order in ONNX Runtime than in torch, and the float differences that leaves (1.2e
 
 
 def export_policy(policy_dir: str | Path, out_file: str | Path, tolerance: float | None = None,
-                  camera: tuple[int, int] | None = None) -> dict:
+                  camera: tuple[int, int] | None = None, tracker: dict | None = None) -> dict:
     """Write the policy to ``out_file`` (ONNX for ``*.onnx``, torch.export for ``*.pt2``, else
     TorchScript); returns the parity check's numbers. ``camera`` (height, width): the file takes that
     camera's frames as they come and makes the encoder's square of them inside
     (:mod:`lspe_offline.policy.camera`); None: frames of the encoder's own size. ``tolerance``:
-    :data:`TOLERANCE`, or :data:`CAMERA_TOLERANCE` for a camera file."""
+    :data:`TOLERANCE`, or :data:`CAMERA_TOLERANCE` for a camera file. ``tracker``: settings that
+    replace the folder's (:meth:`Policy.load`)."""
     if tolerance is None:
         tolerance = CAMERA_TOLERANCE if camera else TOLERANCE
-    policy = Policy.load(policy_dir, "cpu", threads=None)
+    policy = Policy.load(policy_dir, "cpu", threads=None, tracker=tracker)
     if policy.privileged:
         raise LspeError(f"{policy_dir}: trained on privileged features (the true pose), a diagnostic that "
                         "cannot drive a robot; export a policy trained with features: latent")
@@ -244,5 +248,7 @@ def export_policy(policy_dir: str | Path, out_file: str | Path, tolerance: float
                       f"command float32 [B,2], memory float32 [B,{policy.memory_dim}] (zeros at a run's start)",
             "outputs": f"actions float32 [B,2] = (vx m/s, wz rad/s), next_memory float32 [B,{policy.memory_dim}]",
             "tracks": policy.tracks}
+    if policy.tracks:
+        info["tracker"] = {k: getattr(policy.module.planner, k) for k in TRACKER_SETTINGS}
     write_json(out_file.with_suffix(out_file.suffix + ".json"), info)
     return info

@@ -53,6 +53,10 @@ from lspe_offline.policy.planner import MEMORY_DIM
 from lspe_offline.robot import VX_LIMITS, WZ_LIMITS
 
 POLICY_TYPE = "lspe-iql-policy"
+TRACKER_SETTINGS = ("window", "votes", "switch", "gain", "patience")
+"""A graph policy's tracker settings that :meth:`Policy.load` (``evaluate --tracker``) may replace:
+``train-policy``'s ``--track-window``, ``--track-votes``, ``--track-switch``, ``--track-gain`` and
+``--track-patience`` (:mod:`lspe_offline.policy.planner`)."""
 ENCODER_DIR = "encoder"
 
 #: The robot's command limits; the actor's [−1, 1] outputs are mapped onto them.
@@ -272,8 +276,13 @@ class Policy:
         return self.module.planner is not None and self.module.planner.tracking and not self.privileged
 
     @classmethod
-    def load(cls, path: str | Path, device: str = "cpu", threads: int | None = 1) -> Policy:
+    def load(cls, path: str | Path, device: str = "cpu", threads: int | None = 1,
+             tracker: dict | None = None) -> Policy:
         """Read a policy folder (see the module docstring), or the train-policy output holding one.
+
+        ``tracker``: settings of a graph policy's tracker (:data:`TRACKER_SETTINGS`) that replace the
+        folder's for this load, such as ``{"window": 240, "votes": 2}``: how the robot localises
+        itself is chosen at deployment, and trying another way needs no training again.
 
         ``threads``: torch's intra-op threads for this process (torch has one process-wide setting).
         One is the default: a batch-1 step is too small to split, and beside another busy process
@@ -304,8 +313,12 @@ class Policy:
 
                 kind = PlaceCNN if descriptor == "cnn" else PlaceHead
                 head = kind.from_tensors({k[len("head."):]: v for k, v in p.items() if k.startswith("head.")})
+            config["planner"] = {**config["planner"], **tracker_settings(path, config, tracker)}
             planner = WaypointPlanner(p["bank"], p["bank_pose"], p["feature_mean"], p["feature_std"],
                                       p["cell_xy"], p["dist"], head=head, **config["planner"])
+        elif tracker:
+            raise LspeError(f"{path}: tracker settings are a graph policy's; this one is "
+                            f"{config.get('learner', 'flat')!r}")
         module = PolicyModule(model, actor, tensors["obs_mean"], tensors["obs_std"], tensors["noise"],
                               config["ddim_steps"], tensors.get("state_weight"),
                               tensors.get("command_weight"), planner,
@@ -401,3 +414,19 @@ class Policy:
             None if pose is None else np.asarray(pose, np.float32)[None])
         vx, wz = actions[0]
         return float(vx), float(wz)
+
+
+def tracker_settings(path: Path, config: dict, tracker: dict | None) -> dict:
+    """``tracker`` checked against :data:`TRACKER_SETTINGS` and the policy ``config`` at ``path``."""
+    tracker = dict(tracker or {})
+    unknown = sorted(set(tracker) - set(TRACKER_SETTINGS))
+    if unknown:
+        raise LspeError(f"tracker: unknown setting {', '.join(map(repr, unknown))}; known: "
+                        f"{', '.join(TRACKER_SETTINGS)}")
+    if tracker and not config["planner"].get("track"):
+        raise LspeError(f"{path}: this graph policy does not track its pose (no body velocity in its "
+                        "data), so it has no tracker settings")
+    for key, value in tracker.items():
+        if isinstance(value, bool) or not isinstance(value, int | float) or value < 0:
+            raise LspeError(f"tracker: {key} must be a non-negative number, got {value!r}")
+    return tracker

@@ -455,11 +455,13 @@ def test_a_tracker_with_a_window_exports_with_its_longer_memory(graph_policy, tm
 
     folder = shutil.copytree(graph_policy[1].out / "policy", tmp_path / "policy")
     config = json.loads((folder / "config.json").read_text())
-    config["planner"].update(window=6, votes=4)
+    config["planner"].update(window=6, votes=2)
     (folder / "config.json").write_text(json.dumps(config))
-    policy = Policy.load(folder)
+    # The votes are chosen at export (export --tracker), as an evaluation chooses them.
+    policy = Policy.load(folder, tracker={"votes": 4})
     assert policy.memory_dim == window_memory_dim(6, 4)
-    info = export_policy(folder, tmp_path / name)
+    info = export_policy(folder, tmp_path / name, tracker={"votes": 4})
+    assert (info["tracker"]["window"], info["tracker"]["votes"]) == (6, 4)
     assert info["max_abs_diff"] <= 1e-5 and f"[B,{policy.memory_dim}]" in info["inputs"]
     # Ten steps of three robots, the memory carried: the file and the policy agree all along.
     data = graph_policy[3]
@@ -480,6 +482,25 @@ def test_a_tracker_with_a_window_exports_with_its_longer_memory(graph_policy, tm
     with pytest.raises(LspeError, match=rf"memory must be float32 \[B, {policy.memory_dim}\]"):
         policy.step_batch(np.ascontiguousarray(frames[0]), data.goal[:3], data.state[:3], data.action[:3],
                           np.zeros((3, MEMORY_DIM), np.float32))
+
+
+def test_the_tracker_is_chosen_when_the_policy_is_loaded(graph_policy):
+    _root, cfg, _, data = graph_policy
+    plain = Policy.load(cfg.out / "policy")
+    policy = Policy.load(cfg.out / "policy", tracker={"window": 6, "votes": 2, "patience": 50, "gain": 0.0})
+    planner = policy.module.planner
+    assert (planner.window, planner.votes, planner.patience, planner.gain) == (6, 2, 50, 0.0)
+    assert policy.config["planner"]["window"] == 6 and policy.memory_dim == window_memory_dim(6, 2)
+    assert plain.module.planner.window == 0 and plain.memory_dim == MEMORY_DIM  # the folder's own
+    images, goals, states = np.asarray(data.images[:2]), data.goal[:2], data.state[:2]
+    if images.shape[1] == 3:  # channels first in the dataset
+        images = np.ascontiguousarray(images.transpose(0, 2, 3, 1))
+    _, memory = policy.step_batch(images, goals, states)
+    assert memory.shape == (2, window_memory_dim(6, 2)) and np.abs(memory[:, MEMORY_DIM:]).sum() > 0
+    for bad, match in (({"windw": 6}, "unknown setting 'windw'"), ({"window": -1}, "window must be"),
+                       ({"gain": "high"}, "gain must be")):
+        with pytest.raises(LspeError, match=match):
+            Policy.load(cfg.out / "policy", tracker=bad)
 
 
 def test_train_policy_writes_the_window_and_its_votes_into_the_policy(tmp_path, train_tiny):
