@@ -83,7 +83,8 @@ default pulls from the same start put 26.6 / 25.7 % of steps more than 1 m off
 (``--track-patience``) are settings, and *Switch* below can take over the
 restarts' job.
 
-**Window** (``window`` steps: ``train-policy --track-window``, 0 by default):
+**Window** (``window`` steps: ``train-policy --track-window``, 0 by default; like every tracker
+setting, ``evaluate --tracker`` and ``export --tracker`` choose it at deployment):
 a restart from the last frame alone lands on that frame's best match, and on
 the views a driving robot has (turning, backing off after a bump, close to a
 wall) that match is often elsewhere: on issue #22's varied buildings (medium
