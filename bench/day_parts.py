@@ -8,10 +8,17 @@ changed days (``evaluate --deploy-day changed``) with one part of the day taken 
 - ``people-step-aside``: the people walk but make way for the robot, as on a recorded day (seen, never
   in the way);
 - ``boxes-in-place``: the boxes where the layout has them;
-- ``default-light``: MiniWorld's default light instead of the darker or brighter one.
+- ``default-light``: MiniWorld's default light instead of the darker or brighter one;
+- ``people-unseen``: the people walk, wait and block as on the changed day, but the camera does not
+  see them (what they cost as obstacles alone, not as something in view).
+
+``--oracle`` hands the policy's tracker the true pose every step (bench/oracle_localisation.py's
+oracle), so that what is left is the actor's and the map's.
 
     python bench/day_parts.py --bench runs/bench-target-days --level medium --seed 0 \\
         --parts as-is no-people people-step-aside boxes-in-place
+    python bench/day_parts.py --bench runs/bench-target-days --level hard --seed 0 --oracle \\
+        --parts as-is people-unseen no-people
 
 ``--patience S`` gives the people another patience than today's (seconds a person waits for the robot
 before turning back; ``inf``: never, as before 2026-12-24).
@@ -24,7 +31,25 @@ import dataclasses
 import json
 from pathlib import Path
 
-PARTS = ("as-is", "no-people", "people-step-aside", "boxes-in-place", "default-light")
+PARTS = ("as-is", "no-people", "people-step-aside", "boxes-in-place", "default-light", "people-unseen")
+
+
+def people_unseen(render_at):
+    """``LayoutWorld.render_at`` that draws the frame with the day's people out of sight (they stay
+    where they are for the collisions)."""
+    import numpy as np
+
+    def render(world, pose):
+        parts = [(e, e.pos) for person in world._people for e in person]
+        for e, _ in parts:
+            e.pos = np.array([0.0, -100.0, 0.0])  # below the floor, as place_people hides one
+        try:
+            return render_at(world, pose)
+        finally:
+            for e, pos in parts:
+                e.pos = pos
+
+    return render
 
 
 def main() -> None:
@@ -34,7 +59,9 @@ def main() -> None:
     from lspe_offline.evaluation.rollout import rollout
     from lspe_offline.pipeline import evaluate_config
     from lspe_offline.policy.inference import Policy
+    from lspe_offline.policy.train import PolicyTrainConfig
     from lspe_offline.sim import appearance
+    from lspe_offline.sim.world import LayoutWorld
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--bench", type=Path, required=True)
@@ -43,12 +70,13 @@ def main() -> None:
     ap.add_argument("--parts", nargs="+", default=list(PARTS), choices=PARTS)
     ap.add_argument("--patience", type=float, default=appearance.PATIENCE,
                     help="seconds a person waits for the robot before turning back (inf: never)")
+    ap.add_argument("--oracle", action="store_true", help="the true pose every step instead of the tracker's")
     args = ap.parse_args()
     appearance.PATIENCE = args.patience  # Walker.advance reads the module's value at each step
     bench_cfg = from_dict(BenchmarkConfig, load_yaml(args.bench / "config.yaml"), "config.yaml")
     root = args.bench / args.level / f"seed-{args.seed}"
     policy_dir = max((root / "lspe" / "train" / "policies").glob("step-*"))
-    changed_day = appearance.deployment_day
+    changed_day, render_at = appearance.deployment_day, LayoutWorld.render_at
     for part in args.parts:
         def day(layout, rng, start, goal, seed, darker, part=part):
             d = changed_day(layout, rng, start, goal, seed, darker)  # the same draws whatever is taken out
@@ -63,16 +91,28 @@ def main() -> None:
             return d
 
         appearance.deployment_day = day  # the evaluation imports it when it draws each episode's day
+        if part == "people-unseen":
+            LayoutWorld.render_at = people_unseen(render_at)
         try:
             policy = Policy.load(policy_dir)
             cfg = dataclasses.replace(evaluate_config(bench_cfg, root, args.level, args.seed),
                                       policy=str(policy_dir), deploy_day="changed", progress=False)
-            summary = rollout(cfg, PolicyAgent(policy, str(policy_dir))).summary
+            agent = PolicyAgent(policy, str(policy_dir))
+            if args.oracle:
+                from oracle_localisation import TruthAgent, truth_in_map
+
+                train = root / "lspe" / "train"
+                in_map, _ = truth_in_map(policy, train, from_dict(PolicyTrainConfig, load_yaml(
+                    train / "config.yaml"), "config.yaml"))
+                agent = TruthAgent(policy, str(policy_dir), in_map, oracle=True)
+                policy.module.planner.gain, policy.module.planner.patience = 0.0, 1e9
+            summary = rollout(cfg, agent).summary
         finally:
             appearance.deployment_day = changed_day
+            LayoutWorld.render_at = render_at
         print(json.dumps({"level": args.level, "seed": args.seed, "part": part, "patience_s": args.patience,
-                          "success": summary["success_rate"], "collision_rate": summary["collision_rate"]}),
-              flush=True)
+                          "oracle": args.oracle, "success": summary["success_rate"],
+                          "collision_rate": summary["collision_rate"]}), flush=True)
 
 
 if __name__ == "__main__":
