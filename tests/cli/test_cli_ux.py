@@ -306,7 +306,7 @@ def test_export_and_info_take_a_config_file_as_every_verb_does(tmp_path, capsys,
     # The resolved config goes beside the file, as simulate's beside a .mcap.
     assert yaml.safe_load((tmp_path / "p.pt.config.yaml").read_text()) == {
         "policy": str(tmp_path / "train" / "run" / "policy"), "checkpoint": None, "out": str(out), "camera": "",
-        "camera_fit": "crop", "num_samples": 8, "ddim_steps": 10, "feature_seed": 0}
+        "camera_fit": "crop", "num_samples": 8, "ddim_steps": 10, "feature_seed": 0, "tracker": {}}
 
 
 # --- 5. fast --help: no torch ----------------------------------------------------------------
