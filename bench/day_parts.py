@@ -12,7 +12,8 @@ changed days (``evaluate --deploy-day changed``) with one part of the day taken 
 - ``people-unseen``: the people walk, wait and block as on the changed day, but the camera does not
   see them (what they cost as obstacles alone, not as something in view).
 
-``--oracle`` hands the policy's tracker the true pose every step (bench/oracle_localisation.py's
+``--tracker '{"window": 240, "votes": 2}'`` drives with other tracker settings than the policy
+folder's (``evaluate --tracker``). ``--oracle`` hands the policy's tracker the true pose every step (bench/oracle_localisation.py's
 oracle), so that what is left is the actor's and the map's.
 
     python bench/day_parts.py --bench runs/bench-target-days --level medium --seed 0 \\
@@ -71,7 +72,11 @@ def main() -> None:
     ap.add_argument("--patience", type=float, default=appearance.PATIENCE,
                     help="seconds a person waits for the robot before turning back (inf: never)")
     ap.add_argument("--oracle", action="store_true", help="the true pose every step instead of the tracker's")
+    ap.add_argument("--tracker", type=json.loads, default=None,
+                    help='tracker settings in place of the policy folder\'s, as evaluate --tracker: \'{"window": 240}\'')
     args = ap.parse_args()
+    if args.oracle and (args.tracker or {}).get("window"):
+        raise SystemExit("--oracle hands the pose to the plain tracker: drop --tracker's window")
     appearance.PATIENCE = args.patience  # Walker.advance reads the module's value at each step
     bench_cfg = from_dict(BenchmarkConfig, load_yaml(args.bench / "config.yaml"), "config.yaml")
     root = args.bench / args.level / f"seed-{args.seed}"
@@ -94,7 +99,7 @@ def main() -> None:
         if part == "people-unseen":
             LayoutWorld.render_at = people_unseen(render_at)
         try:
-            policy = Policy.load(policy_dir)
+            policy = Policy.load(policy_dir, tracker=args.tracker)
             cfg = dataclasses.replace(evaluate_config(bench_cfg, root, args.level, args.seed),
                                       policy=str(policy_dir), deploy_day="changed", progress=False)
             agent = PolicyAgent(policy, str(policy_dir))
@@ -111,7 +116,7 @@ def main() -> None:
             appearance.deployment_day = changed_day
             LayoutWorld.render_at = render_at
         print(json.dumps({"level": args.level, "seed": args.seed, "part": part, "patience_s": args.patience,
-                          "oracle": args.oracle, "success": summary["success_rate"],
+                          "oracle": args.oracle, "tracker": args.tracker, "success": summary["success_rate"],
                           "collision_rate": summary["collision_rate"]}), flush=True)
 
 
