@@ -82,6 +82,16 @@ def main() -> None:
     root = args.bench / args.level / f"seed-{args.seed}"
     policy_dir = max((root / "lspe" / "train" / "policies").glob("step-*"))
     changed_day, render_at = appearance.deployment_day, LayoutWorld.render_at
+    policy = Policy.load(policy_dir, tracker=args.tracker)  # one policy and map fit serve every part
+    cfg = dataclasses.replace(evaluate_config(bench_cfg, root, args.level, args.seed),
+                              policy=str(policy_dir), deploy_day="changed", progress=False)
+    if args.oracle:
+        from oracle_localisation import TruthAgent, truth_in_map
+
+        train = root / "lspe" / "train"
+        in_map, _ = truth_in_map(policy, train, from_dict(PolicyTrainConfig, load_yaml(train / "config.yaml"),
+                                                          "config.yaml"))
+        policy.module.planner.gain, policy.module.planner.patience = 0.0, 1e9
     for part in args.parts:
         def day(layout, rng, start, goal, seed, darker, part=part):
             d = changed_day(layout, rng, start, goal, seed, darker)  # the same draws whatever is taken out
@@ -99,18 +109,8 @@ def main() -> None:
         if part == "people-unseen":
             LayoutWorld.render_at = people_unseen(render_at)
         try:
-            policy = Policy.load(policy_dir, tracker=args.tracker)
-            cfg = dataclasses.replace(evaluate_config(bench_cfg, root, args.level, args.seed),
-                                      policy=str(policy_dir), deploy_day="changed", progress=False)
-            agent = PolicyAgent(policy, str(policy_dir))
-            if args.oracle:
-                from oracle_localisation import TruthAgent, truth_in_map
-
-                train = root / "lspe" / "train"
-                in_map, _ = truth_in_map(policy, train, from_dict(PolicyTrainConfig, load_yaml(
-                    train / "config.yaml"), "config.yaml"))
-                agent = TruthAgent(policy, str(policy_dir), in_map, oracle=True)
-                policy.module.planner.gain, policy.module.planner.patience = 0.0, 1e9
+            agent = (TruthAgent(policy, str(policy_dir), in_map, oracle=True) if args.oracle
+                     else PolicyAgent(policy, str(policy_dir)))
             summary = rollout(cfg, agent).summary
         finally:
             appearance.deployment_day = changed_day

@@ -63,6 +63,7 @@ from lspe_offline.checkpoint import atomic_path, read_json, write_json
 from lspe_offline.config import RunConfig, check_bounds, save_config, shared_fields, to_dict
 from lspe_offline.errors import LspeError
 from lspe_offline.model.lspe import SamplingConfig
+from lspe_offline.policy.planner import TRACKER_FIELDS
 from lspe_offline.policy.train import LearnerConfig
 from lspe_offline.sim.odometry import DriftConfig, OdometryConfig
 from lspe_offline.sim.recorder import RecordingConfig
@@ -536,9 +537,6 @@ def evaluation_key(eval_cfg, drop: tuple[str, ...]) -> dict[str, Any]:
     return key | ({"tracker": tracker} if tracker else {})
 
 
-TRACKER_FIELDS = {"track_window": "window", "track_votes": "votes", "track_switch": "switch",
-                  "track_gain": "gain", "track_patience": "patience"}
-"""The learner fields that set a graph policy's tracker, and the setting each is (Policy.load's ``tracker``)."""
 TRACKER_DEFAULTS = {setting: ADDED_LATER[name] for name, setting in TRACKER_FIELDS.items()}
 
 

@@ -49,14 +49,14 @@ from lspe_offline.errors import LspeError
 from lspe_offline.model.lspe import LSPEModel
 from lspe_offline.policy.body_feature import body_weights
 from lspe_offline.policy.camera import CameraFit
-from lspe_offline.policy.planner import MEMORY_DIM
+from lspe_offline.policy.planner import MEMORY_DIM, TRACKER_FIELDS
 from lspe_offline.robot import VX_LIMITS, WZ_LIMITS
 
 POLICY_TYPE = "lspe-iql-policy"
-TRACKER_SETTINGS = ("window", "votes", "switch", "gain", "patience")
+TRACKER_SETTINGS = tuple(TRACKER_FIELDS.values())
 """A graph policy's tracker settings that :meth:`Policy.load` (``evaluate --tracker``) may replace:
 ``train-policy``'s ``--track-window``, ``--track-votes``, ``--track-switch``, ``--track-gain`` and
-``--track-patience`` (:mod:`lspe_offline.policy.planner`)."""
+``--track-patience`` (:data:`~lspe_offline.policy.planner.TRACKER_FIELDS`)."""
 ENCODER_DIR = "encoder"
 
 #: The robot's command limits; the actor's [−1, 1] outputs are mapped onto them.

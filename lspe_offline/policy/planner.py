@@ -281,6 +281,12 @@ SUPPORT_YAW = 0.5
 """(rad) ...and this close in heading."""
 
 
+TRACKER_FIELDS = {"track_window": "window", "track_votes": "votes", "track_switch": "switch",
+                  "track_gain": "gain", "track_patience": "patience"}
+"""``train-policy``'s fields that set the tracker, and the :class:`WaypointPlanner` setting each one is.
+These are the settings that ``Policy.load``'s ``tracker`` (``evaluate --tracker``) may replace."""
+
+
 def window_memory_dim(window: int, votes: int) -> int:
     """Memory per robot of a planner with a ``window`` of ``votes`` hypotheses per step:
     :data:`MEMORY_DIM`, then each hypothesis's pose (x, y, yaw) and weight, oldest step first."""

@@ -69,7 +69,7 @@ from lspe_offline.policy.hindsight import HindsightGoals
 from lspe_offline.policy.inference import ENCODER_DIR, POLICY_TYPE, pose_features, to_unit_actions
 from lspe_offline.policy.iql import IQL, IQL_PRESETS, IQLConfig, IQLKnobs
 from lspe_offline.policy.place_map import MapSourceConfig, describe, place_map, unit_descriptors, write_map
-from lspe_offline.policy.planner import HEAD_DESCRIPTORS, build_place_graph
+from lspe_offline.policy.planner import HEAD_DESCRIPTORS, TRACKER_FIELDS, build_place_graph
 from lspe_offline.progress import ProgressBar
 from lspe_offline.rewards.relabel import load_rewards
 
@@ -507,8 +507,8 @@ def build_planner(cfg: PolicyTrainConfig, model, images: np.ndarray, pose: np.nd
     return {"tensors": tensors,
             "config": {"k": cfg.places, "lookahead": cfg.lookahead, "track": track, "dt": 1.0 / fps,
                        "recover": cfg.recover if velocity_state else 0, "descriptor": cfg.place_descriptor,
-                       "window": cfg.track_window if track else 0, "votes": cfg.track_votes,
-                       "switch": cfg.track_switch, "gain": cfg.track_gain, "patience": cfg.track_patience},
+                       **{setting: getattr(cfg, name) for name, setting in TRACKER_FIELDS.items()},
+                       "window": cfg.track_window if track else 0},
             "map": {"places": len(keep), "cells": graph.num_cells, "cell": cfg.cell,
                     "link": graph.link, "connected_pairs": connected,
                     **({"recording": places.report} if places is not None else {})},
