@@ -25,6 +25,10 @@ place_descriptor: cnn
 # README, issue #22 (+1.9 points over the 30 building-days, hard +5.2).
 track_window: 240
 track_votes: 2
+# A pose that puts the goal more than 1 m from every cell of the map is wrong: the window's votes that
+# put it on the map come first (evaluate --tracker '{"goal_margin": 1.0}'; planner docstring, *Goal
+# margin*). Since 2026-12-24, session 21.
+track_goal_margin: 1.0
 levels: [easy, medium, hard]
 seeds: [0, 1, 2]
 methods: [lspe, lspe_changed, lspe_wo_erf, lspe_wo_erf_changed, no_bonus, no_bonus_changed, pixel_bank,

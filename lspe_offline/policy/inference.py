@@ -55,8 +55,8 @@ from lspe_offline.robot import VX_LIMITS, WZ_LIMITS
 POLICY_TYPE = "lspe-iql-policy"
 TRACKER_SETTINGS = tuple(TRACKER_FIELDS.values())
 """A graph policy's tracker settings that :meth:`Policy.load` (``evaluate --tracker``) may replace:
-``train-policy``'s ``--track-window``, ``--track-votes``, ``--track-switch``, ``--track-gain`` and
-``--track-patience`` (:data:`~lspe_offline.policy.planner.TRACKER_FIELDS`)."""
+``train-policy``'s ``--track-window``, ``--track-votes``, ``--track-switch``, ``--track-gain``,
+``--track-patience`` and ``--track-goal-margin`` (:data:`~lspe_offline.policy.planner.TRACKER_FIELDS`)."""
 ENCODER_DIR = "encoder"
 
 #: The robot's command limits; the actor's [−1, 1] outputs are mapped onto them.

@@ -118,6 +118,18 @@ it the tracker can trust its odometry: window 240, 2 votes, switch 2, gain 0.05
 and no restarts (patience 100000) replayed to 34.6 / 38.6 % of steps more than
 1 m off. See the README (issue #22) for what it does driving.
 
+**Goal margin** (``goal_margin`` m: ``train-policy --track-goal-margin``, 0 by default, chosen at
+deployment like every tracker setting): the goal a robot is sent to is somewhere it can drive, so on
+its map. A pose that puts the goal (given in the robot's frame) more than ``goal_margin`` m from every
+cell of the map is wrong. With a window, the votes that put the goal on the map come before every
+vote that does not, and an estimate that puts it off the map restarts onto the window's best vote
+that puts it on. Most of the target-days benchmark's failed hard episodes were a robot pushing a wall
+because a wrong start or a look-alike had put its estimate elsewhere (``bench/stuck_failures.py``):
+the goal seen from there often lies outside the building. Hard, changed day, 50 tuning pairs of each
+of seeds 0–2 (pair seed 1000 + seed), window 240 with 2 votes: 72 / 52 / 60 % without the check, 78 /
+66 / 70 % with a margin of 1 m. On the benchmark's own pairs of hard seed 0 the true goal lay within
+0.28 m of a cell (median) and 1.01 m at most.
+
 **Recovery** (``recover`` steps: ``train-policy --recover``, 8 by default; 0
 turns it off, and a policy folder written before it loads with 0): the recording's
 operator backs off after a bump, for 5–12 steps at −0.3 m/s while turning, and
@@ -282,7 +294,7 @@ SUPPORT_YAW = 0.5
 
 
 TRACKER_FIELDS = {"track_window": "window", "track_votes": "votes", "track_switch": "switch",
-                  "track_gain": "gain", "track_patience": "patience"}
+                  "track_gain": "gain", "track_patience": "patience", "track_goal_margin": "goal_margin"}
 """``train-policy``'s fields that set the tracker, and the :class:`WaypointPlanner` setting each one is.
 These are the settings that ``Policy.load``'s ``tracker`` (``evaluate --tracker``) may replace."""
 
@@ -326,7 +338,8 @@ class WaypointPlanner(nn.Module):
                  k: int = 1, lookahead: float = 1.5, track: bool = False, dt: float = 0.1,
                  gain: float = 0.2, gate: float = 1.0, candidates: int = 8, patience: int = 10,
                  recover: int = 0, descriptor: str = "latent", head: nn.Module | None = None,
-                 window: int = 0, votes: int = 8, vote_temperature: float = 0.05, switch: float = 0.0):
+                 window: int = 0, votes: int = 8, vote_temperature: float = 0.05, switch: float = 0.0,
+                 goal_margin: float = 0.0):
         super().__init__()
         if descriptor not in PLACE_DESCRIPTORS:
             raise LspeError(f"planner descriptor: one of {PLACE_DESCRIPTORS}, got {descriptor!r}")
@@ -354,6 +367,7 @@ class WaypointPlanner(nn.Module):
         self.votes = int(min(votes, len(bank)))
         self.vote_temperature = float(vote_temperature)
         self.switch = float(switch)
+        self.goal_margin = float(goal_margin)
 
     @property
     def memory_dim(self) -> int:
@@ -413,8 +427,8 @@ class WaypointPlanner(nn.Module):
         waypoint = torch.where(close[:, None], goal, waypoint)
         return waypoint, torch.where(close, torch.full_like(best, -1), best)
 
-    def track(self, z: torch.Tensor, velocity: torch.Tensor,
-              memory: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    def track(self, z: torch.Tensor, velocity: torch.Tensor, memory: torch.Tensor,
+              goal: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
         """(estimated pose [B, 3], the next step's memory [B, MEMORY_DIM]): the last estimate moved by
         the body velocity over one step, pulled toward the most similar recorded place that agrees
         with it; see *Tracking* in the module docstring. A memory of zeros (the start of a run) or
@@ -448,8 +462,15 @@ class WaypointPlanner(nn.Module):
         if self.window:
             # A restart lands where the window's votes agree most (see *Window*); with ``switch``, so
             # does an estimate that much less of the window supports.
-            consensus, hypotheses, takes_over = self.consensus(ranked, top, velocity, memory, pose)
+            check = goal is not None and self.goal_margin > 0
+            consensus, hypotheses, takes_over = self.consensus(ranked, top, velocity, memory, pose,
+                                                               goal if check else None)
             restart = restart | takes_over
+            if check:
+                # An estimate that puts the goal off the map is wrong (*Goal margin*): the consensus,
+                # where that one puts the goal on it.
+                off = self.off_map(goal.to(pose.dtype), torch.stack([pose, consensus], dim=1))
+                restart = restart | (off[:, 0] & ~off[:, 1])
             pose = torch.where(restart[:, None], consensus, pose)
         else:
             pose = torch.where(restart[:, None], self.vote(top), pose)
@@ -459,7 +480,7 @@ class WaypointPlanner(nn.Module):
         return pose, (torch.cat([head, hypotheses], dim=1) if self.window else head)
 
     def consensus(self, sims: torch.Tensor, top: torch.Tensor, velocity: torch.Tensor, memory: torch.Tensor,
-                  pose: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+                  pose: torch.Tensor, goal: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """(the window's best-supported pose [B, 3], the window to remember [B, 4·window·votes], [B] True
         where that pose should replace the estimate ``pose`` even without a restart: ``switch`` > 0 and
         more than ``switch`` times the support of the estimate); see *Window* in the module docstring."""
@@ -477,13 +498,28 @@ class WaypointPlanner(nn.Module):
         support = self.support(window[..., :3], window)  # [B, n]: the votes' weight near each
         # Only a vote is a candidate: a run's first steps leave slots of zeros (weight 0).
         votes = torch.where(window[..., 3] > 0, support, torch.full_like(support, -1.0))
-        best = votes.argmax(dim=1, keepdim=True)
+        score = votes
+        if goal is not None:
+            # Of the votes, those that put the goal on the map come first (*Goal margin*).
+            off = self.off_map(goal.to(window.dtype), window[..., :3])
+            penalty = 2.0 * (window[..., 3].sum(1, keepdim=True) + 1.0)  # more than any vote's support
+            score = torch.where(window[..., 3] > 0, votes - penalty * off.to(votes.dtype), -2.0 * penalty)
+        best = score.argmax(dim=1, keepdim=True)
         consensus = window.gather(1, best[..., None].expand(-1, 1, 4))[:, 0, :3]
         if self.switch > 0:
             takes_over = votes.gather(1, best)[:, 0] > self.switch * self.support(pose[:, None], window)[:, 0]
         else:
             takes_over = torch.zeros_like(best[:, 0], dtype=torch.bool)
         return consensus, window.reshape(b, 4 * n), takes_over
+
+    def off_map(self, goal: torch.Tensor, poses: torch.Tensor) -> torch.Tensor:
+        """[B, m] True where the goal [B, 2] in the robot's frame, seen from each of the poses [B, m, 3],
+        lies more than ``goal_margin`` m from every cell of the map."""
+        c, s = torch.cos(poses[..., 2]), torch.sin(poses[..., 2])
+        gx = poses[..., 0] + c * goal[:, None, 0] - s * goal[:, None, 1]
+        gy = poses[..., 1] + s * goal[:, None, 0] + c * goal[:, None, 1]
+        d2 = (gx[..., None] - self.cell_xy[:, 0]).square() + (gy[..., None] - self.cell_xy[:, 1]).square()
+        return d2.min(dim=-1).values > self.goal_margin ** 2
 
     @staticmethod
     def support(poses: torch.Tensor, window: torch.Tensor) -> torch.Tensor:
@@ -498,7 +534,7 @@ class WaypointPlanner(nn.Module):
         """(waypoint in the robot frame [B, 2], the next memory or None): tracking when the planner
         tracks and a memory is given, else each frame localised on its own."""
         if self.tracking and memory is not None and velocity is not None:
-            pose, memory = self.track(z, velocity, memory)
+            pose, memory = self.track(z, velocity, memory, goal)
         else:
             pose = self.localise(z)
         waypoint, _ = self.plan(pose, goal)

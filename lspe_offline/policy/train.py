@@ -125,6 +125,10 @@ class LearnerConfig(MapSourceConfig):
     """graph, tracking: the share of the way to an agreeing recorded place the estimate is pulled each step."""
     track_patience: int = 10
     """graph, tracking: steps without an agreeing recorded place before the estimate restarts."""
+    track_goal_margin: float = 0.0
+    """graph, tracking with a window: an estimate that puts the goal farther than this (m) from every
+    cell of the map is wrong, and the window's votes that put it on the map come first (0: no such
+    check; :mod:`lspe_offline.policy.planner`, *Goal margin*)."""
 
 
 @dataclass

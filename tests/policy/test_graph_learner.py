@@ -274,6 +274,29 @@ def test_with_switch_the_window_takes_over_an_estimate_it_outvotes_without_waiti
         torch.testing.assert_close(est, pose[[100]])
 
 
+def test_with_a_goal_margin_an_estimate_that_puts_the_goal_off_the_map_gives_way_to_one_that_does_not():
+    # Patience so long that no restart comes from misses: five frames of room B's place 100, then two
+    # of room A's place 10. The window holds five votes for B and two for A.
+    def drive(goal, margin):
+        planner, bank, pose = _tracking_planner(window=8, votes=1, patience=1000, goal_margin=margin)
+        memory = torch.zeros(1, planner.memory_dim)
+        standing = torch.zeros(1, 2)
+        for place in [100] * 5 + [10] * 2:
+            est, memory = planner.track(3 * bank[[place]], standing, memory, goal)
+        return est, pose
+
+    # 1.6 m to the right (both rooms face +y): from room B (x = 2.7) that is x = 4.3, 1.6 m past every
+    # cell of the map; from room A (x = 1.9) it is x = 3.5, 0.8 m from room B's cells.
+    right = torch.tensor([[0.0, -1.6]])
+    est, pose = drive(right, 0.0)
+    torch.testing.assert_close(est, pose[[100]])  # without the check: where the first frames put it
+    est, pose = drive(right, 1.0)
+    torch.testing.assert_close(est, pose[[10]])  # the only votes that put the goal on the map
+    # A goal on the map from room B (0.8 m to the left: room A's line) leaves the estimate where it is.
+    est, pose = drive(torch.tensor([[0.0, 0.8]]), 1.0)
+    torch.testing.assert_close(est, pose[[100]])
+
+
 def test_a_window_may_keep_more_votes_per_frame_than_the_tracker_has_candidates():
     # One candidate pulls; the window keeps each frame's four best matches, weighted by their own
     # similarity (the best match weight 1, the others less).
@@ -457,11 +480,13 @@ def test_a_tracker_with_a_window_exports_with_its_longer_memory(graph_policy, tm
     config = json.loads((folder / "config.json").read_text())
     config["planner"].update(window=6, votes=2)
     (folder / "config.json").write_text(json.dumps(config))
-    # The votes are chosen at export (export --tracker), as an evaluation chooses them.
-    policy = Policy.load(folder, tracker={"votes": 4})
+    # The votes and the goal margin are chosen at export (export --tracker), as an evaluation chooses
+    # them; the margin is small enough that the tiny map's goals fall off it and the check acts.
+    tracker = {"votes": 4, "goal_margin": 0.3}
+    policy = Policy.load(folder, tracker=tracker)
     assert policy.memory_dim == window_memory_dim(6, 4)
-    info = export_policy(folder, tmp_path / name, tracker={"votes": 4})
-    assert (info["tracker"]["window"], info["tracker"]["votes"]) == (6, 4)
+    info = export_policy(folder, tmp_path / name, tracker=tracker)
+    assert (info["tracker"]["window"], info["tracker"]["votes"], info["tracker"]["goal_margin"]) == (6, 4, 0.3)
     assert info["max_abs_diff"] <= 1e-5 and f"[B,{policy.memory_dim}]" in info["inputs"]
     # Ten steps of three robots, the memory carried: the file and the policy agree all along.
     data = graph_policy[3]
@@ -469,6 +494,8 @@ def test_a_tracker_with_a_window_exports_with_its_longer_memory(graph_policy, tm
     if frames.shape[2] == 3:  # channels first in the dataset
         frames = frames.transpose(0, 1, 3, 4, 2)
     memory = np.zeros((3, policy.memory_dim), np.float32)
+    unchecked = Policy.load(folder, tracker={"votes": 4})  # the same without the goal margin
+    plain_memory, estimates_differ = memory.copy(), False
     for t in range(10):
         inputs = (np.ascontiguousarray(frames[t]), data.goal[:3], data.state[3 * t:3 * t + 3],
                   data.action[:3], memory)
@@ -477,7 +504,10 @@ def test_a_tracker_with_a_window_exports_with_its_longer_memory(graph_policy, tm
         for a, b in zip(got, want, strict=True):
             np.testing.assert_allclose(a, b, atol=1e-4, rtol=0)
         memory = want[1]
+        plain_memory = unchecked.step_batch(*inputs[:4], plain_memory)[1]
+        estimates_differ |= not np.allclose(memory[:, :3], plain_memory[:, :3])
     assert np.abs(memory[:, MEMORY_DIM:]).sum() > 0  # the window filled
+    assert estimates_differ  # the goal margin acted, so the file carries it
     # A memory of another policy's length is refused in one line, not misread.
     with pytest.raises(LspeError, match=rf"memory must be float32 \[B, {policy.memory_dim}\]"):
         policy.step_batch(np.ascontiguousarray(frames[0]), data.goal[:3], data.state[:3], data.action[:3],
