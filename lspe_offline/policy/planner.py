@@ -128,7 +128,8 @@ because a wrong start or a look-alike had put its estimate elsewhere (``bench/st
 the goal seen from there often lies outside the building. Hard, changed day, 50 tuning pairs of each
 of seeds 0–2 (pair seed 1000 + seed), window 240 with 2 votes: 72 / 52 / 60 % without the check, 78 /
 66 / 70 % with a margin of 1 m. On the benchmark's own pairs of hard seed 0 the true goal lay within
-0.28 m of a cell (median) and 1.01 m at most.
+0.28 m of a cell (median) and 1.01 m at most. Over the deployment-day benchmark's 30 building-days
+(5 seeds of each level, both days) it added 4.8 points (standard error 0.9); README, issue #22.
 
 **Recovery** (``recover`` steps: ``train-policy --recover``, 8 by default; 0
 turns it off, and a policy folder written before it loads with 0): the recording's
