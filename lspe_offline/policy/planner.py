@@ -484,7 +484,8 @@ class WaypointPlanner(nn.Module):
                   pose: torch.Tensor, goal: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """(the window's best-supported pose [B, 3], the window to remember [B, 4·window·votes], [B] True
         where that pose should replace the estimate ``pose`` even without a restart: ``switch`` > 0 and
-        more than ``switch`` times the support of the estimate); see *Window* in the module docstring."""
+        more than ``switch`` times the support of the estimate); see *Window* in the module docstring.
+        With ``goal`` (in the robot's frame), the votes that put it on the map come first (*Goal margin*)."""
         b, n = memory.shape[0], self.window * self.votes
         old = memory[:, MEMORY_DIM:MEMORY_DIM + 4 * n].reshape(b, n, 4)
         # Every remembered hypothesis moves as the robot did over the step (its own heading's unicycle).
