@@ -61,7 +61,24 @@ def building_args(description: str) -> argparse.ArgumentParser:
     ap.add_argument("--out", type=Path, default=None, help="append the JSON lines here")
     ap.add_argument("--pair-seed", type=int, default=None,
                     help="evaluate on pairs of seed PAIR_SEED + seed (default: the benchmark's own pairs)")
+    ap.add_argument("--row", default=None,
+                    help="a row of an exploration benchmark folder (bench/explore_success.py: operator-long, "
+                         "operator-short, explore-erf-tour, ...) instead of a benchmark's lspe")
     return ap
+
+
+def bench_evaluation(args: argparse.Namespace, root: Path, level: str, seed: int):
+    """The evaluation of (level, seed)'s rows in ``args.bench``: a benchmark's, or with ``--row`` an
+    exploration benchmark's (every row on the long recording's pairs)."""
+    from lspe_offline.benchmark import BenchmarkConfig
+    from lspe_offline.config import from_dict, load_yaml
+    from lspe_offline.explore_benchmark import ExploreBenchConfig
+    from lspe_offline.pipeline import evaluate_config
+
+    kind = ExploreBenchConfig if args.row else BenchmarkConfig
+    bench_cfg = from_dict(kind, load_yaml(args.bench / "config.yaml"), "config.yaml")
+    pairs_of = root.parent / "operator-long" / "sim" / "bags" if args.row else None
+    return evaluate_config(bench_cfg, root, level, seed, layouts_of=pairs_of)
 
 
 def buildings(args: argparse.Namespace):
@@ -72,6 +89,7 @@ def buildings(args: argparse.Namespace):
     for level in args.levels:
         for seed in args.seeds:
             root = args.bench / level / f"seed-{seed}"
+            root = root / args.row if args.row else root
             train = root / "lspe" / "train"
             cfg = from_dict(PolicyTrainConfig, load_yaml(train / "config.yaml"), "config.yaml")
             yield level, seed, root, train, max((train / "policies").glob("step-*")), cfg
@@ -102,10 +120,7 @@ def truth_in_map(policy, train: Path, cfg):
 
 
 def main() -> None:
-    from lspe_offline.benchmark import BenchmarkConfig
-    from lspe_offline.config import from_dict, load_yaml
     from lspe_offline.evaluation.rollout import rollout
-    from lspe_offline.pipeline import evaluate_config
     from lspe_offline.policy.inference import Policy
 
     ap = building_args(__doc__.splitlines()[0])
@@ -115,13 +130,12 @@ def main() -> None:
                     help="start: the truth handed over for the first --start-steps steps only, then the tracker")
     ap.add_argument("--start-steps", type=int, default=20)
     args = ap.parse_args()
-    bench_cfg = from_dict(BenchmarkConfig, load_yaml(args.bench / "config.yaml"), "config.yaml")
     for level, seed, root, train, policy_dir, cfg in buildings(args):
         policy = Policy.load(policy_dir)
         planner = policy.module.planner
         in_map, fit = truth_in_map(policy, train, cfg)
 
-        ecfg = dataclasses.replace(evaluate_config(bench_cfg, root, level, seed), policy=str(policy_dir),
+        ecfg = dataclasses.replace(bench_evaluation(args, root, level, seed), policy=str(policy_dir),
                                    deploy_day=args.day, progress=False)
         if args.pair_seed is not None:
             ecfg = dataclasses.replace(ecfg, seed=args.pair_seed + seed)
@@ -129,7 +143,7 @@ def main() -> None:
             setattr(planner, key, value)
         if planner.window and "oracle" in args.modes:
             raise SystemExit("the oracle mode hands the pose to the plain tracker: --modes deployed with a window")
-        line = {"level": level, "seed": seed, "day": args.day, "setting": args.setting,
+        line = {"level": level, "seed": seed, "row": args.row or "lspe", "day": args.day, "setting": args.setting,
                 "map_fit_median_m": round(float(np.median(fit)), 3)}
         for mode in args.modes:
             agent = TruthAgent(policy, str(policy_dir), in_map, oracle=mode != "deployed",

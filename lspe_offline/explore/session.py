@@ -7,7 +7,8 @@ messages and odometry model as ``simulate``), its start marker naming the ``driv
 where the last one left the robot; it ends early when its driver has bumped into something
 ``collision_budget`` times, which counts as an operator's help (the operator turns the robot about
 where it got stuck, and a new run starts there) and is written in its end marker (``"stopped":
-"collision budget"``).
+"collision budget"``). The robot stays powered for the whole call: its odometry starts at (0, 0, 0)
+once and runs on across the runs (``odometry_origin``), as a Go2's does until it is switched off.
 
 ``explore.json`` in the folder is the session's ledger, rewritten after every finished bag: the
 building, and per run its file, driver, seconds, collisions, why it stopped and where the robot was
@@ -47,8 +48,8 @@ from lspe_offline.model.lspe import FeatureConfig
 from lspe_offline.progress import ProgressBar
 from lspe_offline.se2 import wrap as wrap_angle
 from lspe_offline.sim.layout import check_level
-from lspe_offline.sim.odometry import DriftConfig
-from lspe_offline.sim.recorder import BASE_TIME_NS, RunTruth, SimConfig, StopRun
+from lspe_offline.sim.odometry import DriftConfig, Odometer
+from lspe_offline.sim.recorder import BASE_TIME_NS, ODOMETRY_TAG, RunTruth, SimConfig, StopRun
 
 log = logging.getLogger(__name__)
 
@@ -95,6 +96,11 @@ class ExploreConfig(RunConfig, FeatureConfig, FrontierConfig, DriftConfig):
     """Bumps in one run before it ends and an operator's help is counted (0: no limit)."""
     odometry: Literal["exact", "go2"] = "go2"
     """exact: odometry is the true pose; go2: integrated with drift, as a Go2 reports it."""
+    odometry_origin: Literal["session", "run"] = "session"
+    """session: the robot stays powered while it explores, so its odometry runs on from one run to
+    the next, an operator's help included (the IMU feels the turn); each call is a power-up, at
+    (0, 0, 0). The map reads such runs as continuing the one before (lspe_offline.mapping.pose_graph,
+    step 1). run: the odometry restarts at every run's start, as an operator's recording's does."""
     direction: Literal["random", "expected"] = "expected"
     """ERF direction: one random unit z per run (Eq. 10) or the closed-form expectation (Eq. 11)."""
     image_size: int | None = None
@@ -317,6 +323,10 @@ def explore(cfg: ExploreConfig, model=None, bonus=None, progress: bool | None = 
     sim = sim_config(cfg, size)
     dt = round(1e9 / sim.cmd_hz) / 1e9
     guard = Guard(make_driver(cfg, size, model, dt, bonus), cfg.collision_budget)
+    odometer = None  # origin "run": record_run makes one per run, restarting at (0, 0, 0)
+    if cfg.odometry_origin == "session":  # one power-up for this call's runs
+        odometer = Odometer(dataclasses.replace(sim, odometry_origin="session"), np.random.default_rng(
+            np.random.SeedSequence([cfg.seed, ODOMETRY_TAG, next_index(out, ledger)])))
     result = ExploreResult(out, ledger=ledger)
     timer = _Timer()
     world = LayoutWorld(layout, size, size)
@@ -343,7 +353,7 @@ def explore(cfg: ExploreConfig, model=None, bonus=None, progress: bool | None = 
                     watcher = _InterruptWatcher(guard, interrupted)
                     truth, t_end = record_run(sim, index, lseed, world, outbox, timer,
                                               int(ledger["next_clock_ns"]), to_goal=False,
-                                              driver=watcher, placed=(start, goal),
+                                              odometer=odometer, driver=watcher, placed=(start, goal),
                                               marker={"driver": guard.driver.name})
                 seconds = len(truth.t_ns) * dt
                 runs.append({"file": name, "episode": index, "driver": guard.driver.name,

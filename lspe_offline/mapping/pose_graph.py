@@ -4,7 +4,16 @@ Steps of :func:`build_map` (``MapConfig`` names the knobs):
 
 1. *Frame.* ``run``: every run's odometry has its own origin (a Go2 restarts at
    (0, 0, 0) at power-up); ``session``: all runs share one odometry frame.
-   ``auto`` picks ``run`` when every run starts within 0.5 m / 20° of the origin.
+   ``auto`` picks ``run`` when every run starts within 0.5 m / 20° of the origin
+   or *continues* the run before it. A run continues the one before when it
+   starts away from the origin but within :data:`CONTINUE_M` of where that one
+   ended, in odometry (any heading): the robot stayed powered and stood there,
+   or was turned about where it stood (the IMU felt the turn), as
+   ``lspe-offline explore`` records. In the run frame, a chain of runs each
+   continuing the one before shares one odometry frame: it is placed as one
+   unit in step 4, and its runs are joined across each gap by the odometry's
+   own difference (``session_link``), so a run no closure reaches stays on the
+   map through its neighbours.
 2. *Places.* Every ``stride``-th frame of a run (and its last) is a node of the
    graph; consecutive nodes of a run are joined by the odometry between them
    (:func:`odometry_sigmas`). In the session frame, consecutive runs are joined
@@ -141,15 +150,38 @@ class RecordingMap:
     report: dict = field(default_factory=dict)
 
 
-def detect_frame(odom_pose: np.ndarray, first_rows: np.ndarray) -> str:
-    """run when every run's first pose is within 0.5 m and 20° of (0, 0, 0), else session.
+CONTINUE_M = 0.5
+"""(m) A run that starts away from its odometry's origin, this close to where the run before it ended
+(in odometry), continues that run's odometry (:func:`continuing_runs`)."""
+
+
+def at_origin(first: np.ndarray) -> np.ndarray:
+    """[R] bool: the first poses [R, 3] that are within 0.5 m and 20° of (0, 0, 0), a power-up's.
 
     A converted run's first frame is the first camera image on the frame grid, a frame or two after the
     odometry restarted, by when the robot may have moved a little (turning in place at 1.5 rad/s: 17° in
-    0.2 s); runs that share one frame start at (0, 0, 0) all together only by chance."""
+    0.2 s)."""
+    return (np.hypot(first[:, 0], first[:, 1]) <= 0.5) & (np.abs(wrap(first[:, 2])) <= math.radians(20.0))
+
+
+def continuing_runs(odom_pose: np.ndarray, first_rows: np.ndarray) -> np.ndarray:
+    """[R] bool: run r continues run r − 1's odometry (the module docstring, step 1): it starts away
+    from the origin, within :data:`CONTINUE_M` of run r − 1's last pose; any heading (an operator may
+    have turned the robot about where it stood). Rows sorted by (run, frame); run 0 continues nothing."""
     first = odom_pose[first_rows]
-    at_origin = (np.hypot(first[:, 0], first[:, 1]) <= 0.5) & (np.abs(wrap(first[:, 2])) <= math.radians(20.0))
-    return "run" if bool(at_origin.all()) else "session"
+    last = odom_pose[first_rows[1:] - 1]
+    out = np.zeros(len(first_rows), dtype=bool)
+    out[1:] = ~at_origin(first[1:]) & (np.hypot(*(first[1:, :2] - last[:, :2]).T) <= CONTINUE_M)
+    return out
+
+
+def detect_frame(odom_pose: np.ndarray, first_rows: np.ndarray) -> str:
+    """run when every run starts at (0, 0, 0) (:func:`at_origin`) or continues the run before it
+    (:func:`continuing_runs`), else session: runs that share one frame start at (0, 0, 0) all together
+    only by chance, and an operator who carries the robot elsewhere between runs sets it down where the
+    last run did not end."""
+    first = odom_pose[first_rows]
+    return "run" if bool((at_origin(first) | continuing_runs(odom_pose, first_rows)).all()) else "session"
 
 
 def odometry_sigmas(pose: np.ndarray, cfg: MapConfig) -> np.ndarray:
@@ -451,24 +483,31 @@ def build_map(odom_pose: np.ndarray, episode_index: np.ndarray, frame_index: np.
     first_rows = np.searchsorted(run_of, np.arange(runs))
     frame = detect_frame(pose, first_rows) if cfg.frame == "auto" else cfg.frame
     nodes = pick_nodes(run_of, frame_of, cfg.stride, cfg.stretch)
+    # Linked across the gap before them: every run but the first in the session frame; in the run
+    # frame, the runs that continue the one before, whose chain is one unit when runs are joined.
+    linked = np.arange(runs) > 0 if frame == "session" else continuing_runs(pose, first_rows)
+    unit = np.arange(runs) if frame == "session" else np.cumsum(~linked) - 1
     log = LOG.info if progress else LOG.debug
 
     pairs, _ = propose_closures(np.asarray(descriptors, dtype=np.float32)[order][nodes.row], nodes.run,
                                 frame_of[nodes.row], cfg.window, cfg.min_similarity, cfg.min_gap,
                                 cfg.closures_per_place)
     log(f"map: {len(pairs)} loop closures proposed ({time.perf_counter() - started:.1f} s)")
-    run_frame, run_in_map, origin = join_runs(pose, nodes, pairs, frame, runs,
-                                              np.bincount(run_of, minlength=runs).astype(float), cfg)
+    units = int(unit[-1]) + 1
+    unit_nodes = dataclasses.replace(nodes, run=unit[nodes.run])
+    unit_frame, unit_in_map, origin = join_runs(pose, unit_nodes, pairs, frame, units,
+                                                np.bincount(unit[run_of], minlength=units).astype(float), cfg)
+    run_frame, run_in_map = unit_frame[unit], unit_in_map[unit]
     initial = compose(run_frame[nodes.run], pose[nodes.row])
-    use = gate_closures(initial, pose, nodes, pairs, cfg)
+    use = gate_closures(initial, pose, unit_nodes, pairs, cfg)
 
     between = odometry_factors(pose, nodes, cfg)
-    if frame == "session":  # the odometry's own difference across the gap between consecutive runs
-        last = np.searchsorted(nodes.run, np.arange(runs), side="right") - 1
-        between += [(last[r], last[r] + 1, relative(pose[nodes.row[last[r]]], pose[nodes.row[last[r] + 1]]),
-                     np.asarray(cfg.session_link)) for r in range(runs - 1)
-                    if run_in_map[r] and run_in_map[r + 1]]
-    anchor = int(np.searchsorted(nodes.run, origin))
+    # The odometry's own difference across the gap between a linked run and the one before it.
+    last = np.searchsorted(nodes.run, np.arange(runs), side="right") - 1
+    between += [(last[r - 1], last[r - 1] + 1, relative(pose[nodes.row[last[r - 1]]], pose[nodes.row[last[r - 1] + 1]]),
+                 np.asarray(cfg.session_link)) for r in np.flatnonzero(linked)
+                if run_in_map[r - 1] and run_in_map[r]]
+    anchor = int(np.searchsorted(unit_nodes.run, origin))
     node_pose = solve(initial, between, pairs[use], anchor, cfg)
     kept = use & (closure_residuals(node_pose, pairs, cfg) < cfg.kept_residual)
     if (kept != use).any():
@@ -483,6 +522,7 @@ def build_map(odom_pose: np.ndarray, episode_index: np.ndarray, frame_index: np.
     in_map[order] = run_in_map[run_of]
     rows = order[nodes.row[pairs]].reshape(-1, 2)
     report = {"frame": frame, "runs": runs, "runs_joined": int(run_in_map.sum()),
+              "runs_continued": int(linked.sum()) if frame == "run" else 0,
               "runs_left_out": [int(e) for e in episodes[~run_in_map]],
               "closures_proposed": len(pairs), "closures_kept": int(kept.sum())}
     report["seconds"] = round(time.perf_counter() - started, 3)

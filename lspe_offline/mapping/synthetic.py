@@ -4,7 +4,9 @@ Runs wander between random waypoints of a rectangular floor at Go2-like speeds
 (10 Hz). The odometry is the simulator's own (:mod:`lspe_offline.sim.odometry`):
 a Go2's drift (per-run distance-scale error, gyro bias, per-step noise),
 restarting at (0, 0, 0) every run (``origin="run"``) or carried on across runs
-from one power-up (``origin="session"``), or the truth itself (``exact=True``). Descriptors
+from one power-up (``origin="session"``), or the truth itself (``exact=True``);
+with ``continued``, the last runs each start where the run before ended, the
+odometry carried on (a robot that stays powered while it explores). Descriptors
 are a noisy smooth function of the true pose (random Fourier features of
 position and heading, ``length`` m and ``heading`` rad scales), normalised as
 the planner normalises z; ``look_alike`` pairs of discs make one place's
@@ -49,11 +51,12 @@ def unit_descriptors(z: np.ndarray) -> np.ndarray:
 
 
 def wander(rng: np.random.Generator, frames: int, floor: Floor, dt: float = 0.1,
-           speed: float = 0.5, turn: float = 1.2, reach: float = 3.0) -> np.ndarray:
-    """[frames, 3] true poses of one run: set down anywhere, then driving to random waypoints."""
+           speed: float = 0.5, turn: float = 1.2, reach: float = 3.0, start: np.ndarray | None = None) -> np.ndarray:
+    """[frames, 3] true poses of one run: set down anywhere (or at ``start``), then driving to random
+    waypoints."""
     margin = 0.4
     pose = np.array([rng.uniform(margin, floor.width - margin), rng.uniform(margin, floor.height - margin),
-                     rng.uniform(-math.pi, math.pi)])
+                     rng.uniform(-math.pi, math.pi)]) if start is None else np.array(start, dtype=float)
     goal = pose[:2].copy()
     out = np.empty((frames, 3))
     for t in range(frames):
@@ -71,12 +74,16 @@ def wander(rng: np.random.Generator, frames: int, floor: Floor, dt: float = 0.1,
 
 
 def odometry_of(truth: list[np.ndarray], origin: str, exact: bool, rng: np.random.Generator,
-                dt: float = 0.1) -> np.ndarray:
+                dt: float = 0.1, continued: int = 0) -> np.ndarray:
     """The odometry the simulator's :class:`~lspe_offline.sim.odometry.Odometer` reports along each
-    run's true path [T, 3] (a Go2's drift unless ``exact``), all runs concatenated."""
-    odometer = Odometer(OdometryConfig(odometry="exact" if exact else "go2", odometry_origin=origin), rng)
+    run's true path [T, 3] (a Go2's drift unless ``exact``), all runs concatenated; the last
+    ``continued`` runs carry the odometry of the run before them on."""
+    kind = "exact" if exact else "go2"
+    odometer = Odometer(OdometryConfig(odometry=kind, odometry_origin=origin), rng)
     out = []
-    for path in truth:
+    for r, path in enumerate(truth):
+        if r == len(truth) - continued:  # the explorer's power-up: one frame from here on
+            odometer = Odometer(OdometryConfig(odometry=kind, odometry_origin="session"), rng)
         out.append(odometer.start_run(path[0]))
         out.extend(odometer.step(p, dt) for p in path[1:])
     return np.asarray(out)
@@ -99,13 +106,18 @@ def descriptors_of(pose: np.ndarray, floor: Floor, rng: np.random.Generator, dim
 
 
 def synthetic_recording(runs: int = 6, frames: int = 300, seed: int = 0, origin: str = "run",
-                        exact: bool = False, floor: Floor | None = None, dt: float = 0.1) -> SyntheticRecording:
-    """``runs`` runs of ``frames`` frames on one floor (see the module docstring)."""
+                        exact: bool = False, floor: Floor | None = None, dt: float = 0.1,
+                        continued: int = 0) -> SyntheticRecording:
+    """``runs`` runs of ``frames`` frames on one floor (see the module docstring); the last
+    ``continued`` runs each start where the run before ended and carry its odometry on."""
     rng = np.random.default_rng(seed)
     floor = floor or Floor()
-    truth = [wander(rng, frames, floor, dt) for _ in range(runs)]
+    truth: list[np.ndarray] = []
+    for r in range(runs):
+        start = truth[-1][-1] if r > runs - continued else None
+        truth.append(wander(rng, frames, floor, dt, start=start))
     truth_all = np.concatenate(truth)
     return SyntheticRecording(
-        odom_pose=odometry_of(truth, origin, exact, rng, dt), truth=truth_all,
+        odom_pose=odometry_of(truth, origin, exact, rng, dt, continued), truth=truth_all,
         episode_index=np.repeat(np.arange(runs), frames), frame_index=np.tile(np.arange(frames), runs),
         descriptors=descriptors_of(truth_all, floor, rng).astype(np.float32))

@@ -166,8 +166,35 @@ def test_auto_frame():
     first = np.array([[0.0, 0.0, 0.0], [0.03, -0.005, math.radians(9)]])
     assert detect_frame(first, np.array([0, 1])) == "run"
     assert detect_frame(first + [0.6, 0.0, 0.0], np.array([0, 1])) == "session"
-    assert detect_frame(first + [0.0, 0.0, math.radians(15)], np.array([0, 1])) == "session"
+    # Two runs of two frames: the second starts turned 24° (not a restart) where the first did not end.
+    poses = np.array([[0.0, 0.0, math.radians(15)], [3.0, 1.0, 0.0], [0.03, -0.005, math.radians(24)], [1.0, 0.0, 0.0]])
+    assert detect_frame(poses, np.array([0, 2])) == "session"
+    # Where the first ended, any heading: it continues the first run's odometry (explore's runs).
+    poses[2] = [3.1, 1.2, math.radians(200)]
+    assert detect_frame(poses, np.array([0, 2])) == "run"
     assert build(recording(seed=1, origin="run", runs=4), truth=False).report["frame"] == "run"
     assert build(recording(seed=1, origin="session", runs=4), truth=False).report["frame"] == "session"
     assert build(recording(seed=1, origin="run", runs=4), MapConfig(frame="session"),
                  truth=False).report["frame"] == "session"
+
+
+def test_runs_that_continue_the_one_before_share_their_odometry_frame():
+    """An explorer's runs: the last 4 of 10 each start where the one before ended, the odometry carried
+    on from one power-up. The map reads them as continuing (the run frame, 3 links), and a run of that
+    chain no closure reaches stays on the map through its neighbours; restarted at (0, 0, 0), the same
+    run is left out."""
+    chain = synthetic_recording(runs=10, frames=300, seed=2, origin="run", floor=FLOOR, continued=4)
+    lonely = chain.episode_index == 8
+    rng = np.random.default_rng(0)
+    noise = rng.normal(size=(int(lonely.sum()), chain.descriptors.shape[1]))
+    chain.descriptors[lonely] = noise / np.linalg.norm(noise, axis=1, keepdims=True)
+    m = build(chain)
+    assert m.report["frame"] == "run" and m.report["runs_continued"] == 3
+    assert 8 not in m.report["runs_left_out"] and m.in_map[lonely].all()
+    assert m.report["ate_rmse_m"] < 0.3, m.report
+    # Without the chain: runs 8 and 9 restarted at the origin (each its own frame); 8 is reached by nothing.
+    for r in (8, 9):
+        rows = chain.episode_index == r
+        chain.odom_pose[rows] = compose(inverse(chain.odom_pose[rows][0]), chain.odom_pose[rows])
+    cut = build(chain).report
+    assert cut["runs_continued"] == 1 and 8 in cut["runs_left_out"]
