@@ -192,7 +192,7 @@ BOUNDS: dict[str, Bound] = {
         "seed", "seeds", "extra_seeds", "feature_seed", "threads", "save_every", "augment_pad",
         "conv_stride2_layers", "hindsight_horizon", "train_layout_episodes", "bisim_weight", "dspn_weight",
         "inverse_weight", "distance_beta", "probe_ridge", "ridge", "temperature", "jitter_ms", "gap_seconds",
-        "recover", "track_window", "track_switch", "track_goal_margin", "track_gain", "odom_scale_error", "odom_gyro_bias",
+        "recover", "track_window", "track_switch", "track_goal_margin", "place_spacing", "track_gain", "odom_scale_error", "odom_gyro_bias",
         "augment_color", "collision_budget", "layout_seed", "noise_sigma", "bonus_weight", "open_weight",
         "distance_weight", "turn_weight"),
         NON_NEGATIVE),

@@ -8,7 +8,7 @@ where the last one left the robot; it ends early when its driver has bumped into
 ``collision_budget`` times, which counts as an operator's help (the operator turns the robot about
 where it got stuck, and a new run starts there) and is written in its end marker (``"stopped":
 "collision budget"``). The robot stays powered for the whole call: its odometry starts at (0, 0, 0)
-once and runs on across the runs (``odometry_origin``), as a Go2's does until it is switched off.
+once and runs on across the runs (``stay_powered``), as a Go2's does until it is switched off.
 
 ``explore.json`` in the folder is the session's ledger, rewritten after every finished bag: the
 building, and per run its file, driver, seconds, collisions, why it stopped and where the robot was
@@ -96,11 +96,12 @@ class ExploreConfig(RunConfig, FeatureConfig, FrontierConfig, DriftConfig):
     """Bumps in one run before it ends and an operator's help is counted (0: no limit)."""
     odometry: Literal["exact", "go2"] = "go2"
     """exact: odometry is the true pose; go2: integrated with drift, as a Go2 reports it."""
-    odometry_origin: Literal["session", "run"] = "session"
-    """session: the robot stays powered while it explores, so its odometry runs on from one run to
-    the next, an operator's help included (the IMU feels the turn); each call is a power-up, at
-    (0, 0, 0). The map reads such runs as continuing the one before (lspe_offline.mapping.pose_graph,
-    step 1). run: the odometry restarts at every run's start, as an operator's recording's does."""
+    stay_powered: bool = True
+    """The robot stays powered while it explores, so its odometry runs on from one run to the next, an
+    operator's help included (the IMU feels the turn); each call is a power-up, at (0, 0, 0). The map
+    reads such runs as continuing the one before (lspe_offline.mapping.pose_graph, step 1). Off
+    (--no-stay-powered): the odometry restarts at every run's start, as an operator's recording's does
+    (what explore did before 2026-12-24)."""
     direction: Literal["random", "expected"] = "expected"
     """ERF direction: one random unit z per run (Eq. 10) or the closed-form expectation (Eq. 11)."""
     image_size: int | None = None
@@ -323,8 +324,8 @@ def explore(cfg: ExploreConfig, model=None, bonus=None, progress: bool | None = 
     sim = sim_config(cfg, size)
     dt = round(1e9 / sim.cmd_hz) / 1e9
     guard = Guard(make_driver(cfg, size, model, dt, bonus), cfg.collision_budget)
-    odometer = None  # origin "run": record_run makes one per run, restarting at (0, 0, 0)
-    if cfg.odometry_origin == "session":  # one power-up for this call's runs
+    odometer = None  # not powered between runs: record_run makes one per run, restarting at (0, 0, 0)
+    if cfg.stay_powered:  # one power-up for this call's runs
         odometer = Odometer(dataclasses.replace(sim, odometry_origin="session"), np.random.default_rng(
             np.random.SeedSequence([cfg.seed, ODOMETRY_TAG, next_index(out, ledger)])))
     result = ExploreResult(out, ledger=ledger)

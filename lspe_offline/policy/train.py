@@ -46,6 +46,7 @@ from __future__ import annotations
 
 import contextlib
 import logging
+import math
 import shutil
 import time
 from dataclasses import asdict, dataclass
@@ -81,6 +82,23 @@ GRAPH_HORIZON = 30
 """Frames (3 s at 10 Hz) within which the graph learner's actor is trained to reach its hindsight goals."""
 MAX_PLACES = 20_000
 """Recorded frames kept in the graph learner's place bank (evenly subsampled beyond that)."""
+SPACING_DEGREES = 10.0
+"""A turn this large (degrees) keeps a frame in the place bank however little the robot moved
+(``place_spacing``)."""
+
+
+def spaced_rows(pose: np.ndarray, episode_index: np.ndarray, metres: float,
+                degrees: float = SPACING_DEGREES) -> np.ndarray:
+    """[N] bool over frames (rows of one run in order): a frame is kept when it lies ``metres`` or
+    ``degrees`` from the last frame kept of its run, the run's first always (``place_spacing``)."""
+    keep = np.zeros(len(pose), dtype=bool)
+    turn = math.radians(degrees)
+    last, run = None, None
+    for i, (p, e) in enumerate(zip(pose, episode_index)):
+        if e != run or math.hypot(p[0] - last[0], p[1] - last[1]) >= metres \
+                or abs(math.remainder(p[2] - last[2], 2 * math.pi)) >= turn:
+            keep[i], last, run = True, p, e
+    return keep
 
 
 @dataclass
@@ -110,6 +128,14 @@ class LearnerConfig(MapSourceConfig):
     hindsight: float = 1.0
     """Share of each batch whose goal is a position the episode reaches later (0 = recorded goals only;
     see :mod:`lspe_offline.policy.hindsight`)."""
+    place_spacing: float = 0.0
+    """graph: the place bank keeps a recorded frame when it lies at least this far (m), or
+    :data:`SPACING_DEGREES` of heading, from the last frame it kept of the same run (map poses); 0: every
+    frame. A robot that stands still or pushes a wall records one view many times over, and the copies
+    crowd the tracker's candidates (its most similar places) around one place, right or wrong: on the
+    exploration benchmark's hard seed 0, short + erf-tour, 0.1 m kept 3926 of 10831 frames and success
+    went from 56 to 70 % (``bench/bank_thinning.py``; README, *Exploration*). The map and its cells still
+    use every frame."""
     track_window: int = 0
     """graph, tracking: control steps of recent place matches the tracker remembers, each moved by dead
     reckoning as the robot moves; a lost estimate restarts onto the pose they agree on most, not onto
@@ -492,6 +518,8 @@ def build_planner(cfg: PolicyTrainConfig, model, images: np.ndarray, pose: np.nd
             places = place_map(unit, pose, episode_index, frame_index, truth, cfg, progress=cfg.progress)
         usable, place_pose = places.usable, places.pose
         rows = np.flatnonzero(usable)
+        if cfg.place_spacing > 0:
+            rows = rows[spaced_rows(place_pose[rows], episode_index[rows], cfg.place_spacing)]
         keep = rows[np.linspace(0, len(rows) - 1, min(len(rows), MAX_PLACES)).round().astype(np.int64)]
         bank = unit[keep]
         log.info("graph learner: %s", describe(places.report))

@@ -143,10 +143,10 @@ def test_collision_budget_ends_runs_as_operator_help(tmp_path, checkpoint):
     assert all(r["stopped"] == "collision budget" and r["bumps"] >= 1 for r in helped)
 
 
-@pytest.mark.parametrize("origin", ["session", "run"])
-def test_explore_bags_convert_and_their_odometry_runs_on_across_runs(tmp_path, checkpoint, origin):
+@pytest.mark.parametrize("powered", [True, False])
+def test_explore_bags_convert_and_their_odometry_runs_on_across_runs(tmp_path, checkpoint, powered):
     """The robot stays powered while it explores: the second run's odometry starts where the first's
-    ended (not at (0, 0, 0)), and the map reads it as continuing; with odometry_origin run it restarts."""
+    ended (not at (0, 0, 0)), and the map reads it as continuing; not powered between runs, it restarts."""
     from lspe_offline.data.convert import convert
     from lspe_offline.data.convert_config import ConvertConfig
     from lspe_offline.data.sources import open_dataset
@@ -154,14 +154,14 @@ def test_explore_bags_convert_and_their_odometry_runs_on_across_runs(tmp_path, c
 
     out = tmp_path / "bags"
     result = explore(config(out, checkpoint, driver="noisynet", minutes=0.25, run_seconds=8.0,
-                            odometry_origin=origin))
+                            stay_powered=powered))
     report = convert(out, tmp_path / "ds", ConvertConfig(image_size=32, progress=False))
     assert report.episodes == len(result.runs) == 2
     data = open_dataset(tmp_path / "ds", 32)
     pose, episode = np.asarray(data.pose, np.float64)[:, :3], np.asarray(data.episode_index)
     first = np.searchsorted(episode, np.unique(episode))
     assert at_origin(pose[first[:1]]).all() and detect_frame(pose, first) == "run"
-    if origin == "session":
+    if powered:
         assert not at_origin(pose[first[1:]]).any(), pose[first]
         assert continuing_runs(pose, first).tolist() == [False, True]
         assert np.hypot(*(pose[first[1], :2] - pose[first[1] - 1, :2])) < 0.2

@@ -636,3 +636,29 @@ def test_export_for_a_camera_takes_its_frames_as_they_come(graph_policy, tmp_pat
     want = Policy.load(cfg.out / "policy").step_batch(*inputs)
     for got, expected in zip(exported, want, strict=True):
         np.testing.assert_allclose(got, expected, atol=CAMERA_TOLERANCE, rtol=0)
+
+
+def test_place_spacing_keeps_a_frame_where_the_robot_moved_or_turned_since_the_last_kept():
+    from lspe_offline.policy.train import spaced_rows
+
+    still = np.zeros((20, 3))  # standing (pushing a wall): one view 20 times
+    drive = np.stack([np.arange(1, 11) * 0.05, np.zeros(10), np.zeros(10)], 1)
+    turn = np.stack([np.full(6, 0.5), np.zeros(6), np.radians(np.arange(1, 7) * 6.0)], 1)
+    pose = np.concatenate([still, drive, turn, still])
+    episode = np.repeat([0, 1], [36, 20])
+    keep = spaced_rows(pose, episode, 0.099)
+    assert keep[:20].tolist() == [True] + [False] * 19
+    assert keep[20:30].tolist() == [False, True] * 5  # every 0.1 m
+    assert keep[30:36].tolist() == [False, True] * 3  # every 12° (≥ 10°)
+    assert keep[36] and not keep[37:].any()  # a run's first frame, then nothing new
+    assert spaced_rows(pose, episode, 0.0).all()
+
+
+def test_a_spaced_place_bank_is_smaller_and_its_rows_are_spaced(tmp_path, train_tiny):
+    t = train_tiny(tmp_path, steps=10, save_every=10, learner="graph", place_spacing=0.5)
+    planner = Policy.load(t.cfg.out / "policy").module.planner
+    bank_pose = planner.bank_pose.numpy()
+    assert 0 < len(bank_pose) < len(t.data.images)
+    step = np.hypot(*np.diff(bank_pose[:, :2], axis=0).T)
+    turn = np.abs(np.angle(np.exp(1j * np.diff(bank_pose[:, 2]))))
+    assert ((step >= 0.5 - 1e-4) | (turn >= math.radians(10.0) - 1e-4)).mean() > 0.9
