@@ -132,10 +132,12 @@ class LearnerConfig(MapSourceConfig):
     """graph: the place bank keeps a recorded frame when it lies at least this far (m), or
     :data:`SPACING_DEGREES` of heading, from the last frame it kept of the same run (map poses); 0: every
     frame. A robot that stands still or pushes a wall records one view many times over, and the copies
-    crowd the tracker's candidates (its most similar places) around one place, right or wrong: on the
-    exploration benchmark's hard seed 0, short + erf-tour, 0.1 m kept 3926 of 10831 frames and success
-    went from 56 to 70 % (``bench/bank_thinning.py``; README, *Exploration*). The map and its cells still
-    use every frame."""
+    crowd the tracker's candidates (its most similar places) around one place, right or wrong. Measured
+    within the noise of one evaluation so far, so off by default: 0.1 m on the exploration benchmark's
+    hard seed 0, short + erf-tour, 56 → 70 % with the explorer's odometry restarting per run and 82 → 74 %
+    with it running on; the operator's 30 runs 96 → 92 % (seed 0), 80 → 82 % (seed 1); it kept 36–47 %
+    of the frames (``bench/bank_thinning.py``; README, *Exploration*). The map and its cells still use
+    every frame."""
     track_window: int = 0
     """graph, tracking: control steps of recent place matches the tracker remembers, each moved by dead
     reckoning as the robot moves; a lost estimate restarts onto the pose they agree on most, not onto
