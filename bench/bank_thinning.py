@@ -13,12 +13,11 @@ another). Prints one JSON line per (row, threshold).
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
 
 import numpy as np
 import torch
-from oracle_localisation import bench_evaluation, building_args, buildings
+from oracle_localisation import bench_evaluation, building_args, buildings, emit
 
 
 def thinned(bank_pose: np.ndarray, metres: float, degrees: float) -> np.ndarray:
@@ -58,10 +57,7 @@ def main() -> None:
                 summary = rollout(ecfg, PolicyAgent(policy, str(policy_dir))).summary
                 line = {"level": level, "seed": seed, "row": row, "metres": metres, "degrees": args.degrees,
                         "bank": int(keep.size), "kept": int(keep.sum()), "success": summary["success_rate"]}
-                print(json.dumps(line), flush=True)
-                if args.out:
-                    with open(args.out, "a") as f:
-                        f.write(json.dumps(line) + "\n")
+                emit(line, args.out)
 
 
 if __name__ == "__main__":

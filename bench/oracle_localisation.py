@@ -67,6 +67,14 @@ def building_args(description: str) -> argparse.ArgumentParser:
     return ap
 
 
+def emit(line: dict, out: Path | None) -> None:
+    """Print a diagnostic's JSON line, and append it to ``out`` when given."""
+    print(json.dumps(line), flush=True)
+    if out:
+        with open(out, "a") as f:
+            f.write(json.dumps(line) + "\n")
+
+
 def bench_evaluation(args: argparse.Namespace, root: Path, level: str, seed: int):
     """The evaluation of (level, seed)'s rows in ``args.bench``: a benchmark's, or with ``--row`` an
     exploration benchmark's (every row on the long recording's pairs)."""
@@ -164,10 +172,7 @@ def main() -> None:
                 line[f"{pre}steps_error_median_m"] = round(float(np.median(err)), 2)
                 line[f"{pre}restarts_per_episode"] = round(len(agent.restarts) / max(len(agent.errors), 1), 1)
                 line[f"{pre}restarts_off_share"] = round(float(np.mean(np.asarray(agent.restarts) > FAR)), 3)
-        print(json.dumps(line), flush=True)
-        if args.out:
-            with open(args.out, "a") as f:
-                f.write(json.dumps(line) + "\n")
+        emit(line, args.out)
 
 
 class TruthAgent:
