@@ -4,6 +4,8 @@
 # with the learned place descriptor (bench/explore_places.py measured it on these recordings), the
 # window tracker (240 steps, 2 votes) and the goal margin (1 m): target-days.yaml's settings, without
 # its changing days. The explorers drive with the short recording's policy, so its tracker too.
+# Since a1014fa the explorer stays powered (explore --stay-powered, its odometry running on across runs);
+# at 3ce7a02 it restarted every run. Both runs: README, Results, Exploration 2026-12-24.
 # python bench/explore_success.py --config bench/configs/explore-tracker.yaml
 out: runs/bench-explore-tracker
 protocol: target
