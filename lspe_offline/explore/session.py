@@ -79,8 +79,8 @@ class ExploreConfig(RunConfig, FeatureConfig, FrontierConfig, DriftConfig):
     minutes: float = 16.0
     """Robot time (min) the folder should hold; a second call adds runs up to it."""
     run_seconds: float = 240.0
-    """Length (s) of one run (one bag file). The frontier drivers' map lives as long as a run's odometry
-    frame: on hard, 6 robot minutes in runs of 240 s covered 0.23 of the floor against 0.15 in runs of
+    """Length (s) of one run (one bag file). The frontier drivers' map is cleared at each run's start
+    (as when every run restarted its odometry, before stay_powered): on hard, 6 robot minutes in runs of 240 s covered 0.23 of the floor against 0.15 in runs of
     60 s (ERF driver, 2 seeds; the random walk 0.18 and 0.16; bench/results/explore-coverage.md)."""
     driver: Literal["erf", "rnd", "icm", "random", "noisynet", "erf-map", "erf-tour"] = "erf"
     """Who drives: the frontier driver scored by the ERF (erf), RND's or ICM's online bonus, the
