@@ -13,28 +13,17 @@ another). Prints one JSON line per (row, threshold).
 from __future__ import annotations
 
 import dataclasses
-import math
 
 import numpy as np
 import torch
 from oracle_localisation import bench_evaluation, building_args, buildings, emit
 
 
-def thinned(bank_pose: np.ndarray, metres: float, degrees: float) -> np.ndarray:
-    """[N] bool: the bank rows kept (module docstring)."""
-    keep = np.zeros(len(bank_pose), dtype=bool)
-    last = None
-    for i, p in enumerate(bank_pose):
-        if last is None or np.hypot(*(p[:2] - last[:2])) >= metres or \
-                abs(math.remainder(p[2] - last[2], 2 * math.pi)) >= math.radians(degrees):
-            keep[i], last = True, p
-    return keep
-
-
 def main() -> None:
     from lspe_offline.evaluation.agents import PolicyAgent
     from lspe_offline.evaluation.rollout import rollout
     from lspe_offline.policy.inference import Policy
+    from lspe_offline.policy.train import spaced_rows
 
     ap = building_args(__doc__.splitlines()[0])
     ap.add_argument("--rows", nargs="+", default=["explore-erf-tour"])
@@ -47,8 +36,10 @@ def main() -> None:
             for metres in args.metres:
                 policy = Policy.load(policy_dir)
                 planner = policy.module.planner
-                keep = thinned(planner.bank_pose.numpy().astype(np.float64), metres, args.degrees) \
-                    if metres > 0 else np.ones(len(planner.bank), dtype=bool)
+                # The bank holds no run ids: one sequence in bank order (runs one after another).
+                bank_pose = planner.bank_pose.numpy().astype(np.float64)
+                keep = spaced_rows(bank_pose, np.zeros(len(bank_pose)), metres, args.degrees) \
+                    if metres > 0 else np.ones(len(bank_pose), dtype=bool)
                 index = torch.from_numpy(np.flatnonzero(keep))
                 planner.bank = planner.bank[index].contiguous()
                 planner.bank_pose = planner.bank_pose[index].contiguous()

@@ -66,8 +66,8 @@ def main() -> None:
         a, b = args.roots
         print(f"## paired: {b.name} − {a.name}")
         for row in args.rows:
-            d = [row_numbers(b, args.level, s, row)["success"] - row_numbers(a, args.level, s, row)["success"]
-                 for s in args.seeds if row_numbers(a, args.level, s, row) and row_numbers(b, args.level, s, row)]
+            both = [(row_numbers(a, args.level, s, row), row_numbers(b, args.level, s, row)) for s in args.seeds]
+            d = [nb["success"] - na["success"] for na, nb in both if na and nb]
             print(f"{row}: {stat(d)}  {[round(v) for v in d]}")
 
 

@@ -80,8 +80,9 @@ class ExploreConfig(RunConfig, FeatureConfig, FrontierConfig, DriftConfig):
     """Robot time (min) the folder should hold; a second call adds runs up to it."""
     run_seconds: float = 240.0
     """Length (s) of one run (one bag file). The frontier drivers' map is cleared at each run's start
-    (as when every run restarted its odometry, before stay_powered): on hard, 6 robot minutes in runs of 240 s covered 0.23 of the floor against 0.15 in runs of
-    60 s (ERF driver, 2 seeds; the random walk 0.18 and 0.16; bench/results/explore-coverage.md)."""
+    (as when every run restarted its odometry, before stay_powered): on hard, 6 robot minutes in runs
+    of 240 s covered 0.23 of the floor against 0.15 in runs of 60 s (ERF driver, 2 seeds; the random
+    walk 0.18 and 0.16; bench/results/explore-coverage.md)."""
     driver: Literal["erf", "rnd", "icm", "random", "noisynet", "erf-map", "erf-tour"] = "erf"
     """Who drives: the frontier driver scored by the ERF (erf), RND's or ICM's online bonus, the
     operator's random walk (random), noisy goal seeking (noisynet; a trained --policy with weight
@@ -165,11 +166,13 @@ def building_seed(cfg: ExploreConfig) -> int:
 
 
 def sim_config(cfg: ExploreConfig, image_size: int) -> SimConfig:
-    """The recorder's config of every run: the simulator's defaults, the explorer's odometry and camera."""
+    """The recorder's config of every run: the simulator's defaults, the explorer's odometry and camera
+    (one odometry frame for the call's runs when it stays powered)."""
     return SimConfig(level=cfg.level, seed=cfg.seed, image_width=image_size, image_height=image_size,
                      max_run_seconds=cfg.run_seconds, odometry=cfg.odometry,
                      odom_scale_error=cfg.odom_scale_error, odom_gyro_bias=cfg.odom_gyro_bias,
-                     odometry_origin="run", starts="anywhere", out=Path(cfg.out))
+                     odometry_origin="session" if cfg.stay_powered else "run", starts="anywhere",
+                     out=Path(cfg.out))
 
 
 def set_down(layout, seed: int, index: int) -> np.ndarray:
@@ -324,10 +327,9 @@ def explore(cfg: ExploreConfig, model=None, bonus=None, progress: bool | None = 
     sim = sim_config(cfg, size)
     dt = round(1e9 / sim.cmd_hz) / 1e9
     guard = Guard(make_driver(cfg, size, model, dt, bonus), cfg.collision_budget)
-    odometer = None  # not powered between runs: record_run makes one per run, restarting at (0, 0, 0)
-    if cfg.stay_powered:  # one power-up for this call's runs
-        odometer = Odometer(dataclasses.replace(sim, odometry_origin="session"), np.random.default_rng(
-            np.random.SeedSequence([cfg.seed, ODOMETRY_TAG, next_index(out, ledger)])))
+    # Powered: one odometer (one power-up) for this call's runs; else record_run makes one per run.
+    odometer = Odometer(sim, np.random.default_rng(np.random.SeedSequence(
+        [cfg.seed, ODOMETRY_TAG, next_index(out, ledger)]))) if cfg.stay_powered else None
     result = ExploreResult(out, ledger=ledger)
     timer = _Timer()
     world = LayoutWorld(layout, size, size)
