@@ -2,7 +2,9 @@
 
 A driver follows the recorder's seeing-driver protocol
 (:func:`lspe_offline.sim.recorder.record_run`): ``see(frame, odom_pose, twist)`` then
-``command(odom_pose, bumped) -> (vx, wz)``, and ``start_run(seed)`` at each run's start. It reads
+``command(odom_pose, bumped) -> (vx, wz)``, and ``start_run(seed, keep_grid, keep_places)`` at each
+run's start (what to keep of the runs before: the grid in the odometry frame, when the odometry runs
+on; a map driver's memory of the map's places). It reads
 only what the robot has: its odometry (in the run's own frame), the camera frame, the body velocity
 and its bump sensing (the foot contacts' "stopped by something"); never the true pose.
 
@@ -95,14 +97,17 @@ class FrontierDriver:
         self.name = name or bonus.name
         self.start_run(0)
 
-    def start_run(self, seed: int) -> None:
-        """Odometry restarts with the run: so does the map."""
+    def start_run(self, seed: int, keep_grid: bool = False, keep_places: bool = False) -> None:
+        """A new run. Its odometry restarts, and so does the grid, unless ``keep_grid`` (the odometry
+        runs on from the run before: a robot that stays powered). ``keep_places`` is for the map
+        drivers (the frontier driver has no map-frame memory)."""
         self.rng = np.random.default_rng(seed)
         self.bonus.start_run(seed)
-        self.visits: dict[Cell, int] = {}
-        self.cell_bonus: dict[Cell, list[float]] = {}
-        self.blocked: set[Cell] = set()
-        self.walls: set[tuple[Cell, Cell]] = set()
+        if not keep_grid or not hasattr(self, "visits"):
+            self.visits: dict[Cell, int] = {}
+            self.cell_bonus: dict[Cell, list[float]] = {}
+            self.blocked: set[Cell] = set()
+            self.walls: set[tuple[Cell, Cell]] = set()
         self.target: Cell | None = None
         self.follower: PathFollower | None = None
         self.since_plan = 0
@@ -292,13 +297,17 @@ class MapFrontierDriver:
         self.erf_weight, self.distance_weight = erf_weight, distance_weight
         self.start_run(0)
 
-    def start_run(self, seed: int) -> None:
+    def start_run(self, seed: int, keep_grid: bool = False, keep_places: bool = False) -> None:
+        """A new run: the tracker starts again (the robot may have been carried). ``keep_places``: the
+        visits and ERF measured at the map's cells so far are kept (the map's frame does not restart
+        with the odometry); ``keep_grid``: so is the frontier driver's grid (the odometry runs on)."""
         self.rng = np.random.default_rng(seed)
-        self.frontier.start_run(seed)
+        self.frontier.start_run(seed, keep_grid=keep_grid)
         self.policy.reset()
-        self.erf_sum = np.zeros(len(self.cell_xy))
-        self.erf_n = np.zeros(len(self.cell_xy))
-        self.visited = np.zeros(len(self.cell_xy))
+        if not keep_places or not hasattr(self, "visited"):
+            self.erf_sum = np.zeros(len(self.cell_xy))
+            self.erf_n = np.zeros(len(self.cell_xy))
+            self.visited = np.zeros(len(self.cell_xy))
         self.mode, self.steps, self.bumps, self.target = "travel", 0, 0, None
         self.frame, self.twist, self.last_cmd = None, (0.0, 0.0), np.zeros(2)
         self.targets: list[int] = []
@@ -401,7 +410,8 @@ class RandomWalkDriver:
         self.dt = dt
         self.start_run(0)
 
-    def start_run(self, seed: int) -> None:
+    def start_run(self, seed: int, keep_grid: bool = False, keep_places: bool = False) -> None:
+        """A new run (the random walk remembers nothing, so there is nothing to keep)."""
         self.rng = np.random.default_rng(seed)
         self.steps = 0
         self.cmd = np.zeros(2)
@@ -452,7 +462,8 @@ class NoisyGoalDriver:
             self._clean = {k: v.clone() for k, v in policy.module.actor.state_dict().items()}
         self.start_run(0)
 
-    def start_run(self, seed: int) -> None:
+    def start_run(self, seed: int, keep_grid: bool = False, keep_places: bool = False) -> None:
+        """A new run (goals are drawn afresh, so there is nothing to keep)."""
         self.rng = np.random.default_rng(seed)
         self.goal: np.ndarray | None = None
         self.goal_steps = 0

@@ -79,10 +79,10 @@ class ExploreConfig(RunConfig, FeatureConfig, FrontierConfig, DriftConfig):
     minutes: float = 16.0
     """Robot time (min) the folder should hold; a second call adds runs up to it."""
     run_seconds: float = 240.0
-    """Length (s) of one run (one bag file). The frontier drivers' map is cleared at each run's start
-    (as when every run restarted its odometry, before stay_powered): on hard, 6 robot minutes in runs
-    of 240 s covered 0.23 of the floor against 0.15 in runs of 60 s (ERF driver, 2 seeds; the random
-    walk 0.18 and 0.16; bench/results/explore-coverage.md)."""
+    """Length (s) of one run (one bag file). Before keep_maps the frontier drivers' map was cleared at
+    each run's start: on hard, 6 robot minutes in runs of 240 s covered 0.23 of the floor against 0.15
+    in runs of 60 s (ERF driver, 2 seeds; the random walk 0.18 and 0.16;
+    bench/results/explore-coverage.md)."""
     driver: Literal["erf", "rnd", "icm", "random", "noisynet", "erf-map", "erf-tour"] = "erf"
     """Who drives: the frontier driver scored by the ERF (erf), RND's or ICM's online bonus, the
     operator's random walk (random), noisy goal seeking (noisynet; a trained --policy with weight
@@ -103,6 +103,12 @@ class ExploreConfig(RunConfig, FeatureConfig, FrontierConfig, DriftConfig):
     reads such runs as continuing the one before (lspe_offline.mapping.pose_graph, step 1). Off
     (--no-stay-powered): the odometry restarts at every run's start, as an operator's recording's does
     (what explore did before 2026-12-24)."""
+    keep_maps: bool = True
+    """The driver's memory outlives a run within one call: a map driver's visits and ERF at its map's
+    places (that map's frame never restarts), and, when the robot stays powered, the frontier grid in
+    the odometry frame. Off (--no-keep-maps): each run starts with an empty memory (what explore did
+    before 2026-12-25), so a driver whose runs end on the collision budget goes back to the same
+    places run after run."""
     direction: Literal["random", "expected"] = "expected"
     """ERF direction: one random unit z per run (Eq. 10) or the closed-form expectation (Eq. 11)."""
     image_size: int | None = None
@@ -238,9 +244,9 @@ class Guard:
         self.bumps = 0
         self._was_bumped = False
 
-    def start_run(self, seed: int) -> None:
+    def start_run(self, seed: int, **keep: bool) -> None:
         self.bumps, self._was_bumped = 0, False
-        self.driver.start_run(seed)
+        self.driver.start_run(seed, **keep)
 
     def stop(self) -> None:
         self.stop_requested = True
@@ -348,7 +354,9 @@ def explore(cfg: ExploreConfig, model=None, bonus=None, progress: bool | None = 
                          else np.array(last["end"]))
                 goal = run_goal(layout, start, cfg.seed, index)
                 sim.max_run_seconds = max(dt, min(cfg.run_seconds, goal_seconds - have))
-                guard.start_run(int(np.random.SeedSequence([cfg.seed, index, DRIVER_TAG]).generate_state(1)[0]))
+                later = bool(result.runs) and cfg.keep_maps  # a run after the first of this call
+                guard.start_run(int(np.random.SeedSequence([cfg.seed, index, DRIVER_TAG]).generate_state(1)[0]),
+                                keep_grid=later and cfg.stay_powered, keep_places=later)
                 name = f"run_{index:04d}.mcap"
                 guard.stop_requested = guard.stop_requested or interrupted()
                 with BagWriter(out / name) as writer:
