@@ -293,3 +293,51 @@ def test_erf_tour_spends_more_of_its_time_travelling_than_erf_map():
             pose = pose + [0.1 * np.cos(pose[2]), 0.1 * np.sin(pose[2]), 0.0]
         share[name] = modes.count("travel") / len(modes)
     assert share["erf-tour"] > share["erf-map"] + 0.2, share
+
+
+def _drive_map_driver(driver, policy, steps: int) -> None:
+    frame, pose = np.zeros((32, 32, 3), np.uint8), np.zeros(3)
+    for _ in range(steps):
+        policy.pose = pose.copy()
+        driver.see(frame, pose, (0.0, 0.0))
+        driver.command(pose, False)
+        pose = pose + [0.1 * np.cos(pose[2]), 0.1 * np.sin(pose[2]), 0.0]
+
+
+@pytest.mark.parametrize("keep", [True, False])
+def test_a_map_drivers_memory_outlives_a_run_when_kept(keep):
+    """Run 1 travels to the map's far end (cell 4) and explores there. A second run that keeps the
+    map's memory starts with run 1's visits and ERF at the map's cells, and with its frontier grid in
+    the odometry frame (``keep_grid``); one that forgets starts empty."""
+    from lspe_offline.explore.drivers import FrontierConfig, FrontierDriver, MapFrontierDriver
+
+    policy = MapPolicy()
+    local = FrontierDriver(ZeroBonus(), FrontierConfig())
+    driver = MapFrontierDriver(policy, local, dt=0.1, travel_seconds=3.0, local_seconds=1.0)
+    driver.start_run(0)
+    _drive_map_driver(driver, policy, 60)
+    assert driver.targets[0] == 4 and driver.visited[4] > 0
+    grid, visited, erf_n = dict(local.visits), driver.visited.copy(), driver.erf_n.copy()
+    assert erf_n.sum() > 0
+    driver.start_run(1, keep_grid=keep, keep_places=keep)
+    if keep:
+        assert local.visits == grid
+        np.testing.assert_array_equal(driver.visited, visited)
+        np.testing.assert_array_equal(driver.erf_n, erf_n)
+    else:
+        assert not local.visits and not driver.visited.any() and not driver.erf_n.any()
+    assert driver.mode == "travel" and driver.target is None and driver.targets == []
+
+
+def test_explore_keeps_its_drivers_memory_across_the_runs_of_a_call(tmp_path, checkpoint):
+    """explore() hands the driver keep_grid (powered) and keep_places from the second run of a call on:
+    with keep_maps the first run is the same and the second differs (it fails if the flag is dropped)."""
+    paths = {}
+    for keep in (True, False):
+        result = explore(config(tmp_path / f"k{keep}", checkpoint, driver="erf", minutes=0.5,
+                                run_seconds=15.0, keep_maps=keep))
+        assert len(result.runs) == 2
+        paths[keep] = [run.pose[:, :2] for run in result.runs]
+    np.testing.assert_allclose(paths[True][0], paths[False][0])
+    n = min(len(paths[True][1]), len(paths[False][1]))
+    assert np.abs(paths[True][1][:n] - paths[False][1][:n]).max() > 1e-3
