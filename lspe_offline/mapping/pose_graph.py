@@ -4,8 +4,9 @@ Steps of :func:`build_map` (``MapConfig`` names the knobs):
 
 1. *Frame.* ``run``: every run's odometry has its own origin (a Go2 restarts at
    (0, 0, 0) at power-up); ``session``: all runs share one odometry frame.
-   ``auto`` picks ``run`` when every run starts within 0.5 m / 20° of the origin
-   or *continues* the run before it. A run continues the one before when it
+   ``auto`` picks ``run`` when the first run starts within 0.5 m / 20° of the
+   origin and at least half the others do or *continue* the run before them
+   (any other run is then a frame of its own, placed by its closures). A run continues the one before when it
    starts away from the origin but within :data:`CONTINUE_M` of where that one
    ended, in odometry (any heading): the robot stayed powered and stood there,
    or was turned about where it stood (the IMU felt the turn), as
@@ -176,12 +177,16 @@ def continuing_runs(odom_pose: np.ndarray, first_rows: np.ndarray) -> np.ndarray
 
 
 def detect_frame(odom_pose: np.ndarray, first_rows: np.ndarray) -> str:
-    """run when every run starts at (0, 0, 0) (:func:`at_origin`) or continues the run before it
-    (:func:`continuing_runs`), else session: runs that share one frame start at (0, 0, 0) all together
-    only by chance, and an operator who carries the robot elsewhere between runs sets it down where the
-    last run did not end."""
-    first = odom_pose[first_rows]
-    return "run" if bool((at_origin(first) | continuing_runs(odom_pose, first_rows)).all()) else "session"
+    """run when the first run starts at (0, 0, 0) (:func:`at_origin`) and at least half the others do
+    or continue the run before them (:func:`continuing_runs`), else session: runs that share one frame
+    start at (0, 0, 0) only by chance, and an operator who carries the robot elsewhere between runs
+    sets it down where the last run did not end. In the run frame, a run that does neither is a frame
+    of its own, placed by its closures like a restarted run: a chain of explored runs breaks where a
+    run's last frames were cut (``convert`` ends an episode where its odometry reaches the run's goal),
+    and that must not put the operator's restarted runs into one shared frame."""
+    origin = at_origin(odom_pose[first_rows])
+    own = (origin | continuing_runs(odom_pose, first_rows))[1:]
+    return "run" if bool(origin[0]) and 2 * int(own.sum()) >= len(own) else "session"
 
 
 def odometry_sigmas(pose: np.ndarray, cfg: MapConfig) -> np.ndarray:

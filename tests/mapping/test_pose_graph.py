@@ -172,6 +172,14 @@ def test_auto_frame():
     # Where the first ended, any heading: it continues the first run's odometry (explore's runs).
     poses[2] = [3.1, 1.2, math.radians(200)]
     assert detect_frame(poses, np.array([0, 2])) == "run"
+    # Runs that restart, a chain that breaks once (convert cut a run's last frames at its goal): still
+    # the run frame. Most runs starting elsewhere than where the one before ended: one shared frame.
+    starts = [[0.0, 0.0, 0.0], [0.0, 0.0, 0.0], [5.0, 5.0, 1.0], [0.0, 0.0, 0.0]]
+    ends = [[3.0, 1.0, 0.0], [5.0, 5.0, 0.0], [7.0, 1.0, 0.0], [2.0, 2.0, 0.0]]
+    runs = np.array([p for pair in zip(starts, ends) for p in pair])
+    assert detect_frame(runs, np.arange(0, 8, 2)) == "run"
+    runs[[2, 6]] = [[1.0, 4.0, 0.0], [4.0, -2.0, 0.0]]
+    assert detect_frame(runs, np.arange(0, 8, 2)) == "session"
     assert build(recording(seed=1, origin="run", runs=4), truth=False).report["frame"] == "run"
     assert build(recording(seed=1, origin="session", runs=4), truth=False).report["frame"] == "session"
     assert build(recording(seed=1, origin="run", runs=4), MapConfig(frame="session"),
