@@ -89,6 +89,12 @@ class ExploreBenchConfig(ScaleConfig):
     """Scripted rows on the same pairs (for scale)."""
     workers: int = 2
     """Processes running (level, seed, phase) jobs side by side."""
+    explore_rounds: int = 1
+    """Rounds an explored row records in, each ``1/explore_rounds`` of its minutes. After each round but
+    the last, the short recording plus what the robot recorded so far goes through the pipeline, and
+    the next round explores with that checkpoint and policy (a bigger map, an actor trained on more):
+    the paper's Algorithm 1 in rounds (roll out; update the encoder, the D-SPN and the policy on what
+    was seen). 1: the short recording's checkpoint and policy throughout."""
 
 
 POLICY_DRIVERS = ("noisynet", *MAP_DRIVERS)
@@ -109,6 +115,8 @@ def check(cfg: ExploreBenchConfig) -> None:
     if not 1 <= cfg.operator_runs < cfg.runs:
         raise LspeError(f"explore benchmark config field 'operator_runs': must be 1 to runs - 1 ({cfg.runs - 1}), "
                         f"got {cfg.operator_runs}")
+    if cfg.explore_rounds < 1:
+        raise LspeError(f"explore benchmark config field 'explore_rounds': must be at least 1, got {cfg.explore_rounds}")
     check_scale(cfg)
 
 
@@ -193,59 +201,93 @@ def _link_tree(source: Path, dest: Path) -> None:
 
 def explore_row(cfg: ExploreBenchConfig, level: str, seed: int, driver: str, short: dict[str, Any],
                 long_minutes: float, pairs_of: Path) -> dict[str, Any]:
-    """One driver's row of (level, seed): explore, then the pipeline on the short recording plus it."""
-    from lspe_offline.explore.session import ExploreConfig, explore
-
+    """One driver's row of (level, seed): explore, then the pipeline on the short recording plus it; in
+    ``explore_rounds`` rounds, each but the last followed by the pipeline whose checkpoint and policy
+    the next round explores with (``round-<r>/``; the last round's pipeline is the row's, in ``root``)."""
     root = Path(cfg.out) / level / f"seed-{seed}" / f"explore-{driver}"
     short_root = Path(short["root"])
     minutes = max(0.1, long_minutes - short["driving_minutes"])
     row = short["methods"][cfg.method]
-    ex_cfg = ExploreConfig(checkpoint=short_root / f"pretrain-{METHODS[cfg.method].encoder}",
-                           building=short_root / "sim" / "bags", level=level, minutes=minutes,
-                           run_seconds=cfg.explore_run_seconds, driver=driver,
-                           policy=Path(row["policy"]) if driver in POLICY_DRIVERS else None,
-                           collision_budget=cfg.collision_budget, odometry=cfg.odometry,
-                           odom_scale_error=cfg.odom_scale_error, odom_gyro_bias=cfg.odom_gyro_bias,
-                           image_size=cfg.image_size, num_samples=cfg.num_samples, ddim_steps=cfg.ddim_steps,
-                           feature_seed=seed, seed=seed, threads=cfg.threads, progress=cfg.progress,
-                           device=cfg.device, out=root / "explore" / "bags")
     grid = building_grid(level, pairs_of, cfg.cell)
-    marks = np.arange(cfg.step_minutes, minutes + 1e-9, cfg.step_minutes)
-    marks = np.unique(np.append(marks, minutes))
+    encoder = f"pretrain-{METHODS[cfg.method].encoder}"
+    source = {"checkpoint": short_root / encoder, "policy": Path(row["policy"]),
+              "fingerprint": row["train_fingerprint"] if driver in POLICY_DRIVERS else short["pretrain_fingerprint"]}
+    explored, before, seconds = None, None, 0.0
+    for r in range(1, cfg.explore_rounds + 1):
+        where = root if r == cfg.explore_rounds else root / f"round-{r}"
+        explored = explore_step(cfg, level, seed, driver, where, minutes * r / cfg.explore_rounds, source,
+                                (before, explored), grid, short_root / "sim" / "bags")
+        seconds += explored["seconds"]
 
-    def explore_work(folder: Path) -> dict[str, Any]:
-        result = explore(dataclasses.replace(ex_cfg, out=folder / "bags"))
-        curve = coverage_curve(result.runs, grid, marks * 60.0, 0.1)
-        return {"robot_minutes": result.robot_seconds / 60, "operator_help": result.operator_help,
-                "collisions": int(sum(r.collisions for r in result.runs)), "runs": len(result.runs),
-                "coverage": {"minutes": marks.tolist(), "share": curve.tolist()}}
+        def assemble_work(folder: Path, explored=explored, where=where) -> dict[str, Any]:
+            bags = folder / "bags"
+            _link_tree(short_root / "sim" / "bags", bags / "operator")
+            for path in sorted((where / "explore" / "bags").glob("run_*.mcap")):
+                os.link(path, bags / path.name)
+            return {"driving_minutes": short["driving_minutes"] + explored["robot_minutes"]}
 
-    # Not resumable: the coverage curve needs every run's true poses from one call (a killed session
-    # is recorded again, a few CPU minutes).
-    explored = step(root / "explore", f"explore {driver}",
-                    {"explore": plain_key(ex_cfg, ("checkpoint", "building", "policy", "out")),
-                     "short": short["methods"][cfg.method]["train_fingerprint"] if driver in POLICY_DRIVERS
-                     else short["pretrain_fingerprint"]}, explore_work)
-
-    def assemble_work(folder: Path) -> dict[str, Any]:
-        bags = folder / "bags"
-        _link_tree(short_root / "sim" / "bags", bags / "operator")
-        for path in sorted((root / "explore" / "bags").glob("run_*.mcap")):
-            os.link(path, bags / path.name)
-        return {"driving_minutes": short["driving_minutes"] + explored["robot_minutes"]}
-
-    assembled = step(root / "sim", f"assemble {driver}",
-                     {"short_sim": short["sim_fingerprint"], "explore": explored["fingerprint"]}, assemble_work)
-    pipe = pipeline_config(cfg, level, seed, root)
-    dataset, conv = convert_step(pipe, root, root / "sim" / "bags", assembled)
-    pretrained, pre_done = pretrain_step(pipe, root, METHODS[cfg.method].encoder, dataset, conv)
-    result = method_steps(pipe, root, cfg.method, dataset, pretrained, pre_done, layouts_of=pairs_of)
+        assembled = step(where / "sim", f"assemble {driver}",
+                         {"short_sim": short["sim_fingerprint"], "explore": explored["fingerprint"]}, assemble_work)
+        pipe = pipeline_config(cfg, level, seed, where)
+        dataset, conv = convert_step(pipe, where, where / "sim" / "bags", assembled)
+        pretrained, pre_done = pretrain_step(pipe, where, METHODS[cfg.method].encoder, dataset, conv)
+        result = method_steps(pipe, where, cfg.method, dataset, pretrained, pre_done, layouts_of=pairs_of)
+        source = {"checkpoint": pretrained, "policy": Path(result["policy"]),
+                  "fingerprint": _done(where / cfg.method / "train")["fingerprint"]}
+        before = where / "explore" / "bags"
     return {"row": f"explore:{driver}", "driver": driver, "level": level, "seed": seed,
             "summary": result["summary"], "driving_minutes": assembled["driving_minutes"],
             "explored_minutes": explored["robot_minutes"], "operator_help": explored["operator_help"],
             "explore_collisions": explored["collisions"], "coverage_curve": explored["coverage"],
             "dataset_coverage": dataset_coverage(grid, root / "sim" / "bags"), "evaluation": result["evaluation"],
-            "seconds": {"explore": explored["seconds"], **result["seconds"]}}
+            "rounds": cfg.explore_rounds, "seconds": {"explore": seconds, **result["seconds"]}}
+
+
+def explore_step(cfg: ExploreBenchConfig, level: str, seed: int, driver: str, where: Path, minutes: float,
+                 source: dict[str, Any], before: tuple[Path | None, dict[str, Any] | None], grid,
+                 building: Path) -> dict[str, Any]:
+    """Explore ``building`` into ``where/explore/bags`` until it holds ``minutes`` of robot time, with
+    ``source``'s checkpoint and policy. ``before`` (the round before's bag folder and step) is continued:
+    its bags are the folder's first runs (``explore`` appends to a folder), and the coverage curve runs
+    over them all."""
+    from types import SimpleNamespace
+
+    from lspe_offline.checkpoint import read_json
+    from lspe_offline.explore.session import LEDGER, ExploreConfig, explore
+
+    ex_cfg = ExploreConfig(checkpoint=source["checkpoint"], building=building, level=level, minutes=minutes,
+                           run_seconds=cfg.explore_run_seconds, driver=driver,
+                           policy=source["policy"] if driver in POLICY_DRIVERS else None,
+                           collision_budget=cfg.collision_budget, odometry=cfg.odometry,
+                           odom_scale_error=cfg.odom_scale_error, odom_gyro_bias=cfg.odom_gyro_bias,
+                           image_size=cfg.image_size, num_samples=cfg.num_samples, ddim_steps=cfg.ddim_steps,
+                           feature_seed=seed, seed=seed, threads=cfg.threads, progress=cfg.progress,
+                           device=cfg.device, out=where / "explore" / "bags")
+    marks = np.arange(cfg.step_minutes, minutes + 1e-9, cfg.step_minutes)
+    marks = np.unique(np.append(marks, minutes))
+    earlier, earlier_step = before
+
+    def explore_work(folder: Path) -> dict[str, Any]:
+        bags = folder / "bags"
+        runs = []
+        if earlier is not None:  # the round before's runs, as this folder's first (bags are never rewritten)
+            bags.mkdir(parents=True)
+            for path in sorted(earlier.iterdir()):
+                (os.link if path.suffix == ".mcap" else shutil.copy2)(path, bags / path.name)
+            runs = [SimpleNamespace(pose=truth_xy(bags / r["file"])) for r in read_json(bags / LEDGER)["runs"]]
+        result = explore(dataclasses.replace(ex_cfg, out=bags))
+        curve = coverage_curve(runs + result.runs, grid, marks * 60.0, 0.1)
+        ledger = result.ledger["runs"]
+        return {"robot_minutes": result.robot_seconds / 60, "operator_help": result.operator_help,
+                "collisions": int(sum(r["collisions"] for r in ledger)), "runs": len(ledger),
+                "coverage": {"minutes": marks.tolist(), "share": curve.tolist()}}
+
+    # Not resumable: the coverage curve needs every run's true poses from one call (a killed session
+    # is recorded again, a few CPU minutes).
+    key = {"explore": plain_key(ex_cfg, ("checkpoint", "building", "policy", "out")), "short": source["fingerprint"]}
+    if earlier_step is not None:
+        key["before"] = earlier_step["fingerprint"]
+    return step(where / "explore", f"explore {driver}", key, explore_work)
 
 
 def operator_rows(cfg: ExploreBenchConfig, level: str, seed: int) -> tuple[dict, dict, list[dict]]:

@@ -103,12 +103,13 @@ class ExploreConfig(RunConfig, FeatureConfig, FrontierConfig, DriftConfig):
     reads such runs as continuing the one before (lspe_offline.mapping.pose_graph, step 1). Off
     (--no-stay-powered): the odometry restarts at every run's start, as an operator's recording's does
     (what explore did before 2026-12-24)."""
-    keep_maps: bool = True
-    """The driver's memory outlives a run within one call: a map driver's visits and ERF at its map's
-    places (that map's frame never restarts), and, when the robot stays powered, the frontier grid in
-    the odometry frame. Off (--no-keep-maps): each run starts with an empty memory (what explore did
-    before 2026-12-25), so a driver whose runs end on the collision budget goes back to the same
-    places run after run."""
+    keep_maps: bool = False
+    """--keep-maps: the driver's memory outlives a run within one call: a map driver's visits and ERF at
+    its map's places (that map's frame never restarts), and, when the robot stays powered, the frontier
+    grid in the odometry frame. Off by default, each run starts with an empty memory: on the
+    exploration benchmark's hard seeds 0-3 (erf-tour, powered) keeping it covered no more floor
+    (dataset 0.39-0.50 against 0.40-0.51) and the policy trained on it reached 58 / 18 / 62 / 48 %
+    against 82 / 54 / 60 / 64 % (README, Exploration, 2026-12-24)."""
     direction: Literal["random", "expected"] = "expected"
     """ERF direction: one random unit z per run (Eq. 10) or the closed-form expectation (Eq. 11)."""
     image_size: int | None = None

@@ -161,3 +161,36 @@ def test_success_gaps_are_paired_over_the_seeds_that_hold_every_row():
     assert g["driver"] == "erf-tour" and g["seeds"] == 2
     assert round(g["short"], 6) == 25.0 and round(g["short_std"], 6) == round(np.std([30, 20], ddof=1), 6)
     assert round(g["long"], 6) == -30.0
+
+
+def test_rounds_explore_on_with_the_policy_trained_on_the_round_before(tmp_path):
+    """explore_rounds 2: round 1 records half the minutes with the short recording's policy, goes
+    through the pipeline, and round 2 appends the rest to those very bags with round 1's checkpoint and
+    policy; the row is trained on the short recording plus both rounds."""
+    from lspe_offline.config import load_yaml
+
+    cfg = ExploreBenchConfig(**TINY | {"drivers": ["erf-map"], "first_drivers": 1, "explore_rounds": 2},
+                             out=tmp_path)
+    rows = {r["row"]: r for r in run_explore_benchmark(cfg, "test")["rows"]}
+    base = tmp_path / "easy" / "seed-0"
+    row, first = rows["explore:erf-map"], base / "explore-erf-map" / "round-1"
+    gap = rows["operator-long"]["driving_minutes"] - rows["operator-short"]["driving_minutes"]
+    assert row["rounds"] == 2 and row["explored_minutes"] == pytest.approx(gap, abs=0.1 / 60 + 1e-9)
+    one = sorted((first / "explore" / "bags").glob("run_*.mcap"))
+    both = sorted((base / "explore-erf-map" / "explore" / "bags").glob("run_*.mcap"))
+    assert 0 < len(one) < len(both)
+    assert [p.stat().st_ino for p in one] == [p.stat().st_ino for p in both[:len(one)]]  # the same bags
+    assert read_json(first / "explore" / "done.json")["robot_minutes"] == pytest.approx(gap / 2, abs=0.1)
+    # Round 1 explored with the short recording's policy; round 2 with round 1's policy and checkpoint.
+    said = load_yaml(base / "explore-erf-map" / "explore" / "bags" / "config.yaml")
+    assert Path(said["policy"]) == first / "lspe" / "train" / "policy"
+    assert Path(said["checkpoint"]) == first / "pretrain-lspe"
+    assert "operator-short" in load_yaml(first / "explore" / "bags" / "config.yaml")["policy"]
+    assert (first / "lspe" / "evaluate" / "metrics.json").is_file()
+    dataset = truth_xy(base / "explore-erf-map" / "sim" / "bags")
+    assert len(dataset) == len(truth_xy(base / "operator-short" / "sim" / "bags")) + len(
+        truth_xy(base / "explore-erf-map" / "explore" / "bags"))
+    curve = row["coverage_curve"]["share"]
+    assert all(b >= a for a, b in zip(curve, curve[1:])) and curve[-1] > 0
+    with pytest.raises(LspeError, match="explore_rounds"):
+        check(ExploreBenchConfig(**TINY | {"explore_rounds": 0}))
