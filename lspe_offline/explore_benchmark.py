@@ -422,7 +422,10 @@ def write_results(cfg: ExploreBenchConfig, rows: list[dict[str, Any]], seconds: 
              (f"Made by `{made.get('command')}` at commit `{commit}`{dirty} in {seconds / 60:.1f} min. "
               f"Target protocol, {cfg.odometry} odometry (origin per run), {cfg.eval_episodes} new start/goal "
               f"pairs per seed, the same pairs for every row of a (level, seed). Mean ± std over seeds "
-              f"(ddof 1; the count in brackets)."), ""]
+              f"(ddof 1; the count in brackets)."
+              + (f" Every explored row recorded in {cfg.explore_rounds} rounds, each after the first with "
+                 f"the checkpoint and policy trained on the rounds before (`explore_rounds`)."
+                 if cfg.explore_rounds > 1 else "")), ""]
     order = row_order(cfg)
     for title, key, scale in (("Success rate (%)", "success", 100.0),
                               ("Recorded driving (min)", "driving_minutes", 1.0),

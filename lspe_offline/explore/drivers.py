@@ -260,6 +260,10 @@ class FrontierDriver:
         return dist, parent
 
 
+VISIT_M = 1.5
+"""A map driver counts a step as a visit to every map cell within this many metres of its estimate."""
+
+
 class MapFrontierDriver:
     """The ERF frontier driver, carried between the places of a map by a navigation policy.
 
@@ -279,7 +283,7 @@ class MapFrontierDriver:
 
     def __init__(self, policy, frontier: FrontierDriver, dt: float = 0.1, travel_seconds: float = 30.0,
                  local_seconds: float = 40.0, arrive: float = 1.0, travel_bumps: int = 3,
-                 erf_weight: float = 0.5, distance_weight: float = 0.1, name: str = "erf-map"):
+                 erf_weight: float = 0.5, distance_weight: float = 0.1, thin: bool = False, name: str = "erf-map"):
         planner = getattr(policy.module, "planner", None)
         if planner is None:
             from lspe_offline.errors import LspeError
@@ -294,7 +298,14 @@ class MapFrontierDriver:
         self.edge = -(around - around.mean()) / (around.std() + 1e-9)
         self.travel_steps, self.local_steps = int(travel_seconds / dt), int(local_seconds / dt)
         self.arrive, self.travel_bumps = arrive, travel_bumps
-        self.erf_weight, self.distance_weight = erf_weight, distance_weight
+        self.erf_weight, self.distance_weight, self.thin = erf_weight, distance_weight, thin
+        # thin: the frames the map was made of within VISIT_M of each cell (its bank holds every frame of
+        # the runs it joined, up to MAX_PLACES evenly), in the units of ``visited`` (steps recorded there).
+        self.recorded = np.zeros(len(self.cell_xy))
+        if thin:
+            bank = planner.bank_pose.cpu().numpy()[:, :2].astype(np.float64)
+            for i, xy in enumerate(self.cell_xy):
+                self.recorded[i] = float((np.hypot(*(bank - xy).T) < VISIT_M).sum())
         self.start_run(0)
 
     def start_run(self, seed: int, keep_grid: bool = False, keep_places: bool = False) -> None:
@@ -304,7 +315,7 @@ class MapFrontierDriver:
         self.rng = np.random.default_rng(seed)
         self.frontier.start_run(seed, keep_grid=keep_grid)
         self.policy.reset()
-        if not keep_places or not hasattr(self, "visited"):
+        if not (keep_places or self.thin) or not hasattr(self, "visited"):
             self.erf_sum = np.zeros(len(self.cell_xy))
             self.erf_n = np.zeros(len(self.cell_xy))
             self.visited = np.zeros(len(self.cell_xy))
@@ -335,7 +346,11 @@ class MapFrontierDriver:
         if measured.sum() > 1:
             mean = self.erf_sum[measured] / self.erf_n[measured]
             erf[measured] = (mean - mean.mean()) / (mean.std() + 1e-12)
-        score = (self.edge + self.erf_weight * erf - np.log1p(self.visited) - self.distance_weight * path
+        if self.thin:  # where the recording (the map's and this call's) is thinnest
+            here_score = -np.log1p(self.recorded + self.visited)
+        else:  # the map's edge, less this run's visits
+            here_score = self.edge - np.log1p(self.visited)
+        score = (here_score + self.erf_weight * erf - self.distance_weight * path
                  + 1e-6 * self.rng.random(len(path)))
         return int(np.flatnonzero(ok)[score[ok].argmax()])
 
@@ -344,7 +359,7 @@ class MapFrontierDriver:
         est = self.estimate()
         if est is not None:
             d = np.linalg.norm(self.cell_xy - est[:2], axis=1)
-            self.visited[d < 1.5] += 1
+            self.visited[d < VISIT_M] += 1
             if bonus is not None:
                 c = int(d.argmin())
                 self.erf_sum[c] += bonus
@@ -384,12 +399,18 @@ class MapFrontierDriver:
 MAP_DRIVERS: dict[str, dict[str, float | int]] = {
     "erf-map": {},
     "erf-tour": {"travel_seconds": 45.0, "local_seconds": 10.0, "distance_weight": -0.05, "travel_bumps": 5},
+    "erf-thin": {"travel_seconds": 45.0, "local_seconds": 10.0, "distance_weight": -0.05, "travel_bumps": 5,
+                 "thin": True},
 }
 """The drivers a graph policy's map carries (:class:`MapFrontierDriver`), and their settings. ``erf-map``
 explores 40 s at each place it travels to. ``erf-tour`` mostly travels: 10 s at a place, up to 45 s
 (or 5 blocked steps) to the next, the far places preferred (0.05 per metre of path to them): its runs
 cross the building's doors as an operator's goal runs do, which is what the learned policy's success
-was measured to need (README, *Exploration*)."""
+was measured to need (README, *Exploration*). ``erf-thin`` is ``erf-tour`` scored by how thin the
+recording is near a place instead of the map's edge: −log(1 + the map's frames within :data:`VISIT_M`
++ this call's steps there), its visits kept across the call's runs. On hard, the explorers piled
+thousands of frames into two or three rooms and left others with none (README, *Exploration*,
+2026-12-24 evening), and the policy fails most where its start's or goal's room holds few frames."""
 
 
 ERF_DRIVERS = ("erf", *MAP_DRIVERS)
