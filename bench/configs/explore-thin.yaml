@@ -1,6 +1,7 @@
 # Issue #24, a driver that fills the thin parts of the recording: explore-tracker.yaml's protocol, sizes,
 # pairs, seeds and graph policy (learned places, window tracker, goal margin), explored by erf-thin
-# (erf-tour whose targets are the map's places with the fewest frames recorded near them so far).
+# (erf-tour whose targets are the map's places with the fewest frames recorded near them so far), and
+# erf-tour after it (phase 1) for a comparison paired on one host.
 # python bench/explore_success.py --config bench/configs/explore-thin.yaml
 out: runs/bench-explore-thin
 protocol: target
@@ -13,7 +14,7 @@ track_votes: 2
 track_goal_margin: 1.0
 levels: [hard]
 seeds: [0, 1, 2, 3, 4]
-drivers: [erf-thin]
+drivers: [erf-thin, erf-tour]
 first_drivers: 1
 operator_runs: 8
 method: lspe
