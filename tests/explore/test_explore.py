@@ -225,15 +225,20 @@ def test_noisynet_drives_a_trained_policy_under_weight_noise(tmp_path, checkpoin
 class MapPolicy:
     """A stand-in graph policy: a map of five cells along x (0..4 m), a tracker that reads the odometry
     pose as its estimate (the map frame is the run's), and an actor that drives (0.5, 0) toward the
-    goal's side; it records every goal it was given."""
+    goal's side; it records every goal it was given. ``bank_xy``: where the map's frames were recorded
+    (its place bank's poses)."""
 
-    def __init__(self):
+    def __init__(self, bank_xy=None):
         import torch
         from types import SimpleNamespace
 
         xy = torch.tensor([[float(i), 0.0] for i in range(5)])
         dist = torch.cdist(xy, xy)
         self.module = SimpleNamespace(planner=SimpleNamespace(cell_xy=xy, dist=dist))
+        if bank_xy is not None:
+            bank = torch.zeros(len(bank_xy), 3)
+            bank[:, :2] = torch.as_tensor(np.asarray(bank_xy, np.float32))
+            self.module.planner.bank_pose = bank
         self.memory, self.goals, self.pose = None, [], np.zeros(3)
 
     def reset(self):
@@ -293,6 +298,30 @@ def test_erf_tour_spends_more_of_its_time_travelling_than_erf_map():
             pose = pose + [0.1 * np.cos(pose[2]), 0.1 * np.sin(pose[2]), 0.0]
         share[name] = modes.count("travel") / len(modes)
     assert share["erf-tour"] > share["erf-map"] + 0.2, share
+
+
+def test_erf_thin_goes_where_the_map_holds_the_fewest_frames_and_remembers_its_visits():
+    """The map's frames pile up at both ends (x = 0 and 4 m); cell 2 has none within VISIT_M. erf-thin's
+    first target is cell 2, erf-tour's (the same map and policy, scored by the map's edge) is cell 4:
+    it fails if the recorded frames are ignored. Its visits outlive a run without keep_places."""
+    from lspe_offline.explore.drivers import VISIT_M, FrontierConfig, FrontierDriver, map_driver
+
+    bank_xy = [[0.0, 0.0]] * 100 + [[4.0, 0.0]] * 100
+    firsts = {}
+    for name in ("erf-thin", "erf-tour"):
+        policy = MapPolicy(bank_xy)
+        driver = map_driver(name, policy, FrontierDriver(ZeroBonus(), FrontierConfig()), dt=0.1)
+        driver.start_run(0)
+        _drive_map_driver(driver, policy, 5)
+        firsts[name] = driver.targets[0]
+        if name == "erf-thin":
+            near = np.hypot(*(np.asarray(bank_xy)[:, None] - driver.cell_xy[None]).transpose(2, 0, 1)) < VISIT_M
+            np.testing.assert_array_equal(driver.recorded, near.sum(0))
+            visited = driver.visited.copy()
+            assert visited.sum() > 0
+            driver.start_run(1)
+            np.testing.assert_array_equal(driver.visited, visited)
+    assert firsts == {"erf-thin": 2, "erf-tour": 4}, firsts
 
 
 def _drive_map_driver(driver, policy, steps: int) -> None:
