@@ -69,14 +69,15 @@ def main() -> None:
                 metrics = read_json(folder / "metrics.json")
                 start, goal = pair_rooms(layout, metrics)
                 ok = np.array([bool(e["success"]) for e in metrics["episodes"]])
-                fewer = np.minimum(np.where(start >= 0, frames[start], 0), np.where(goal >= 0, frames[goal], 0))
+                fewer = np.minimum(np.where(start >= 0, frames[start], 0),
+                                   np.where(goal >= 0, frames[goal], 0))
                 b = np.digitize(fewer, BINS[1:-1])
                 np.add.at(binned[row][0], b, 1)
                 np.add.at(binned[row][1], b, ok.astype(np.int64))
                 top = np.sort(frames)[::-1]
+                top3 = float(top[:3].sum() / max(1, top.sum()))
                 print(json.dumps({"level": level, "seed": seed, "row": row, "frames": int(frames.sum()),
-                                  "room_frames": frames.tolist(), "top3_share": round(float(top[:3].sum()
-                                                                                             / max(1, top.sum())), 3),
+                                  "room_frames": frames.tolist(), "top3_share": round(top3, 3),
                                   "thin_rooms": int((frames < args.thin).sum()), "rooms": len(frames),
                                   "success": round(float(ok.mean()), 3)}))
     labels = [f"{lo}-{hi}" if hi < 10**9 else f"{lo}+" for lo, hi in zip(BINS[:-1], BINS[1:])]
