@@ -1,10 +1,14 @@
-"""Diagnostic (issue #24): how a row's recording is spread over the building's rooms, and whether the
-policy fails where its start's or goal's room holds few frames.
+"""Diagnostic (issue #24): how a row's recording is spread over the building's rooms and doors, and
+whether the policy fails where its start's or goal's room holds few frames, or where its route crosses
+a door the recording seldom crossed.
 
 Per row of an exploration benchmark folder (``operator-short``, ``operator-long``, ``explore-<driver>``):
 the dataset's frames in each room (true poses of the row's bags, one frame per control step), the
-share in its three fullest rooms, the rooms under ``--thin`` frames; then, over every seed, the
-success of the evaluation's pairs binned by the fewer frames of the start's and the goal's rooms.
+share in its three fullest rooms, the rooms under ``--thin`` frames, and how often the recording
+drove through each door (a set-down is no crossing). Then, over every seed, the success of the
+evaluation's pairs binned by the fewer frames of the start's and the goal's rooms, and binned by the
+crossings of the least-crossed door on the pair's shortest route (``Layout.shortest_path``; a pair
+within one room has no door).
 
     python bench/explore_rooms.py --root runs/bench-explore-thin --levels hard
 """
@@ -12,6 +16,7 @@ success of the evaluation's pairs binned by the fewer frames of the start's and 
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 from collections import defaultdict
 from pathlib import Path
@@ -20,6 +25,8 @@ import numpy as np
 
 BINS = (0, 200, 500, 1000, 2000, 10**9)
 """Edges of the frame-count bins a pair falls in (the fewer of its two rooms' frames)."""
+DOOR_BINS = (0, 5, 10, 20, 10**9)
+"""Edges of the crossing-count bins a pair falls in (its route's least-crossed door)."""
 
 
 def room_frames(layout, xy: np.ndarray) -> np.ndarray:
@@ -39,7 +46,41 @@ def pair_rooms(layout, metrics: dict) -> tuple[np.ndarray, np.ndarray]:
             np.array([room(p["goal"]) for p in metrics["pairs"]]))
 
 
+def door_crossings(layout, paths: list[np.ndarray]) -> dict[tuple[int, int], int]:
+    """How often the driven ``paths`` (each [T, 2]) went through each door (keyed by its two rooms)."""
+    counts = {tuple(sorted(d.rooms)): 0 for d in layout.doors}
+    for xy in paths:
+        rooms = [r for r in (layout.room_at(float(x), float(y)) for x, y in xy) if r is not None and r >= 0]
+        for a, b in itertools.pairwise(rooms):
+            if a != b and tuple(sorted((a, b))) in counts:
+                counts[tuple(sorted((a, b)))] += 1
+    return counts
+
+
+def least_crossed(layout, crossings: dict[tuple[int, int], int], start, goal) -> int | None:
+    """Crossings of the least-crossed door on the shortest route from ``start`` to ``goal`` (None: both
+    in one room)."""
+    rooms = [layout.room_at(float(x), float(y)) for x, y in layout.shortest_path(start[:2], goal[:2])]
+    doors = [tuple(sorted((a, b))) for a, b in itertools.pairwise(r for r in rooms if r is not None)
+             if a != b]
+    return min((crossings.get(d, 0) for d in doors), default=None)
+
+
+def _table(title: str, labels: list[str], binned: dict[str, np.ndarray]) -> None:
+    """A markdown table of success per bin (``binned[row]``: [pairs per bin, successes per bin])."""
+    print("\n| row | " + " | ".join(labels) + " |")
+    print("|---|" + "---|" * len(labels))
+    for row, (n, ok) in sorted(binned.items()):
+        print(f"| {row} | " + " | ".join(f"{k / m:.2f} ({m})" if m else "–" for k, m in zip(ok, n)) + " |")
+    print(f"\n{title}")
+
+
+def _labels(edges: tuple[int, ...], unit: str) -> list[str]:
+    return [f"{lo}-{hi} {unit}" if hi < 10**9 else f"{lo}+ {unit}" for lo, hi in itertools.pairwise(edges)]
+
+
 def main() -> None:
+    from explore_paths import run_paths
     from explore_starts import truth_poses
 
     from lspe_offline.checkpoint import read_json
@@ -53,7 +94,9 @@ def main() -> None:
     ap.add_argument("--thin", type=int, default=200, help="a room under this many frames counts as thin")
     ap.add_argument("--method", default="lspe")
     args = ap.parse_args()
-    binned: dict[str, np.ndarray] = defaultdict(lambda: np.zeros((2, len(BINS) - 1), np.int64))
+    by_room: dict[str, np.ndarray] = defaultdict(lambda: np.zeros((2, len(BINS) - 1), np.int64))
+    # the door bins and a last column for pairs within one room
+    by_door: dict[str, np.ndarray] = defaultdict(lambda: np.zeros((2, len(DOOR_BINS)), np.int64))
     for level in args.levels:
         for seed in args.seeds:
             base = args.root / level / f"seed-{seed}"
@@ -65,28 +108,33 @@ def main() -> None:
                 folder = base / row / args.method / "evaluate"
                 if not (folder / "done.json").is_file():
                     continue
-                frames = room_frames(layout, truth_poses(base / row / "sim" / "bags")[:, :2])
+                bags = base / row / "sim" / "bags"
+                frames = room_frames(layout, truth_poses(bags)[:, :2])
+                crossings = door_crossings(layout, run_paths(sorted(bags.rglob("*.mcap"))))
                 metrics = read_json(folder / "metrics.json")
                 start, goal = pair_rooms(layout, metrics)
                 ok = np.array([bool(e["success"]) for e in metrics["episodes"]])
                 fewer = np.minimum(np.where(start >= 0, frames[start], 0),
                                    np.where(goal >= 0, frames[goal], 0))
                 b = np.digitize(fewer, BINS[1:-1])
-                np.add.at(binned[row][0], b, 1)
-                np.add.at(binned[row][1], b, ok.astype(np.int64))
+                np.add.at(by_room[row][0], b, 1)
+                np.add.at(by_room[row][1], b, ok.astype(np.int64))
+                for pair, success in zip(metrics["pairs"], ok):
+                    least = least_crossed(layout, crossings, pair["start"], pair["goal"])
+                    col = len(DOOR_BINS) - 1 if least is None else int(np.digitize(least, DOOR_BINS[1:-1]))
+                    by_door[row][:, col] += (1, int(success))
                 top = np.sort(frames)[::-1]
-                top3 = float(top[:3].sum() / max(1, top.sum()))
                 print(json.dumps({"level": level, "seed": seed, "row": row, "frames": int(frames.sum()),
-                                  "room_frames": frames.tolist(), "top3_share": round(top3, 3),
+                                  "room_frames": frames.tolist(),
+                                  "top3_share": round(float(top[:3].sum() / max(1, top.sum())), 3),
                                   "thin_rooms": int((frames < args.thin).sum()), "rooms": len(frames),
+                                  "door_crossings": sorted(crossings.values()),
                                   "success": round(float(ok.mean()), 3)}))
-    labels = [f"{lo}-{hi}" if hi < 10**9 else f"{lo}+" for lo, hi in zip(BINS[:-1], BINS[1:])]
-    print("\n| row | " + " | ".join(f"{lab} frames" for lab in labels) + " |")
-    print("|---|" + "---|" * len(labels))
-    for row, (n, ok) in sorted(binned.items()):
-        cells = [f"{k / m:.2f} ({m})" if m else "–" for k, m in zip(ok, n)]
-        print(f"| {row} | " + " | ".join(cells) + " |")
-    print("\nSuccess (pairs) binned by the fewer frames of the start's and the goal's rooms, over the seeds.")
+    _table("Success (pairs) binned by the fewer frames of the start's and the goal's rooms, over the seeds.",
+           _labels(BINS, "frames"), by_room)
+    _table("Success (pairs) binned by the crossings of the least-crossed door on the pair's shortest route "
+           "(start and goal in one room: no door), over the seeds.",
+           [*_labels(DOOR_BINS, "crossings"), "no door"], by_door)
 
 
 if __name__ == "__main__":
