@@ -401,6 +401,7 @@ MAP_DRIVERS: dict[str, dict[str, float | int]] = {
     "erf-tour": {"travel_seconds": 45.0, "local_seconds": 10.0, "distance_weight": -0.05, "travel_bumps": 5},
     "erf-thin": {"travel_seconds": 45.0, "local_seconds": 10.0, "distance_weight": -0.05, "travel_bumps": 5,
                  "thin": True},
+    "erf-route": {"travel_seconds": 60.0, "local_seconds": 2.0, "distance_weight": -0.2, "travel_bumps": 5},
 }
 """The drivers a graph policy's map carries (:class:`MapFrontierDriver`), and their settings. ``erf-map``
 explores 40 s at each place it travels to. ``erf-tour`` mostly travels: 10 s at a place, up to 45 s
@@ -410,7 +411,11 @@ was measured to need (README, *Exploration*). ``erf-thin`` is ``erf-tour`` score
 recording is near a place instead of the map's edge: −log(1 + the map's frames within :data:`VISIT_M`
 + this call's steps there), its visits kept across the call's runs. On hard, the explorers piled
 thousands of frames into two or three rooms and left others with none (README, *Exploration*,
-2026-12-24 evening), and the policy fails most where its start's or goal's room holds few frames."""
+2026-12-24 evening), and the policy fails most where its start's or goal's room holds few frames.
+``erf-route`` drives the map's routes end to end: 2 s at a place, up to 60 s to the next, the farthest
+places strongly preferred (0.2 per metre): the operator's recording, which the learned policy navigates
+best from, is the same few door-to-door routes driven again and again (README, *Exploration*,
+2026-12-24 evening)."""
 
 
 ERF_DRIVERS = ("erf", *MAP_DRIVERS)

@@ -278,13 +278,13 @@ def test_erf_map_travels_to_the_maps_edge_with_the_policy_then_explores_there():
         MapFrontierDriver(SimpleNamespace(module=SimpleNamespace()), local)
 
 
-def test_erf_tour_spends_more_of_its_time_travelling_than_erf_map():
-    """The two map drivers differ in their settings alone: erf-tour explores 10 s at a place and
-    travels on, erf-map 40 s (a driver built without MAP_DRIVERS' settings fails this)."""
+def test_erf_tour_spends_more_of_its_time_travelling_than_erf_map_and_erf_route_more_still():
+    """The map drivers differ in their settings alone: erf-route explores 2 s at a place, erf-tour 10 s
+    and erf-map 40 s before travelling on (a driver built without MAP_DRIVERS' settings fails this)."""
     from lspe_offline.explore.drivers import FrontierConfig, FrontierDriver, map_driver
 
     share = {}
-    for name in ("erf-map", "erf-tour"):
+    for name in ("erf-map", "erf-tour", "erf-route"):
         policy = MapPolicy()
         driver = map_driver(name, policy, FrontierDriver(ZeroBonus(), FrontierConfig()), dt=0.1)
         assert driver.name == name
@@ -298,6 +298,7 @@ def test_erf_tour_spends_more_of_its_time_travelling_than_erf_map():
             pose = pose + [0.1 * np.cos(pose[2]), 0.1 * np.sin(pose[2]), 0.0]
         share[name] = modes.count("travel") / len(modes)
     assert share["erf-tour"] > share["erf-map"] + 0.2, share
+    assert share["erf-route"] > share["erf-tour"] + 0.05, share
 
 
 def test_erf_thin_goes_where_the_map_holds_the_fewest_frames_and_remembers_its_visits():
