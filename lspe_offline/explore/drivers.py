@@ -262,6 +262,25 @@ class FrontierDriver:
 
 VISIT_M = 1.5
 """A map driver counts a step as a visit to every map cell within this many metres of its estimate."""
+DOOR_PASS_STEPS = 10
+"""erf-doors counts a cell's visits in passes of this many steps (a pass through a door is 10-30)."""
+
+
+def through_share(dist: np.ndarray, sources: int = 64) -> np.ndarray:
+    """Each cell's share of the map's shortest paths that pass through it (betweenness, from
+    ``sources`` evenly spaced start cells to every cell; ``dist``: all-pairs geodesic distances, inf
+    where unconnected), scaled to a maximum of 1. High at the bottlenecks every route between two
+    parts of the map must pass: in a building of rooms, its doors."""
+    n = len(dist)
+    counts = np.zeros(n)
+    for i in np.unique(np.linspace(0, n - 1, min(n, sources)).round().astype(np.int64)):
+        reach = np.isfinite(dist[i])
+        via = dist[i][:, None] + dist  # [c, j]: i -> c -> j
+        on = (via <= dist[i][None, :] + 1e-4) & reach[None, :] & reach[:, None]
+        on[i] = False  # the start is on every path from it
+        on[np.arange(n), np.arange(n)] = False  # and the end
+        counts += on.sum(1)
+    return counts / max(counts.max(), 1.0)
 
 
 class MapFrontierDriver:
@@ -283,7 +302,8 @@ class MapFrontierDriver:
 
     def __init__(self, policy, frontier: FrontierDriver, dt: float = 0.1, travel_seconds: float = 30.0,
                  local_seconds: float = 40.0, arrive: float = 1.0, travel_bumps: int = 3,
-                 erf_weight: float = 0.5, distance_weight: float = 0.1, thin: bool = False, name: str = "erf-map"):
+                 erf_weight: float = 0.5, distance_weight: float = 0.1, thin: bool = False,
+                 doors: float = 0.0, name: str = "erf-map"):
         planner = getattr(policy.module, "planner", None)
         if planner is None:
             from lspe_offline.errors import LspeError
@@ -298,7 +318,10 @@ class MapFrontierDriver:
         self.edge = -(around - around.mean()) / (around.std() + 1e-9)
         self.travel_steps, self.local_steps = int(travel_seconds / dt), int(local_seconds / dt)
         self.arrive, self.travel_bumps = arrive, travel_bumps
-        self.erf_weight, self.distance_weight, self.thin = erf_weight, distance_weight, thin
+        self.erf_weight, self.distance_weight = erf_weight, distance_weight
+        self.thin, self.doors = thin, doors
+        # doors: the weight of a cell's share of the map's shortest paths (1 at its busiest bottleneck)
+        self.through = through_share(self.dist) if doors else np.zeros(len(self.cell_xy))
         # thin: the frames the map was made of within VISIT_M of each cell (its bank holds every frame of
         # the runs it joined, up to MAX_PLACES evenly), in the units of ``visited`` (steps recorded there).
         self.recorded = np.zeros(len(self.cell_xy))
@@ -315,7 +338,7 @@ class MapFrontierDriver:
         self.rng = np.random.default_rng(seed)
         self.frontier.start_run(seed, keep_grid=keep_grid)
         self.policy.reset()
-        if not (keep_places or self.thin) or not hasattr(self, "visited"):
+        if not (keep_places or self.thin or self.doors) or not hasattr(self, "visited"):
             self.erf_sum = np.zeros(len(self.cell_xy))
             self.erf_n = np.zeros(len(self.cell_xy))
             self.visited = np.zeros(len(self.cell_xy))
@@ -348,6 +371,8 @@ class MapFrontierDriver:
             erf[measured] = (mean - mean.mean()) / (mean.std() + 1e-12)
         if self.thin:  # where the recording (the map's and this call's) is thinnest
             here_score = -np.log1p(self.recorded + self.visited)
+        elif self.doors:  # the map's bottlenecks, the least passed first
+            here_score = self.doors * self.through - np.log1p(self.visited / DOOR_PASS_STEPS)
         else:  # the map's edge, less this run's visits
             here_score = self.edge - np.log1p(self.visited)
         score = (here_score + self.erf_weight * erf - self.distance_weight * path
@@ -402,6 +427,8 @@ MAP_DRIVERS: dict[str, dict[str, float | int]] = {
     "erf-thin": {"travel_seconds": 45.0, "local_seconds": 10.0, "distance_weight": -0.05, "travel_bumps": 5,
                  "thin": True},
     "erf-route": {"travel_seconds": 60.0, "local_seconds": 2.0, "distance_weight": -0.2, "travel_bumps": 5},
+    "erf-doors": {"travel_seconds": 30.0, "local_seconds": 2.0, "distance_weight": 0.05, "travel_bumps": 5,
+                  "doors": 3.0},
 }
 """The drivers a graph policy's map carries (:class:`MapFrontierDriver`), and their settings. ``erf-map``
 explores 40 s at each place it travels to. ``erf-tour`` mostly travels: 10 s at a place, up to 45 s
@@ -415,7 +442,10 @@ thousands of frames into two or three rooms and left others with none (README, *
 ``erf-route`` drives the map's routes end to end: 2 s at a place, up to 60 s to the next, the farthest
 places strongly preferred (0.2 per metre): the operator's recording, which the learned policy navigates
 best from, is the same few door-to-door routes driven again and again (README, *Exploration*,
-2026-12-24 evening)."""
+2026-12-24 evening). ``erf-doors`` goes from door to door: its targets are the map's bottlenecks
+(:func:`through_share`, weight 3), the least passed first (−log(1 + passes), its visits kept across
+the call's runs), the near ones preferred (0.05 per metre), 2 s at each: the learned policy fails
+where its route crosses a door the recording seldom drove through (README, same section)."""
 
 
 ERF_DRIVERS = ("erf", *MAP_DRIVERS)

@@ -54,7 +54,8 @@ from lspe_offline.sim.recorder import BASE_TIME_NS, ODOMETRY_TAG, RunTruth, SimC
 log = logging.getLogger(__name__)
 
 LEDGER = "explore.json"
-DRIVERS = ("erf", "rnd", "icm", "random", "noisynet", "erf-map", "erf-tour", "erf-thin", "erf-route")
+DRIVERS = ("erf", "rnd", "icm", "random", "noisynet", "erf-map", "erf-tour", "erf-thin", "erf-route",
+           "erf-doors")
 PLACE_TAG = 0xE4B1
 """SeedSequence tag of where the robot is set down (the session's start, and after an operator's help)."""
 MIN_RUN_SECONDS = 1.0
@@ -84,15 +85,17 @@ class ExploreConfig(RunConfig, FeatureConfig, FrontierConfig, DriftConfig):
     in runs of 60 s (ERF driver, 2 seeds; the random walk 0.18 and 0.16;
     bench/results/explore-coverage.md)."""
     driver: Literal["erf", "rnd", "icm", "random", "noisynet", "erf-map", "erf-tour", "erf-thin",
-                    "erf-route"] = "erf"
+                    "erf-route", "erf-doors"] = "erf"
     """Who drives: the frontier driver scored by the ERF (erf), RND's or ICM's online bonus, the
     operator's random walk (random), noisy goal seeking (noisynet; a trained --policy with weight
     noise, else a controller with action noise), or the ERF frontier driver carried between the
     places of a graph --policy's map by that policy (erf-map; erf-tour: mostly travelling, to far
     places, 10 s of exploring at each; erf-thin: erf-tour to the places where the recording so far,
-    the map's frames and this call's, is thinnest; erf-route: the map's routes driven end to end)."""
+    the map's frames and this call's, is thinnest; erf-route: the map's routes driven end to end;
+    erf-doors: from one of the map's bottlenecks to the next, the least passed first)."""
     policy: Path | None = None
-    """A train-policy output, for --driver noisynet, erf-map, erf-tour, erf-thin or erf-route."""
+    """A train-policy output, for --driver noisynet or a map driver (erf-map, erf-tour, erf-thin,
+    erf-route, erf-doors)."""
     noise_sigma: float = 0.1
     """noisynet: std of the weight noise, as a share of each actor tensor's std."""
     collision_budget: int = 20
