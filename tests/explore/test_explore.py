@@ -316,13 +316,49 @@ def test_erf_thin_goes_where_the_map_holds_the_fewest_frames_and_remembers_its_v
         _drive_map_driver(driver, policy, 5)
         firsts[name] = driver.targets[0]
         if name == "erf-thin":
-            near = np.hypot(*(np.asarray(bank_xy)[:, None] - driver.cell_xy[None]).transpose(2, 0, 1)) < VISIT_M
+            near = np.linalg.norm(np.asarray(bank_xy)[:, None] - driver.cell_xy[None], axis=2) < VISIT_M
             np.testing.assert_array_equal(driver.recorded, near.sum(0))
             visited = driver.visited.copy()
             assert visited.sum() > 0
             driver.start_run(1)
             np.testing.assert_array_equal(driver.visited, visited)
     assert firsts == {"erf-thin": 2, "erf-tour": 4}, firsts
+
+
+def test_through_share_is_highest_at_the_cell_that_joins_two_rooms():
+    """Two 3 x 3 rooms of cells joined through one door cell: every route between them passes it."""
+    from lspe_offline.explore.drivers import through_share
+
+    left = [(x, y) for x in range(3) for y in range(3)]
+    xy = np.array(left + [(3, 1)] + [(x + 4, y) for x, y in left], dtype=float)
+    near = np.linalg.norm(xy[:, None] - xy[None], axis=2)
+    edges = np.where(near < 1.5, near, np.inf)  # 8-neighbours
+    dist = edges.copy()
+    for k in range(len(xy)):  # Floyd-Warshall: the geodesic distances a map holds
+        dist = np.minimum(dist, dist[:, k:k + 1] + dist[k:k + 1, :])
+    share = through_share(dist)
+    assert share.argmax() == 9 and share[9] == 1.0
+    beside = {6, 7, 8, 10, 11, 12}  # the rooms' cells next to the door cell
+    assert set(np.argsort(share)[::-1][1:3].tolist()) <= beside
+
+
+def test_erf_doors_goes_to_the_maps_bottleneck_and_remembers_its_passes():
+    """On the five-cell line the middle cell is on most routes: erf-doors' first target is cell 2, where
+    erf-tour's is the far end (cell 4); it fails if the bottleneck weight is ignored."""
+    from lspe_offline.explore.drivers import FrontierConfig, FrontierDriver, map_driver
+
+    firsts = {}
+    for name in ("erf-doors", "erf-tour"):
+        policy = MapPolicy()
+        driver = map_driver(name, policy, FrontierDriver(ZeroBonus(), FrontierConfig()), dt=0.1)
+        driver.start_run(0)
+        _drive_map_driver(driver, policy, 5)
+        firsts[name] = driver.targets[0]
+        if name == "erf-doors":
+            visited = driver.visited.copy()
+            driver.start_run(1)
+            np.testing.assert_array_equal(driver.visited, visited)
+    assert firsts == {"erf-doors": 2, "erf-tour": 4}, firsts
 
 
 def _drive_map_driver(driver, policy, steps: int) -> None:
