@@ -215,7 +215,8 @@ def load_driver(path: str | Path, dt: float = 0.1, policy: str | Path | None = N
                 map_driver: str = "erf-map"):
     """The ``erf`` driver over an exported file, with the frontier settings its sidecar names; with
     ``policy`` (a graph-learner policy folder: its map, tracker and actor) the ``map_driver`` driver
-    (``erf-map``, ``erf-tour`` or ``erf-thin``: :class:`~lspe_offline.explore.drivers.MapFrontierDriver`),
+    (one of :data:`~lspe_offline.explore.drivers.MAP_DRIVERS`: a
+    :class:`~lspe_offline.explore.drivers.MapFrontierDriver`),
     which reads that map and the tracker's estimate, so it runs the policy folder rather than an exported
     policy file."""
     path = Path(path)
