@@ -436,17 +436,14 @@ explores 40 s at each place it travels to. ``erf-tour`` mostly travels: 10 s at 
 cross the building's doors as an operator's goal runs do, which is what the learned policy's success
 was measured to need (README, *Exploration*). ``erf-thin`` is ``erf-tour`` scored by how thin the
 recording is near a place instead of the map's edge: −log(1 + the map's frames within :data:`VISIT_M`
-+ this call's steps there), its visits kept across the call's runs. On hard, the explorers piled
-thousands of frames into two or three rooms and left others with none (README, *Exploration*,
-2026-12-24 evening), and the policy fails most where its start's or goal's room holds few frames.
-``erf-route`` drives the map's routes end to end: 2 s at a place, up to 60 s to the next, the farthest
-places strongly preferred (0.2 per metre): the operator's recording, which the learned policy navigates
-best from, is the same few door-to-door routes driven again and again (README, *Exploration*,
-2026-12-24 evening). ``erf-doors`` goes from door to door: its targets are the map's bottlenecks
++ this call's steps there), its visits kept across the call's runs. ``erf-route`` drives the map's
+routes end to end: 2 s at a place, up to 60 s to the next, the farthest places strongly preferred
+(0.2 per metre). ``erf-doors`` goes from door to door: its targets are the map's bottlenecks
 (:func:`through_share`, weight 3), the least passed first (−log(1 + passes), its visits kept across
-the call's runs), the near ones preferred (0.05 per metre), 2 s at each: the learned policy fails
-where its route crosses a door the recording seldom drove through (README, same section)."""
-
+the call's runs), the near ones preferred (0.05 per metre), 2 s at each. Measured on hard (README,
+*Exploration, 2026-12-24 evening*): the learned policy fails where its route crosses a door the
+recording seldom drove through; ``erf-doors`` drives through doors the most of these and trains the
+best policies, within the spread of ``erf-tour``'s; ``erf-thin`` and ``erf-route`` train worse ones."""
 
 ERF_DRIVERS = ("erf", *MAP_DRIVERS)
 """The drivers LSPE's ERF steers (they need a checkpoint)."""
