@@ -445,6 +445,7 @@ the call's runs), the near ones preferred (0.05 per metre), 2 s at each. Measure
 recording seldom drove through; ``erf-doors`` drives through doors the most of these and trains the
 best policies, within the spread of ``erf-tour``'s; ``erf-thin`` and ``erf-route`` train worse ones."""
 
+
 ERF_DRIVERS = ("erf", *MAP_DRIVERS)
 """The drivers LSPE's ERF steers (they need a checkpoint)."""
 
