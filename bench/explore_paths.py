@@ -26,22 +26,27 @@ def run_paths(bags: list[Path]) -> list:
     return [p for bag in bags for p in driven_paths(truth_xy(bag))]
 
 
-def rooms_driven(layout, xy, seconds: float = 5.0, dt: float = 0.1) -> int:
-    """How many of ``layout``'s rooms hold at least ``seconds`` of the positions ``xy`` (control steps)."""
+def rooms_along(layout, xy) -> list[int]:
+    """The room of each of the positions ``xy`` (a doorway counts to the nearest room), those outside
+    every room left out."""
+    return [r for r in (layout.room_at(float(x), float(y)) for x, y in xy) if r is not None and r >= 0]
+
+
+def room_steps(layout, xy):
+    """[rooms] how many of the positions ``xy`` (control steps) lie in each of ``layout``'s rooms."""
     import numpy as np
 
-    rooms = [layout.room_at(float(x), float(y)) for x, y in xy]
-    counts = np.bincount([r for r in rooms if r is not None and r >= 0], minlength=len(layout.rooms))
-    return int((counts * dt >= seconds).sum())
+    return np.bincount(rooms_along(layout, xy), minlength=len(layout.rooms))
+
+
+def rooms_driven(layout, xy, seconds: float = 5.0, dt: float = 0.1) -> int:
+    """How many of ``layout``'s rooms hold at least ``seconds`` of the positions ``xy`` (control steps)."""
+    return int((room_steps(layout, xy) * dt >= seconds).sum())
 
 
 def door_crossings(layout, paths: list) -> int:
     """How often the driven ``paths`` went from one room into another (a set-down is no crossing)."""
-    total = 0
-    for xy in paths:
-        rooms = [r for r in (layout.room_at(float(x), float(y)) for x, y in xy) if r is not None and r >= 0]
-        total += sum(a != b for a, b in itertools.pairwise(rooms))
-    return total
+    return sum(a != b for xy in paths for a, b in itertools.pairwise(rooms_along(layout, xy)))
 
 
 def pairs_near(paths: list, metrics: Path, radius: float = 1.0) -> tuple[int, int, int]:

@@ -29,13 +29,6 @@ DOOR_BINS = (0, 5, 10, 20, 10**9)
 """Edges of the crossing-count bins a pair falls in (its route's least-crossed door)."""
 
 
-def room_frames(layout, xy: np.ndarray) -> np.ndarray:
-    """Frames of the positions ``xy`` [N, 2] in each of ``layout``'s rooms (a doorway counts to the
-    nearest room; outside every room, nowhere)."""
-    rooms = [layout.room_at(float(x), float(y)) for x, y in xy]
-    return np.bincount([r for r in rooms if r is not None and r >= 0], minlength=len(layout.rooms))
-
-
 def pair_rooms(layout, metrics: dict) -> tuple[np.ndarray, np.ndarray]:
     """(start room, goal room) of each evaluated pair, in episode order (-1: none)."""
     def room(p) -> int:
@@ -46,12 +39,14 @@ def pair_rooms(layout, metrics: dict) -> tuple[np.ndarray, np.ndarray]:
             np.array([room(p["goal"]) for p in metrics["pairs"]]))
 
 
-def door_crossings(layout, paths: list[np.ndarray]) -> dict[tuple[int, int], int]:
-    """How often the driven ``paths`` (each [T, 2]) went through each door (keyed by its two rooms)."""
+def door_passes(layout, paths: list[np.ndarray]) -> dict[tuple[int, int], int]:
+    """How often the driven ``paths`` (each [T, 2]) went through each door (keyed by its two rooms; a
+    set-down between two paths is no pass)."""
+    from explore_paths import rooms_along
+
     counts = {tuple(sorted(d.rooms)): 0 for d in layout.doors}
     for xy in paths:
-        rooms = [r for r in (layout.room_at(float(x), float(y)) for x, y in xy) if r is not None and r >= 0]
-        for a, b in itertools.pairwise(rooms):
+        for a, b in itertools.pairwise(rooms_along(layout, xy)):
             if a != b and tuple(sorted((a, b))) in counts:
                 counts[tuple(sorted((a, b)))] += 1
     return counts
@@ -80,8 +75,7 @@ def _labels(edges: tuple[int, ...], unit: str) -> list[str]:
 
 
 def main() -> None:
-    from explore_paths import run_paths
-    from explore_starts import truth_poses
+    from explore_paths import room_steps, run_paths
 
     from lspe_offline.checkpoint import read_json
     from lspe_offline.evaluation.pairs import recorded_runs
@@ -109,8 +103,9 @@ def main() -> None:
                 if not (folder / "done.json").is_file():
                     continue
                 bags = base / row / "sim" / "bags"
-                frames = room_frames(layout, truth_poses(bags)[:, :2])
-                crossings = door_crossings(layout, run_paths(sorted(bags.rglob("*.mcap"))))
+                paths = run_paths(sorted(bags.rglob("*.mcap")))  # every control step's true position, once
+                frames = room_steps(layout, np.concatenate(paths))
+                crossings = door_passes(layout, paths)
                 metrics = read_json(folder / "metrics.json")
                 start, goal = pair_rooms(layout, metrics)
                 ok = np.array([bool(e["success"]) for e in metrics["episodes"]])

@@ -21,12 +21,12 @@ def test_a_path_through_a_door_counts_for_that_door_and_a_route_for_its_least_cr
     there = layout.shortest_path(a, b)
     dense = np.concatenate([np.linspace(p, q, 50) for p, q in zip(there[:-1], there[1:])])
     back_and_forth = [dense, dense[::-1], dense]
-    crossings = explore_rooms.door_crossings(layout, back_and_forth)
+    crossings = explore_rooms.door_passes(layout, back_and_forth)
     key = tuple(sorted(door.rooms))
     assert crossings[key] == 3
     assert sum(crossings.values()) == 3  # no other door
     # A set-down (two paths) is no crossing; staying in a room is none either.
-    assert sum(explore_rooms.door_crossings(layout, [dense[:20], dense[-20:]]).values()) == 0
+    assert sum(explore_rooms.door_passes(layout, [dense[:20], dense[-20:]]).values()) == 0
     assert explore_rooms.least_crossed(layout, crossings, a, b) == 3
     assert explore_rooms.least_crossed(layout, crossings, a, a + 0.1) is None
     # A route through a second door is charged the less driven one.
