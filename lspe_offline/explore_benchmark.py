@@ -116,7 +116,8 @@ def check(cfg: ExploreBenchConfig) -> None:
         raise LspeError(f"explore benchmark config field 'operator_runs': must be 1 to runs - 1 ({cfg.runs - 1}), "
                         f"got {cfg.operator_runs}")
     if cfg.explore_rounds < 1:
-        raise LspeError(f"explore benchmark config field 'explore_rounds': must be at least 1, got {cfg.explore_rounds}")
+        raise LspeError("explore benchmark config field 'explore_rounds': must be at least 1, "
+                        f"got {cfg.explore_rounds}")
     check_scale(cfg)
 
 

@@ -33,6 +33,7 @@ from __future__ import annotations
 import heapq
 import math
 from dataclasses import dataclass
+from typing import Literal
 
 import numpy as np
 
@@ -263,7 +264,9 @@ class FrontierDriver:
 VISIT_M = 1.5
 """A map driver counts a step as a visit to every map cell within this many metres of its estimate."""
 DOOR_PASS_STEPS = 10
-"""erf-doors counts a cell's visits in passes of this many steps (a pass through a door is 10-30)."""
+"""``aim="doors"`` counts a cell's visits in passes of this many steps (a pass through a door is 10-30)."""
+DOOR_WEIGHT = 3.0
+"""``aim="doors"``: the weight of a cell's share of the map's shortest paths (1 at its busiest one)."""
 
 
 def through_share(dist: np.ndarray, sources: int = 64) -> np.ndarray:
@@ -294,7 +297,10 @@ class MapFrontierDriver:
     the ERF). A cell's score: the map's edge (few map cells within 2 m: where the recording turned
     back or stopped), plus the mean ERF the robot measured near it in this session (``erf_weight``,
     a z-score over the cells measured; high where the D-SPN is unsure), less the visits near it in
-    this session (log) and ``distance_weight`` per metre of the map's path to it. Travel ends within
+    this session (log) and ``distance_weight`` per metre of the map's path to it. ``aim`` replaces
+    the edge and this run's visits: ``thin``, −log(1 + the map's frames near the cell + the call's
+    visits); ``doors``, the cell's share of the map's shortest paths (:func:`through_share`) less the
+    log of the call's passes there (both keep their visits across the call's runs). Travel ends within
     ``arrive`` m of the cell (by the tracker's estimate), after ``travel_seconds``, or after
     ``travel_bumps`` blocked steps (a contact that lasts three steps ends it). The policy steps every control step, so its tracker keeps up while the
     frontier driver drives. Without an estimate (no tracking policy) the robot explores locally.
@@ -302,8 +308,8 @@ class MapFrontierDriver:
 
     def __init__(self, policy, frontier: FrontierDriver, dt: float = 0.1, travel_seconds: float = 30.0,
                  local_seconds: float = 40.0, arrive: float = 1.0, travel_bumps: int = 3,
-                 erf_weight: float = 0.5, distance_weight: float = 0.1, thin: bool = False,
-                 doors: float = 0.0, name: str = "erf-map"):
+                 erf_weight: float = 0.5, distance_weight: float = 0.1,
+                 aim: Literal["edge", "thin", "doors"] = "edge", name: str = "erf-map"):
         planner = getattr(policy.module, "planner", None)
         if planner is None:
             from lspe_offline.errors import LspeError
@@ -318,14 +324,13 @@ class MapFrontierDriver:
         self.edge = -(around - around.mean()) / (around.std() + 1e-9)
         self.travel_steps, self.local_steps = int(travel_seconds / dt), int(local_seconds / dt)
         self.arrive, self.travel_bumps = arrive, travel_bumps
-        self.erf_weight, self.distance_weight = erf_weight, distance_weight
-        self.thin, self.doors = thin, doors
-        # doors: the weight of a cell's share of the map's shortest paths (1 at its busiest bottleneck)
-        self.through = through_share(self.dist) if doors else np.zeros(len(self.cell_xy))
+        self.erf_weight, self.distance_weight, self.aim = erf_weight, distance_weight, aim
+        # doors: each cell's share of the map's shortest paths
+        self.through = through_share(self.dist) if aim == "doors" else np.zeros(len(self.cell_xy))
         # thin: the frames the map was made of within VISIT_M of each cell (its bank holds every frame of
         # the runs it joined, up to MAX_PLACES evenly), in the units of ``visited`` (steps recorded there).
         self.recorded = np.zeros(len(self.cell_xy))
-        if thin:
+        if aim == "thin":
             bank = planner.bank_pose.cpu().numpy()[:, :2].astype(np.float64)
             for i, xy in enumerate(self.cell_xy):
                 self.recorded[i] = float((np.hypot(*(bank - xy).T) < VISIT_M).sum())
@@ -338,7 +343,7 @@ class MapFrontierDriver:
         self.rng = np.random.default_rng(seed)
         self.frontier.start_run(seed, keep_grid=keep_grid)
         self.policy.reset()
-        if not (keep_places or self.thin or self.doors) or not hasattr(self, "visited"):
+        if not (keep_places or self.aim != "edge") or not hasattr(self, "visited"):
             self.erf_sum = np.zeros(len(self.cell_xy))
             self.erf_n = np.zeros(len(self.cell_xy))
             self.visited = np.zeros(len(self.cell_xy))
@@ -369,10 +374,10 @@ class MapFrontierDriver:
         if measured.sum() > 1:
             mean = self.erf_sum[measured] / self.erf_n[measured]
             erf[measured] = (mean - mean.mean()) / (mean.std() + 1e-12)
-        if self.thin:  # where the recording (the map's and this call's) is thinnest
+        if self.aim == "thin":  # where the recording (the map's and this call's) is thinnest
             here_score = -np.log1p(self.recorded + self.visited)
-        elif self.doors:  # the map's bottlenecks, the least passed first
-            here_score = self.doors * self.through - np.log1p(self.visited / DOOR_PASS_STEPS)
+        elif self.aim == "doors":  # the map's bottlenecks, the least passed first
+            here_score = DOOR_WEIGHT * self.through - np.log1p(self.visited / DOOR_PASS_STEPS)
         else:  # the map's edge, less this run's visits
             here_score = self.edge - np.log1p(self.visited)
         score = (here_score + self.erf_weight * erf - self.distance_weight * path
@@ -421,14 +426,14 @@ class MapFrontierDriver:
         return self.last_cmd
 
 
-MAP_DRIVERS: dict[str, dict[str, float | int]] = {
+MAP_DRIVERS: dict[str, dict[str, float | int | str]] = {
     "erf-map": {},
     "erf-tour": {"travel_seconds": 45.0, "local_seconds": 10.0, "distance_weight": -0.05, "travel_bumps": 5},
     "erf-thin": {"travel_seconds": 45.0, "local_seconds": 10.0, "distance_weight": -0.05, "travel_bumps": 5,
-                 "thin": True},
+                 "aim": "thin"},
     "erf-route": {"travel_seconds": 60.0, "local_seconds": 2.0, "distance_weight": -0.2, "travel_bumps": 5},
     "erf-doors": {"travel_seconds": 30.0, "local_seconds": 2.0, "distance_weight": 0.05, "travel_bumps": 5,
-                  "doors": 3.0},
+                  "aim": "doors"},
 }
 """The drivers a graph policy's map carries (:class:`MapFrontierDriver`), and their settings. ``erf-map``
 explores 40 s at each place it travels to. ``erf-tour`` mostly travels: 10 s at a place, up to 45 s
@@ -439,7 +444,7 @@ recording is near a place instead of the map's edge: −log(1 + the map's frames
 + this call's steps there), its visits kept across the call's runs. ``erf-route`` drives the map's
 routes end to end: 2 s at a place, up to 60 s to the next, the farthest places strongly preferred
 (0.2 per metre). ``erf-doors`` goes from door to door: its targets are the map's bottlenecks
-(:func:`through_share`, weight 3), the least passed first (−log(1 + passes), its visits kept across
+(:func:`through_share`, :data:`DOOR_WEIGHT`), the least passed first (−log(1 + passes), its visits kept across
 the call's runs), the near ones preferred (0.05 per metre), 2 s at each. Measured on hard (README,
 *Exploration, 2026-12-24 evening*): the learned policy fails where its route crosses a door the
 recording seldom drove through; ``erf-doors`` drives through doors the most of these and trains the

@@ -112,9 +112,9 @@ class ExploreConfig(RunConfig, FeatureConfig, FrontierConfig, DriftConfig):
     """--keep-maps: the driver's memory outlives a run within one call: a map driver's visits and ERF at
     its map's places (that map's frame never restarts), and, when the robot stays powered, the frontier
     grid in the odometry frame. Off by default, each run starts with an empty memory: on the
-    exploration benchmark's hard seeds 0-3 (erf-tour, powered) keeping it covered no more floor
-    (dataset 0.39-0.50 against 0.40-0.51) and the policy trained on it reached 58 / 18 / 62 / 48 %
-    against 82 / 54 / 60 / 64 % (README, Exploration, 2026-12-24)."""
+    exploration benchmark's hard seeds 0-4 (erf-tour, powered) keeping it covered no more floor
+    and the policy trained on it reached 54.4 % against 62.0 (paired -7.6; README, Exploration,
+    2026-12-24 evening)."""
     direction: Literal["random", "expected"] = "expected"
     """ERF direction: one random unit z per run (Eq. 10) or the closed-form expectation (Eq. 11)."""
     image_size: int | None = None

@@ -6,9 +6,9 @@ Steps of :func:`build_map` (``MapConfig`` names the knobs):
    (0, 0, 0) at power-up); ``session``: all runs share one odometry frame.
    ``auto`` picks ``run`` when the first run starts within 0.5 m / 20° of the
    origin and at least half the others do or *continue* the run before them
-   (any other run is then a frame of its own, placed by its closures). A run continues the one before when it
-   starts away from the origin but within :data:`CONTINUE_M` of where that one
-   ended, in odometry (any heading): the robot stayed powered and stood there,
+   (any other run is then a frame of its own, placed by its closures). A run
+   continues the one before when it starts away from the origin but within
+   :data:`CONTINUE_M` of where that one ended, in odometry (any heading): the robot stayed powered and stood there,
    or was turned about where it stood (the IMU felt the turn), as
    ``lspe-offline explore`` records. In the run frame, a chain of runs each
    continuing the one before shares one odometry frame: it is placed as one
