@@ -267,6 +267,9 @@ DOOR_PASS_STEPS = 10
 """``aim="doors"`` counts a cell's visits in passes of this many steps (a pass through a door is 10-30)."""
 DOOR_WEIGHT = 3.0
 """``aim="doors"``: the weight of a cell's share of the map's shortest paths (1 at its busiest one)."""
+STEER_LOOKAHEAD = 1.5
+"""``carry="map"``: the waypoint is the map cell within this many metres of path from the robot's
+cell that is nearest the target by the map's paths (the graph policy's own lookahead)."""
 
 
 def through_share(dist: np.ndarray, sources: int = 64) -> np.ndarray:
@@ -302,14 +305,18 @@ class MapFrontierDriver:
     visits); ``doors``, the cell's share of the map's shortest paths (:func:`through_share`) less the
     log of the call's passes there (both keep their visits across the call's runs). Travel ends within
     ``arrive`` m of the cell (by the tracker's estimate), after ``travel_seconds``, or after
-    ``travel_bumps`` blocked steps (a contact that lasts three steps ends it). The policy steps every control step, so its tracker keeps up while the
-    frontier driver drives. Without an estimate (no tracking policy) the robot explores locally.
+    ``travel_bumps`` blocked steps (a contact that lasts three steps ends it). ``carry`` says who
+    drives a travel: the policy's actor (``policy``), or (``map``) a turn-then-drive controller along
+    the map's path, toward the cell :data:`STEER_LOOKAHEAD` ahead, on the tracker's pose, backing off
+    after a bump. The policy steps every control step, so its tracker keeps up whoever drives. Without
+    an estimate (no tracking policy) the robot explores locally.
     """
 
     def __init__(self, policy, frontier: FrontierDriver, dt: float = 0.1, travel_seconds: float = 30.0,
                  local_seconds: float = 40.0, arrive: float = 1.0, travel_bumps: int = 3,
                  erf_weight: float = 0.5, distance_weight: float = 0.1,
-                 aim: Literal["edge", "thin", "doors"] = "edge", name: str = "erf-map"):
+                 aim: Literal["edge", "thin", "doors"] = "edge", carry: Literal["policy", "map"] = "policy",
+                 name: str = "erf-map"):
         planner = getattr(policy.module, "planner", None)
         if planner is None:
             from lspe_offline.errors import LspeError
@@ -324,7 +331,7 @@ class MapFrontierDriver:
         self.edge = -(around - around.mean()) / (around.std() + 1e-9)
         self.travel_steps, self.local_steps = int(travel_seconds / dt), int(local_seconds / dt)
         self.arrive, self.travel_bumps = arrive, travel_bumps
-        self.erf_weight, self.distance_weight, self.aim = erf_weight, distance_weight, aim
+        self.erf_weight, self.distance_weight, self.aim, self.carry = erf_weight, distance_weight, aim, carry
         # doors: each cell's share of the map's shortest paths
         self.through = through_share(self.dist) if aim == "doors" else np.zeros(len(self.cell_xy))
         # thin: the frames the map was made of within VISIT_M of each cell (its bank holds every frame of
@@ -350,6 +357,7 @@ class MapFrontierDriver:
         self.mode, self.steps, self.bumps, self.target = "travel", 0, 0, None
         self.frame, self.twist, self.last_cmd = None, (0.0, 0.0), np.zeros(2)
         self.targets: list[int] = []
+        self.backoff = _Backoff()
 
     def see(self, frame: np.ndarray, odom_pose: np.ndarray, twist) -> None:
         self.frame, self.twist = frame, twist
@@ -384,6 +392,27 @@ class MapFrontierDriver:
                  + 1e-6 * self.rng.random(len(path)))
         return int(np.flatnonzero(ok)[score[ok].argmax()])
 
+    def waypoint(self, here: np.ndarray, target: int) -> np.ndarray:
+        """``carry="map"``: the next point toward map cell ``target`` from ``here`` (x, y) along the map's
+        paths: the cell within :data:`STEER_LOOKAHEAD` m of path nearest the target, or the target itself
+        when it is that close."""
+        start = int(np.argmin(np.linalg.norm(self.cell_xy - here[:2], axis=1)))
+        if self.dist[start, target] <= STEER_LOOKAHEAD:
+            return self.cell_xy[target]
+        ahead = np.flatnonzero(self.dist[start] <= STEER_LOOKAHEAD)
+        return self.cell_xy[ahead[self.dist[ahead, target].argmin()]]
+
+    def _steer(self, est: np.ndarray | None, bumped: bool) -> np.ndarray | None:
+        """``carry="map"``'s travel command, or None where the policy's stands (no estimate or target)."""
+        if bumped and self.backoff.steps <= 0:
+            self.backoff.start(self.rng, max(1, round(self.frontier.cfg.backoff_seconds / self.dt)))
+        cmd = self.backoff.next()
+        if cmd is not None:
+            return cmd
+        if est is None or self.target is None:
+            return None
+        return steer(est, self.waypoint(est, self.target), cruise=self.frontier.cfg.cruise, final=False)
+
     def command(self, pose: np.ndarray, bumped: bool) -> np.ndarray:
         here, bonus = self.frontier.observe(pose)
         est = self.estimate()
@@ -416,6 +445,9 @@ class MapFrontierDriver:
         # The policy steps every control step: its tracker follows the robot whoever drives.
         cmd = np.array(self.policy.act(self.frame, goal, self.twist, self.last_cmd)) if self.frame is not None \
             else np.zeros(2)
+        if self.mode == "travel" and self.carry == "map":
+            steered = self._steer(est, bumped)
+            cmd = cmd if steered is None else steered
         if self.mode == "local":
             cmd = self.frontier._command(pose, here, bumped)
             self.steps -= 1
@@ -434,6 +466,8 @@ MAP_DRIVERS: dict[str, dict[str, float | int | str]] = {
     "erf-route": {"travel_seconds": 60.0, "local_seconds": 2.0, "distance_weight": -0.2, "travel_bumps": 5},
     "erf-doors": {"travel_seconds": 30.0, "local_seconds": 2.0, "distance_weight": 0.05, "travel_bumps": 5,
                   "aim": "doors"},
+    "erf-steer": {"travel_seconds": 30.0, "local_seconds": 2.0, "distance_weight": 0.05, "travel_bumps": 5,
+                  "aim": "doors", "carry": "map"},
 }
 """The drivers a graph policy's map carries (:class:`MapFrontierDriver`), and their settings. ``erf-map``
 explores 40 s at each place it travels to. ``erf-tour`` mostly travels: 10 s at a place, up to 45 s
@@ -445,7 +479,9 @@ recording is near a place instead of the map's edge: −log(1 + the map's frames
 routes end to end: 2 s at a place, up to 60 s to the next, the farthest places strongly preferred
 (0.2 per metre). ``erf-doors`` goes from door to door: its targets are the map's bottlenecks
 (:func:`through_share`, :data:`DOOR_WEIGHT`), the least passed first (−log(1 + passes), its visits kept across
-the call's runs), the near ones preferred (0.05 per metre), 2 s at each. Measured on hard (README,
+the call's runs), the near ones preferred (0.05 per metre), 2 s at each. ``erf-steer`` is ``erf-doors``
+driven along the map's paths by a steering controller on the tracker's pose instead of the policy's
+actor (``carry="map"``). Measured on hard (README,
 *Exploration, 2026-12-24 evening*): the learned policy fails where its route crosses a door the
 recording seldom drove through; ``erf-doors`` drives through doors the most of these and trains the
 best policies, within the spread of ``erf-tour``'s; ``erf-thin`` and ``erf-route`` train worse ones."""

@@ -361,6 +361,31 @@ def test_erf_doors_goes_to_the_maps_bottleneck_and_remembers_its_passes():
     assert firsts == {"erf-doors": 2, "erf-tour": 4}, firsts
 
 
+def test_erf_steer_drives_its_travels_along_the_maps_path_not_with_the_actor():
+    """The robot at the line's start faces +y; the target is down the line (+x). The stand-in actor
+    would drive on at 0.5 m/s; erf-steer turns in place toward its waypoint, the cell ahead on the
+    map's path (1.5 m: cell 1, not the target 4), and backs off after a bump. erf-doors, the same
+    driver carried by the actor, drives on. It fails if the actor's command is kept."""
+    from lspe_offline.explore.drivers import FrontierConfig, FrontierDriver, map_driver
+
+    pose, frame, first = np.array([0.0, 0.0, np.pi / 2]), np.zeros((32, 32, 3), np.uint8), {}
+    for name in ("erf-steer", "erf-doors"):
+        policy = MapPolicy()
+        driver = map_driver(name, policy, FrontierDriver(ZeroBonus(), FrontierConfig()), dt=0.1)
+        driver.start_run(0)
+        policy.pose = pose.copy()
+        for _ in range(2):  # the tracker holds an estimate from the policy's first step on
+            driver.see(frame, pose, (0.0, 0.0))
+            first[name] = driver.command(pose, False)
+        assert driver.mode == "travel" and driver.target == 2
+        if name == "erf-steer":
+            np.testing.assert_allclose(driver.waypoint(pose, 4), [1.0, 0.0])
+            np.testing.assert_allclose(driver.waypoint(np.array([3.2, 0.0]), 4), [4.0, 0.0])
+            assert driver.command(pose, True)[0] < 0  # a bump: back off
+    assert first["erf-steer"][0] == 0.0 and first["erf-steer"][1] < 0, first  # turn right, in place
+    assert first["erf-doors"][0] == 0.5, first
+
+
 def _drive_map_driver(driver, policy, steps: int) -> None:
     frame, pose = np.zeros((32, 32, 3), np.uint8), np.zeros(3)
     for _ in range(steps):
