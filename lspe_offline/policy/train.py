@@ -87,6 +87,37 @@ SPACING_DEGREES = 10.0
 (``place_spacing``)."""
 
 
+def bump_rows(state: np.ndarray, action: np.ndarray, episode_index: np.ndarray, frame_index: np.ndarray,
+              before: int) -> np.ndarray:
+    """[N] bool: the rows of a bump (a forward command above :data:`~lspe_offline.policy.planner.BUMP_SPEED`
+    whose step achieved, by the next frame's velocity, less than half of it), the ``before`` rows of the
+    same run that led to it, and the rows after it while the robot is still blocked or backs off (a
+    reverse command), two rows at least (the stop)."""
+    from lspe_offline.policy.planner import BUMP_SPEED
+
+    successor = successor_rows(episode_index, frame_index)
+    has_next = successor >= 0
+    forward = action[:, 0]
+    achieved = np.where(has_next, state[np.maximum(successor, 0), 0], np.inf)
+    bumped = (forward > BUMP_SPEED) & (achieved < 0.5 * forward)
+    order = np.lexsort((frame_index, episode_index))
+    run = episode_index[order]
+    hit, fwd = bumped[order], forward[order]
+    skip = np.zeros(len(order), bool)
+    for i in np.flatnonzero(hit):
+        j = i
+        while j > 0 and i - j < before and run[j - 1] == run[i]:
+            j -= 1
+        skip[j:i + 1] = True
+        k = i + 1
+        while k < len(order) and run[k] == run[i] and (hit[k] or fwd[k] < 0.0 or k - i <= 2):
+            skip[k] = True
+            k += 1
+    out = np.zeros(len(order), bool)
+    out[order] = skip
+    return out
+
+
 def spaced_rows(pose: np.ndarray, episode_index: np.ndarray, metres: float,
                 degrees: float = SPACING_DEGREES) -> np.ndarray:
     """[N] bool over frames (rows of one run in order): a frame is kept when it lies ``metres`` or
@@ -157,6 +188,13 @@ class LearnerConfig(MapSourceConfig):
     """graph, tracking with a window: an estimate that puts the goal farther than this (m) from every
     cell of the map is wrong, and the window's votes that put it on the map come first (0: no such
     check; :mod:`lspe_offline.policy.planner`, *Goal margin*)."""
+    skip_bumps: float = 0.0
+    """Seconds of driving before each recorded bump (a step that achieved less than half its forward
+    command) whose transitions the policy is not trained on, with the bump's own and the backing off
+    that follows it (:func:`bump_rows`); 0: every transition. A robot that drove itself bumps far more
+    than an operator (1.7 % of an explored recording's steps against 0.1 %), and its runs into walls
+    and back out are no demonstration; the map and its places still use every frame, and the deployed
+    policy's own recovery (``recover``) backs off after a bump."""
 
 
 @dataclass
@@ -231,6 +269,8 @@ class TransitionSet:
     dones: torch.Tensor
     start_observations: torch.Tensor
     hindsight: HindsightGoals | None = None
+    rows: torch.Tensor | None = None
+    """The transitions a batch is drawn from (None: all of them)."""
 
     def __len__(self) -> int:
         return len(self.observations)
@@ -250,7 +290,10 @@ class TransitionSet:
 
     def sample(self, batch_size: int, generator: torch.Generator) -> dict[str, torch.Tensor]:
         table, spans = self.packed()
-        idx = torch.randint(len(self), (batch_size,), generator=generator).to(table.device)
+        if self.rows is None:
+            idx = torch.randint(len(self), (batch_size,), generator=generator).to(table.device)
+        else:
+            idx = self.rows[torch.randint(len(self.rows), (batch_size,), generator=generator).to(self.rows.device)]
         rows = table.index_select(0, idx)
         batch = {name: rows[:, at:at + width] for name, at, width in spans}
         batch["rewards"], batch["dones"] = batch["rewards"][:, 0], batch["dones"][:, 0]
@@ -559,6 +602,8 @@ def train_policy(cfg: PolicyTrainConfig, dataset=None, model=None) -> dict[str, 
     same global batch and updates on its shard of it; rank 0 writes the outputs."""
     if not 0.0 <= cfg.hindsight <= 1.0:
         raise LspeError(f"config field 'hindsight': a share in [0, 1], got {cfg.hindsight}")
+    if cfg.skip_bumps < 0:
+        raise LspeError(f"config field 'skip_bumps': seconds, at least 0, got {cfg.skip_bumps}")
     device = distributed.setup(resolve_device(cfg.device))
     distributed.per_process(cfg.batch_size)  # a global batch that does not split fails before any work
     apply_threads(cfg.threads)
@@ -607,6 +652,19 @@ def train_policy(cfg: PolicyTrainConfig, dataset=None, model=None) -> dict[str, 
         device)
     if len(data) == 0:
         raise LspeError(f"{cfg.data}: no usable transitions")
+    if cfg.skip_bumps > 0:
+        if recorded_state.shape[1] != 2 or recorded_action.shape[1] != 2:
+            raise LspeError(f"{cfg.data}: skip_bumps needs observation.state and action to be body velocities "
+                            f"(vx, wz); they have {recorded_state.shape[1]} and {recorded_action.shape[1]} values")
+        fps = float(getattr(dataset, "fps", 10) or 10)
+        skipped = bump_rows(recorded_state, recorded_action, episode_index, frame_index,
+                            round(cfg.skip_bumps * fps))[keep]
+        if skipped.all():
+            raise LspeError(f"{cfg.data}: every transition is at a bump (skip_bumps {cfg.skip_bumps} s)")
+        data.rows = torch.as_tensor(np.flatnonzero(~skipped), device=device)
+        counts["skipped_bumps"] = int(skipped.sum())
+        log.info("%s: %d of %d transitions at bumps left out of training (skip_bumps %.1f s)", cfg.data,
+                 counts["skipped_bumps"], len(data), cfg.skip_bumps)
     hindsight = cfg.hindsight
     horizon = cfg.hindsight_horizon or (GRAPH_HORIZON if cfg.learner == "graph" else 0)
     if hindsight > 0 and not np.isfinite(pose[:, :3]).all():

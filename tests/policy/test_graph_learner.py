@@ -662,3 +662,55 @@ def test_a_spaced_place_bank_is_smaller_and_its_rows_are_spaced(tmp_path, train_
     step = np.hypot(*np.diff(bank_pose[:, :2], axis=0).T)
     turn = np.abs(np.angle(np.exp(1j * np.diff(bank_pose[:, 2]))))
     assert ((step >= 0.5 - 1e-4) | (turn >= math.radians(10.0) - 1e-4)).mean() > 0.9
+
+
+def test_bump_rows_are_the_approach_the_contact_and_the_backing_off_within_one_run():
+    """A run drives at 0.5 m/s into a wall at row 12 (the next frame achieves 0.05), is blocked one more
+    step, backs off for two and drives on; the next run bumps on its second row. Rows come shuffled: the
+    answer follows each row wherever it lies. It fails if the next frame's velocity is not the test,
+    or if the approach reaches into the run before."""
+    from lspe_offline.policy.train import bump_rows
+
+    action = np.tile([0.5, 0.0], (40, 1))
+    state = np.tile([0.5, 0.0], (40, 1))
+    state[13:15, 0] = 0.05  # blocked: rows 12 and 13 achieved almost nothing
+    action[14:16, 0] = -0.3  # backing off
+    state[15:17, 0] = -0.3
+    state[22, 0] = 0.0  # run 1 (rows 20..39): its row 21 bumps
+    episode = np.repeat([0, 1], 20)
+    frame = np.r_[np.arange(20), np.arange(20)]
+    skip = bump_rows(state, action, episode, frame, before=3)
+    assert np.flatnonzero(skip).tolist() == [*range(9, 16), 20, 21, 22, 23]
+    shuffle = np.random.default_rng(0).permutation(40)
+    np.testing.assert_array_equal(bump_rows(state[shuffle], action[shuffle], episode[shuffle], frame[shuffle], 3),
+                                  skip[shuffle])
+    assert not bump_rows(np.tile([0.5, 0.0], (40, 1)), action, episode, frame, 3)[:14].any()
+
+
+def test_a_transition_set_with_rows_draws_its_batches_from_those_rows_alone():
+    import torch
+
+    from lspe_offline.policy.train import TransitionSet
+
+    n = 50
+    obs = torch.arange(n, dtype=torch.float32)[:, None]
+    data = TransitionSet(obs, torch.zeros(n, 2), torch.zeros(n), obs, torch.zeros(n), obs[:1])
+    g = torch.Generator().manual_seed(0)
+    assert len(set(data.sample(512, g)["observations"][:, 0].tolist())) > 20
+    data.rows = torch.tensor([3, 7, 11])
+    drawn = set(data.sample(512, g)["observations"][:, 0].tolist())
+    assert drawn == {3.0, 7.0, 11.0}, drawn
+
+
+def test_train_policy_with_skip_bumps_leaves_the_bump_rows_out_and_counts_them(tmp_path, train_tiny):
+    from lspe_offline.policy.train import bump_rows
+
+    t = train_tiny(tmp_path, steps=10, save_every=10, learner="graph", skip_bumps=1.0)
+    d = t.data
+    state = np.asarray(d.state, np.float32).reshape(len(d.episode_index), -1)
+    action = np.asarray(d.action, np.float32).reshape(len(d.episode_index), -1)
+    expected = bump_rows(state, action, np.asarray(d.episode_index), np.asarray(d.frame_index), 10)
+    assert expected.any()  # the tiny recording's operator bumps too
+    assert 0 < t.result["skipped_bumps"] <= int(expected.sum())
+    with pytest.raises(LspeError, match="skip_bumps"):
+        train_tiny(tmp_path / "bad", steps=10, save_every=10, skip_bumps=-1.0)
