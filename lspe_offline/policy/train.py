@@ -293,7 +293,8 @@ class TransitionSet:
         if self.rows is None:
             idx = torch.randint(len(self), (batch_size,), generator=generator).to(table.device)
         else:
-            idx = self.rows[torch.randint(len(self.rows), (batch_size,), generator=generator).to(self.rows.device)]
+            pick = torch.randint(len(self.rows), (batch_size,), generator=generator)
+            idx = self.rows[pick.to(self.rows.device)]
         rows = table.index_select(0, idx)
         batch = {name: rows[:, at:at + width] for name, at, width in spans}
         batch["rewards"], batch["dones"] = batch["rewards"][:, 0], batch["dones"][:, 0]
@@ -654,8 +655,9 @@ def train_policy(cfg: PolicyTrainConfig, dataset=None, model=None) -> dict[str, 
         raise LspeError(f"{cfg.data}: no usable transitions")
     if cfg.skip_bumps > 0:
         if recorded_state.shape[1] != 2 or recorded_action.shape[1] != 2:
-            raise LspeError(f"{cfg.data}: skip_bumps needs observation.state and action to be body velocities "
-                            f"(vx, wz); they have {recorded_state.shape[1]} and {recorded_action.shape[1]} values")
+            raise LspeError(f"{cfg.data}: skip_bumps needs observation.state and action to be body "
+                            f"velocities (vx, wz); they have {recorded_state.shape[1]} and "
+                            f"{recorded_action.shape[1]} values")
         fps = float(getattr(dataset, "fps", 10) or 10)
         skipped = bump_rows(recorded_state, recorded_action, episode_index, frame_index,
                             round(cfg.skip_bumps * fps))[keep]

@@ -682,8 +682,8 @@ def test_bump_rows_are_the_approach_the_contact_and_the_backing_off_within_one_r
     skip = bump_rows(state, action, episode, frame, before=3)
     assert np.flatnonzero(skip).tolist() == [*range(9, 16), 20, 21, 22, 23]
     shuffle = np.random.default_rng(0).permutation(40)
-    np.testing.assert_array_equal(bump_rows(state[shuffle], action[shuffle], episode[shuffle], frame[shuffle], 3),
-                                  skip[shuffle])
+    shuffled = bump_rows(state[shuffle], action[shuffle], episode[shuffle], frame[shuffle], 3)
+    np.testing.assert_array_equal(shuffled, skip[shuffle])
     assert not bump_rows(np.tile([0.5, 0.0], (40, 1)), action, episode, frame, 3)[:14].any()
 
 
