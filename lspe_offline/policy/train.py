@@ -194,7 +194,10 @@ class LearnerConfig(MapSourceConfig):
     that follows it (:func:`bump_rows`); 0: every transition. A robot that drove itself bumps far more
     than an operator (1.7 % of an explored recording's steps against 0.1 %), and its runs into walls
     and back out are no demonstration; the map and its places still use every frame, and the deployed
-    policy's own recovery (``recover``) backs off after a bump."""
+    policy's own recovery (``recover``) backs off after a bump. Off by default: measured no better. On
+    the exploration benchmark's hard seeds 0 and 1, short + ``erf-doors``, the same datasets trained
+    with 1.0 s reached 72 and 70 % against 70 and 84 (27–31 % of the transitions left out), and
+    collided as often (19.6 and 19.3 bumps per episode against 20.0 and 16.3; README, *Exploration*)."""
 
 
 @dataclass
