@@ -267,6 +267,11 @@ DOOR_PASS_STEPS = 10
 """``aim="doors"`` counts a cell's visits in passes of this many steps (a pass through a door is 10-30)."""
 DOOR_WEIGHT = 3.0
 """``aim="doors"``: the weight of a cell's share of the map's shortest paths (1 at its busiest one)."""
+REHEARSE_BEYOND = 2.0
+"""``rehearse``: a travel's target is pushed this many metres of the map's path past the picked cell, so
+that arriving means having driven through it."""
+TRACK_SPACING = 0.2
+"""``rehearse``: the odometry track keeps a point each time the robot has moved this far (m)."""
 STEER_LOOKAHEAD = 1.5
 """``carry="map"``: the waypoint is the map cell within this many metres of path from the robot's
 cell that is nearest the target by the map's paths (the graph policy's own lookahead)."""
@@ -308,15 +313,20 @@ class MapFrontierDriver:
     ``travel_bumps`` blocked steps (a contact that lasts three steps ends it). ``carry`` says who
     drives a travel: the policy's actor (``policy``), or (``map``) a turn-then-drive controller along
     the map's path, toward the cell :data:`STEER_LOOKAHEAD` ahead, on the tracker's pose, backing off
-    after a bump. The policy steps every control step, so its tracker keeps up whoever drives. Without
-    an estimate (no tracking policy) the robot explores locally.
+    after a bump. ``rehearse`` > 0: each travel's target is pushed :data:`REHEARSE_BEYOND` m of the
+    map's path past the picked cell (through it, as through a door), and a travel that arrives is
+    driven again: back along the robot's own odometry track for ``rehearse_metres`` and forth to where
+    it arrived, ``rehearse`` times, by a turn-then-drive controller (odometry is exact over a few
+    metres, and the track is floor just driven), ending early after ``travel_bumps`` blocked steps.
+    The policy steps every control step, so its tracker keeps up whoever drives. Without an estimate
+    (no tracking policy) the robot explores locally.
     """
 
     def __init__(self, policy, frontier: FrontierDriver, dt: float = 0.1, travel_seconds: float = 30.0,
                  local_seconds: float = 40.0, arrive: float = 1.0, travel_bumps: int = 3,
                  erf_weight: float = 0.5, distance_weight: float = 0.1,
                  aim: Literal["edge", "thin", "doors"] = "edge", carry: Literal["policy", "map"] = "policy",
-                 name: str = "erf-map"):
+                 rehearse: int = 0, rehearse_metres: float = 5.0, name: str = "erf-map"):
         planner = getattr(policy.module, "planner", None)
         if planner is None:
             from lspe_offline.errors import LspeError
@@ -332,6 +342,7 @@ class MapFrontierDriver:
         self.travel_steps, self.local_steps = int(travel_seconds / dt), int(local_seconds / dt)
         self.arrive, self.travel_bumps = arrive, travel_bumps
         self.erf_weight, self.distance_weight, self.aim, self.carry = erf_weight, distance_weight, aim, carry
+        self.rehearse, self.rehearse_metres = int(rehearse), float(rehearse_metres)
         # doors: each cell's share of the map's shortest paths
         self.through = through_share(self.dist) if aim == "doors" else np.zeros(len(self.cell_xy))
         # thin: the frames the map was made of within VISIT_M of each cell (its bank holds every frame of
@@ -358,6 +369,9 @@ class MapFrontierDriver:
         self.frame, self.twist, self.last_cmd = None, (0.0, 0.0), np.zeros(2)
         self.targets: list[int] = []
         self.backoff = _Backoff()
+        self.track: list[np.ndarray] = []  # rehearse: the odometry track, a point every TRACK_SPACING m
+        self.follower: PathFollower | None = None
+        self.rehearsals = 0  # travels driven again this run
 
     def see(self, frame: np.ndarray, odom_pose: np.ndarray, twist) -> None:
         self.frame, self.twist = frame, twist
@@ -392,6 +406,31 @@ class MapFrontierDriver:
                  + 1e-6 * self.rng.random(len(path)))
         return int(np.flatnonzero(ok)[score[ok].argmax()])
 
+    def beyond(self, here: np.ndarray, target: int) -> int:
+        """``rehearse``: the map cell :data:`REHEARSE_BEYOND` m of path past ``target`` as seen from
+        ``here`` (a cell whose path from here runs through the target), or the target itself where
+        the map ends there."""
+        start = int(np.argmin(np.linalg.norm(self.cell_xy - here[:2], axis=1)))
+        via = self.dist[start, target] + self.dist[target]
+        past = np.isfinite(via) & (self.dist[start] >= via - 0.25) & (self.dist[target] <= REHEARSE_BEYOND)
+        if not past.any():
+            return target
+        return int(np.flatnonzero(past)[self.dist[target][past].argmax()])
+
+    def _rehearsal(self) -> PathFollower | None:
+        """Back along the last ``rehearse_metres`` of the odometry track and forth again, ``rehearse``
+        times (None: a track too short to drive)."""
+        back, length = [self.track[-1]], 0.0
+        for point in reversed(self.track[:-1]):
+            length += float(np.linalg.norm(point - back[-1]))
+            back.append(point)
+            if length >= self.rehearse_metres:
+                break
+        if length < 1.0:
+            return None
+        trip = back[1:] + back[-2::-1]  # out to the track's far end and home again
+        return PathFollower(np.array([back[0], *(trip * self.rehearse)]), cruise=self.frontier.cfg.cruise)
+
     def waypoint(self, here: np.ndarray, target: int) -> np.ndarray:
         """``carry="map"``: the next point toward map cell ``target`` from ``here`` (x, y) along the map's
         paths: the cell within :data:`STEER_LOOKAHEAD` m of path nearest the target, or the target itself
@@ -415,6 +454,8 @@ class MapFrontierDriver:
 
     def command(self, pose: np.ndarray, bumped: bool) -> np.ndarray:
         here, bonus = self.frontier.observe(pose)
+        if self.rehearse and (not self.track or np.linalg.norm(pose[:2] - self.track[-1]) >= TRACK_SPACING):
+            self.track = [*self.track[-200:], np.asarray(pose[:2], dtype=np.float64).copy()]
         est = self.estimate()
         if est is not None:
             d = np.linalg.norm(self.cell_xy - est[:2], axis=1)
@@ -428,6 +469,8 @@ class MapFrontierDriver:
             self.steps, self.bumps = self.travel_steps, 0
             if self.target is not None:
                 self.targets.append(self.target)
+                if self.rehearse:
+                    self.target = self.beyond(est, self.target)
         if self.mode == "travel":
             self.bumps += int(bumped)
             self.steps -= 1
@@ -437,6 +480,10 @@ class MapFrontierDriver:
                                     or self.bumps >= self.travel_bumps):
                 self.mode, self.steps = "local", self.local_steps
                 self.frontier.replan()
+                self.follower = self._rehearsal() if arrived and self.rehearse else None
+                if self.follower is not None:
+                    self.mode, self.steps, self.bumps = "rehearse", self.travel_steps * self.rehearse, 0
+                    self.rehearsals += 1
         goal = (1.0, 0.0)
         if est is not None and self.target is not None:
             dx, dy = self.cell_xy[self.target] - est[:2]
@@ -448,6 +495,16 @@ class MapFrontierDriver:
         if self.mode == "travel" and self.carry == "map":
             steered = self._steer(est, bumped)
             cmd = cmd if steered is None else steered
+        if self.mode == "rehearse":
+            self.bumps += int(bumped)
+            self.steps -= 1
+            if bumped and self.backoff.steps <= 0:
+                self.backoff.start(self.rng, max(1, round(self.frontier.cfg.backoff_seconds / self.dt)))
+            backing = self.backoff.next()
+            cmd = backing if backing is not None else self.follower.command(pose)
+            if self.follower.done or self.steps <= 0 or self.bumps >= self.travel_bumps:
+                self.mode, self.steps, self.follower = "local", self.local_steps, None
+                self.frontier.replan()
         if self.mode == "local":
             cmd = self.frontier._command(pose, here, bumped)
             self.steps -= 1
@@ -468,6 +525,8 @@ MAP_DRIVERS: dict[str, dict[str, float | int | str]] = {
                   "aim": "doors"},
     "erf-steer": {"travel_seconds": 30.0, "local_seconds": 2.0, "distance_weight": 0.05, "travel_bumps": 5,
                   "aim": "doors", "carry": "map"},
+    "erf-rehearse": {"travel_seconds": 30.0, "local_seconds": 2.0, "distance_weight": 0.05, "travel_bumps": 5,
+                     "aim": "doors", "rehearse": 2},
 }
 """The drivers a graph policy's map carries (:class:`MapFrontierDriver`), and their settings. ``erf-map``
 explores 40 s at each place it travels to. ``erf-tour`` mostly travels: 10 s at a place, up to 45 s
@@ -481,7 +540,8 @@ routes end to end: 2 s at a place, up to 60 s to the next, the farthest places s
 (:func:`through_share`, :data:`DOOR_WEIGHT`), the least passed first (−log(1 + passes), its visits kept across
 the call's runs), the near ones preferred (0.05 per metre), 2 s at each. ``erf-steer`` is ``erf-doors``
 driven along the map's paths by a steering controller on the tracker's pose instead of the policy's
-actor (``carry="map"``). Measured on hard (README,
+actor (``carry="map"``). ``erf-rehearse`` is ``erf-doors`` through each door and, having arrived, back
+and forth along its own odometry track twice (``rehearse``). Measured on hard (README,
 *Exploration, 2026-12-24 evening*): the learned policy fails where its route crosses a door the
 recording seldom drove through; ``erf-doors`` drives through doors the most of these and trains the
 best policies, within the spread of ``erf-tour``'s; ``erf-thin`` and ``erf-route`` train worse ones."""

@@ -55,7 +55,7 @@ log = logging.getLogger(__name__)
 
 LEDGER = "explore.json"
 DRIVERS = ("erf", "rnd", "icm", "random", "noisynet", "erf-map", "erf-tour", "erf-thin", "erf-route",
-           "erf-doors", "erf-steer")
+           "erf-doors", "erf-steer", "erf-rehearse")
 PLACE_TAG = 0xE4B1
 """SeedSequence tag of where the robot is set down (the session's start, and after an operator's help)."""
 MIN_RUN_SECONDS = 1.0
@@ -85,7 +85,7 @@ class ExploreConfig(RunConfig, FeatureConfig, FrontierConfig, DriftConfig):
     in runs of 60 s (ERF driver, 2 seeds; the random walk 0.18 and 0.16;
     bench/results/explore-coverage.md)."""
     driver: Literal["erf", "rnd", "icm", "random", "noisynet", "erf-map", "erf-tour", "erf-thin",
-                    "erf-route", "erf-doors", "erf-steer"] = "erf"
+                    "erf-route", "erf-doors", "erf-steer", "erf-rehearse"] = "erf"
     """Who drives: the frontier driver scored by the ERF (erf), RND's or ICM's online bonus, the
     operator's random walk (random), noisy goal seeking (noisynet; a trained --policy with weight
     noise, else a controller with action noise), or the ERF frontier driver carried between the
@@ -93,10 +93,11 @@ class ExploreConfig(RunConfig, FeatureConfig, FrontierConfig, DriftConfig):
     places, 10 s of exploring at each; erf-thin: erf-tour to the places where the recording so far,
     the map's frames and this call's, is thinnest; erf-route: the map's routes driven end to end;
     erf-doors: from one of the map's bottlenecks to the next, the least passed first; erf-steer:
-    erf-doors steered along the map's paths on the tracker's pose instead of by the policy's actor)."""
+    erf-doors steered along the map's paths on the tracker's pose instead of by the policy's actor;
+    erf-rehearse: erf-doors through each door, then back and forth along its own track twice)."""
     policy: Path | None = None
     """A train-policy output, for --driver noisynet or a map driver (erf-map, erf-tour, erf-thin,
-    erf-route, erf-doors, erf-steer)."""
+    erf-route, erf-doors, erf-steer, erf-rehearse)."""
     noise_sigma: float = 0.1
     """noisynet: std of the weight noise, as a share of each actor tensor's std."""
     collision_budget: int = 20

@@ -386,6 +386,46 @@ def test_erf_steer_drives_its_travels_along_the_maps_path_not_with_the_actor():
     assert first["erf-doors"][0] == 0.5, first
 
 
+def test_erf_rehearse_drives_through_its_target_then_back_and_forth_along_its_own_track():
+    """On the five-cell line erf-rehearse picks cell 2 (the bottleneck) and travels on to cell 4, 2 m of
+    path past it. Having arrived it drives its own odometry track back 5 m (to the line's start) and
+    forth, twice, then explores; erf-doors, the same driver without rehearsing, never turns back. The
+    robot is a unicycle driven by the commands."""
+    from lspe_offline.explore.drivers import FrontierConfig, FrontierDriver, map_driver
+
+    policy = MapPolicy()
+    assert map_driver("erf-rehearse", policy, FrontierDriver(ZeroBonus(), FrontierConfig())).beyond(
+        np.zeros(3), 2) == 4
+    assert map_driver("erf-rehearse", policy, FrontierDriver(ZeroBonus(), FrontierConfig())).beyond(
+        np.array([4.0, 0.0, 0.0]), 2) == 0
+    xs = {}
+    for name in ("erf-rehearse", "erf-doors"):
+        policy = MapPolicy()
+        driver = map_driver(name, policy, FrontierDriver(ZeroBonus(), FrontierConfig()), dt=0.1)
+        driver.start_run(0)
+        frame, pose, modes, x = np.zeros((32, 32, 3), np.uint8), np.zeros(3), [], []
+        for _ in range(700):
+            policy.pose = pose.copy()
+            driver.see(frame, pose, (0.0, 0.0))
+            vx, wz = driver.command(pose, False)
+            modes.append(driver.mode)
+            x.append(pose[0])
+            pose = pose + [vx * np.cos(pose[2]) * 0.1, vx * np.sin(pose[2]) * 0.1, wz * 0.1]
+            if modes[-1] != "rehearse" and "rehearse" in modes:
+                break
+        xs[name] = (np.array(x), np.array(modes) == "rehearse")
+        assert driver.rehearsals == (name == "erf-rehearse")
+    x, rehearsing = xs["erf-rehearse"]
+    assert rehearsing.any() and not xs["erf-doors"][1].any()
+    start = int(np.flatnonzero(rehearsing)[0])
+    assert x[start] > 3.0  # arrived within 1 m of cell 4, past cell 2
+    during = x[rehearsing]
+    assert during.min() < 0.5  # back to the line's start
+    turns = np.flatnonzero(np.diff(np.sign(np.diff(during[::5]))) != 0)
+    assert len(turns) >= 3, during[::5].round(1)  # out, home, out, home: three turnarounds at least
+    assert abs(x[np.flatnonzero(rehearsing)[-1]] - x[start]) < 0.6  # it ends where it arrived
+
+
 def _drive_map_driver(driver, policy, steps: int) -> None:
     frame, pose = np.zeros((32, 32, 3), np.uint8), np.zeros(3)
     for _ in range(steps):
