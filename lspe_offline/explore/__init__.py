@@ -36,8 +36,8 @@ map's frames and this call's steps) is thinnest; ``erf-route`` drives the map's 
 ``erf-doors`` goes from one of the map's bottlenecks (its doors) to the next, the least passed
 first; ``erf-steer`` is ``erf-doors`` steered along the map's paths on the tracker's pose rather than
 by the policy's actor; ``erf-rehearse`` drives ``erf-doors`` through each door and then back and forth
-along its own odometry track twice. A driver reads only odometry, the camera frame, the body velocity and its bump sensing, never
-the true pose; ground truth is for measuring coverage
+along its own odometry track twice. A driver reads only odometry, the camera frame, the body velocity
+and its bump sensing, never the true pose; ground truth is for measuring coverage
 (``bench/explore_coverage.py``). Every random choice derives from ``--seed`` and the run's number.
 """
 
