@@ -197,7 +197,8 @@ class LearnerConfig(MapSourceConfig):
     policy's own recovery (``recover``) backs off after a bump. Off by default: measured no better. On
     the exploration benchmark's hard seeds 0 and 1, short + ``erf-doors``, the same datasets trained
     with 1.0 s reached 72 and 70 % against 70 and 84 (27–31 % of the transitions left out), and
-    collided as often (19.6 and 19.3 bumps per episode against 20.0 and 16.3; README, *Exploration*)."""
+    were in contact as often (19.6 and 19.3 steps per episode against 20.0 and 16.3; README,
+    *Exploration, 2026-12-25*)."""
 
 
 @dataclass
