@@ -194,7 +194,7 @@ BOUNDS: dict[str, Bound] = {
         "inverse_weight", "distance_beta", "probe_ridge", "ridge", "temperature", "jitter_ms", "gap_seconds",
         "recover", "track_window", "track_switch", "track_goal_margin", "place_spacing", "track_gain", "odom_scale_error", "odom_gyro_bias",
         "augment_color", "collision_budget", "layout_seed", "noise_sigma", "bonus_weight", "open_weight",
-        "distance_weight", "turn_weight"),
+        "distance_weight", "turn_weight", "skip_bumps"),
         NON_NEGATIVE),
     **dict.fromkeys((
         "lr", "rnd_lr", "icm_lr", "max_weight", "lookahead", "cell", "success_radius", "camera_hz",
