@@ -200,7 +200,7 @@ BOUNDS: dict[str, Bound] = {
         "lr", "rnd_lr", "icm_lr", "max_weight", "lookahead", "cell", "success_radius", "camera_hz",
         "odom_hz", "cmd_hz", "max_run_seconds", "gap", "gap_s", "duration_s", "max_align_error_s",
         "map_px_per_m", "data_minutes", "minutes", "run_seconds", "replan_seconds", "cruise",
-        "backoff_seconds"), POSITIVE),
+        "backoff_seconds", "operator_weight"), POSITIVE),
     **dict.fromkeys((
         "tau", "gamma", "discount", "hindsight", "success_share", "drop_prob", "icm_forward_weight"),
         SHARE),

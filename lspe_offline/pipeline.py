@@ -321,7 +321,8 @@ ADDED_LATER = {"image_fit": "crop", "odometry": "exact", "odometry_origin": "ses
                "place_descriptor": "latent", "image_norm": "none", "augment_color": 0.0, "map_cycle_check": False,
                "track_window": 0, "track_votes": 8, "track_switch": 0.0, "track_gain": 0.2, "track_patience": 10,
                "track_goal_margin": 0.0, "place_spacing": 0.0, "stay_powered": False, "keep_maps": False,
-               "place_cnn_steps": 800, "tracker": {}, "skip_bumps": 0.0}
+               "place_cnn_steps": 800, "tracker": {}, "skip_bumps": 0.0,
+               "operator_weight": 1.0}
 """Fields added after finished steps were recorded, with the value that does what the code did before
 (``crop`` of a square simulator frame is the old resize): left out of a key while they hold it, so
 those steps stay reusable."""

@@ -188,6 +188,11 @@ class LearnerConfig(MapSourceConfig):
     """graph, tracking with a window: an estimate that puts the goal farther than this (m) from every
     cell of the map is wrong, and the window's votes that put it on the map come first (0: no such
     check; :mod:`lspe_offline.policy.planner`, *Goal margin*)."""
+    operator_weight: float = 1.0
+    """How many times more often a batch draws a transition of a run an operator drove than one of a run
+    the robot drove itself (``explore``'s runs, whose episode markers name their driver; read from the
+    conversion's report, :func:`episode_drivers`); 1: every transition alike. The map and its places
+    use every frame either way."""
     skip_bumps: float = 0.0
     """Seconds of driving before each recorded bump (a step that achieved less than half its forward
     command) whose transitions the policy is not trained on, with the bump's own and the backing off
@@ -275,6 +280,8 @@ class TransitionSet:
     hindsight: HindsightGoals | None = None
     rows: torch.Tensor | None = None
     """The transitions a batch is drawn from (None: all of them)."""
+    weights: torch.Tensor | None = None
+    """Each transition's weight in a batch's draw (None: :attr:`rows`, evenly)."""
 
     def __len__(self) -> int:
         return len(self.observations)
@@ -294,7 +301,10 @@ class TransitionSet:
 
     def sample(self, batch_size: int, generator: torch.Generator) -> dict[str, torch.Tensor]:
         table, spans = self.packed()
-        if self.rows is None:
+        if self.weights is not None:
+            idx = torch.multinomial(self.weights, batch_size, replacement=True, generator=generator)
+            idx = idx.to(table.device)
+        elif self.rows is None:
             idx = torch.randint(len(self), (batch_size,), generator=generator).to(table.device)
         else:
             pick = torch.randint(len(self.rows), (batch_size,), generator=generator)
@@ -487,6 +497,19 @@ def _first_frames(hindsight: HindsightGoals) -> torch.Tensor:
     return (pos == 0) | torch.isin(pos - 1, hindsight.last)
 
 
+def episode_drivers(dataset) -> dict[int, str | None]:
+    """Each episode's driver as its recording's start marker names it (``explore``'s runs; None: an
+    operator's run), from ``convert``'s report; empty when the dataset has no report."""
+    from lspe_offline.data.conversion_report import REPORT_FILE
+
+    source = (getattr(dataset, "meta", None) or {}).get("source")
+    report = Path(source) / REPORT_FILE if source else None
+    if report is None or not report.is_file():
+        return {}
+    return {int(e["episode_index"]): (e.get("marker") or {}).get("driver")
+            for e in ckpt.read_json(report).get("episode_summaries", [])}
+
+
 def conversion_fit(dataset) -> str:
     """How ``convert`` made the dataset's camera frames square (its ``image_fit``), for the policy to do
     the same to a camera's frames (:mod:`lspe_offline.policy.camera`); ``crop`` when unrecorded."""
@@ -609,6 +632,8 @@ def train_policy(cfg: PolicyTrainConfig, dataset=None, model=None) -> dict[str, 
         raise LspeError(f"config field 'hindsight': a share in [0, 1], got {cfg.hindsight}")
     if cfg.skip_bumps < 0:
         raise LspeError(f"config field 'skip_bumps': seconds, at least 0, got {cfg.skip_bumps}")
+    if not cfg.operator_weight > 0:
+        raise LspeError(f"config field 'operator_weight': a positive weight, got {cfg.operator_weight}")
     device = distributed.setup(resolve_device(cfg.device))
     distributed.per_process(cfg.batch_size)  # a global batch that does not split fails before any work
     apply_threads(cfg.threads)
@@ -671,6 +696,23 @@ def train_policy(cfg: PolicyTrainConfig, dataset=None, model=None) -> dict[str, 
         counts["skipped_bumps"] = int(skipped.sum())
         log.info("%s: %d of %d transitions at bumps left out of training (skip_bumps %.1f s)", cfg.data,
                  counts["skipped_bumps"], len(data), cfg.skip_bumps)
+    if cfg.operator_weight != 1.0:
+        drivers = episode_drivers(dataset)
+        if not drivers:
+            raise LspeError(f"{cfg.data}: operator_weight needs convert's report "
+                            "(meta/lspe_conversion.json), which names each episode's driver")
+        operator = np.array([drivers.get(int(e)) is None for e in episode_index[keep]])
+        if operator.all() or not operator.any():
+            log.info("%s: every episode is %s: operator_weight changes nothing", cfg.data,
+                     "an operator's" if operator.all() else "the robot's own")
+        else:
+            weights = np.where(operator, cfg.operator_weight, 1.0)
+            if data.rows is not None:
+                skipped = np.ones(len(weights), bool)
+                skipped[data.rows.cpu().numpy()] = False
+                weights[skipped] = 0.0
+            data.weights = torch.as_tensor(weights, dtype=torch.float64)
+            counts["operator_transitions"] = int(operator.sum())
     hindsight = cfg.hindsight
     horizon = cfg.hindsight_horizon or (GRAPH_HORIZON if cfg.learner == "graph" else 0)
     if hindsight > 0 and not np.isfinite(pose[:, :3]).all():
