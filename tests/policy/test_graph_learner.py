@@ -4,6 +4,7 @@ the hindsight horizon, and the goal-vs-bonus split of the return."""
 from __future__ import annotations
 
 import functools
+import json
 import math
 
 import numpy as np
@@ -714,3 +715,38 @@ def test_train_policy_with_skip_bumps_leaves_the_bump_rows_out_and_counts_them(t
     assert 0 < t.result["skipped_bumps"] <= int(expected.sum())
     with pytest.raises(LspeError, match="skip_bumps"):
         train_tiny(tmp_path / "bad", steps=10, save_every=10, skip_bumps=-1.0)
+
+
+def test_episode_drivers_reads_each_episodes_driver_from_converts_report(tmp_path):
+    from types import SimpleNamespace
+
+    from lspe_offline.policy.train import episode_drivers
+
+    (tmp_path / "meta").mkdir()
+    summaries = [{"episode_index": 0, "marker": {"event": "start", "driver": "erf-doors"}},
+                 {"episode_index": 1, "marker": {"event": "start"}}, {"episode_index": 2}]
+    (tmp_path / "meta" / "lspe_conversion.json").write_text(json.dumps({"episode_summaries": summaries}))
+    drivers = episode_drivers(SimpleNamespace(meta={"source": str(tmp_path)}))
+    assert drivers == {0: "erf-doors", 1: None, 2: None}
+    assert episode_drivers(SimpleNamespace(meta={})) == {}
+
+
+def test_a_transition_set_with_weights_draws_in_proportion_to_them():
+    import torch
+
+    from lspe_offline.policy.train import TransitionSet
+
+    n = 4
+    obs = torch.arange(n, dtype=torch.float32)[:, None]
+    data = TransitionSet(obs, torch.zeros(n, 2), torch.zeros(n), obs, torch.zeros(n), obs[:1])
+    data.weights = torch.tensor([3.0, 1.0, 0.0, 0.0], dtype=torch.float64)
+    drawn = data.sample(4000, torch.Generator().manual_seed(0))["observations"][:, 0]
+    share = float((drawn == 0).float().mean())
+    assert set(drawn.tolist()) == {0.0, 1.0} and 0.72 < share < 0.78, share
+
+
+def test_operator_weight_needs_converts_report_to_tell_the_operators_runs(tmp_path, train_tiny):
+    with pytest.raises(LspeError, match="lspe_conversion.json"):
+        train_tiny(tmp_path, steps=10, save_every=10, operator_weight=3.0)
+    with pytest.raises(LspeError, match="operator_weight"):
+        train_tiny(tmp_path / "bad", steps=10, save_every=10, operator_weight=0.0)
