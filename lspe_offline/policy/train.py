@@ -193,8 +193,8 @@ class LearnerConfig(MapSourceConfig):
     the robot drove itself (``explore``'s runs, whose episode markers name their driver; read from the
     conversion's report, :func:`episode_drivers`); 1: every transition alike. The map and its places
     use every frame either way. Measured no better: on the exploration benchmark's hard seeds 0–4,
-    short + ``erf-doors``, the same datasets trained with 3 (the operator's runs then half of each
-    batch) reached 59.2 % against 63.6 (paired −4.4 ± 5.2; README, *Exploration, 2026-12-25*)."""
+    short + ``erf-doors``, the same datasets trained with 3 (the operator's runs then about half of
+    each batch) reached 59.2 % against 63.6 (paired −4.4 ± 5.2; README, *Exploration, 2026-12-25*)."""
     skip_bumps: float = 0.0
     """Seconds of driving before each recorded bump (a step that achieved less than half its forward
     command) whose transitions the policy is not trained on, with the bump's own and the backing off
