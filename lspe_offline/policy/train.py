@@ -499,29 +499,26 @@ def _first_frames(hindsight: HindsightGoals) -> torch.Tensor:
     return (pos == 0) | torch.isin(pos - 1, hindsight.last)
 
 
-def episode_drivers(dataset) -> dict[int, str | None]:
-    """Each episode's driver as its recording's start marker names it (``explore``'s runs; None: an
-    operator's run), from ``convert``'s report; empty when the dataset has no report."""
+def conversion_report(dataset) -> dict[str, Any]:
+    """``convert``'s report of the dataset (``meta/lspe_conversion.json``), or {} where it has none."""
     from lspe_offline.data.conversion_report import REPORT_FILE
 
     source = (getattr(dataset, "meta", None) or {}).get("source")
     report = Path(source) / REPORT_FILE if source else None
-    if report is None or not report.is_file():
-        return {}
+    return ckpt.read_json(report) if report is not None and report.is_file() else {}
+
+
+def episode_drivers(dataset) -> dict[int, str | None]:
+    """Each episode's driver as its recording's start marker names it (``explore``'s runs; None: an
+    operator's run), from ``convert``'s report; empty when the dataset has no report."""
     return {int(e["episode_index"]): (e.get("marker") or {}).get("driver")
-            for e in ckpt.read_json(report).get("episode_summaries", [])}
+            for e in conversion_report(dataset).get("episode_summaries", [])}
 
 
 def conversion_fit(dataset) -> str:
     """How ``convert`` made the dataset's camera frames square (its ``image_fit``), for the policy to do
     the same to a camera's frames (:mod:`lspe_offline.policy.camera`); ``crop`` when unrecorded."""
-    from lspe_offline.data.conversion_report import REPORT_FILE
-
-    source = (getattr(dataset, "meta", None) or {}).get("source")
-    report = Path(source) / REPORT_FILE if source else None
-    if report is not None and report.is_file():
-        return str(ckpt.read_json(report).get("images", {}).get("fit", "crop"))
-    return "crop"
+    return str(conversion_report(dataset).get("images", {}).get("fit", "crop"))
 
 
 MAP_ROUNDS = 3
