@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import heapq
 import math
+from collections import deque
 from dataclasses import dataclass
 from typing import Literal
 
@@ -369,7 +370,8 @@ class MapFrontierDriver:
         self.frame, self.twist, self.last_cmd = None, (0.0, 0.0), np.zeros(2)
         self.targets: list[int] = []
         self.backoff = _Backoff()
-        self.track: list[np.ndarray] = []  # rehearse: the odometry track, a point every TRACK_SPACING m
+        # rehearse: the odometry track, a point every TRACK_SPACING m (the last 40 m)
+        self.track: deque[np.ndarray] = deque(maxlen=200)
         self.follower: PathFollower | None = None
         self.rehearsals = 0  # travels driven again this run
 
@@ -385,9 +387,9 @@ class MapFrontierDriver:
         return np.asarray(memory[0, :3], dtype=np.float64)
 
     def pick(self, here: np.ndarray) -> int | None:
-        start = int(np.argmin(np.linalg.norm(self.cell_xy - here[:2], axis=1)))
-        path = self.dist[start]
-        near = np.linalg.norm(self.cell_xy - here[:2], axis=1) < 2.0
+        gap = np.linalg.norm(self.cell_xy - here[:2], axis=1)
+        path = self.dist[int(gap.argmin())]
+        near = gap < 2.0
         ok = np.isfinite(path) & ~near
         if not ok.any():
             return None
@@ -406,11 +408,21 @@ class MapFrontierDriver:
                  + 1e-6 * self.rng.random(len(path)))
         return int(np.flatnonzero(ok)[score[ok].argmax()])
 
+    def _cell(self, here: np.ndarray) -> int:
+        """The map cell nearest ``here`` (x, y)."""
+        return int(np.argmin(np.linalg.norm(self.cell_xy - here[:2], axis=1)))
+
+    def _backing_off(self, bumped: bool) -> np.ndarray | None:
+        """The back-off command after a bump (it starts at one and lasts ``backoff_seconds``), else None."""
+        if bumped and self.backoff.steps <= 0:
+            self.backoff.start(self.rng, max(1, round(self.frontier.cfg.backoff_seconds / self.dt)))
+        return self.backoff.next()
+
     def beyond(self, here: np.ndarray, target: int) -> int:
         """``rehearse``: the map cell :data:`REHEARSE_BEYOND` m of path past ``target`` as seen from
         ``here`` (a cell whose path from here runs through the target), or the target itself where
         the map ends there."""
-        start = int(np.argmin(np.linalg.norm(self.cell_xy - here[:2], axis=1)))
+        start = self._cell(here)
         via = self.dist[start, target] + self.dist[target]
         past = np.isfinite(via) & (self.dist[start] >= via - 0.25) & (self.dist[target] <= REHEARSE_BEYOND)
         if not past.any():
@@ -421,7 +433,7 @@ class MapFrontierDriver:
         """Back along the last ``rehearse_metres`` of the odometry track and forth again, ``rehearse``
         times (None: a track too short to drive)."""
         back, length = [self.track[-1]], 0.0
-        for point in reversed(self.track[:-1]):
+        for point in list(self.track)[-2::-1]:
             length += float(np.linalg.norm(point - back[-1]))
             back.append(point)
             if length >= self.rehearse_metres:
@@ -435,7 +447,7 @@ class MapFrontierDriver:
         """``carry="map"``: the next point toward map cell ``target`` from ``here`` (x, y) along the map's
         paths: the cell within :data:`STEER_LOOKAHEAD` m of path nearest the target, or the target itself
         when it is that close."""
-        start = int(np.argmin(np.linalg.norm(self.cell_xy - here[:2], axis=1)))
+        start = self._cell(here)
         if self.dist[start, target] <= STEER_LOOKAHEAD:
             return self.cell_xy[target]
         ahead = np.flatnonzero(self.dist[start] <= STEER_LOOKAHEAD)
@@ -443,9 +455,7 @@ class MapFrontierDriver:
 
     def _steer(self, est: np.ndarray | None, bumped: bool) -> np.ndarray | None:
         """``carry="map"``'s travel command, or None where the policy's stands (no estimate or target)."""
-        if bumped and self.backoff.steps <= 0:
-            self.backoff.start(self.rng, max(1, round(self.frontier.cfg.backoff_seconds / self.dt)))
-        cmd = self.backoff.next()
+        cmd = self._backing_off(bumped)
         if cmd is not None:
             return cmd
         if est is None or self.target is None:
@@ -455,7 +465,7 @@ class MapFrontierDriver:
     def command(self, pose: np.ndarray, bumped: bool) -> np.ndarray:
         here, bonus = self.frontier.observe(pose)
         if self.rehearse and (not self.track or np.linalg.norm(pose[:2] - self.track[-1]) >= TRACK_SPACING):
-            self.track = [*self.track[-200:], np.asarray(pose[:2], dtype=np.float64).copy()]
+            self.track.append(np.array(pose[:2], dtype=np.float64))
         est = self.estimate()
         if est is not None:
             d = np.linalg.norm(self.cell_xy - est[:2], axis=1)
@@ -498,9 +508,7 @@ class MapFrontierDriver:
         if self.mode == "rehearse":
             self.bumps += int(bumped)
             self.steps -= 1
-            if bumped and self.backoff.steps <= 0:
-                self.backoff.start(self.rng, max(1, round(self.frontier.cfg.backoff_seconds / self.dt)))
-            backing = self.backoff.next()
+            backing = self._backing_off(bumped)
             cmd = backing if backing is not None else self.follower.command(pose)
             if self.follower.done or self.steps <= 0 or self.bumps >= self.travel_bumps:
                 self.mode, self.steps, self.follower = "local", self.local_steps, None
@@ -523,10 +531,6 @@ MAP_DRIVERS: dict[str, dict[str, float | int | str]] = {
     "erf-route": {"travel_seconds": 60.0, "local_seconds": 2.0, "distance_weight": -0.2, "travel_bumps": 5},
     "erf-doors": {"travel_seconds": 30.0, "local_seconds": 2.0, "distance_weight": 0.05, "travel_bumps": 5,
                   "aim": "doors"},
-    "erf-steer": {"travel_seconds": 30.0, "local_seconds": 2.0, "distance_weight": 0.05, "travel_bumps": 5,
-                  "aim": "doors", "carry": "map"},
-    "erf-rehearse": {"travel_seconds": 30.0, "local_seconds": 2.0, "distance_weight": 0.05, "travel_bumps": 5,
-                     "aim": "doors", "rehearse": 2},
 }
 """The drivers a graph policy's map carries (:class:`MapFrontierDriver`), and their settings. ``erf-map``
 explores 40 s at each place it travels to. ``erf-tour`` mostly travels: 10 s at a place, up to 45 s
@@ -544,7 +548,10 @@ actor (``carry="map"``). ``erf-rehearse`` is ``erf-doors`` through each door and
 and forth along its own odometry track twice (``rehearse``). Measured on hard (README,
 *Exploration, 2026-12-24 evening*): the learned policy fails where its route crosses a door the
 recording seldom drove through; ``erf-doors`` drives through doors the most of these and trains the
-best policies, within the spread of ``erf-tour``'s; ``erf-thin`` and ``erf-route`` train worse ones."""
+best policies, within the spread of ``erf-tour``'s; ``erf-thin`` and ``erf-route`` train worse ones,
+and so do ``erf-steer`` and ``erf-rehearse`` (README, *Exploration, 2026-12-25*)."""
+MAP_DRIVERS["erf-steer"] = {**MAP_DRIVERS["erf-doors"], "carry": "map"}
+MAP_DRIVERS["erf-rehearse"] = {**MAP_DRIVERS["erf-doors"], "rehearse": 2}
 
 
 ERF_DRIVERS = ("erf", *MAP_DRIVERS)

@@ -54,8 +54,7 @@ from lspe_offline.sim.recorder import BASE_TIME_NS, ODOMETRY_TAG, RunTruth, SimC
 log = logging.getLogger(__name__)
 
 LEDGER = "explore.json"
-DRIVERS = ("erf", "rnd", "icm", "random", "noisynet", "erf-map", "erf-tour", "erf-thin", "erf-route",
-           "erf-doors", "erf-steer", "erf-rehearse")
+DRIVERS = ("erf", "rnd", "icm", "random", "noisynet", *MAP_DRIVERS)
 PLACE_TAG = 0xE4B1
 """SeedSequence tag of where the robot is set down (the session's start, and after an operator's help)."""
 MIN_RUN_SECONDS = 1.0
