@@ -36,9 +36,11 @@ map's frames and this call's steps) is thinnest; ``erf-route`` drives the map's 
 ``erf-doors`` goes from one of the map's bottlenecks (its doors) to the next, the least passed
 first; ``erf-steer`` is ``erf-doors`` steered along the map's paths on the tracker's pose rather than
 by the policy's actor; ``erf-rehearse`` drives ``erf-doors`` through each door and then back and forth
-along its own odometry track twice. A driver reads only odometry, the camera frame, the body velocity
-and its bump sensing, never the true pose; ground truth is for measuring coverage
-(``bench/explore_coverage.py``). Every random choice derives from ``--seed`` and the run's number.
+along its own odometry track twice; ``erf-reach`` is ``erf-doors`` that scores a door down each time a
+travel to it fails, so that it leaves the doors its policy cannot drive through. A driver reads only
+odometry, the camera frame, the body velocity and its bump sensing, never the true pose; ground truth
+is for measuring coverage (``bench/explore_coverage.py``). Every random choice derives from
+``--seed`` and the run's number.
 """
 
 from lspe_offline.explore.session import ExploreConfig, ExploreResult, explore

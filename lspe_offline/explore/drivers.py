@@ -319,6 +319,10 @@ class MapFrontierDriver:
     driven again: back along the robot's own odometry track for ``rehearse_metres`` and forth to where
     it arrived, ``rehearse`` times, by a turn-then-drive controller (odometry is exact over a few
     metres, and the track is floor just driven), ending early after ``travel_bumps`` blocked steps.
+    ``give_up``: the score a cell loses for each travel that set out for a cell within :data:`VISIT_M`
+    m of path of it and did not arrive (kept as the visits are), so that a door the policy cannot
+    drive through is tried a few times and then left for the doors it can (classic frontier
+    exploration's blacklist of unreachable frontiers, softened).
     The policy steps every control step, so its tracker keeps up whoever drives. Without an estimate
     (no tracking policy) the robot explores locally.
     """
@@ -327,7 +331,8 @@ class MapFrontierDriver:
                  local_seconds: float = 40.0, arrive: float = 1.0, travel_bumps: int = 3,
                  erf_weight: float = 0.5, distance_weight: float = 0.1,
                  aim: Literal["edge", "thin", "doors"] = "edge", carry: Literal["policy", "map"] = "policy",
-                 rehearse: int = 0, rehearse_metres: float = 5.0, name: str = "erf-map"):
+                 rehearse: int = 0, rehearse_metres: float = 5.0, give_up: float = 0.0,
+                 name: str = "erf-map"):
         planner = getattr(policy.module, "planner", None)
         if planner is None:
             from lspe_offline.errors import LspeError
@@ -344,6 +349,7 @@ class MapFrontierDriver:
         self.arrive, self.travel_bumps = arrive, travel_bumps
         self.erf_weight, self.distance_weight, self.aim, self.carry = erf_weight, distance_weight, aim, carry
         self.rehearse, self.rehearse_metres = int(rehearse), float(rehearse_metres)
+        self.give_up = float(give_up)
         # doors: each cell's share of the map's shortest paths
         self.through = through_share(self.dist) if aim == "doors" else np.zeros(len(self.cell_xy))
         # thin: the frames the map was made of within VISIT_M of each cell (its bank holds every frame of
@@ -366,6 +372,7 @@ class MapFrontierDriver:
             self.erf_sum = np.zeros(len(self.cell_xy))
             self.erf_n = np.zeros(len(self.cell_xy))
             self.visited = np.zeros(len(self.cell_xy))
+            self.failed = np.zeros(len(self.cell_xy))
         self.mode, self.steps, self.bumps, self.target = "travel", 0, 0, None
         self.frame, self.twist, self.last_cmd = None, (0.0, 0.0), np.zeros(2)
         self.targets: list[int] = []
@@ -374,6 +381,7 @@ class MapFrontierDriver:
         self.track: deque[np.ndarray] = deque(maxlen=200)
         self.follower: PathFollower | None = None
         self.rehearsals = 0  # travels driven again this run
+        self.fails = 0  # travels that did not arrive this run
 
     def see(self, frame: np.ndarray, odom_pose: np.ndarray, twist) -> None:
         self.frame, self.twist = frame, twist
@@ -405,7 +413,7 @@ class MapFrontierDriver:
         else:  # the map's edge, less this run's visits
             here_score = self.edge - np.log1p(self.visited)
         score = (here_score + self.erf_weight * erf - self.distance_weight * path
-                 + 1e-6 * self.rng.random(len(path)))
+                 - self.give_up * self.failed + 1e-6 * self.rng.random(len(path)))
         return int(np.flatnonzero(ok)[score[ok].argmax()])
 
     def _cell(self, here: np.ndarray) -> int:
@@ -488,6 +496,9 @@ class MapFrontierDriver:
                        and np.linalg.norm(self.cell_xy[self.target] - est[:2]) < self.arrive)
             if est is not None and (self.target is None or arrived or self.steps <= 0
                                     or self.bumps >= self.travel_bumps):
+                if self.target is not None and not arrived:  # the places around it count as failed once
+                    self.failed[self.dist[self.target] < VISIT_M] += 1
+                    self.fails += 1
                 self.mode, self.steps = "local", self.local_steps
                 self.frontier.replan()
                 self.follower = self._rehearsal() if arrived and self.rehearse else None
@@ -545,13 +556,17 @@ routes end to end: 2 s at a place, up to 60 s to the next, the farthest places s
 the call's runs), the near ones preferred (0.05 per metre), 2 s at each. ``erf-steer`` is ``erf-doors``
 driven along the map's paths by a steering controller on the tracker's pose instead of the policy's
 actor (``carry="map"``). ``erf-rehearse`` is ``erf-doors`` through each door and, having arrived, back
-and forth along its own odometry track twice (``rehearse``). Measured on hard (README,
-*Exploration, 2026-12-24 evening*): the learned policy fails where its route crosses a door the
+and forth along its own odometry track twice (``rehearse``). ``erf-reach`` is ``erf-doors`` with a
+memory of the travels that did not arrive: 1.5 off a place's score for each (``give_up``; the busiest
+door is left after two or three), where ``erf-doors`` was seen to set out 23 times in one session for
+a door its policy could not drive through. Measured on hard (README, *Exploration, 2026-12-24
+evening*): the learned policy fails where its route crosses a door the
 recording seldom drove through; ``erf-doors`` drives through doors the most of these and trains the
 best policies, within the spread of ``erf-tour``'s; ``erf-thin`` and ``erf-route`` train worse ones,
 and so do ``erf-steer`` and ``erf-rehearse`` (README, *Exploration, 2026-12-25*)."""
 MAP_DRIVERS["erf-steer"] = {**MAP_DRIVERS["erf-doors"], "carry": "map"}
 MAP_DRIVERS["erf-rehearse"] = {**MAP_DRIVERS["erf-doors"], "rehearse": 2}
+MAP_DRIVERS["erf-reach"] = {**MAP_DRIVERS["erf-doors"], "give_up": 1.5}
 
 
 ERF_DRIVERS = ("erf", *MAP_DRIVERS)

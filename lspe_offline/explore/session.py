@@ -84,7 +84,7 @@ class ExploreConfig(RunConfig, FeatureConfig, FrontierConfig, DriftConfig):
     in runs of 60 s (ERF driver, 2 seeds; the random walk 0.18 and 0.16;
     bench/results/explore-coverage.md)."""
     driver: Literal["erf", "rnd", "icm", "random", "noisynet", "erf-map", "erf-tour", "erf-thin",
-                    "erf-route", "erf-doors", "erf-steer", "erf-rehearse"] = "erf"
+                    "erf-route", "erf-doors", "erf-steer", "erf-rehearse", "erf-reach"] = "erf"
     """Who drives: the frontier driver scored by the ERF (erf), RND's or ICM's online bonus, the
     operator's random walk (random), noisy goal seeking (noisynet; a trained --policy with weight
     noise, else a controller with action noise), or the ERF frontier driver carried between the
@@ -93,10 +93,11 @@ class ExploreConfig(RunConfig, FeatureConfig, FrontierConfig, DriftConfig):
     the map's frames and this call's, is thinnest; erf-route: the map's routes driven end to end;
     erf-doors: from one of the map's bottlenecks to the next, the least passed first; erf-steer:
     erf-doors steered along the map's paths on the tracker's pose instead of by the policy's actor;
-    erf-rehearse: erf-doors through each door, then back and forth along its own track twice)."""
+    erf-rehearse: erf-doors through each door, then back and forth along its own track twice;
+    erf-reach: erf-doors that leaves a door after a few travels to it failed)."""
     policy: Path | None = None
     """A train-policy output, for --driver noisynet or a map driver (erf-map, erf-tour, erf-thin,
-    erf-route, erf-doors, erf-steer, erf-rehearse)."""
+    erf-route, erf-doors, erf-steer, erf-rehearse, erf-reach)."""
     noise_sigma: float = 0.1
     """noisynet: std of the weight noise, as a share of each actor tensor's std."""
     collision_budget: int = 20

@@ -426,6 +426,34 @@ def test_erf_rehearse_drives_through_its_target_then_back_and_forth_along_its_ow
     assert abs(x[np.flatnonzero(rehearsing)[-1]] - x[start]) < 0.6  # it ends where it arrived
 
 
+def test_erf_reach_leaves_a_door_its_travels_fail_to_reach():
+    """The robot is stuck at the line's start: every step bumps, so every travel ends after
+    travel_bumps blocked steps without arriving. erf-doors sets out for the bottleneck (cell 2) every
+    time; erf-reach scores it down after each failure and tries the far end (cell 4) on its fourth
+    travel. It fails if failed travels are forgotten. Its failures, like its visits, outlive a run."""
+    from lspe_offline.explore.drivers import FrontierConfig, FrontierDriver, map_driver
+
+    targets = {}
+    for name in ("erf-reach", "erf-doors"):
+        policy = MapPolicy()
+        driver = map_driver(name, policy, FrontierDriver(ZeroBonus(), FrontierConfig()), dt=0.1)
+        driver.start_run(0)
+        frame, pose = np.zeros((32, 32, 3), np.uint8), np.zeros(3)
+        for _ in range(200):
+            policy.pose = pose.copy()
+            driver.see(frame, pose, (0.0, 0.0))
+            driver.command(pose, True)
+        targets[name] = driver.targets
+        if name == "erf-reach":
+            assert driver.fails >= 3 and driver.failed[2] >= 1 and driver.failed[0] == 0, driver.failed
+            failed = driver.failed.copy()
+            driver.start_run(1)
+            np.testing.assert_array_equal(driver.failed, failed)
+            assert driver.fails == 0
+    assert len(targets["erf-doors"]) >= 4 and set(targets["erf-doors"]) == {2}, targets
+    assert targets["erf-reach"][:4] == [2, 2, 2, 4], targets
+
+
 def _drive_map_driver(driver, policy, steps: int) -> None:
     frame, pose = np.zeros((32, 32, 3), np.uint8), np.zeros(3)
     for _ in range(steps):
