@@ -381,7 +381,9 @@ class MapFrontierDriver:
         self.track: deque[np.ndarray] = deque(maxlen=200)
         self.follower: PathFollower | None = None
         self.rehearsals = 0  # travels driven again this run
-        self.fails = 0  # travels that did not arrive this run
+        # this run's travels by how they ended; "again": set out for the target a failed one had
+        self.travels = {"arrived": 0, "blocked": 0, "timed out": 0, "again": 0}
+        self.failed_target: int | None = None
 
     def see(self, frame: np.ndarray, odom_pose: np.ndarray, twist) -> None:
         self.frame, self.twist = frame, twist
@@ -487,6 +489,7 @@ class MapFrontierDriver:
             self.steps, self.bumps = self.travel_steps, 0
             if self.target is not None:
                 self.targets.append(self.target)
+                self.travels["again"] += int(self.target == self.failed_target)
                 if self.rehearse:
                     self.target = self.beyond(est, self.target)
         if self.mode == "travel":
@@ -496,9 +499,12 @@ class MapFrontierDriver:
                        and np.linalg.norm(self.cell_xy[self.target] - est[:2]) < self.arrive)
             if est is not None and (self.target is None or arrived or self.steps <= 0
                                     or self.bumps >= self.travel_bumps):
+                if self.target is not None:
+                    why = "arrived" if arrived else "timed out" if self.steps <= 0 else "blocked"
+                    self.travels[why] += 1
+                    self.failed_target = None if arrived else self.targets[-1]
                 if self.target is not None and not arrived:  # the places around it count as failed once
                     self.failed[self.dist[self.target] < VISIT_M] += 1
-                    self.fails += 1
                 self.mode, self.steps = "local", self.local_steps
                 self.frontier.replan()
                 self.follower = self._rehearsal() if arrived and self.rehearse else None

@@ -12,7 +12,8 @@ once and runs on across the runs (``stay_powered``), as a Go2's does until it is
 
 ``explore.json`` in the folder is the session's ledger, rewritten after every finished bag: the
 building, and per run its file, driver, seconds, collisions, why it stopped and where the robot was
-left. A second call continues it: new runs become new bag files, numbered, seeded and timed on from
+left; for a map driver also its travels by how they ended (arrived, blocked, timed out, and "again":
+set out for the place a failed travel had). A second call continues it: new runs become new bag files, numbered, seeded and timed on from
 what is there, until the folder holds ``minutes`` of robot time; finished bags are never rewritten.
 
 Ctrl-C (SIGINT) ends the current run at its next control step: the run is closed with a stop (end
@@ -380,6 +381,9 @@ def explore(cfg: ExploreConfig, model=None, bonus=None, progress: bool | None = 
                              "collisions": int(truth.collisions), "bumps": guard.bumps,
                              "stopped": truth.stopped, "operator_help": truth.stopped == "collision budget",
                              "success": truth.success, "end": [float(v) for v in truth.end]})
+                travels = getattr(guard.driver, "travels", None)  # a map driver's, by how they ended
+                if travels is not None:
+                    runs[-1]["travels"] = dict(travels)
                 ledger["next_clock_ns"] = int(t_end + int(sim.gap_seconds * 1e9))
                 write_ledger(out, ledger)
                 result.runs.append(truth)

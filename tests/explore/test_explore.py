@@ -430,7 +430,8 @@ def test_erf_reach_leaves_a_door_its_travels_fail_to_reach():
     """The robot is stuck at the line's start: every step bumps, so every travel ends after
     travel_bumps blocked steps without arriving. erf-doors sets out for the bottleneck (cell 2) every
     time; erf-reach scores it down after each failure and tries the far end (cell 4) on its fourth
-    travel. It fails if failed travels are forgotten. Its failures, like its visits, outlive a run."""
+    travel. It fails if failed travels are forgotten. Its failures, like its visits, outlive a run;
+    its count of travels by how they ended is the run's."""
     from lspe_offline.explore.drivers import FrontierConfig, FrontierDriver, map_driver
 
     targets = {}
@@ -443,13 +444,17 @@ def test_erf_reach_leaves_a_door_its_travels_fail_to_reach():
             policy.pose = pose.copy()
             driver.see(frame, pose, (0.0, 0.0))
             driver.command(pose, True)
-        targets[name] = driver.targets
-        if name == "erf-reach":
-            assert driver.fails >= 3 and driver.failed[2] >= 1 and driver.failed[0] == 0, driver.failed
+        targets[name], travels = driver.targets, dict(driver.travels)
+        ended = len(targets[name]) - (driver.mode == "travel")  # the last may still be under way
+        assert travels["blocked"] == ended and travels["arrived"] == travels["timed out"] == 0, travels
+        if name == "erf-doors":
+            assert travels["again"] == len(targets[name]) - 1, travels
+        else:
+            assert driver.failed[2] >= 1 and driver.failed[0] == 0, driver.failed
             failed = driver.failed.copy()
             driver.start_run(1)
             np.testing.assert_array_equal(driver.failed, failed)
-            assert driver.fails == 0
+            assert sum(driver.travels.values()) == 0
     assert len(targets["erf-doors"]) >= 4 and set(targets["erf-doors"]) == {2}, targets
     assert targets["erf-reach"][:4] == [2, 2, 2, 4], targets
 
