@@ -13,8 +13,9 @@ once and runs on across the runs (``stay_powered``), as a Go2's does until it is
 ``explore.json`` in the folder is the session's ledger, rewritten after every finished bag: the
 building, and per run its file, driver, seconds, collisions, why it stopped and where the robot was
 left; for a map driver also its travels by how they ended (arrived, blocked, timed out, and "again":
-set out for the place a failed travel had). A second call continues it: new runs become new bag files, numbered, seeded and timed on from
-what is there, until the folder holds ``minutes`` of robot time; finished bags are never rewritten.
+set out for the place a failed travel had). A second call continues it: new runs become new bag
+files, numbered, seeded and timed on from what is there, until the folder holds ``minutes`` of robot
+time; finished bags are never rewritten.
 
 Ctrl-C (SIGINT) ends the current run at its next control step: the run is closed with a stop (end
 marker ``"stopped": "interrupted"``), its bag moved into place and the ledger updated before the

@@ -52,7 +52,8 @@ def test_rows_are_trained_on_the_short_recording_plus_the_explored_minutes(bench
         # A map driver's ledger counts its travels by how they ended; the others have none.
         assert all(("travels" in r) == (driver == "erf-map") for r in ledger["runs"]), ledger["runs"]
         if driver == "erf-map":
-            assert all(set(r["travels"]) == {"arrived", "blocked", "timed out", "again"} for r in ledger["runs"])
+            kinds = {"arrived", "blocked", "timed out", "again"}
+            assert all(set(r["travels"]) == kinds for r in ledger["runs"])
         curve = row["coverage_curve"]["share"]
         assert all(b >= a for a, b in zip(curve, curve[1:])) and curve[-1] > 0
     # Every row is evaluated on the same pairs: those drawn against the long recording.
