@@ -8,7 +8,9 @@ share in its three fullest rooms, the rooms under ``--thin`` frames, and how oft
 drove through each door (a set-down is no crossing). Then, over every seed, the success of the
 evaluation's pairs binned by the fewer frames of the start's and the goal's rooms, and binned by the
 crossings of the least-crossed door on the pair's shortest route (``Layout.shortest_path``; a pair
-within one room has no door).
+within one room has no door). Last, the doors binned by how often the short recording crossed them:
+per row, how many of them the runs it added to the short ones (an explorer's, or the long
+recording's later runs) never crossed, and how often they crossed them on average.
 
     python bench/explore_rooms.py --root runs/bench-explore-thin --levels hard
 """
@@ -27,6 +29,8 @@ BINS = (0, 200, 500, 1000, 2000, 10**9)
 """Edges of the frame-count bins a pair falls in (the fewer of its two rooms' frames)."""
 DOOR_BINS = (0, 5, 10, 20, 10**9)
 """Edges of the crossing-count bins a pair falls in (its route's least-crossed door)."""
+SHORT_BINS = (0, 1, 2, 3, 5, 10**9)
+"""Edges of the bins a door falls in by the short recording's crossings of it."""
 
 
 def pair_rooms(layout, metrics: dict) -> tuple[np.ndarray, np.ndarray]:
@@ -61,6 +65,17 @@ def least_crossed(layout, crossings: dict[tuple[int, int], int], start, goal) ->
     return min((crossings.get(d, 0) for d in doors), default=None)
 
 
+def added_crossings(short: dict[tuple[int, int], int], crossings: dict[tuple[int, int], int]) -> np.ndarray:
+    """The doors binned by the short recording's crossings of them (:data:`SHORT_BINS`), [3, bins]:
+    how many, how many the runs a dataset added to the short ones never crossed (``crossings``: the
+    dataset's, short runs included), and those runs' crossings of them."""
+    out = np.zeros((3, len(SHORT_BINS) - 1), np.int64)
+    for door, n in short.items():
+        col, own = int(np.digitize(n, SHORT_BINS[1:-1])), crossings[door] - n
+        out[:, col] += (1, int(own == 0), own)
+    return out
+
+
 def _table(title: str, labels: list[str], binned: dict[str, np.ndarray]) -> None:
     """A markdown table of success per bin (``binned[row]``: [pairs per bin, successes per bin])."""
     print("\n| row | " + " | ".join(labels) + " |")
@@ -91,6 +106,8 @@ def main() -> None:
     by_room: dict[str, np.ndarray] = defaultdict(lambda: np.zeros((2, len(BINS) - 1), np.int64))
     # the door bins and a last column for pairs within one room
     by_door: dict[str, np.ndarray] = defaultdict(lambda: np.zeros((2, len(DOOR_BINS)), np.int64))
+    # per short-crossing bin: [doors, doors the added runs never crossed, the added runs' crossings]
+    added: dict[str, np.ndarray] = defaultdict(lambda: np.zeros((3, len(SHORT_BINS) - 1), np.int64))
     for level in args.levels:
         for seed in args.seeds:
             base = args.root / level / f"seed-{seed}"
@@ -98,6 +115,8 @@ def main() -> None:
             if not long_bags.is_dir():
                 continue
             layout = generate_layout(level, recorded_runs(long_bags, level)[0]["layout_seed"])
+            short_bags = sorted((base / "operator-short" / "sim" / "bags").rglob("*.mcap"))
+            short = door_passes(layout, run_paths(short_bags))
             for row in sorted(p.name for p in base.iterdir() if p.is_dir()):
                 folder = base / row / args.method / "evaluate"
                 if not (folder / "done.json").is_file():
@@ -106,6 +125,8 @@ def main() -> None:
                 paths = run_paths(sorted(bags.rglob("*.mcap")))  # every control step's true position, once
                 frames = room_steps(layout, np.concatenate(paths))
                 crossings = door_passes(layout, paths)
+                if row != "operator-short":
+                    added[row] += added_crossings(short, crossings)
                 metrics = read_json(folder / "metrics.json")
                 start, goal = pair_rooms(layout, metrics)
                 ok = np.array([bool(e["success"]) for e in metrics["episodes"]])
@@ -130,6 +151,15 @@ def main() -> None:
     _table("Success (pairs) binned by the crossings of the least-crossed door on the pair's shortest route "
            "(start and goal in one room: no door), over the seeds.",
            [*_labels(DOOR_BINS, "crossings"), "no door"], by_door)
+    labels = [f"{lo}" if hi == lo + 1 else f"{lo}-{hi - 1}" if hi < 10**9 else f"{lo}+"
+              for lo, hi in itertools.pairwise(SHORT_BINS)]
+    print("\n| row | " + " | ".join(f"short crossed {b}" for b in labels) + " |")
+    print("|---|" + "---|" * len(labels))
+    for row, (doors, never, own) in sorted(added.items()):
+        print(f"| {row} | " + " | ".join(f"{k}/{n} never, {c / n:.1f}" if n else "–"
+                                           for n, k, c in zip(doors, never, own)) + " |")
+    print("\nThe doors by how often the short recording crossed them, over the seeds: how many of them "
+          "the runs a row added to the short ones never crossed, of how many, and their mean crossings.")
 
 
 if __name__ == "__main__":

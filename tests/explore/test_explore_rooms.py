@@ -33,3 +33,14 @@ def test_a_path_through_a_door_counts_for_that_door_and_a_route_for_its_least_cr
     far = next(d for d in layout.doors if door.rooms[1] in d.rooms and d is not door)
     c = np.asarray(layout.rooms[next(r for r in far.rooms if r != door.rooms[1])].center)
     assert explore_rooms.least_crossed(layout, crossings, a, c) == 0
+
+
+def test_added_crossings_bins_each_door_by_the_short_recordings_crossings_and_counts_the_rest():
+    """Door (0, 1): never crossed by either; (1, 2): crossed twice by the short runs, three times more
+    by the added ones; (2, 3): six times by the short runs and never again."""
+    short = {(0, 1): 0, (1, 2): 2, (2, 3): 6}
+    dataset = {(0, 1): 0, (1, 2): 5, (2, 3): 6}
+    got = explore_rooms.added_crossings(short, dataset)
+    np.testing.assert_array_equal(got, [[1, 0, 1, 0, 1],   # doors: bins 0, 1, 2, 3-4, 5+
+                                        [1, 0, 0, 0, 1],   # never crossed by the added runs
+                                        [0, 0, 3, 0, 0]])  # the added runs' crossings
