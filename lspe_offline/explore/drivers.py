@@ -503,8 +503,8 @@ class MapFrontierDriver:
                     why = "arrived" if arrived else "timed out" if self.steps <= 0 else "blocked"
                     self.travels[why] += 1
                     self.failed_target = None if arrived else self.targets[-1]
-                if self.target is not None and not arrived:  # the places around it count as failed once
-                    self.failed[self.dist[self.target] < VISIT_M] += 1
+                    if not arrived:  # the places around it count as failed once
+                        self.failed[self.dist[self.target] < VISIT_M] += 1
                 self.mode, self.steps = "local", self.local_steps
                 self.frontier.replan()
                 self.follower = self._rehearsal() if arrived and self.rehearse else None
@@ -566,10 +566,11 @@ and forth along its own odometry track twice (``rehearse``). ``erf-reach`` is ``
 memory of the travels that did not arrive: 1.5 off a place's score for each (``give_up``; the busiest
 door is left after two or three), where ``erf-doors`` was seen to set out 23 times in one session for
 a door its policy could not drive through. Measured on hard (README, *Exploration, 2026-12-24
-evening*): the learned policy fails where its route crosses a door the
-recording seldom drove through; ``erf-doors`` drives through doors the most of these and trains the
+evening*): the learned policy fails where its route crosses a door the recording seldom drove
+through; ``erf-doors`` drives through doors the most of these and trains the
 best policies, within the spread of ``erf-tour``'s; ``erf-thin`` and ``erf-route`` train worse ones,
-and so do ``erf-steer`` and ``erf-rehearse`` (README, *Exploration, 2026-12-25*)."""
+and so do ``erf-steer`` and ``erf-rehearse`` (README, *Exploration, 2026-12-25*), and ``erf-reach``,
+within the spread (*2026-12-25 morning*)."""
 MAP_DRIVERS["erf-steer"] = {**MAP_DRIVERS["erf-doors"], "carry": "map"}
 MAP_DRIVERS["erf-rehearse"] = {**MAP_DRIVERS["erf-doors"], "rehearse": 2}
 MAP_DRIVERS["erf-reach"] = {**MAP_DRIVERS["erf-doors"], "give_up": 1.5}
