@@ -17,15 +17,12 @@ import argparse
 import json
 from pathlib import Path
 
-KINDS = ("arrived", "blocked", "timed out", "again")
-
 
 def travels_of(ledger: dict) -> dict[str, int] | None:
     """The ledger's travels summed over its runs (None: it holds none)."""
-    runs = [r["travels"] for r in ledger["runs"] if "travels" in r]
-    if not runs:
-        return None
-    return {k: sum(r[k] for r in runs) for k in KINDS}
+    from lspe_offline.explore.session import ExploreResult
+
+    return ExploreResult(Path(), ledger=ledger).travels
 
 
 def explore_again(config: Path, out: Path, driver: str | None) -> dict:
@@ -47,8 +44,9 @@ def main() -> None:
     ap.add_argument("--rerun", type=Path, help="where to explore again a folder whose ledger has no travels")
     ap.add_argument("--driver", help="explore again with this driver instead of the folder's")
     args = ap.parse_args()
-    print("| seed | travels | " + " | ".join(KINDS) + " | arrived share |")
-    print("|---|---|" + "---|" * len(KINDS) + "---|")
+    from lspe_offline.explore.drivers import TRAVEL_ENDS
+
+    table = []
     for seed in args.seeds:
         bags = args.root / args.level / f"seed-{seed}" / args.row / "explore" / "bags"
         ledger = json.loads((bags / "explore.json").read_text())
@@ -62,8 +60,12 @@ def main() -> None:
             counts = travels_of(explore_again(bags / "config.yaml", out, args.driver))
             if counts is None:
                 raise SystemExit(f"{bags}: driver {ledger['runs'][0]['driver']} is not a map driver")
+        table.append((seed, counts))
+    print("| seed | travels | " + " | ".join(TRAVEL_ENDS) + " | arrived share |")
+    print("|---|---|" + "---|" * len(TRAVEL_ENDS) + "---|")
+    for seed, counts in table:
         n = counts["arrived"] + counts["blocked"] + counts["timed out"]
-        print(f"| {seed} | {n} | " + " | ".join(str(counts[k]) for k in KINDS)
+        print(f"| {seed} | {n} | " + " | ".join(str(counts[k]) for k in TRAVEL_ENDS)
               + f" | {counts['arrived'] / max(n, 1):.2f} |")
 
 

@@ -262,6 +262,10 @@ class FrontierDriver:
         return dist, parent
 
 
+TRAVEL_ENDS = ("arrived", "blocked", "timed out", "again")
+"""How a map driver counts its travels (:attr:`MapFrontierDriver.travels`, per run; the session's
+ledger keeps them): arrived, blocked (``travel_bumps`` blocked steps), timed out, and ``again``: set
+out for the place the failed travel before it had."""
 VISIT_M = 1.5
 """A map driver counts a step as a visit to every map cell within this many metres of its estimate."""
 DOOR_PASS_STEPS = 10
@@ -381,8 +385,7 @@ class MapFrontierDriver:
         self.track: deque[np.ndarray] = deque(maxlen=200)
         self.follower: PathFollower | None = None
         self.rehearsals = 0  # travels driven again this run
-        # this run's travels by how they ended; "again": set out for the target a failed one had
-        self.travels = {"arrived": 0, "blocked": 0, "timed out": 0, "again": 0}
+        self.travels = dict.fromkeys(TRAVEL_ENDS, 0)  # this run's travels by how they ended
         self.failed_target: int | None = None
 
     def see(self, frame: np.ndarray, odom_pose: np.ndarray, twist) -> None:

@@ -40,6 +40,7 @@ from lspe_offline.errors import LspeError
 from lspe_offline.explore.drivers import (
     ERF_DRIVERS,
     MAP_DRIVERS,
+    TRAVEL_ENDS,
     FrontierConfig,
     FrontierDriver,
     NoisyGoalDriver,
@@ -147,6 +148,15 @@ class ExploreResult:
     @property
     def operator_help(self) -> int:
         return sum(bool(r.get("operator_help")) for r in self.ledger.get("runs", []))
+
+    @property
+    def travels(self) -> dict[str, int] | None:
+        """A map driver's travels in the folder by how they ended, summed over its runs (None: no run
+        counted any, as for a driver without a map)."""
+        runs = [r["travels"] for r in self.ledger.get("runs", []) if "travels" in r]
+        if not runs:
+            return None
+        return {k: sum(r.get(k, 0) for r in runs) for k in TRAVEL_ENDS}
 
 
 def check_config(cfg: ExploreConfig) -> None:
@@ -424,6 +434,12 @@ def describe(result: ExploreResult) -> str:
     lines = [f"explored the {ledger.get('level')} layout {ledger.get('layout_seed')}: {new} new run(s), "
              f"{len(runs)} in {result.out} ({result.robot_seconds / 60:.1f} min of robot time), "
              f"{result.operator_help} operator help event(s), in {result.seconds:.1f} s"]
+    travels = result.travels
+    if travels is not None:
+        n = sum(travels[k] for k in TRAVEL_ENDS[:3])
+        lines.append(f"travels to the map's places: {travels['arrived']} of {n} arrived, "
+                     f"{travels['blocked']} blocked, {travels['timed out']} timed out; "
+                     f"{travels['again']} set out again for a place just failed")
     if result.interrupted:
         lines.append("interrupted: the last run was closed early; call again to continue")
     return "\n".join(lines)

@@ -459,6 +459,21 @@ def test_erf_reach_leaves_a_door_its_travels_fail_to_reach():
     assert targets["erf-reach"][:4] == [2, 2, 2, 4], targets
 
 
+def test_the_summary_counts_a_map_drivers_travels_over_the_folders_runs(tmp_path):
+    """explore's summary sums the ledger's travel counts over every run of the folder, and says
+    nothing of travels for a driver without a map."""
+    from lspe_offline.explore.session import ExploreResult, describe
+
+    runs = [{"seconds": 60.0, "travels": {"arrived": 2, "blocked": 1, "timed out": 0, "again": 1}},
+            {"seconds": 30.0, "travels": {"arrived": 1, "blocked": 0, "timed out": 1, "again": 0}}]
+    result = ExploreResult(tmp_path, ledger={"level": "hard", "layout_seed": 3, "runs": runs})
+    assert result.travels == {"arrived": 3, "blocked": 1, "timed out": 1, "again": 1}
+    assert ("travels to the map's places: 3 of 5 arrived, 1 blocked, 1 timed out; 1 set out again"
+            in describe(result)), describe(result)
+    plain = ExploreResult(tmp_path, ledger={"level": "hard", "layout_seed": 3, "runs": [{"seconds": 5.0}]})
+    assert plain.travels is None and "travels" not in describe(plain)
+
+
 def _drive_map_driver(driver, policy, steps: int) -> None:
     frame, pose = np.zeros((32, 32, 3), np.uint8), np.zeros(3)
     for _ in range(steps):
