@@ -567,8 +567,8 @@ driven along the map's paths by a steering controller on the tracker's pose inst
 actor (``carry="map"``). ``erf-rehearse`` is ``erf-doors`` through each door and, having arrived, back
 and forth along its own odometry track twice (``rehearse``). ``erf-reach`` is ``erf-doors`` with a
 memory of the travels that did not arrive: 1.5 off a place's score for each (``give_up``; the busiest
-door is left after two or three), where ``erf-doors`` was seen to set out 23 times in one session for
-a door its policy could not drive through. Measured on hard (README, *Exploration, 2026-12-24
+door is left after two or three), where more than half of ``erf-doors``' travels were measured to
+set out again for the place a failed travel had. Measured on hard (README, *Exploration, 2026-12-24
 evening*): the learned policy fails where its route crosses a door the recording seldom drove
 through; ``erf-doors`` drives through doors the most of these and trains the
 best policies, within the spread of ``erf-tour``'s; ``erf-thin`` and ``erf-route`` train worse ones,
