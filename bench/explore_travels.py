@@ -18,13 +18,6 @@ import json
 from pathlib import Path
 
 
-def travels_of(ledger: dict) -> dict[str, int] | None:
-    """The ledger's travels summed over its runs (None: it holds none)."""
-    from lspe_offline.explore.session import ExploreResult
-
-    return ExploreResult(Path(), ledger=ledger).travels
-
-
 def explore_again(config: Path, out: Path, driver: str | None) -> dict:
     """Run the session ``config`` describes again into ``out`` (``driver`` swapped in), its ledger back."""
     from lspe_offline.config import from_dict, load_yaml
@@ -45,19 +38,20 @@ def main() -> None:
     ap.add_argument("--driver", help="explore again with this driver instead of the folder's")
     args = ap.parse_args()
     from lspe_offline.explore.drivers import TRAVEL_ENDS
+    from lspe_offline.explore.session import ledger_travels
 
     table = []
     for seed in args.seeds:
         bags = args.root / args.level / f"seed-{seed}" / args.row / "explore" / "bags"
         ledger = json.loads((bags / "explore.json").read_text())
-        counts = None if args.driver else travels_of(ledger)
+        counts = None if args.driver else ledger_travels(ledger)
         if counts is None:
             if args.rerun is None:
                 raise SystemExit(f"{bags / 'explore.json'}: no travels in its ledger; pass --rerun FOLDER")
             out = args.rerun / f"{args.row}-{args.driver or 'same'}-seed-{seed}"
             if out.exists():
                 raise SystemExit(f"{out}: exists; remove it or pick another --rerun folder")
-            counts = travels_of(explore_again(bags / "config.yaml", out, args.driver))
+            counts = ledger_travels(explore_again(bags / "config.yaml", out, args.driver))
             if counts is None:
                 raise SystemExit(f"{bags}: driver {ledger['runs'][0]['driver']} is not a map driver")
         table.append((seed, counts))

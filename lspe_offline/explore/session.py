@@ -151,12 +151,17 @@ class ExploreResult:
 
     @property
     def travels(self) -> dict[str, int] | None:
-        """A map driver's travels in the folder by how they ended, summed over its runs (None: no run
-        counted any, as for a driver without a map)."""
-        runs = [r["travels"] for r in self.ledger.get("runs", []) if "travels" in r]
-        if not runs:
-            return None
-        return {k: sum(r.get(k, 0) for r in runs) for k in TRAVEL_ENDS}
+        """A map driver's travels in the folder by how they ended (:func:`ledger_travels`)."""
+        return ledger_travels(self.ledger)
+
+
+def ledger_travels(ledger: dict) -> dict[str, int] | None:
+    """A ledger's travels by how they ended (:data:`~lspe_offline.explore.drivers.TRAVEL_ENDS`),
+    summed over its runs (None: no run counted any, as for a driver without a map)."""
+    runs = [r["travels"] for r in ledger.get("runs", []) if "travels" in r]
+    if not runs:
+        return None
+    return {k: sum(r.get(k, 0) for r in runs) for k in TRAVEL_ENDS}
 
 
 def check_config(cfg: ExploreConfig) -> None:
@@ -436,8 +441,8 @@ def describe(result: ExploreResult) -> str:
              f"{result.operator_help} operator help event(s), in {result.seconds:.1f} s"]
     travels = result.travels
     if travels is not None:
-        n = sum(travels[k] for k in TRAVEL_ENDS[:3])
-        lines.append(f"travels to the map's places: {travels['arrived']} of {n} arrived, "
+        ended = travels["arrived"] + travels["blocked"] + travels["timed out"]
+        lines.append(f"travels to the map's places: {travels['arrived']} of {ended} arrived, "
                      f"{travels['blocked']} blocked, {travels['timed out']} timed out; "
                      f"{travels['again']} set out again for a place just failed")
     if result.interrupted:
